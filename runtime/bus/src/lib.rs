@@ -1,0 +1,241 @@
+//! The typed zero-copy bus of pipebot, over iceoryx2.
+//!
+//! * [`Bus`] is one iceoryx2 node with pipebot's settings: its root path (where iceoryx2 keeps
+//!   its files; a hardened systemd unit or a /tmp cleaner must not take it away), a prefix for
+//!   its shared-memory segments, dead-node cleanup at start (a daemon killed with SIGKILL
+//!   restarts cleanly) and iceoryx2's own logging routed into `tracing`.
+//! * [`Publisher`] and [`Subscriber`] are typed by a [`pipebot_msgs::Topic`], so the QoS of a
+//!   topic is the one fixed in `pipebot-msgs` and nowhere else. Publishers fill in the header's
+//!   sequence number and source and notify the topic's event service after each send.
+//! * Services wake up through those events ([`Subscriber::with_wakeup`], [`Waiter`]); diagnostic
+//!   tools poll a plain [`Subscriber`] at their own pace, and because a tool opens no listener,
+//!   attaching it costs the publisher nothing: a notify costs one system call per *listener*.
+//!
+//! Ports are bound to the thread that created them (iceoryx2's `ipc::Service` ports are not
+//! `Send`): each component opens its own [`Bus`] on its own thread.
+#![warn(missing_docs)]
+
+mod error;
+mod inventory;
+mod logging;
+mod publisher;
+mod service;
+mod subscriber;
+mod waiter;
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use iceoryx2::config::Config as IoxConfig;
+use iceoryx2::prelude::*;
+
+pub use error::BusError;
+pub use inventory::{ServiceEntry, TopicStatus};
+pub use logging::route_iceoryx2_logs_into_tracing;
+pub use publisher::Publisher;
+pub use subscriber::{Received, Subscriber};
+pub use waiter::{WaitEvent, Waiter};
+
+/// The iceoryx2 service type pipebot uses: inter-process, shared memory.
+pub type Ipc = ipc::Service;
+
+/// Where the bus lives and what this participant is called.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct BusOptions {
+    /// Directory for iceoryx2's service and node files. `None` keeps iceoryx2's default
+    /// (`/tmp/iceoryx2/`), which a hardened unit with `ProtectSystem=strict` or a tmp cleaner
+    /// would take away; the daemon's config sets it.
+    pub root: Option<PathBuf>,
+    /// Prefix of iceoryx2's shared-memory segments and files (`iox2_` by default); two buses
+    /// with different prefixes never see each other.
+    pub prefix: Option<String>,
+    /// Name of this node as shown by `pipebot list` (component name or tool name).
+    pub node_name: String,
+    /// Remove the files of nodes whose process died (SIGKILL, power loss) before opening.
+    pub cleanup_dead_nodes: bool,
+}
+
+impl BusOptions {
+    /// Options for a participant called `node_name` on iceoryx2's default location.
+    pub fn new(node_name: &str) -> Self {
+        Self {
+            root: None,
+            prefix: None,
+            node_name: node_name.to_owned(),
+            cleanup_dead_nodes: true,
+        }
+    }
+
+    /// The same bus, another participant name.
+    pub fn named(&self, node_name: &str) -> Self {
+        Self {
+            node_name: node_name.to_owned(),
+            ..self.clone()
+        }
+    }
+
+    /// The iceoryx2 configuration these options describe; built from iceoryx2's defaults
+    /// rather than its global config so no "No config file was loaded" warning is printed.
+    pub fn iceoryx2_config(&self) -> Result<IoxConfig, BusError> {
+        let mut config = IoxConfig::default();
+        if let Some(root) = &self.root {
+            let text = root.to_string_lossy();
+            let text = if text.ends_with('/') {
+                text.into_owned()
+            } else {
+                format!("{text}/")
+            };
+            let path =
+                iceoryx2::prelude::Path::new(text.as_bytes()).map_err(|e| BusError::BadOption {
+                    what: "bus root path",
+                    value: root.display().to_string(),
+                    reason: format!("{e:?} (must be an absolute path of at most 255 bytes)"),
+                })?;
+            config.global.set_root_path(&path);
+        }
+        if let Some(prefix) = &self.prefix {
+            config.global.prefix =
+                FileName::new(prefix.as_bytes()).map_err(|e| BusError::BadOption {
+                    what: "bus prefix",
+                    value: prefix.clone(),
+                    reason: format!("{e:?} (letters, digits, '_', '-', '.')"),
+                })?;
+        }
+        Ok(config)
+    }
+}
+
+/// One participant on the pipebot bus: an iceoryx2 node with pipebot's settings.
+pub struct Bus {
+    node: Node<Ipc>,
+    config: IoxConfig,
+    options: BusOptions,
+}
+
+impl std::fmt::Debug for Bus {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Bus")
+            .field("options", &self.options)
+            .finish()
+    }
+}
+
+impl Bus {
+    /// Opens the bus: routes iceoryx2's logging into tracing, removes dead nodes' leftovers if
+    /// asked, and creates this participant's node. Signal handling stays with the caller.
+    pub fn open(options: &BusOptions) -> Result<Self, BusError> {
+        route_iceoryx2_logs_into_tracing();
+        let config = options.iceoryx2_config()?;
+        if let Some(root) = &options.root {
+            std::fs::create_dir_all(root).map_err(|e| BusError::Io {
+                what: "creating the bus root",
+                path: root.clone(),
+                source: e,
+            })?;
+        }
+        if options.cleanup_dead_nodes {
+            let removed = cleanup_dead_nodes(&config);
+            if removed > 0 {
+                tracing::info!(removed, "removed the bus files of dead processes");
+            }
+        }
+        let name = NodeName::new(&options.node_name).map_err(|e| BusError::BadOption {
+            what: "node name",
+            value: options.node_name.clone(),
+            reason: format!("{e:?}"),
+        })?;
+        let node = NodeBuilder::new()
+            .name(&name)
+            .config(&config)
+            .signal_handling_mode(SignalHandlingMode::Disabled)
+            .create::<Ipc>()
+            .map_err(|e| error::classify_access(&options.root, &config, format!("{e:?}")))?;
+        Ok(Self {
+            node,
+            config,
+            options: options.clone(),
+        })
+    }
+
+    /// The options this bus was opened with.
+    pub fn options(&self) -> &BusOptions {
+        &self.options
+    }
+
+    /// The underlying iceoryx2 node (for the benchmarks and for what the wrapper lacks).
+    pub fn node(&self) -> &Node<Ipc> {
+        &self.node
+    }
+
+    /// The iceoryx2 configuration in use.
+    pub fn iceoryx2_config(&self) -> &IoxConfig {
+        &self.config
+    }
+
+    /// The root directory of the bus as iceoryx2 sees it.
+    pub fn root_path(&self) -> PathBuf {
+        PathBuf::from(self.config.global.root_path().to_string())
+    }
+
+    /// A publisher on `topic` whose samples carry `source` (see `pipebot_msgs::source`).
+    pub fn publisher<T: pipebot_msgs::BusMessage>(
+        &self,
+        topic: &pipebot_msgs::Topic<T>,
+        source: u32,
+    ) -> Result<Publisher<T>, BusError> {
+        Publisher::create(self, topic, source)
+    }
+
+    /// A polled subscriber on `topic` (what diagnostic tools use: no listener, no cost to
+    /// the publisher).
+    pub fn subscriber<T: pipebot_msgs::BusMessage>(
+        &self,
+        topic: &pipebot_msgs::Topic<T>,
+    ) -> Result<Subscriber<T>, BusError> {
+        Subscriber::create(self, topic, false)
+    }
+
+    /// A subscriber on `topic` with an event listener, for services that sleep until data
+    /// arrives (attach it to a [`Waiter`] or call [`Subscriber::wait`]).
+    pub fn subscriber_with_wakeup<T: pipebot_msgs::BusMessage>(
+        &self,
+        topic: &pipebot_msgs::Topic<T>,
+    ) -> Result<Subscriber<T>, BusError> {
+        Subscriber::create(self, topic, true)
+    }
+
+    /// Publisher/subscriber counts of every pipebot topic that exists on this bus.
+    pub fn topic_status(&self) -> Result<Vec<TopicStatus>, BusError> {
+        inventory::topic_status(self)
+    }
+
+    /// Every publish-subscribe service on this bus, pipebot's or not.
+    pub fn services(&self) -> Result<Vec<ServiceEntry>, BusError> {
+        inventory::services(&self.config, &self.options.root)
+    }
+}
+
+/// Removes the bus files of processes that died without cleaning up; returns how many.
+pub fn cleanup_dead_nodes(config: &IoxConfig) -> usize {
+    let mut removed = 0;
+    let result = Node::<Ipc>::list(config, |state| {
+        if let NodeState::Dead(view) = state {
+            match view.blocking_remove_stale_resources(Duration::from_millis(500)) {
+                Ok(()) => removed += 1,
+                Err(e) => tracing::warn!("could not remove a dead node's bus files: {e:?}"),
+            }
+        }
+        CallbackProgression::Continue
+    });
+    if let Err(e) = result {
+        tracing::debug!("listing the bus nodes failed: {e:?}");
+    }
+    removed
+}
+
+/// Host monotonic time in ns (CLOCK_MONOTONIC), the time base of every `Header::stamp_ns`;
+/// the same clock in every process, so stamps from different components compare.
+pub fn monotonic_ns() -> u64 {
+    let t = rustix::time::clock_gettime(rustix::time::ClockId::Monotonic);
+    t.tv_sec as u64 * 1_000_000_000 + t.tv_nsec as u64
+}

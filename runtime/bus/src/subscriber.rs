@@ -1,0 +1,164 @@
+//! Typed subscriber: polled by tools, woken by events in services, with loss accounting.
+
+use std::time::Duration;
+
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::subscriber::{Subscriber as IoxSubscriber, SubscriberCreateError};
+use iceoryx2::prelude::*;
+use iceoryx2::sample::Sample;
+use pipebot_msgs::{BusMessage, Topic};
+
+use crate::service::{TopicService, open_event, open_topic};
+use crate::{Bus, BusError, Ipc};
+
+/// Publishers whose sequence numbers a subscriber tracks separately.
+const TRACKED_SOURCES: usize = 8;
+
+/// A received sample, borrowed from shared memory (zero-copy) until dropped.
+pub type Received<T> = Sample<Ipc, T, ()>;
+
+/// A subscriber on one pipebot topic.
+///
+/// Samples lost because this subscriber fell behind (safe overflow drops the oldest) show up
+/// as gaps in the publishers' sequence numbers and are counted in [`Subscriber::missed`].
+pub struct Subscriber<T: BusMessage> {
+    port: IoxSubscriber<Ipc, T, ()>,
+    listener: Option<Listener<Ipc>>,
+    service: TopicService<T>,
+    topic: &'static str,
+    last_seq: [(u32, u64); TRACKED_SOURCES],
+    tracked: usize,
+    received: u64,
+    missed: u64,
+}
+
+impl<T: BusMessage> Subscriber<T> {
+    pub(crate) fn create(bus: &Bus, topic: &Topic<T>, wakeup: bool) -> Result<Self, BusError> {
+        let service = open_topic(bus, topic)?;
+        let port = match service.subscriber_builder().create() {
+            Ok(p) => p,
+            Err(SubscriberCreateError::ExceedsMaxSupportedSubscribers) => {
+                return Err(BusError::SubscriberLimit {
+                    topic: topic.name.to_owned(),
+                    max: service.static_config().max_subscribers(),
+                });
+            }
+            Err(e) => return Err(BusError::iox(format!("subscribe to {}", topic.name), e)),
+        };
+        let listener = if wakeup {
+            let events = open_event(bus, topic)?;
+            Some(
+                events
+                    .listener_builder()
+                    .create()
+                    .map_err(|e| BusError::iox(format!("listen on {}", topic.name), e))?,
+            )
+        } else {
+            None
+        };
+        Ok(Self {
+            port,
+            listener,
+            service,
+            topic: topic.name,
+            last_seq: [(0, 0); TRACKED_SOURCES],
+            tracked: 0,
+            received: 0,
+            missed: 0,
+        })
+    }
+
+    /// The next sample, borrowed from shared memory; `None` when the queue is empty.
+    pub fn receive(&mut self) -> Result<Option<Received<T>>, BusError> {
+        match self.port.receive() {
+            Ok(Some(sample)) => {
+                let h = *sample.payload().header();
+                self.account(h.source, h.seq);
+                Ok(Some(sample))
+            }
+            Ok(None) => Ok(None),
+            Err(e) => Err(BusError::iox(format!("receive on {}", self.topic), e)),
+        }
+    }
+
+    /// The next sample, copied out of shared memory.
+    pub fn receive_copy(&mut self) -> Result<Option<T>, BusError> {
+        Ok(self.receive()?.map(|s| *s.payload()))
+    }
+
+    /// Drains the queue and returns only the newest sample (controllers want the latest state).
+    pub fn latest(&mut self) -> Result<Option<T>, BusError> {
+        let mut last = None;
+        while let Some(s) = self.receive()? {
+            last = Some(*s.payload());
+        }
+        Ok(last)
+    }
+
+    /// Blocks until a sample may be there or `timeout` passes (needs
+    /// [`Bus::subscriber_with_wakeup`]); consumes the pending wake-ups. Returns whether a
+    /// wake-up came.
+    pub fn wait(&mut self, timeout: Duration) -> Result<bool, BusError> {
+        let Some(listener) = &self.listener else {
+            return Err(BusError::BadOption {
+                what: "wait on a subscriber",
+                value: self.topic.to_owned(),
+                reason: "created without wake-up; use Bus::subscriber_with_wakeup".to_owned(),
+            });
+        };
+        let mut woken = false;
+        listener
+            .timed_wait(|_| woken = true, timeout)
+            .map_err(|e| BusError::iox(format!("wait on {}", self.topic), e))?;
+        Ok(woken)
+    }
+
+    /// Consumes pending wake-ups without blocking (after a [`crate::Waiter`] reported this
+    /// subscriber, so that its descriptor stops signalling).
+    pub fn clear_wakeups(&mut self) {
+        if let Some(l) = &self.listener {
+            let _ = l.try_wait(|_| {});
+        }
+    }
+
+    /// The event listener, for attaching to a [`crate::Waiter`].
+    pub fn listener(&self) -> Option<&Listener<Ipc>> {
+        self.listener.as_ref()
+    }
+
+    /// Samples received so far.
+    pub fn received(&self) -> u64 {
+        self.received
+    }
+
+    /// Samples lost before this subscriber read them (sequence gaps).
+    pub fn missed(&self) -> u64 {
+        self.missed
+    }
+
+    /// Publishers currently connected to this topic.
+    pub fn publisher_count(&self) -> usize {
+        self.service.dynamic_config().number_of_publishers()
+    }
+
+    /// The topic's service name.
+    pub fn topic(&self) -> &'static str {
+        self.topic
+    }
+
+    fn account(&mut self, source: u32, seq: u64) {
+        self.received += 1;
+        let tracked = &mut self.last_seq[..self.tracked];
+        if let Some((_, last)) = tracked.iter_mut().find(|(s, _)| *s == source) {
+            // A smaller number means the publisher restarted, not a loss.
+            if seq > *last + 1 {
+                self.missed += seq - *last - 1;
+            }
+            *last = seq;
+        } else if self.tracked < TRACKED_SOURCES {
+            // Samples before the first one we saw were history we never asked for.
+            self.last_seq[self.tracked] = (source, seq);
+            self.tracked += 1;
+        }
+    }
+}

@@ -1,0 +1,550 @@
+//! The bus messages, one `#[repr(C)]` type per topic.
+//!
+//! Enumerated fields are stored as `…Code` newtypes over `u8` with a typed `get()`, so a byte
+//! written by another process can never form an invalid Rust enum.
+
+use iceoryx2::prelude::ZeroCopySend;
+use serde::{Serialize, Serializer};
+
+use crate::fixed_str::FixedStr;
+use crate::header::{BusMessage, Header};
+
+/// Defines a `u8`-coded enumeration and its shared-memory-safe `…Code` carrier.
+macro_rules! code_enum {
+    ($(#[$meta:meta])* $name:ident / $code:ident { $($(#[$vmeta:meta])* $variant:ident = $value:literal),+ $(,)? }) => {
+        $(#[$meta])*
+        #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize)]
+        #[repr(u8)]
+        pub enum $name {
+            $($(#[$vmeta])* $variant = $value),+
+        }
+
+        impl $name {
+            /// Every variant, in code order.
+            pub const ALL: &'static [$name] = &[$($name::$variant),+];
+
+            /// The variant with code `value`, if any.
+            pub const fn from_u8(value: u8) -> Option<Self> {
+                match value {
+                    $($value => Some($name::$variant),)+
+                    _ => None,
+                }
+            }
+
+            /// The variant's name as shown by the diagnostic tools.
+            pub const fn name(self) -> &'static str {
+                match self {
+                    $($name::$variant => stringify!($variant),)+
+                }
+            }
+        }
+
+        #[doc = concat!("Shared-memory carrier of a [`", stringify!($name), "`] (one byte).")]
+        #[derive(Clone, Copy, PartialEq, Eq, Hash, Default, ZeroCopySend)]
+        #[repr(C)]
+        pub struct $code(pub u8);
+
+        impl $code {
+            /// The decoded value; `None` for a code this build does not know.
+            pub const fn get(self) -> Option<$name> {
+                $name::from_u8(self.0)
+            }
+        }
+
+        impl From<$name> for $code {
+            fn from(v: $name) -> Self {
+                $code(v as u8)
+            }
+        }
+
+        impl core::fmt::Debug for $code {
+            fn fmt(&self, f: &mut core::fmt::Formatter<'_>) -> core::fmt::Result {
+                match self.get() {
+                    Some(v) => f.write_str(v.name()),
+                    None => write!(f, "unknown({})", self.0),
+                }
+            }
+        }
+
+        impl Serialize for $code {
+            fn serialize<S: Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+                match self.get() {
+                    Some(v) => s.serialize_str(v.name()),
+                    None => s.serialize_u8(self.0),
+                }
+            }
+        }
+    };
+}
+
+/// Defines a bus message: the struct, its layout-versioned iceoryx2 type name, the
+/// [`BusMessage`] impl and a compile-time size check (change the layout → bump the version).
+macro_rules! bus_message {
+    (
+        $(#[$meta:meta])*
+        $name:ident, type_name = $type_name:literal, version = $version:literal, size = $size:literal,
+        { $($(#[$fmeta:meta])* pub $field:ident : $ty:ty),+ $(,)? }
+    ) => {
+        $(#[$meta])*
+        #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend, Serialize)]
+        #[repr(C)]
+        #[type_name($type_name)]
+        pub struct $name {
+            $($(#[$fmeta])* pub $field: $ty),+
+        }
+
+        impl BusMessage for $name {
+            const TYPE_NAME: &'static str = $type_name;
+            const LAYOUT_VERSION: u32 = $version;
+            fn header(&self) -> &Header {
+                &self.header
+            }
+            fn header_mut(&mut self) -> &mut Header {
+                &mut self.header
+            }
+        }
+
+        const _: () = assert!(
+            core::mem::size_of::<$name>() == $size,
+            concat!("layout of ", stringify!($name), " changed: bump its version and size")
+        );
+    };
+}
+
+code_enum! {
+    /// Outcome of one rangefinder measurement.
+    RangeStatus / RangeStatusCode {
+        /// An echo inside the sensor's range; `range_m` is valid.
+        Valid = 0,
+        /// No echo before the timeout (open pipe ahead, or the beam missed every wall).
+        NoEcho = 1,
+        /// An echo, but outside the sensor's specified range (closer than `min_range_m`).
+        OutOfRange = 2,
+        /// The measurement failed (sensor fault, link error).
+        Invalid = 3,
+    }
+}
+
+code_enum! {
+    /// What an L298N channel does with its motor.
+    MotorMode / MotorModeCode {
+        /// Both bridge inputs equal, enable high: the motor is shorted (active brake).
+        Brake = 0,
+        /// Drive with the given voltage (sign = direction).
+        Drive = 1,
+        /// Enable low: the motor spins freely.
+        Coast = 2,
+    }
+}
+
+code_enum! {
+    /// The motion controller's phase (the paper's section 4).
+    Phase / PhaseCode {
+        /// Motors off (braked); no control.
+        Idle = 0,
+        /// Phase 1: stabilised at zero speed, position held against flow and slope.
+        Stabilise = 1,
+        /// Phase 2: stabilised while tracking a speed along the pipe.
+        Track = 2,
+        /// Phase 3: differential steering through a bend or a T-junction.
+        Steer = 3,
+    }
+}
+
+code_enum! {
+    /// The watchdog's mode.
+    SafetyMode / SafetyModeCode {
+        /// Everything nominal.
+        Normal = 0,
+        /// A stuck robot is being recovered.
+        Recovering = 1,
+        /// Stopped stabilised with motors braked after a failure; needs an operator.
+        SafeStop = 2,
+        /// A fault that keeps the motors disarmed (link down, sensor fault, dead component).
+        Fault = 3,
+        /// The watchdog is starting and has not yet armed the motors.
+        Starting = 4,
+    }
+}
+
+code_enum! {
+    /// Kind of a route-map configuration (the paper's CTᵢ).
+    ConfigKind / ConfigKindCode {
+        /// None ahead (the extraction point comes next).
+        None = 0,
+        /// A bend.
+        Bend = 1,
+        /// A T-junction.
+        Tee = 2,
+        /// The extraction point B.
+        Extraction = 3,
+    }
+}
+
+code_enum! {
+    /// Life-cycle state of a component, as its heartbeat reports it.
+    ComponentState / ComponentStateCode {
+        /// Initialising.
+        Starting = 0,
+        /// Running normally.
+        Running = 1,
+        /// Running with reduced function (e.g. a sensor missing).
+        Degraded = 2,
+        /// Shutting down.
+        Stopping = 3,
+    }
+}
+
+code_enum! {
+    /// State of the serial link to the MCU.
+    LinkState / LinkStateCode {
+        /// Port not open (missing, unplugged, no permission); retrying with backoff.
+        Down = 0,
+        /// Port open, waiting for the MCU's hello.
+        Handshake = 1,
+        /// Hello received, configuring the devices.
+        Configuring = 2,
+        /// Streaming.
+        Up = 3,
+    }
+}
+
+/// [`ImuSample::flags`] bit: the readings did not change over the configured number of samples.
+pub const IMU_FLAG_FROZEN: u32 = 1 << 0;
+/// [`ImuSample::flags`] bit: an accelerometer axis sits at the end of the configured range.
+pub const IMU_FLAG_ACCEL_SATURATED: u32 = 1 << 1;
+/// [`ImuSample::flags`] bit: a gyro axis sits at the end of the configured range.
+pub const IMU_FLAG_GYRO_SATURATED: u32 = 1 << 2;
+/// [`ImuSample::flags`] bit: sensortime shows samples missing before this one.
+pub const IMU_FLAG_TIME_GAP: u32 = 1 << 3;
+/// [`ImuSample::flags`] bit: the data-ready bits were not set (stale register content).
+pub const IMU_FLAG_NOT_READY: u32 = 1 << 4;
+
+bus_message! {
+    /// One BMI160 reading in the robot frame (`pipebot/imu`, at the IMU's ODR, 200 Hz default).
+    ImuSample, type_name = "pipebot.ImuSample.v1", version = 1, size = 64,
+    {
+        /// Sample header; `stamp_ns` is the BMI160 sensortime mapped to host time.
+        pub header: Header,
+        /// Specific force along x, y, z of the robot frame, m/s² (gravity included: +9.81 on z
+        /// at rest, upright).
+        pub accel_m_s2: [f32; 3],
+        /// Angular rate about x, y, z of the robot frame, rad/s.
+        pub gyro_rad_s: [f32; 3],
+        /// Die temperature, °C.
+        pub temperature_c: f32,
+        /// Raw 24-bit BMI160 sensortime of the reading, 39.0625 µs per tick.
+        pub sensor_time: u32,
+        /// `IMU_FLAG_*` bits.
+        pub flags: u32,
+        /// Reserved, zero.
+        pub reserved: u32,
+    }
+}
+
+bus_message! {
+    /// One forward rangefinder measurement (`pipebot/range`, HC-SR04: every ≥ 60 ms).
+    RangeSample, type_name = "pipebot.RangeSample.v1", version = 1, size = 56,
+    {
+        /// Sample header; `stamp_ns` is the trigger time mapped to host time.
+        pub header: Header,
+        /// Distance to the first wall ahead along the robot's x axis, m; NaN unless `status`
+        /// is `Valid`.
+        pub range_m: f32,
+        /// Raw echo pulse width, µs (0 without an echo).
+        pub echo_us: u32,
+        /// Shortest distance the sensor measures, m.
+        pub min_range_m: f32,
+        /// Longest distance the sensor measures, m.
+        pub max_range_m: f32,
+        /// Full opening angle of the beam, rad.
+        pub field_of_view_rad: f32,
+        /// Speed of sound used for the conversion, m/s (depends on the medium in the config).
+        pub sound_speed_m_s: f32,
+        /// Outcome of the measurement.
+        pub status: RangeStatusCode,
+        /// Reserved, zero.
+        pub reserved: [u8; 7],
+    }
+}
+
+bus_message! {
+    /// Encoder and motor state of the three wheels (`pipebot/wheels`, at the encoder report rate).
+    WheelState, type_name = "pipebot.WheelState.v1", version = 1, size = 136,
+    {
+        /// Sample header; `stamp_ns` is the MCU time of the encoder report, in host time.
+        pub header: Header,
+        /// Cumulative x4 quadrature counts per wheel (wheel 1 on the top arm, then
+        /// counter-clockwise seen from behind).
+        pub counts: [i32; 3],
+        /// Reserved, zero.
+        pub reserved0: u32,
+        /// Host time of each wheel's last encoder edge, ns (speed at low tick rates).
+        pub last_edge_ns: [u64; 3],
+        /// Cumulative wheel angle, rad (counts through the encoder resolution and gear ratio).
+        pub angle_rad: [f64; 3],
+        /// Wheel angular speed, rad/s (positive drives the robot forward along x).
+        pub speed_rad_s: [f32; 3],
+        /// Voltage the motor driver actually applied, V (0 while braked or gated).
+        pub applied_v: [f32; 3],
+        /// Motor current, A: measured on the L298N sense pins when `current_measured`,
+        /// otherwise estimated from the motor model.
+        pub current_a: [f32; 3],
+        /// Battery voltage reported by the MCU, V.
+        pub battery_v: f32,
+        /// 1 when `current_a` was measured, 0 when estimated.
+        pub current_measured: u8,
+        /// Mode each channel was set to.
+        pub modes: [MotorModeCode; 3],
+        /// 1 when the safety gate forced a brake (no fresh armed state or motor command).
+        pub gated: u8,
+        /// Reserved, zero.
+        pub reserved1: [u8; 3],
+    }
+}
+
+bus_message! {
+    /// Attitude estimate of the Mahony filter (`pipebot/attitude`, at the IMU rate).
+    Attitude, type_name = "pipebot.Attitude.v1", version = 1, size = 120,
+    {
+        /// Sample header; `stamp_ns` is that of the IMU sample it includes last.
+        pub header: Header,
+        /// Orientation of the robot frame in the local pipe frame, unit quaternion (w, x, y, z).
+        pub q_wxyz: [f64; 4],
+        /// φ: rotation about the robot's y axis relative to the pipe frame, rad (the paper's φ).
+        pub phi_rad: f64,
+        /// ψ: rotation about the robot's z axis relative to the pipe frame, rad (the paper's ψ).
+        pub psi_rad: f64,
+        /// Roll about the pipe axis (x), rad.
+        pub roll_rad: f64,
+        /// Rate of φ, rad/s.
+        pub phi_rate_rad_s: f64,
+        /// Rate of ψ, rad/s.
+        pub psi_rate_rad_s: f64,
+        /// Roll rate, rad/s.
+        pub roll_rate_rad_s: f64,
+        /// Current gyro bias estimate, rad/s.
+        pub gyro_bias_rad_s: [f32; 3],
+        /// 1 once aligned and converged, 0 otherwise (do not control on an invalid estimate).
+        pub valid: u8,
+        /// 1 while the robot is detected at rest (bias estimation running).
+        pub stationary: u8,
+        /// Reserved, zero.
+        pub reserved: [u8; 2],
+    }
+}
+
+bus_message! {
+    /// Position estimate along the route (`pipebot/pose`, per wheel report and per range update).
+    PoseEstimate, type_name = "pipebot.PoseEstimate.v1", version = 1, size = 72,
+    {
+        /// Sample header.
+        pub header: Header,
+        /// Estimated arc length along the route from insertion point A, m.
+        pub arc_length_m: f64,
+        /// Standard deviation of the arc length, m (honest: the true error lies inside 3σ).
+        pub std_m: f64,
+        /// Estimated speed along the route, m/s.
+        pub speed_m_s: f64,
+        /// Distance from the estimate to the start of the next configuration, m.
+        pub distance_to_next_m: f64,
+        /// Effective sample size as a fraction of the particle count (0–1].
+        pub ess_fraction: f32,
+        /// Index of the route segment the estimate lies in.
+        pub segment: u32,
+        /// Index of the next configuration in the route map (`u32::MAX`: none).
+        pub next_config: u32,
+        /// Kind of the next configuration.
+        pub next_kind: ConfigKindCode,
+        /// 1 when the filter has converged (spread below the configured threshold).
+        pub converged: u8,
+        /// Reserved, zero.
+        pub reserved: [u8; 2],
+    }
+}
+
+bus_message! {
+    /// What the navigator wants the controller to do (`pipebot/nav`).
+    NavCommand, type_name = "pipebot.NavCommand.v1", version = 1, size = 72,
+    {
+        /// Sample header.
+        pub header: Header,
+        /// Phase 2: speed to track along the pipe, m/s (negative = backwards).
+        pub speed_m_s: f64,
+        /// Phase 1: arc length to hold, m.
+        pub hold_arc_length_m: f64,
+        /// Phase 3: rotation to perform, rad (positive about the bend's axis).
+        pub turn_angle_rad: f64,
+        /// Phase 3: orientation of the bend plane about the robot's x axis, rad (0 = turn
+        /// towards +y, i.e. left).
+        pub turn_plane_rad: f64,
+        /// Phase 3: centreline radius of the bend, m.
+        pub bend_radius_m: f64,
+        /// Route-map index of the configuration this command is about (`u32::MAX`: none).
+        pub config_index: u32,
+        /// Phase to run.
+        pub phase: PhaseCode,
+        /// Reserved, zero.
+        pub reserved: [u8; 3],
+    }
+}
+
+bus_message! {
+    /// Motor outputs from the controller (`pipebot/motor/cmd`; exactly one publisher).
+    MotorCommand, type_name = "pipebot.MotorCommand.v1", version = 1, size = 40,
+    {
+        /// Sample header; `stamp_ns` is when the controller computed it.
+        pub header: Header,
+        /// Voltage per motor, V (sign = direction; the driver converts to PWM duty with the
+        /// measured battery voltage).
+        pub volts: [f32; 3],
+        /// Mode per motor.
+        pub modes: [MotorModeCode; 3],
+        /// Controller phase that produced the command (for diagnostics).
+        pub phase: PhaseCode,
+    }
+}
+
+bus_message! {
+    /// Arming and mode of the watchdog (`pipebot/safety`; exactly one publisher; fixed rate).
+    SafetyState, type_name = "pipebot.SafetyState.v1", version = 1, size = 80,
+    {
+        /// Sample header.
+        pub header: Header,
+        /// 1 when the motors may be driven; the motor driver brakes without a fresh armed sample.
+        pub armed: u8,
+        /// Current mode.
+        pub mode: SafetyModeCode,
+        /// Machine-readable reason code of the last transition (0 = none).
+        pub reason: u16,
+        /// Number of the recovery attempt in progress (0 = none).
+        pub recovery_attempt: u16,
+        /// Reserved, zero.
+        pub reserved: u16,
+        /// Human-readable reason, e.g. "stall: wheel 2 not turning at 1.2 A".
+        pub detail: FixedStr<48>,
+    }
+}
+
+bus_message! {
+    /// Liveness of one component (`pipebot/heartbeat`, every component, about 10 Hz).
+    Heartbeat, type_name = "pipebot.Heartbeat.v1", version = 1, size = 72,
+    {
+        /// Sample header; `source` identifies the component.
+        pub header: Header,
+        /// The component's loop iterations so far (a stuck loop stops counting).
+        pub tick: u64,
+        /// Component name as the supervisor knows it.
+        pub component: FixedStr<24>,
+        /// Process id of the process the component runs in.
+        pub pid: u32,
+        /// Times the supervisor restarted the component.
+        pub restarts: u32,
+        /// Life-cycle state.
+        pub state: ComponentStateCode,
+        /// Reserved, zero.
+        pub reserved: [u8; 7],
+    }
+}
+
+bus_message! {
+    /// Serial-link statistics and clock sync (`pipebot/link`, about 1 Hz and on state changes).
+    LinkStats, type_name = "pipebot.LinkStats.v1", version = 1, size = 168,
+    {
+        /// Sample header.
+        pub header: Header,
+        /// Frames decoded and accepted.
+        pub frames_ok: u64,
+        /// Frames dropped for a CRC mismatch.
+        pub crc_errors: u64,
+        /// Frames dropped for a length that does not match their message type.
+        pub length_errors: u64,
+        /// Frames dropped for invalid COBS encoding.
+        pub cobs_errors: u64,
+        /// Frames dropped for exceeding the maximum frame length.
+        pub oversize_errors: u64,
+        /// Frames with a protocol version other than ours.
+        pub version_errors: u64,
+        /// Frames with an unknown message type (counted and ignored).
+        pub unknown_types: u64,
+        /// Times the decoder resynchronised on a delimiter after garbage.
+        pub resyncs: u64,
+        /// MCU resets seen (new boot counter in a hello).
+        pub mcu_resets: u64,
+        /// Times the port was reopened after the device went away.
+        pub reconnects: u64,
+        /// Bytes received.
+        pub bytes_rx: u64,
+        /// Bytes sent.
+        pub bytes_tx: u64,
+        /// Frames sent.
+        pub frames_tx: u64,
+        /// Frames the MCU rejected (error/nack replies).
+        pub nacks: u64,
+        /// Estimated host minus MCU clock, ns.
+        pub clock_offset_ns: i64,
+        /// Estimated MCU clock drift relative to the host, parts per billion.
+        pub clock_drift_ppb: f64,
+        /// Last heartbeat round trip, ns.
+        pub rtt_ns: u64,
+        /// MCU boot counter from the last hello.
+        pub boot_counter: u32,
+        /// Link state.
+        pub state: LinkStateCode,
+        /// Reserved, zero.
+        pub reserved: [u8; 3],
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn check<T: BusMessage>() {
+        // SAFETY: type_name only returns the static string the derive was given.
+        #[allow(unsafe_code)]
+        let iox_name = unsafe { <T as ZeroCopySend>::type_name() };
+        assert_eq!(
+            iox_name,
+            T::TYPE_NAME,
+            "type_name attribute and TYPE_NAME differ"
+        );
+        assert!(
+            T::TYPE_NAME.starts_with("pipebot.")
+                && T::TYPE_NAME.ends_with(&format!(".v{}", T::LAYOUT_VERSION)),
+            "{} does not carry its layout version {}",
+            T::TYPE_NAME,
+            T::LAYOUT_VERSION
+        );
+        assert_eq!(core::mem::align_of::<T>(), 8);
+        let json = serde_json::to_string(&T::default()).unwrap();
+        assert!(json.contains("\"stamp_ns\":0"), "{json}");
+    }
+
+    #[test]
+    fn type_names_carry_layout_versions() {
+        check::<ImuSample>();
+        check::<RangeSample>();
+        check::<WheelState>();
+        check::<Attitude>();
+        check::<PoseEstimate>();
+        check::<NavCommand>();
+        check::<MotorCommand>();
+        check::<SafetyState>();
+        check::<Heartbeat>();
+        check::<LinkStats>();
+    }
+
+    #[test]
+    fn codes_decode_and_reject_unknown() {
+        for m in MotorMode::ALL {
+            assert_eq!(MotorModeCode::from(*m).get(), Some(*m));
+        }
+        assert_eq!(MotorModeCode(200).get(), None);
+        assert_eq!(format!("{:?}", PhaseCode(9)), "unknown(9)");
+        assert_eq!(
+            serde_json::to_string(&PhaseCode::from(Phase::Steer)).unwrap(),
+            "\"Steer\""
+        );
+    }
+}
