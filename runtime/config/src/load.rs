@@ -1,0 +1,276 @@
+//! Loading: defaults, file and environment layered by the `config` crate, with the unknown-key
+//! check and error locations added here.
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+use toml::Spanned;
+use toml::de::{DeTable, DeValue};
+
+use crate::error::{ConfigError, Origin};
+use crate::model::Config;
+
+/// Prefix of the environment overrides: `PIPEBOT__SECTION__KEY`.
+pub const ENV_PREFIX: &str = "PIPEBOT";
+/// Environment variable naming the config file when `--config` is not given.
+pub const ENV_CONFIG_PATH: &str = "PIPEBOT_CONFIG";
+/// The installed configuration, used when neither `--config` nor `PIPEBOT_CONFIG` is given.
+pub const DEFAULT_SYSTEM_CONFIG: &str = "/etc/pipebot/pipebot.toml";
+
+/// A loaded, validated configuration and where it came from.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Loaded {
+    /// The effective configuration.
+    pub config: Config,
+    /// The file it was read from, if any.
+    pub file: Option<PathBuf>,
+}
+
+/// The config file to use: the explicit one, else `$PIPEBOT_CONFIG`, else
+/// `/etc/pipebot/pipebot.toml` if it exists, else none (compiled-in defaults).
+pub fn find_config_file(explicit: Option<&Path>) -> Option<PathBuf> {
+    if let Some(p) = explicit {
+        return Some(p.to_path_buf());
+    }
+    if let Some(p) = std::env::var_os(ENV_CONFIG_PATH).filter(|p| !p.is_empty()) {
+        return Some(PathBuf::from(p));
+    }
+    let system = Path::new(DEFAULT_SYSTEM_CONFIG);
+    system.exists().then(|| system.to_path_buf())
+}
+
+/// Key paths ("link.baud") and their positions in a parsed file.
+struct FileKeys {
+    path: PathBuf,
+    text: String,
+    spans: BTreeMap<String, usize>,
+}
+
+impl FileKeys {
+    fn origin_at(&self, offset: usize) -> Origin {
+        let before = &self.text[..offset.min(self.text.len())];
+        let line = before.matches('\n').count() + 1;
+        let column = before.rsplit('\n').next().map_or(0, |l| l.chars().count()) + 1;
+        Origin::File {
+            path: self.path.clone(),
+            line,
+            column,
+        }
+    }
+}
+
+impl Config {
+    /// Loads the configuration: defaults, then `file` (if any), then the process's
+    /// `PIPEBOT__…` environment; validates it.
+    pub fn load(file: Option<&Path>) -> Result<Loaded, ConfigError> {
+        Self::load_with_env(file, std::env::vars())
+    }
+
+    /// As [`Config::load`], with the environment given explicitly (for tests and tools).
+    pub fn load_with_env(
+        file: Option<&Path>,
+        env: impl IntoIterator<Item = (String, String)>,
+    ) -> Result<Loaded, ConfigError> {
+        let defaults = toml::Table::try_from(Config::default())
+            .expect("the default configuration serializes to a TOML table");
+
+        let file_keys = match file {
+            Some(path) => Some(read_file(path, &defaults)?),
+            None => None,
+        };
+
+        let prefix = format!("{ENV_PREFIX}__");
+        let mut env_vars: BTreeMap<String, String> = BTreeMap::new(); // key path -> var name
+        let mut env_values = config::Map::new();
+        for (var, value) in env {
+            let Some(rest) = var.strip_prefix(&prefix) else {
+                continue;
+            };
+            let key = rest.to_ascii_lowercase().replace("__", ".");
+            check_known(&key, &defaults).map_err(|expected| ConfigError::UnknownKey {
+                origin: Origin::Env { var: var.clone() },
+                key: key.clone(),
+                expected,
+            })?;
+            env_vars.insert(key, var.clone());
+            env_values.insert(var, value);
+        }
+
+        let locate = |key: &str| -> Origin {
+            if let Some(var) = env_vars.get(key) {
+                return Origin::Env { var: var.clone() };
+            }
+            if let Some(fk) = &file_keys {
+                // The key itself, else its closest section present in the file.
+                let mut k = key;
+                loop {
+                    if let Some(&off) = fk.spans.get(k) {
+                        return fk.origin_at(off);
+                    }
+                    match k.rfind('.') {
+                        Some(i) => k = &k[..i],
+                        None => break,
+                    }
+                }
+            }
+            Origin::Default
+        };
+
+        let mut builder = config::Config::builder().add_source(
+            config::Config::try_from(&Config::default())
+                .expect("the default configuration is representable"),
+        );
+        if let Some(fk) = &file_keys {
+            builder =
+                builder.add_source(config::File::from_str(&fk.text, config::FileFormat::Toml));
+        }
+        builder = builder.add_source(
+            config::Environment::with_prefix(ENV_PREFIX)
+                .prefix_separator("__")
+                .separator("__")
+                .try_parsing(true)
+                .source(Some(env_values)),
+        );
+        let layered = builder.build().map_err(|e| from_config_error(e, &locate))?;
+        let config: Config = layered
+            .try_deserialize()
+            .map_err(|e| from_config_error(e, &locate))?;
+
+        config
+            .validate()
+            .map_err(|(key, message)| ConfigError::Invalid {
+                origin: locate(&key),
+                key,
+                message,
+            })?;
+        Ok(Loaded {
+            config,
+            file: file.map(Path::to_path_buf),
+        })
+    }
+
+    /// The effective configuration as TOML (what `pipebot check-config` prints).
+    pub fn to_toml(&self) -> String {
+        toml::to_string_pretty(self).expect("the configuration serializes to TOML")
+    }
+}
+
+fn read_file(path: &Path, defaults: &toml::Table) -> Result<FileKeys, ConfigError> {
+    let text = std::fs::read_to_string(path).map_err(|e| match e.kind() {
+        std::io::ErrorKind::NotFound => ConfigError::NotFound {
+            path: path.to_path_buf(),
+        },
+        _ => ConfigError::Read {
+            path: path.to_path_buf(),
+            reason: e.to_string(),
+        },
+    })?;
+    let mut fk = FileKeys {
+        path: path.to_path_buf(),
+        text,
+        spans: BTreeMap::new(),
+    };
+    let table = match DeTable::parse(&fk.text) {
+        Ok(t) => t,
+        Err(e) => {
+            let origin = fk.origin_at(e.span().map_or(0, |s| s.start));
+            let message = e
+                .message()
+                .lines()
+                .next()
+                .unwrap_or("invalid TOML")
+                .to_owned();
+            return Err(ConfigError::Syntax { origin, message });
+        }
+    };
+    let mut spans = BTreeMap::new();
+    walk(table.get_ref(), "", Some(defaults), &mut spans, &fk)?;
+    fk.spans = spans;
+    Ok(fk)
+}
+
+/// Records every key's position and refuses keys the defaults do not have.
+fn walk(
+    table: &DeTable<'_>,
+    prefix: &str,
+    known: Option<&toml::Table>,
+    spans: &mut BTreeMap<String, usize>,
+    fk: &FileKeys,
+) -> Result<(), ConfigError> {
+    for (key, value) in table.iter() {
+        let name: &str = key.get_ref();
+        let path = if prefix.is_empty() {
+            name.to_owned()
+        } else {
+            format!("{prefix}.{name}")
+        };
+        let start = Spanned::span(key).start;
+        let known_value = match known {
+            Some(k) => match k.get(name) {
+                Some(v) => Some(v),
+                None => {
+                    return Err(ConfigError::UnknownKey {
+                        origin: fk.origin_at(start),
+                        key: path,
+                        expected: k.keys().cloned().collect(),
+                    });
+                }
+            },
+            None => None,
+        };
+        spans.insert(path.clone(), start);
+        if let DeValue::Table(inner) = value.get_ref() {
+            match known_value {
+                Some(toml::Value::Table(t)) => walk(inner, &path, Some(t), spans, fk)?,
+                // A table where the model has a plain value: the type error comes later
+                // from deserialization, with this position.
+                _ => walk(inner, &path, None, spans, fk)?,
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Ok if `key` (dotted) names a value of the model; otherwise the keys valid at the level
+/// where it went wrong.
+fn check_known(key: &str, defaults: &toml::Table) -> Result<(), Vec<String>> {
+    let mut table = defaults;
+    let mut parts = key.split('.').peekable();
+    while let Some(part) = parts.next() {
+        match table.get(part) {
+            Some(toml::Value::Table(t)) if parts.peek().is_some() => table = t,
+            Some(_) if parts.peek().is_none() => return Ok(()),
+            _ => return Err(table.keys().cloned().collect()),
+        }
+    }
+    Err(table.keys().cloned().collect())
+}
+
+fn from_config_error(e: config::ConfigError, locate: &dyn Fn(&str) -> Origin) -> ConfigError {
+    match e {
+        config::ConfigError::Type {
+            unexpected,
+            expected,
+            key: Some(key),
+            ..
+        } => ConfigError::Invalid {
+            origin: locate(&key),
+            message: format!("wrong type: expected {expected}, found {unexpected}"),
+            key,
+        },
+        config::ConfigError::At {
+            error,
+            key: Some(key),
+            ..
+        } => ConfigError::Invalid {
+            origin: locate(&key),
+            message: error.to_string(),
+            key,
+        },
+        other => ConfigError::Invalid {
+            origin: Origin::Default,
+            key: String::from("(config)"),
+            message: other.to_string(),
+        },
+    }
+}

@@ -1,0 +1,304 @@
+//! The configuration model: one struct per section, every field with its unit.
+
+use std::path::PathBuf;
+
+use serde::{Deserialize, Serialize};
+
+/// The whole configuration.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct Config {
+    /// Where the iceoryx2 bus lives.
+    pub bus: BusConfig,
+    /// Logging.
+    pub log: LogConfig,
+    /// Component supervision.
+    pub supervisor: SupervisorConfig,
+    /// Serial link to the MCU.
+    pub link: LinkConfig,
+    /// BMI160 IMU.
+    pub imu: ImuConfig,
+    /// HC-SR04 rangefinder.
+    pub sonar: SonarConfig,
+    /// Physical robot (the paper's table A.2 by default).
+    pub robot: RobotConfig,
+    /// Motion control loop.
+    pub control: ControlConfig,
+    /// Route map.
+    pub route: RouteConfig,
+}
+
+/// `[bus]`: the iceoryx2 bus.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BusConfig {
+    /// Directory of iceoryx2's service and node files. The daemon and every tool must agree;
+    /// under systemd it is the unit's RuntimeDirectory (`/run/pipebot`), never plain /tmp,
+    /// which `ProtectSystem=strict` hides and tmp cleaners empty.
+    pub root: PathBuf,
+    /// Prefix of iceoryx2's shared-memory segments (`/dev/shm/<prefix>…`).
+    pub prefix: String,
+}
+
+impl Default for BusConfig {
+    fn default() -> Self {
+        Self {
+            root: PathBuf::from("/tmp/pipebot/bus"),
+            prefix: "pipebot_".to_owned(),
+        }
+    }
+}
+
+/// `[log]`: where log lines go and how many.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LogConfig {
+    /// `tracing` filter, e.g. `info` or `info,pipebot_link=debug`; `RUST_LOG` overrides it.
+    pub filter: String,
+    /// Log sink: `auto` (journald when run by systemd, else stderr), `stderr`, `journald`.
+    pub sink: LogSink,
+}
+
+impl Default for LogConfig {
+    fn default() -> Self {
+        Self {
+            filter: "info".to_owned(),
+            sink: LogSink::Auto,
+        }
+    }
+}
+
+/// Where log lines go.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LogSink {
+    /// journald under systemd (`JOURNAL_STREAM` set), stderr otherwise.
+    Auto,
+    /// Always stderr.
+    Stderr,
+    /// Always journald.
+    Journald,
+}
+
+/// `[supervisor]`: how components are restarted and stopped.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SupervisorConfig {
+    /// Restarts of a panicked component before the daemon gives up on it (and exits non-zero
+    /// so systemd restarts the whole daemon).
+    pub max_restarts: u32,
+    /// Delay before the first restart, ms; doubles with every further restart.
+    pub restart_backoff_ms: u64,
+    /// Upper bound of the restart delay, ms.
+    pub restart_backoff_max_ms: u64,
+    /// Time components get to stop after SIGINT/SIGTERM, ms.
+    pub shutdown_timeout_ms: u64,
+    /// Rate of each component's heartbeat on `pipebot/heartbeat`, Hz.
+    pub heartbeat_hz: f64,
+}
+
+impl Default for SupervisorConfig {
+    fn default() -> Self {
+        Self {
+            max_restarts: 3,
+            restart_backoff_ms: 200,
+            restart_backoff_max_ms: 5_000,
+            shutdown_timeout_ms: 1_000,
+            heartbeat_hz: 10.0,
+        }
+    }
+}
+
+/// `[link]`: the serial link to the Arduino Mega.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LinkConfig {
+    /// Serial device of the MCU (the udev rule names the Mega `/dev/pipebot-mcu`).
+    pub port: String,
+    /// Baud rate; 250 000, 500 000, 1 000 000 and 2 000 000 are exact on the Mega's 16 MHz.
+    pub baud: u32,
+    /// Time to wait for the MCU's hello after opening the port, ms (the bootloader alone
+    /// takes about 500 ms).
+    pub hello_timeout_ms: u64,
+    /// First reconnect delay after the device went away, ms (doubles up to the maximum).
+    pub reconnect_backoff_ms: u64,
+    /// Longest reconnect delay, ms.
+    pub reconnect_backoff_max_ms: u64,
+    /// Heartbeat (clock sync round trips) rate, Hz.
+    pub heartbeat_hz: f64,
+}
+
+impl Default for LinkConfig {
+    fn default() -> Self {
+        Self {
+            port: "/dev/pipebot-mcu".to_owned(),
+            baud: 1_000_000,
+            hello_timeout_ms: 3_000,
+            reconnect_backoff_ms: 250,
+            reconnect_backoff_max_ms: 5_000,
+            heartbeat_hz: 5.0,
+        }
+    }
+}
+
+/// `[imu]`: the BMI160.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ImuConfig {
+    /// I²C address: 0x68 (104), or 0x69 (105) with SDO high.
+    pub i2c_address: u8,
+    /// Output data rate of accelerometer and gyro, Hz: one of 25, 50, 100, 200, 400, 800, 1600.
+    pub odr_hz: u32,
+    /// Accelerometer range, ±g: 2, 4, 8 or 16.
+    pub accel_range_g: u32,
+    /// Gyro range, ±°/s: 125, 250, 500, 1000 or 2000.
+    pub gyro_range_dps: u32,
+    /// Mounting of the sensor in the robot frame as roll, pitch, yaw, degrees (applied
+    /// z-y-x to bring sensor axes into robot axes).
+    pub mounting_rpy_deg: [f64; 3],
+    /// Run the BMI160's fast offset compensation at start when the robot is at rest.
+    pub fast_offset_compensation: bool,
+}
+
+impl Default for ImuConfig {
+    fn default() -> Self {
+        Self {
+            i2c_address: 0x68,
+            odr_hz: 200,
+            accel_range_g: 4,
+            gyro_range_dps: 500,
+            mounting_rpy_deg: [0.0; 3],
+            fast_offset_compensation: true,
+        }
+    }
+}
+
+/// `[sonar]`: the forward HC-SR04.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SonarConfig {
+    /// Measurement period, ms (the HC-SR04 needs at least 60).
+    pub period_ms: u32,
+    /// Echo timeout after which the MCU reports "no echo", µs (the sensor's own is ~38 000).
+    pub echo_timeout_us: u32,
+    /// Medium between sensor and wall, which sets the speed of sound.
+    pub medium: Medium,
+    /// Temperature of the medium, °C.
+    pub temperature_c: f64,
+}
+
+impl Default for SonarConfig {
+    fn default() -> Self {
+        Self {
+            period_ms: 60,
+            echo_timeout_us: 38_000,
+            medium: Medium::Air,
+            temperature_c: 20.0,
+        }
+    }
+}
+
+/// What the rangefinder's sound travels through.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Medium {
+    /// Air: c ≈ 331.3 + 0.606·T m/s (a dry test pipe, as in the paper).
+    Air,
+    /// Fresh water: c ≈ 1481 m/s at 20 °C (needs an underwater sensor; not the HC-SR04).
+    Water,
+}
+
+impl SonarConfig {
+    /// Speed of sound in the configured medium, m/s.
+    pub fn sound_speed_m_s(&self) -> f64 {
+        match self.medium {
+            Medium::Air => 331.3 + 0.606 * self.temperature_c,
+            // Marczak's fit for fresh water, good to ~0.1 m/s over 0–95 °C; 1481 at 20 °C.
+            Medium::Water => {
+                let t = self.temperature_c;
+                1402.385 + 5.038813 * t - 5.799136e-2 * t * t + 3.287156e-4 * t.powi(3)
+                    - 1.398845e-6 * t.powi(4)
+                    + 2.787860e-9 * t.powi(5)
+            }
+        }
+    }
+}
+
+/// `[robot]`: the physical robot (defaults: the paper's table A.2).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RobotConfig {
+    /// Total mass, kg.
+    pub mass_kg: f64,
+    /// Moment of inertia about the robot's y axis, kg·m².
+    pub iyy_kg_m2: f64,
+    /// Moment of inertia about the robot's z axis, kg·m².
+    pub izz_kg_m2: f64,
+    /// Radius of the central hub where the arms are hinged, m.
+    pub hub_radius_m: f64,
+    /// Length of each arm from hinge to wheel axle, m.
+    pub arm_length_m: f64,
+    /// Wheel radius, m.
+    pub wheel_radius_m: f64,
+    /// Smallest pipe inner diameter the arms reach, m (9 in).
+    pub min_pipe_diameter_m: f64,
+    /// Largest pipe inner diameter the arms reach, m (20 in).
+    pub max_pipe_diameter_m: f64,
+    /// Encoder pulses per motor revolution per channel (x4 decoding gives four times this).
+    pub encoder_ppr: u32,
+    /// Gear ratio between motor and wheel.
+    pub gear_ratio: f64,
+}
+
+impl Default for RobotConfig {
+    fn default() -> Self {
+        Self {
+            mass_kg: 2.23,
+            iyy_kg_m2: 0.0126,
+            izz_kg_m2: 0.0093,
+            hub_radius_m: 0.045,
+            arm_length_m: 0.17,
+            wheel_radius_m: 0.05,
+            min_pipe_diameter_m: 0.2286,
+            max_pipe_diameter_m: 0.508,
+            encoder_ppr: 11,
+            gear_ratio: 34.0,
+        }
+    }
+}
+
+/// `[control]`: the motion control loop.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ControlConfig {
+    /// Control loop rate, Hz (runs on IMU samples, so at most the IMU's ODR).
+    pub rate_hz: f64,
+    /// Largest motor voltage the controller commands, V.
+    pub max_voltage_v: f64,
+}
+
+impl Default for ControlConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 200.0,
+            max_voltage_v: 12.0,
+        }
+    }
+}
+
+/// `[route]`: the route map.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RouteConfig {
+    /// Route map file (TOML, see schemas/route); relative paths are relative to the config
+    /// file's directory. Empty: no mission.
+    pub map: PathBuf,
+}
+
+impl Default for RouteConfig {
+    fn default() -> Self {
+        Self {
+            map: PathBuf::from("routes/default.toml"),
+        }
+    }
+}

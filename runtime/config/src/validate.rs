@@ -1,0 +1,265 @@
+//! Range, unit and cross-field checks of a parsed configuration.
+
+use crate::model::Config;
+
+/// BMI160 output data rates (ODR code n gives 100·2^(n−8) Hz), usable by both accel and gyro.
+pub const BMI160_ODRS_HZ: [u32; 7] = [25, 50, 100, 200, 400, 800, 1600];
+/// Baud rates that the Mega's 16 MHz clock produces exactly (115 200 is 3.5 % off and cannot
+/// carry the IMU stream).
+pub const EXACT_BAUDS: [u32; 4] = [250_000, 500_000, 1_000_000, 2_000_000];
+
+type Check = Result<(), (String, String)>;
+
+fn fail(key: &str, message: String) -> Check {
+    Err((key.to_owned(), message))
+}
+
+fn range(key: &str, value: f64, lo: f64, hi: f64, unit: &str) -> Check {
+    if value.is_finite() && (lo..=hi).contains(&value) {
+        Ok(())
+    } else {
+        fail(
+            key,
+            format!("{value} {unit} is out of range, expected {lo} to {hi} {unit}"),
+        )
+    }
+}
+
+fn one_of(key: &str, value: u32, allowed: &[u32], unit: &str) -> Check {
+    if allowed.contains(&value) {
+        Ok(())
+    } else {
+        let list: Vec<String> = allowed.iter().map(u32::to_string).collect();
+        fail(
+            key,
+            format!(
+                "{value} {unit} is not supported, expected one of {}",
+                list.join(", ")
+            ),
+        )
+    }
+}
+
+impl Config {
+    /// Checks ranges, units and the fields that depend on each other. The error is the dotted
+    /// key at fault and a message saying what is expected.
+    pub fn validate(&self) -> Result<(), (String, String)> {
+        let b = &self.bus;
+        if !b.root.is_absolute() {
+            return fail("bus.root", format!("{:?} must be an absolute path", b.root));
+        }
+        if b.prefix.is_empty()
+            || b.prefix.len() > 32
+            || !b
+                .prefix
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+        {
+            return fail(
+                "bus.prefix",
+                format!(
+                    "{:?}: expected 1 to 32 characters of a-z, 0-9, '_', '-'",
+                    b.prefix
+                ),
+            );
+        }
+
+        let s = &self.supervisor;
+        range(
+            "supervisor.max_restarts",
+            s.max_restarts.into(),
+            0.0,
+            100.0,
+            "",
+        )?;
+        range(
+            "supervisor.restart_backoff_ms",
+            s.restart_backoff_ms as f64,
+            1.0,
+            60_000.0,
+            "ms",
+        )?;
+        if s.restart_backoff_max_ms < s.restart_backoff_ms {
+            return fail(
+                "supervisor.restart_backoff_max_ms",
+                format!(
+                    "{} ms is below supervisor.restart_backoff_ms ({} ms)",
+                    s.restart_backoff_max_ms, s.restart_backoff_ms
+                ),
+            );
+        }
+        range(
+            "supervisor.shutdown_timeout_ms",
+            s.shutdown_timeout_ms as f64,
+            50.0,
+            10_000.0,
+            "ms",
+        )?;
+        range("supervisor.heartbeat_hz", s.heartbeat_hz, 0.5, 100.0, "Hz")?;
+
+        let l = &self.link;
+        if l.port.is_empty() {
+            return fail(
+                "link.port",
+                "empty: expected a serial device such as /dev/ttyACM0".into(),
+            );
+        }
+        one_of("link.baud", l.baud, &EXACT_BAUDS, "baud")?;
+        range(
+            "link.hello_timeout_ms",
+            l.hello_timeout_ms as f64,
+            600.0,
+            60_000.0,
+            "ms",
+        )?;
+        range(
+            "link.reconnect_backoff_ms",
+            l.reconnect_backoff_ms as f64,
+            10.0,
+            60_000.0,
+            "ms",
+        )?;
+        if l.reconnect_backoff_max_ms < l.reconnect_backoff_ms {
+            return fail(
+                "link.reconnect_backoff_max_ms",
+                format!(
+                    "{} ms is below link.reconnect_backoff_ms ({} ms)",
+                    l.reconnect_backoff_max_ms, l.reconnect_backoff_ms
+                ),
+            );
+        }
+        range("link.heartbeat_hz", l.heartbeat_hz, 0.1, 50.0, "Hz")?;
+
+        let i = &self.imu;
+        if !matches!(i.i2c_address, 0x68 | 0x69) {
+            return fail(
+                "imu.i2c_address",
+                format!(
+                    "{:#04x}: a BMI160 answers at 0x68 (SDO low) or 0x69 (SDO high)",
+                    i.i2c_address
+                ),
+            );
+        }
+        one_of("imu.odr_hz", i.odr_hz, &BMI160_ODRS_HZ, "Hz")?;
+        one_of("imu.accel_range_g", i.accel_range_g, &[2, 4, 8, 16], "g")?;
+        one_of(
+            "imu.gyro_range_dps",
+            i.gyro_range_dps,
+            &[125, 250, 500, 1000, 2000],
+            "°/s",
+        )?;
+        for (n, a) in i.mounting_rpy_deg.iter().enumerate() {
+            range(
+                &format!("imu.mounting_rpy_deg[{n}]"),
+                *a,
+                -360.0,
+                360.0,
+                "°",
+            )?;
+        }
+
+        let so = &self.sonar;
+        if so.period_ms < 60 {
+            return fail(
+                "sonar.period_ms",
+                format!(
+                    "{} ms: the HC-SR04 needs at least 60 ms between measurements",
+                    so.period_ms
+                ),
+            );
+        }
+        range(
+            "sonar.echo_timeout_us",
+            so.echo_timeout_us.into(),
+            1_000.0,
+            60_000.0,
+            "µs",
+        )?;
+        if so.echo_timeout_us as u64 >= so.period_ms as u64 * 1000 {
+            return fail(
+                "sonar.echo_timeout_us",
+                format!(
+                    "{} µs does not fit in sonar.period_ms ({} ms): the next trigger would cut the echo",
+                    so.echo_timeout_us, so.period_ms
+                ),
+            );
+        }
+        range("sonar.temperature_c", so.temperature_c, -20.0, 60.0, "°C")?;
+
+        let r = &self.robot;
+        range("robot.mass_kg", r.mass_kg, 0.1, 50.0, "kg")?;
+        range("robot.iyy_kg_m2", r.iyy_kg_m2, 1e-5, 10.0, "kg·m²")?;
+        range("robot.izz_kg_m2", r.izz_kg_m2, 1e-5, 10.0, "kg·m²")?;
+        range("robot.hub_radius_m", r.hub_radius_m, 0.005, 0.5, "m")?;
+        range("robot.arm_length_m", r.arm_length_m, 0.01, 1.0, "m")?;
+        range("robot.wheel_radius_m", r.wheel_radius_m, 0.005, 0.3, "m")?;
+        range(
+            "robot.min_pipe_diameter_m",
+            r.min_pipe_diameter_m,
+            0.05,
+            2.0,
+            "m",
+        )?;
+        range(
+            "robot.max_pipe_diameter_m",
+            r.max_pipe_diameter_m,
+            0.05,
+            2.0,
+            "m",
+        )?;
+        if r.max_pipe_diameter_m <= r.min_pipe_diameter_m {
+            return fail(
+                "robot.max_pipe_diameter_m",
+                format!(
+                    "{} m must exceed robot.min_pipe_diameter_m ({} m)",
+                    r.max_pipe_diameter_m, r.min_pipe_diameter_m
+                ),
+            );
+        }
+        // The wheel contact radius runs from hub + wheel (arm folded along the axis) to
+        // hub + arm + wheel (arm radial): the pipe range must lie inside.
+        let folded = r.hub_radius_m + r.wheel_radius_m;
+        let reach = folded + r.arm_length_m;
+        if r.min_pipe_diameter_m / 2.0 < folded {
+            return fail(
+                "robot.min_pipe_diameter_m",
+                format!(
+                    "{} m is narrower than the folded robot (2 × (hub_radius_m + wheel_radius_m) = {:.3} m)",
+                    r.min_pipe_diameter_m,
+                    2.0 * folded
+                ),
+            );
+        }
+        if r.max_pipe_diameter_m / 2.0 > reach {
+            return fail(
+                "robot.max_pipe_diameter_m",
+                format!(
+                    "{} m is wider than the arms reach (2 × (hub_radius_m + arm_length_m + wheel_radius_m) = {:.3} m)",
+                    r.max_pipe_diameter_m,
+                    2.0 * reach
+                ),
+            );
+        }
+        if r.encoder_ppr == 0 {
+            return fail(
+                "robot.encoder_ppr",
+                "0: expected the encoder's pulses per revolution".into(),
+            );
+        }
+        range("robot.gear_ratio", r.gear_ratio, 1.0, 1000.0, "")?;
+
+        let c = &self.control;
+        range("control.rate_hz", c.rate_hz, 10.0, 1600.0, "Hz")?;
+        if c.rate_hz > i.odr_hz as f64 {
+            return fail(
+                "control.rate_hz",
+                format!(
+                    "{} Hz exceeds imu.odr_hz ({} Hz): the loop runs on IMU samples",
+                    c.rate_hz, i.odr_hz
+                ),
+            );
+        }
+        range("control.max_voltage_v", c.max_voltage_v, 0.5, 24.0, "V")?;
+        Ok(())
+    }
+}

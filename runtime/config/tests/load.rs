@@ -1,0 +1,199 @@
+//! Loading the configuration: defaults, file, environment, and every kind of bad input.
+
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+use pipebot_config::{Config, ConfigError};
+
+fn deploy_default() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/pipebot.toml")
+}
+
+fn file_with(text: &str) -> tempfile::NamedTempFile {
+    let mut f = tempfile::Builder::new().suffix(".toml").tempfile().unwrap();
+    f.write_all(text.as_bytes()).unwrap();
+    f
+}
+
+fn load(text: &str) -> (Result<Config, ConfigError>, tempfile::NamedTempFile) {
+    let f = file_with(text);
+    let r = Config::load_with_env(Some(f.path()), Vec::new()).map(|l| l.config);
+    (r, f)
+}
+
+fn err(text: &str) -> (String, String) {
+    let (r, f) = load(text);
+    let e = r.expect_err("config should be refused");
+    (e.to_string(), f.path().display().to_string())
+}
+
+#[test]
+fn documented_default_file_equals_compiled_defaults() {
+    let loaded = Config::load_with_env(Some(&deploy_default()), Vec::new()).unwrap();
+    assert_eq!(loaded.config, Config::default());
+}
+
+#[test]
+fn defaults_are_valid_and_round_trip_through_check_config_output() {
+    Config::default().validate().unwrap();
+    let printed = Config::default().to_toml();
+    let (r, _f) = load(&printed);
+    assert_eq!(r.unwrap(), Config::default());
+}
+
+#[test]
+fn file_overrides_defaults() {
+    let (r, _f) = load("[link]\nport = \"/dev/ttyACM3\"\n[imu]\nodr_hz = 400\n");
+    let c = r.unwrap();
+    assert_eq!(c.link.port, "/dev/ttyACM3");
+    assert_eq!(c.imu.odr_hz, 400);
+    assert_eq!(c.link.baud, 1_000_000);
+}
+
+#[test]
+fn environment_overrides_file() {
+    let f = file_with("[link]\nbaud = 500000\n");
+    let env = vec![
+        ("PIPEBOT__LINK__BAUD".to_owned(), "2000000".to_owned()),
+        ("PIPEBOT__LINK__PORT".to_owned(), "/dev/ttyUSB0".to_owned()),
+        ("UNRELATED".to_owned(), "x".to_owned()),
+    ];
+    let c = Config::load_with_env(Some(f.path()), env).unwrap().config;
+    assert_eq!(c.link.baud, 2_000_000);
+    assert_eq!(c.link.port, "/dev/ttyUSB0");
+}
+
+#[test]
+fn unknown_key_names_file_line_key_and_alternatives() {
+    let (msg, path) = err("[link]\nport = \"/dev/ttyACM0\"\nbauds = 1000000\n");
+    assert_eq!(
+        msg,
+        format!(
+            "{path}:3:1: link.bauds: unknown key; expected one of: baud, heartbeat_hz, hello_timeout_ms, port, reconnect_backoff_max_ms, reconnect_backoff_ms"
+        )
+    );
+}
+
+#[test]
+fn unknown_section_is_refused() {
+    let (msg, path) = err("\n\n[lnk]\nport = \"x\"\n");
+    assert!(
+        msg.starts_with(&format!(
+            "{path}:3:2: lnk: unknown key; expected one of: bus,"
+        )),
+        "{msg}"
+    );
+}
+
+#[test]
+fn unknown_environment_key_names_the_variable() {
+    let e = Config::load_with_env(None, vec![("PIPEBOT__LINK__SPEED".into(), "1".into())])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.starts_with("environment variable PIPEBOT__LINK__SPEED: link.speed: unknown key; expected one of: baud,"),
+        "{e}"
+    );
+}
+
+#[test]
+fn wrong_type_names_line_and_expected_type() {
+    let (msg, path) = err("[imu]\nodr_hz = \"fast\"\n");
+    assert!(
+        msg.starts_with(&format!("{path}:2:1: imu.odr_hz: wrong type")),
+        "{msg}"
+    );
+    assert!(msg.contains("expected") && msg.contains("fast"), "{msg}");
+}
+
+#[test]
+fn wrong_type_from_environment_names_the_variable() {
+    let e = Config::load_with_env(None, vec![("PIPEBOT__LINK__BAUD".into(), "fast".into())])
+        .unwrap_err()
+        .to_string();
+    assert!(
+        e.starts_with("environment variable PIPEBOT__LINK__BAUD: link.baud: wrong type"),
+        "{e}"
+    );
+}
+
+#[test]
+fn out_of_range_names_line_and_allowed_values() {
+    let (msg, path) = err("[imu]\n\nodr_hz = 300\n");
+    assert_eq!(
+        msg,
+        format!(
+            "{path}:3:1: imu.odr_hz: 300 Hz is not supported, expected one of 25, 50, 100, 200, 400, 800, 1600"
+        )
+    );
+    let (msg, path) = err("[link]\nbaud = 115200\n");
+    assert!(
+        msg.starts_with(&format!(
+            "{path}:2:1: link.baud: 115200 baud is not supported"
+        )),
+        "{msg}"
+    );
+    let (msg, _) = err("[sonar]\nperiod_ms = 20\n");
+    assert!(
+        msg.contains("sonar.period_ms: 20 ms: the HC-SR04 needs at least 60 ms"),
+        "{msg}"
+    );
+}
+
+#[test]
+fn cross_field_checks() {
+    let (msg, path) = err("[imu]\nodr_hz = 100\n[control]\nrate_hz = 200.0\n");
+    assert_eq!(
+        msg,
+        format!(
+            "{path}:4:1: control.rate_hz: 200 Hz exceeds imu.odr_hz (100 Hz): the loop runs on IMU samples"
+        )
+    );
+    let (msg, _) = err("[robot]\narm_length_m = 0.05\n");
+    assert!(
+        msg.contains("robot.max_pipe_diameter_m: 0.508 m is wider than the arms reach"),
+        "{msg}"
+    );
+    // A cross-field failure whose key is not in the file points at the nearest section.
+    let (msg, path) = err("[robot]\nhub_radius_m = 0.2\n");
+    assert!(
+        msg.starts_with(&format!("{path}:1:2: robot.min_pipe_diameter_m:")),
+        "{msg}"
+    );
+}
+
+#[test]
+fn syntax_error_names_line_and_column() {
+    let (msg, path) = err("[link]\nport = \"unterminated\n");
+    assert!(msg.starts_with(&format!("{path}:2:")), "{msg}");
+    assert!(msg.contains("TOML syntax error"), "{msg}");
+}
+
+#[test]
+fn missing_file_is_named() {
+    let e = Config::load_with_env(Some(Path::new("/nonexistent/pipebot.toml")), Vec::new())
+        .unwrap_err();
+    assert!(matches!(e, ConfigError::NotFound { .. }));
+    assert!(
+        e.to_string()
+            .starts_with("/nonexistent/pipebot.toml: config file not found")
+    );
+}
+
+#[test]
+fn arbitrary_text_never_panics() {
+    // Mutations of the default file: truncations and byte replacements.
+    let base = std::fs::read_to_string(deploy_default()).unwrap();
+    let bytes = base.as_bytes();
+    for cut in (0..bytes.len()).step_by(7) {
+        let text = String::from_utf8_lossy(&bytes[..cut]).into_owned();
+        let _ = load(&text);
+    }
+    for (i, b) in [b'=', b'[', b'"', b'\n', b'x', b']'].iter().enumerate() {
+        for pos in (i..bytes.len()).step_by(53) {
+            let mut m = bytes.to_vec();
+            m[pos] = *b;
+            let _ = load(&String::from_utf8_lossy(&m));
+        }
+    }
+}
