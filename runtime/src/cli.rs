@@ -1,0 +1,223 @@
+//! The `pipebot` command line.
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+use std::sync::Arc;
+
+use clap::{Parser, Subcommand};
+use pipebot_bus::BusOptions;
+use pipebot_config::{Config, Loaded};
+
+use crate::supervisor::{Event, Outcome, Supervisor};
+use crate::{EXIT_FAILURE, EXIT_USAGE, logging, notify, tools};
+
+/// Onboard runtime of the pipebot in-pipe inspection robot.
+#[derive(Debug, Parser)]
+#[command(name = "pipebot", version, about, propagate_version = true)]
+pub struct Cli {
+    /// Configuration file (default: $PIPEBOT_CONFIG, else /etc/pipebot/pipebot.toml if it
+    /// exists, else the compiled-in defaults).
+    #[arg(long, short, global = true, value_name = "FILE")]
+    pub config: Option<PathBuf>,
+    /// What to do.
+    #[command(subcommand)]
+    pub command: Command,
+}
+
+/// The subcommands.
+#[derive(Debug, Subcommand)]
+pub enum Command {
+    /// Run the daemon: every component as a supervised thread (or only some of them).
+    Run {
+        /// Comma-separated components to run in this process (others may run elsewhere on
+        /// the same bus), e.g. `--only health`.
+        #[arg(long, value_name = "COMPONENTS")]
+        only: Option<String>,
+    },
+    /// Load and validate a configuration and print the effective result.
+    CheckConfig {
+        /// The file to check (default: as for --config).
+        file: Option<PathBuf>,
+    },
+    /// List pipebot's topics on the bus with their publisher and subscriber counts.
+    List,
+    /// Print live samples of a topic (polls; attaching costs the publisher nothing).
+    Echo {
+        /// Topic, e.g. pipebot/imu.
+        topic: String,
+        /// One JSON object per line instead of the debug format.
+        #[arg(long)]
+        json: bool,
+        /// Stop after this many samples.
+        #[arg(long, short = 'n', value_name = "N")]
+        count: Option<u64>,
+        /// Polling period, ms.
+        #[arg(long, default_value_t = 10, value_name = "MS")]
+        poll_ms: u64,
+    },
+    /// Measure a topic's rate and jitter from the samples' own time stamps.
+    Hz {
+        /// Topic, e.g. pipebot/imu.
+        topic: String,
+        /// Samples per estimate.
+        #[arg(long, default_value_t = 200, value_name = "N")]
+        window: usize,
+        /// Stop after this many seconds.
+        #[arg(long, value_name = "S")]
+        duration: Option<f64>,
+    },
+}
+
+/// Entry point of the executable.
+pub fn main() -> ExitCode {
+    let cli = Cli::parse();
+    match cli.command {
+        Command::CheckConfig { ref file } => {
+            let file = file.clone().or(cli.config.clone());
+            match load_config(file.as_deref().map(Some).unwrap_or(None)) {
+                Ok(l) => {
+                    match &l.file {
+                        Some(f) => println!("# effective configuration from {}", f.display()),
+                        None => println!("# effective configuration: compiled-in defaults"),
+                    }
+                    print!("{}", l.config.to_toml());
+                    ExitCode::SUCCESS
+                }
+                Err(code) => code,
+            }
+        }
+        Command::Run { ref only } => {
+            let loaded = match load_config(cli.config.as_deref()) {
+                Ok(l) => l,
+                Err(code) => return code,
+            };
+            run(loaded, only.as_deref())
+        }
+        Command::List => with_tool_bus(cli.config.as_deref(), "pipebot-list", tools::list),
+        Command::Echo {
+            ref topic,
+            json,
+            count,
+            poll_ms,
+        } => with_tool_bus(cli.config.as_deref(), "pipebot-echo", |bus| {
+            tools::echo(bus, topic, json, count, poll_ms)
+        }),
+        Command::Hz {
+            ref topic,
+            window,
+            duration,
+        } => with_tool_bus(cli.config.as_deref(), "pipebot-hz", |bus| {
+            tools::hz(bus, topic, window, duration)
+        }),
+    }
+}
+
+/// Loads the configuration; on failure prints the one-line error and gives exit code 2.
+fn load_config(explicit: Option<&std::path::Path>) -> Result<Loaded, ExitCode> {
+    let file = pipebot_config::find_config_file(explicit);
+    Config::load(file.as_deref()).map_err(|e| {
+        eprintln!("pipebot: {e}");
+        ExitCode::from(EXIT_USAGE)
+    })
+}
+
+/// The bus options a configuration describes.
+pub fn bus_options(config: &Config, node_name: &str) -> BusOptions {
+    BusOptions {
+        root: Some(config.bus.root.clone()),
+        prefix: Some(config.bus.prefix.clone()),
+        node_name: node_name.to_owned(),
+        cleanup_dead_nodes: true,
+    }
+}
+
+fn with_tool_bus(
+    config: Option<&std::path::Path>,
+    name: &str,
+    f: impl FnOnce(&pipebot_bus::Bus) -> Result<(), tools::ToolError>,
+) -> ExitCode {
+    logging::init_tool();
+    let loaded = match load_config(config) {
+        Ok(l) => l,
+        Err(code) => return code,
+    };
+    let mut opts = bus_options(&loaded.config, name);
+    // Tools may run as another user; cleaning up is the daemon's job.
+    opts.cleanup_dead_nodes = false;
+    let bus = match pipebot_bus::Bus::open(&opts) {
+        Ok(b) => b,
+        Err(e) => {
+            eprintln!("pipebot: {e}");
+            return ExitCode::from(EXIT_FAILURE);
+        }
+    };
+    match f(&bus) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(tools::ToolError::Usage(m)) => {
+            eprintln!("pipebot: {m}");
+            ExitCode::from(EXIT_USAGE)
+        }
+        Err(tools::ToolError::Bus(e)) => {
+            eprintln!("pipebot: {e}");
+            ExitCode::from(EXIT_FAILURE)
+        }
+    }
+}
+
+fn run(loaded: Loaded, only: Option<&str>) -> ExitCode {
+    logging::init(&loaded.config.log);
+    let specs = match crate::components::select(only) {
+        Ok(s) => s,
+        Err(m) => {
+            eprintln!("pipebot: {m}");
+            return ExitCode::from(EXIT_USAGE);
+        }
+    };
+    let config = Arc::new(loaded.config);
+    let opts = bus_options(&config, "pipebot");
+    // Open the bus once up front: cleans up after a killed predecessor and fails early with
+    // one clear message if the bus is unusable.
+    if let Err(e) = pipebot_bus::Bus::open(&opts) {
+        eprintln!("pipebot: {e}");
+        return ExitCode::from(EXIT_FAILURE);
+    }
+    let names: Vec<&str> = specs.iter().map(|s| s.name).collect();
+    tracing::info!(
+        config = %loaded.file.as_ref().map_or("compiled-in defaults".into(), |f| f.display().to_string()),
+        bus = %config.bus.root.display(),
+        components = %names.join(","),
+        "pipebot starting"
+    );
+    let supervisor = Supervisor::new(config.clone(), opts, specs);
+    if let Err(e) = supervisor.stop_on_signals() {
+        eprintln!("pipebot: cannot install the signal handlers: {e}");
+        return ExitCode::from(EXIT_FAILURE);
+    }
+    let mut started = std::collections::BTreeSet::new();
+    let total = names.len();
+    let outcome = supervisor.run(|ev| match ev {
+        Event::Started(name) => {
+            if started.insert(*name) && started.len() == total {
+                tracing::info!("all components up");
+                notify::ready(&format!("running: {}", names.join(", ")));
+            }
+        }
+        Event::StopRequested => notify::stopping(),
+        Event::GaveUp(name, _) => notify::status(&format!("{name} failed; stopping")),
+        _ => {}
+    });
+    match outcome {
+        Outcome::Stopped => {
+            tracing::info!("pipebot stopped");
+            ExitCode::SUCCESS
+        }
+        Outcome::StopTimedOut(late) => {
+            tracing::error!(components = ?late, "did not stop in time; exiting anyway");
+            ExitCode::SUCCESS
+        }
+        Outcome::Failed(name, why) => {
+            tracing::error!(component = name, "gave up: {why}");
+            ExitCode::from(EXIT_FAILURE)
+        }
+    }
+}

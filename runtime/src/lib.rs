@@ -1,0 +1,24 @@
+//! The pipebot daemon and its command-line tools.
+//!
+//! * [`cli`]: the `pipebot` command (`run`, `check-config`, `list`, `echo`, `hz`).
+//! * [`supervisor`]: runs components as named threads, restarts a panicked one a bounded
+//!   number of times with backoff, stops everything within the configured timeout on
+//!   SIGINT/SIGTERM, and tells systemd (`READY=1`, `STOPPING=1`).
+//! * [`component`]: what a component is and the context it runs in (its own bus node, its
+//!   heartbeat, the shutdown flag).
+//! * [`logging`]: tracing to stderr, or to journald under systemd.
+//! * [`notify`]: the `sd_notify` plumbing.
+#![warn(missing_docs)]
+
+pub mod cli;
+pub mod component;
+pub mod components;
+pub mod logging;
+pub mod notify;
+pub mod supervisor;
+pub mod tools;
+
+/// Exit code for a usage or configuration error (as clap uses for bad arguments).
+pub const EXIT_USAGE: u8 = 2;
+/// Exit code for a runtime failure (bus unusable, component gave up).
+pub const EXIT_FAILURE: u8 = 1;

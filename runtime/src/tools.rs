@@ -1,0 +1,284 @@
+//! The diagnostic tools: `list`, `echo`, `hz`. They attach to a running daemon from another
+//! process and poll at their own pace, so attaching one costs the publishers nothing.
+
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use pipebot_bus::{Bus, BusError};
+use pipebot_msgs::{BusMessage, Topic, topics};
+
+/// A tool failure: bad usage (exit 2) or the bus (exit 1).
+#[derive(Debug)]
+pub enum ToolError {
+    /// The command line named something that does not exist.
+    Usage(String),
+    /// The bus refused or failed.
+    Bus(BusError),
+}
+
+impl From<BusError> for ToolError {
+    fn from(e: BusError) -> Self {
+        ToolError::Bus(e)
+    }
+}
+
+/// Calls `$body` with `$t` bound to the typed topic whose name is `$name`.
+macro_rules! with_topic {
+    ($name:expr, |$t:ident| $body:expr) => {{
+        let name: &str = $name;
+        if name == topics::IMU.name {
+            let $t = topics::IMU;
+            $body
+        } else if name == topics::RANGE.name {
+            let $t = topics::RANGE;
+            $body
+        } else if name == topics::WHEELS.name {
+            let $t = topics::WHEELS;
+            $body
+        } else if name == topics::ATTITUDE.name {
+            let $t = topics::ATTITUDE;
+            $body
+        } else if name == topics::POSE.name {
+            let $t = topics::POSE;
+            $body
+        } else if name == topics::NAV.name {
+            let $t = topics::NAV;
+            $body
+        } else if name == topics::MOTOR_CMD.name {
+            let $t = topics::MOTOR_CMD;
+            $body
+        } else if name == topics::SAFETY.name {
+            let $t = topics::SAFETY;
+            $body
+        } else if name == topics::HEARTBEAT.name {
+            let $t = topics::HEARTBEAT;
+            $body
+        } else if name == topics::LINK.name {
+            let $t = topics::LINK;
+            $body
+        } else {
+            Err(unknown_topic(name))
+        }
+    }};
+}
+
+fn unknown_topic(name: &str) -> ToolError {
+    let names: Vec<&str> = topics::ALL.iter().map(|t| t.name).collect();
+    ToolError::Usage(format!(
+        "unknown topic {name:?}; pipebot topics: {}",
+        names.join(", ")
+    ))
+}
+
+/// A flag that SIGINT/SIGTERM set, so a tool leaves the bus cleanly.
+fn interrupted() -> Arc<AtomicBool> {
+    let flag = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        let _ = signal_hook::flag::register(sig, flag.clone());
+    }
+    flag
+}
+
+/// `pipebot list`: pipebot's topics with publisher and subscriber counts, then any other
+/// publish-subscribe services on the bus.
+pub fn list(bus: &Bus) -> Result<(), ToolError> {
+    let status = bus.topic_status()?;
+    println!("{:<20} {:<26} {:>4} {:>4}", "TOPIC", "TYPE", "PUB", "SUB");
+    for t in &topics::ALL {
+        match status.iter().find(|s| s.name == t.name) {
+            Some(s) if s.compatible => println!(
+                "{:<20} {:<26} {:>4} {:>4}",
+                s.name, s.type_name, s.publishers, s.subscribers
+            ),
+            Some(s) => println!(
+                "{:<20} {:<26} {:>4} {:>4}  (layout differs from this build: {})",
+                s.name, s.type_name, "?", "?", t.type_name
+            ),
+            None => println!("{:<20} {:<26} {:>4} {:>4}", t.name, "-", "-", "-"),
+        }
+    }
+    let others: Vec<_> = bus
+        .services()?
+        .into_iter()
+        .filter(|s| topics::by_name(&s.name).is_none())
+        .collect();
+    if !others.is_empty() {
+        println!("\nother services:");
+        for s in others {
+            println!("{:<20} {:<26} nodes {}", s.name, s.type_name, s.nodes);
+        }
+    }
+    Ok(())
+}
+
+/// `pipebot echo TOPIC`: prints samples as they come (debug format or JSON lines).
+pub fn echo(
+    bus: &Bus,
+    topic: &str,
+    json: bool,
+    count: Option<u64>,
+    poll_ms: u64,
+) -> Result<(), ToolError> {
+    with_topic!(topic, |t| echo_typed(bus, &t, json, count, poll_ms))
+}
+
+fn echo_typed<T: BusMessage>(
+    bus: &Bus,
+    topic: &Topic<T>,
+    json: bool,
+    count: Option<u64>,
+    poll_ms: u64,
+) -> Result<(), ToolError> {
+    use std::io::Write;
+    let stop = interrupted();
+    let mut sub = bus.subscriber(topic)?;
+    let mut out = std::io::stdout().lock();
+    let mut n = 0u64;
+    let poll = Duration::from_millis(poll_ms.max(1));
+    while !stop.load(Ordering::Relaxed) {
+        while let Some(sample) = sub.receive()? {
+            let line = if json {
+                serde_json::to_string(sample.payload())
+                    .unwrap_or_else(|e| format!("{{\"error\":\"{e}\"}}"))
+            } else {
+                format!("{:?}", sample.payload())
+            };
+            if writeln!(out, "{line}").and_then(|_| out.flush()).is_err() {
+                return Ok(()); // stdout closed (piped into head): done
+            }
+            n += 1;
+            if count.is_some_and(|c| n >= c) {
+                return Ok(());
+            }
+        }
+        std::thread::sleep(poll);
+    }
+    if sub.missed() > 0 {
+        eprintln!(
+            "pipebot: {} samples of {} lost (echo fell behind)",
+            sub.missed(),
+            topic.name
+        );
+    }
+    Ok(())
+}
+
+/// `pipebot hz TOPIC`: rate and jitter from the samples' own time stamps, once a second.
+pub fn hz(bus: &Bus, topic: &str, window: usize, duration: Option<f64>) -> Result<(), ToolError> {
+    if window < 2 {
+        return Err(ToolError::Usage(
+            "--window: needs at least 2 samples".into(),
+        ));
+    }
+    with_topic!(topic, |t| hz_typed(bus, &t, window, duration))
+}
+
+/// Rate statistics over a window of sample time stamps.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RateStats {
+    /// Samples per second of sample time.
+    pub rate_hz: f64,
+    /// Mean interval, s.
+    pub mean_s: f64,
+    /// Standard deviation of the intervals, s.
+    pub std_s: f64,
+    /// Shortest interval, s.
+    pub min_s: f64,
+    /// Longest interval, s.
+    pub max_s: f64,
+}
+
+/// Rate and jitter of a series of stamps (ns, ascending); `None` with fewer than two.
+pub fn rate_stats(stamps_ns: &[u64]) -> Option<RateStats> {
+    if stamps_ns.len() < 2 {
+        return None;
+    }
+    let dts: Vec<f64> = stamps_ns
+        .windows(2)
+        .map(|w| w[1].saturating_sub(w[0]) as f64 * 1e-9)
+        .collect();
+    let mean = dts.iter().sum::<f64>() / dts.len() as f64;
+    let var = dts.iter().map(|d| (d - mean).powi(2)).sum::<f64>() / dts.len() as f64;
+    Some(RateStats {
+        rate_hz: if mean > 0.0 {
+            1.0 / mean
+        } else {
+            f64::INFINITY
+        },
+        mean_s: mean,
+        std_s: var.sqrt(),
+        min_s: dts.iter().cloned().fold(f64::INFINITY, f64::min),
+        max_s: dts.iter().cloned().fold(0.0, f64::max),
+    })
+}
+
+fn hz_typed<T: BusMessage>(
+    bus: &Bus,
+    topic: &Topic<T>,
+    window: usize,
+    duration: Option<f64>,
+) -> Result<(), ToolError> {
+    let stop = interrupted();
+    let mut sub = bus.subscriber(topic)?;
+    let mut stamps: std::collections::VecDeque<u64> = std::collections::VecDeque::new();
+    let start = Instant::now();
+    let mut last_print = Instant::now();
+    let mut first = true;
+    loop {
+        while let Some(s) = sub.receive()? {
+            // The first delivery may be history from before we attached: skip it.
+            if first {
+                first = false;
+                continue;
+            }
+            stamps.push_back(s.payload().header().stamp_ns);
+            if stamps.len() > window {
+                stamps.pop_front();
+            }
+        }
+        let done = stop.load(Ordering::Relaxed)
+            || duration.is_some_and(|d| start.elapsed().as_secs_f64() >= d);
+        if last_print.elapsed() >= Duration::from_secs(1) || done {
+            last_print = Instant::now();
+            let v: Vec<u64> = stamps.iter().copied().collect();
+            match rate_stats(&v) {
+                Some(r) => println!(
+                    "{}: rate {:.3} Hz  mean {:.3} ms  jitter(std) {:.3} ms  min {:.3} ms  max {:.3} ms  window {}  lost {}",
+                    topic.name,
+                    r.rate_hz,
+                    r.mean_s * 1e3,
+                    r.std_s * 1e3,
+                    r.min_s * 1e3,
+                    r.max_s * 1e3,
+                    v.len(),
+                    sub.missed()
+                ),
+                None => println!("{}: no new samples", topic.name),
+            }
+        }
+        if done {
+            return Ok(());
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn rate_from_stamps() {
+        let stamps: Vec<u64> = (0..101).map(|i| i * 5_000_000).collect();
+        let r = rate_stats(&stamps).unwrap();
+        assert!((r.rate_hz - 200.0).abs() < 1e-9);
+        assert!(r.std_s < 1e-12);
+        let jittery = [0, 4_000_000, 10_000_000, 14_000_000, 20_000_000];
+        let r = rate_stats(&jittery).unwrap();
+        assert!((r.rate_hz - 200.0).abs() < 1e-9);
+        assert!((r.std_s - 0.001).abs() < 1e-9);
+        assert!((r.min_s - 0.004).abs() < 1e-12 && (r.max_s - 0.006).abs() < 1e-12);
+        assert!(rate_stats(&[1]).is_none());
+    }
+}
