@@ -1,0 +1,160 @@
+//! The error type of route-map loading: one line, `origin:line:column: key: what is expected`.
+
+use std::fmt;
+
+/// What went wrong, for code that reacts to a class of problem (the message says the rest).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+#[non_exhaustive]
+pub enum ErrorKind {
+    /// The file could not be read.
+    Io,
+    /// The text is not valid TOML.
+    Syntax,
+    /// A key the format does not know (or not for this kind of segment).
+    UnknownKey,
+    /// A value of the wrong TOML type (a string where a number belongs, …).
+    WrongType,
+    /// A required key is absent.
+    MissingKey,
+    /// Two keys that exclude each other are both given (`diameter_m` and `diameter_in`, …).
+    Conflict,
+    /// A value outside the set of accepted words (`kind`, `turn`, `exit`, …) or not usable.
+    InvalidValue,
+    /// A number outside its accepted range.
+    OutOfRange,
+    /// The route has no segment.
+    EmptyRoute,
+    /// A configuration (or B) lies too close behind the previous one for the robot to stop
+    /// before it.
+    TooClose,
+}
+
+/// One problem found in a route map, with its place in the file.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Diagnostic {
+    /// Name of the file or other origin given to the parser.
+    pub origin: String,
+    /// 1-based line of the offending key, value or table header.
+    pub line: usize,
+    /// 1-based column (in characters) on that line.
+    pub column: usize,
+    /// Byte offset in the text (what `line` and `column` were computed from).
+    pub offset: usize,
+    /// Key path such as `segment[3].angle_deg` (0-based indices); empty for syntax errors.
+    pub key: String,
+    /// Class of the problem.
+    pub kind: ErrorKind,
+    /// What is wrong and what is expected, one line.
+    pub message: String,
+}
+
+impl fmt::Display for Diagnostic {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(f, "{}:{}:{}: ", self.origin, self.line, self.column)?;
+        if !self.key.is_empty() {
+            write!(f, "{}: ", self.key)?;
+        }
+        f.write_str(&self.message)
+    }
+}
+
+/// Error of [`RouteMap::load`](crate::RouteMap::load) and
+/// [`RouteMap::from_toml_str`](crate::RouteMap::from_toml_str).
+///
+/// `Display` is a single line in the style of compilers,
+/// `deploy/routes/lab.toml:12:1: segment[3].angle_deg: bend angle 200 out of range, expected 0 < angle <= 180`,
+/// so editors and CI logs can jump to the place.
+#[derive(Debug, thiserror::Error)]
+#[non_exhaustive]
+pub enum RouteError {
+    /// The file could not be read.
+    #[error("{origin}: cannot read route map: {source}")]
+    Io {
+        /// The path that was read.
+        origin: String,
+        /// The operating system's error.
+        #[source]
+        source: std::io::Error,
+    },
+    /// The text is not a valid route map; the first problem in file order.
+    #[error("{0}")]
+    Invalid(Box<Diagnostic>),
+}
+
+impl RouteError {
+    /// Class of the problem.
+    pub fn kind(&self) -> ErrorKind {
+        match self {
+            RouteError::Io { .. } => ErrorKind::Io,
+            RouteError::Invalid(d) => d.kind,
+        }
+    }
+
+    /// The origin (file name) the error refers to.
+    pub fn origin(&self) -> &str {
+        match self {
+            RouteError::Io { origin, .. } => origin,
+            RouteError::Invalid(d) => &d.origin,
+        }
+    }
+
+    /// The diagnostic with line, column and key path, unless the file could not be read.
+    pub fn diagnostic(&self) -> Option<&Diagnostic> {
+        match self {
+            RouteError::Io { .. } => None,
+            RouteError::Invalid(d) => Some(d),
+        }
+    }
+
+    /// 1-based line, unless the file could not be read.
+    pub fn line(&self) -> Option<usize> {
+        self.diagnostic().map(|d| d.line)
+    }
+
+    /// 1-based column, unless the file could not be read.
+    pub fn column(&self) -> Option<usize> {
+        self.diagnostic().map(|d| d.column)
+    }
+
+    /// Key path such as `segment[3].angle_deg`; `None` for I/O errors, `Some("")` for syntax
+    /// errors.
+    pub fn key(&self) -> Option<&str> {
+        self.diagnostic().map(|d| d.key.as_str())
+    }
+}
+
+impl From<Diagnostic> for RouteError {
+    fn from(d: Diagnostic) -> Self {
+        RouteError::Invalid(Box::new(d))
+    }
+}
+
+/// 1-based line and column (in characters) of a byte offset; never panics, clamps to the text.
+pub(crate) fn line_col(text: &str, offset: usize) -> (usize, usize) {
+    let mut end = offset.min(text.len());
+    while end > 0 && !text.is_char_boundary(end) {
+        end -= 1;
+    }
+    let before = &text[..end];
+    let line = before.matches('\n').count() + 1;
+    let line_start = before.rfind('\n').map_or(0, |i| i + 1);
+    let column = before[line_start..].chars().count() + 1;
+    (line, column)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::line_col;
+
+    #[test]
+    fn line_col_counts_lines_and_characters() {
+        let text = "a = 1\nbé = 2\n";
+        assert_eq!(line_col(text, 0), (1, 1));
+        assert_eq!(line_col(text, 6), (2, 1));
+        // "é" is two bytes: the "=" after "bé " is the 4th character.
+        assert_eq!(line_col(text, 10), (2, 4));
+        // Inside a multi-byte character and past the end: clamped, no panic.
+        assert_eq!(line_col(text, 8), (2, 2));
+        assert_eq!(line_col(text, 1000), (3, 1));
+    }
+}

@@ -1,0 +1,61 @@
+#![doc = include_str!("../README.md")]
+#![forbid(unsafe_code)]
+
+mod error;
+mod geometry;
+mod model;
+mod parse;
+mod write;
+
+use std::path::Path;
+
+pub use error::{Diagnostic, ErrorKind, RouteError};
+pub use model::{
+    Action, Bend, Configuration, DEFAULT_MEASURE_DWELL_S, DEFAULT_STOP_DISTANCE_M, End,
+    FORMAT_VERSION, INCH_M, MAX_DIAMETER_M, MAX_DWELL_S, MAX_FLOW_M_S, MIN_DIAMETER_M,
+    RANGEFINDER_MAX_RANGE_M, RouteMap, Segment, SegmentKind, Side, Straight, Tee, TeeEntry,
+    TeeExit, Turn, Upcoming,
+};
+
+impl RouteMap {
+    /// Parses and validates a route map from TOML text. `origin` names the text in errors
+    /// (usually the file's path). On failure the error is the first problem in file order; see
+    /// [`RouteMap::diagnose`] for all of them.
+    pub fn from_toml_str(text: &str, origin: &str) -> Result<RouteMap, RouteError> {
+        parse::parse(text, origin).map_err(|mut diags| {
+            // `parse` never returns an empty list; fall back to a generic error all the same.
+            let first = if diags.is_empty() {
+                Diagnostic {
+                    origin: origin.to_string(),
+                    line: 1,
+                    column: 1,
+                    offset: 0,
+                    key: String::new(),
+                    kind: ErrorKind::InvalidValue,
+                    message: "invalid route map".to_string(),
+                }
+            } else {
+                diags.swap_remove(0)
+            };
+            RouteError::from(first)
+        })
+    }
+
+    /// Every problem of a route map's text, in file order (empty when it is valid). Problems of
+    /// the route's geometry (configurations too close) are looked for only once each value is
+    /// valid.
+    pub fn diagnose(text: &str, origin: &str) -> Vec<Diagnostic> {
+        parse::parse(text, origin).err().unwrap_or_default()
+    }
+
+    /// Reads, parses and validates the route map at `path`; errors name the path.
+    pub fn load(path: impl AsRef<Path>) -> Result<RouteMap, RouteError> {
+        let path = path.as_ref();
+        let origin = path.display().to_string();
+        let text = std::fs::read_to_string(path).map_err(|source| RouteError::Io {
+            origin: origin.clone(),
+            source,
+        })?;
+        RouteMap::from_toml_str(&text, &origin)
+    }
+}

@@ -1,0 +1,234 @@
+//! CRC-32C parameters, the fixed-length check and field validation, on hand-built frames.
+
+mod common;
+
+use common::*;
+use pipebot_wire::*;
+use proptest::prelude::*;
+
+/// CRC-32C the way `PROTOCOL.md` tells the firmware to compute it: bit by bit, reflected
+/// polynomial 0x82F63B78, init and final xor 0xFFFFFFFF.
+fn crc32c_bitwise(data: &[u8]) -> u32 {
+    let mut crc = 0xFFFF_FFFFu32;
+    for &b in data {
+        crc ^= u32::from(b);
+        for _ in 0..8 {
+            crc = if crc & 1 != 0 {
+                (crc >> 1) ^ 0x82F6_3B78
+            } else {
+                crc >> 1
+            };
+        }
+    }
+    !crc
+}
+
+/// The 256-entry table variant the spec recommends for the MCU.
+fn crc32c_table(data: &[u8]) -> u32 {
+    let mut table = [0u32; 256];
+    for (i, entry) in table.iter_mut().enumerate() {
+        let mut c = i as u32;
+        for _ in 0..8 {
+            c = if c & 1 != 0 {
+                (c >> 1) ^ 0x82F6_3B78
+            } else {
+                c >> 1
+            };
+        }
+        *entry = c;
+    }
+    let mut crc = 0xFFFF_FFFFu32;
+    for &b in data {
+        crc = table[((crc ^ u32::from(b)) & 0xFF) as usize] ^ (crc >> 8);
+    }
+    !crc
+}
+
+#[test]
+fn crc32c_check_value() {
+    assert_eq!(CRC32C_CHECK, 0xE306_9283);
+    assert_eq!(crc32c(b"123456789"), 0xE306_9283);
+    assert_eq!(crc32c_bitwise(b"123456789"), 0xE306_9283);
+    assert_eq!(crc32c_table(b"123456789"), 0xE306_9283);
+    assert_eq!(CRC32C.checksum(b"123456789"), 0xE306_9283);
+    assert_eq!(crc32c(b""), 0);
+}
+
+proptest! {
+    #[test]
+    fn crc32c_matches_the_spec_algorithms(data in proptest::collection::vec(any::<u8>(), 0..100)) {
+        prop_assert_eq!(crc32c(&data), crc32c_bitwise(&data));
+        prop_assert_eq!(crc32c(&data), crc32c_table(&data));
+    }
+}
+
+#[test]
+fn crc_is_little_endian_over_header_and_payload() {
+    let f = Frame::new(0x0201, 0x0605_0403, StatusConfigure { period_ms: 100 });
+    let mut raw = [0u8; MAX_RAW_FRAME_LEN];
+    let n = encode_raw(&f, &mut raw).unwrap();
+    assert_eq!(
+        &raw[..10],
+        &[1, 0x89, 0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 100, 0]
+    );
+    assert_eq!(&raw[10..n], &crc32c(&raw[..10]).to_le_bytes());
+    assert_eq!(
+        &raw[..n],
+        &raw_frame(1, 0x89, 0x0201, 0x0605_0403, &[100, 0])[..]
+    );
+}
+
+#[test]
+fn wrong_length_with_correct_crc_is_a_length_error() {
+    let after = Frame::new(1, 2, HelloRequest);
+    for ty in MessageType::ALL {
+        let len = ty.payload_len();
+        let mut lengths = vec![len + 1, len + 5];
+        if len > 0 {
+            lengths.push(len - 1);
+            lengths.push(0);
+        }
+        for wrong in lengths {
+            let payload = vec![0u8; wrong];
+            let raw = raw_frame(PROTOCOL_VERSION, ty.code(), 77, 1000, &payload);
+            // The CRC is right: only the length is wrong.
+            let body = &raw[..raw.len() - 4];
+            assert_eq!(crc32c(body).to_le_bytes(), raw[raw.len() - 4..]);
+            let mut stream = delimit(&raw);
+            stream.extend(wire(&after));
+            let mut decoder = Decoder::new();
+            let results = decode_all(&mut decoder, &stream);
+            if raw.len() > MAX_RAW_FRAME_LEN {
+                // Longer than any frame: dropped before its CRC is even looked at.
+                assert_eq!(results, vec![Err(DecodeError::Oversize), Ok(after)]);
+                assert_eq!(decoder.stats().oversize_errors, 1);
+                continue;
+            }
+            assert_eq!(
+                results,
+                vec![
+                    Err(DecodeError::BadLength {
+                        msg_type: *ty,
+                        seq: 77,
+                        expected: len,
+                        actual: wrong
+                    }),
+                    Ok(after)
+                ],
+                "{ty:?} with {wrong} payload bytes"
+            );
+            assert_eq!(decoder.stats().length_errors, 1);
+            assert_eq!(decoder.stats().crc_errors, 0);
+        }
+    }
+}
+
+#[test]
+fn correct_length_with_correct_crc_is_accepted() {
+    // The counterpart of the test above: the same construction with the right length decodes,
+    // so the rejection there is due to the length alone.
+    let raw = raw_frame(
+        PROTOCOL_VERSION,
+        0x8A,
+        5,
+        6,
+        &[1, 0x00, 0x40, 2, 0xFF, 0x7F, 0, 0, 0],
+    );
+    let results = decode_all(&mut Decoder::new(), &delimit(&raw));
+    assert_eq!(
+        results,
+        vec![Ok(Frame::new(
+            5,
+            6,
+            MotorSet {
+                motors: [
+                    MotorCommand {
+                        mode: MotorMode::Drive,
+                        duty: 0x4000
+                    },
+                    MotorCommand::BRAKE,
+                    MotorCommand::COAST,
+                ]
+            }
+        ))]
+    );
+}
+
+#[test]
+fn bad_crc_is_a_crc_error() {
+    let mut raw = raw_frame(PROTOCOL_VERSION, 0x81, 9, 0, &[]);
+    let last = raw.len() - 1;
+    raw[last] ^= 0x80;
+    let mut decoder = Decoder::new();
+    let results = decode_all(&mut decoder, &delimit(&raw));
+    assert!(matches!(
+        results[..],
+        [Err(DecodeError::Crc {
+            msg_type: 0x81,
+            seq: 9,
+            ..
+        })]
+    ));
+    assert_eq!(decoder.stats().crc_errors, 1);
+    assert_eq!(results[0].unwrap_err().to_nack().code, NackCode::BadCrc);
+}
+
+#[test]
+fn impossible_field_values_are_rejected() {
+    let cases: Vec<(u8, Vec<u8>, &str)> = vec![
+        // I2cReadReply: undefined status, then len 17.
+        (0x05, [vec![1, 9, 0], vec![0; 16]].concat(), "status"),
+        (0x05, [vec![1, 0, 17], vec![0; 16]].concat(), "len"),
+        // I2cWriteReply: undefined status.
+        (0x06, vec![1, 5], "status"),
+        // Nack: undefined code 0 and 8.
+        (0x04, vec![0x84, 0, 0, 0, 0], "code"),
+        (0x04, vec![0x84, 0, 0, 8, 0], "code"),
+        // Status: reserved flag bit; currents without the valid flag.
+        (
+            0x03,
+            [vec![0, 0, 0x02], vec![0; 12]].concat(),
+            "status_flags",
+        ),
+        (
+            0x03,
+            [vec![0, 0, 0x00, 1, 0], vec![0; 10]].concat(),
+            "motor_current_ma",
+        ),
+        // SonarEcho: undefined status.
+        (0x08, vec![0, 0, 0, 0, 0, 0, 0, 0, 3], "status"),
+        // I2cWrite len 17, I2cRead count 17, ImuStreamStart len 17.
+        (0x83, [vec![1, 0x68, 0x40, 17], vec![0; 16]].concat(), "len"),
+        (0x84, vec![1, 0x68, 0x00, 17], "count"),
+        (0x85, vec![0x68, 0x0C, 17, 0x88, 0x13, 0, 0], "len"),
+        // SonarConfigure: enabled = 2.
+        (0x87, vec![2, 60, 0, 0x70, 0x94, 0, 0], "enabled"),
+        // MotorSet: undefined mode 3 for motor 1.
+        (0x8A, vec![1, 0, 0, 3, 0, 0, 0, 0, 0], "mode"),
+    ];
+    let after = Frame::new(1, 2, HelloRequest);
+    for (code, payload, field) in cases {
+        let ty = MessageType::from_code(code).unwrap();
+        assert_eq!(payload.len(), ty.payload_len(), "{ty:?} test payload");
+        let mut stream = delimit(&raw_frame(PROTOCOL_VERSION, code, 3, 0, &payload));
+        stream.extend(wire(&after));
+        let mut decoder = Decoder::new();
+        let results = decode_all(&mut decoder, &stream);
+        assert_eq!(
+            results,
+            vec![
+                Err(DecodeError::InvalidField {
+                    msg_type: ty,
+                    seq: 3,
+                    field
+                }),
+                Ok(after)
+            ]
+        );
+        assert_eq!(decoder.stats().invalid_field, 1);
+        assert_eq!(
+            results[0].unwrap_err().to_nack().code,
+            NackCode::BadArgument
+        );
+    }
+}

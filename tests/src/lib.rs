@@ -1,0 +1,116 @@
+//! Support for pipebot's system tests: isolated buses, child processes.
+//!
+//! Every test gets its own bus (a temporary root directory and a unique shared-memory
+//! prefix), so tests run in parallel without seeing each other and leave nothing behind.
+#![warn(missing_docs)]
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::atomic::{AtomicU32, Ordering};
+
+use pipebot_bus::{Bus, BusOptions};
+
+/// An isolated bus for one test; its directory is removed on drop.
+pub struct TestBus {
+    dir: tempfile::TempDir,
+    prefix: String,
+}
+
+impl TestBus {
+    /// A fresh bus with a unique root and prefix.
+    pub fn new() -> Self {
+        static N: AtomicU32 = AtomicU32::new(0);
+        let dir = tempfile::Builder::new()
+            .prefix("pipebot-test-")
+            .tempdir()
+            .expect("temp dir");
+        let prefix = format!(
+            "pbt{}_{}_",
+            std::process::id(),
+            N.fetch_add(1, Ordering::Relaxed)
+        );
+        Self { dir, prefix }
+    }
+
+    /// The bus's root directory (iceoryx2's files live in `bus/` below it).
+    pub fn root(&self) -> &Path {
+        self.dir.path()
+    }
+
+    /// The bus's shared-memory prefix.
+    pub fn prefix(&self) -> &str {
+        &self.prefix
+    }
+
+    /// Options for a participant named `node` on this bus.
+    pub fn options(&self, node: &str) -> BusOptions {
+        BusOptions {
+            root: Some(self.root().join("bus")),
+            prefix: Some(self.prefix.clone()),
+            node_name: node.to_owned(),
+            cleanup_dead_nodes: true,
+        }
+    }
+
+    /// Opens a participant named `node`.
+    pub fn open(&self, node: &str) -> Bus {
+        Bus::open(&self.options(node)).expect("open the test bus")
+    }
+
+    /// Environment variables that point a `pipebot` process at this bus (and away from
+    /// any installed /etc/pipebot/pipebot.toml).
+    pub fn pipebot_env(&self) -> Vec<(String, String)> {
+        vec![
+            (
+                "PIPEBOT__BUS__ROOT".into(),
+                self.root().join("bus").display().to_string(),
+            ),
+            ("PIPEBOT__BUS__PREFIX".into(), self.prefix.clone()),
+        ]
+    }
+
+    /// The same bus described to a re-executed test process (see [`child_bus_options`]).
+    pub fn child_env(&self) -> Vec<(String, String)> {
+        vec![
+            (
+                "PIPEBOT_TEST_BUS_ROOT".into(),
+                self.root().join("bus").display().to_string(),
+            ),
+            ("PIPEBOT_TEST_BUS_PREFIX".into(), self.prefix.clone()),
+        ]
+    }
+}
+
+impl Default for TestBus {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// In a child process started with [`TestBus::child_env`]: options for that bus.
+pub fn child_bus_options(node: &str) -> Option<BusOptions> {
+    let root = std::env::var("PIPEBOT_TEST_BUS_ROOT").ok()?;
+    let prefix = std::env::var("PIPEBOT_TEST_BUS_PREFIX").ok()?;
+    Some(BusOptions {
+        root: Some(PathBuf::from(root)),
+        prefix: Some(prefix),
+        node_name: node.to_owned(),
+        cleanup_dead_nodes: false,
+    })
+}
+
+/// A command that runs the current test binary again, executing only `test_name` (a test
+/// that checks [`child_role`] and then acts as the child), on `bus`.
+pub fn reexec(test_name: &str, role: &str, bus: &TestBus) -> Command {
+    let exe = std::env::current_exe().expect("current test binary");
+    let mut cmd = Command::new(exe);
+    cmd.args(["--exact", test_name, "--nocapture", "--test-threads=1"])
+        .env("PIPEBOT_TEST_ROLE", role)
+        .envs(bus.child_env());
+    cmd
+}
+
+/// The role this process was re-executed for, if any.
+pub fn child_role() -> Option<String> {
+    std::env::var("PIPEBOT_TEST_ROLE").ok()
+}
