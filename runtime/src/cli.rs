@@ -74,23 +74,38 @@ pub fn main() -> ExitCode {
     match cli.command {
         Command::CheckConfig { ref file } => {
             let file = file.clone().or(cli.config.clone());
-            match load_config(file.as_deref().map(Some).unwrap_or(None)) {
-                Ok(l) => {
-                    match &l.file {
-                        Some(f) => println!("# effective configuration from {}", f.display()),
-                        None => println!("# effective configuration: compiled-in defaults"),
-                    }
-                    print!("{}", l.config.to_toml());
-                    ExitCode::SUCCESS
-                }
-                Err(code) => code,
+            let l = match load_config(file.as_deref()) {
+                Ok(l) => l,
+                Err(code) => return code,
+            };
+            let route = match load_route(&l) {
+                Ok(r) => r,
+                Err(code) => return code,
+            };
+            match &l.file {
+                Some(f) => println!("# effective configuration from {}", f.display()),
+                None => println!("# effective configuration: compiled-in defaults"),
             }
+            if let (Some(path), Some(r)) = (l.route_map_path(), &route) {
+                println!(
+                    "# route map {}: \"{}\", {} configurations, {:.2} m",
+                    path.display(),
+                    r.name(),
+                    r.configuration_count(),
+                    r.total_length_m()
+                );
+            }
+            print!("{}", l.config.to_toml());
+            ExitCode::SUCCESS
         }
         Command::Run { ref only } => {
             let loaded = match load_config(cli.config.as_deref()) {
                 Ok(l) => l,
                 Err(code) => return code,
             };
+            if let Err(code) = load_route(&loaded) {
+                return code;
+            }
             run(loaded, only.as_deref())
         }
         Command::List => with_tool_bus(cli.config.as_deref(), "pipebot-list", tools::list),
@@ -117,6 +132,18 @@ fn load_config(explicit: Option<&std::path::Path>) -> Result<Loaded, ExitCode> {
     let file = pipebot_config::find_config_file(explicit);
     Config::load(file.as_deref()).map_err(|e| {
         eprintln!("pipebot: {e}");
+        ExitCode::from(EXIT_USAGE)
+    })
+}
+
+/// Loads and validates the route map the configuration names; on failure prints the one-line
+/// error (file:line:col: key: what is expected) and gives exit code 2.
+fn load_route(loaded: &Loaded) -> Result<Option<pipebot_route::RouteMap>, ExitCode> {
+    let Some(path) = loaded.route_map_path() else {
+        return Ok(None);
+    };
+    pipebot_route::RouteMap::load(&path).map(Some).map_err(|e| {
+        eprintln!("pipebot: route map: {e}");
         ExitCode::from(EXIT_USAGE)
     })
 }
@@ -196,11 +223,9 @@ fn run(loaded: Loaded, only: Option<&str>) -> ExitCode {
     let mut started = std::collections::BTreeSet::new();
     let total = names.len();
     let outcome = supervisor.run(|ev| match ev {
-        Event::Started(name) => {
-            if started.insert(*name) && started.len() == total {
-                tracing::info!("all components up");
-                notify::ready(&format!("running: {}", names.join(", ")));
-            }
+        Event::Started(name) if started.insert(*name) && started.len() == total => {
+            tracing::info!("all components up");
+            notify::ready(&format!("running: {}", names.join(", ")));
         }
         Event::StopRequested => notify::stopping(),
         Event::GaveUp(name, _) => notify::status(&format!("{name} failed; stopping")),

@@ -242,3 +242,168 @@ fn panic_message(panic: &Box<dyn std::any::Any + Send>) -> String {
         "panicked".to_owned()
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use std::sync::atomic::AtomicU32;
+
+    use super::*;
+    use crate::component::{Component, Context};
+    use pipebot_system_tests::TestBus;
+
+    struct Flaky {
+        runs: Arc<AtomicU32>,
+        panics_first: u32,
+    }
+
+    impl Component for Flaky {
+        fn run(&mut self, ctx: &mut Context) -> anyhow::Result<()> {
+            let n = self.runs.fetch_add(1, Ordering::SeqCst);
+            if n < self.panics_first {
+                panic!("flaky run {n}");
+            }
+            while !ctx.should_stop() {
+                ctx.tick(pipebot_msgs::ComponentState::Running);
+                ctx.sleep(Duration::from_millis(10));
+            }
+            Ok(())
+        }
+    }
+
+    struct Stubborn;
+
+    impl Component for Stubborn {
+        fn run(&mut self, _ctx: &mut Context) -> anyhow::Result<()> {
+            // Ignores the stop flag: the supervisor must not wait for it forever.
+            std::thread::sleep(Duration::from_secs(30));
+            Ok(())
+        }
+    }
+
+    fn config(max_restarts: u32) -> Arc<Config> {
+        let mut c = Config::default();
+        c.supervisor.max_restarts = max_restarts;
+        c.supervisor.restart_backoff_ms = 5;
+        c.supervisor.restart_backoff_max_ms = 20;
+        c.supervisor.shutdown_timeout_ms = 200;
+        Arc::new(c)
+    }
+
+    fn spec(name: &'static str, f: crate::component::Factory) -> Spec {
+        Spec {
+            name,
+            source: pipebot_msgs::source::TOOL,
+            about: "test",
+            factory: f,
+        }
+    }
+
+    #[test]
+    fn panicked_component_is_restarted_with_backoff_then_stops_on_request() {
+        let bus = TestBus::new();
+        let runs = Arc::new(AtomicU32::new(0));
+        let r = runs.clone();
+        let sup = Supervisor::new(
+            config(3),
+            bus.options("sup"),
+            vec![spec(
+                "flaky",
+                Arc::new(move |_| {
+                    Ok(Box::new(Flaky {
+                        runs: r.clone(),
+                        panics_first: 2,
+                    }) as Box<dyn Component>)
+                }),
+            )],
+        );
+        let handle = sup.handle();
+        let mut events = Vec::new();
+        let outcome = sup.run(|e| {
+            events.push(e.clone());
+            // Once the third run is up, ask for shutdown.
+            if matches!(e, Event::Started(_)) && runs.load(Ordering::SeqCst) == 3 {
+                handle.stop();
+            }
+        });
+        assert_eq!(outcome, Outcome::Stopped);
+        let restarts: Vec<_> = events
+            .iter()
+            .filter_map(|e| match e {
+                Event::Restarting(_, d) => Some(*d),
+                _ => None,
+            })
+            .collect();
+        // Backoff doubles: 5 ms, then 10 ms.
+        assert_eq!(
+            restarts,
+            vec![Duration::from_millis(5), Duration::from_millis(10)]
+        );
+        assert_eq!(
+            events
+                .iter()
+                .filter(|e| matches!(e, Event::Started(_)))
+                .count(),
+            3
+        );
+        assert!(events.contains(&Event::Exited("flaky")));
+    }
+
+    #[test]
+    fn component_failing_beyond_its_restarts_stops_the_daemon() {
+        let bus = TestBus::new();
+        let sup = Supervisor::new(
+            config(2),
+            bus.options("sup"),
+            vec![
+                spec(
+                    "broken",
+                    Arc::new(|_| Err(anyhow::anyhow!("device missing"))),
+                ),
+                spec(
+                    "healthy",
+                    Arc::new(|_| {
+                        Ok(Box::new(Flaky {
+                            runs: Arc::new(AtomicU32::new(0)),
+                            panics_first: 0,
+                        }) as Box<dyn Component>)
+                    }),
+                ),
+            ],
+        );
+        let mut events = Vec::new();
+        let outcome = sup.run(|e| events.push(e.clone()));
+        assert_eq!(
+            outcome,
+            Outcome::Failed("broken", "device missing".to_owned())
+        );
+        assert_eq!(
+            events
+                .iter()
+                .filter(|e| matches!(e, Event::Restarting("broken", _)))
+                .count(),
+            2
+        );
+        // The healthy component was stopped and exited in time.
+        assert!(events.contains(&Event::Exited("healthy")));
+    }
+
+    #[test]
+    fn shutdown_does_not_wait_beyond_its_timeout_for_a_stuck_component() {
+        let bus = TestBus::new();
+        let sup = Supervisor::new(
+            config(0),
+            bus.options("sup"),
+            vec![spec(
+                "stubborn",
+                Arc::new(|_| Ok(Box::new(Stubborn) as Box<dyn Component>)),
+            )],
+        );
+        let handle = sup.handle();
+        let outcome = sup.run(|e| {
+            if matches!(e, Event::Started(_)) {
+                handle.stop();
+            }
+        });
+        assert_eq!(outcome, Outcome::StopTimedOut(vec!["stubborn"]));
+    }
+}

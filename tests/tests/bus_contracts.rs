@@ -63,7 +63,10 @@ fn second_publisher_on_exclusive_topics_is_refused_across_processes() {
     let safety = me
         .publisher(&topics::SAFETY, source::id(source::TOOL, 0))
         .err();
-    for (name, err) in [(topics::MOTOR_CMD.name, motor), (topics::SAFETY.name, safety)] {
+    for (name, err) in [
+        (topics::MOTOR_CMD.name, motor),
+        (topics::SAFETY.name, safety),
+    ] {
         let err = err.unwrap_or_else(|| panic!("second publisher on {name} was accepted"));
         assert!(
             matches!(err, BusError::PublisherLimit { max: 1, .. }),
@@ -77,7 +80,9 @@ fn second_publisher_on_exclusive_topics_is_refused_across_processes() {
     let _a = me
         .publisher(&topics::IMU, source::id(source::BMI160, 0))
         .unwrap();
-    let _b = me.publisher(&topics::IMU, source::id(source::SIM, 0)).unwrap();
+    let _b = me
+        .publisher(&topics::IMU, source::id(source::SIM, 0))
+        .unwrap();
 
     drop(child.stdin.take());
     assert!(child.wait().unwrap().success());

@@ -24,7 +24,6 @@ mod subscriber;
 mod waiter;
 
 use std::path::PathBuf;
-use std::time::Duration;
 
 use iceoryx2::config::Config as IoxConfig;
 use iceoryx2::prelude::*;
@@ -51,7 +50,8 @@ pub struct BusOptions {
     pub prefix: Option<String>,
     /// Name of this node as shown by `pipebot list` (component name or tool name).
     pub node_name: String,
-    /// Remove the files of nodes whose process died (SIGKILL, power loss) before opening.
+    /// Remove the files of nodes whose process died (SIGKILL, power loss) when this node is
+    /// created and dropped (iceoryx2's own cleanup, switched by this flag).
     pub cleanup_dead_nodes: bool,
 }
 
@@ -101,6 +101,11 @@ impl BusOptions {
                     reason: format!("{e:?} (letters, digits, '_', '-', '.')"),
                 })?;
         }
+        // iceoryx2 removes what processes killed by SIGKILL or power loss left behind when a
+        // node is created or dropped; tools that may run as another user leave that to the
+        // daemon.
+        config.global.node.cleanup_dead_nodes_on_creation = self.cleanup_dead_nodes;
+        config.global.node.cleanup_dead_nodes_on_destruction = self.cleanup_dead_nodes;
         Ok(config)
     }
 }
@@ -121,8 +126,8 @@ impl std::fmt::Debug for Bus {
 }
 
 impl Bus {
-    /// Opens the bus: routes iceoryx2's logging into tracing, removes dead nodes' leftovers if
-    /// asked, and creates this participant's node. Signal handling stays with the caller.
+    /// Opens the bus: routes iceoryx2's logging into tracing and creates this participant's
+    /// node (removing dead nodes' leftovers if asked). Signal handling stays with the caller.
     pub fn open(options: &BusOptions) -> Result<Self, BusError> {
         route_iceoryx2_logs_into_tracing();
         let config = options.iceoryx2_config()?;
@@ -133,12 +138,11 @@ impl Bus {
                 source: e,
             })?;
         }
-        if options.cleanup_dead_nodes {
-            let removed = cleanup_dead_nodes(&config);
-            if removed > 0 {
-                tracing::info!(removed, "removed the bus files of dead processes");
-            }
-        }
+        let dead = if options.cleanup_dead_nodes {
+            dead_nodes(&config)
+        } else {
+            0
+        };
         let name = NodeName::new(&options.node_name).map_err(|e| BusError::BadOption {
             what: "node name",
             value: options.node_name.clone(),
@@ -150,6 +154,10 @@ impl Bus {
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Ipc>()
             .map_err(|e| error::classify_access(&options.root, &config, format!("{e:?}")))?;
+        if dead > 0 {
+            // iceoryx2 removed them while creating our node.
+            tracing::info!(dead, "removed the bus files of processes that died");
+        }
         Ok(Self {
             node,
             config,
@@ -215,22 +223,16 @@ impl Bus {
     }
 }
 
-/// Removes the bus files of processes that died without cleaning up; returns how many.
-pub fn cleanup_dead_nodes(config: &IoxConfig) -> usize {
-    let mut removed = 0;
-    let result = Node::<Ipc>::list(config, |state| {
-        if let NodeState::Dead(view) = state {
-            match view.blocking_remove_stale_resources(Duration::from_millis(500)) {
-                Ok(()) => removed += 1,
-                Err(e) => tracing::warn!("could not remove a dead node's bus files: {e:?}"),
-            }
+/// Nodes on the bus whose process died without cleaning up (what a SIGKILL leaves).
+pub fn dead_nodes(config: &IoxConfig) -> usize {
+    let mut dead = 0;
+    let _ = Node::<Ipc>::list(config, |state| {
+        if matches!(state, NodeState::Dead(_)) {
+            dead += 1;
         }
         CallbackProgression::Continue
     });
-    if let Err(e) = result {
-        tracing::debug!("listing the bus nodes failed: {e:?}");
-    }
-    removed
+    dead
 }
 
 /// Host monotonic time in ns (CLOCK_MONOTONIC), the time base of every `Header::stamp_ns`;

@@ -26,6 +26,27 @@ pub struct Loaded {
     pub file: Option<PathBuf>,
 }
 
+impl Loaded {
+    /// The route map file, resolved against the config file's directory; `None` when the
+    /// configuration names none.
+    pub fn route_map_path(&self) -> Option<PathBuf> {
+        let map = &self.config.route.map;
+        if map.as_os_str().is_empty() {
+            return None;
+        }
+        if map.is_absolute() {
+            return Some(map.clone());
+        }
+        let base = self
+            .file
+            .as_deref()
+            .and_then(Path::parent)
+            .map(Path::to_path_buf)
+            .unwrap_or_default();
+        Some(base.join(map))
+    }
+}
+
 /// The config file to use: the explicit one, else `$PIPEBOT_CONFIG`, else
 /// `/etc/pipebot/pipebot.toml` if it exists, else none (compiled-in defaults).
 pub fn find_config_file(explicit: Option<&Path>) -> Option<PathBuf> {

@@ -290,15 +290,15 @@ impl Default for ControlConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RouteConfig {
-    /// Route map file (TOML, see schemas/route); relative paths are relative to the config
-    /// file's directory. Empty: no mission.
+    /// Route map file (TOML, see schemas/route); a relative path is relative to the config
+    /// file's directory. Empty: no mission (the compiled-in default).
     pub map: PathBuf,
 }
 
 impl Default for RouteConfig {
     fn default() -> Self {
         Self {
-            map: PathBuf::from("routes/default.toml"),
+            map: PathBuf::new(),
         }
     }
 }

@@ -30,7 +30,22 @@ fn err(text: &str) -> (String, String) {
 #[test]
 fn documented_default_file_equals_compiled_defaults() {
     let loaded = Config::load_with_env(Some(&deploy_default()), Vec::new()).unwrap();
-    assert_eq!(loaded.config, Config::default());
+    // The one difference: the installed file names the default route map, resolved next
+    // to the file.
+    let mut expected = Config::default();
+    expected.route.map = "routes/default.toml".into();
+    assert_eq!(loaded.config, expected);
+    let map = loaded.route_map_path().unwrap();
+    assert!(
+        map.ends_with("deploy/routes/default.toml") && map.exists(),
+        "{map:?}"
+    );
+    assert_eq!(
+        Config::load_with_env(None, Vec::new())
+            .unwrap()
+            .route_map_path(),
+        None
+    );
 }
 
 #[test]

@@ -1,0 +1,374 @@
+//! The `pipebot` executable from the outside: diagnostic tools attached from another
+//! process, bad input, and a daemon killed with SIGKILL restarting cleanly.
+
+use std::io::{BufRead, BufReader, Write};
+use std::process::{Command, Output, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use pipebot_msgs::{ImuSample, source, topics};
+use pipebot_system_tests::TestBus;
+
+/// Sample-time spacing of the test publisher: 200 Hz.
+const PERIOD_NS: u64 = 5_000_000;
+
+fn pipebot(bus: &TestBus) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_pipebot"));
+    // No installed config and no stray overrides: the test bus only.
+    cmd.env_remove("PIPEBOT_CONFIG")
+        .env("PIPEBOT_CONFIG", "")
+        .env_remove("RUST_LOG")
+        .envs(bus.pipebot_env());
+    cmd
+}
+
+/// Publishes IMU samples on `bus` from a thread (ports are bound to their thread) until
+/// dropped: sample `i` has stamp `i·5 ms` and accel x = `i`. Wall-clock pacing is faster
+/// than the stamps, on purpose: rates must come from the stamps.
+struct ImuPublisher {
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl ImuPublisher {
+    fn start(bus: &TestBus) -> Self {
+        let opts = bus.options("test-imu");
+        let stop = Arc::new(AtomicBool::new(false));
+        let flag = stop.clone();
+        let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+        let thread = std::thread::spawn(move || {
+            let bus = pipebot_bus::Bus::open(&opts).unwrap();
+            let mut p = bus
+                .publisher(&topics::IMU, source::id(source::BMI160, 0))
+                .unwrap();
+            ready_tx.send(()).unwrap();
+            let mut i = 0u64;
+            while !flag.load(Ordering::Relaxed) {
+                let mut s = ImuSample::default();
+                s.header.stamp_ns = 1_000_000_000 + i * PERIOD_NS;
+                s.accel_m_s2 = [i as f32, 0.5, 9.81];
+                s.sensor_time = i as u32;
+                p.publish(s).unwrap();
+                i += 1;
+                std::thread::sleep(Duration::from_millis(1));
+            }
+        });
+        ready_rx.recv().unwrap();
+        Self {
+            stop,
+            thread: Some(thread),
+        }
+    }
+}
+
+impl Drop for ImuPublisher {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+fn run_ok(cmd: &mut Command) -> String {
+    let out = cmd.output().unwrap();
+    assert!(
+        out.status.success(),
+        "{:?} failed: {}\n{}",
+        cmd,
+        out.status,
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8(out.stdout).unwrap()
+}
+
+#[test]
+fn echo_in_another_process_receives_the_published_samples() {
+    let bus = TestBus::new();
+    let _p = ImuPublisher::start(&bus);
+    let out = run_ok(pipebot(&bus).args(["echo", "pipebot/imu", "--json", "-n", "20"]));
+    let samples: Vec<serde_json::Value> = out
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(samples.len(), 20);
+    let mut last_seq = None;
+    for s in &samples {
+        let seq = s["header"]["seq"].as_u64().unwrap();
+        // Fields decode to what was published.
+        assert_eq!(
+            s["header"]["stamp_ns"].as_u64().unwrap(),
+            1_000_000_000 + seq * PERIOD_NS
+        );
+        assert_eq!(s["accel_m_s2"][0].as_f64().unwrap(), seq as f64);
+        assert_eq!(
+            s["header"]["source"].as_u64().unwrap(),
+            source::id(source::BMI160, 0) as u64
+        );
+        if let Some(l) = last_seq {
+            assert!(seq > l, "samples out of order");
+        }
+        last_seq = Some(seq);
+    }
+    // The text format is the debug form.
+    let text = run_ok(pipebot(&bus).args(["echo", "pipebot/imu", "-n", "1"]));
+    assert!(text.starts_with("ImuSample { header: Header {"), "{text}");
+}
+
+#[test]
+fn hz_reports_the_rate_of_the_sample_stamps() {
+    let bus = TestBus::new();
+    let _p = ImuPublisher::start(&bus);
+    let out =
+        run_ok(pipebot(&bus).args(["hz", "pipebot/imu", "--duration", "1.5", "--window", "50"]));
+    let last = out.lines().last().unwrap();
+    let rate: f64 = last
+        .split("rate ")
+        .nth(1)
+        .and_then(|r| r.split(' ').next())
+        .and_then(|r| r.parse().ok())
+        .unwrap_or_else(|| panic!("no rate in {last:?}"));
+    // Stamps are exactly 5 ms apart whatever the wall clock did.
+    assert!((rate - 200.0).abs() < 0.01, "{last}");
+    assert!(last.contains("jitter(std) 0.000 ms"), "{last}");
+}
+
+#[test]
+fn list_shows_publishers_and_subscribers() {
+    let bus = TestBus::new();
+    let _p = ImuPublisher::start(&bus);
+    let listener = bus.open("test-listener");
+    let _s = listener.subscriber(&topics::IMU).unwrap();
+    let out = run_ok(pipebot(&bus).arg("list"));
+    let line = out
+        .lines()
+        .find(|l| l.starts_with("pipebot/imu "))
+        .unwrap_or_else(|| panic!("{out}"));
+    let cols: Vec<&str> = line.split_whitespace().collect();
+    assert_eq!(cols, ["pipebot/imu", "pipebot.ImuSample.v1", "1", "1"]);
+    let safety = out
+        .lines()
+        .find(|l| l.starts_with("pipebot/safety "))
+        .unwrap();
+    assert!(
+        safety.contains(" - "),
+        "absent topic shown as present: {safety}"
+    );
+}
+
+#[test]
+fn unknown_topic_is_a_usage_error() {
+    let bus = TestBus::new();
+    let out = pipebot(&bus)
+        .args(["echo", "pipebot/nope"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("unknown topic \"pipebot/nope\"; pipebot topics: pipebot/imu"),
+        "{err}"
+    );
+}
+
+fn check_config(bus: &TestBus, text: &str, name: &str) -> (Output, String) {
+    let path = bus.root().join(name);
+    std::fs::File::create(&path)
+        .unwrap()
+        .write_all(text.as_bytes())
+        .unwrap();
+    let out = pipebot(bus)
+        .args(["check-config", path.to_str().unwrap()])
+        .output()
+        .unwrap();
+    (out, path.display().to_string())
+}
+
+/// One line on stderr, exit code 2, nothing on stdout, no panic.
+fn assert_usage_error(out: &Output, expected: &str) {
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(out.stdout.is_empty());
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(!err.contains("panicked"), "{err}");
+    assert!(err.contains(expected), "expected {expected:?} in {err:?}");
+}
+
+#[test]
+fn check_config_accepts_the_documented_default() {
+    let bus = TestBus::new();
+    let file = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/pipebot.toml");
+    let out = run_ok(pipebot(&bus).args(["check-config", file]));
+    assert!(out.contains("# route map "), "{out}");
+    assert!(
+        out.contains("[link]\nport = \"/dev/pipebot-mcu\"\nbaud = 1000000"),
+        "{out}"
+    );
+}
+
+#[test]
+fn check_config_refuses_bad_input_with_exit_code_2_and_one_located_message() {
+    let bus = TestBus::new();
+    let (out, f) = check_config(
+        &bus,
+        "[link]\nport = \"/dev/x\"\nbaud_rate = 9600\n",
+        "a.toml",
+    );
+    assert_usage_error(
+        &out,
+        &format!("{f}:3:1: link.baud_rate: unknown key; expected one of: baud,"),
+    );
+    let (out, f) = check_config(&bus, "[imu]\nodr_hz = \"fast\"\n", "b.toml");
+    assert_usage_error(&out, &format!("{f}:2:1: imu.odr_hz: wrong type"));
+    let (out, f) = check_config(&bus, "[sonar]\nperiod_ms = 10\n", "c.toml");
+    assert_usage_error(
+        &out,
+        &format!("{f}:2:1: sonar.period_ms: 10 ms: the HC-SR04 needs at least 60 ms"),
+    );
+    let (out, f) = check_config(&bus, "[bus\nroot = 1\n", "d.toml");
+    assert_usage_error(&out, &format!("{f}:1:"));
+
+    let missing = bus.root().join("missing.toml");
+    let out = pipebot(&bus)
+        .args(["check-config", missing.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_usage_error(
+        &out,
+        &format!("{}: config file not found", missing.display()),
+    );
+
+    // A malformed route map named by the config.
+    let route = bus.root().join("route.toml");
+    std::fs::write(
+        &route,
+        "name = \"x\"\ndiameter_m = 0.3556\n[[segment]]\nkind = \"straight\"\nlength_m = -2.0\n",
+    )
+    .unwrap();
+    let (out, _) = check_config(
+        &bus,
+        &format!("[route]\nmap = \"{}\"\n", route.display()),
+        "e.toml",
+    );
+    assert_usage_error(
+        &out,
+        &format!("route map: {}:5:12: segment[0].length_m:", route.display()),
+    );
+
+    // The same rules apply to `run`.
+    let out = pipebot(&bus)
+        .args([
+            "run",
+            "--config",
+            bus.root().join("a.toml").to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert_usage_error(&out, "link.baud_rate: unknown key");
+    let out = pipebot(&bus)
+        .args(["run", "--only", "nosuch"])
+        .output()
+        .unwrap();
+    assert_usage_error(
+        &out,
+        "--only: unknown component \"nosuch\"; known components: health",
+    );
+    // An environment override with a typo.
+    let out = pipebot(&bus)
+        .args(["check-config"])
+        .env("PIPEBOT__LINK__BAUDRATE", "9600")
+        .output()
+        .unwrap();
+    assert_usage_error(
+        &out,
+        "environment variable PIPEBOT__LINK__BAUDRATE: link.baudrate: unknown key",
+    );
+}
+
+/// Waits (generously: shared machines are slow) for the next heartbeat of the daemon.
+fn next_heartbeat(
+    sub: &mut pipebot_bus::Subscriber<pipebot_msgs::Heartbeat>,
+) -> pipebot_msgs::Heartbeat {
+    let deadline = Instant::now() + Duration::from_secs(30);
+    loop {
+        if let Some(h) = sub.receive_copy().unwrap() {
+            return h;
+        }
+        assert!(Instant::now() < deadline, "no heartbeat from the daemon");
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+#[test]
+fn daemon_killed_with_sigkill_restarts_cleanly_and_stops_on_sigterm() {
+    let bus = TestBus::new();
+    // The observer must not clean up itself: the daemon has to.
+    let mut opts = bus.options("test-observer");
+    opts.cleanup_dead_nodes = false;
+    let observer = pipebot_bus::Bus::open(&opts).unwrap();
+    let mut beats = observer.subscriber(&topics::HEARTBEAT).unwrap();
+
+    let mut first = pipebot(&bus)
+        .arg("run")
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    let h = next_heartbeat(&mut beats);
+    assert_eq!(h.component.as_str(), "health");
+    assert_eq!(h.pid, first.id());
+    first.kill().unwrap(); // SIGKILL: no cleanup at all
+    first.wait().unwrap();
+    let dead_before = pipebot_bus::dead_nodes(observer.iceoryx2_config());
+    assert!(dead_before >= 1, "SIGKILL left no dead node?");
+    while beats.receive().unwrap().is_some() {}
+
+    let mut second = pipebot(&bus)
+        .arg("run")
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let h = loop {
+        let h = next_heartbeat(&mut beats);
+        if h.pid == second.id() {
+            break h;
+        }
+    };
+    assert_eq!(h.restarts, 0);
+    assert_eq!(
+        pipebot_bus::dead_nodes(observer.iceoryx2_config()),
+        0,
+        "the restarted daemon left the killed one's node files behind"
+    );
+    // The dead daemon's publisher was cleaned up: exactly one heartbeat publisher remains.
+    let status = observer.topic_status().unwrap();
+    let hb = status
+        .iter()
+        .find(|t| t.name == "pipebot/heartbeat")
+        .unwrap();
+    assert_eq!(
+        hb.publishers, 1,
+        "stale publisher of the killed daemon left behind"
+    );
+
+    // SIGTERM: a clean stop with exit code 0 and the supervisor's stop message.
+    let pid = second.id() as i32;
+    assert!(
+        Command::new("kill")
+            .args(["-TERM", &pid.to_string()])
+            .status()
+            .unwrap()
+            .success()
+    );
+    let status = second.wait().unwrap();
+    assert!(status.success(), "{status}");
+    let mut log = String::new();
+    for line in BufReader::new(second.stderr.take().unwrap()).lines() {
+        log.push_str(&line.unwrap());
+        log.push('\n');
+    }
+    assert!(log.contains("termination requested"), "{log}");
+    assert!(log.contains("pipebot stopped"), "{log}");
+    assert!(!log.contains("did not stop in time"), "{log}");
+}
