@@ -22,10 +22,14 @@ pub struct Config {
     pub sonar: SonarConfig,
     /// Physical robot (the paper's table A.2 by default).
     pub robot: RobotConfig,
+    /// Encoders and L298N motor bridges.
+    pub motor: MotorConfig,
     /// Motion control loop.
     pub control: ControlConfig,
     /// Route map.
     pub route: RouteConfig,
+    /// The virtual MCU and its plant (`pipebot sim`, `pipebot run --sim`, the HIL tests).
+    pub sim: SimConfig,
 }
 
 /// `[bus]`: the iceoryx2 bus.
@@ -126,6 +130,8 @@ pub struct LinkConfig {
     pub reconnect_backoff_max_ms: u64,
     /// Heartbeat (clock sync round trips) rate, Hz.
     pub heartbeat_hz: f64,
+    /// Rate of the MCU's status reports (battery, currents, faults), Hz.
+    pub status_hz: f64,
 }
 
 impl Default for LinkConfig {
@@ -137,6 +143,7 @@ impl Default for LinkConfig {
             reconnect_backoff_ms: 250,
             reconnect_backoff_max_ms: 5_000,
             heartbeat_hz: 5.0,
+            status_hz: 10.0,
         }
     }
 }
@@ -173,10 +180,12 @@ impl Default for ImuConfig {
     }
 }
 
-/// `[sonar]`: the forward HC-SR04.
+/// `[sonar]`: the forward rangefinder.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct SonarConfig {
+    /// Sensor model; only `hcsr04` today (it does not work under water).
+    pub kind: RangeSensorKind,
     /// Measurement period, ms (the HC-SR04 needs at least 60).
     pub period_ms: u32,
     /// Echo timeout after which the MCU reports "no echo", µs (the sensor's own is ~38 000).
@@ -185,11 +194,26 @@ pub struct SonarConfig {
     pub medium: Medium,
     /// Temperature of the medium, °C.
     pub temperature_c: f64,
+    /// Shortest distance the sensor measures, m (HC-SR04: 0.02).
+    pub min_range_m: f64,
+    /// Longest distance the sensor measures, m (HC-SR04: 4.0).
+    pub max_range_m: f64,
+}
+
+/// Rangefinder models.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RangeSensorKind {
+    /// The HC-SR04 ultrasonic module (air only).
+    Hcsr04,
 }
 
 impl Default for SonarConfig {
     fn default() -> Self {
         Self {
+            kind: RangeSensorKind::Hcsr04,
+            min_range_m: 0.02,
+            max_range_m: 4.0,
             period_ms: 60,
             echo_timeout_us: 38_000,
             medium: Medium::Air,
@@ -263,6 +287,83 @@ impl Default for RobotConfig {
             max_pipe_diameter_m: 0.508,
             encoder_ppr: 11,
             gear_ratio: 34.0,
+        }
+    }
+}
+
+/// `[motor]`: encoders and L298N bridges, and the safety gate in front of them.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MotorConfig {
+    /// Encoder report rate, Hz (`pipebot/wheels` is published at this rate).
+    pub encoder_rate_hz: f64,
+    /// Voltage the L298N loses between battery and motor, V (about 2 V at 1 A).
+    pub bridge_drop_v: f64,
+    /// Largest PWM duty the driver sends, 0–1.
+    pub max_duty: f64,
+    /// Direction of each motor: +1, or −1 for a motor wired the other way round (written by
+    /// `pipebot calibrate`).
+    pub polarity: [i8; 3],
+    /// A motor command older than this is stale and the driver brakes, ms (two control
+    /// periods at 200 Hz).
+    pub command_timeout_ms: f64,
+    /// An "armed" safety state older than this is stale and the driver brakes, ms.
+    pub safety_timeout_ms: f64,
+    /// Arm without a watchdog on `pipebot/safety` (bench tests only; never on a robot in a
+    /// pipe: a dead controller is then still caught by the command timeout, a dead watchdog
+    /// is not).
+    pub arm_without_watchdog: bool,
+    /// Whether the L298N current-sense pins are wired to the MCU's ADC; otherwise currents
+    /// are estimated from the motor model.
+    pub current_sense: bool,
+}
+
+impl Default for MotorConfig {
+    fn default() -> Self {
+        Self {
+            encoder_rate_hz: 200.0,
+            bridge_drop_v: 2.0,
+            max_duty: 1.0,
+            polarity: [1, 1, 1],
+            command_timeout_ms: 10.0,
+            safety_timeout_ms: 100.0,
+            arm_without_watchdog: false,
+            current_sense: false,
+        }
+    }
+}
+
+/// `[sim]`: the virtual MCU and the plant behind it.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimConfig {
+    /// How much faster the virtual MCU's crystal runs than the host clock, ppm.
+    pub clock_drift_ppm: f64,
+    /// The virtual MCU's µs clock at start (so its time does not start at the host's).
+    pub clock_start_us: u32,
+    /// Pace the virtual MCU's bytes at the link's baud rate (a pty ignores baud).
+    pub pace_bytes: bool,
+    /// Battery voltage of the plant, V.
+    pub battery_v: f64,
+    /// Distance from the robot to the wall ahead at start (the simple plant's straight
+    /// pipe), m.
+    pub wall_distance_m: f64,
+    /// Time constant of the simple plant's wheel speed response to voltage, s.
+    pub wheel_time_constant_s: f64,
+    /// Wheel speed per volt at steady state of the simple plant, rad/s per V.
+    pub wheel_speed_per_volt: f64,
+}
+
+impl Default for SimConfig {
+    fn default() -> Self {
+        Self {
+            clock_drift_ppm: 200.0,
+            clock_start_us: 4_000_000_000,
+            pace_bytes: true,
+            battery_v: 12.0,
+            wall_distance_m: 3.0,
+            wheel_time_constant_s: 0.05,
+            wheel_speed_per_volt: 1.0,
         }
     }
 }

@@ -248,6 +248,88 @@ impl Config {
         }
         range("robot.gear_ratio", r.gear_ratio, 1.0, 1000.0, "")?;
 
+        range("sonar.min_range_m", so.min_range_m, 0.0, 1.0, "m")?;
+        range("sonar.max_range_m", so.max_range_m, 0.1, 50.0, "m")?;
+        if so.max_range_m <= so.min_range_m {
+            return fail(
+                "sonar.max_range_m",
+                format!(
+                    "{} m must exceed sonar.min_range_m ({} m)",
+                    so.max_range_m, so.min_range_m
+                ),
+            );
+        }
+        // The echo of the farthest wall must come back before the timeout.
+        let flight_us = 2.0 * so.max_range_m / self.sonar.sound_speed_m_s() * 1e6;
+        if flight_us > so.echo_timeout_us as f64 {
+            return fail(
+                "sonar.echo_timeout_us",
+                format!(
+                    "{} µs is shorter than the echo from sonar.max_range_m ({} m: {:.0} µs)",
+                    so.echo_timeout_us, so.max_range_m, flight_us
+                ),
+            );
+        }
+        range("link.status_hz", l.status_hz, 0.5, 100.0, "Hz")?;
+
+        let m = &self.motor;
+        range(
+            "motor.encoder_rate_hz",
+            m.encoder_rate_hz,
+            10.0,
+            1000.0,
+            "Hz",
+        )?;
+        range("motor.bridge_drop_v", m.bridge_drop_v, 0.0, 5.0, "V")?;
+        range("motor.max_duty", m.max_duty, 0.0, 1.0, "")?;
+        for (n, p) in m.polarity.iter().enumerate() {
+            if !matches!(p, 1 | -1) {
+                return fail(
+                    &format!("motor.polarity[{n}]"),
+                    format!("{p}: expected 1 or -1"),
+                );
+            }
+        }
+        range(
+            "motor.command_timeout_ms",
+            m.command_timeout_ms,
+            1.0,
+            1000.0,
+            "ms",
+        )?;
+        range(
+            "motor.safety_timeout_ms",
+            m.safety_timeout_ms,
+            10.0,
+            2000.0,
+            "ms",
+        )?;
+
+        let sim = &self.sim;
+        range(
+            "sim.clock_drift_ppm",
+            sim.clock_drift_ppm,
+            -1000.0,
+            1000.0,
+            "ppm",
+        )?;
+        range("sim.battery_v", sim.battery_v, 3.0, 30.0, "V")?;
+        range("sim.wall_distance_m", sim.wall_distance_m, 0.05, 100.0, "m")?;
+        range(
+            "sim.wheel_time_constant_s",
+            sim.wheel_time_constant_s,
+            0.001,
+            10.0,
+            "s",
+        )?;
+        range(
+            "sim.wheel_speed_per_volt",
+            sim.wheel_speed_per_volt,
+            0.01,
+            100.0,
+            "rad/s/V",
+        )?;
+
         let c = &self.control;
         range("control.rate_hz", c.rate_hz, 10.0, 1600.0, "Hz")?;
         if c.rate_hz > i.odr_hz as f64 {
@@ -260,6 +342,16 @@ impl Config {
             );
         }
         range("control.max_voltage_v", c.max_voltage_v, 0.5, 24.0, "V")?;
+        let period_ms = 1e3 / c.rate_hz;
+        if m.command_timeout_ms < period_ms {
+            return fail(
+                "motor.command_timeout_ms",
+                format!(
+                    "{} ms is shorter than one control period ({period_ms:.1} ms at control.rate_hz): every command would be stale",
+                    m.command_timeout_ms
+                ),
+            );
+        }
         Ok(())
     }
 }

@@ -84,7 +84,7 @@ fn unknown_key_names_file_line_key_and_alternatives() {
     assert_eq!(
         msg,
         format!(
-            "{path}:3:1: link.bauds: unknown key; expected one of: baud, heartbeat_hz, hello_timeout_ms, port, reconnect_backoff_max_ms, reconnect_backoff_ms"
+            "{path}:3:1: link.bauds: unknown key; expected one of: baud, heartbeat_hz, hello_timeout_ms, port, reconnect_backoff_max_ms, reconnect_backoff_ms, status_hz"
         )
     );
 }
