@@ -126,6 +126,16 @@ code_enum! {
 }
 
 code_enum! {
+    /// Rangefinder model behind `pipebot/range`.
+    RangeSensor / RangeSensorCode {
+        /// Not known.
+        Unknown = 0,
+        /// HC-SR04 ultrasonic module (air only).
+        Hcsr04 = 1,
+    }
+}
+
+code_enum! {
     /// What an L298N channel does with its motor.
     MotorMode / MotorModeCode {
         /// Both bridge inputs equal, enable high: the motor is shorted (active brake).
@@ -244,7 +254,7 @@ bus_message! {
 
 bus_message! {
     /// One forward rangefinder measurement (`pipebot/range`, HC-SR04: every ≥ 60 ms).
-    RangeSample, type_name = "pipebot.RangeSample.v1", version = 1, size = 56,
+    RangeSample, type_name = "pipebot.RangeSample.v2", version = 2, size = 56,
     {
         /// Sample header; `stamp_ns` is the trigger time mapped to host time.
         pub header: Header,
@@ -263,8 +273,10 @@ bus_message! {
         pub sound_speed_m_s: f32,
         /// Outcome of the measurement.
         pub status: RangeStatusCode,
+        /// Sensor model that measured it.
+        pub sensor: RangeSensorCode,
         /// Reserved, zero.
-        pub reserved: [u8; 7],
+        pub reserved: [u8; 6],
     }
 }
 
