@@ -154,7 +154,7 @@ impl Default for LinkConfig {
 pub struct ImuConfig {
     /// I²C address: 0x68 (104), or 0x69 (105) with SDO high.
     pub i2c_address: u8,
-    /// Output data rate of accelerometer and gyro, Hz: one of 25, 50, 100, 200, 400, 800, 1600.
+    /// Output data rate of accelerometer and gyro, Hz: one of 25, 50, 100, 200, 400, 800.
     pub odr_hz: u32,
     /// Accelerometer range, ±g: 2, 4, 8 or 16.
     pub accel_range_g: u32,

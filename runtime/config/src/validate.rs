@@ -2,8 +2,9 @@
 
 use crate::model::Config;
 
-/// BMI160 output data rates (ODR code n gives 100·2^(n−8) Hz), usable by both accel and gyro.
-pub const BMI160_ODRS_HZ: [u32; 7] = [25, 50, 100, 200, 400, 800, 1600];
+/// BMI160 output data rates (ODR code n gives 100·2^(n−8) Hz) usable by both accel and gyro
+/// and streamable by the MCU (its shortest burst period is 1000 µs, so 1600 Hz is out).
+pub const BMI160_ODRS_HZ: [u32; 6] = [25, 50, 100, 200, 400, 800];
 /// Baud rates that the Mega's 16 MHz clock produces exactly (115 200 is 3.5 % off and cannot
 /// carry the IMU stream).
 pub const EXACT_BAUDS: [u32; 4] = [250_000, 500_000, 1_000_000, 2_000_000];

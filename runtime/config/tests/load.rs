@@ -138,7 +138,7 @@ fn out_of_range_names_line_and_allowed_values() {
     assert_eq!(
         msg,
         format!(
-            "{path}:3:1: imu.odr_hz: 300 Hz is not supported, expected one of 25, 50, 100, 200, 400, 800, 1600"
+            "{path}:3:1: imu.odr_hz: 300 Hz is not supported, expected one of 25, 50, 100, 200, 400, 800"
         )
     );
     let (msg, path) = err("[link]\nbaud = 115200\n");

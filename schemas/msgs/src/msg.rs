@@ -256,7 +256,8 @@ bus_message! {
     /// One forward rangefinder measurement (`pipebot/range`, HC-SR04: every ≥ 60 ms).
     RangeSample, type_name = "pipebot.RangeSample.v2", version = 2, size = 56,
     {
-        /// Sample header; `stamp_ns` is the trigger time mapped to host time.
+        /// Sample header; `stamp_ns` is the trigger time plus half the flight time (when the
+        /// sound reached the wall), mapped to host time.
         pub header: Header,
         /// Distance to the first wall ahead along the robot's x axis, m; NaN unless `status`
         /// is `Valid`.
