@@ -33,6 +33,21 @@ pub enum Command {
         /// the same bus), e.g. `--only health`.
         #[arg(long, value_name = "COMPONENTS")]
         only: Option<String>,
+        /// Start a virtual MCU (with its plant) in this process and run against it; prints
+        /// the robot's state once a second.
+        #[arg(long)]
+        sim: bool,
+    },
+    /// Start the virtual MCU alone and print its serial port, for the daemon or any serial
+    /// tool to attach to; runs until Ctrl-C.
+    Sim {
+        /// Route map whose pipe the plant drives in (today: the distance to the first wall
+        /// the rangefinder would see; the physical simulator will use the whole network).
+        #[arg(long, value_name = "FILE")]
+        network: Option<PathBuf>,
+        /// Also make this path a symlink to the pty (as a udev rule names the real MCU).
+        #[arg(long, value_name = "PATH")]
+        link: Option<PathBuf>,
     },
     /// Load and validate a configuration and print the effective result.
     CheckConfig {
@@ -98,7 +113,7 @@ pub fn main() -> ExitCode {
             print!("{}", l.config.to_toml());
             ExitCode::SUCCESS
         }
-        Command::Run { ref only } => {
+        Command::Run { ref only, sim } => {
             let loaded = match load_config(cli.config.as_deref()) {
                 Ok(l) => l,
                 Err(code) => return code,
@@ -106,7 +121,17 @@ pub fn main() -> ExitCode {
             if let Err(code) = load_route(&loaded) {
                 return code;
             }
-            run(loaded, only.as_deref())
+            run(loaded, only.as_deref(), sim)
+        }
+        Command::Sim {
+            ref network,
+            ref link,
+        } => {
+            let loaded = match load_config(cli.config.as_deref()) {
+                Ok(l) => l,
+                Err(code) => return code,
+            };
+            sim(loaded, network.as_deref(), link.as_deref())
         }
         Command::List => with_tool_bus(cli.config.as_deref(), "pipebot-list", tools::list),
         Command::Echo {
@@ -191,14 +216,86 @@ fn with_tool_bus(
     }
 }
 
-fn run(loaded: Loaded, only: Option<&str>) -> ExitCode {
+/// Starts the virtual MCU described by `config` with the simple plant.
+fn spawn_vmcu(
+    config: &Config,
+    link: Option<&std::path::Path>,
+) -> Result<pipebot_vmcu::VirtualMcu, ExitCode> {
+    let mut vcfg = pipebot_vmcu::VmcuConfig::from_config(config);
+    vcfg.link_path = link.map(std::path::Path::to_path_buf);
+    // A real IMU is never noise-free (and the driver rightly flags constant readings as
+    // frozen), so the simulated robot gets the BMI160's datasheet noise.
+    let mut params = pipebot_vmcu::SimplePlantParams::from_config(config);
+    params.imu_noise = Some(pipebot_vmcu::ImuNoise::bmi160(0x5EED));
+    let plant = Box::new(pipebot_vmcu::SimplePlant::new(params));
+    pipebot_vmcu::VirtualMcu::spawn(vcfg, plant).map_err(|e| {
+        eprintln!("pipebot: cannot start the virtual MCU: {e}");
+        ExitCode::from(EXIT_FAILURE)
+    })
+}
+
+fn sim(
+    mut loaded: Loaded,
+    network: Option<&std::path::Path>,
+    link: Option<&std::path::Path>,
+) -> ExitCode {
     logging::init(&loaded.config.log);
-    let specs = match crate::components::select(only) {
+    if let Some(path) = network {
+        let map = match pipebot_route::RouteMap::load(path) {
+            Ok(m) => m,
+            Err(e) => {
+                eprintln!("pipebot: route map: {e}");
+                return ExitCode::from(EXIT_USAGE);
+            }
+        };
+        // The simple plant drives a straight pipe: put its wall where the rangefinder
+        // would first see one from the insertion point, else at the end of the route.
+        loaded.config.sim.wall_distance_m = map
+            .wall_ahead_within(0.0, f64::INFINITY)
+            .unwrap_or_else(|| map.total_length_m());
+    }
+    let vmcu = match spawn_vmcu(&loaded.config, link) {
+        Ok(v) => v,
+        Err(code) => return code,
+    };
+    println!("virtual MCU on {}", vmcu.port_path().display());
+    if let Some(l) = vmcu.link_path() {
+        println!("  (symlink {})", l.display());
+    }
+    println!(
+        "attach with: PIPEBOT__LINK__PORT={} pipebot run",
+        vmcu.link_path().unwrap_or(&vmcu.port_path()).display()
+    );
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        let _ = signal_hook::flag::register(sig, stop.clone());
+    }
+    vmcu.run_until(&stop);
+    ExitCode::SUCCESS
+}
+
+fn run(loaded: Loaded, only: Option<&str>, sim: bool) -> ExitCode {
+    let mut loaded = loaded;
+    logging::init(&loaded.config.log);
+    let mut specs = match crate::components::select(only) {
         Ok(s) => s,
         Err(m) => {
             eprintln!("pipebot: {m}");
             return ExitCode::from(EXIT_USAGE);
         }
+    };
+    // Kept alive until the daemon stops.
+    let _vmcu = if sim {
+        let vmcu = match spawn_vmcu(&loaded.config, None) {
+            Ok(v) => v,
+            Err(code) => return code,
+        };
+        loaded.config.link.port = vmcu.port_path().display().to_string();
+        tracing::info!(port = %loaded.config.link.port, "virtual MCU started");
+        specs.push(crate::components::console());
+        Some(vmcu)
+    } else {
+        None
     };
     let config = Arc::new(loaded.config);
     let opts = bus_options(&config, "pipebot");

@@ -13,12 +13,49 @@ use crate::component::{Component, Context, Spec};
 
 /// Every component, in start order.
 pub fn all() -> Vec<Spec> {
-    vec![Spec {
-        name: "health",
-        source: pipebot_msgs::source::SUPERVISOR,
-        about: "daemon heartbeat; logs publishers appearing on and leaving pipebot's topics",
-        factory: Arc::new(|_| Ok(Box::new(Health::default()))),
-    }]
+    vec![
+        Spec {
+            name: "health",
+            source: pipebot_msgs::source::SUPERVISOR,
+            about: "daemon heartbeat; logs publishers appearing on and leaving pipebot's topics",
+            factory: Arc::new(|_| Ok(Box::new(Health::default()))),
+        },
+        Spec {
+            name: "mcu",
+            source: pipebot_msgs::source::LINK,
+            about: "serial link to the MCU and the BMI160, HC-SR04 and motor drivers (real-time thread)",
+            factory: Arc::new(|_| Ok(Box::new(Mcu))),
+        },
+    ]
+}
+
+/// The console of `pipebot run --sim`: one line a second of what the robot is doing.
+pub fn console() -> Spec {
+    Spec {
+        name: "console",
+        source: pipebot_msgs::source::TOOL,
+        about: "prints the robot's state once a second (run --sim)",
+        factory: Arc::new(|_| Ok(Box::new(crate::console::Console))),
+    }
+}
+
+/// The driver thread: owns the serial port, runs the drivers back to back.
+struct Mcu;
+
+impl Component for Mcu {
+    fn run(&mut self, ctx: &mut Context) -> anyhow::Result<()> {
+        let mut node = pipebot_mcu::McuNode::new(ctx.bus(), ctx.config())?;
+        while !ctx.should_stop() {
+            node.step();
+            let state = if node.link_state() == pipebot_msgs::LinkState::Up {
+                ComponentState::Running
+            } else {
+                ComponentState::Degraded
+            };
+            ctx.tick(state);
+        }
+        Ok(())
+    }
 }
 
 /// Picks the components named in `only` (comma-separated), or all of them.

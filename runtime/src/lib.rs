@@ -13,6 +13,7 @@
 pub mod cli;
 pub mod component;
 pub mod components;
+pub mod console;
 pub mod logging;
 pub mod notify;
 pub mod supervisor;

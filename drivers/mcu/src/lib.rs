@@ -1,0 +1,301 @@
+//! `pipebot-mcu`: the driver thread.
+//!
+//! One real-time thread owns the serial port ([`pipebot_link::SerialLink`]) and runs the device
+//! drivers back to back on every wake-up (DESIGN.md, latency budget): an IMU frame is decoded,
+//! published and — once the controller runs in this thread too — answered with a motor frame
+//! in the same wake-up. The drivers are sans-IO state machines; this crate routes frames to
+//! them, sends what they queue, applies the motor commands and safety states from the bus to
+//! the motor driver, and publishes `pipebot/imu`, `pipebot/range`, `pipebot/wheels` and
+//! `pipebot/link`.
+//!
+//! The per-frame path allocates nothing and logs nothing: failures are counted
+//! ([`NodeCounters`]) and state changes are logged.
+#![warn(missing_docs)]
+
+use std::time::{Duration, Instant};
+
+use pipebot_bmi160::{Bmi160, Bmi160Options, Bmi160State};
+use pipebot_bus::{Bus, BusError, Publisher, Subscriber};
+use pipebot_config::Config;
+use pipebot_link::{LinkCtx, LinkEvent, SerialLink};
+use pipebot_motor::{MotorDriver, MotorDriverConfig, MotorState};
+use pipebot_msgs::{
+    ImuSample, LinkState, LinkStats, MotorCommand, RangeSample, SafetyState, WheelState, source,
+    topics,
+};
+use pipebot_range::{Hcsr04, RangeSensor};
+use pipebot_wire::{Message, MessageType, Nack, Outbox};
+
+/// Longest the thread sleeps without a frame, so timers, the safety gate and the heartbeat run.
+pub const TICK: Duration = Duration::from_millis(5);
+/// Period of `pipebot/link` samples (also sent on every link state change).
+pub const LINK_STATS_PERIOD: Duration = Duration::from_secs(1);
+
+/// Failures on the driver thread's hot path, counted instead of logged.
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq)]
+pub struct NodeCounters {
+    /// Samples that could not be published.
+    pub publish_failures: u64,
+    /// Messages the drivers queued that the link refused (not up, tx buffer full).
+    pub send_failures: u64,
+    /// Nacks for message types no driver owns.
+    pub unrouted_nacks: u64,
+    /// Frames of a type no driver consumes.
+    pub unrouted_frames: u64,
+}
+
+/// The device drivers and their publishers: everything the link's event handler touches.
+struct Devices {
+    imu: Bmi160,
+    range: Hcsr04,
+    motor: MotorDriver,
+    imu_pub: Publisher<ImuSample>,
+    range_pub: Publisher<RangeSample>,
+    wheels_pub: Publisher<WheelState>,
+    counters: NodeCounters,
+}
+
+impl Devices {
+    fn on_event(&mut self, event: LinkEvent<'_>, ctx: &mut LinkCtx<'_>) {
+        match event {
+            LinkEvent::Up { hello, reset } => {
+                tracing::info!(
+                    boot = hello.boot_count,
+                    reset,
+                    firmware = %String::from_utf8_lossy(hello.firmware_id_bytes()),
+                    "MCU up; configuring the devices"
+                );
+                self.imu.on_link_up(ctx.now_ns, ctx.outbox);
+                self.range.on_link_up(ctx.now_ns, ctx.outbox);
+                self.motor.on_link_up(ctx.now_ns, ctx.outbox);
+            }
+            LinkEvent::Down { reason } => {
+                tracing::warn!("MCU link down: {reason}; motors count as stopped");
+                self.imu.on_link_down();
+                self.range.on_link_down();
+                self.motor.on_link_down();
+            }
+            LinkEvent::Frame { frame, .. } => match &frame.msg {
+                Message::ImuBurst(b) => {
+                    if let Some(s) = self.imu.on_imu_burst(b, frame.time_us, ctx.clock) {
+                        publish(&mut self.imu_pub, s, &mut self.counters);
+                    }
+                }
+                Message::I2cReadReply(r) => self.imu.on_i2c_read_reply(r, ctx.now_ns, ctx.outbox),
+                Message::I2cWriteReply(r) => self.imu.on_i2c_write_reply(r, ctx.now_ns, ctx.outbox),
+                Message::SonarEcho(e) => {
+                    let s = self.range.on_echo(e, ctx.clock);
+                    publish(&mut self.range_pub, s, &mut self.counters);
+                }
+                Message::EncoderCounts(c) => {
+                    let s = self.motor.on_encoder_counts(c, frame.time_us, ctx.clock);
+                    publish(&mut self.wheels_pub, s, &mut self.counters);
+                }
+                Message::Status(s) => self.motor.on_status(s),
+                Message::Nack(n) => self.on_nack(n, ctx.now_ns, ctx.outbox),
+                _ => self.counters.unrouted_frames += 1,
+            },
+        }
+    }
+
+    /// Routes a nack to the driver that sent the refused message.
+    fn on_nack(&mut self, nack: &Nack, now_ns: u64, out: &mut Outbox) {
+        match MessageType::from_code(nack.ref_type) {
+            Some(
+                MessageType::I2cRead
+                | MessageType::I2cWrite
+                | MessageType::ImuStreamStart
+                | MessageType::ImuStreamStop,
+            ) => self.imu.on_nack(nack, now_ns, out),
+            Some(MessageType::SonarConfigure) => self.range.on_nack(nack, now_ns, out),
+            Some(
+                MessageType::MotorSet
+                | MessageType::EncoderConfigure
+                | MessageType::StatusConfigure,
+            ) => self.motor.on_nack(nack, now_ns, out),
+            _ => self.counters.unrouted_nacks += 1,
+        }
+    }
+}
+
+fn publish<T: pipebot_msgs::BusMessage>(
+    p: &mut Publisher<T>,
+    sample: T,
+    counters: &mut NodeCounters,
+) {
+    if p.publish(sample).is_err() {
+        counters.publish_failures += 1;
+    }
+}
+
+/// The driver thread's state: the link, the drivers, the bus ports.
+pub struct McuNode {
+    link: SerialLink,
+    devices: Devices,
+    commands: Subscriber<MotorCommand>,
+    safety: Subscriber<SafetyState>,
+    link_pub: Publisher<LinkStats>,
+    outbox: Outbox,
+    next_tick: Instant,
+    next_stats: Instant,
+    last_state: Option<LinkState>,
+    last_imu_state: Option<Bmi160State>,
+    last_motor_state: Option<MotorState>,
+}
+
+/// Why the driver thread could not start.
+#[derive(Debug, thiserror::Error)]
+pub enum NodeError {
+    /// A bus port could not be opened.
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    /// The link could not be set up (its runtime).
+    #[error(transparent)]
+    Link(#[from] pipebot_link::LinkError),
+    /// The IMU configuration is not usable.
+    #[error("imu: {0}")]
+    Imu(#[from] pipebot_bmi160::Bmi160ConfigError),
+}
+
+impl McuNode {
+    /// Builds the driver thread's state on `bus` (call on the thread that will run it: bus
+    /// ports are bound to their thread).
+    pub fn new(bus: &Bus, config: &Config) -> Result<Self, NodeError> {
+        let link = SerialLink::new(&config.link)?;
+        let imu = Bmi160::new(&config.imu, Bmi160Options::default())?;
+        let range = Hcsr04::new(&config.sonar);
+        let motor = MotorDriver::new(
+            &config.motor,
+            &config.robot,
+            &MotorDriverConfig {
+                status_hz: config.link.status_hz,
+                ..MotorDriverConfig::default()
+            },
+        );
+        let devices = Devices {
+            imu,
+            range,
+            motor,
+            imu_pub: bus.publisher(&topics::IMU, source::id(source::BMI160, 0))?,
+            range_pub: bus.publisher(&topics::RANGE, source::id(source::HCSR04, 0))?,
+            wheels_pub: bus.publisher(&topics::WHEELS, source::id(source::MOTOR, 0))?,
+            counters: NodeCounters::default(),
+        };
+        let now = Instant::now();
+        Ok(Self {
+            link,
+            devices,
+            commands: bus.subscriber(&topics::MOTOR_CMD)?,
+            safety: bus.subscriber(&topics::SAFETY)?,
+            link_pub: bus.publisher(&topics::LINK, source::id(source::LINK, 0))?,
+            outbox: Outbox::new(),
+            next_tick: now,
+            next_stats: now,
+            last_state: None,
+            last_imu_state: None,
+            last_motor_state: None,
+        })
+    }
+
+    /// One iteration: waits for frames (at most until the next tick), handles them, applies
+    /// the newest motor command and safety state, runs the drivers' timers, sends what they
+    /// queued, and publishes link statistics when due.
+    pub fn step(&mut self) {
+        let devices = &mut self.devices;
+        self.link
+            .poll(self.next_tick, &mut |ev, ctx| devices.on_event(ev, ctx));
+        let now = Instant::now();
+        let now_ns = pipebot_bus::monotonic_ns();
+
+        // The newest safety state first, so a disarm applies to this very command.
+        if let Ok(Some(s)) = self.safety.latest() {
+            self.devices.motor.on_safety(&s, now_ns);
+        }
+        if let Ok(Some(cmd)) = self.commands.latest() {
+            self.devices
+                .motor
+                .on_command(&cmd, now_ns, &mut self.outbox);
+        }
+        if now >= self.next_tick {
+            self.next_tick = now + TICK;
+        }
+        // Drivers' timers; the motor driver brakes here when a command or the safety state
+        // went stale.
+        let at_rest = !matches!(self.devices.motor.state(), MotorState::Driving);
+        self.devices.imu.set_at_rest(at_rest);
+        self.devices.imu.poll(now_ns, &mut self.outbox);
+        self.devices.range.poll(now_ns, &mut self.outbox);
+        self.devices.motor.poll(now_ns, &mut self.outbox);
+        for msg in self.outbox.drain() {
+            if self.link.send(msg).is_err() {
+                self.devices.counters.send_failures += 1;
+            }
+        }
+        self.link.flush();
+
+        if self.link.state() == LinkState::Configuring
+            && matches!(
+                self.devices.imu.state(),
+                Bmi160State::Streaming | Bmi160State::Failed(_)
+            )
+        {
+            self.link.set_configured();
+        }
+        self.log_state_changes();
+        let state = self.link.state();
+        if now >= self.next_stats || self.last_state != Some(state) {
+            self.next_stats = now + LINK_STATS_PERIOD;
+            self.last_state = Some(state);
+            let mut stats = self.link.stats();
+            stats.header.stamp_ns = now_ns;
+            publish(&mut self.link_pub, stats, &mut self.devices.counters);
+        }
+    }
+
+    fn log_state_changes(&mut self) {
+        let imu = self.devices.imu.state();
+        if self.last_imu_state != Some(imu) {
+            match &imu {
+                Bmi160State::Failed(e) => tracing::error!("IMU failed: {e}"),
+                Bmi160State::Initialising(step) => tracing::debug!("IMU: {step}"),
+                other => tracing::info!("IMU: {other:?}"),
+            }
+            self.last_imu_state = Some(imu);
+        }
+        let motor = self.devices.motor.state();
+        if self.last_motor_state != Some(motor) {
+            tracing::info!("motors: {motor:?}");
+            self.last_motor_state = Some(motor);
+        }
+    }
+
+    /// The link's state.
+    pub fn link_state(&self) -> LinkState {
+        self.link.state()
+    }
+
+    /// The link (statistics, clock sync, last error).
+    pub fn link(&self) -> &SerialLink {
+        &self.link
+    }
+
+    /// The IMU driver.
+    pub fn imu(&self) -> &Bmi160 {
+        &self.devices.imu
+    }
+
+    /// The motor driver.
+    pub fn motor(&self) -> &MotorDriver {
+        &self.devices.motor
+    }
+
+    /// The range driver.
+    pub fn range(&self) -> &Hcsr04 {
+        &self.devices.range
+    }
+
+    /// Hot-path failure counters.
+    pub fn counters(&self) -> NodeCounters {
+        self.devices.counters
+    }
+}
