@@ -114,3 +114,5 @@ pub fn reexec(test_name: &str, role: &str, bus: &TestBus) -> Command {
 pub fn child_role() -> Option<String> {
     std::env::var("PIPEBOT_TEST_ROLE").ok()
 }
+/// The hardware-in-the-loop rig: driver thread against the virtual MCU over a pty.
+pub mod hil;

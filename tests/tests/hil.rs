@@ -1,0 +1,480 @@
+//! Hardware-in-the-loop tests: the daemon's real link and driver code against the virtual MCU
+//! over a pty (serial loopback). Rates and latencies are judged from time stamps — the
+//! virtual MCU's MCU-time logs and the samples' host stamps — not from wall-clock margins.
+//!
+//! With `PIPEBOT_HIL_PORT=/dev/ttyACM0` the `real_mcu_*` test runs against a real MCU instead;
+//! without it, it prints that it was skipped.
+
+use std::time::Duration;
+
+use pipebot_config::{Config, Medium};
+use pipebot_msgs::{IMU_FLAG_ACCEL_SATURATED, LinkState, RangeStatus};
+use pipebot_system_tests::TestBus;
+use pipebot_system_tests::hil::{CONTROL_PERIOD, Rig, RigOptions};
+use pipebot_vmcu::MotorSource;
+use pipebot_wire::{MotorMode, TimeBase};
+
+const G: f64 = 9.80665;
+
+fn config() -> Config {
+    let mut c = Config::default();
+    // Fast offset compensation would zero our reference readings; the drivers' unit tests
+    // cover it.
+    c.imu.fast_offset_compensation = false;
+    c
+}
+
+fn imu_rate_hz(samples: &[pipebot_msgs::ImuSample]) -> f64 {
+    let first = samples.first().unwrap().header.stamp_ns;
+    let last = samples.last().unwrap().header.stamp_ns;
+    (samples.len() - 1) as f64 / ((last - first) as f64 * 1e-9)
+}
+
+#[test]
+fn imu_streams_at_its_odr_and_decodes_to_the_truth_at_two_ranges() {
+    for range_g in [2, 16] {
+        let bus = TestBus::new();
+        let mut c = config();
+        c.imu.accel_range_g = range_g;
+        c.imu.gyro_range_dps = if range_g == 2 { 125 } else { 2000 };
+        let mut opts = RigOptions::new(c);
+        // Start the MCU clock 1.5 s before its u32 wrap: the stream must cross it unharmed.
+        opts.vmcu.clock_start_us = u32::MAX - 1_500_000;
+        // A tilted, rotating robot so every axis carries a value of known sign.
+        opts.vmcu.imu.accel_bias_m_s2 = [1.0, -2.0, 0.0];
+        opts.vmcu.imu.gyro_bias_rad_s = [0.5, -0.25, 0.125];
+        let mut rig = Rig::start(&bus, opts);
+        rig.wait_streaming();
+        rig.clear();
+        rig.run_for(Duration::from_secs(3));
+
+        let n = rig.imu.len();
+        assert!(n > 400, "only {n} IMU samples in 3 s");
+        let rate = imu_rate_hz(&rig.imu);
+        assert!(
+            (rate - 200.0).abs() < 10.0,
+            "IMU rate {rate:.2} Hz (±5 % of 200)"
+        );
+        // Consecutive samples: sensortime advances by one ODR period (128 ticks at 200 Hz).
+        for w in rig.imu.windows(2) {
+            let d = w[1].sensor_time.wrapping_sub(w[0].sensor_time) & 0xFF_FFFF;
+            assert_eq!(d, 128, "sensortime step");
+            assert!(w[1].header.stamp_ns > w[0].header.stamp_ns);
+        }
+        let lsb_accel = range_g as f64 * G / 32768.0;
+        let lsb_gyro = c_gyro_lsb(if range_g == 2 { 125 } else { 2000 });
+        let truth = [1.0, -2.0, G];
+        let gyro_truth = [0.5, -0.25, 0.125];
+        for s in &rig.imu {
+            for i in 0..3 {
+                let e = (s.accel_m_s2[i] as f64 - truth[i]).abs();
+                assert!(
+                    e <= 1.5 * lsb_accel,
+                    "accel[{i}] {} vs {} at ±{range_g} g",
+                    s.accel_m_s2[i],
+                    truth[i]
+                );
+                let e = (s.gyro_rad_s[i] as f64 - gyro_truth[i]).abs();
+                assert!(
+                    e <= 1.5 * lsb_gyro,
+                    "gyro[{i}] {} vs {}",
+                    s.gyro_rad_s[i],
+                    gyro_truth[i]
+                );
+            }
+            assert_eq!(s.flags & IMU_FLAG_ACCEL_SATURATED, 0);
+        }
+        let stats = rig.link.last().unwrap();
+        assert_eq!(
+            stats.crc_errors + stats.length_errors + stats.cobs_errors,
+            0
+        );
+    }
+}
+
+/// One gyro LSB in rad/s for a range in °/s.
+fn c_gyro_lsb(range_dps: u32) -> f64 {
+    (range_dps as f64 / 32768.0).to_radians()
+}
+
+#[test]
+fn ranges_match_the_truth_in_air_and_water_and_no_echo_stays_no_echo() {
+    for medium in [Medium::Air, Medium::Water] {
+        let bus = TestBus::new();
+        let mut c = config();
+        c.sonar.medium = medium;
+        if medium == Medium::Water {
+            // 3.9 m in water is a 5.3 ms flight: a shorter timeout is enough.
+            c.sonar.echo_timeout_us = 20_000;
+        }
+        let mut rig = Rig::start(&bus, RigOptions::new(c));
+        rig.wait_streaming();
+        for d in [0.05, 0.5, 1.5, 3.0, 3.9] {
+            rig.with_plant(move |p| p.set_wall_distance_m(Some(d)));
+            // Skip measurements that may have started before the wall moved.
+            rig.run_for(Duration::from_millis(150));
+            rig.clear();
+            rig.run_until("three range samples", Duration::from_secs(10), |r| {
+                r.range.len() >= 3
+            });
+            for s in &rig.range {
+                assert_eq!(
+                    s.status.get(),
+                    Some(RangeStatus::Valid),
+                    "{medium:?} at {d} m"
+                );
+                assert!(
+                    (s.range_m as f64 - d).abs() < 0.01,
+                    "{medium:?}: {} m for {d} m",
+                    s.range_m
+                );
+                let c_expected = if medium == Medium::Water {
+                    1481.0
+                } else {
+                    343.4
+                };
+                // Fresh water at 20 °C: 1481–1483 m/s depending on the formula.
+                let tol = if medium == Medium::Water { 2.0 } else { 0.5 };
+                assert!(
+                    (s.sound_speed_m_s as f64 - c_expected).abs() < tol,
+                    "{}",
+                    s.sound_speed_m_s
+                );
+            }
+        }
+        // Nothing in range: "no echo", never a made-up distance.
+        rig.with_plant(|p| p.set_wall_distance_m(None));
+        rig.run_for(Duration::from_millis(150));
+        rig.clear();
+        rig.run_until("two range samples", Duration::from_secs(10), |r| {
+            r.range.len() >= 2
+        });
+        for s in &rig.range {
+            assert_eq!(s.status.get(), Some(RangeStatus::NoEcho));
+            assert!(s.range_m.is_nan());
+        }
+    }
+}
+
+#[test]
+fn wheels_follow_commanded_voltages_with_the_right_duty_direction_and_speed() {
+    let bus = TestBus::new();
+    let mut rig = Rig::start(&bus, RigOptions::new(config()));
+    rig.wait_streaming();
+    rig.armed = true;
+    rig.command = Some([6.0, -3.0, 4.5]);
+    // Steady state: many wheel time constants (50 ms).
+    rig.run_for(Duration::from_millis(800));
+    rig.clear();
+    rig.run_for(Duration::from_millis(300));
+    let truth = rig.vmcu.truth();
+    let last = rig.wheels.last().unwrap();
+    for i in 0..3 {
+        let t = truth.wheel_speeds_rad_s[i];
+        let m = last.speed_rad_s[i] as f64;
+        assert!(t.abs() > 1.0, "wheel {i} not turning: {t}");
+        assert!(
+            (m - t).abs() <= 0.02 * t.abs(),
+            "wheel {i}: measured {m} rad/s, truth {t}"
+        );
+    }
+    // The duty the MCU received: V / (battery − bridge drop), signed.
+    let battery = last.battery_v as f64;
+    let drop = rig.config.motor.bridge_drop_v;
+    let log = rig.vmcu.motor_log();
+    let applied = log
+        .iter()
+        .rev()
+        .find(|e| matches!(e.source, MotorSource::Host { .. }))
+        .unwrap();
+    for (i, v) in [6.0f64, -3.0, 4.5].iter().enumerate() {
+        let expected = v / (battery - drop) * 32767.0;
+        let got = applied.outputs[i].duty as f64;
+        assert_eq!(applied.outputs[i].mode, MotorMode::Drive);
+        assert!(
+            (got - expected).abs() <= 0.01 * 32767.0,
+            "wheel {i}: duty {got}, expected {expected:.0}"
+        );
+    }
+    assert!(last.speed_rad_s[1] < 0.0 && last.speed_rad_s[0] > 0.0);
+    assert_eq!(last.gated, 0);
+}
+
+#[test]
+fn stale_safety_and_stale_commands_brake_and_stale_commands_are_never_repeated() {
+    let bus = TestBus::new();
+    let mut rig = Rig::start(&bus, RigOptions::new(config()));
+    rig.wait_streaming();
+    rig.armed = true;
+    rig.command = Some([5.0, 5.0, 5.0]);
+    rig.run_for(Duration::from_millis(300));
+
+    // The controller stops: the MCU must see a brake within the command timeout plus two
+    // control periods after the last drive frame (MCU time), and no drive frame after it.
+    rig.vmcu.clear_logs();
+    rig.run_for(Duration::from_millis(50));
+    rig.command = None;
+    rig.run_for(Duration::from_millis(300));
+    let log = rig.vmcu.motor_log();
+    let last_drive = log
+        .iter()
+        .rposition(|e| e.outputs.iter().any(|o| o.mode == MotorMode::Drive))
+        .expect("no drive frame seen");
+    let brake = log[last_drive + 1..]
+        .iter()
+        .find(|e| {
+            matches!(e.source, MotorSource::Host { .. })
+                && e.outputs.iter().all(|o| o.mode == MotorMode::Brake)
+        })
+        .expect("no brake after the commands stopped");
+    let dt_ms = brake.mcu_time_us.wrapping_sub(log[last_drive].mcu_time_us) as f64 / 1e3;
+    let bound = rig.config.motor.command_timeout_ms + 2.0 * CONTROL_PERIOD.as_secs_f64() * 1e3;
+    assert!(
+        dt_ms <= bound,
+        "brake {dt_ms:.1} ms after the last drive (bound {bound} ms)"
+    );
+    assert!(
+        log[last_drive + 1..]
+            .iter()
+            .all(|e| e.outputs.iter().all(|o| o.mode != MotorMode::Drive)),
+        "a stale drive command was re-sent"
+    );
+    // While gated the driver keeps the MCU actively braked: its own timeout never fires.
+    assert!(log.iter().all(|e| e.source != MotorSource::Timeout));
+
+    // Commands again but the watchdog stops arming: brake, and stay braked.
+    rig.command = Some([5.0, 5.0, 5.0]);
+    rig.run_for(Duration::from_millis(200));
+    rig.vmcu.clear_logs();
+    rig.armed = false;
+    rig.run_for(Duration::from_millis(400));
+    let log = rig.vmcu.motor_log();
+    let first_brake = log
+        .iter()
+        .position(|e| e.outputs.iter().all(|o| o.mode == MotorMode::Brake))
+        .expect("stale safety did not brake");
+    let since_brake = &log[first_brake..];
+    assert!(
+        since_brake
+            .iter()
+            .all(|e| e.outputs.iter().all(|o| o.mode == MotorMode::Brake))
+    );
+    let last_drive_ms = log[..first_brake]
+        .last()
+        .map(|e| first_brake_ms(e.mcu_time_us, log[first_brake].mcu_time_us));
+    // The safety timeout is 100 ms; the last armed sample was up to one watchdog period
+    // (20 ms) older than the last drive frame.
+    if let Some(ms) = last_drive_ms {
+        let bound = rig.config.motor.safety_timeout_ms + 2.0 * CONTROL_PERIOD.as_secs_f64() * 1e3;
+        assert!(
+            ms <= bound,
+            "brake {ms:.1} ms after the last drive with stale safety"
+        );
+    }
+    let w = rig.wheels.last().unwrap();
+    assert_eq!(w.gated, 1);
+}
+
+fn first_brake_ms(from_us: u32, to_us: u32) -> f64 {
+    to_us.wrapping_sub(from_us) as f64 / 1e3
+}
+
+#[test]
+fn the_mcus_own_timeout_brakes_when_the_host_goes_silent() {
+    let bus = TestBus::new();
+    let mut rig = Rig::start(&bus, RigOptions::new(config()));
+    rig.wait_streaming();
+    rig.armed = true;
+    rig.command = Some([5.0, 5.0, 5.0]);
+    rig.run_for(Duration::from_millis(200));
+    // The host hangs: nothing is stepped, nothing is sent.
+    std::thread::sleep(Duration::from_millis(500));
+    let log = rig.vmcu.motor_log();
+    let timeout = log
+        .iter()
+        .position(|e| e.source == MotorSource::Timeout)
+        .expect("the MCU did not brake by itself");
+    let last_host = log[..timeout]
+        .iter()
+        .rev()
+        .find(|e| matches!(e.source, MotorSource::Host { .. }))
+        .unwrap();
+    let dt_ms = log[timeout].mcu_time_us.wrapping_sub(last_host.mcu_time_us) as f64 / 1e3;
+    assert!((dt_ms - 250.0).abs() < 2.0, "MCU timeout after {dt_ms} ms");
+    assert!(rig.vmcu.truth().motor_timeout);
+}
+
+#[test]
+fn an_mcu_reset_mid_run_is_counted_and_the_devices_are_configured_again() {
+    let bus = TestBus::new();
+    let mut rig = Rig::start(&bus, RigOptions::new(config()));
+    rig.wait_streaming();
+    let boot_before = rig.vmcu.stats().boot_count;
+    rig.vmcu.reset();
+    rig.clear();
+    rig.run_until(
+        "IMU samples after the reset",
+        Duration::from_secs(20),
+        |r| r.imu.len() >= 20 && r.link.last().is_some_and(|l| l.mcu_resets >= 1),
+    );
+    let stats = rig.link.last().unwrap();
+    assert_eq!(stats.mcu_resets, 1);
+    assert_eq!(stats.boot_counter, boot_before + 1);
+    assert_eq!(rig.node.link_state(), LinkState::Up);
+    // Ranges and wheels resume too (the drivers re-sent their configuration).
+    rig.run_until(
+        "range and wheels after the reset",
+        Duration::from_secs(10),
+        |r| !r.range.is_empty() && r.wheels.len() > 10,
+    );
+}
+
+#[test]
+fn clock_sync_maps_a_200_ppm_fast_mcu_clock_to_host_time_within_1_ms() {
+    let bus = TestBus::new();
+    let mut opts = RigOptions::new(config());
+    opts.vmcu.clock_drift_ppm = 200.0;
+    opts.vmcu.clock_start_us = 1_234_567_890;
+    let mut rig = Rig::start(&bus, opts);
+    rig.wait_streaming();
+    rig.run_for(Duration::from_secs(4)); // settling: a few heartbeat round trips
+    let mut worst_us = 0.0f64;
+    for _ in 0..20 {
+        rig.run_for(Duration::from_millis(100));
+        let before = pipebot_bus::monotonic_ns();
+        let truth = rig.vmcu.truth();
+        let after = pipebot_bus::monotonic_ns();
+        let mapped = rig.node.link().clock().host_ns(truth.mcu_time_us);
+        let mid = (before + after) / 2;
+        let err_us = (mapped as f64 - mid as f64).abs() / 1e3 - (after - before) as f64 / 2e3;
+        worst_us = worst_us.max(err_us);
+    }
+    assert!(worst_us < 1000.0, "clock mapping off by {worst_us:.0} µs");
+    let stats = rig.link.last().unwrap();
+    let drift_ppm = stats.clock_drift_ppb / 1e3;
+    assert!(
+        (drift_ppm - 200.0).abs() < 50.0,
+        "drift estimate {drift_ppm:.1} ppm"
+    );
+}
+
+#[test]
+fn injected_corruption_is_never_accepted_and_costs_no_intact_frame() {
+    let bus = TestBus::new();
+    let mut rig = Rig::start(&bus, RigOptions::new(config()));
+    rig.wait_streaming();
+    // Count from a clean slate on both sides.
+    rig.run_for(Duration::from_millis(100));
+    let ok_before = rig.node.link().stats().frames_ok;
+    let err_before = errors(&rig.node.link().stats());
+    rig.vmcu.clear_logs();
+    rig.vmcu.set_corruption(1000);
+    rig.run_for(Duration::from_secs(3));
+    rig.vmcu.set_corruption(0);
+    rig.run_for(Duration::from_millis(100)); // the last frames in flight
+    let log = rig.vmcu.frame_log();
+    let delivered = log.iter().filter(|f| f.delivered).count() as u64;
+    let touched = log.iter().filter(|f| f.delivered && f.touched).count() as u64;
+    let intact = delivered - touched;
+    let stats = rig.node.link().stats();
+    let ok = stats.frames_ok - ok_before;
+    let errs = errors(&stats) - err_before;
+    assert!(touched > 10, "the injector touched only {touched} frames");
+    assert_eq!(
+        ok, intact,
+        "accepted frames vs intact frames ({touched} touched)"
+    );
+    assert!(
+        errs >= touched,
+        "{errs} errors counted for {touched} touched frames"
+    );
+}
+
+fn errors(s: &pipebot_msgs::LinkStats) -> u64 {
+    s.crc_errors
+        + s.length_errors
+        + s.cobs_errors
+        + s.oversize_errors
+        + s.version_errors
+        + s.unknown_types
+}
+
+#[test]
+fn unplugging_the_mcu_brakes_reports_link_down_and_recovers_by_itself() {
+    let bus = TestBus::new();
+    let mut opts = RigOptions::new(config());
+    opts.symlink = true;
+    let mut rig = Rig::start(&bus, opts);
+    rig.wait_streaming();
+    rig.armed = true;
+    rig.command = Some([4.0, 4.0, 4.0]);
+    rig.run_for(Duration::from_millis(200));
+
+    rig.vmcu.unplug();
+    rig.run_until("link down", Duration::from_secs(10), |r| {
+        r.link
+            .last()
+            .is_some_and(|l| l.state.get() == Some(LinkState::Down))
+    });
+    assert!(matches!(
+        rig.node.motor().state(),
+        pipebot_motor::MotorState::LinkDown
+    ));
+    // The MCU, still powered, brakes by its own timeout.
+    rig.run_for(Duration::from_millis(400));
+    assert!(rig.vmcu.truth().motor_timeout);
+
+    rig.vmcu.replug().unwrap();
+    rig.clear();
+    rig.run_until(
+        "link up again with IMU samples",
+        Duration::from_secs(20),
+        |r| r.node.link_state() == LinkState::Up && r.imu.len() >= 10,
+    );
+    let stats = rig.node.link().stats();
+    assert!(stats.reconnects >= 1, "reconnects {}", stats.reconnects);
+}
+
+#[test]
+fn real_mcu_when_pipebot_hil_port_names_one() {
+    let Ok(port) = std::env::var("PIPEBOT_HIL_PORT") else {
+        println!(
+            "skipped: set PIPEBOT_HIL_PORT=/dev/ttyACM0 to run the HIL suite's real-MCU check"
+        );
+        return;
+    };
+    // Against real hardware: link up, the IMU streams at its ODR and reads gravity.
+    let bus = TestBus::new();
+    let b = bus.open("hil-real");
+    let mut c = config();
+    c.link.port = port;
+    let mut node = pipebot_mcu::McuNode::new(&b, &c).unwrap();
+    let mut imu = b.subscriber(&pipebot_msgs::topics::IMU).unwrap();
+    let mut samples = Vec::new();
+    let end = std::time::Instant::now() + Duration::from_secs(20);
+    while samples.len() < 400 && std::time::Instant::now() < end {
+        node.step();
+        while let Some(s) = imu.receive_copy().unwrap() {
+            samples.push(s);
+        }
+    }
+    assert!(
+        samples.len() >= 400,
+        "only {} IMU samples from the real MCU",
+        samples.len()
+    );
+    let rate = imu_rate_hz(&samples);
+    assert!((rate - 200.0).abs() < 10.0, "IMU rate {rate:.1} Hz");
+    let g: f64 = samples
+        .iter()
+        .map(|s| {
+            (s.accel_m_s2
+                .iter()
+                .map(|a| (*a as f64).powi(2))
+                .sum::<f64>())
+            .sqrt()
+        })
+        .sum::<f64>()
+        / samples.len() as f64;
+    assert!((g - G).abs() < 0.5, "|a| = {g:.2} m/s² at rest");
+}
