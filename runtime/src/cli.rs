@@ -49,6 +49,17 @@ pub enum Command {
         #[arg(long, value_name = "PATH")]
         link: Option<PathBuf>,
     },
+    /// Check the wiring and the IMU mounting before first use (the daemon must be stopped):
+    /// pulses each motor, measures gyro bias and gravity at rest, writes the calibration file.
+    Calibrate {
+        /// Calibrate against a virtual MCU instead of the configured port.
+        #[arg(long)]
+        sim: bool,
+        /// Where to write the result (default: `calibration.file` of the configuration,
+        /// else ./calibration.toml).
+        #[arg(long, short, value_name = "FILE")]
+        output: Option<PathBuf>,
+    },
     /// Load and validate a configuration and print the effective result.
     CheckConfig {
         /// The file to check (default: as for --config).
@@ -132,6 +143,13 @@ pub fn main() -> ExitCode {
                 Err(code) => return code,
             };
             sim(loaded, network.as_deref(), link.as_deref())
+        }
+        Command::Calibrate { sim, ref output } => {
+            let loaded = match load_config(cli.config.as_deref()) {
+                Ok(l) => l,
+                Err(code) => return code,
+            };
+            calibrate(loaded, sim, output.as_deref())
         }
         Command::List => with_tool_bus(cli.config.as_deref(), "pipebot-list", tools::list),
         Command::Echo {
@@ -232,6 +250,104 @@ fn spawn_vmcu(
         eprintln!("pipebot: cannot start the virtual MCU: {e}");
         ExitCode::from(EXIT_FAILURE)
     })
+}
+
+fn calibrate(loaded: Loaded, sim: bool, output: Option<&std::path::Path>) -> ExitCode {
+    logging::init(&loaded.config.log);
+    let out = output.map(std::path::Path::to_path_buf).unwrap_or_else(|| {
+        let f = &loaded.config.calibration.file;
+        if f.as_os_str().is_empty() {
+            PathBuf::from("calibration.toml")
+        } else if f.is_absolute() {
+            f.clone()
+        } else {
+            loaded
+                .file
+                .as_deref()
+                .and_then(std::path::Path::parent)
+                .unwrap_or(std::path::Path::new(""))
+                .join(f)
+        }
+    });
+    // Measure raw directions: no corrections of a previous calibration applied.
+    let mut config = loaded.config.clone();
+    let yaw = config.imu.mounting_rpy_deg[2];
+    config.motor.polarity = [1; 3];
+    config.motor.encoder_polarity = [1; 3];
+    config.motor.wiring_fault = [false; 3];
+    config.imu.mounting_rpy_deg = [0.0; 3];
+    config.imu.fast_offset_compensation = false;
+    let _vmcu = if sim {
+        match spawn_vmcu(&config, None) {
+            Ok(v) => {
+                config.link.port = v.port_path().display().to_string();
+                Some(v)
+            }
+            Err(code) => return code,
+        }
+    } else {
+        None
+    };
+    let bus = match pipebot_bus::Bus::open(&bus_options(&config, "pipebot-calibrate")) {
+        Ok(b) => b,
+        Err(e) => {
+            eprintln!("pipebot: {e}");
+            return ExitCode::from(EXIT_FAILURE);
+        }
+    };
+    let mut node = match pipebot_mcu::McuNode::new(&bus, &config) {
+        Ok(n) => n,
+        Err(e) => {
+            eprintln!("pipebot: {e}");
+            return ExitCode::from(EXIT_FAILURE);
+        }
+    };
+    println!(
+        "calibrating on {} (keep the robot upright and at rest; its wheels will turn briefly)",
+        config.link.port
+    );
+    let result =
+        crate::calibrate::measure(&mut node, &bus, &crate::calibrate::Options::default(), yaw);
+    let cal = match result {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("pipebot: calibration failed: {e}");
+            return ExitCode::from(EXIT_FAILURE);
+        }
+    };
+    let when = format!(
+        "unix time {}",
+        std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0, |d| d.as_secs())
+    );
+    if let Err(e) = std::fs::write(&out, cal.to_toml(&when)) {
+        eprintln!("pipebot: cannot write {}: {e}", out.display());
+        return ExitCode::from(EXIT_FAILURE);
+    }
+    println!(
+        "motor polarity {:?}; IMU mounting roll {:.2}°, pitch {:.2}°; gyro bias [{:.4}, {:.4}, {:.4}] rad/s",
+        cal.polarity,
+        cal.mounting_rpy_deg[0],
+        cal.mounting_rpy_deg[1],
+        cal.gyro_bias_rad_s[0],
+        cal.gyro_bias_rad_s[1],
+        cal.gyro_bias_rad_s[2]
+    );
+    for (i, f) in cal.faults.iter().enumerate() {
+        if let Some(f) = f {
+            println!("WIRING FAULT motor {}: {f}", i + 1);
+        }
+    }
+    println!("written to {}", out.display());
+    if cal.ok() {
+        ExitCode::SUCCESS
+    } else {
+        eprintln!(
+            "pipebot: wiring faults found: the motor driver will refuse to arm until they are fixed and calibration is rerun"
+        );
+        ExitCode::from(EXIT_FAILURE)
+    }
 }
 
 fn sim(

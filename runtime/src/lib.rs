@@ -10,6 +10,7 @@
 //! * [`notify`]: the `sd_notify` plumbing.
 #![warn(missing_docs)]
 
+pub mod calibrate;
 pub mod cli;
 pub mod component;
 pub mod components;

@@ -129,7 +129,7 @@ impl Default for MotorDriverConfig {
 pub enum GateReason {
     /// No link to the MCU.
     LinkDown,
-    /// Calibration found a motor whose polarity does not match its encoder.
+    /// Calibration found a wiring fault (`motor.wiring_fault`) it could not correct.
     PolarityMismatch,
     /// No `SafetyState` received yet.
     NoSafetyState,
@@ -153,7 +153,7 @@ impl GateReason {
         match self {
             Self::LinkDown => "link to the MCU is down",
             Self::PolarityMismatch => {
-                "calibration found a motor/encoder polarity mismatch: refusing to arm"
+                "calibration found a wiring fault (motor.wiring_fault): refusing to arm"
             }
             Self::NoSafetyState => "no safety state from the watchdog yet",
             Self::StaleSafety => "safety state is stale (watchdog silent)",
@@ -317,6 +317,7 @@ struct Safety {
 #[derive(Debug, Clone)]
 pub struct MotorDriver {
     polarity: [i8; MOTORS],
+    encoder_polarity: [i8; MOTORS],
     bridge_drop_v: f64,
     max_duty: f64,
     command_timeout_ns: u64,
@@ -381,6 +382,7 @@ impl MotorDriver {
         let stopped_after_us = (driver.stopped_after_ms * 1e3).clamp(1.0, f64::from(u32::MAX));
         Self {
             polarity: motor.polarity.map(|p| if p < 0 { -1 } else { 1 }),
+            encoder_polarity: motor.encoder_polarity.map(|p| if p < 0 { -1 } else { 1 }),
             bridge_drop_v: motor.bridge_drop_v,
             max_duty: motor.max_duty.clamp(0.0, 1.0),
             command_timeout_ns: ms_to_ns(motor.command_timeout_ms),
@@ -395,7 +397,7 @@ impl MotorDriver {
             gear_ratio: robot.gear_ratio,
             model: driver.model,
             link_up: false,
-            polarity_mismatch: false,
+            polarity_mismatch: motor.wiring_fault.iter().any(|f| *f),
             command: None,
             safety: None,
             battery_v: None,
@@ -741,7 +743,7 @@ impl MotorDriver {
         self.faults = status.faults;
     }
 
-    /// An encoder report: cumulative counts (polarity applied, positive = forward; continuous
+    /// An encoder report: cumulative counts (`encoder_polarity` applied, positive = forward; continuous
     /// across MCU resets), wheel angles and speeds, with the driver's current outputs, the
     /// battery voltage (NaN before the first `Status`) and currents. `frame_time_us` is the
     /// frame header's MCU time (counts latched).
@@ -756,7 +758,7 @@ impl MotorDriver {
         ws.header.stamp_ns = time.host_ns(frame_time_us);
         for i in 0..MOTORS {
             let raw = report.counts[i];
-            let p = i64::from(self.polarity[i]);
+            let p = i64::from(self.encoder_polarity[i]);
             if let Some(last) = self.last_raw[i] {
                 self.counts[i] += i64::from(raw.wrapping_sub(last)) * p;
             }
@@ -1314,7 +1316,7 @@ mod tests {
 
     fn run_wheel(wheel: &Wheel, polarity: i8, until_us: u64) -> Vec<(u64, f32)> {
         let mut d = driver(MotorConfig {
-            polarity: [polarity, 1, 1],
+            encoder_polarity: [polarity, 1, 1],
             ..cfg()
         });
         let mut speeds = vec![];
@@ -1399,7 +1401,7 @@ mod tests {
     }
 
     #[test]
-    fn polarity_flips_counts_angle_and_speed() {
+    fn encoder_polarity_flips_counts_angle_and_speed() {
         let d = driver(cfg());
         let omega = 10.0;
         let wheel = Wheel {
@@ -1414,7 +1416,9 @@ mod tests {
         assert!((w_fwd + w_rev).abs() < 1e-6, "{w_fwd} {w_rev}");
 
         let mut d = driver(MotorConfig {
-            polarity: [1, -1, 1],
+            encoder_polarity: [1, -1, 1],
+            // The drive polarity must not touch the counts.
+            polarity: [-1, -1, -1],
             ..cfg()
         });
         let ws = d.on_encoder_counts(

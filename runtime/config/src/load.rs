@@ -24,6 +24,8 @@ pub struct Loaded {
     pub config: Config,
     /// The file it was read from, if any.
     pub file: Option<PathBuf>,
+    /// The calibration file layered over it, if one was named and exists.
+    pub calibration: Option<PathBuf>,
 }
 
 impl Loaded {
@@ -117,42 +119,51 @@ impl Config {
             env_values.insert(var, value);
         }
 
+        // The calibration file named by the layers so far (file, then environment).
+        let calibration = {
+            let named: Option<PathBuf> = build(&file_keys, None, &env_values)
+                .ok()
+                .and_then(|c| c.get_string("calibration.file").ok())
+                .filter(|f| !f.is_empty())
+                .map(PathBuf::from);
+            match named {
+                Some(f) => {
+                    let base = file.and_then(Path::parent).unwrap_or(Path::new(""));
+                    let path = if f.is_absolute() { f } else { base.join(f) };
+                    if path.exists() {
+                        Some(read_file(&path, &defaults)?)
+                    } else {
+                        None
+                    }
+                }
+                None => None,
+            }
+        };
+
         let locate = |key: &str| -> Origin {
             if let Some(var) = env_vars.get(key) {
                 return Origin::Env { var: var.clone() };
             }
+            for fk in [&calibration, &file_keys].into_iter().flatten() {
+                if let Some(&off) = fk.spans.get(key) {
+                    return fk.origin_at(off);
+                }
+            }
             if let Some(fk) = &file_keys {
-                // The key itself, else its closest section present in the file.
+                // The closest section present in the file.
                 let mut k = key;
-                loop {
+                while let Some(i) = k.rfind('.') {
+                    k = &k[..i];
                     if let Some(&off) = fk.spans.get(k) {
                         return fk.origin_at(off);
-                    }
-                    match k.rfind('.') {
-                        Some(i) => k = &k[..i],
-                        None => break,
                     }
                 }
             }
             Origin::Default
         };
 
-        let mut builder = config::Config::builder().add_source(
-            config::Config::try_from(&Config::default())
-                .expect("the default configuration is representable"),
-        );
-        if let Some(fk) = &file_keys {
-            builder =
-                builder.add_source(config::File::from_str(&fk.text, config::FileFormat::Toml));
-        }
-        builder = builder.add_source(
-            config::Environment::with_prefix(ENV_PREFIX)
-                .prefix_separator("__")
-                .separator("__")
-                .try_parsing(true)
-                .source(Some(env_values)),
-        );
-        let layered = builder.build().map_err(|e| from_config_error(e, &locate))?;
+        let layered = build(&file_keys, calibration.as_ref(), &env_values)
+            .map_err(|e| from_config_error(e, &locate))?;
         let config: Config = layered
             .try_deserialize()
             .map_err(|e| from_config_error(e, &locate))?;
@@ -167,6 +178,7 @@ impl Config {
         Ok(Loaded {
             config,
             file: file.map(Path::to_path_buf),
+            calibration: calibration.map(|c| c.path),
         })
     }
 
@@ -174,6 +186,30 @@ impl Config {
     pub fn to_toml(&self) -> String {
         toml::to_string_pretty(self).expect("the configuration serializes to TOML")
     }
+}
+
+/// Layers defaults, the file, the calibration file and the environment.
+fn build(
+    file: &Option<FileKeys>,
+    calibration: Option<&FileKeys>,
+    env: &config::Map<String, String>,
+) -> Result<config::Config, config::ConfigError> {
+    let mut builder = config::Config::builder().add_source(
+        config::Config::try_from(&Config::default())
+            .expect("the default configuration is representable"),
+    );
+    for fk in [file.as_ref(), calibration].into_iter().flatten() {
+        builder = builder.add_source(config::File::from_str(&fk.text, config::FileFormat::Toml));
+    }
+    builder
+        .add_source(
+            config::Environment::with_prefix(ENV_PREFIX)
+                .prefix_separator("__")
+                .separator("__")
+                .try_parsing(true)
+                .source(Some(env.clone())),
+        )
+        .build()
 }
 
 fn read_file(path: &Path, defaults: &toml::Table) -> Result<FileKeys, ConfigError> {

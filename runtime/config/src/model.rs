@@ -30,6 +30,18 @@ pub struct Config {
     pub route: RouteConfig,
     /// The virtual MCU and its plant (`pipebot sim`, `pipebot run --sim`, the HIL tests).
     pub sim: SimConfig,
+    /// Where `pipebot calibrate` keeps what it measured.
+    pub calibration: CalibrationConfig,
+}
+
+/// `[calibration]`: the file `pipebot calibrate` writes; it is layered over the config file
+/// (and under the environment), so what it found overrides the file's values.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
+#[serde(deny_unknown_fields, default)]
+pub struct CalibrationConfig {
+    /// Calibration file, relative to the config file's directory; empty: none. A named file
+    /// that does not exist yet is not an error (the robot is not calibrated).
+    pub file: PathBuf,
 }
 
 /// `[bus]`: the iceoryx2 bus.
@@ -301,9 +313,15 @@ pub struct MotorConfig {
     pub bridge_drop_v: f64,
     /// Largest PWM duty the driver sends, 0–1.
     pub max_duty: f64,
-    /// Direction of each motor: +1, or −1 for a motor wired the other way round (written by
-    /// `pipebot calibrate`).
+    /// Drive direction of each motor: +1, or −1 for a motor whose leads are swapped (a positive
+    /// voltage turns its wheel backwards); written by `pipebot calibrate`.
     pub polarity: [i8; 3],
+    /// Counting direction of each encoder: +1, or −1 for an encoder that counts down when its
+    /// wheel drives the robot forward.
+    pub encoder_polarity: [i8; 3],
+    /// Wiring faults `pipebot calibrate` found and could not correct (a motor that did not turn
+    /// its wheel, or turned another one); the motor driver refuses to arm while any is set.
+    pub wiring_fault: [bool; 3],
     /// A motor command older than this is stale and the driver brakes, ms (two control
     /// periods at 200 Hz).
     pub command_timeout_ms: f64,
@@ -325,6 +343,8 @@ impl Default for MotorConfig {
             bridge_drop_v: 2.0,
             max_duty: 1.0,
             polarity: [1, 1, 1],
+            encoder_polarity: [1, 1, 1],
+            wiring_fault: [false; 3],
             command_timeout_ms: 10.0,
             safety_timeout_ms: 100.0,
             arm_without_watchdog: false,

@@ -34,6 +34,7 @@ fn documented_default_file_equals_compiled_defaults() {
     // to the file.
     let mut expected = Config::default();
     expected.route.map = "routes/default.toml".into();
+    expected.calibration.file = "calibration.toml".into();
     assert_eq!(loaded.config, expected);
     let map = loaded.route_map_path().unwrap();
     assert!(
@@ -211,4 +212,54 @@ fn arbitrary_text_never_panics() {
             let _ = load(&String::from_utf8_lossy(&m));
         }
     }
+}
+
+#[test]
+fn calibration_file_is_layered_between_file_and_environment_and_checked_like_it() {
+    let dir = tempfile::tempdir().unwrap();
+    let main = dir.path().join("pipebot.toml");
+    std::fs::write(
+        &main,
+        "[calibration]\nfile = \"cal.toml\"\n[motor]\npolarity = [1, 1, 1]\n",
+    )
+    .unwrap();
+    // Not calibrated yet: no error.
+    let l = Config::load_with_env(Some(&main), Vec::new()).unwrap();
+    assert_eq!(l.calibration, None);
+    std::fs::write(
+        dir.path().join("cal.toml"),
+        "[motor]\npolarity = [1, -1, 1]\n",
+    )
+    .unwrap();
+    let l = Config::load_with_env(Some(&main), Vec::new()).unwrap();
+    assert_eq!(
+        l.config.motor.polarity,
+        [1, -1, 1],
+        "calibration overrides the file"
+    );
+    std::fs::write(
+        dir.path().join("cal.toml"),
+        "[motor]\n\npolarty = [1, -1, 1]\n",
+    )
+    .unwrap();
+    let e = Config::load_with_env(Some(&main), Vec::new())
+        .unwrap_err()
+        .to_string();
+    let cal = dir.path().join("cal.toml");
+    assert!(
+        e.starts_with(&format!(
+            "{}:3:1: motor.polarty: unknown key",
+            cal.display()
+        )),
+        "{e}"
+    );
+    std::fs::write(
+        dir.path().join("cal.toml"),
+        "[motor]\npolarity = [1, 2, 1]\n",
+    )
+    .unwrap();
+    let e = Config::load_with_env(Some(&main), Vec::new())
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("motor.polarity[1]: 2: expected 1 or -1"), "{e}");
 }
