@@ -287,6 +287,29 @@ fn check_config_refuses_bad_input_with_exit_code_2_and_one_located_message() {
     );
 }
 
+/// A daemon that a failing test must not leave running.
+struct KillOnDrop(std::process::Child);
+
+impl std::ops::Deref for KillOnDrop {
+    type Target = std::process::Child;
+    fn deref(&self) -> &Self::Target {
+        &self.0
+    }
+}
+
+impl std::ops::DerefMut for KillOnDrop {
+    fn deref_mut(&mut self) -> &mut Self::Target {
+        &mut self.0
+    }
+}
+
+impl Drop for KillOnDrop {
+    fn drop(&mut self) {
+        let _ = self.0.kill();
+        let _ = self.0.wait();
+    }
+}
+
 /// Waits (generously: shared machines are slow) for the next heartbeat of the daemon.
 fn next_heartbeat(
     sub: &mut pipebot_bus::Subscriber<pipebot_msgs::Heartbeat>,
@@ -310,25 +333,33 @@ fn daemon_killed_with_sigkill_restarts_cleanly_and_stops_on_sigterm() {
     let observer = pipebot_bus::Bus::open(&opts).unwrap();
     let mut beats = observer.subscriber(&topics::HEARTBEAT).unwrap();
 
-    let mut first = pipebot(&bus)
-        .arg("run")
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let h = next_heartbeat(&mut beats);
-    assert_eq!(h.component.as_str(), "health");
-    assert_eq!(h.pid, first.id());
+    let mut first = KillOnDrop(
+        pipebot(&bus)
+            .arg("run")
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap(),
+    );
+    // Fully up: a heartbeat from every component (each has its own bus node).
+    let mut seen = std::collections::BTreeSet::new();
+    while seen.len() < pipebot::components::all().len() {
+        let h = next_heartbeat(&mut beats);
+        assert_eq!(h.pid, first.id());
+        seen.insert(h.component.as_str().to_owned());
+    }
     first.kill().unwrap(); // SIGKILL: no cleanup at all
     first.wait().unwrap();
     let dead_before = pipebot_bus::dead_nodes(observer.iceoryx2_config());
     assert!(dead_before >= 1, "SIGKILL left no dead node?");
     while beats.receive().unwrap().is_some() {}
 
-    let mut second = pipebot(&bus)
-        .arg("run")
-        .stderr(Stdio::piped())
-        .spawn()
-        .unwrap();
+    let mut second = KillOnDrop(
+        pipebot(&bus)
+            .arg("run")
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap(),
+    );
     let h = loop {
         let h = next_heartbeat(&mut beats);
         if h.pid == second.id() {
@@ -347,8 +378,10 @@ fn daemon_killed_with_sigkill_restarts_cleanly_and_stops_on_sigterm() {
         .iter()
         .find(|t| t.name == "pipebot/heartbeat")
         .unwrap();
+    // One heartbeat publisher per component of the running daemon, none of the killed one.
     assert_eq!(
-        hb.publishers, 1,
+        hb.publishers,
+        pipebot::components::all().len(),
         "stale publisher of the killed daemon left behind"
     );
 
