@@ -32,6 +32,36 @@ pub struct Config {
     pub sim: SimConfig,
     /// Where `pipebot calibrate` keeps what it measured.
     pub calibration: CalibrationConfig,
+    /// The battery and the electronics' own draw (energy and range planning).
+    pub battery: BatteryConfig,
+}
+
+/// `[battery]`: the robot's battery and the load of its electronics.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BatteryConfig {
+    /// Nominal voltage, V.
+    pub nominal_v: f64,
+    /// Usable capacity, Ah (the paper's battery gives about 3 h at 1.41 A: ~4.2 Ah).
+    pub capacity_ah: f64,
+    /// Internal resistance, Ω (voltage sag under load).
+    pub internal_resistance_ohm: f64,
+    /// Draw of the companion computer, the MCU and the sensors, W (the paper leaves it out).
+    pub electronics_w: f64,
+    /// Fraction of the capacity kept in reserve when judging whether a route is feasible.
+    pub reserve_fraction: f64,
+}
+
+impl Default for BatteryConfig {
+    fn default() -> Self {
+        Self {
+            nominal_v: 12.0,
+            capacity_ah: 4.23,
+            internal_resistance_ohm: 0.1,
+            electronics_w: 4.0,
+            reserve_fraction: 0.2,
+        }
+    }
 }
 
 /// `[calibration]`: the file `pipebot calibrate` writes; it is layered over the config file
