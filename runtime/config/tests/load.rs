@@ -95,7 +95,7 @@ fn unknown_section_is_refused() {
     let (msg, path) = err("\n\n[lnk]\nport = \"x\"\n");
     assert!(
         msg.starts_with(&format!(
-            "{path}:3:2: lnk: unknown key; expected one of: bus,"
+            "{path}:3:2: lnk: unknown key; expected one of: battery, bus,"
         )),
         "{msg}"
     );
