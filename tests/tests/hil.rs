@@ -349,6 +349,7 @@ fn clock_sync_maps_a_200_ppm_fast_mcu_clock_to_host_time_within_1_ms() {
         let err_us = (mapped as f64 - mid as f64).abs() / 1e3 - (after - before) as f64 / 2e3;
         worst_us = worst_us.max(err_us);
     }
+    println!("clock sync: worst mapping error {worst_us:.0} µs over 20 checks");
     assert!(worst_us < 1000.0, "clock mapping off by {worst_us:.0} µs");
     let stats = rig.link.last().unwrap();
     let drift_ppm = stats.clock_drift_ppb / 1e3;
