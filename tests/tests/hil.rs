@@ -38,8 +38,10 @@ fn imu_streams_at_its_odr_and_decodes_to_the_truth_at_two_ranges() {
         c.imu.accel_range_g = range_g;
         c.imu.gyro_range_dps = if range_g == 2 { 125 } else { 2000 };
         let mut opts = RigOptions::new(c);
-        // Start the MCU clock 1.5 s before its u32 wrap: the stream must cross it unharmed.
+        // Start the MCU clock 1.5 s before its u32 wrap and the BMI160's 24-bit sensortime
+        // 2.5 s before its wrap: the stream must cross both unharmed.
         opts.vmcu.clock_start_us = u32::MAX - 1_500_000;
+        opts.vmcu.imu.sensortime_start_ticks = 0xFF_FFFF - 64_000;
         // A tilted, rotating robot so every axis carries a value of known sign.
         opts.vmcu.imu.accel_bias_m_s2 = [1.0, -2.0, 0.0];
         opts.vmcu.imu.gyro_bias_rad_s = [0.5, -0.25, 0.125];
@@ -56,6 +58,12 @@ fn imu_streams_at_its_odr_and_decodes_to_the_truth_at_two_ranges() {
             "IMU rate {rate:.2} Hz (±5 % of 200)"
         );
         // Consecutive samples: sensortime advances by one ODR period (128 ticks at 200 Hz).
+        let wraps = rig
+            .imu
+            .windows(2)
+            .filter(|w| w[1].sensor_time < w[0].sensor_time)
+            .count();
+        assert_eq!(wraps, 1, "sensortime should wrap once in the window");
         for w in rig.imu.windows(2) {
             let d = w[1].sensor_time.wrapping_sub(w[0].sensor_time) & 0xFF_FFFF;
             assert_eq!(d, 128, "sensortime step");

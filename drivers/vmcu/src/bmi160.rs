@@ -466,7 +466,7 @@ impl Bmi160 {
         for (k, v) in self.accel_counts(truth).into_iter().enumerate() {
             r[REG_DATA_ACC + 2 * k..REG_DATA_ACC + 2 * k + 2].copy_from_slice(&v.to_le_bytes());
         }
-        let st = (ticks(t) & 0xFF_FFFF) as u32;
+        let st = ((ticks(t) + u64::from(self.params.sensortime_start_ticks)) & 0xFF_FFFF) as u32;
         r[REG_SENSORTIME..REG_SENSORTIME + 3].copy_from_slice(&st.to_le_bytes()[..3]);
         let mut status = STATUS_NVM_RDY;
         if self.foc_rdy {

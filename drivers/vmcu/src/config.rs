@@ -76,6 +76,9 @@ pub struct Bmi160Params {
     pub accel_bias_m_s2: [f64; 3],
     /// Gyro bias added to the plant's rate, rad/s, sensor axes.
     pub gyro_bias_rad_s: [f64; 3],
+    /// SENSORTIME at spawn, ticks of 39.0625 µs (24 bits; set near 0xFF_FFFF to make the
+    /// counter wrap early in a test instead of after 655 s).
+    pub sensortime_start_ticks: u32,
 }
 
 impl Default for Bmi160Params {
@@ -85,6 +88,7 @@ impl Default for Bmi160Params {
             chip_id: crate::bmi160::CHIP_ID_BMI160,
             accel_bias_m_s2: [0.0; 3],
             gyro_bias_rad_s: [0.0; 3],
+            sensortime_start_ticks: 0,
         }
     }
 }

@@ -334,9 +334,21 @@ impl Config {
         let bt = &self.battery;
         range("battery.nominal_v", bt.nominal_v, 3.0, 48.0, "V")?;
         range("battery.capacity_ah", bt.capacity_ah, 0.1, 100.0, "Ah")?;
-        range("battery.internal_resistance_ohm", bt.internal_resistance_ohm, 0.0, 5.0, "Ω")?;
+        range(
+            "battery.internal_resistance_ohm",
+            bt.internal_resistance_ohm,
+            0.0,
+            5.0,
+            "Ω",
+        )?;
         range("battery.electronics_w", bt.electronics_w, 0.0, 100.0, "W")?;
-        range("battery.reserve_fraction", bt.reserve_fraction, 0.0, 0.9, "")?;
+        range(
+            "battery.reserve_fraction",
+            bt.reserve_fraction,
+            0.0,
+            0.9,
+            "",
+        )?;
 
         let c = &self.control;
         range("control.rate_hz", c.rate_hz, 10.0, 1600.0, "Hz")?;
