@@ -1,0 +1,851 @@
+//! [`PhysicalPlant`]: the paper's robot (appendix A) in a pipe network, behind the virtual
+//! MCU's [`Plant`] trait.
+//!
+//! State: arc length s and speed v along the route; the body's rotations relative to the pipe
+//! frame, φ about y and ψ about z (A.4, A.5) and the roll γ about the pipe axis; the three
+//! wheels' speeds and angles; the three gear motors (current, lagged torque: [`GearMotor`]);
+//! the three arms' contact radii; the battery's state of charge.
+//!
+//! Pipe frame: x along travel, y left, z up. Wheel i touches the wall at
+//! `r_i = D/2 (0, cos β_i, sin β_i)` with β = 0°, 240°, 120° (+ roll γ): wheel 1 at +y, wheels 2
+//! and 3 at z = ∓0.433 D, so that the moments are A.4's and A.5's with L cos θ = D/2.
+//! Per substep h (default 0.1 ms):
+//!
+//! ```text
+//! contact speed   u_i = v cos φ cos ψ (1 − κ r_i·n) + φ̇ r_iz − ψ̇ r_iy       (κ, n: bend)
+//! traction        F_i = k_c δ_i + c_s (R ω_i − u_i), δ̇_i = R ω_i − u_i (tangential
+//!                 deflection), |F_i| ≤ μ N_i (else the wheel slides, F = ±μN)
+//! wheel           J ω̇_i = τ_i − R F_i − b ω_i,  J = J_wheel + n² I_R (A.2, fourth line)
+//! A.3             m v̇ = cos φ cos ψ Σ F_i − m g sin α + F_d(v − u_flow) − Σ c_rr N_i sgn u_i
+//! A.4             I_yy φ̈ = cos φ Σ r_iz F_i − k_t φ − c_t φ̇
+//! A.5             I_zz ψ̈ = −cos ψ Σ r_iy F_i − k_t ψ − c_t ψ̇
+//! roll            I_xx γ̈ = −m g e sin γ − c_r γ̇                           (weakly damped)
+//! arms            ρ̈_i = ω_a² (D/2 − ρ_i) − 2 ζ ω_a ρ̇_i, no contact while ρ_i < D/2 − 1 mm
+//! ```
+//!
+//! The wheel speed is integrated implicitly in the contact term (stiff), everything else
+//! semi-implicitly. k_t, c_t: the arm springs' small resistance to tilting the body; the
+//! tilt is bounded by the pipe (`max_tilt_rad`). Gravity acts through the centre (no moment:
+//! A.5's `mg cos α L sin θ₁` term belongs to the paper's linearisation about arm 1 and is left
+//! out), and does not shift the wheels' normal forces. The drives reach the motors after
+//! `actuation_delay_s`. In a bend the pipe frame turns at κv about the bend's axis and carries
+//! the body with it (the wall guides it); φ, ψ stay relative to that frame, and the wheels'
+//! different path lengths (1 − κ r_i·n) make equal voltages yaw the body (phase 3 steers
+//! against that). Obstacles that block the robot (`blocks_at_m`) and the route's end cap
+//! stop the body; the wheels then stall or slip, and their currents rise.
+
+use std::any::Any;
+use std::collections::VecDeque;
+use std::f64::consts::FRAC_PI_2;
+
+use pipebot_config::{BatteryConfig, Config};
+use pipebot_route::{INCH_M, RANGEFINDER_MAX_RANGE_M, RouteMap, SegmentKind};
+use pipebot_vmcu::{ImuTruth, Plant, STANDARD_GRAVITY, WheelDrive};
+use pipebot_wire::MotorMode;
+
+use crate::arms::ArmParams;
+use crate::drag::DragModel;
+use crate::motor::{GearMotor, GearMotorParams};
+
+/// Angular positions β of wheels 1, 2, 3 about the pipe axis (0 = +y, toward +z), rad.
+pub const WHEEL_ANGLES_RAD: [f64; 3] = [0.0, 4.0 * FRAC_PI_2 * 2.0 / 3.0, 4.0 * FRAC_PI_2 / 3.0];
+
+/// Seeded white noise on the IMU truth.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlantNoise {
+    /// Seed of the generator.
+    pub seed: u64,
+    /// Standard deviation of each specific-force axis, m/s².
+    pub accel_sd_m_s2: f64,
+    /// Standard deviation of each rate axis, rad/s.
+    pub gyro_sd_rad_s: f64,
+}
+
+impl PlantNoise {
+    /// The BMI160's noise densities (180 µg/√Hz, 0.007 °/s/√Hz) over 100 Hz.
+    pub fn bmi160(seed: u64) -> Self {
+        Self {
+            seed,
+            accel_sd_m_s2: 180e-6 * STANDARD_GRAVITY * 10.0,
+            gyro_sd_rad_s: 0.007f64.to_radians() * 10.0,
+        }
+    }
+}
+
+/// Parameters of [`PhysicalPlant`].
+#[derive(Debug, Clone)]
+pub struct PhysicalPlantParams {
+    /// The pipe network the robot travels (arc length along it).
+    pub route: RouteMap,
+    /// Arc length at start, m.
+    pub start_m: f64,
+    /// Robot mass, kg (table A.2: 2.23).
+    pub mass_kg: f64,
+    /// Nominal moment of inertia about y, kg·m² (table A.2: 0.0126).
+    pub iyy_kg_m2: f64,
+    /// Nominal moment of inertia about z, kg·m² (table A.2: 0.0093).
+    pub izz_kg_m2: f64,
+    /// Moment of inertia about the pipe axis (roll), kg·m².
+    pub ixx_kg_m2: f64,
+    /// Fraction by which the true inertias differ from the nominal ones (−0.2…0.2 typical):
+    /// I_true = I_nominal (1 + fraction), dimensionless.
+    pub inertia_error_fraction: f64,
+    /// Gear motors (all three alike).
+    pub motor: GearMotorParams,
+    /// Arms and wheel contact.
+    pub arms: ArmParams,
+    /// Drag curve.
+    pub drag: DragModel,
+    /// Wheel's own inertia about its axle, kg·m² (the rotor's n² I_R is added).
+    pub wheel_inertia_kg_m2: f64,
+    /// Viscous friction of wheel and gear, N·m·s/rad.
+    pub wheel_friction_nm_s: f64,
+    /// Damping of the contact's tangential deflection, N per m/s of slip.
+    pub slip_coefficient_n_s_per_m: f64,
+    /// Tangential stiffness of the contact (tyre and arm compliance), N/m: a sticking wheel
+    /// deflects instead of creeping.
+    pub contact_stiffness_n_per_m: f64,
+    /// The arm springs' resistance to tilting the body (φ, ψ), N·m/rad.
+    pub tilt_stiffness_nm_per_rad: f64,
+    /// Damping of tilting, N·m·s/rad.
+    pub tilt_damping_nm_s_per_rad: f64,
+    /// Largest tilt φ, ψ the pipe allows, rad.
+    pub max_tilt_rad: f64,
+    /// Offset of the centre of mass below the axis (roll restoring arm), m.
+    pub roll_offset_m: f64,
+    /// Damping of roll, N·m·s/rad (weak).
+    pub roll_damping_nm_s_per_rad: f64,
+    /// Battery.
+    pub battery: BatteryConfig,
+    /// State of charge at start, 0–1.
+    pub initial_soc: f64,
+    /// Arc lengths of obstacles the robot cannot pass (their face), m.
+    pub blocks_at_m: Vec<f64>,
+    /// Delay between a drive and the motors seeing it, s.
+    pub actuation_delay_s: f64,
+    /// Largest internal integration step, s.
+    pub substep_s: f64,
+    /// IMU mounting as roll, pitch, yaw, degrees (as `ImuConfig::mounting_rpy_deg`).
+    pub mounting_rpy_deg: [f64; 3],
+    /// IMU die temperature, °C.
+    pub temperature_c: f64,
+    /// Optional IMU noise.
+    pub noise: Option<PlantNoise>,
+    /// Longest range the rangefinder sees, m.
+    pub range_max_m: f64,
+}
+
+impl PhysicalPlantParams {
+    /// A plant of a daemon configuration (`[robot]`, `[motor]`, `[battery]`, `[imu]`,
+    /// `[sonar]`) on `route`.
+    pub fn from_config(config: &Config, route: RouteMap) -> Self {
+        let r = &config.robot;
+        Self {
+            route,
+            start_m: 0.0,
+            mass_kg: r.mass_kg,
+            iyy_kg_m2: r.iyy_kg_m2,
+            izz_kg_m2: r.izz_kg_m2,
+            ixx_kg_m2: 0.012,
+            inertia_error_fraction: 0.0,
+            motor: GearMotorParams::from_config(config),
+            arms: ArmParams::from_robot(r),
+            drag: DragModel::default(),
+            wheel_inertia_kg_m2: 5.0e-5,
+            wheel_friction_nm_s: 2.0e-4,
+            slip_coefficient_n_s_per_m: 600.0,
+            contact_stiffness_n_per_m: 2.0e4,
+            tilt_stiffness_nm_per_rad: 0.05,
+            tilt_damping_nm_s_per_rad: 0.01,
+            max_tilt_rad: 0.35,
+            roll_offset_m: 0.003,
+            roll_damping_nm_s_per_rad: 0.002,
+            battery: config.battery.clone(),
+            initial_soc: 1.0,
+            blocks_at_m: Vec::new(),
+            actuation_delay_s: 0.0,
+            substep_s: 1.0e-4,
+            mounting_rpy_deg: config.imu.mounting_rpy_deg,
+            temperature_c: config.sonar.temperature_c,
+            noise: None,
+            range_max_m: config.sonar.max_range_m.min(RANGEFINDER_MAX_RANGE_M),
+        }
+    }
+
+    /// The default configuration's plant on one straight pipe: length (m), diameter (m),
+    /// inclination (degrees, + uphill), flow (m/s, + along travel), open at its end.
+    pub fn straight(length_m: f64, diameter_m: f64, inclination_deg: f64, flow_m_s: f64) -> Self {
+        let toml = format!(
+            "name = \"straight\"\ndiameter_m = {diameter_m}\n[[segment]]\nkind = \"straight\"\n\
+             length_m = {length_m}\ninclination_deg = {inclination_deg}\nflow_m_s = {flow_m_s}\n"
+        );
+        let route = RouteMap::from_toml_str(&toml, "straight").expect("a valid straight pipe");
+        Self::from_config(&Config::default(), route)
+    }
+}
+
+impl Default for PhysicalPlantParams {
+    fn default() -> Self {
+        Self::straight(100.0, 14.0 * INCH_M, 0.0, 0.0)
+    }
+}
+
+/// The plant's state, for tests and logs.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PlantState {
+    /// Arc length along the route, m.
+    pub s_m: f64,
+    /// Speed along the pipe, m/s.
+    pub v_m_s: f64,
+    /// Longitudinal acceleration, m/s².
+    pub a_m_s2: f64,
+    /// Rotation about y (A.4), rad.
+    pub phi_rad: f64,
+    /// Rate of φ, rad/s.
+    pub phi_rate_rad_s: f64,
+    /// Rotation about z (A.5), rad.
+    pub psi_rad: f64,
+    /// Rate of ψ, rad/s.
+    pub psi_rate_rad_s: f64,
+    /// Roll about the pipe axis, rad.
+    pub roll_rad: f64,
+    /// Roll rate, rad/s.
+    pub roll_rate_rad_s: f64,
+    /// Wheel speeds, rad/s.
+    pub wheel_speed_rad_s: [f64; 3],
+    /// Wheel angles, rad.
+    pub wheel_angle_rad: [f64; 3],
+    /// Traction forces of the wheels on the body, N.
+    pub traction_n: [f64; 3],
+    /// Whether each wheel slips (traction at its limit).
+    pub slipping: [bool; 3],
+    /// Contact radius of each arm's wheel, m.
+    pub arm_radius_m: [f64; 3],
+    /// Battery state of charge, 0–1.
+    pub soc: f64,
+    /// Battery current, A.
+    pub battery_current_a: f64,
+    /// Battery terminal voltage, V.
+    pub battery_v: f64,
+    /// Time simulated, s.
+    pub time_s: f64,
+}
+
+/// SplitMix64 with Box–Muller, for the seeded noise.
+#[derive(Debug, Clone)]
+struct Rng(u64);
+
+impl Rng {
+    fn next_u64(&mut self) -> u64 {
+        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
+        let mut z = self.0;
+        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+        z ^ (z >> 31)
+    }
+    fn unit(&mut self) -> f64 {
+        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+    }
+    fn gaussian(&mut self) -> f64 {
+        let u1 = 1.0 - self.unit();
+        let u2 = self.unit();
+        (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
+    }
+}
+
+/// Local pipe conditions, looked up once per step.
+#[derive(Debug, Clone, Copy)]
+struct Local {
+    diameter_m: f64,
+    sin_alpha: f64,
+    cos_alpha: f64,
+    flow_m_s: f64,
+    /// Curvature of the centreline, 1/m.
+    curvature: f64,
+    /// Unit vector toward the centre of curvature (pipe frame).
+    normal: [f64; 3],
+    /// Unit rotation axis of the travel direction (pipe frame).
+    axis: [f64; 3],
+}
+
+/// The paper's robot in a pipe network (see the module docs for the equations).
+#[derive(Debug, Clone)]
+pub struct PhysicalPlant {
+    params: PhysicalPlantParams,
+    robot_to_sensor: [[f64; 3]; 3],
+    iyy: f64,
+    izz: f64,
+    ixx: f64,
+    st: PlantState,
+    arm_rate: [f64; 3],
+    deflection_m: [f64; 3],
+    motors: [GearMotor; 3],
+    queue: VecDeque<(f64, [WheelDrive; 3])>,
+    active: [WheelDrive; 3],
+    local: Local,
+    rng: Option<Rng>,
+    noise_accel: [f64; 3],
+    noise_gyro: [f64; 3],
+}
+
+fn mat_t_vec(m: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
+    [0, 1, 2].map(|i| m[0][i] * v[0] + m[1][i] * v[1] + m[2][i] * v[2])
+}
+
+fn mat_vec(m: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
+    [0, 1, 2].map(|i| m[i][0] * v[0] + m[i][1] * v[1] + m[i][2] * v[2])
+}
+
+/// Rz(yaw)·Ry(pitch)·Rx(roll).
+fn rotation(roll: f64, pitch: f64, yaw: f64) -> [[f64; 3]; 3] {
+    let (sr, cr, sp, cp, sy, cy) = (
+        roll.sin(),
+        roll.cos(),
+        pitch.sin(),
+        pitch.cos(),
+        yaw.sin(),
+        yaw.cos(),
+    );
+    [
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ]
+}
+
+impl PhysicalPlant {
+    /// A plant at rest at `params.start_m`, arms on the wall, full drive off (coast).
+    pub fn new(params: PhysicalPlantParams) -> Self {
+        let [r, p, y] = params.mounting_rpy_deg.map(f64::to_radians);
+        let s2r = rotation(r, p, y);
+        let mut robot_to_sensor = [[0.0; 3]; 3];
+        for (i, row) in robot_to_sensor.iter_mut().enumerate() {
+            for (j, v) in row.iter_mut().enumerate() {
+                *v = s2r[j][i];
+            }
+        }
+        let k = 1.0 + params.inertia_error_fraction;
+        let motors = [GearMotor::new(params.motor); 3];
+        let mut plant = Self {
+            robot_to_sensor,
+            iyy: params.iyy_kg_m2 * k,
+            izz: params.izz_kg_m2 * k,
+            ixx: params.ixx_kg_m2 * k,
+            st: PlantState {
+                s_m: params.start_m,
+                soc: params.initial_soc.clamp(0.0, 1.0),
+                ..PlantState::default()
+            },
+            arm_rate: [0.0; 3],
+            deflection_m: [0.0; 3],
+            motors,
+            queue: VecDeque::new(),
+            active: [WheelDrive::COAST; 3],
+            local: Local {
+                diameter_m: 14.0 * INCH_M,
+                sin_alpha: 0.0,
+                cos_alpha: 1.0,
+                flow_m_s: 0.0,
+                curvature: 0.0,
+                normal: [0.0, 1.0, 0.0],
+                axis: [0.0, 0.0, 1.0],
+            },
+            rng: params.noise.map(|n| Rng(n.seed)),
+            noise_accel: [0.0; 3],
+            noise_gyro: [0.0; 3],
+            params,
+        };
+        plant.update_local();
+        let r0 = plant.local.diameter_m / 2.0;
+        plant.st.arm_radius_m = [r0; 3];
+        plant.st.battery_v = plant.open_circuit_v();
+        plant
+    }
+
+    /// A plant from a daemon configuration on `route`, boxed for the virtual MCU.
+    pub fn boxed_from_config(config: &Config, route: RouteMap) -> Box<dyn Plant> {
+        Box::new(Self::new(PhysicalPlantParams::from_config(config, route)))
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &PhysicalPlantParams {
+        &self.params
+    }
+
+    /// The state after the last step.
+    pub fn state(&self) -> &PlantState {
+        &self.st
+    }
+
+    /// Adds an obstacle the robot cannot pass, `distance_m` ahead of its position, m.
+    pub fn block_ahead(&mut self, distance_m: f64) {
+        self.params.blocks_at_m.push(self.st.s_m + distance_m);
+    }
+
+    /// Removes every blocking obstacle.
+    pub fn clear_blocks(&mut self) {
+        self.params.blocks_at_m.clear();
+    }
+
+    /// Open-circuit battery voltage at the present charge: V_nom (0.95 + 0.10 SoC), V.
+    pub fn open_circuit_v(&self) -> f64 {
+        self.params.battery.nominal_v * (0.95 + 0.10 * self.st.soc)
+    }
+
+    fn nearest_block(&self) -> Option<f64> {
+        let s = self.st.s_m;
+        let cap = self
+            .params
+            .route
+            .end_cap_at_m()
+            .or(Some(self.params.route.total_length_m() + 0.5));
+        self.params
+            .blocks_at_m
+            .iter()
+            .copied()
+            .chain(cap)
+            .filter(|&b| b >= s - 1e-9)
+            .min_by(f64::total_cmp)
+    }
+
+    fn update_local(&mut self) {
+        let route = &self.params.route;
+        let s = self.st.s_m.clamp(0.0, route.total_length_m());
+        let d = route.diameter_at(s).unwrap_or(self.local.diameter_m);
+        let alpha = route.inclination_at(s).unwrap_or(0.0).to_radians();
+        let flow = route.flow_at(s).unwrap_or(0.0);
+        let (mut curvature, mut normal) = (0.0, [0.0, 1.0, 0.0]);
+        if let Some(seg) = route.segment_at(s) {
+            match &seg.kind {
+                SegmentKind::Bend(b) => {
+                    curvature = 1.0 / b.radius_m.max(1e-3);
+                    normal = b.turn.direction();
+                }
+                SegmentKind::Tee(t) => {
+                    if let Some(side) = t.exit.turn() {
+                        curvature = FRAC_PI_2 / seg.length_m().max(1e-3);
+                        let r = side.roll_deg().to_radians();
+                        normal = [0.0, r.cos(), r.sin()];
+                    }
+                }
+                SegmentKind::Straight(_) => {}
+            }
+        }
+        self.local = Local {
+            diameter_m: d,
+            sin_alpha: alpha.sin(),
+            cos_alpha: alpha.cos(),
+            flow_m_s: flow,
+            curvature,
+            normal,
+            axis: [0.0, -normal[2], normal[1]],
+        };
+    }
+
+    fn substep(&mut self, h: f64, block: Option<f64>) {
+        let p = &self.params;
+        let l = self.local;
+        let st = &mut self.st;
+        let half_d = l.diameter_m / 2.0;
+        let r_w = p.arms.wheel_radius_m;
+        let j = p.wheel_inertia_kg_m2 + p.motor.reflected_inertia_kg_m2();
+        let cs = p.slip_coefficient_n_s_per_m;
+        let kc = p.contact_stiffness_n_per_m.max(0.0);
+        let tilt = st.phi_rad.cos() * st.psi_rad.cos();
+
+        // Motors (with the delayed drive) on the wheel speeds.
+        for (k, m) in self.motors.iter_mut().enumerate() {
+            let d = &self.active[k];
+            m.step(h, d.mode, d.duty, d.voltage_v, st.wheel_speed_rad_s[k]);
+        }
+
+        let mut fx = 0.0;
+        let mut my = 0.0;
+        let mut mz = 0.0;
+        let mut roll_res = 0.0;
+        for (k, beta0) in WHEEL_ANGLES_RAD.iter().enumerate() {
+            // Arm: follows the wall with its spring and damping.
+            let wn = p.arms.natural_frequency_rad_s;
+            let zeta = p.arms.damping_ratio;
+            let rho = st.arm_radius_m[k];
+            self.arm_rate[k] += h * (wn * wn * (half_d - rho) - 2.0 * zeta * wn * self.arm_rate[k]);
+            let mut rho = rho + h * self.arm_rate[k];
+            if rho >= half_d {
+                rho = half_d;
+                self.arm_rate[k] = self.arm_rate[k].min(0.0);
+            }
+            st.arm_radius_m[k] = rho;
+            let contact = (1.0 - (half_d - rho) / 1e-3).clamp(0.0, 1.0);
+            let n = p.arms.normal_force_at_radius_n(half_d) * contact;
+
+            let beta = beta0 + st.roll_rad;
+            let (ry, rz) = (half_d * beta.cos(), half_d * beta.sin());
+            let toward = ry * l.normal[1] + rz * l.normal[2];
+            let u = st.v_m_s * tilt * (1.0 - l.curvature * toward) + st.phi_rate_rad_s * rz
+                - st.psi_rate_rad_s * ry;
+            let tau = self.motors[k].wheel_torque_nm();
+            let w = st.wheel_speed_rad_s[k];
+            let b = p.wheel_friction_nm_s;
+            // Stick: F = k δ + c (R ω − u), δ̇ = R ω − u; implicit in ω (stiff).
+            let delta = self.deflection_m[k];
+            let c_eff = cs + kc * h;
+            let mut w_new = (j * w + h * (tau - r_w * kc * delta + r_w * c_eff * u))
+                / (j + h * (r_w * r_w * c_eff + b));
+            let mut f = kc * delta + c_eff * (r_w * w_new - u);
+            let limit = p.arms.friction_coefficient * n;
+            st.slipping[k] = f.abs() > limit;
+            if st.slipping[k] {
+                // Slide: kinetic friction at the limit, the deflection at its elastic limit.
+                f = limit * f.signum();
+                w_new = (j * w + h * (tau - r_w * f)) / (j + h * b);
+                self.deflection_m[k] = if kc > 0.0 { f / kc } else { 0.0 };
+            } else {
+                self.deflection_m[k] = delta + h * (r_w * w_new - u);
+            }
+            st.wheel_angle_rad[k] += 0.5 * (w + w_new) * h;
+            st.wheel_speed_rad_s[k] = w_new;
+            st.traction_n[k] = f;
+            fx += f;
+            my += rz * f;
+            mz -= ry * f;
+            roll_res += p.arms.rolling_coefficient * n * (u / 0.01).tanh();
+        }
+
+        // A.3: longitudinal.
+        let drag = p.drag.force_n(st.v_m_s - l.flow_m_s);
+        let gravity = p.mass_kg * STANDARD_GRAVITY * l.sin_alpha;
+        let a = (tilt * fx - gravity + drag - roll_res) / p.mass_kg;
+        let mut v = st.v_m_s + h * a;
+        let mut s = st.s_m + h * v;
+        if let Some(bk) = block
+            && s >= bk
+        {
+            s = bk;
+            v = v.min(0.0);
+        }
+        s = s.max(0.0);
+        st.a_m_s2 = (v - st.v_m_s) / h;
+        st.v_m_s = v;
+        st.s_m = s;
+
+        // A.4, A.5: rotations, not linearised; bounded by the pipe.
+        let kt = p.tilt_stiffness_nm_per_rad;
+        let ct = p.tilt_damping_nm_s_per_rad;
+        let phi_acc = (st.phi_rad.cos() * my - kt * st.phi_rad - ct * st.phi_rate_rad_s) / self.iyy;
+        let psi_acc = (st.psi_rad.cos() * mz - kt * st.psi_rad - ct * st.psi_rate_rad_s) / self.izz;
+        st.phi_rate_rad_s += h * phi_acc;
+        st.psi_rate_rad_s += h * psi_acc;
+        st.phi_rad += h * st.phi_rate_rad_s;
+        st.psi_rad += h * st.psi_rate_rad_s;
+        let max = p.max_tilt_rad;
+        for (ang, rate) in [
+            (&mut st.phi_rad, &mut st.phi_rate_rad_s),
+            (&mut st.psi_rad, &mut st.psi_rate_rad_s),
+        ] {
+            if ang.abs() > max {
+                *ang = ang.clamp(-max, max);
+                *rate = 0.0;
+            }
+        }
+        // Roll: passive, weakly damped pendulum.
+        let roll_acc =
+            (-p.mass_kg * STANDARD_GRAVITY * l.cos_alpha * p.roll_offset_m * st.roll_rad.sin()
+                - p.roll_damping_nm_s_per_rad * st.roll_rate_rad_s)
+                / self.ixx;
+        st.roll_rate_rad_s += h * roll_acc;
+        st.roll_rad += h * st.roll_rate_rad_s;
+
+        // Battery: motors through the bridges' duty, plus the electronics.
+        let vt_prev = st.battery_v.max(1.0);
+        let mut load = p.battery.electronics_w.max(0.0) / vt_prev;
+        for (k, m) in self.motors.iter().enumerate() {
+            if self.active[k].mode == MotorMode::Drive {
+                load += (self.active[k].duty.abs() * m.current_a() * self.active[k].duty.signum())
+                    .max(0.0);
+            }
+        }
+        st.battery_current_a = load;
+        let cap_as = p.battery.capacity_ah.max(1e-6) * 3600.0;
+        st.soc = (st.soc - load * h / cap_as).clamp(0.0, 1.0);
+        st.battery_v =
+            p.battery.nominal_v * (0.95 + 0.10 * st.soc) - p.battery.internal_resistance_ohm * load;
+        st.time_s += h;
+    }
+
+    fn specific_force_pipe(&self) -> [f64; 3] {
+        let l = &self.local;
+        let v = self.st.v_m_s;
+        let ac = l.curvature * v * v;
+        [
+            self.st.a_m_s2 + STANDARD_GRAVITY * l.sin_alpha,
+            ac * l.normal[1],
+            ac * l.normal[2] + STANDARD_GRAVITY * l.cos_alpha,
+        ]
+    }
+}
+
+impl Plant for PhysicalPlant {
+    fn step(&mut self, dt_s: f64, drive: &[WheelDrive; 3]) {
+        if dt_s <= 0.0 || !dt_s.is_finite() {
+            return;
+        }
+        let now = self.st.time_s;
+        self.queue
+            .push_back((now + self.params.actuation_delay_s.max(0.0), *drive));
+        while let Some(&(t, d)) = self.queue.front() {
+            if t <= now + 1e-12 {
+                self.active = d;
+                self.queue.pop_front();
+            } else {
+                break;
+            }
+        }
+        self.update_local();
+        let block = self.nearest_block();
+        let n = (dt_s / self.params.substep_s.max(1e-6)).ceil().max(1.0);
+        let h = dt_s / n;
+        for _ in 0..n as usize {
+            self.substep(h, block);
+        }
+        if let (Some(rng), Some(nz)) = (self.rng.as_mut(), self.params.noise) {
+            for k in 0..3 {
+                self.noise_accel[k] = rng.gaussian() * nz.accel_sd_m_s2;
+                self.noise_gyro[k] = rng.gaussian() * nz.gyro_sd_rad_s;
+            }
+        }
+    }
+
+    fn imu(&self) -> ImuTruth {
+        let st = &self.st;
+        let body = rotation(st.roll_rad, st.phi_rad, st.psi_rad);
+        let f_body = mat_t_vec(&body, self.specific_force_pipe());
+        let l = &self.local;
+        let pipe_rate = l.curvature * st.v_m_s;
+        let w_pipe = mat_t_vec(&body, l.axis.map(|a| a * pipe_rate));
+        let w_body = [
+            w_pipe[0] + st.roll_rate_rad_s,
+            w_pipe[1] + st.phi_rate_rad_s,
+            w_pipe[2] + st.psi_rate_rad_s,
+        ];
+        let f = mat_vec(&self.robot_to_sensor, f_body);
+        let w = mat_vec(&self.robot_to_sensor, w_body);
+        ImuTruth {
+            specific_force_m_s2: [0, 1, 2].map(|k| f[k] + self.noise_accel[k]),
+            rate_rad_s: [0, 1, 2].map(|k| w[k] + self.noise_gyro[k]),
+            temperature_c: self.params.temperature_c,
+        }
+    }
+
+    fn range_ahead_m(&self) -> Option<f64> {
+        let s = self.st.s_m;
+        let max = self.params.range_max_m;
+        let wall = self.params.route.wall_ahead_within(s, max);
+        let block = self
+            .params
+            .blocks_at_m
+            .iter()
+            .map(|b| b - s)
+            .filter(|d| (0.0..=max).contains(d))
+            .min_by(f64::total_cmp);
+        match (wall, block) {
+            (Some(a), Some(b)) => Some(a.min(b)),
+            (a, b) => a.or(b),
+        }
+    }
+
+    fn wheel_angles_rad(&self) -> [f64; 3] {
+        self.st.wheel_angle_rad
+    }
+
+    fn wheel_speeds_rad_s(&self) -> [f64; 3] {
+        self.st.wheel_speed_rad_s
+    }
+
+    fn battery_v(&self) -> f64 {
+        self.st.battery_v
+    }
+
+    fn motor_currents_a(&self) -> [f64; 3] {
+        self.motors.map(|m| m.current_a())
+    }
+
+    fn arc_length_m(&self) -> f64 {
+        self.st.s_m
+    }
+
+    fn speed_m_s(&self) -> f64 {
+        self.st.v_m_s
+    }
+
+    fn as_any(&self) -> &dyn Any {
+        self
+    }
+
+    fn as_any_mut(&mut self) -> &mut dyn Any {
+        self
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn drive3(v: [f64; 3]) -> [WheelDrive; 3] {
+        v.map(|v| WheelDrive {
+            mode: MotorMode::Drive,
+            duty: v / 12.0,
+            voltage_v: v,
+        })
+    }
+
+    fn run(p: &mut PhysicalPlant, seconds: f64, d: &[WheelDrive; 3]) {
+        for _ in 0..(seconds / 0.001).round() as usize {
+            p.step(0.001, d);
+        }
+    }
+
+    fn mean_current(p: &PhysicalPlant) -> f64 {
+        p.motor_currents_a().iter().sum::<f64>() / 3.0
+    }
+
+    #[test]
+    fn equal_voltages_drive_straight_without_rotation() {
+        let mut p = PhysicalPlant::new(PhysicalPlantParams::default());
+        run(&mut p, 3.0, &drive3([12.0; 3]));
+        let s = p.state();
+        // 12 V less the L298N's 2 V: no-load 10 V / (k_e n) × R = 0.54 m/s, less the rolling
+        // resistance and the slip.
+        assert!(s.v_m_s > 0.45 && s.v_m_s < 0.545, "{}", s.v_m_s);
+        assert!(s.phi_rad.abs() < 1e-9 && s.psi_rad.abs() < 1e-9, "{s:?}");
+        assert!(p.imu().rate_rad_s.iter().all(|w| w.abs() < 1e-9));
+        assert!((p.imu().specific_force_m_s2[2] - STANDARD_GRAVITY).abs() < 1e-6);
+        // Wheel angle follows travel (small slip).
+        let travelled = s.wheel_angle_rad[0] * 0.05;
+        assert!((travelled - s.s_m).abs() / s.s_m < 0.05);
+    }
+
+    #[test]
+    fn a_voltage_differential_rotates_with_the_right_sign() {
+        // More on wheel 3 (+z) than on wheel 2 (−z): φ grows (A.4).
+        let mut p = PhysicalPlant::new(PhysicalPlantParams::default());
+        run(&mut p, 0.1, &drive3([6.0, 4.0, 8.0]));
+        assert!(p.state().phi_rate_rad_s > 0.0, "{:?}", p.state());
+        assert!(p.imu().rate_rad_s[1] > 0.0);
+        // More on wheel 1 (+y) than on 2 and 3: ψ falls (A.5).
+        let mut q = PhysicalPlant::new(PhysicalPlantParams::default());
+        run(&mut q, 0.1, &drive3([8.0, 6.0, 6.0]));
+        assert!(q.state().psi_rate_rad_s < 0.0, "{:?}", q.state());
+        assert!(q.state().phi_rate_rad_s.abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_blocked_robot_stops_and_its_current_rises() {
+        let mut p = PhysicalPlant::new(PhysicalPlantParams::default());
+        run(&mut p, 2.0, &drive3([6.0; 3]));
+        let free = mean_current(&p);
+        p.block_ahead(0.1);
+        assert!((p.range_ahead_m().unwrap() - 0.1).abs() < 1e-9);
+        run(&mut p, 2.0, &drive3([6.0; 3]));
+        let s = p.state();
+        assert!(s.v_m_s.abs() < 1e-6, "{}", s.v_m_s);
+        let stalled = mean_current(&p);
+        assert!(stalled > 3.0 * free, "{stalled} vs {free}");
+        // 6 V: the motor's stall torque is below the traction limit: the wheels stall.
+        assert!(s.wheel_speed_rad_s.iter().all(|w| w.abs() < 0.02), "{s:?}");
+        assert_eq!(s.slipping, [false; 3]);
+        let angle = s.wheel_angle_rad;
+        // 12 V: beyond the traction limit the wheels spin and slip; the current is what the
+        // traction limit lets the motor deliver.
+        run(&mut p, 1.0, &drive3([12.0; 3]));
+        let s = p.state();
+        assert_eq!(s.slipping, [true; 3]);
+        assert!(s.v_m_s.abs() < 1e-6 && s.wheel_angle_rad[0] > angle[0] + 1.0);
+        let par = p.params();
+        let limit = par.arms.traction_limit_n(14.0 * INCH_M);
+        let i_slip = limit * par.arms.wheel_radius_m / par.motor.wheel_torque_per_a();
+        let i = mean_current(&p);
+        assert!((i - i_slip).abs() / i_slip < 0.1, "{i} vs {i_slip}");
+    }
+
+    #[test]
+    fn uphill_needs_more_current_and_flow_slows_the_robot() {
+        let cur = |incl: f64, flow: f64| {
+            let mut p = PhysicalPlant::new(PhysicalPlantParams::straight(
+                100.0,
+                14.0 * INCH_M,
+                incl,
+                flow,
+            ));
+            run(&mut p, 3.0, &drive3([10.0; 3]));
+            (mean_current(&p), p.state().v_m_s)
+        };
+        let (flat_i, flat_v) = cur(0.0, 0.0);
+        let (hill_i, hill_v) = cur(15.0, 0.0);
+        assert!(
+            hill_i > flat_i + 0.05 && hill_v < flat_v,
+            "{hill_i} {flat_i}"
+        );
+        let (_, against_v) = cur(0.0, -0.7);
+        assert!(against_v < flat_v - 0.02, "{against_v} vs {flat_v}");
+    }
+
+    #[test]
+    fn reaches_the_papers_operating_point_in_the_worst_case() {
+        // 20 in, 0.7 m/s against the robot, 12 V on the motors: the robot settles where the
+        // motors' force balances drag and rolling; near 0.5 m/s and 0.47 A.
+        let mut params = PhysicalPlantParams::straight(100.0, 0.508, 0.0, -0.7);
+        params.motor.bridge_drop_v = 0.0;
+        let mut p = PhysicalPlant::new(params);
+        run(&mut p, 4.0, &drive3([12.0; 3]));
+        let s = p.state();
+        assert!((s.v_m_s - 0.5).abs() < 0.075, "{}", s.v_m_s);
+        let i = mean_current(&p);
+        assert!((i - 0.47).abs() / 0.47 < 0.15, "{i}");
+        assert!(p.battery_v() < 12.6 && s.soc < 1.0);
+    }
+
+    #[test]
+    fn a_left_bend_turns_the_imu_and_yaws_the_body() {
+        let route = RouteMap::from_toml_str(
+            "name = \"bend\"\ndiameter_in = 14\n[[segment]]\nkind = \"straight\"\n\
+             length_m = 0.5\n[[segment]]\nkind = \"bend\"\nangle_deg = 90\nradius_d = 1.5\n\
+             turn = \"left\"\n[[segment]]\nkind = \"straight\"\nlength_m = 2.0\n",
+            "bend",
+        )
+        .unwrap();
+        let mut p = PhysicalPlant::new(PhysicalPlantParams::from_config(&Config::default(), route));
+        let mut s_in_bend = None;
+        for _ in 0..3000 {
+            p.step(0.001, &drive3([8.0; 3]));
+            if p.state().s_m > 0.7 {
+                s_in_bend = Some(p.imu());
+                break;
+            }
+        }
+        let imu = s_in_bend.expect("reached the bend");
+        let kv = p.state().v_m_s / (1.5 * 14.0 * INCH_M);
+        let rate_z = imu.rate_rad_s[2] - p.state().psi_rate_rad_s;
+        assert!((rate_z - kv).abs() < 0.05 * kv + 1e-3, "{rate_z} vs {kv}");
+        // Centripetal acceleration toward +y (left).
+        assert!(imu.specific_force_m_s2[1] > 0.0);
+        // Equal voltages: wheel 1 (+y, inside the turn) has the shorter path and overdrives
+        // (it pushes, the outer ones brake), so the body yaws toward the outside (ψ < 0)
+        // until steered: what phase 3 has to correct.
+        let st = p.state();
+        assert!(st.psi_rad < -1e-3, "{st:?}");
+        assert!(st.traction_n[0] > 0.0 && st.traction_n[1] < st.traction_n[0]);
+    }
+
+    #[test]
+    fn seeded_noise_is_deterministic() {
+        let params = PhysicalPlantParams {
+            noise: Some(PlantNoise::bmi160(9)),
+            ..PhysicalPlantParams::default()
+        };
+        let mut a = PhysicalPlant::new(params.clone());
+        let mut b = PhysicalPlant::new(params);
+        run(&mut a, 0.05, &drive3([5.0; 3]));
+        run(&mut b, 0.05, &drive3([5.0; 3]));
+        assert_eq!(a.imu(), b.imu());
+    }
+}
