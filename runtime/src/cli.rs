@@ -60,6 +60,33 @@ pub enum Command {
         #[arg(long, short, value_name = "FILE")]
         output: Option<PathBuf>,
     },
+    /// Estimate drag, wheel force, current, power, mission time and the inspection distance
+    /// one battery charge allows, per segment of a route and in total.
+    Plan {
+        /// Route map (default: a straight pipe as long as one charge goes).
+        route: Option<PathBuf>,
+        /// Mission speed along the pipe, m/s.
+        #[arg(long, default_value_t = 0.5, value_name = "M/S")]
+        speed: f64,
+        /// Flow speed for every segment, m/s, signed: + along the robot's travel, − against
+        /// it (the paper's worst case: --flow=-0.7); default: each segment's own.
+        #[arg(long, allow_negative_numbers = true, value_name = "M/S")]
+        flow: Option<f64>,
+        /// Pipe diameter for every segment, m (default: each segment's own; 14 in without a
+        /// route).
+        #[arg(long, value_name = "M")]
+        diameter: Option<f64>,
+        /// Battery capacity, Ah (default: battery.capacity_ah).
+        #[arg(long, value_name = "AH")]
+        battery_ah: Option<f64>,
+        /// Draw of the electronics, W (default: battery.electronics_w; 0 reproduces the
+        /// paper, which leaves it out).
+        #[arg(long, value_name = "W")]
+        electronics_w: Option<f64>,
+        /// One JSON object instead of the table.
+        #[arg(long)]
+        json: bool,
+    },
     /// Load and validate a configuration and print the effective result.
     CheckConfig {
         /// The file to check (default: as for --config).
@@ -150,6 +177,56 @@ pub fn main() -> ExitCode {
                 Err(code) => return code,
             };
             calibrate(loaded, sim, output.as_deref())
+        }
+        Command::Plan {
+            ref route,
+            speed,
+            flow,
+            diameter,
+            battery_ah,
+            electronics_w,
+            json,
+        } => {
+            let loaded = match load_config(cli.config.as_deref()) {
+                Ok(l) => l,
+                Err(code) => return code,
+            };
+            let mut params = pipebot_plant::PlanParams::from_config(&loaded.config);
+            params.speed_m_s = speed;
+            params.flow_m_s = flow;
+            params.diameter_m = diameter;
+            params.battery_ah = battery_ah;
+            params.electronics_w = electronics_w;
+            for (name, v, lo, hi) in [
+                ("--speed", Some(speed), 0.01, 3.0),
+                ("--flow", flow, -5.0, 5.0),
+                ("--diameter", diameter, 0.2286, 0.508),
+                ("--battery-ah", battery_ah, 0.01, 1000.0),
+                ("--electronics-w", electronics_w, 0.0, 500.0),
+            ] {
+                if let Some(v) = v
+                    && !(lo..=hi).contains(&v)
+                {
+                    eprintln!("pipebot: {name} {v} is out of range, expected {lo} to {hi}");
+                    return ExitCode::from(EXIT_USAGE);
+                }
+            }
+            let report = match route {
+                Some(path) => match pipebot_route::RouteMap::load(path) {
+                    Ok(map) => pipebot_plant::plan(&map, &params),
+                    Err(e) => {
+                        eprintln!("pipebot: route map: {e}");
+                        return ExitCode::from(EXIT_USAGE);
+                    }
+                },
+                None => pipebot_plant::plan_uniform(None, &params),
+            };
+            if json {
+                println!("{}", report.to_json());
+            } else {
+                print!("{report}");
+            }
+            ExitCode::SUCCESS
         }
         Command::List => with_tool_bus(cli.config.as_deref(), "pipebot-list", tools::list),
         Command::Echo {

@@ -405,3 +405,61 @@ fn daemon_killed_with_sigkill_restarts_cleanly_and_stops_on_sigterm() {
     assert!(log.contains("pipebot stopped"), "{log}");
     assert!(!log.contains("did not stop in time"), "{log}");
 }
+
+fn plan_json(args: &[&str]) -> serde_json::Value {
+    let bus = TestBus::new();
+    let out = run_ok(pipebot(&bus).arg("plan").args(args).arg("--json"));
+    serde_json::from_str(&out).unwrap()
+}
+
+#[test]
+fn plan_reproduces_the_papers_worst_case_and_the_cost_of_the_electronics() {
+    // 20-in pipe, robot 0.5 m/s against a 0.7 m/s flow, the paper's 12 V battery (~3 h at
+    // that current), electronics left out as in the paper.
+    let paper = ["--diameter", "0.508", "--speed", "0.5", "--flow=-0.7"];
+    let bare = plan_json(&[&paper[..], &["--electronics-w", "0"]].concat());
+    let current = bare["current_a"].as_f64().unwrap();
+    let distance = bare["inspection_distance_m"].as_f64().unwrap();
+    assert!((current - 1.41).abs() <= 0.15 * 1.41, "current {current} A");
+    assert!(
+        (distance - 5400.0).abs() <= 0.10 * 5400.0,
+        "distance {distance} m"
+    );
+    for key in ["drag_n", "force_per_wheel_n", "power_w", "duration_s"] {
+        assert!(bare[key].as_f64().unwrap() > 0.0, "{key}");
+    }
+    assert!((bare["drag_n"].as_f64().unwrap() - 25.9).abs() < 2.6);
+    // The default electronics load (battery.electronics_w = 4 W) shortens the range by the
+    // share of the battery current it takes.
+    let loaded = plan_json(&paper);
+    let with = loaded["inspection_distance_m"].as_f64().unwrap();
+    let i_motors = bare["battery_current_a"].as_f64().unwrap();
+    let i_total = loaded["battery_current_a"].as_f64().unwrap();
+    let expected = distance * i_motors / i_total;
+    assert!(with < distance);
+    assert!(
+        (with - expected).abs() <= 0.01 * expected,
+        "{with} m vs {expected} m"
+    );
+}
+
+#[test]
+fn plan_of_a_route_map_prints_each_segment_and_refuses_bad_input() {
+    let bus = TestBus::new();
+    let route = concat!(env!("CARGO_MANIFEST_DIR"), "/../deploy/routes/default.toml");
+    let out = run_ok(pipebot(&bus).args(["plan", route, "--speed", "0.15"]));
+    assert!(out.contains("feasible"), "{out}");
+    let v = plan_json(&[route, "--speed", "0.15"]);
+    let segments = v["segments"].as_array().unwrap();
+    assert!(segments.len() >= 5, "{v}");
+    let out = pipebot(&bus)
+        .args(["plan", "--diameter", "2.0"])
+        .output()
+        .unwrap();
+    assert_usage_error(&out, "--diameter 2 is out of range");
+    let out = pipebot(&bus)
+        .args(["plan", "/nonexistent/route.toml"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+}
