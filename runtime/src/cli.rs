@@ -311,21 +311,61 @@ fn with_tool_bus(
     }
 }
 
-/// Starts the virtual MCU described by `config` with the simple plant.
+/// The default network of `pipebot run --sim` when the configuration names no route map.
+const DEFAULT_NETWORK: &str = include_str!("../../deploy/routes/default.toml");
+
+/// What the virtual MCU's plant is.
+enum SimPlant {
+    /// The physical plant driving through this network.
+    Physical(pipebot_route::RouteMap),
+    /// The simple plant with its wheels free, as on a bench stand (calibration).
+    Bench,
+}
+
+/// Starts the virtual MCU described by `config` with `plant` behind it.
 fn spawn_vmcu(
     config: &Config,
     link: Option<&std::path::Path>,
+    plant: SimPlant,
 ) -> Result<pipebot_vmcu::VirtualMcu, ExitCode> {
     let mut vcfg = pipebot_vmcu::VmcuConfig::from_config(config);
     vcfg.link_path = link.map(std::path::Path::to_path_buf);
     // A real IMU is never noise-free (and the driver rightly flags constant readings as
     // frozen), so the simulated robot gets the BMI160's datasheet noise.
-    let mut params = pipebot_vmcu::SimplePlantParams::from_config(config);
-    params.imu_noise = Some(pipebot_vmcu::ImuNoise::bmi160(0x5EED));
-    let plant = Box::new(pipebot_vmcu::SimplePlant::new(params));
+    let plant: Box<dyn pipebot_vmcu::Plant> = match plant {
+        SimPlant::Physical(route) => {
+            let mut params = pipebot_plant::PhysicalPlantParams::from_config(config, route);
+            params.noise = Some(pipebot_plant::PlantNoise::bmi160(0x5EED));
+            Box::new(pipebot_plant::PhysicalPlant::new(params))
+        }
+        SimPlant::Bench => {
+            let mut params = pipebot_vmcu::SimplePlantParams::from_config(config);
+            params.imu_noise = Some(pipebot_vmcu::ImuNoise::bmi160(0x5EED));
+            Box::new(pipebot_vmcu::SimplePlant::new(params))
+        }
+    };
     pipebot_vmcu::VirtualMcu::spawn(vcfg, plant).map_err(|e| {
         eprintln!("pipebot: cannot start the virtual MCU: {e}");
         ExitCode::from(EXIT_FAILURE)
+    })
+}
+
+/// The network the simulator drives: the given route map, else the configured one, else the
+/// built-in default.
+fn sim_network(
+    explicit: Option<&std::path::Path>,
+    loaded: &Loaded,
+) -> Result<pipebot_route::RouteMap, ExitCode> {
+    let path = explicit
+        .map(std::path::Path::to_path_buf)
+        .or_else(|| loaded.route_map_path());
+    let result = match &path {
+        Some(p) => pipebot_route::RouteMap::load(p),
+        None => pipebot_route::RouteMap::from_toml_str(DEFAULT_NETWORK, "built-in default network"),
+    };
+    result.map_err(|e| {
+        eprintln!("pipebot: route map: {e}");
+        ExitCode::from(EXIT_USAGE)
     })
 }
 
@@ -354,8 +394,10 @@ fn calibrate(loaded: Loaded, sim: bool, output: Option<&std::path::Path>) -> Exi
     config.motor.wiring_fault = [false; 3];
     config.imu.mounting_rpy_deg = [0.0; 3];
     config.imu.fast_offset_compensation = false;
+    // Calibration runs with the wheels free (robot on a stand): in a pipe every wheel would
+    // roll along with the one being driven.
     let _vmcu = if sim {
-        match spawn_vmcu(&config, None) {
+        match spawn_vmcu(&config, None, SimPlant::Bench) {
             Ok(v) => {
                 config.link.port = v.port_path().display().to_string();
                 Some(v)
@@ -428,30 +470,24 @@ fn calibrate(loaded: Loaded, sim: bool, output: Option<&std::path::Path>) -> Exi
 }
 
 fn sim(
-    mut loaded: Loaded,
+    loaded: Loaded,
     network: Option<&std::path::Path>,
     link: Option<&std::path::Path>,
 ) -> ExitCode {
     logging::init(&loaded.config.log);
-    if let Some(path) = network {
-        let map = match pipebot_route::RouteMap::load(path) {
-            Ok(m) => m,
-            Err(e) => {
-                eprintln!("pipebot: route map: {e}");
-                return ExitCode::from(EXIT_USAGE);
-            }
-        };
-        // The simple plant drives a straight pipe: put its wall where the rangefinder
-        // would first see one from the insertion point, else at the end of the route.
-        loaded.config.sim.wall_distance_m = map
-            .wall_ahead_within(0.0, f64::INFINITY)
-            .unwrap_or_else(|| map.total_length_m());
-    }
-    let vmcu = match spawn_vmcu(&loaded.config, link) {
+    let route = match sim_network(network, &loaded) {
+        Ok(r) => r,
+        Err(code) => return code,
+    };
+    let name = route.name().to_owned();
+    let vmcu = match spawn_vmcu(&loaded.config, link, SimPlant::Physical(route)) {
         Ok(v) => v,
         Err(code) => return code,
     };
-    println!("virtual MCU on {}", vmcu.port_path().display());
+    println!(
+        "virtual MCU on {} (network \"{name}\")",
+        vmcu.port_path().display()
+    );
     if let Some(l) = vmcu.link_path() {
         println!("  (symlink {})", l.display());
     }
@@ -479,7 +515,16 @@ fn run(loaded: Loaded, only: Option<&str>, sim: bool) -> ExitCode {
     };
     // Kept alive until the daemon stops.
     let _vmcu = if sim {
-        let vmcu = match spawn_vmcu(&loaded.config, None) {
+        let route = match sim_network(None, &loaded) {
+            Ok(r) => r,
+            Err(code) => return code,
+        };
+        tracing::info!(
+            network = route.name(),
+            length_m = route.total_length_m(),
+            "physical simulator"
+        );
+        let vmcu = match spawn_vmcu(&loaded.config, None, SimPlant::Physical(route)) {
             Ok(v) => v,
             Err(code) => return code,
         };
