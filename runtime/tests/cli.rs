@@ -463,3 +463,35 @@ fn plan_of_a_route_map_prints_each_segment_and_refuses_bad_input() {
         .unwrap();
     assert_eq!(out.status.code(), Some(2));
 }
+
+#[test]
+fn a_tool_run_by_another_user_is_told_how_to_attach() {
+    use std::os::unix::fs::PermissionsExt;
+    let is_root = std::fs::metadata("/proc/self")
+        .map(|m| std::os::unix::fs::MetadataExt::uid(&m) == 0)
+        .unwrap_or(false);
+    if !is_root || Command::new("runuser").arg("--help").output().is_err() {
+        println!("skipped: needs root and runuser to act as another user");
+        return;
+    }
+    let bus = TestBus::new();
+    let _p = ImuPublisher::start(&bus);
+    // Let the other user reach the bus directory (the temp dir is 0700) and the binary.
+    std::fs::set_permissions(bus.root(), std::fs::Permissions::from_mode(0o755)).unwrap();
+    let exe = bus.root().join("pipebot");
+    std::fs::copy(env!("CARGO_BIN_EXE_pipebot"), &exe).unwrap();
+    std::fs::set_permissions(&exe, std::fs::Permissions::from_mode(0o755)).unwrap();
+    let out = Command::new("runuser")
+        .args(["-u", "nobody", "--"])
+        .arg(&exe)
+        .arg("list")
+        .env("PIPEBOT_CONFIG", "")
+        .envs(bus.pipebot_env())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(err.contains("belongs to user 0"), "{err}");
+    assert!(err.contains("sudo -u pipebot pipebot"), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+}
