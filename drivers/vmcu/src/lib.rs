@@ -54,6 +54,9 @@
 //! the host's frames and stamps their arrival; while no host has the slave open it checks every
 //! 10 ms. All event time stamps are exact on the MCU clock (an event scheduled at t is stamped
 //! t even if the thread wakes late), so tests judge timing from the frames' time stamps.
+//! How late the core thread actually wakes (host time past the instant an event was due) is
+//! kept in a fixed-size histogram, [`VirtualMcu::schedule_lateness`]; `benches/schedule.rs`
+//! measures it with a host streaming everything.
 //!
 //! # BMI160
 //! Emulated (HARDWARE.md, Bosch BST-BMI160-DS000):
@@ -97,6 +100,7 @@ mod bmi160;
 mod clock;
 mod config;
 mod firmware;
+mod lateness;
 mod logs;
 mod plant;
 mod pty;
@@ -119,6 +123,7 @@ pub use bmi160::{
     SOFT_RESET_US,
 };
 pub use config::{Bmi160Params, SonarParams, VmcuConfig};
+pub use lateness::LatenessStats;
 pub use logs::{MotorLogEntry, MotorSource, SentFrame, Truth, VmcuStats};
 pub use plant::{
     ImuNoise, ImuTruth, Plant, STANDARD_GRAVITY, SimplePlant, SimplePlantParams, WallContact,
@@ -361,6 +366,12 @@ impl VirtualMcu {
     /// Counters since spawn.
     pub fn stats(&self) -> VmcuStats {
         lock(&self.shared).stats
+    }
+
+    /// How late the core thread woke for its due events since spawn (host time from the
+    /// instant the event was due to the instant it ran; its schedule accuracy in real time).
+    pub fn schedule_lateness(&self) -> LatenessStats {
+        lock(&self.shared).lateness.stats()
     }
 
     /// Blocks until `stop` becomes true (checked every 50 ms) or the core thread ends: the body

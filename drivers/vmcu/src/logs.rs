@@ -6,6 +6,7 @@ use std::collections::VecDeque;
 use pipebot_wire::{DecoderStats, MessageType, MotorCommand};
 
 use crate::bmi160::{AccMode, GyrMode};
+use crate::lateness::LatenessHistogram;
 use crate::plant::{ImuTruth, WheelDrive};
 
 /// One frame the MCU put on the line.
@@ -148,6 +149,8 @@ pub(crate) struct Shared {
     pub(crate) frames: VecDeque<SentFrame>,
     pub(crate) motors: VecDeque<MotorLogEntry>,
     pub(crate) capacity: usize,
+    /// How late the core thread woke for its due events.
+    pub(crate) lateness: LatenessHistogram,
 }
 
 impl Shared {
@@ -157,6 +160,7 @@ impl Shared {
             frames: VecDeque::new(),
             motors: VecDeque::new(),
             capacity: capacity.max(1),
+            lateness: LatenessHistogram::default(),
         }
     }
 

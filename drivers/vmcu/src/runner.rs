@@ -95,7 +95,15 @@ impl Core {
     /// Runs until `Stop` or until every sender is gone.
     pub(crate) fn run(mut self) {
         loop {
-            self.fw.advance_to(self.clock.now_us());
+            let woke = Instant::now();
+            let now = self.clock.sim_us_at(woke);
+            if let Some(d) = self.fw.deadline().filter(|&d| d <= now) {
+                let late = woke.saturating_duration_since(self.clock.instant_of(d));
+                if let Ok(mut sh) = self.shared.lock() {
+                    sh.lateness.record(late);
+                }
+            }
+            self.fw.advance_to(now);
             self.flush();
             let msg = match self.fw.deadline() {
                 Some(d) => match self.rx.recv_deadline(self.clock.instant_of(d)) {

@@ -70,6 +70,17 @@ fn lab_straight_is_the_papers_experiment() {
 #[test]
 fn default_route_suits_a_short_sim_mission() {
     let map = load("default.toml");
+    // The simulator's default network (issue 4): 4–6 configurations over 8–15 m.
+    assert!(
+        (4..=6).contains(&map.configuration_count()),
+        "{}",
+        map.configuration_count()
+    );
+    assert!(
+        (8.0..=15.0).contains(&map.total_length_m()),
+        "{} m",
+        map.total_length_m()
+    );
     let kinds: Vec<&str> = map.configurations().map(|c| c.kind_name()).collect();
     assert!(kinds.contains(&"bend"), "{kinds:?}");
     let exits: Vec<TeeExit> = map
