@@ -334,8 +334,9 @@ fn spawn_vmcu(
     // frozen), so the simulated robot gets the BMI160's datasheet noise.
     let plant: Box<dyn pipebot_vmcu::Plant> = match plant {
         SimPlant::Physical(route) => {
-            let mut params = pipebot_plant::PhysicalPlantParams::from_config(config, route);
-            params.noise = Some(pipebot_plant::PlantNoise::bmi160(0x5EED));
+            // Noise, IMU bias, sonar dropouts and a true network whose straights differ from
+            // the map by a few per cent (real maps are inaccurate), all from one seed.
+            let params = pipebot_plant::PhysicalPlantParams::realistic(config, route, 0x5EED);
             Box::new(pipebot_plant::PhysicalPlant::new(params))
         }
         SimPlant::Bench => {

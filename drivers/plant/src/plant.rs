@@ -32,7 +32,20 @@
 //! the body with it (the wall guides it); φ, ψ stay relative to that frame, and the wheels'
 //! different path lengths (1 − κ r_i·n) make equal voltages yaw the body (phase 3 steers
 //! against that). Obstacles that block the robot (`blocks_at_m`) and the route's end cap
-//! stop the body; the wheels then stall or slip, and their currents rise.
+//! stop the body; the wheels then stall or slip, and their currents rise. Obstacles with a
+//! height (`obstacles`) resist the body by Σ N_i tan θ while the wheels ride up their edge
+//! ([`crate::network`]): a weak push stalls against them.
+//!
+//! Ground truth: the plant travels the TRUE network ([`PhysicalPlant::true_route`]): the map
+//! `route` with its straights' lengths perturbed (`perturbation`, [`MapPerturbation`]); the
+//! robot's map stays `route`. Every arc length of the plant (`start_m`, `blocks_at_m`,
+//! `obstacles`, [`Plant::arc_length_m`]) is a true one; [`PhysicalPlant::map_arc_length_m`]
+//! says where on the map the robot truly is (what a localizer should report).
+//!
+//! Sensors: the rangefinder's cone, noise and dropouts ([`crate::sensors`]); the IMU's white
+//! noise and a constant bias per seed (quantisation is the vMCU register file's). The battery
+//! carries the motors through the bridges' duty plus `battery.electronics_w` (companion computer
+//! and MCU) at the terminal voltage.
 
 use std::any::Any;
 use std::collections::VecDeque;
@@ -46,28 +59,61 @@ use pipebot_wire::MotorMode;
 use crate::arms::ArmParams;
 use crate::drag::DragModel;
 use crate::motor::{GearMotor, GearMotorParams};
+use crate::network::{MapPerturbation, Obstacle, corresponding_arc_length_m};
+use crate::sensors::{
+    HCSR04_HALF_ANGLE_DEG, SonarNoise, cone_bend_hit_m, in_line_of_sight, step_in_cone,
+};
 
 /// Angular positions β of wheels 1, 2, 3 about the pipe axis (0 = +y, toward +z), rad.
 pub const WHEEL_ANGLES_RAD: [f64; 3] = [0.0, 4.0 * FRAC_PI_2 * 2.0 / 3.0, 4.0 * FRAC_PI_2 / 3.0];
 
-/// Seeded white noise on the IMU truth.
+/// Seeded sensor noise: the IMU's white noise and constant bias, the rangefinder's noise and
+/// dropouts.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlantNoise {
-    /// Seed of the generator.
+    /// Seed of the generators.
     pub seed: u64,
     /// Standard deviation of each specific-force axis, m/s².
     pub accel_sd_m_s2: f64,
     /// Standard deviation of each rate axis, rad/s.
     pub gyro_sd_rad_s: f64,
+    /// Standard deviation of the constant accelerometer bias per axis (drawn once per seed), m/s².
+    pub accel_bias_sd_m_s2: f64,
+    /// Standard deviation of the constant gyro bias per axis (drawn once per seed), rad/s.
+    pub gyro_bias_sd_rad_s: f64,
+    /// Rangefinder noise and dropouts.
+    pub sonar: SonarNoise,
 }
 
 impl PlantNoise {
-    /// The BMI160's noise densities (180 µg/√Hz, 0.007 °/s/√Hz) over 100 Hz.
+    /// The BMI160's noise densities (180 µg/√Hz, 0.007 °/s/√Hz) over 100 Hz; biases of σ 20 mg
+    /// (data sheet zero-g offset ±40 mg typical, taken as 2σ) and σ 0.5 °/s (the data sheet's
+    /// ±3 °/s typical zero-rate offset is untrimmed; 0.5 °/s is an assumed residual after the
+    /// chip's offset compensation); the HC-SR04 per [`SonarNoise::default`].
     pub fn bmi160(seed: u64) -> Self {
         Self {
             seed,
             accel_sd_m_s2: 180e-6 * STANDARD_GRAVITY * 10.0,
             gyro_sd_rad_s: 0.007f64.to_radians() * 10.0,
+            accel_bias_sd_m_s2: 0.020 * STANDARD_GRAVITY,
+            gyro_bias_sd_rad_s: 0.5f64.to_radians(),
+            sonar: SonarNoise::default(),
+        }
+    }
+
+    /// No noise at all but the seed (each part can then be switched on alone).
+    pub fn none(seed: u64) -> Self {
+        Self {
+            seed,
+            accel_sd_m_s2: 0.0,
+            gyro_sd_rad_s: 0.0,
+            accel_bias_sd_m_s2: 0.0,
+            gyro_bias_sd_rad_s: 0.0,
+            sonar: SonarNoise {
+                range_sd_m: 0.0,
+                range_sd_fraction: 0.0,
+                dropout_probability: 0.0,
+            },
         }
     }
 }
@@ -75,8 +121,10 @@ impl PlantNoise {
 /// Parameters of [`PhysicalPlant`].
 #[derive(Debug, Clone)]
 pub struct PhysicalPlantParams {
-    /// The pipe network the robot travels (arc length along it).
+    /// The robot's map of the pipe network; the plant travels it perturbed by `perturbation`.
     pub route: RouteMap,
+    /// Perturbation of the map's straights giving the true network (`None`: the map is true).
+    pub perturbation: Option<MapPerturbation>,
     /// Arc length at start, m.
     pub start_m: f64,
     /// Robot mass, kg (table A.2: 2.23).
@@ -119,8 +167,10 @@ pub struct PhysicalPlantParams {
     pub battery: BatteryConfig,
     /// State of charge at start, 0–1.
     pub initial_soc: f64,
-    /// Arc lengths of obstacles the robot cannot pass (their face), m.
+    /// True arc lengths of obstacles the robot cannot pass (their face), m.
     pub blocks_at_m: Vec<f64>,
+    /// Steps and debris with a height at true arc lengths (climbable or not), m.
+    pub obstacles: Vec<Obstacle>,
     /// Delay between a drive and the motors seeing it, s.
     pub actuation_delay_s: f64,
     /// Largest internal integration step, s.
@@ -129,10 +179,12 @@ pub struct PhysicalPlantParams {
     pub mounting_rpy_deg: [f64; 3],
     /// IMU die temperature, °C.
     pub temperature_c: f64,
-    /// Optional IMU noise.
+    /// Optional sensor noise (IMU white noise and bias, rangefinder noise and dropouts).
     pub noise: Option<PlantNoise>,
     /// Longest range the rangefinder sees, m.
     pub range_max_m: f64,
+    /// Half-angle of the rangefinder's cone, degrees (HC-SR04: 7.5; 0: centreline ray only).
+    pub sonar_half_angle_deg: f64,
 }
 
 impl PhysicalPlantParams {
@@ -142,6 +194,7 @@ impl PhysicalPlantParams {
         let r = &config.robot;
         Self {
             route,
+            perturbation: None,
             start_m: 0.0,
             mass_kg: r.mass_kg,
             iyy_kg_m2: r.iyy_kg_m2,
@@ -163,12 +216,34 @@ impl PhysicalPlantParams {
             battery: config.battery.clone(),
             initial_soc: 1.0,
             blocks_at_m: Vec::new(),
+            obstacles: Vec::new(),
             actuation_delay_s: 0.0,
             substep_s: 1.0e-4,
             mounting_rpy_deg: config.imu.mounting_rpy_deg,
             temperature_c: config.sonar.temperature_c,
             noise: None,
             range_max_m: config.sonar.max_range_m.min(RANGEFINDER_MAX_RANGE_M),
+            sonar_half_angle_deg: HCSR04_HALF_ANGLE_DEG,
+        }
+    }
+
+    /// The realistic plant for `run --sim`: [`PhysicalPlantParams::from_config`] with the
+    /// BMI160/HC-SR04 noise ([`PlantNoise::bmi160`]) and the map perturbed
+    /// ([`MapPerturbation::new`]), all from `seed` (deterministic).
+    pub fn realistic(config: &Config, route: RouteMap, seed: u64) -> Self {
+        Self {
+            noise: Some(PlantNoise::bmi160(seed)),
+            perturbation: Some(MapPerturbation::new(seed)),
+            ..Self::from_config(config, route)
+        }
+    }
+
+    /// The same plant with no noise and the map true (the beam cone and obstacles stay).
+    pub fn ideal(self) -> Self {
+        Self {
+            noise: None,
+            perturbation: None,
+            ..self
         }
     }
 
@@ -233,20 +308,20 @@ pub struct PlantState {
 
 /// SplitMix64 with Box–Muller, for the seeded noise.
 #[derive(Debug, Clone)]
-struct Rng(u64);
+pub(crate) struct Rng(pub(crate) u64);
 
 impl Rng {
-    fn next_u64(&mut self) -> u64 {
+    pub(crate) fn next_u64(&mut self) -> u64 {
         self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
         let mut z = self.0;
         z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
         z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
         z ^ (z >> 31)
     }
-    fn unit(&mut self) -> f64 {
+    pub(crate) fn unit(&mut self) -> f64 {
         (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
     }
-    fn gaussian(&mut self) -> f64 {
+    pub(crate) fn gaussian(&mut self) -> f64 {
         let u1 = 1.0 - self.unit();
         let u2 = self.unit();
         (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos()
@@ -272,6 +347,12 @@ struct Local {
 #[derive(Debug, Clone)]
 pub struct PhysicalPlant {
     params: PhysicalPlantParams,
+    true_route: RouteMap,
+    sonar_rng: Option<Rng>,
+    range_z: f64,
+    range_dropout: bool,
+    accel_bias: [f64; 3],
+    gyro_bias: [f64; 3],
     robot_to_sensor: [[f64; 3]; 3],
     iyy: f64,
     izz: f64,
@@ -326,7 +407,22 @@ impl PhysicalPlant {
         }
         let k = 1.0 + params.inertia_error_fraction;
         let motors = [GearMotor::new(params.motor); 3];
+        let true_route = params
+            .perturbation
+            .map_or_else(|| params.route.clone(), |p| p.apply(&params.route));
+        let (mut accel_bias, mut gyro_bias) = ([0.0; 3], [0.0; 3]);
+        if let Some(n) = params.noise {
+            let mut rng = Rng(n.seed ^ 0x4249_4153_4249_4153);
+            accel_bias = [0; 3].map(|_| rng.gaussian() * n.accel_bias_sd_m_s2);
+            gyro_bias = [0; 3].map(|_| rng.gaussian() * n.gyro_bias_sd_rad_s);
+        }
         let mut plant = Self {
+            true_route,
+            sonar_rng: params.noise.map(|n| Rng(n.seed ^ 0x534F_4E41_5253_4F4E)),
+            range_z: 0.0,
+            range_dropout: false,
+            accel_bias,
+            gyro_bias,
             robot_to_sensor,
             iyy: params.iyy_kg_m2 * k,
             izz: params.izz_kg_m2 * k,
@@ -377,14 +473,91 @@ impl PhysicalPlant {
         &self.st
     }
 
+    /// The network the plant truly travels (the map perturbed; the map itself without a
+    /// perturbation).
+    pub fn true_route(&self) -> &RouteMap {
+        &self.true_route
+    }
+
+    /// The robot's map (`params.route`).
+    pub fn map_route(&self) -> &RouteMap {
+        &self.params.route
+    }
+
+    /// True arc lengths of the configurations' starts, in route order, m.
+    pub fn true_configuration_starts_m(&self) -> Vec<f64> {
+        self.true_route
+            .configurations()
+            .map(|c| c.start_m())
+            .collect()
+    }
+
+    /// Where on the map the robot truly is: its true arc length carried onto the map segment
+    /// by segment (same segment, same fraction), m. What a localizer should estimate.
+    pub fn map_arc_length_m(&self) -> f64 {
+        self.map_arc_length_of_true_m(self.st.s_m)
+    }
+
+    /// A true arc length (m) carried onto the map, m.
+    pub fn map_arc_length_of_true_m(&self, s_true_m: f64) -> f64 {
+        corresponding_arc_length_m(&self.true_route, &self.params.route, s_true_m)
+    }
+
+    /// A map arc length (m) carried onto the true network, m.
+    pub fn true_arc_length_of_map_m(&self, s_map_m: f64) -> f64 {
+        corresponding_arc_length_m(&self.params.route, &self.true_route, s_map_m)
+    }
+
+    /// The IMU's constant biases in the sensor frame: specific force (m/s²) and rate (rad/s).
+    pub fn imu_bias(&self) -> ([f64; 3], [f64; 3]) {
+        (self.accel_bias, self.gyro_bias)
+    }
+
+    /// Adds a step or debris ring of `height_m` (m) `distance_m` ahead of the robot, m.
+    pub fn obstacle_ahead(&mut self, distance_m: f64, height_m: f64) {
+        self.params.obstacles.push(Obstacle {
+            at_m: self.st.s_m + distance_m,
+            height_m,
+        });
+    }
+
+    /// The noise-free rangefinder reading: the nearest of the centreline's wall, the cone's hit
+    /// on a bend's outer wall, and the obstacles in the cone, m.
+    pub fn range_truth_m(&self) -> Option<f64> {
+        let s = self.st.s_m;
+        let max = self.params.range_max_m;
+        let route = &self.true_route;
+        let half = self.params.sonar_half_angle_deg.to_radians();
+        let mut best = route.wall_ahead_within(s, max).unwrap_or(f64::INFINITY);
+        if let Some(edge) = cone_bend_hit_m(route, s, half, max) {
+            best = best.min(edge);
+        }
+        let total = route.total_length_m();
+        let d = self.local.diameter_m;
+        let blocks = self.params.blocks_at_m.iter().map(|&b| (b, f64::INFINITY));
+        let steps = self.params.obstacles.iter().map(|o| (o.at_m, o.height_m));
+        for (at, h) in blocks.chain(steps) {
+            let dist = at - s;
+            if (0.0..=max).contains(&dist)
+                && dist < best
+                && (at > total || in_line_of_sight(route, s, at))
+                && step_in_cone(h, d, dist, half)
+            {
+                best = dist;
+            }
+        }
+        (best <= max).then_some(best)
+    }
+
     /// Adds an obstacle the robot cannot pass, `distance_m` ahead of its position, m.
     pub fn block_ahead(&mut self, distance_m: f64) {
         self.params.blocks_at_m.push(self.st.s_m + distance_m);
     }
 
-    /// Removes every blocking obstacle.
+    /// Removes every blocking obstacle and every step.
     pub fn clear_blocks(&mut self) {
         self.params.blocks_at_m.clear();
+        self.params.obstacles.clear();
     }
 
     /// Open-circuit battery voltage at the present charge: V_nom (0.95 + 0.10 SoC), V.
@@ -395,10 +568,9 @@ impl PhysicalPlant {
     fn nearest_block(&self) -> Option<f64> {
         let s = self.st.s_m;
         let cap = self
-            .params
-            .route
+            .true_route
             .end_cap_at_m()
-            .or(Some(self.params.route.total_length_m() + 0.5));
+            .or(Some(self.true_route.total_length_m() + 0.5));
         self.params
             .blocks_at_m
             .iter()
@@ -409,7 +581,7 @@ impl PhysicalPlant {
     }
 
     fn update_local(&mut self) {
-        let route = &self.params.route;
+        let route = &self.true_route;
         let s = self.st.s_m.clamp(0.0, route.total_length_m());
         let d = route.diameter_at(s).unwrap_or(self.local.diameter_m);
         let alpha = route.inclination_at(s).unwrap_or(0.0).to_radians();
@@ -463,6 +635,7 @@ impl PhysicalPlant {
         let mut my = 0.0;
         let mut mz = 0.0;
         let mut roll_res = 0.0;
+        let mut n_sum = 0.0;
         for (k, beta0) in WHEEL_ANGLES_RAD.iter().enumerate() {
             // Arm: follows the wall with its spring and damping.
             let wn = p.arms.natural_frequency_rad_s;
@@ -477,6 +650,7 @@ impl PhysicalPlant {
             st.arm_radius_m[k] = rho;
             let contact = (1.0 - (half_d - rho) / 1e-3).clamp(0.0, 1.0);
             let n = p.arms.normal_force_at_radius_n(half_d) * contact;
+            n_sum += n;
 
             let beta = beta0 + st.roll_rad;
             let (ry, rz) = (half_d * beta.cos(), half_d * beta.sin());
@@ -514,8 +688,40 @@ impl PhysicalPlant {
         // A.3: longitudinal.
         let drag = p.drag.force_n(st.v_m_s - l.flow_m_s);
         let gravity = p.mass_kg * STANDARD_GRAVITY * l.sin_alpha;
-        let a = (tilt * fx - gravity + drag - roll_res) / p.mass_kg;
-        let mut v = st.v_m_s + h * a;
+        let net = tilt * fx - gravity + drag - roll_res;
+        let mut block = block;
+        // A step whose edge the wheels are riding up: static-friction-like resistance
+        // Σ N tan θ (the module docs of `network`); impassable ones block.
+        let mut resist = 0.0_f64;
+        for o in &p.obstacles {
+            let slope = o.edge_slope(r_w);
+            if slope.is_infinite() {
+                if o.at_m >= st.s_m - 1e-9 {
+                    block = Some(block.map_or(o.at_m, |b: f64| b.min(o.at_m)));
+                }
+            } else if slope > 0.0
+                && st.s_m >= o.at_m - 1e-9
+                && st.s_m < o.at_m + o.climb_length_m(r_w)
+            {
+                resist = resist.max(n_sum * slope);
+            } else if slope > 0.0 && st.s_m < o.at_m && st.s_m + h * st.v_m_s.max(0.0) >= o.at_m {
+                // Arriving at the face this substep.
+                resist = resist.max(n_sum * slope);
+            }
+        }
+        let mut v;
+        if resist > 0.0 && st.v_m_s >= 0.0 && (st.v_m_s > 0.0 || net > 0.0) {
+            if st.v_m_s <= 1e-12 && net <= resist {
+                v = 0.0;
+            } else {
+                v = st.v_m_s + h * (net - resist) / p.mass_kg;
+                if v < 0.0 && net <= resist {
+                    v = 0.0;
+                }
+            }
+        } else {
+            v = st.v_m_s + h * net / p.mass_kg;
+        }
         let mut s = st.s_m + h * v;
         if let Some(bk) = block
             && s >= bk
@@ -613,6 +819,10 @@ impl Plant for PhysicalPlant {
                 self.noise_gyro[k] = rng.gaussian() * nz.gyro_sd_rad_s;
             }
         }
+        if let (Some(rng), Some(nz)) = (self.sonar_rng.as_mut(), self.params.noise) {
+            self.range_z = rng.gaussian();
+            self.range_dropout = rng.unit() < nz.sonar.dropout_probability;
+        }
     }
 
     fn imu(&self) -> ImuTruth {
@@ -630,27 +840,21 @@ impl Plant for PhysicalPlant {
         let f = mat_vec(&self.robot_to_sensor, f_body);
         let w = mat_vec(&self.robot_to_sensor, w_body);
         ImuTruth {
-            specific_force_m_s2: [0, 1, 2].map(|k| f[k] + self.noise_accel[k]),
-            rate_rad_s: [0, 1, 2].map(|k| w[k] + self.noise_gyro[k]),
+            specific_force_m_s2: [0, 1, 2].map(|k| f[k] + self.accel_bias[k] + self.noise_accel[k]),
+            rate_rad_s: [0, 1, 2].map(|k| w[k] + self.gyro_bias[k] + self.noise_gyro[k]),
             temperature_c: self.params.temperature_c,
         }
     }
 
     fn range_ahead_m(&self) -> Option<f64> {
-        let s = self.st.s_m;
-        let max = self.params.range_max_m;
-        let wall = self.params.route.wall_ahead_within(s, max);
-        let block = self
-            .params
-            .blocks_at_m
-            .iter()
-            .map(|b| b - s)
-            .filter(|d| (0.0..=max).contains(d))
-            .min_by(f64::total_cmp);
-        match (wall, block) {
-            (Some(a), Some(b)) => Some(a.min(b)),
-            (a, b) => a.or(b),
+        let r = self.range_truth_m()?;
+        let Some(nz) = self.params.noise else {
+            return Some(r);
+        };
+        if self.range_dropout {
+            return None;
         }
+        Some((r + self.range_z * nz.sonar.sd_m(r)).clamp(0.0, self.params.range_max_m))
     }
 
     fn wheel_angles_rad(&self) -> [f64; 3] {
@@ -844,8 +1048,219 @@ mod tests {
         };
         let mut a = PhysicalPlant::new(params.clone());
         let mut b = PhysicalPlant::new(params);
-        run(&mut a, 0.05, &drive3([5.0; 3]));
-        run(&mut b, 0.05, &drive3([5.0; 3]));
+        a.block_ahead(1.0);
+        b.block_ahead(1.0);
+        for _ in 0..50 {
+            a.step(0.001, &drive3([5.0; 3]));
+            b.step(0.001, &drive3([5.0; 3]));
+            assert_eq!(a.range_ahead_m(), b.range_ahead_m());
+        }
         assert_eq!(a.imu(), b.imu());
+    }
+
+    fn bend_route() -> RouteMap {
+        RouteMap::from_toml_str(
+            "name = \"bend\"\ndiameter_in = 14\n[[segment]]\nkind = \"straight\"\n\
+             length_m = 3.0\n[[segment]]\nkind = \"bend\"\nangle_deg = 90\nradius_d = 1.5\n\
+             turn = \"left\"\n[[segment]]\nkind = \"straight\"\nlength_m = 2.0\n\
+             [[segment]]\nkind = \"tee\"\nentry = \"run\"\nexit = \"branch-right\"\n\
+             [[segment]]\nkind = \"straight\"\nlength_m = 3.0\n[end]\ncap_after_m = 0.0\n",
+            "bend",
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn the_true_network_is_the_map_perturbed_and_maps_back() {
+        let params = PhysicalPlantParams {
+            perturbation: Some(MapPerturbation::new(3)),
+            ..PhysicalPlantParams::from_config(&Config::default(), bend_route())
+        };
+        let p = PhysicalPlant::new(params.clone());
+        assert_eq!(
+            p.true_route(),
+            PhysicalPlant::new(params.clone()).true_route()
+        );
+        assert_ne!(p.true_route(), p.map_route());
+        let truth = p.true_configuration_starts_m();
+        let map: Vec<f64> = p
+            .map_route()
+            .configurations()
+            .map(|c| c.start_m())
+            .collect();
+        assert_eq!(truth.len(), map.len());
+        for (t, m) in truth.iter().zip(&map) {
+            assert!((p.map_arc_length_of_true_m(*t) - m).abs() < 1e-9);
+            assert!((p.true_arc_length_of_map_m(*m) - t).abs() < 1e-9);
+        }
+        assert!(truth.windows(2).all(|w| w[0] < w[1]));
+        // The plant's dynamics run on the truth: the diameter and the bend are where the true
+        // network has them; ideal() restores the map.
+        let ideal = PhysicalPlant::new(params.ideal());
+        assert_eq!(ideal.true_route(), ideal.map_route());
+        assert_eq!(ideal.map_arc_length_m(), 0.0);
+    }
+
+    #[test]
+    fn the_cone_sees_the_bend_wall_before_the_centreline() {
+        let route = bend_route();
+        let cone = PhysicalPlant::new(PhysicalPlantParams::from_config(
+            &Config::default(),
+            route.clone(),
+        ));
+        let mut params = PhysicalPlantParams::from_config(&Config::default(), route.clone());
+        params.sonar_half_angle_deg = 0.0;
+        let ray = PhysicalPlant::new(params);
+        let (c, r) = (cone.range_truth_m().unwrap(), ray.range_truth_m().unwrap());
+        assert!(c < r - 0.05, "{c} vs {r}");
+        assert!((r - route.wall_ahead_within(0.0, 4.0).unwrap()).abs() < 1e-12);
+        assert_eq!(cone.range_ahead_m(), Some(c));
+    }
+
+    #[test]
+    fn steps_are_seen_once_inside_the_cone() {
+        let mut p = PhysicalPlant::new(PhysicalPlantParams::default());
+        p.obstacle_ahead(0.5, 0.02);
+        // D/2 − s tan 7.5° = 0.178 − 0.066 > 0.02: below the cone.
+        assert_eq!(p.range_truth_m(), None);
+        let mut q = PhysicalPlant::new(PhysicalPlantParams::default());
+        q.obstacle_ahead(1.3, 0.02);
+        assert!((q.range_truth_m().unwrap() - 1.3).abs() < 1e-9);
+        q.obstacle_ahead(0.4, 0.16);
+        assert!((q.range_truth_m().unwrap() - 0.4).abs() < 1e-9);
+    }
+
+    #[test]
+    fn a_low_step_is_climbed_and_a_high_one_stalls_the_robot() {
+        let climb = |height: f64, volts: f64| {
+            let mut p = PhysicalPlant::new(PhysicalPlantParams::default());
+            run(&mut p, 1.0, &drive3([volts; 3]));
+            let free = mean_current(&p);
+            p.obstacle_ahead(0.2, height);
+            let face = p.state().s_m + 0.2;
+            run(&mut p, 3.0, &drive3([volts; 3]));
+            (p.state().s_m - face, mean_current(&p) / free, *p.state())
+        };
+        let (past, _, st) = climb(0.003, 12.0);
+        assert!(past > 0.5 && st.v_m_s > 0.3, "{past} {st:?}");
+        let (past, ratio, st) = climb(0.015, 12.0);
+        // It rides partly up the edge on its momentum, then stops there.
+        let edge = Obstacle {
+            at_m: 0.0,
+            height_m: 0.015,
+        }
+        .climb_length_m(0.05);
+        assert!(past < edge && st.v_m_s.abs() < 1e-6, "{past} {st:?}");
+        assert!(ratio > 3.0, "{ratio}");
+        // 15 mm needs tan θ = 0.79 > μ = 0.6: the wheels slip at their traction limit.
+        assert_eq!(st.slipping, [true; 3]);
+        // A weak push stalls against the low step too.
+        let (past, ratio, st) = climb(0.003, 4.0);
+        assert!(
+            past < 0.017 && st.v_m_s.abs() < 1e-6 && ratio > 2.0,
+            "{past} {ratio} {st:?}"
+        );
+        // 4 V: the motors' stall torque is below the traction limit: the wheels stall.
+        assert_eq!(st.slipping, [false; 3]);
+        assert!(
+            st.wheel_speed_rad_s.iter().all(|w| w.abs() < 0.05),
+            "{st:?}"
+        );
+    }
+
+    fn sonar_only(dropout: f64, sd_m: f64) -> PhysicalPlantParams {
+        let mut n = PlantNoise::none(11);
+        n.sonar = SonarNoise {
+            range_sd_m: sd_m,
+            range_sd_fraction: 0.0,
+            dropout_probability: dropout,
+        };
+        PhysicalPlantParams {
+            noise: Some(n),
+            ..PhysicalPlantParams::straight(1.0, 14.0 * INCH_M, 0.0, 0.0)
+        }
+    }
+
+    #[test]
+    fn dropouts_match_their_probability_and_noise_its_sigma() {
+        let mut p = PhysicalPlant::new(sonar_only(0.1, 0.0));
+        p.block_ahead(0.8);
+        let coast = [WheelDrive::COAST; 3];
+        let n = 20_000;
+        let mut dropped = 0;
+        for _ in 0..n {
+            p.step(0.001, &coast);
+            match p.range_ahead_m() {
+                None => dropped += 1,
+                Some(r) => assert!((r - 0.8).abs() < 1e-9),
+            }
+        }
+        let rate = f64::from(dropped) / f64::from(n);
+        assert!((rate - 0.1).abs() < 0.01, "{rate}");
+
+        let mut q = PhysicalPlant::new(sonar_only(0.0, 0.01));
+        q.block_ahead(0.8);
+        let (mut sum, mut sq) = (0.0, 0.0);
+        for _ in 0..n {
+            q.step(0.001, &coast);
+            let e = q.range_ahead_m().unwrap() - 0.8;
+            sum += e;
+            sq += e * e;
+        }
+        let mean = sum / f64::from(n);
+        let sd = (sq / f64::from(n) - mean * mean).sqrt();
+        assert!(mean.abs() < 5e-4 && (sd - 0.01).abs() < 5e-4, "{mean} {sd}");
+        // The default: 3 mm + 0.3 % of range.
+        assert!((SonarNoise::default().sd_m(2.0) - 0.009).abs() < 1e-12);
+    }
+
+    #[test]
+    fn imu_bias_is_constant_per_seed() {
+        let make = |seed| {
+            let mut n = PlantNoise::bmi160(seed);
+            n.accel_sd_m_s2 = 0.0;
+            n.gyro_sd_rad_s = 0.0;
+            PhysicalPlant::new(PhysicalPlantParams {
+                noise: Some(n),
+                ..PhysicalPlantParams::default()
+            })
+        };
+        let mut a = make(5);
+        let (ab, gb) = a.imu_bias();
+        assert_eq!(make(5).imu_bias(), (ab, gb));
+        assert_ne!(make(6).imu_bias(), (ab, gb));
+        assert!(
+            ab.iter()
+                .all(|b| b.abs() < 5.0 * 0.02 * STANDARD_GRAVITY && *b != 0.0)
+        );
+        assert!(
+            gb.iter()
+                .all(|b| b.abs() < 5.0 * 0.5f64.to_radians() && *b != 0.0)
+        );
+        let first = a.imu();
+        run(&mut a, 0.5, &[WheelDrive::COAST; 3]);
+        assert_eq!(a.imu(), first);
+        assert_eq!(a.imu_bias(), (ab, gb));
+        for (w, b) in first.rate_rad_s.iter().zip(gb) {
+            assert!((w - b).abs() < 1e-12);
+        }
+        assert!((first.specific_force_m_s2[2] - STANDARD_GRAVITY - ab[2]).abs() < 1e-9);
+    }
+
+    #[test]
+    fn the_electronics_draw_drains_the_battery_faster() {
+        let soc = |electronics_w: f64| {
+            let mut params = PhysicalPlantParams::default();
+            params.battery.electronics_w = electronics_w;
+            let mut p = PhysicalPlant::new(params);
+            run(&mut p, 2.0, &drive3([10.0; 3]));
+            (p.state().soc, p.state().battery_current_a)
+        };
+        assert!(Config::default().battery.electronics_w > 0.0);
+        let (with, i_with) = soc(Config::default().battery.electronics_w);
+        let (without, i_without) = soc(0.0);
+        assert!(with < without, "{with} vs {without}");
+        let expected = Config::default().battery.electronics_w / 12.0;
+        assert!((i_with - i_without - expected).abs() / expected < 0.15);
     }
 }
