@@ -336,7 +336,21 @@ fn spawn_vmcu(
         SimPlant::Physical(route) => {
             // Noise, IMU bias, sonar dropouts and a true network whose straights differ from
             // the map by a few per cent (real maps are inaccurate), all from one seed.
-            let params = pipebot_plant::PhysicalPlantParams::realistic(config, route, 0x5EED);
+            let sim = &config.sim;
+            let mut params = pipebot_plant::PhysicalPlantParams::realistic(config, route, sim.seed);
+            params.perturbation =
+                (sim.map_error_fraction > 0.0).then(|| pipebot_plant::MapPerturbation {
+                    length_sigma_fraction: sim.map_error_fraction,
+                    ..pipebot_plant::MapPerturbation::new(sim.seed)
+                });
+            params.obstacles = sim
+                .obstacles
+                .iter()
+                .map(|o| pipebot_plant::Obstacle {
+                    at_m: o.at_m,
+                    height_m: o.height_m,
+                })
+                .collect();
             Box::new(pipebot_plant::PhysicalPlant::new(params))
         }
         SimPlant::Bench => {

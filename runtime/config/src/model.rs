@@ -402,6 +402,24 @@ pub struct SimConfig {
     pub wheel_time_constant_s: f64,
     /// Wheel speed per volt at steady state of the simple plant, rad/s per V.
     pub wheel_speed_per_volt: f64,
+    /// Seed of the physical plant's noise, IMU bias, sonar dropouts and map error (one seed:
+    /// the same run twice).
+    pub seed: u64,
+    /// Standard deviation of the true straights' lengths against the map, as a fraction
+    /// (real maps are inaccurate); 0: the map is the truth.
+    pub map_error_fraction: f64,
+    /// Steps and debris on the pipe floor that the map does not know, at true arc lengths.
+    pub obstacles: Vec<SimObstacle>,
+}
+
+/// A step or debris in the simulated pipe.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimObstacle {
+    /// True arc length of its face from the insertion point, m.
+    pub at_m: f64,
+    /// Height above the pipe wall, m (a step of the wheel radius or more cannot be climbed).
+    pub height_m: f64,
 }
 
 impl Default for SimConfig {
@@ -414,6 +432,9 @@ impl Default for SimConfig {
             wall_distance_m: 3.0,
             wheel_time_constant_s: 0.05,
             wheel_speed_per_volt: 1.0,
+            seed: 0x5EED,
+            map_error_fraction: 0.03,
+            obstacles: Vec::new(),
         }
     }
 }

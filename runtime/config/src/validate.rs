@@ -330,6 +330,29 @@ impl Config {
             100.0,
             "rad/s/V",
         )?;
+        range(
+            "sim.map_error_fraction",
+            sim.map_error_fraction,
+            0.0,
+            0.3,
+            "",
+        )?;
+        for (n, o) in sim.obstacles.iter().enumerate() {
+            range(
+                &format!("sim.obstacles[{n}].at_m"),
+                o.at_m,
+                0.0,
+                100_000.0,
+                "m",
+            )?;
+            range(
+                &format!("sim.obstacles[{n}].height_m"),
+                o.height_m,
+                0.0,
+                0.5,
+                "m",
+            )?;
+        }
 
         let bt = &self.battery;
         range("battery.nominal_v", bt.nominal_v, 3.0, 48.0, "V")?;

@@ -263,3 +263,20 @@ fn calibration_file_is_layered_between_file_and_environment_and_checked_like_it(
         .to_string();
     assert!(e.contains("motor.polarity[1]: 2: expected 1 or -1"), "{e}");
 }
+
+#[test]
+fn simulated_obstacles_are_checked() {
+    let (r, _f) = load("[sim]\nobstacles = [{ at_m = 4.0, height_m = 0.004 }]\n");
+    let c = r.unwrap();
+    assert_eq!(c.sim.obstacles.len(), 1);
+    let (msg, _) = err("[sim]\nobstacles = [{ at_m = 4.0, height_m = 0.8 }]\n");
+    assert!(
+        msg.contains("sim.obstacles[0].height_m: 0.8 m is out of range"),
+        "{msg}"
+    );
+    let (msg, _) = err("[sim]\nobstacles = [{ at_m = 4.0, hight_m = 0.01 }]\n");
+    assert!(
+        msg.contains("unknown field `hight_m`, expected `at_m` or `height_m`"),
+        "{msg}"
+    );
+}
