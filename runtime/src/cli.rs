@@ -343,6 +343,8 @@ fn spawn_vmcu(
                     length_sigma_fraction: sim.map_error_fraction,
                     ..pipebot_plant::MapPerturbation::new(sim.seed)
                 });
+            params.inertia_error_fraction = sim.inertia_error_fraction;
+            params.actuation_delay_s = sim.actuation_delay_s;
             params.obstacles = sim
                 .obstacles
                 .iter()

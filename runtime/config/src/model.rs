@@ -410,6 +410,11 @@ pub struct SimConfig {
     pub map_error_fraction: f64,
     /// Steps and debris on the pipe floor that the map does not know, at true arc lengths.
     pub obstacles: Vec<SimObstacle>,
+    /// How far the plant's true inertias are off the nominal `[robot]` values, as a fraction
+    /// (+0.2: 20 % heavier), so the controller is never tested against its own design model.
+    pub inertia_error_fraction: f64,
+    /// Delay between a motor output and its effect in the plant, s (loop delay).
+    pub actuation_delay_s: f64,
 }
 
 /// A step or debris in the simulated pipe.
@@ -435,6 +440,8 @@ impl Default for SimConfig {
             seed: 0x5EED,
             map_error_fraction: 0.03,
             obstacles: Vec::new(),
+            inertia_error_fraction: 0.15,
+            actuation_delay_s: 0.002,
         }
     }
 }
