@@ -77,7 +77,12 @@ pub struct Rig {
     next_safety: Instant,
     _bus: Bus,
     _dir: Option<tempfile::TempDir>,
+    _turn: std::sync::MutexGuard<'static, ()>,
 }
+
+/// One rig at a time per test process: the suite judges timing in MCU time, and ten virtual
+/// MCUs and driver threads racing for two cores would starve each other into flaky bounds.
+static ONE_RIG_AT_A_TIME: std::sync::Mutex<()> = std::sync::Mutex::new(());
 
 /// Control period of the test's controller (the daemon's default 200 Hz).
 pub const CONTROL_PERIOD: Duration = Duration::from_millis(5);
@@ -87,6 +92,10 @@ pub const SAFETY_PERIOD: Duration = Duration::from_millis(20);
 impl Rig {
     /// Starts the virtual MCU and the driver thread on `bus`.
     pub fn start(bus: &TestBus, mut opts: RigOptions) -> Self {
+        // A test that failed while holding the lock does not spoil the others.
+        let turn = ONE_RIG_AT_A_TIME
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner);
         let dir = if opts.symlink {
             let d = tempfile::tempdir().unwrap();
             opts.vmcu.link_path = Some(d.path().join("pipebot-mcu"));
@@ -128,6 +137,7 @@ impl Rig {
             next_safety: now,
             _bus: b,
             _dir: dir,
+            _turn: turn,
         }
     }
 

@@ -1197,6 +1197,16 @@ fn reset_on_open_emulates_dtr() {
     assert_eq!((h.boot_count, h.reset_cause), (8, ResetCause::EXTERNAL));
     assert_eq!((f.seq, f.time_us), (0, START + 50_000));
     drop(host);
+    // The MCU notices a closed port only when it polls for the host (every 10 ms); a close
+    // and reopen faster than that is no DTR edge for it, so wait until it saw the close.
+    let deadline = std::time::Instant::now() + Duration::from_secs(10);
+    while vmcu.stats().host_attached {
+        assert!(
+            std::time::Instant::now() < deadline,
+            "the close was never noticed"
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
     let host = Host::open(&vmcu.port_path());
     assert_eq!(host.hello().1.boot_count, 9, "every open resets");
 }
