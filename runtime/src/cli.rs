@@ -87,6 +87,9 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Print the controller's gains and how they were designed.
+    #[command(subcommand)]
+    Tune(TuneCommand),
     /// Load and validate a configuration and print the effective result.
     CheckConfig {
         /// The file to check (default: as for --config).
@@ -119,6 +122,77 @@ pub enum Command {
         #[arg(long, value_name = "S")]
         duration: Option<f64>,
     },
+}
+
+/// `pipebot tune …`.
+#[derive(Debug, Subcommand)]
+pub enum TuneCommand {
+    /// The phase-1 stabiliser: A, B (appendix B), Q, R, the continuous-time K and the
+    /// discrete K the loop uses at control.rate_hz.
+    Lqr {
+        /// Pipe inner diameter, m (default 14 in).
+        #[arg(long, default_value_t = 0.3556, value_name = "M")]
+        diameter: f64,
+        /// Diagonal of Q (φ, φ̇, ψ, ψ̇); the paper's design problem is 200,10,200,10.
+        #[arg(long, value_name = "Q1,Q2,Q3,Q4", value_delimiter = ',')]
+        q: Option<Vec<f64>>,
+        /// Diagonal of R (wheel torques 1–3); the paper's is 1,1,1.
+        #[arg(long, value_name = "R1,R2,R3", value_delimiter = ',')]
+        r: Option<Vec<f64>>,
+        /// One JSON object (keys A, B, Q, R, K, K_discrete, dt).
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+fn tune(loaded: &Loaded, cmd: &TuneCommand) -> ExitCode {
+    match cmd {
+        TuneCommand::Lqr {
+            diameter,
+            q,
+            r,
+            json,
+        } => {
+            let defaults = pipebot_controller::lqr::LqrWeights::default();
+            let q: [f64; 4] = match q.as_deref() {
+                None => defaults.q,
+                Some(&[a, b, c, d]) => [a, b, c, d],
+                Some(v) => {
+                    eprintln!(
+                        "pipebot: --q: expected 4 comma-separated weights (φ, φ̇, ψ, ψ̇), got {}",
+                        v.len()
+                    );
+                    return ExitCode::from(EXIT_USAGE);
+                }
+            };
+            let r: [f64; 3] = match r.as_deref() {
+                None => defaults.r,
+                Some(&[a, b, c]) => [a, b, c],
+                Some(v) => {
+                    eprintln!(
+                        "pipebot: --r: expected 3 comma-separated weights (wheels 1–3), got {}",
+                        v.len()
+                    );
+                    return ExitCode::from(EXIT_USAGE);
+                }
+            };
+            let dt = 1.0 / loaded.config.control.rate_hz;
+            match pipebot_controller::lqr::tune_lqr(&loaded.config.robot, *diameter, q, r, dt) {
+                Ok(report) if *json => {
+                    println!("{}", report.to_json());
+                    ExitCode::SUCCESS
+                }
+                Ok(report) => {
+                    print!("{report}");
+                    ExitCode::SUCCESS
+                }
+                Err(e) => {
+                    eprintln!("pipebot: tune lqr: {e}");
+                    ExitCode::from(EXIT_USAGE)
+                }
+            }
+        }
+    }
 }
 
 /// Entry point of the executable.
@@ -227,6 +301,13 @@ pub fn main() -> ExitCode {
                 print!("{report}");
             }
             ExitCode::SUCCESS
+        }
+        Command::Tune(ref cmd) => {
+            let loaded = match load_config(cli.config.as_deref()) {
+                Ok(l) => l,
+                Err(code) => return code,
+            };
+            tune(&loaded, cmd)
         }
         Command::List => with_tool_bus(cli.config.as_deref(), "pipebot-list", tools::list),
         Command::Echo {

@@ -495,3 +495,40 @@ fn a_tool_run_by_another_user_is_told_how_to_attach() {
     assert!(err.contains("sudo -u pipebot pipebot"), "{err}");
     assert_eq!(err.lines().count(), 1, "{err}");
 }
+
+#[test]
+fn tune_lqr_prints_the_design_as_json_and_refuses_bad_weights() {
+    let bus = TestBus::new();
+    let out = run_ok(pipebot(&bus).args([
+        "tune",
+        "lqr",
+        "--q",
+        "200,10,200,10",
+        "--r",
+        "1,1,1",
+        "--json",
+    ]));
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    for key in ["A", "B", "Q", "R", "K", "K_discrete", "dt"] {
+        assert!(v.get(key).is_some(), "missing {key}: {out}");
+    }
+    let k = v["K"].as_array().unwrap();
+    assert_eq!(k.len(), 3, "rows = wheels");
+    assert_eq!(k[0].as_array().unwrap().len(), 4, "columns = φ, φ̇, ψ, ψ̇");
+    // Wheels 2 and 3 act oppositely on φ (B's columns 2 and 3 have opposite signs in row 2),
+    // unlike the paper's printed K.
+    let k21 = k[1][0].as_f64().unwrap();
+    let k31 = k[2][0].as_f64().unwrap();
+    assert!(k21 != 0.0 && (k21 + k31).abs() < 1e-9, "{k21} {k31}");
+    assert!((v["dt"].as_f64().unwrap() - 0.005).abs() < 1e-12);
+    let out = pipebot(&bus)
+        .args(["tune", "lqr", "--q", "1,2"])
+        .output()
+        .unwrap();
+    assert_usage_error(&out, "--q: expected 4 comma-separated weights");
+    let out = pipebot(&bus)
+        .args(["tune", "lqr", "--r", "1,-1,1"])
+        .output()
+        .unwrap();
+    assert_usage_error(&out, "must be positive");
+}

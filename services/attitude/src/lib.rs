@@ -1,0 +1,468 @@
+//! Attitude service of pipebot: a sans-IO Mahony filter over `pipebot/imu` that produces the
+//! `pipebot/attitude` estimate relative to the local pipe frame.
+//!
+//! # Frames and conventions
+//! - Robot (body) frame: x along the robot's axis (forward), y left, z up (the IMU samples are
+//!   already in this frame: the driver applies the mounting).
+//! - Navigation frame: z up (against gravity), x and y level, heading arbitrary (0 at the
+//!   initial alignment): heading is unobservable from accelerometer and gyro.
+//! - The filter's quaternion `q` rotates robot-frame vectors into the navigation frame.
+//! - Pipe frame: x along the pipe segment, y left, z "up" in the pipe's vertical plane:
+//!   `q_pipe = Rz(heading) ⊗ Ry(−inclination)` (inclination + uphill: nose up is a negative
+//!   rotation about y in a z-up frame).
+//! - Published attitude: `q_rel = q_pipe⁻¹ ⊗ q`, decomposed z-y-x (intrinsic):
+//!   `q_rel = Rz(ψ) ⊗ Ry(φ) ⊗ Rx(roll)`. φ is the paper's rotation about the robot's y axis
+//!   (positive = nose down, right-handed about y), ψ its rotation about z (positive = nose to the
+//!   left). This is the same decomposition the physical plant uses for its true φ, ψ, roll.
+//! - Rates: the bias-corrected gyro mapped to z-y-x Euler rates (the pipe frame is taken as
+//!   fixed between [`MahonyFilter::set_pipe_frame`] calls).
+//!
+//! # Per step (Mahony, Hamel, Pflimlin 2008, with the explicit bias of the stationary detector)
+//! ```text
+//! dt  = (stamp − previous stamp)            (rejected if ≤ 0, a gap if > max_dt)
+//! â   = a / ‖a‖,   v = R(q)ᵀ e_z            (estimated "up" seen in the body frame)
+//! e   = â × v                               (skipped when |‖a‖ − g| > accel_reject)
+//! I  += Ki·e·dt                             (clamped to ±integral_limit)
+//! ω'  = ω − b + Kp·e + I
+//! q   = q ⊗ exp(½ ω' dt)                    (exact exponential), normalised
+//! ```
+//! Implemented as predict-then-correct: `q⁻ = q ⊗ exp(½(ω − b)dt)`, `v` and `e` from `q⁻`,
+//! then `q = q⁻ ⊗ exp(½(Kp·e + I)dt)` — the same ω' to first order, but the correction compares
+//! the accelerometer with the attitude of its own instant (no one-sample lag, which at
+//! 0.5 rad/s and 200 Hz left φ 1.6 mrad off after 1 s in the rate test).
+//! The bias `b` is a first-order low-pass of ω while the robot is detected at rest (all three
+//! axes, including the one about gravity that `I` cannot see); on entering rest the integral
+//! term is folded into `b` (`b ← b − I`, `I ← 0`) so ω' is continuous. The published bias is
+//! `b − I`.
+//!
+//! No allocation in [`MahonyFilter::update`]: fixed-size nalgebra types only.
+#![warn(missing_docs)]
+
+use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use pipebot_msgs::{Attitude, Header, ImuSample};
+
+/// Standard gravity, m/s².
+pub const STANDARD_GRAVITY: f64 = 9.806_65;
+
+/// Tuning of the [`MahonyFilter`].
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MahonyConfig {
+    /// Proportional gain on the accelerometer error, rad/s per unit error (typ. 0.5–2).
+    pub kp: f64,
+    /// Integral gain (gyro bias tracking while moving), 1/s² (typ. 0–0.1).
+    pub ki: f64,
+    /// Local gravity, m/s².
+    pub gravity_m_s2: f64,
+    /// Samples averaged at rest for the initial alignment.
+    pub align_samples: u32,
+    /// Alignment: largest raw ‖ω‖ accepted as "at rest" (covers the untrimmed zero-rate
+    /// offset; the mean ω over the alignment is taken as the initial bias), rad/s.
+    pub align_gyro_tol_rad_s: f64,
+    /// Rest detector: largest |‖a‖ − g|, m/s².
+    pub stationary_accel_tol_m_s2: f64,
+    /// Rest detector: largest ‖ω − b‖, rad/s.
+    pub stationary_gyro_tol_rad_s: f64,
+    /// Rest detector: consecutive samples within both tolerances before "stationary".
+    pub stationary_samples: u32,
+    /// Time constant of the bias low-pass while stationary, s.
+    pub bias_tau_s: f64,
+    /// Largest dt that is integrated, s; a longer gap is skipped (time base reset), counted.
+    pub max_dt_s: f64,
+    /// A gap longer than this restarts the alignment (estimate invalid until re-aligned), s.
+    pub realign_gap_s: f64,
+    /// The accelerometer correction is skipped while |‖a‖ − g| exceeds this, m/s².
+    pub accel_reject_m_s2: f64,
+    /// Magnitude limit of each component of the integral term, rad/s.
+    pub integral_limit_rad_s: f64,
+    /// The estimate becomes valid once the low-passed accelerometer error angle is below this
+    /// after alignment, rad.
+    pub converge_err_rad: f64,
+    /// Time constant of the error low-pass used for convergence, s.
+    pub converge_tau_s: f64,
+}
+
+impl Default for MahonyConfig {
+    fn default() -> Self {
+        Self {
+            kp: 1.0,
+            ki: 0.02,
+            gravity_m_s2: STANDARD_GRAVITY,
+            align_samples: 100,
+            align_gyro_tol_rad_s: 0.1,
+            stationary_accel_tol_m_s2: 0.3,
+            stationary_gyro_tol_rad_s: 0.03,
+            stationary_samples: 40,
+            bias_tau_s: 1.0,
+            max_dt_s: 0.05,
+            realign_gap_s: 1.0,
+            accel_reject_m_s2: 2.5,
+            integral_limit_rad_s: 0.1,
+            converge_err_rad: 2.0f64.to_radians(),
+            converge_tau_s: 0.2,
+        }
+    }
+}
+
+impl MahonyConfig {
+    /// The defaults adapted to the daemon configuration: the rest-detector window and the
+    /// alignment length follow the IMU's output data rate (0.2 s and 0.5 s), and the largest
+    /// integrated dt is at least 5 sample periods. (The configuration has no filter gains yet;
+    /// `kp`, `ki` keep their defaults.)
+    pub fn from_config(config: &pipebot_config::Config) -> Self {
+        let odr = f64::from(config.imu.odr_hz.max(1));
+        let d = Self::default();
+        Self {
+            align_samples: ((0.5 * odr).round() as u32).max(1),
+            stationary_samples: ((0.2 * odr).round() as u32).max(1),
+            max_dt_s: d.max_dt_s.max(5.0 / odr),
+            ..d
+        }
+    }
+}
+
+/// Counters of the filter's input handling.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct MahonyStats {
+    /// Samples passed to [`MahonyFilter::update`].
+    pub samples: u64,
+    /// Samples refused for a non-positive dt (duplicate or out-of-order time stamp).
+    pub dt_rejected: u64,
+    /// Samples after a gap longer than `max_dt_s` (not integrated across).
+    pub gaps: u64,
+    /// Alignments restarted (after a gap longer than `realign_gap_s`).
+    pub realignments: u64,
+    /// Samples refused for non-finite values.
+    pub non_finite: u64,
+    /// Steps whose accelerometer correction was skipped (‖a‖ far from g).
+    pub accel_rejected: u64,
+}
+
+/// The Mahony attitude filter (sans-IO: feed it [`ImuSample`]s, get [`Attitude`]s).
+#[derive(Debug, Clone)]
+pub struct MahonyFilter {
+    cfg: MahonyConfig,
+    /// Robot → navigation frame.
+    q: UnitQuaternion<f64>,
+    /// Navigation → pipe frame orientation (pipe → navigation rotation).
+    q_pipe: UnitQuaternion<f64>,
+    pipe_inclination_rad: f64,
+    pipe_heading_rad: f64,
+    bias: Vector3<f64>,
+    integral: Vector3<f64>,
+    last_stamp_ns: Option<u64>,
+    aligned: bool,
+    valid: bool,
+    align_count: u32,
+    align_accel: Vector3<f64>,
+    align_gyro: Vector3<f64>,
+    still_count: u32,
+    stationary: bool,
+    err_lp: f64,
+    accel_hint: Vector3<f64>,
+    stats: MahonyStats,
+    last: Attitude,
+}
+
+impl MahonyFilter {
+    /// A filter that has not aligned yet; the pipe frame is level with heading 0.
+    pub fn new(config: MahonyConfig) -> Self {
+        Self {
+            cfg: config,
+            q: UnitQuaternion::identity(),
+            q_pipe: UnitQuaternion::identity(),
+            pipe_inclination_rad: 0.0,
+            pipe_heading_rad: 0.0,
+            bias: Vector3::zeros(),
+            integral: Vector3::zeros(),
+            last_stamp_ns: None,
+            aligned: false,
+            valid: false,
+            align_count: 0,
+            align_accel: Vector3::zeros(),
+            align_gyro: Vector3::zeros(),
+            still_count: 0,
+            stationary: false,
+            err_lp: 0.0,
+            accel_hint: Vector3::zeros(),
+            stats: MahonyStats::default(),
+            last: Attitude::default(),
+        }
+    }
+
+    /// The configuration in use.
+    pub fn config(&self) -> &MahonyConfig {
+        &self.cfg
+    }
+
+    /// Input-handling counters.
+    pub fn stats(&self) -> MahonyStats {
+        self.stats
+    }
+
+    /// Whether the initial alignment is done.
+    pub fn is_aligned(&self) -> bool {
+        self.aligned
+    }
+
+    /// Whether the estimate is aligned and converged (the `valid` flag).
+    pub fn is_valid(&self) -> bool {
+        self.valid
+    }
+
+    /// Whether the rest detector currently sees the robot at rest.
+    pub fn is_stationary(&self) -> bool {
+        self.stationary
+    }
+
+    /// Orientation of the robot frame in the navigation frame (z up, heading from alignment).
+    pub fn orientation(&self) -> UnitQuaternion<f64> {
+        self.q
+    }
+
+    /// The gyro bias estimate in use (`b − I`), rad/s.
+    pub fn gyro_bias(&self) -> Vector3<f64> {
+        self.bias - self.integral
+    }
+
+    /// The last estimate produced (default before the first sample).
+    pub fn last(&self) -> &Attitude {
+        &self.last
+    }
+
+    /// The pipe segment's inclination, rad (+ uphill).
+    pub fn pipe_inclination_rad(&self) -> f64 {
+        self.pipe_inclination_rad
+    }
+
+    /// The pipe segment's heading in the navigation frame, rad.
+    pub fn pipe_heading_rad(&self) -> f64 {
+        self.pipe_heading_rad
+    }
+
+    /// Sets the local pipe frame: the segment's inclination (rad, + uphill: from the map) and
+    /// its heading in the navigation frame (rad, about z).
+    pub fn set_pipe_frame(&mut self, inclination_rad: f64, heading_rad: f64) {
+        self.pipe_inclination_rad = inclination_rad;
+        self.pipe_heading_rad = heading_rad;
+        self.q_pipe = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), heading_rad)
+            * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -inclination_rad);
+    }
+
+    /// Sets the robot's current heading (z-y-x yaw of the navigation-frame orientation) as the
+    /// pipe's heading, keeping the inclination: after a configuration has been passed, the
+    /// robot is taken to be aligned with the new segment, so ψ reads 0.
+    pub fn rebase_heading(&mut self) {
+        let (_, _, yaw) = euler_zyx(&self.q);
+        self.set_pipe_frame(self.pipe_inclination_rad, yaw);
+    }
+
+    /// The robot's own linear acceleration in the robot frame, m/s², when known (e.g. the
+    /// along-pipe acceleration from the wheel odometry on x); subtracted from the specific
+    /// force before the gravity correction, so that speeding up is not read as a pitch
+    /// (0.3 m/s² forward would otherwise tilt the estimate toward 1.75°). Kept until changed;
+    /// zero by default. The rest detector and the alignment use the raw accelerometer.
+    pub fn set_linear_accel_hint(&mut self, accel_robot_m_s2: [f64; 3]) {
+        self.accel_hint = Vector3::from(accel_robot_m_s2);
+    }
+
+    /// Restarts the alignment (the estimate is invalid until the robot has been at rest for
+    /// `align_samples`); bias and pipe frame are kept.
+    pub fn realign(&mut self) {
+        self.aligned = false;
+        self.valid = false;
+        self.align_count = 0;
+        self.align_accel = Vector3::zeros();
+        self.align_gyro = Vector3::zeros();
+        self.integral = Vector3::zeros();
+    }
+
+    /// Processes one IMU sample and returns the estimate (also kept as [`Self::last`]).
+    ///
+    /// Samples with a non-positive dt or non-finite values are refused: the previous estimate
+    /// is returned unchanged (with its old stamp) and the refusal counted.
+    pub fn update(&mut self, s: &ImuSample) -> Attitude {
+        self.stats.samples += 1;
+        let a = Vector3::new(
+            f64::from(s.accel_m_s2[0]),
+            f64::from(s.accel_m_s2[1]),
+            f64::from(s.accel_m_s2[2]),
+        );
+        let w = Vector3::new(
+            f64::from(s.gyro_rad_s[0]),
+            f64::from(s.gyro_rad_s[1]),
+            f64::from(s.gyro_rad_s[2]),
+        );
+        if !a.iter().chain(w.iter()).all(|x| x.is_finite()) {
+            self.stats.non_finite += 1;
+            return self.last;
+        }
+        let stamp = s.header.stamp_ns;
+        let dt = match self.last_stamp_ns {
+            None => None,
+            Some(prev) if stamp <= prev => {
+                self.stats.dt_rejected += 1;
+                return self.last;
+            }
+            Some(prev) => {
+                let dt = (stamp - prev) as f64 * 1e-9;
+                if dt > self.cfg.max_dt_s {
+                    self.stats.gaps += 1;
+                    if dt > self.cfg.realign_gap_s && self.aligned {
+                        self.stats.realignments += 1;
+                        self.realign();
+                    }
+                    None
+                } else {
+                    Some(dt)
+                }
+            }
+        };
+        self.last_stamp_ns = Some(stamp);
+
+        let a_norm = a.norm();
+        let g_dev = (a_norm - self.cfg.gravity_m_s2).abs();
+        self.detect_rest(g_dev, &w, dt);
+
+        if !self.aligned {
+            self.accumulate_alignment(&a, &w, g_dev);
+        } else if let Some(dt) = dt {
+            let ac = a - self.accel_hint;
+            self.step(&ac, ac.norm(), g_dev, &w, dt);
+        }
+
+        self.last = self.output(s.header, &w);
+        self.last
+    }
+
+    fn detect_rest(&mut self, g_dev: f64, w: &Vector3<f64>, dt: Option<f64>) {
+        let still = g_dev < self.cfg.stationary_accel_tol_m_s2
+            && (w - self.bias).norm() < self.cfg.stationary_gyro_tol_rad_s;
+        if still {
+            self.still_count = self.still_count.saturating_add(1);
+        } else {
+            self.still_count = 0;
+        }
+        let now = self.still_count >= self.cfg.stationary_samples;
+        if now && !self.stationary {
+            // Fold the integral term into the explicit bias: ω' stays continuous.
+            self.bias -= self.integral;
+            self.integral = Vector3::zeros();
+        }
+        self.stationary = now;
+        if now
+            && self.aligned
+            && let Some(dt) = dt
+        {
+            let alpha = dt / (self.cfg.bias_tau_s + dt);
+            self.bias += (w - self.bias) * alpha;
+        }
+    }
+
+    fn accumulate_alignment(&mut self, a: &Vector3<f64>, w: &Vector3<f64>, g_dev: f64) {
+        if g_dev >= self.cfg.stationary_accel_tol_m_s2 || w.norm() >= self.cfg.align_gyro_tol_rad_s
+        {
+            // Moving (or shaken): start the average again.
+            self.align_count = 0;
+            self.align_accel = Vector3::zeros();
+            self.align_gyro = Vector3::zeros();
+            return;
+        }
+        self.align_count += 1;
+        self.align_accel += a;
+        self.align_gyro += w;
+        if self.align_count >= self.cfg.align_samples.max(1) {
+            let n = f64::from(self.align_count);
+            let am = self.align_accel / n;
+            let roll = am.y.atan2(am.z);
+            let pitch = (-am.x).atan2((am.y * am.y + am.z * am.z).sqrt());
+            self.q = UnitQuaternion::from_euler_angles(roll, pitch, 0.0);
+            // At rest the gyro reads its bias (the earth rate, < 73 µrad/s, is neglected).
+            self.bias = self.align_gyro / n;
+            self.integral = Vector3::zeros();
+            self.aligned = true;
+            self.err_lp = 0.0;
+        }
+    }
+
+    fn step(&mut self, a: &Vector3<f64>, a_norm: f64, g_dev: f64, w: &Vector3<f64>, dt: f64) {
+        // Predict with the bias-corrected gyro (exact exponential), then correct against the
+        // accelerometer of the same instant: no one-sample lag of the correction at a steady
+        // rate (the textbook order compares this sample's accel with the previous attitude).
+        let q_pred = self.q * UnitQuaternion::from_scaled_axis((w - self.bias) * dt);
+        let mut e = Vector3::zeros();
+        if a_norm > 1e-6 && g_dev <= self.cfg.accel_reject_m_s2 {
+            let ah = a / a_norm;
+            // Estimated "up" in the body frame: third row of R(q), i.e. Rᵀ e_z.
+            let v = q_pred.inverse_transform_vector(&Vector3::z());
+            e = ah.cross(&v);
+            if self.cfg.ki > 0.0 && !self.stationary {
+                let lim = self.cfg.integral_limit_rad_s;
+                self.integral += e * (self.cfg.ki * dt);
+                self.integral = self.integral.map(|x| x.clamp(-lim, lim));
+            }
+        } else {
+            self.stats.accel_rejected += 1;
+        }
+        let correction = UnitQuaternion::from_scaled_axis((e * self.cfg.kp + self.integral) * dt);
+        self.q = UnitQuaternion::new_normalize(*(q_pred * correction).quaternion());
+
+        let alpha = dt / (self.cfg.converge_tau_s + dt);
+        self.err_lp += (e.norm().min(1.0).asin() - self.err_lp) * alpha;
+        if !self.valid && self.err_lp < self.cfg.converge_err_rad {
+            self.valid = true;
+        }
+    }
+
+    fn output(&self, header: Header, w: &Vector3<f64>) -> Attitude {
+        let q_rel = self.q_pipe.inverse() * self.q;
+        let (roll, phi, psi) = euler_zyx(&q_rel);
+        let wc = w - self.gyro_bias();
+        let (roll_rate, phi_rate, psi_rate) = euler_rates_zyx(roll, phi, &wc);
+        let qr: &Quaternion<f64> = q_rel.quaternion();
+        let b = self.gyro_bias();
+        Attitude {
+            header,
+            q_wxyz: [qr.w, qr.i, qr.j, qr.k],
+            phi_rad: phi,
+            psi_rad: psi,
+            roll_rad: roll,
+            phi_rate_rad_s: phi_rate,
+            psi_rate_rad_s: psi_rate,
+            roll_rate_rad_s: roll_rate,
+            gyro_bias_rad_s: [b.x as f32, b.y as f32, b.z as f32],
+            valid: u8::from(self.valid),
+            stationary: u8::from(self.stationary),
+            reserved: [0; 2],
+        }
+    }
+}
+
+/// z-y-x decomposition `q = Rz(yaw) ⊗ Ry(pitch) ⊗ Rx(roll)`: returns (roll, pitch, yaw), rad.
+/// Pitch is clamped to ±90° at the singularity.
+pub fn euler_zyx(q: &UnitQuaternion<f64>) -> (f64, f64, f64) {
+    let (w, x, y, z) = (q.w, q.i, q.j, q.k);
+    let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));
+    let pitch = (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin();
+    let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
+    (roll, pitch, yaw)
+}
+
+/// Body rates `ω` (rad/s) to z-y-x Euler rates at (roll, pitch): returns (roll rate, pitch
+/// rate, yaw rate), rad/s. Near pitch ±90° the cosine is floored at 1e-6.
+pub fn euler_rates_zyx(roll: f64, pitch: f64, w: &Vector3<f64>) -> (f64, f64, f64) {
+    let (sr, cr) = roll.sin_cos();
+    let cp = pitch.cos();
+    let cp = if cp.abs() < 1e-6 {
+        1e-6f64.copysign(cp)
+    } else {
+        cp
+    };
+    let tp = pitch.sin() / cp;
+    let roll_rate = w.x + (sr * w.y + cr * w.z) * tp;
+    let pitch_rate = cr * w.y - sr * w.z;
+    let yaw_rate = (sr * w.y + cr * w.z) / cp;
+    (roll_rate, pitch_rate, yaw_rate)
+}
+
+#[cfg(test)]
+mod tests;
