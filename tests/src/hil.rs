@@ -14,8 +14,8 @@ use pipebot_bus::{Bus, Publisher, Subscriber};
 use pipebot_config::Config;
 use pipebot_mcu::McuNode;
 use pipebot_msgs::{
-    ImuSample, LinkStats, MotorCommand, MotorMode, Phase, RangeSample, SafetyMode, SafetyState,
-    WheelState, source, topics,
+    Attitude, ImuSample, LinkStats, MotorCommand, MotorMode, Phase, RangeSample, SafetyMode,
+    SafetyState, WheelState, source, topics,
 };
 use pipebot_vmcu::{SimplePlant, SimplePlantParams, VirtualMcu, VmcuConfig};
 
@@ -61,12 +61,15 @@ pub struct Rig {
     pub wheels: Vec<WheelState>,
     /// What the test received on `pipebot/link`.
     pub link: Vec<LinkStats>,
+    /// What the test received on `pipebot/attitude`.
+    pub attitude: Vec<Attitude>,
     /// The daemon's configuration.
     pub config: Config,
     imu_sub: Subscriber<ImuSample>,
     range_sub: Subscriber<RangeSample>,
     wheels_sub: Subscriber<WheelState>,
     link_sub: Subscriber<LinkStats>,
+    attitude_sub: Subscriber<Attitude>,
     cmd_pub: Publisher<MotorCommand>,
     safety_pub: Publisher<SafetyState>,
     /// Voltages the test publishes as the controller while `Some`.
@@ -118,6 +121,7 @@ impl Rig {
             range_sub: b.subscriber(&topics::RANGE).unwrap(),
             wheels_sub: b.subscriber(&topics::WHEELS).unwrap(),
             link_sub: b.subscriber(&topics::LINK).unwrap(),
+            attitude_sub: b.subscriber(&topics::ATTITUDE).unwrap(),
             cmd_pub: b
                 .publisher(&topics::MOTOR_CMD, source::id(source::CONTROLLER, 0))
                 .unwrap(),
@@ -130,6 +134,7 @@ impl Rig {
             range: Vec::new(),
             wheels: Vec::new(),
             link: Vec::new(),
+            attitude: Vec::new(),
             config: opts.config,
             command: None,
             armed: false,
@@ -181,6 +186,9 @@ impl Rig {
         }
         while let Some(s) = self.link_sub.receive_copy().unwrap() {
             self.link.push(s);
+        }
+        while let Some(s) = self.attitude_sub.receive_copy().unwrap() {
+            self.attitude.push(s);
         }
         assert_eq!(
             self.imu_sub.missed(),
@@ -234,5 +242,6 @@ impl Rig {
         self.range.clear();
         self.wheels.clear();
         self.link.clear();
+        self.attitude.clear();
     }
 }

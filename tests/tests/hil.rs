@@ -487,3 +487,44 @@ fn real_mcu_when_pipebot_hil_port_names_one() {
         / samples.len() as f64;
     assert!((g - G).abs() < 0.5, "|a| = {g:.2} m/s² at rest");
 }
+
+#[test]
+fn the_attitude_filter_runs_behind_the_imu_driver_and_reads_the_tilt() {
+    let bus = TestBus::new();
+    let mut opts = RigOptions::new(config());
+    // The IMU is mounted tilted by 6° about y and -4° about x, and nobody told the daemon:
+    // the attitude must show the tilt (nose down = +φ) once aligned.
+    opts.plant.mounting_rpy_deg = [-4.0, 6.0, 0.0];
+    let mut rig = Rig::start(&bus, opts);
+    rig.wait_streaming();
+    rig.run_until("a valid attitude", Duration::from_secs(20), |r| {
+        r.attitude.last().is_some_and(|a| a.valid == 1)
+    });
+    rig.clear();
+    rig.run_for(Duration::from_millis(500));
+    assert!(
+        rig.attitude.len() >= rig.imu.len().saturating_sub(2),
+        "one attitude per IMU sample"
+    );
+    let a = rig.attitude.last().unwrap();
+    // The daemon assumes no mounting rotation, so it reads the sensor's tilt as the robot's:
+    // the same roll and pitch that `pipebot calibrate` would write as `imu.mounting_rpy_deg`.
+    assert!(
+        (a.phi_rad.to_degrees() - 6.0).abs() < 0.5,
+        "φ = {:.2}°",
+        a.phi_rad.to_degrees()
+    );
+    assert!(
+        (a.roll_rad.to_degrees() + 4.0).abs() < 0.5,
+        "roll = {:.2}°",
+        a.roll_rad.to_degrees()
+    );
+    assert!(a.psi_rad.abs() < 0.01);
+    // Stamped like the IMU sample it includes.
+    let last_imu = rig.imu.last().unwrap();
+    assert!(
+        rig.attitude
+            .iter()
+            .any(|x| x.header.stamp_ns == last_imu.header.stamp_ns)
+    );
+}

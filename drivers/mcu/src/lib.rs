@@ -6,7 +6,8 @@
 //! in the same wake-up. The drivers are sans-IO state machines; this crate routes frames to
 //! them, sends what they queue, applies the motor commands and safety states from the bus to
 //! the motor driver, and publishes `pipebot/imu`, `pipebot/range`, `pipebot/wheels` and
-//! `pipebot/link`.
+//! `pipebot/link`. The attitude filter runs right behind the IMU driver on the same wake-up
+//! and publishes `pipebot/attitude`.
 //!
 //! The per-frame path allocates nothing and logs nothing: failures are counted
 //! ([`NodeCounters`]) and state changes are logged.
@@ -14,14 +15,15 @@
 
 use std::time::{Duration, Instant};
 
+use pipebot_attitude::{MahonyConfig, MahonyFilter};
 use pipebot_bmi160::{Bmi160, Bmi160Options, Bmi160State};
 use pipebot_bus::{Bus, BusError, Publisher, Subscriber};
 use pipebot_config::Config;
 use pipebot_link::{LinkCtx, LinkEvent, SerialLink};
 use pipebot_motor::{MotorDriver, MotorDriverConfig, MotorState};
 use pipebot_msgs::{
-    ImuSample, LinkState, LinkStats, MotorCommand, RangeSample, SafetyState, WheelState, source,
-    topics,
+    Attitude, ImuSample, LinkState, LinkStats, MotorCommand, RangeSample, SafetyState, WheelState,
+    source, topics,
 };
 use pipebot_range::{Hcsr04, RangeSensor};
 use pipebot_wire::{Message, MessageType, Nack, Outbox};
@@ -47,6 +49,8 @@ pub struct NodeCounters {
 /// The device drivers and their publishers: everything the link's event handler touches.
 struct Devices {
     imu: Bmi160,
+    attitude: MahonyFilter,
+    attitude_pub: Publisher<Attitude>,
     range: Hcsr04,
     motor: MotorDriver,
     imu_pub: Publisher<ImuSample>,
@@ -79,6 +83,8 @@ impl Devices {
                 Message::ImuBurst(b) => {
                     if let Some(s) = self.imu.on_imu_burst(b, frame.time_us, ctx.clock) {
                         publish(&mut self.imu_pub, s, &mut self.counters);
+                        let a = self.attitude.update(&s);
+                        publish(&mut self.attitude_pub, a, &mut self.counters);
                     }
                 }
                 Message::I2cReadReply(r) => self.imu.on_i2c_read_reply(r, ctx.now_ns, ctx.outbox),
@@ -174,6 +180,8 @@ impl McuNode {
         );
         let devices = Devices {
             imu,
+            attitude: MahonyFilter::new(MahonyConfig::from_config(config)),
+            attitude_pub: bus.publisher(&topics::ATTITUDE, source::id(source::ATTITUDE, 0))?,
             range,
             motor,
             imu_pub: bus.publisher(&topics::IMU, source::id(source::BMI160, 0))?,
