@@ -57,6 +57,9 @@ macro_rules! with_topic {
         } else if name == topics::LINK.name {
             let $t = topics::LINK;
             $body
+        } else if name == topics::CONTROLLER_STATUS.name {
+            let $t = topics::CONTROLLER_STATUS;
+            $body
         } else {
             Err(unknown_topic(name))
         }

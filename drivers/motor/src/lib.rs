@@ -82,6 +82,17 @@ impl Default for MotorModel {
 }
 
 impl MotorModel {
+    /// The model of the configured motors (`motor.torque_constant_nm_per_a`,
+    /// `motor.winding_resistance_ohm`, `motor.gear_efficiency`; their defaults are
+    /// [`MotorModel::default`]'s).
+    pub fn from_config(motor: &MotorConfig) -> Self {
+        Self {
+            torque_constant_nm_per_a: motor.torque_constant_nm_per_a,
+            resistance_ohm: motor.winding_resistance_ohm,
+            gear_efficiency: motor.gear_efficiency,
+        }
+    }
+
     /// Steady-state motor current, A, at terminal voltage `volts` (V) and motor shaft speed
     /// `motor_speed_rad_s` (rad/s, same sign convention as the voltage).
     pub fn current_a(&self, volts: f64, motor_speed_rad_s: f64) -> f64 {
@@ -108,8 +119,6 @@ pub struct MotorDriverConfig {
     pub min_supply_v: f64,
     /// A wheel with no encoder edge for this long reads exactly 0 rad/s, ms. Default 500.
     pub stopped_after_ms: f64,
-    /// The motor model for estimated currents.
-    pub model: MotorModel,
 }
 
 impl Default for MotorDriverConfig {
@@ -119,7 +128,6 @@ impl Default for MotorDriverConfig {
             brake_repeat_ms: 100.0,
             min_supply_v: 1.0,
             stopped_after_ms: 500.0,
-            model: MotorModel::default(),
         }
     }
 }
@@ -376,7 +384,8 @@ fn wire_brake_all() -> MotorSet {
 
 impl MotorDriver {
     /// A driver for the configured motors. The encoder resolution is `4 · encoder_ppr` counts
-    /// per motor revolution and `gear_ratio` motor revolutions per wheel revolution.
+    /// per motor revolution and `gear_ratio` motor revolutions per wheel revolution; estimated
+    /// currents use [`MotorModel::from_config`].
     pub fn new(motor: &MotorConfig, robot: &RobotConfig, driver: &MotorDriverConfig) -> Self {
         let counts_per_wheel_rev = 4.0 * f64::from(robot.encoder_ppr.max(1)) * robot.gear_ratio;
         let stopped_after_us = (driver.stopped_after_ms * 1e3).clamp(1.0, f64::from(u32::MAX));
@@ -395,7 +404,7 @@ impl MotorDriver {
             min_supply_v: driver.min_supply_v,
             rad_per_count: TAU / counts_per_wheel_rev,
             gear_ratio: robot.gear_ratio,
-            model: driver.model,
+            model: MotorModel::from_config(motor),
             link_up: false,
             polarity_mismatch: motor.wiring_fault.iter().any(|f| *f),
             command: None,

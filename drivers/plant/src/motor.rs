@@ -34,7 +34,7 @@ pub struct GearMotorParams {
     pub gear_lag_s: f64,
     /// Rotor inertia I_R (motor side), kg·m².
     pub rotor_inertia_kg_m2: f64,
-    /// Voltage lost in the H-bridge (L298N) while driving, V.
+    /// Voltage lost in the H-bridge (L298N) while it conducts, V (the mean loss is |duty| × it).
     pub bridge_drop_v: f64,
 }
 
@@ -147,7 +147,11 @@ impl GearMotor {
         let emf = p.back_emf_v(wheel_speed_rad_s);
         let target = match mode {
             MotorMode::Drive => {
-                let v = voltage_v.signum() * (voltage_v.abs() - p.bridge_drop_v).max(0.0);
+                // The bridge loses its drop while it conducts, i.e. for |duty| of the
+                // period: the mean is duty·(V_battery − drop), not duty·V_battery − drop
+                // (which would be a 2 V dead band around zero that no L298N has).
+                let d = duty.clamp(-1.0, 1.0);
+                let v = voltage_v.signum() * (voltage_v.abs() - d.abs() * p.bridge_drop_v).max(0.0);
                 (v - emf) / p.resistance_ohm
             }
             MotorMode::Brake => -emf / p.resistance_ohm * duty.abs().min(1.0),

@@ -31,10 +31,19 @@
 //! `actuation_delay_s`. In a bend the pipe frame turns at κv about the bend's axis and carries
 //! the body with it (the wall guides it); φ, ψ stay relative to that frame, and the wheels'
 //! different path lengths (1 − κ r_i·n) make equal voltages yaw the body (phase 3 steers
-//! against that). Obstacles that block the robot (`blocks_at_m`) and the route's end cap
-//! stop the body; the wheels then stall or slip, and their currents rise. Obstacles with a
-//! height (`obstacles`) resist the body by Σ N_i tan θ while the wheels ride up their edge
-//! ([`crate::network`]): a weak push stalls against them.
+//! against that). The motors' speed–torque slope is stiff against the tilt springs `k_t`, so
+//! with equal voltages the body all but keeps its heading and lags the bend until the tilt
+//! stop `max_tilt_rad`, from where the wall carries it (ψ < 0 in a left bend, φ > 0 in an
+//! upward one); after the bend the lag stays, relaxing only through k_t. Vertical bends
+//! (`turn = "up"`/`"down"`) work like horizontal ones: the pipe frame turns about −y/+y (an
+//! upward turn is a negative rate about the robot's y, REP-103), and gravity follows the
+//! inclination, interpolated through the bend from the straight before to the one after.
+//! The attitude can start deviated (`initial_attitude_rad`) or be set at run time
+//! ([`PhysicalPlant::set_attitude`]); the arms ignore the tilt (contact radius D/2, normal
+//! force and moment arms as untilted). Obstacles that block the robot (`blocks_at_m`) and the
+//! route's end cap stop the body; the wheels then stall or slip, and their currents rise.
+//! Obstacles with a height (`obstacles`) resist the body by Σ N_i tan θ while the wheels ride
+//! up their edge ([`crate::network`]): a weak push stalls against them.
 //!
 //! Ground truth: the plant travels the TRUE network ([`PhysicalPlant::true_route`]): the map
 //! `route` with its straights' lengths perturbed (`perturbation`, [`MapPerturbation`]); the
@@ -157,8 +166,25 @@ pub struct PhysicalPlantParams {
     pub tilt_stiffness_nm_per_rad: f64,
     /// Damping of tilting, N·m·s/rad.
     pub tilt_damping_nm_s_per_rad: f64,
-    /// Largest tilt φ, ψ the pipe allows, rad.
+    /// Largest tilt φ, ψ the pipe allows, each, rad (default 50°, 0.8727 rad). At the limit
+    /// the angle is clamped and its rate zeroed (a hard stop: the wall then carries the body
+    /// round a bend).
+    ///
+    /// A fixed bound, not a function of D: the configuration has no body length, and the
+    /// one geometric bound the model could derive, the arms' reach (a hub tilted by θ needs
+    /// its arms out to D/(2 cos θ), reachable up to the 20-in `max_pipe_diameter_m`:
+    /// θ ≤ acos(D / 20 in) = 45.6° in a 14-in pipe), is contradicted by the paper itself: its
+    /// table 4 starts the stabiliser in the 14-in pipe from deviations of −46°/−37° and
+    /// +22°/+46° (the first a 56° tilt of the hub's axis). 50° admits all of them with a
+    /// little margin and still stops a runaway before the body lies across the pipe; the
+    /// earlier 20° could not even set them up. Equal voltages in a bend leave the body
+    /// lagging the pipe until this stop (see the module docs).
     pub max_tilt_rad: f64,
+    /// Attitude at start relative to the local pipe frame, rad: [φ₀ about the robot's y axis,
+    /// ψ₀ about its z axis] (rates zero), clamped to `max_tilt_rad`. Default [0, 0]. For
+    /// closed-loop tests of the stabiliser from the paper's table-4 deviations; see also
+    /// [`PhysicalPlant::set_attitude`].
+    pub initial_attitude_rad: [f64; 2],
     /// Offset of the centre of mass below the axis (roll restoring arm), m.
     pub roll_offset_m: f64,
     /// Damping of roll, N·m·s/rad (weak).
@@ -210,7 +236,8 @@ impl PhysicalPlantParams {
             contact_stiffness_n_per_m: 2.0e4,
             tilt_stiffness_nm_per_rad: 0.05,
             tilt_damping_nm_s_per_rad: 0.01,
-            max_tilt_rad: 0.35,
+            max_tilt_rad: 50f64.to_radians(),
+            initial_attitude_rad: [0.0, 0.0],
             roll_offset_m: 0.003,
             roll_damping_nm_s_per_rad: 0.002,
             battery: config.battery.clone(),
@@ -255,6 +282,54 @@ impl PhysicalPlantParams {
              length_m = {length_m}\ninclination_deg = {inclination_deg}\nflow_m_s = {flow_m_s}\n"
         );
         let route = RouteMap::from_toml_str(&toml, "straight").expect("a valid straight pipe");
+        Self::from_config(&Config::default(), route)
+    }
+
+    /// A test helper: the default configuration's plant on a level straight of
+    /// `straight_before_m` (m), a bend of centreline radius `bend_radius_m` (m) through
+    /// `angle_deg` (degrees) toward `turn` (`"left"`, `"right"`, `"up"` or `"down"`), and a
+    /// straight of `straight_after_m` (m), all of diameter `diameter_m` (m), no flow, open at
+    /// the end. After a vertical bend the straight's inclination is ±`angle_deg` (up +).
+    ///
+    /// # Panics
+    ///
+    /// On an invalid route, with a message naming the problem: an unknown `turn`, a vertical
+    /// bend beyond 90° (the pipe frame would be upside down, outside the route format's
+    /// ±90° inclinations), or whatever the route parser rejects (a non-positive length,
+    /// angle outside 0…180°, a radius below D/2, …).
+    pub fn bend(
+        diameter_m: f64,
+        bend_radius_m: f64,
+        angle_deg: f64,
+        turn: &str,
+        straight_before_m: f64,
+        straight_after_m: f64,
+    ) -> Self {
+        let inclination_after_deg = match turn {
+            "left" | "right" => 0.0,
+            "up" | "down" => {
+                assert!(
+                    angle_deg <= 90.0,
+                    "PhysicalPlantParams::bend: a vertical bend (turn = {turn:?}) of \
+                     {angle_deg}° exceeds 90°: the straight after it would be upside down"
+                );
+                if turn == "up" { angle_deg } else { -angle_deg }
+            }
+            other => panic!(
+                "PhysicalPlantParams::bend: turn {other:?} is not one of \"left\", \"right\", \
+                 \"up\", \"down\""
+            ),
+        };
+        let toml = format!(
+            "name = \"bend\"\ndiameter_m = {diameter_m}\n\
+             [[segment]]\nkind = \"straight\"\nlength_m = {straight_before_m}\n\
+             [[segment]]\nkind = \"bend\"\nangle_deg = {angle_deg}\nradius_m = {bend_radius_m}\n\
+             turn = \"{turn}\"\n\
+             [[segment]]\nkind = \"straight\"\nlength_m = {straight_after_m}\n\
+             inclination_deg = {inclination_after_deg}\n"
+        );
+        let route = RouteMap::from_toml_str(&toml, "bend")
+            .unwrap_or_else(|e| panic!("PhysicalPlantParams::bend: invalid route: {e}"));
         Self::from_config(&Config::default(), route)
     }
 }
@@ -455,7 +530,28 @@ impl PhysicalPlant {
         let r0 = plant.local.diameter_m / 2.0;
         plant.st.arm_radius_m = [r0; 3];
         plant.st.battery_v = plant.open_circuit_v();
+        let [phi0, psi0] = plant.params.initial_attitude_rad;
+        plant.set_attitude(phi0, psi0);
         plant
+    }
+
+    /// Sets the body's attitude relative to the local pipe frame: φ about the robot's y axis
+    /// and ψ about its z axis (rad), each clamped to `max_tilt_rad` (a non-finite angle counts
+    /// as 0); their rates become zero. Position, speed, roll, wheels and motors are kept. For
+    /// tests that disturb the attitude at run time (the paper's table-4 initial deviations).
+    pub fn set_attitude(&mut self, phi_rad: f64, psi_rad: f64) {
+        let max = self.params.max_tilt_rad.abs();
+        let bound = |a: f64| {
+            if a.is_finite() {
+                a.clamp(-max, max)
+            } else {
+                0.0
+            }
+        };
+        self.st.phi_rad = bound(phi_rad);
+        self.st.psi_rad = bound(psi_rad);
+        self.st.phi_rate_rad_s = 0.0;
+        self.st.psi_rate_rad_s = 0.0;
     }
 
     /// A plant from a daemon configuration on `route`, boxed for the virtual MCU.
@@ -832,10 +928,16 @@ impl Plant for PhysicalPlant {
         let l = &self.local;
         let pipe_rate = l.curvature * st.v_m_s;
         let w_pipe = mat_t_vec(&body, l.axis.map(|a| a * pipe_rate));
+        // The body's own rates relative to the pipe from the z-y-x angle rates
+        // (R = Rz(ψ) Ry(φ) Rx(roll)): at large tilts ψ̇ is not a body-z rate alone, and a
+        // filter integrating the gyro must end where the angles say.
+        let (sr, cr) = st.roll_rad.sin_cos();
+        let (sp, cp) = st.phi_rad.sin_cos();
+        let (dr, dp, dy) = (st.roll_rate_rad_s, st.phi_rate_rad_s, st.psi_rate_rad_s);
         let w_body = [
-            w_pipe[0] + st.roll_rate_rad_s,
-            w_pipe[1] + st.phi_rate_rad_s,
-            w_pipe[2] + st.psi_rate_rad_s,
+            w_pipe[0] + dr - sp * dy,
+            w_pipe[1] + cr * dp + sr * cp * dy,
+            w_pipe[2] - sr * dp + cr * cp * dy,
         ];
         let f = mat_vec(&self.robot_to_sensor, f_body);
         let w = mat_vec(&self.robot_to_sensor, w_body);
@@ -1262,5 +1364,227 @@ mod tests {
         assert!(with < without, "{with} vs {without}");
         let expected = Config::default().battery.electronics_w / 12.0;
         assert!((i_with - i_without - expected).abs() / expected < 0.15);
+    }
+
+    #[test]
+    fn the_papers_table_4_deviations_can_be_set_and_hold_at_rest() {
+        let deg = f64::to_radians;
+        // Table 4's initial deviations (φ₀, ψ₀) in the 14-in pipe: within the default limit.
+        assert!(PhysicalPlantParams::default().max_tilt_rad > deg(46.0));
+        for (phi0, psi0) in [(-46.0, -37.0), (22.0, 46.0)] {
+            let mut p = PhysicalPlant::new(PhysicalPlantParams {
+                initial_attitude_rad: [deg(phi0), deg(psi0)],
+                ..PhysicalPlantParams::default()
+            });
+            let st = *p.state();
+            assert_eq!((st.phi_rad, st.psi_rad), (deg(phi0), deg(psi0)));
+            assert_eq!((st.phi_rate_rad_s, st.psi_rate_rad_s), (0.0, 0.0));
+            // The IMU sees the tilt: specific force (Rz(ψ) Ry(φ))ᵀ (0, 0, g) = (−g sin φ, 0,
+            // g cos φ) (a yaw about the pipe's z leaves gravity alone).
+            let f = p.imu().specific_force_m_s2;
+            let g = STANDARD_GRAVITY;
+            let (sp, cp) = st.phi_rad.sin_cos();
+            let expected = [-g * sp, 0.0, g * cp];
+            for (a, b) in f.iter().zip(expected) {
+                assert!((a - b).abs() < 1e-9, "{f:?} vs {expected:?}");
+            }
+            // Equal zero drives (the bridges short the motors): the robot stays put; only the
+            // arm springs' weak tilt stiffness lets the attitude relax, against the braked
+            // wheels, by about 1°/s.
+            run(&mut p, 3.0, &drive3([0.0; 3]));
+            let st = *p.state();
+            assert!(st.s_m.abs() < 1e-3 && st.v_m_s.abs() < 1e-3, "{st:?}");
+            for (now, start) in [(st.phi_rad, phi0), (st.psi_rad, psi0)] {
+                let now = now.to_degrees();
+                assert!(now.is_finite() && now * start > 0.0, "{st:?}");
+                assert!(
+                    now.abs() <= start.abs() && now.abs() > start.abs() - 5.0,
+                    "{st:?}"
+                );
+            }
+            // Equal drives move it, tilted as it is, without blowing up.
+            run(&mut p, 2.0, &drive3([6.0; 3]));
+            let st = *p.state();
+            assert!(st.v_m_s > 0.2 && st.s_m > 0.4, "{st:?}");
+            assert!(st.phi_rad.abs() < deg(46.0) && st.psi_rad.abs() < deg(46.0));
+        }
+    }
+
+    #[test]
+    fn set_attitude_clamps_to_the_limit_and_zeroes_the_rates() {
+        let mut p = PhysicalPlant::new(PhysicalPlantParams::default());
+        run(&mut p, 0.2, &drive3([6.0, 4.0, 8.0]));
+        assert!(p.state().phi_rate_rad_s != 0.0);
+        let (s, v) = (p.state().s_m, p.state().v_m_s);
+        p.set_attitude(0.3, -0.2);
+        let st = *p.state();
+        assert_eq!((st.phi_rad, st.psi_rad), (0.3, -0.2));
+        assert_eq!((st.phi_rate_rad_s, st.psi_rate_rad_s), (0.0, 0.0));
+        assert_eq!((st.s_m, st.v_m_s), (s, v));
+        let max = p.params().max_tilt_rad;
+        p.set_attitude(2.0, -2.0);
+        assert_eq!((p.state().phi_rad, p.state().psi_rad), (max, -max));
+        p.set_attitude(f64::NAN, f64::INFINITY);
+        assert_eq!((p.state().phi_rad, p.state().psi_rad), (0.0, 0.0));
+        let q = PhysicalPlant::new(PhysicalPlantParams {
+            initial_attitude_rad: [-3.0, 3.0],
+            ..PhysicalPlantParams::default()
+        });
+        assert_eq!((q.state().phi_rad, q.state().psi_rad), (-max, max));
+    }
+
+    #[test]
+    fn an_upward_bend_pitches_the_imu_and_leaves_gravity_along_x() {
+        // The paper's fig. 12 bend: R = 18 in in a 12-in pipe, turned upward, then vertical.
+        let (d, r) = (12.0 * INCH_M, 18.0 * INCH_M);
+        let mut p = PhysicalPlant::new(PhysicalPlantParams::bend(d, r, 90.0, "up", 0.5, 2.0));
+        let (bend_start, bend_end) = (0.5, 0.5 + r * FRAC_PI_2);
+        let g = STANDARD_GRAVITY;
+        let mut in_bend = 0;
+        let mut lowest_v = f64::INFINITY;
+        while p.state().s_m < bend_end + 0.25 {
+            p.step(0.001, &drive3([6.0; 3]));
+            let st = *p.state();
+            let imu = p.imu();
+            assert!(
+                st.s_m.is_finite() && st.v_m_s.is_finite() && st.phi_rad.is_finite(),
+                "{st:?}"
+            );
+            assert!(
+                imu.specific_force_m_s2
+                    .iter()
+                    .chain(&imu.rate_rad_s)
+                    .all(|x| x.is_finite())
+            );
+            assert!(st.time_s < 40.0, "stuck at {st:?}");
+            if st.time_s > 0.5 {
+                lowest_v = lowest_v.min(st.v_m_s);
+            }
+            if st.s_m > bend_start + 0.02 && st.s_m < bend_end - 0.02 {
+                in_bend += 1;
+                // REP-103: a positive rotation about +y takes x toward −z (nose down), so
+                // turning up is a negative rate about y: the pipe frame turns at −κv (the
+                // route's `rotation_axis` for "up" is −y), and the body adds its own φ̇
+                // relative to that frame.
+                let pipe_rate_y = imu.rate_rad_s[1] - st.phi_rate_rad_s;
+                let kv = st.v_m_s / r;
+                assert!(
+                    (pipe_rate_y + kv).abs() < 0.01 * kv + 1e-6,
+                    "{pipe_rate_y} vs −{kv}"
+                );
+                assert!(imu.rate_rad_s[0].abs() < 1e-3 * kv + 1e-9);
+                // Equal voltages: wheel 3 (+z, inside) has the shorter path and overdrives,
+                // so the body pitches toward the outside (φ > 0, nose down relative to the
+                // pipe): the lag phase 3 steers against.
+                assert!(st.phi_rad > -1e-6, "{st:?}");
+            }
+        }
+        assert!(in_bend > 1000, "{in_bend} steps in the bend");
+        // It never stopped, not at the bend's ends either; climbing slows it down.
+        assert!(lowest_v > 0.01, "{lowest_v}");
+        let st = *p.state();
+        assert!(st.phi_rad > 0.5, "the body lags the bend: {st:?}");
+        // Vertical now: gravity's reaction along the pipe's +x, seen by the tilted body as
+        // (g cos φ, 0, g sin φ).
+        let f = p.imu().specific_force_m_s2;
+        let (sp, cp) = st.phi_rad.sin_cos();
+        assert!(
+            (cp * f[0] + sp * f[2] - g).abs() < 0.01 * g,
+            "{f:?} at φ {}",
+            st.phi_rad
+        );
+        assert!((-sp * f[0] + cp * f[2]).abs() < 0.01 * g, "{f:?}");
+        assert!(f[1].abs() < 0.01 * g, "{f:?}");
+        // Once the body is aligned with the pipe (what the stabiliser does), it points up:
+        // +g on x. It keeps climbing.
+        p.set_attitude(0.0, 0.0);
+        let f = p.imu().specific_force_m_s2;
+        assert!(
+            (f[0] - g).abs() < 0.01 * g && f[2].abs() < 0.01 * g,
+            "{f:?}"
+        );
+        let s = st.s_m;
+        run(&mut p, 2.0, &drive3([6.0; 3]));
+        let st = *p.state();
+        assert!(st.s_m > s + 0.1 && st.v_m_s > 0.05, "{st:?}");
+        let f = p.imu().specific_force_m_s2;
+        let (sp, cp) = st.phi_rad.sin_cos();
+        assert!((cp * f[0] + sp * f[2] - g).abs() < 0.01 * g, "{f:?}");
+    }
+
+    #[test]
+    fn a_downward_bend_pitches_the_other_way() {
+        let (d, r) = (12.0 * INCH_M, 18.0 * INCH_M);
+        let mut p = PhysicalPlant::new(PhysicalPlantParams::bend(d, r, 90.0, "down", 0.5, 2.0));
+        let bend_end = 0.5 + r * FRAC_PI_2;
+        let mut checked = false;
+        while p.state().s_m < bend_end + 0.25 {
+            p.step(0.001, &drive3([6.0; 3]));
+            let st = *p.state();
+            assert!(st.time_s < 20.0, "stuck at {st:?}");
+            if !checked && st.s_m > 0.8 {
+                let rate = p.imu().rate_rad_s[1] - st.phi_rate_rad_s;
+                let kv = st.v_m_s / r;
+                assert!((rate - kv).abs() < 0.01 * kv, "{rate} vs {kv}");
+                assert!(st.phi_rad < 0.0, "{st:?}");
+                checked = true;
+            }
+        }
+        assert!(checked);
+        p.set_attitude(0.0, 0.0);
+        let f = p.imu().specific_force_m_s2;
+        assert!(
+            (f[0] + STANDARD_GRAVITY).abs() < 0.01 * STANDARD_GRAVITY,
+            "{f:?}"
+        );
+    }
+
+    #[test]
+    fn the_bend_helper_builds_straight_bend_straight() {
+        for (turn, roll, incl) in [
+            ("left", 0.0, 0.0),
+            ("right", 180.0, 0.0),
+            ("up", 90.0, 45.0),
+            ("down", -90.0, -45.0),
+        ] {
+            let params = PhysicalPlantParams::bend(0.3048, 0.4572, 45.0, turn, 1.0, 2.0);
+            let route = &params.route;
+            let segs = route.segments();
+            assert_eq!(segs.len(), 3, "{turn}");
+            let SegmentKind::Bend(b) = &segs[1].kind else {
+                panic!("{turn}: not a bend");
+            };
+            assert_eq!(
+                (b.angle_deg, b.radius_m, b.turn.roll_deg()),
+                (45.0, 0.4572, roll)
+            );
+            let total = route.total_length_m();
+            assert!((total - 3.0 - 0.4572 * 45f64.to_radians()).abs() < 1e-9);
+            assert_eq!(route.diameter_at(0.5), Some(0.3048));
+            assert_eq!(route.inclination_at(0.5), Some(0.0));
+            assert_eq!(route.inclination_at(total - 0.1), Some(incl));
+            assert_eq!(
+                params.max_tilt_rad,
+                PhysicalPlantParams::default().max_tilt_rad
+            );
+        }
+    }
+
+    #[test]
+    #[should_panic(expected = "is not one of \"left\", \"right\", \"up\", \"down\"")]
+    fn the_bend_helper_rejects_an_unknown_turn() {
+        let _ = PhysicalPlantParams::bend(0.3048, 0.4572, 90.0, "sideways", 1.0, 1.0);
+    }
+
+    #[test]
+    #[should_panic(expected = "exceeds 90°")]
+    fn the_bend_helper_rejects_a_vertical_bend_beyond_90_degrees() {
+        let _ = PhysicalPlantParams::bend(0.3048, 0.4572, 120.0, "up", 1.0, 1.0);
+    }
+
+    #[test]
+    #[should_panic(expected = "PhysicalPlantParams::bend: invalid route")]
+    fn the_bend_helper_rejects_a_radius_below_half_the_diameter() {
+        let _ = PhysicalPlantParams::bend(0.3048, 0.1, 90.0, "left", 1.0, 1.0);
     }
 }

@@ -8,7 +8,7 @@ use toml::Spanned;
 use toml::de::{DeTable, DeValue};
 
 use crate::error::{ConfigError, Origin};
-use crate::model::Config;
+use crate::model::{Config, LogSink, Medium, RangeSensorKind, Steering};
 
 /// Prefix of the environment overrides: `PIPEBOT__SECTION__KEY`.
 pub const ENV_PREFIX: &str = "PIPEBOT";
@@ -141,12 +141,16 @@ impl Config {
         };
 
         let locate = |key: &str| -> Origin {
-            if let Some(var) = env_vars.get(key) {
-                return Origin::Env { var: var.clone() };
-            }
-            for fk in [&calibration, &file_keys].into_iter().flatten() {
-                if let Some(&off) = fk.spans.get(key) {
-                    return fk.origin_at(off);
+            // An array element ("control.lqr_q[1]") is where its array was set.
+            let array = key.split_once('[').map(|(array, _)| array);
+            for k in [Some(key), array].into_iter().flatten() {
+                if let Some(var) = env_vars.get(k) {
+                    return Origin::Env { var: var.clone() };
+                }
+                for fk in [&calibration, &file_keys].into_iter().flatten() {
+                    if let Some(&off) = fk.spans.get(k) {
+                        return fk.origin_at(off);
+                    }
                 }
             }
             if let Some(fk) = &file_keys {
@@ -321,7 +325,7 @@ fn from_config_error(e: config::ConfigError, locate: &dyn Fn(&str) -> Origin) ->
             ..
         } => ConfigError::Invalid {
             origin: locate(&key),
-            message: error.to_string(),
+            message: unknown_variant_message(&error).unwrap_or_else(|| error.to_string()),
             key,
         },
         other => ConfigError::Invalid {
@@ -330,4 +334,81 @@ fn from_config_error(e: config::ConfigError, locate: &dyn Fn(&str) -> Origin) ->
             message: other.to_string(),
         },
     }
+}
+
+/// The `config` crate's "enum Steering does not have variant constructor x" as a message that
+/// lists the values the key accepts; `None` for any other error (or an enum not listed here,
+/// which keeps the `config` crate's message).
+fn unknown_variant_message(error: &config::ConfigError) -> Option<String> {
+    let config::ConfigError::Message(message) = error else {
+        return None;
+    };
+    let (name, value) = message
+        .strip_prefix("enum ")?
+        .split_once(" does not have variant constructor ")?;
+    let (_, variants) = [
+        enum_variants::<LogSink>(),
+        enum_variants::<RangeSensorKind>(),
+        enum_variants::<Medium>(),
+        enum_variants::<Steering>(),
+    ]
+    .into_iter()
+    .flatten()
+    .find(|(n, _)| *n == name)?;
+    let list: Vec<String> = variants.iter().map(|v| format!("{v:?}")).collect();
+    Some(format!(
+        "{value:?} is not supported, expected one of {}",
+        list.join(", ")
+    ))
+}
+
+/// The serde name of an enum and the values (serde names) of its variants, as its derived
+/// `Deserialize` announces them; read by a deserializer that only records the announcement.
+fn enum_variants<T: serde::de::DeserializeOwned>() -> Option<(&'static str, &'static [&'static str])>
+{
+    use serde::de::{self, Visitor};
+
+    struct Probe;
+
+    #[derive(Debug)]
+    struct Announced(Option<(&'static str, &'static [&'static str])>);
+
+    impl std::fmt::Display for Announced {
+        fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+            f.write_str("enum probe")
+        }
+    }
+
+    impl std::error::Error for Announced {}
+
+    impl de::Error for Announced {
+        fn custom<M: std::fmt::Display>(_: M) -> Self {
+            Announced(None)
+        }
+    }
+
+    impl<'de> de::Deserializer<'de> for Probe {
+        type Error = Announced;
+
+        fn deserialize_any<V: Visitor<'de>>(self, _: V) -> Result<V::Value, Announced> {
+            Err(Announced(None))
+        }
+
+        fn deserialize_enum<V: Visitor<'de>>(
+            self,
+            name: &'static str,
+            variants: &'static [&'static str],
+            _: V,
+        ) -> Result<V::Value, Announced> {
+            Err(Announced(Some((name, variants))))
+        }
+
+        serde::forward_to_deserialize_any! {
+            bool i8 i16 i32 i64 i128 u8 u16 u32 u64 u128 f32 f64 char str string bytes byte_buf
+            option unit unit_struct newtype_struct seq tuple tuple_struct map struct identifier
+            ignored_any
+        }
+    }
+
+    T::deserialize(Probe).err()?.0
 }

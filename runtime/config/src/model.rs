@@ -18,6 +18,8 @@ pub struct Config {
     pub link: LinkConfig,
     /// BMI160 IMU.
     pub imu: ImuConfig,
+    /// Mahony attitude filter.
+    pub attitude: AttitudeConfig,
     /// HC-SR04 rangefinder.
     pub sonar: SonarConfig,
     /// Physical robot (the paper's table A.2 by default).
@@ -222,6 +224,37 @@ impl Default for ImuConfig {
     }
 }
 
+/// `[attitude]`: the Mahony attitude filter fed by the IMU.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct AttitudeConfig {
+    /// Proportional gain on the accelerometer error, rad/s per unit error.
+    pub kp: f64,
+    /// Integral gain (gyro bias tracking while moving), 1/s².
+    pub ki: f64,
+    /// Time constant of the gyro bias low-pass while stationary, s.
+    pub bias_tau_s: f64,
+    /// The accelerometer correction is skipped while |‖a‖ − g| exceeds this, m/s².
+    pub accel_reject_m_s2: f64,
+    /// Rest detector: largest ‖ω − bias‖, rad/s.
+    pub stationary_gyro_tol_rad_s: f64,
+    /// Rest detector: largest |‖a‖ − g|, m/s² (wide enough for the BMI160's ±40 mg zero-g offset).
+    pub stationary_accel_tol_m_s2: f64,
+}
+
+impl Default for AttitudeConfig {
+    fn default() -> Self {
+        Self {
+            kp: 1.0,
+            ki: 0.02,
+            bias_tau_s: 1.0,
+            accel_reject_m_s2: 2.5,
+            stationary_gyro_tol_rad_s: 0.03,
+            stationary_accel_tol_m_s2: 0.8,
+        }
+    }
+}
+
 /// `[sonar]`: the forward rangefinder.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
@@ -364,6 +397,13 @@ pub struct MotorConfig {
     /// Whether the L298N current-sense pins are wired to the MCU's ADC; otherwise currents
     /// are estimated from the motor model.
     pub current_sense: bool,
+    /// Motor torque constant `k_t`, N·m/A (equal to the back-EMF constant in V·s/rad), motor
+    /// side of the gear.
+    pub torque_constant_nm_per_a: f64,
+    /// Motor terminal (winding) resistance, Ω.
+    pub winding_resistance_ohm: f64,
+    /// Gear efficiency η, 0 < η ≤ 1 (multiplies the torque through the gear).
+    pub gear_efficiency: f64,
 }
 
 impl Default for MotorConfig {
@@ -379,6 +419,9 @@ impl Default for MotorConfig {
             safety_timeout_ms: 100.0,
             arm_without_watchdog: false,
             current_sense: false,
+            torque_constant_nm_per_a: 0.0272,
+            winding_resistance_ohm: 5.84,
+            gear_efficiency: 1.0,
         }
     }
 }
@@ -454,6 +497,47 @@ pub struct ControlConfig {
     pub rate_hz: f64,
     /// Largest motor voltage the controller commands, V.
     pub max_voltage_v: f64,
+    /// Diagonal of the LQR state weight Q on [φ, φ̇, ψ, ψ̇], per rad² and per (rad/s)².
+    pub lqr_q: [f64; 4],
+    /// Diagonal of the LQR input weight R on the three wheel torques, per (N·m)².
+    pub lqr_r: [f64; 3],
+    /// Phase-2 speed PID (common-mode speed), proportional gain, V per m/s.
+    pub speed_kp: f64,
+    /// Phase-2 speed PID, integral gain, V per m (of integrated speed error).
+    pub speed_ki: f64,
+    /// Phase-2 speed PID, derivative gain, V·s²/m (V per m/s²).
+    pub speed_kd: f64,
+    /// Time constant of the low-pass on the speed PID's derivative (taken on the
+    /// measurement), s; 0: no filter.
+    pub speed_derivative_tau_s: f64,
+    /// Slope limit of the speed reference, m/s².
+    pub max_accel_m_s2: f64,
+    /// Phase-1 position hold (common mode), proportional gain, V per m.
+    pub hold_kp: f64,
+    /// Phase-1 position hold, integral gain, V per m·s.
+    pub hold_ki: f64,
+    /// Phase-1 position hold, derivative gain, V per m/s.
+    pub hold_kd: f64,
+    /// Phase-3 wheel-speed assignment in bends: `exact` or `table6`.
+    pub steering: Steering,
+    /// Phase-3 differential wheel-speed feedback gain, N·m per rad/s.
+    pub steer_speed_gain_nm_s: f64,
+    /// Phase 3: the turn is complete within this of the target rotation, °.
+    pub steer_tolerance_deg: f64,
+    /// Phase 3 reports "no progress" when the rotation has not advanced for this long, s.
+    pub steer_no_progress_s: f64,
+    /// Largest differential wheel torque the LQR stabiliser asks, N·m.
+    pub lqr_torque_limit_nm: f64,
+}
+
+/// How phase 3 assigns the wheel speeds in a bend.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Steering {
+    /// From each wheel's contact radius about the bend centre.
+    Exact,
+    /// The paper's table 6 rule.
+    Table6,
 }
 
 impl Default for ControlConfig {
@@ -461,6 +545,22 @@ impl Default for ControlConfig {
         Self {
             rate_hz: 200.0,
             max_voltage_v: 12.0,
+            lqr_q: [1.0, 0.005, 1.0, 0.005],
+            lqr_r: [1.0, 1.0, 1.0],
+            // The paper's table B.1.
+            speed_kp: 8.7313,
+            speed_ki: 322.416,
+            speed_kd: 0.0073,
+            speed_derivative_tau_s: 0.02,
+            max_accel_m_s2: 0.5,
+            hold_kp: 200.0,
+            hold_ki: 400.0,
+            hold_kd: 0.0,
+            steering: Steering::Exact,
+            steer_speed_gain_nm_s: 0.02,
+            steer_tolerance_deg: 3.0,
+            steer_no_progress_s: 3.0,
+            lqr_torque_limit_nm: 0.44,
         }
     }
 }

@@ -15,15 +15,83 @@ fn fail(key: &str, message: String) -> Check {
     Err((key.to_owned(), message))
 }
 
-fn range(key: &str, value: f64, lo: f64, hi: f64, unit: &str) -> Check {
-    if value.is_finite() && (lo..=hi).contains(&value) {
-        Ok(())
-    } else {
-        fail(
-            key,
-            format!("{value} {unit} is out of range, expected {lo} to {hi} {unit}"),
-        )
+/// One end of an allowed interval.
+#[derive(Debug, Clone, Copy)]
+enum Bound {
+    /// The value may equal it.
+    Closed(f64),
+    /// The value must lie strictly inside it.
+    Open(f64),
+    /// No limit on this side.
+    Unbounded,
+}
+
+/// `value` finite and between `lo` and `hi`; the message names the allowed values.
+fn interval(key: &str, value: f64, lo: Bound, hi: Bound, unit: &str) -> Check {
+    let above = match lo {
+        Bound::Closed(l) => value >= l,
+        Bound::Open(l) => value > l,
+        Bound::Unbounded => true,
+    };
+    let below = match hi {
+        Bound::Closed(h) => value <= h,
+        Bound::Open(h) => value < h,
+        Bound::Unbounded => true,
+    };
+    if value.is_finite() && above && below {
+        return Ok(());
     }
+    let expected = match (lo, hi) {
+        (Bound::Closed(l), Bound::Closed(h)) => format!("{l} to {h}"),
+        _ => {
+            let lower = match lo {
+                Bound::Closed(l) => Some(format!("at least {l}")),
+                Bound::Open(l) => Some(format!("more than {l}")),
+                Bound::Unbounded => None,
+            };
+            let upper = match hi {
+                Bound::Closed(h) => Some(format!("at most {h}")),
+                Bound::Open(h) => Some(format!("less than {h}")),
+                Bound::Unbounded => None,
+            };
+            let parts: Vec<String> = lower.into_iter().chain(upper).collect();
+            if parts.is_empty() {
+                "a finite number".to_owned()
+            } else {
+                parts.join(" and ")
+            }
+        }
+    };
+    let with_unit = |text: String| {
+        if unit.is_empty() {
+            text
+        } else {
+            format!("{text} {unit}")
+        }
+    };
+    fail(
+        key,
+        format!(
+            "{} is out of range, expected {}",
+            with_unit(value.to_string()),
+            with_unit(expected)
+        ),
+    )
+}
+
+/// `lo <= value <= hi`.
+fn range(key: &str, value: f64, lo: f64, hi: f64, unit: &str) -> Check {
+    interval(key, value, Bound::Closed(lo), Bound::Closed(hi), unit)
+}
+
+/// `value > 0`.
+fn positive(key: &str, value: f64, unit: &str) -> Check {
+    interval(key, value, Bound::Open(0.0), Bound::Unbounded, unit)
+}
+
+/// `value >= 0`.
+fn non_negative(key: &str, value: f64, unit: &str) -> Check {
+    interval(key, value, Bound::Closed(0.0), Bound::Unbounded, unit)
 }
 
 fn one_of(key: &str, value: u32, allowed: &[u32], unit: &str) -> Check {
@@ -158,6 +226,22 @@ impl Config {
                 "°",
             )?;
         }
+
+        let at = &self.attitude;
+        non_negative("attitude.kp", at.kp, "rad/s")?;
+        non_negative("attitude.ki", at.ki, "1/s²")?;
+        positive("attitude.bias_tau_s", at.bias_tau_s, "s")?;
+        positive("attitude.accel_reject_m_s2", at.accel_reject_m_s2, "m/s²")?;
+        positive(
+            "attitude.stationary_gyro_tol_rad_s",
+            at.stationary_gyro_tol_rad_s,
+            "rad/s",
+        )?;
+        positive(
+            "attitude.stationary_accel_tol_m_s2",
+            at.stationary_accel_tol_m_s2,
+            "m/s²",
+        )?;
 
         let so = &self.sonar;
         if so.period_ms < 60 {
@@ -305,6 +389,23 @@ impl Config {
             2000.0,
             "ms",
         )?;
+        positive(
+            "motor.torque_constant_nm_per_a",
+            m.torque_constant_nm_per_a,
+            "N·m/A",
+        )?;
+        positive(
+            "motor.winding_resistance_ohm",
+            m.winding_resistance_ohm,
+            "Ω",
+        )?;
+        interval(
+            "motor.gear_efficiency",
+            m.gear_efficiency,
+            Bound::Open(0.0),
+            Bound::Closed(1.0),
+            "",
+        )?;
 
         let sim = &self.sim;
         range(
@@ -395,6 +496,38 @@ impl Config {
                 ),
             );
         }
+        for (n, q) in c.lqr_q.iter().enumerate() {
+            positive(&format!("control.lqr_q[{n}]"), *q, "")?;
+        }
+        for (n, r) in c.lqr_r.iter().enumerate() {
+            positive(&format!("control.lqr_r[{n}]"), *r, "")?;
+        }
+        non_negative("control.speed_kp", c.speed_kp, "V·s/m")?;
+        non_negative("control.speed_ki", c.speed_ki, "V/m")?;
+        non_negative("control.speed_kd", c.speed_kd, "V·s²/m")?;
+        non_negative(
+            "control.speed_derivative_tau_s",
+            c.speed_derivative_tau_s,
+            "s",
+        )?;
+        positive("control.max_accel_m_s2", c.max_accel_m_s2, "m/s²")?;
+        non_negative("control.hold_kp", c.hold_kp, "V/m")?;
+        non_negative("control.hold_ki", c.hold_ki, "V/(m·s)")?;
+        non_negative("control.hold_kd", c.hold_kd, "V·s/m")?;
+        non_negative(
+            "control.steer_speed_gain_nm_s",
+            c.steer_speed_gain_nm_s,
+            "N·m·s/rad",
+        )?;
+        interval(
+            "control.steer_tolerance_deg",
+            c.steer_tolerance_deg,
+            Bound::Open(0.0),
+            Bound::Open(45.0),
+            "°",
+        )?;
+        positive("control.steer_no_progress_s", c.steer_no_progress_s, "s")?;
+        positive("control.lqr_torque_limit_nm", c.lqr_torque_limit_nm, "N·m")?;
         Ok(())
     }
 }

@@ -3,7 +3,7 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use pipebot_config::{Config, ConfigError};
+use pipebot_config::{Config, ConfigError, Steering};
 
 fn deploy_default() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/pipebot.toml")
@@ -93,11 +93,45 @@ fn unknown_key_names_file_line_key_and_alternatives() {
 #[test]
 fn unknown_section_is_refused() {
     let (msg, path) = err("\n\n[lnk]\nport = \"x\"\n");
+    assert_eq!(
+        msg,
+        format!(
+            "{path}:3:2: lnk: unknown key; expected one of: attitude, battery, bus, calibration, control, imu, link, log, motor, robot, route, sim, sonar, supervisor"
+        )
+    );
+}
+
+#[test]
+fn unknown_key_of_the_new_sections_lists_their_keys() {
+    let (msg, path) = err("[control]
+speed_kp = 1.0
+speed_kpp = 1.0
+");
+    assert_eq!(
+        msg,
+        format!(
+            "{path}:3:1: control.speed_kpp: unknown key; expected one of: hold_kd, hold_ki, hold_kp, lqr_q, lqr_r, lqr_torque_limit_nm, max_accel_m_s2, max_voltage_v, rate_hz, speed_derivative_tau_s, speed_kd, speed_ki, speed_kp, steer_no_progress_s, steer_speed_gain_nm_s, steer_tolerance_deg, steering"
+        )
+    );
+    let (msg, path) = err("[attitude]
+kd = 0.1
+");
+    assert_eq!(
+        msg,
+        format!(
+            "{path}:2:1: attitude.kd: unknown key; expected one of: accel_reject_m_s2, bias_tau_s, ki, kp, stationary_accel_tol_m_s2, stationary_gyro_tol_rad_s"
+        )
+    );
+    let e = Config::load_with_env(None, vec![("PIPEBOT__MOTOR__KT".into(), "0.03".into())])
+        .unwrap_err()
+        .to_string();
     assert!(
-        msg.starts_with(&format!(
-            "{path}:3:2: lnk: unknown key; expected one of: battery, bus,"
-        )),
-        "{msg}"
+        e.starts_with(
+            "environment variable PIPEBOT__MOTOR__KT: motor.kt: unknown key; expected one of: "
+        ) && e.contains("gear_efficiency")
+            && e.contains("torque_constant_nm_per_a")
+            && e.contains("winding_resistance_ohm"),
+        "{e}"
     );
 }
 
@@ -279,4 +313,207 @@ fn simulated_obstacles_are_checked() {
         msg.contains("unknown field `hight_m`, expected `at_m` or `height_m`"),
         "{msg}"
     );
+}
+
+#[test]
+fn control_attitude_and_motor_model_keys_are_read_from_the_file() {
+    let (r, _f) = load(
+        "[control]\nlqr_q = [200.0, 10.0, 200.0, 10.0]\nlqr_r = [1.0, 2.0, 3.0]\n\
+         steering = \"table6\"\nhold_kd = 1.5\n\
+         [attitude]\nkp = 0.5\nki = 0.0\n\
+         [motor]\ngear_efficiency = 0.8\nwinding_resistance_ohm = 6.0\n",
+    );
+    let c = r.unwrap();
+    assert_eq!(c.control.lqr_q, [200.0, 10.0, 200.0, 10.0]);
+    assert_eq!(c.control.lqr_r, [1.0, 2.0, 3.0]);
+    assert_eq!(c.control.steering, Steering::Table6);
+    assert_eq!(c.control.hold_kd, 1.5);
+    assert_eq!(
+        c.control.speed_kp, 8.7313,
+        "keys not in the file keep their defaults"
+    );
+    assert_eq!(c.attitude.kp, 0.5);
+    assert_eq!(c.attitude.ki, 0.0);
+    assert_eq!(c.motor.gear_efficiency, 0.8);
+    assert_eq!(c.motor.winding_resistance_ohm, 6.0);
+    assert_eq!(c.motor.torque_constant_nm_per_a, 0.0272);
+    let (msg, path) = err("[control]\nlqr_q = [1.0, 0.005, 1.0]\n");
+    assert!(
+        msg.starts_with(&format!("{path}:2:1: control.lqr_q: invalid length 3")),
+        "{msg}"
+    );
+}
+
+#[test]
+fn new_keys_are_overridden_from_the_environment() {
+    let env = vec![
+        ("PIPEBOT__CONTROL__SPEED_KP".to_owned(), "5.5".to_owned()),
+        ("PIPEBOT__CONTROL__STEERING".to_owned(), "table6".to_owned()),
+        ("PIPEBOT__ATTITUDE__BIAS_TAU_S".to_owned(), "2".to_owned()),
+        (
+            "PIPEBOT__MOTOR__GEAR_EFFICIENCY".to_owned(),
+            "0.9".to_owned(),
+        ),
+    ];
+    let c = Config::load_with_env(None, env).unwrap().config;
+    assert_eq!(c.control.speed_kp, 5.5);
+    assert_eq!(c.control.steering, Steering::Table6);
+    assert_eq!(c.attitude.bias_tau_s, 2.0);
+    assert_eq!(c.motor.gear_efficiency, 0.9);
+}
+
+#[test]
+fn unknown_enum_value_names_the_key_and_the_allowed_values() {
+    let (msg, path) = err("[control]\n\nsteering = \"ackermann\"\n");
+    assert_eq!(
+        msg,
+        format!(
+            "{path}:3:1: control.steering: \"ackermann\" is not supported, expected one of \"exact\", \"table6\""
+        )
+    );
+    let e = Config::load_with_env(
+        None,
+        vec![("PIPEBOT__CONTROL__STEERING".into(), "Exact".into())],
+    )
+    .unwrap_err()
+    .to_string();
+    assert_eq!(
+        e,
+        "environment variable PIPEBOT__CONTROL__STEERING: control.steering: \"Exact\" is not supported, expected one of \"exact\", \"table6\""
+    );
+    // The same for the older enum-valued keys.
+    let (msg, path) = err("[log]\nsink = \"syslog\"\n");
+    assert_eq!(
+        msg,
+        format!(
+            "{path}:2:1: log.sink: \"syslog\" is not supported, expected one of \"auto\", \"stderr\", \"journald\""
+        )
+    );
+    let (msg, _) = err("[sonar]\nmedium = \"oil\"\n");
+    assert!(
+        msg.ends_with("sonar.medium: \"oil\" is not supported, expected one of \"air\", \"water\""),
+        "{msg}"
+    );
+    let (msg, _) = err("[sonar]\nkind = \"srf05\"\n");
+    assert!(
+        msg.ends_with("sonar.kind: \"srf05\" is not supported, expected one of \"hcsr04\""),
+        "{msg}"
+    );
+}
+
+#[test]
+fn new_keys_are_range_checked() {
+    let cases = [
+        (
+            "[control]\nlqr_q = [1.0, 0.0, 1.0, 0.005]\n",
+            "2:1: control.lqr_q[1]: 0 is out of range, expected more than 0",
+        ),
+        (
+            "[control]\nlqr_r = [1.0, 1.0, -1.0]\n",
+            "2:1: control.lqr_r[2]: -1 is out of range, expected more than 0",
+        ),
+        (
+            "[control]\nspeed_kp = -0.1\n",
+            "2:1: control.speed_kp: -0.1 V·s/m is out of range, expected at least 0 V·s/m",
+        ),
+        (
+            "[control]\nspeed_ki = -1.0\n",
+            "2:1: control.speed_ki: -1 V/m is out of range, expected at least 0 V/m",
+        ),
+        (
+            "[control]\nspeed_kd = -1.0\n",
+            "2:1: control.speed_kd: -1 V·s²/m is out of range, expected at least 0 V·s²/m",
+        ),
+        (
+            "[control]\nspeed_derivative_tau_s = -0.01\n",
+            "2:1: control.speed_derivative_tau_s: -0.01 s is out of range, expected at least 0 s",
+        ),
+        (
+            "[control]\nmax_accel_m_s2 = 0.0\n",
+            "2:1: control.max_accel_m_s2: 0 m/s² is out of range, expected more than 0 m/s²",
+        ),
+        (
+            "[control]\nhold_kp = -1.0\n",
+            "2:1: control.hold_kp: -1 V/m is out of range, expected at least 0 V/m",
+        ),
+        (
+            "[control]\nhold_ki = -1.0\n",
+            "2:1: control.hold_ki: -1 V/(m·s) is out of range, expected at least 0 V/(m·s)",
+        ),
+        (
+            "[control]\nhold_kd = -1.0\n",
+            "2:1: control.hold_kd: -1 V·s/m is out of range, expected at least 0 V·s/m",
+        ),
+        (
+            "[control]\nsteer_speed_gain_nm_s = -0.02\n",
+            "2:1: control.steer_speed_gain_nm_s: -0.02 N·m·s/rad is out of range, expected at least 0 N·m·s/rad",
+        ),
+        (
+            "[control]\nsteer_tolerance_deg = 45.0\n",
+            "2:1: control.steer_tolerance_deg: 45 ° is out of range, expected more than 0 and less than 45 °",
+        ),
+        (
+            "[control]\nsteer_tolerance_deg = 0.0\n",
+            "2:1: control.steer_tolerance_deg: 0 ° is out of range, expected more than 0 and less than 45 °",
+        ),
+        (
+            "[control]\nsteer_no_progress_s = 0.0\n",
+            "2:1: control.steer_no_progress_s: 0 s is out of range, expected more than 0 s",
+        ),
+        (
+            "[control]\nlqr_torque_limit_nm = nan\n",
+            "2:1: control.lqr_torque_limit_nm: NaN N·m is out of range, expected more than 0 N·m",
+        ),
+        (
+            "[attitude]\nkp = -1.0\n",
+            "2:1: attitude.kp: -1 rad/s is out of range, expected at least 0 rad/s",
+        ),
+        (
+            "[attitude]\nki = -0.01\n",
+            "2:1: attitude.ki: -0.01 1/s² is out of range, expected at least 0 1/s²",
+        ),
+        (
+            "[attitude]\nbias_tau_s = 0.0\n",
+            "2:1: attitude.bias_tau_s: 0 s is out of range, expected more than 0 s",
+        ),
+        (
+            "[attitude]\naccel_reject_m_s2 = 0.0\n",
+            "2:1: attitude.accel_reject_m_s2: 0 m/s² is out of range, expected more than 0 m/s²",
+        ),
+        (
+            "[attitude]\nstationary_gyro_tol_rad_s = inf\n",
+            "2:1: attitude.stationary_gyro_tol_rad_s: inf rad/s is out of range, expected more than 0 rad/s",
+        ),
+        (
+            "[attitude]\nstationary_accel_tol_m_s2 = -0.3\n",
+            "2:1: attitude.stationary_accel_tol_m_s2: -0.3 m/s² is out of range, expected more than 0 m/s²",
+        ),
+        (
+            "[motor]\ntorque_constant_nm_per_a = 0.0\n",
+            "2:1: motor.torque_constant_nm_per_a: 0 N·m/A is out of range, expected more than 0 N·m/A",
+        ),
+        (
+            "[motor]\nwinding_resistance_ohm = 0.0\n",
+            "2:1: motor.winding_resistance_ohm: 0 Ω is out of range, expected more than 0 Ω",
+        ),
+        (
+            "[motor]\ngear_efficiency = 1.2\n",
+            "2:1: motor.gear_efficiency: 1.2 is out of range, expected more than 0 and at most 1",
+        ),
+        (
+            "[motor]\ngear_efficiency = 0.0\n",
+            "2:1: motor.gear_efficiency: 0 is out of range, expected more than 0 and at most 1",
+        ),
+    ];
+    for (text, expected) in cases {
+        let (msg, path) = err(text);
+        assert_eq!(msg, format!("{path}:{expected}"), "{text}");
+    }
+    // The edges that are allowed.
+    let (r, _f) = load(
+        "[control]\nspeed_kp = 0.0\nspeed_ki = 0.0\nspeed_kd = 0.0\nspeed_derivative_tau_s = 0.0\n\
+         hold_kp = 0.0\nhold_ki = 0.0\nsteer_speed_gain_nm_s = 0.0\nsteer_tolerance_deg = 44.9\n\
+         [attitude]\nkp = 0.0\nki = 0.0\n[motor]\ngear_efficiency = 1.0\n",
+    );
+    r.unwrap();
 }

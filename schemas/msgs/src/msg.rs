@@ -378,22 +378,30 @@ bus_message! {
 
 bus_message! {
     /// What the navigator wants the controller to do (`pipebot/nav`).
-    NavCommand, type_name = "pipebot.NavCommand.v1", version = 1, size = 72,
+    NavCommand, type_name = "pipebot.NavCommand.v2", version = 2, size = 88,
     {
         /// Sample header.
         pub header: Header,
-        /// Phase 2: speed to track along the pipe, m/s (negative = backwards).
+        /// Phase 2: speed to track along the pipe, m/s (negative = backwards); phase 3: the
+        /// centreline speed through the bend.
         pub speed_m_s: f64,
-        /// Phase 1: arc length to hold, m.
+        /// Phase 1: arc length to hold, m (NaN: hold where phase 1 began).
         pub hold_arc_length_m: f64,
         /// Phase 3: rotation to perform, rad (positive about the bend's axis).
         pub turn_angle_rad: f64,
         /// Phase 3: orientation of the bend plane about the robot's x axis, rad (0 = turn
-        /// towards +y, i.e. left).
+        /// towards +y, i.e. left; π/2 = up).
         pub turn_plane_rad: f64,
         /// Phase 3: centreline radius of the bend, m.
         pub bend_radius_m: f64,
-        /// Route-map index of the configuration this command is about (`u32::MAX`: none).
+        /// Phase 3: distance from the robot to the bend's start when the turn is first
+        /// commanded, m (0: the bend starts here).
+        pub turn_start_m: f64,
+        /// Inner diameter of the pipe at the robot (from the map), m; 0: unknown (the
+        /// controller keeps the diameter it has).
+        pub diameter_m: f64,
+        /// Route-map index of the configuration this command is about (`u32::MAX`: none); a
+        /// new index starts a new turn.
         pub config_index: u32,
         /// Phase to run.
         pub phase: PhaseCode,
@@ -559,5 +567,64 @@ mod tests {
             serde_json::to_string(&PhaseCode::from(Phase::Steer)).unwrap(),
             "\"Steer\""
         );
+    }
+}
+
+/// [`ControllerStatus::flags`] bit: the attitude estimate was invalid (motors braked).
+pub const CONTROL_FLAG_ATTITUDE_INVALID: u8 = 1 << 0;
+/// [`ControllerStatus::flags`] bit: the stabiliser's torques were scaled to the torque limit.
+pub const CONTROL_FLAG_TORQUE_LIMITED: u8 = 1 << 1;
+/// [`ControllerStatus::flags`] bit: a motor voltage hit the supply limit.
+pub const CONTROL_FLAG_VOLTAGE_LIMITED: u8 = 1 << 2;
+/// [`ControllerStatus::flags`] bit: the wheel or attitude inputs are stale (motors braked).
+pub const CONTROL_FLAG_INPUT_STALE: u8 = 1 << 3;
+
+bus_message! {
+    /// The motion controller's state (`pipebot/controller/status`, every control step).
+    ControllerStatus, type_name = "pipebot.ControllerStatus.v1", version = 1, size = 104,
+    {
+        /// Sample header; `stamp_ns` is that of the inputs the step ran on.
+        pub header: Header,
+        /// Control steps run.
+        pub steps: u64,
+        /// φ error against the reference (pipe frame, or the turn's progress in phase 3), rad.
+        pub phi_err_rad: f32,
+        /// ψ error against the reference, rad.
+        pub psi_err_rad: f32,
+        /// Speed along the pipe from the wheel odometry, m/s.
+        pub speed_m_s: f32,
+        /// Speed reference after the slope limit, m/s.
+        pub speed_ref_m_s: f32,
+        /// Phase 1: odometry position minus the held position, m.
+        pub position_error_m: f32,
+        /// Phase 3: rotation reached about the turn axis, rad.
+        pub turn_reached_rad: f32,
+        /// Phase 3: rotation to reach, rad.
+        pub turn_target_rad: f32,
+        /// Stabiliser's differential wheel torques, N·m (sum zero).
+        pub diff_torque_nm: [f32; 3],
+        /// Common-mode motor voltage, V.
+        pub common_v: f32,
+        /// Period of this step from the input stamps, s.
+        pub dt_s: f32,
+        /// Pipe diameter the gains are for, m.
+        pub diameter_m: f32,
+        /// Steps run without fresh inputs at the deadline.
+        pub deadline_misses: u32,
+        /// Steps with unusable inputs (invalid attitude, non-finite values, stale wheels).
+        pub invalid_inputs: u32,
+        /// Steps with a torque or voltage limit active.
+        pub saturated_steps: u32,
+        /// Route-map index of the configuration being passed (`u32::MAX`: none).
+        pub config_index: u32,
+        /// Phase running.
+        pub phase: PhaseCode,
+        /// Phase 3 error check: 0 inactive, 1 approaching, 2 turning, 3 complete, 4 overshoot,
+        /// 5 no progress.
+        pub turn_status: u8,
+        /// `CONTROL_FLAG_*` bits.
+        pub flags: u8,
+        /// Reserved, zero.
+        pub reserved: u8,
     }
 }

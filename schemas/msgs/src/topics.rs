@@ -123,8 +123,12 @@ pub const HEARTBEAT: Topic<Heartbeat> = Topic::new("pipebot/heartbeat", Qos::str
 /// Serial-link statistics and clock sync.
 pub const LINK: Topic<LinkStats> = Topic::new("pipebot/link", Qos::stream(8, 2));
 
+/// The motion controller's state, every control step.
+pub const CONTROLLER_STATUS: Topic<ControllerStatus> =
+    Topic::new("pipebot/controller/status", Qos::stream(8, 2));
+
 /// Every pipebot topic.
-pub const ALL: [TopicInfo; 10] = [
+pub const ALL: [TopicInfo; 11] = [
     IMU.info(),
     RANGE.info(),
     WHEELS.info(),
@@ -132,6 +136,7 @@ pub const ALL: [TopicInfo; 10] = [
     POSE.info(),
     NAV.info(),
     MOTOR_CMD.info(),
+    CONTROLLER_STATUS.info(),
     SAFETY.info(),
     HEARTBEAT.info(),
     LINK.info(),

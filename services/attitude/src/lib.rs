@@ -58,7 +58,7 @@ pub struct MahonyConfig {
     /// Alignment: largest raw ‖ω‖ accepted as "at rest" (covers the untrimmed zero-rate
     /// offset; the mean ω over the alignment is taken as the initial bias), rad/s.
     pub align_gyro_tol_rad_s: f64,
-    /// Rest detector: largest |‖a‖ − g|, m/s².
+    /// Rest detector: largest |‖a‖ − g|, m/s² (wide enough for the BMI160's ±40 mg zero-g offset).
     pub stationary_accel_tol_m_s2: f64,
     /// Rest detector: largest ‖ω − b‖, rad/s.
     pub stationary_gyro_tol_rad_s: f64,
@@ -89,7 +89,7 @@ impl Default for MahonyConfig {
             gravity_m_s2: STANDARD_GRAVITY,
             align_samples: 100,
             align_gyro_tol_rad_s: 0.1,
-            stationary_accel_tol_m_s2: 0.3,
+            stationary_accel_tol_m_s2: 0.8,
             stationary_gyro_tol_rad_s: 0.03,
             stationary_samples: 40,
             bias_tau_s: 1.0,
@@ -104,14 +104,22 @@ impl Default for MahonyConfig {
 }
 
 impl MahonyConfig {
-    /// The defaults adapted to the daemon configuration: the rest-detector window and the
-    /// alignment length follow the IMU's output data rate (0.2 s and 0.5 s), and the largest
-    /// integrated dt is at least 5 sample periods. (The configuration has no filter gains yet;
-    /// `kp`, `ki` keep their defaults.)
+    /// The filter as the daemon configuration sets it: the gains `kp`, `ki`, the bias time
+    /// constant, the accelerometer rejection and the rest detector's tolerances come from
+    /// `[attitude]`; the rest-detector window and the alignment length follow the IMU's output
+    /// data rate (0.2 s and 0.5 s), and the largest integrated dt is at least 5 sample periods.
+    /// The other fields keep their defaults.
     pub fn from_config(config: &pipebot_config::Config) -> Self {
         let odr = f64::from(config.imu.odr_hz.max(1));
         let d = Self::default();
+        let a = &config.attitude;
         Self {
+            kp: a.kp,
+            ki: a.ki,
+            bias_tau_s: a.bias_tau_s,
+            accel_reject_m_s2: a.accel_reject_m_s2,
+            stationary_gyro_tol_rad_s: a.stationary_gyro_tol_rad_s,
+            stationary_accel_tol_m_s2: a.stationary_accel_tol_m_s2,
             align_samples: ((0.5 * odr).round() as u32).max(1),
             stationary_samples: ((0.2 * odr).round() as u32).max(1),
             max_dt_s: d.max_dt_s.max(5.0 / odr),

@@ -125,8 +125,8 @@ fn alignment_restarts_while_moving() {
     let mut f = MahonyFilter::new(MahonyConfig::default());
     let q = UnitQuaternion::identity();
     let mut t = rest(&mut f, 1, 60, &q, Vector3::zeros());
-    // A bump: ‖a‖ far from g.
-    f.update(&sample(t, Vector3::new(3.0, 0.0, G), Vector3::zeros()));
+    // A bump: ‖a‖ far from g (1.2 m/s², beyond the rest tolerance).
+    f.update(&sample(t, Vector3::new(5.0, 0.0, G), Vector3::zeros()));
     t += DT_NS;
     rest(&mut f, t, 60, &q, Vector3::zeros());
     assert!(

@@ -1,7 +1,24 @@
 //! Motion controller of pipebot (paper section 4 and appendix B; DESIGN.md, Control).
 //!
-//! So far: [`lqr`], the phase-1 stabiliser design — the linear model of appendix B built from the
-//! configuration and the pipe diameter, continuous and discrete algebraic Riccati solvers on
-//! nalgebra, and the tuning report behind `pipebot tune lqr`.
+//! * [`lqr`]: the phase-1 stabiliser design — appendix B's model from the configuration and the
+//!   pipe diameter, continuous and discrete Riccati solvers, `pipebot tune lqr`'s report.
+//! * [`schedule`]: the discrete gains solved on a diameter grid at start-up, interpolated in
+//!   the loop (no solving, no allocation at run time).
+//! * [`pid`]: the common mode's PID (derivative on the measurement, anti-windup).
+//! * [`motor`]: wheel torque to motor voltage through A.2.
+//! * [`steering`]: phase 3's wheel-speed rules and the error check.
+//! * [`controller`]: the three phases on the common and differential modes, one `step` per
+//!   sample.
 
+pub mod controller;
 pub mod lqr;
+pub mod motor;
+pub mod pid;
+pub mod schedule;
+pub mod steering;
+
+pub use controller::{ControlInputs, ControlOutput, Controller, ControllerParams, MixMode};
+pub use motor::MotorInversion;
+pub use pid::{Pid, PidGains};
+pub use schedule::GainSchedule;
+pub use steering::{SteeringRule, Turn, TurnCheck, TurnStatus};

@@ -1,0 +1,634 @@
+//! The multi-phase motion controller (paper section 4; DESIGN.md, Control): one `step` per
+//! fresh sensor sample, turning the navigator's command, the attitude and the wheels into three
+//! motor voltages.
+//!
+//! The three wheels act on three modes: the common mode (all wheels alike: force along the
+//! pipe) and the two differential modes (φ, ψ). Appendix B's B has `B·[1 1 1]ᵀ = 0`, so
+//!
+//! * the LQR stabiliser gives differential wheel torques `τ_d = −K_d(D) x` (their sum is zero),
+//!   with `x = [φ, φ̇, ψ, ψ̇]` the error between the robot's attitude and the reference (the
+//!   current pipe frame; in phase 3 the frame rotated by the turn's progress);
+//! * the common mode is a voltage `V_c`: phase 1 holds the odometry position (PID on x, the
+//!   integral takes out flow and slope), phases 2 and 3 track the speed (the paper's PID on
+//!   `v = Rω`, with the back-EMF of the speed reference fed forward);
+//! * each wheel gets `V_k = V_c + k_e n (ω_k − ω̄) + (R_m/(η n k_t)) τ_k` (A.2 inverted): the
+//!   differential torques arrive as torques whatever the wheels' own speeds.
+//!
+//! So the speed integral acts on the mean only and cannot wipe out the stabiliser's differential
+//! torque, which three independent per-wheel PIDs would ([`MixMode::PerWheel`] keeps that
+//! structure, the paper's fig. 8 taken literally, to show it in a test).
+//!
+//! Limits: the differential torques are scaled (direction kept) to the torque limit; when a
+//! voltage would exceed the supply, the differential part keeps priority and the common mode
+//! gives way, and the PID integrators stop integrating into the limit.
+//!
+//! Transitions are bumpless: the new phase's integrator is preloaded with the last common-mode
+//! voltage and the speed reference starts from the measured speed.
+//!
+//! The loop allocates nothing (a counting-allocator test proves it): the gains come from a
+//! schedule solved at construction ([`GainSchedule`]).
+
+use nalgebra::{Matrix3x4, UnitQuaternion, Vector3, Vector4};
+use pipebot_attitude::euler_zyx;
+use pipebot_config::{Config, Steering};
+use pipebot_msgs::{
+    CONTROL_FLAG_ATTITUDE_INVALID, CONTROL_FLAG_INPUT_STALE, CONTROL_FLAG_TORQUE_LIMITED,
+    CONTROL_FLAG_VOLTAGE_LIMITED, ControllerStatus, MotorCommand, MotorMode, MotorModeCode,
+    NavCommand, Phase, PhaseCode,
+};
+
+use crate::lqr::{LqrError, LqrWeights};
+use crate::motor::MotorInversion;
+use crate::pid::{Pid, PidGains};
+use crate::schedule::GainSchedule;
+use crate::steering::{SteeringRule, Turn, TurnCheck, TurnStatus, twist_angle, wheel_speeds};
+
+/// How the common and differential modes are combined.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum MixMode {
+    /// Common mode (one PID on the mean) plus differential torques: what the robot runs.
+    CommonDifferential,
+    /// Three independent per-wheel PIDs plus the stabiliser's torques (the paper's fig. 8
+    /// read literally). Kept to show in a test that the integrals then fight the stabiliser.
+    PerWheel,
+}
+
+/// The controller's parameters (from `[control]`, `[robot]`, `[motor]`).
+#[derive(Debug, Clone, PartialEq)]
+pub struct ControllerParams {
+    /// Nominal loop period, s (the discrete LQR is designed for it).
+    pub dt_s: f64,
+    /// Largest motor voltage commanded, V.
+    pub max_voltage_v: f64,
+    /// Voltage lost in the bridge, V (the supply limit is battery − drop).
+    pub bridge_drop_v: f64,
+    /// LQR weights.
+    pub weights: LqrWeights,
+    /// Largest differential wheel torque the stabiliser asks, N·m.
+    pub torque_limit_nm: f64,
+    /// Phase-2 PID on the common-mode speed (V per m/s, V per m, V per m/s²).
+    pub speed: PidGains,
+    /// Phase-1 PID on the common-mode position (V per m, V per m·s, V per m/s).
+    pub hold: PidGains,
+    /// Slope limit of the speed reference, m/s².
+    pub max_accel_m_s2: f64,
+    /// Phase-3 wheel-speed rule.
+    pub steering: SteeringRule,
+    /// Phase-3 differential wheel-speed feedback, N·m per rad/s.
+    pub steer_speed_gain_nm_s: f64,
+    /// Phase 3 completes within this of the target, rad.
+    pub steer_tolerance_rad: f64,
+    /// Phase 3 reports no progress after this long without advance, s.
+    pub steer_no_progress_s: f64,
+    /// Wheel radius, m.
+    pub wheel_radius_m: f64,
+    /// Pipe diameter used until the navigator names one, m.
+    pub default_diameter_m: f64,
+    /// The motor model.
+    pub motor: MotorInversion,
+    /// Mode mixing.
+    pub mix: MixMode,
+}
+
+impl ControllerParams {
+    /// From the daemon configuration; `diameter_m` is the pipe at the start (the route's first
+    /// segment, or the middle of the robot's range without a route).
+    pub fn from_config(config: &Config, diameter_m: f64) -> Self {
+        let c = &config.control;
+        Self {
+            dt_s: 1.0 / c.rate_hz,
+            max_voltage_v: c.max_voltage_v,
+            bridge_drop_v: config.motor.bridge_drop_v,
+            weights: LqrWeights {
+                q: c.lqr_q,
+                r: c.lqr_r,
+            },
+            torque_limit_nm: c.lqr_torque_limit_nm,
+            speed: PidGains {
+                kp: c.speed_kp,
+                ki: c.speed_ki,
+                kd: c.speed_kd,
+                derivative_tau_s: c.speed_derivative_tau_s,
+            },
+            hold: PidGains {
+                kp: c.hold_kp,
+                ki: c.hold_ki,
+                kd: c.hold_kd,
+                derivative_tau_s: c.speed_derivative_tau_s,
+            },
+            max_accel_m_s2: c.max_accel_m_s2,
+            steering: match c.steering {
+                Steering::Exact => SteeringRule::Exact,
+                Steering::Table6 => SteeringRule::Table6,
+            },
+            steer_speed_gain_nm_s: c.steer_speed_gain_nm_s,
+            steer_tolerance_rad: c.steer_tolerance_deg.to_radians(),
+            steer_no_progress_s: c.steer_no_progress_s,
+            wheel_radius_m: config.robot.wheel_radius_m,
+            default_diameter_m: diameter_m,
+            motor: MotorInversion::from_config(config),
+            mix: MixMode::CommonDifferential,
+        }
+    }
+}
+
+/// One step's sensor inputs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlInputs {
+    /// Time the inputs were measured (the IMU sample's stamp), ns.
+    pub stamp_ns: u64,
+    /// Robot orientation in the attitude estimate's pipe frame (`Attitude::q_wxyz`).
+    pub attitude: UnitQuaternion<f64>,
+    /// Whether the attitude estimate is valid.
+    pub attitude_valid: bool,
+    /// Body angular rate, gyro minus bias, robot frame, rad/s.
+    pub body_rate_rad_s: Vector3<f64>,
+    /// Wheel speeds, rad/s (positive forward).
+    pub wheel_speed_rad_s: [f64; 3],
+    /// Cumulative wheel angles, rad.
+    pub wheel_angle_rad: [f64; 3],
+    /// Battery voltage, V (NaN: unknown; the limit is then `max_voltage_v`).
+    pub battery_v: f64,
+}
+
+/// One step's outputs.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ControlOutput {
+    /// The motor command to publish on `pipebot/motor/cmd` (header left to the publisher
+    /// except the stamp).
+    pub command: MotorCommand,
+    /// The status to publish on `pipebot/controller/status`.
+    pub status: ControllerStatus,
+    /// A turn completed this step: the rotation from the old pipe frame to the new one (the
+    /// controller already uses it; an attitude filter may re-base by it).
+    pub frame_turn: Option<UnitQuaternion<f64>>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+struct ActiveTurn {
+    turn: Turn,
+    entry_x_m: f64,
+    config_index: u32,
+    done: bool,
+}
+
+/// The motion controller.
+#[derive(Debug, Clone)]
+pub struct Controller {
+    params: ControllerParams,
+    schedule: GainSchedule,
+    k: Matrix3x4<f64>,
+    diameter_m: f64,
+    phase: Phase,
+    speed_pid: Pid,
+    hold_pid: Pid,
+    wheel_pids: [Pid; 3],
+    wheel_hold_m: [f64; 3],
+    v_ref: f64,
+    hold_x_m: f64,
+    frame: UnitQuaternion<f64>,
+    turn: Option<ActiveTurn>,
+    last_turn_index: Option<u32>,
+    check: TurnCheck,
+    last_stamp_ns: Option<u64>,
+    last_common_v: f64,
+    status: ControllerStatus,
+}
+
+impl Controller {
+    /// Builds the controller and solves its gain schedule (allocates; call at start-up).
+    pub fn new(params: ControllerParams) -> Result<Self, LqrError> {
+        Self::with_robot(params, &pipebot_config::RobotConfig::default())
+    }
+
+    /// As [`Controller::new`] with the robot's inertias and diameter range from `robot`.
+    pub fn with_robot(
+        params: ControllerParams,
+        robot: &pipebot_config::RobotConfig,
+    ) -> Result<Self, LqrError> {
+        let schedule = GainSchedule::new(robot, &params.weights, params.dt_s)?;
+        let diameter_m = params.default_diameter_m;
+        let k = schedule.gain(diameter_m);
+        let check = TurnCheck::new(params.steer_tolerance_rad, params.steer_no_progress_s);
+        Ok(Self {
+            speed_pid: Pid::new(params.speed),
+            hold_pid: Pid::new(params.hold),
+            wheel_pids: [Pid::new(params.speed); 3],
+            wheel_hold_m: [0.0; 3],
+            params,
+            schedule,
+            k,
+            diameter_m,
+            phase: Phase::Idle,
+            v_ref: 0.0,
+            hold_x_m: 0.0,
+            frame: UnitQuaternion::identity(),
+            turn: None,
+            last_turn_index: None,
+            check,
+            last_stamp_ns: None,
+            last_common_v: 0.0,
+            status: ControllerStatus::default(),
+        })
+    }
+
+    /// From the daemon configuration (robot, motor, control) at the starting diameter.
+    pub fn from_config(config: &Config, diameter_m: f64) -> Result<Self, LqrError> {
+        Self::with_robot(
+            ControllerParams::from_config(config, diameter_m),
+            &config.robot,
+        )
+    }
+
+    /// The parameters.
+    pub fn params(&self) -> &ControllerParams {
+        &self.params
+    }
+
+    /// The discrete LQR gain in use (rows wheels 1–3, columns φ, φ̇, ψ, ψ̇).
+    pub fn gain(&self) -> &Matrix3x4<f64> {
+        &self.k
+    }
+
+    /// Replaces the gain in use until the next diameter change (tuning and the tests that show
+    /// a flipped sign breaks the loop).
+    pub fn set_gain(&mut self, k: Matrix3x4<f64>) {
+        self.k = k;
+    }
+
+    /// The phase running.
+    pub fn phase(&self) -> Phase {
+        self.phase
+    }
+
+    /// The last status.
+    pub fn status(&self) -> &ControllerStatus {
+        &self.status
+    }
+
+    /// The current pipe frame in the attitude estimate's frame (turned by each completed turn).
+    pub fn pipe_frame(&self) -> UnitQuaternion<f64> {
+        self.frame
+    }
+
+    /// The attitude estimate was re-based onto the current pipe frame: from now on its
+    /// orientation is already relative to it.
+    pub fn attitude_rebased(&mut self) {
+        self.frame = UnitQuaternion::identity();
+    }
+
+    /// Wheel odometry: position along the pipe (m) and speed (m/s) from the mean wheel.
+    fn odometry(&self, inp: &ControlInputs) -> (f64, f64) {
+        let r = self.params.wheel_radius_m;
+        let a = inp.wheel_angle_rad;
+        let w = inp.wheel_speed_rad_s;
+        (
+            r * (a[0] + a[1] + a[2]) / 3.0,
+            r * (w[0] + w[1] + w[2]) / 3.0,
+        )
+    }
+
+    /// A braking output (Idle, invalid or stale inputs): loops reset so the restart is clean.
+    fn brake(&mut self, stamp_ns: u64, flags: u8) -> ControlOutput {
+        self.speed_pid.reset();
+        self.hold_pid.reset();
+        for p in &mut self.wheel_pids {
+            p.reset();
+        }
+        self.last_common_v = 0.0;
+        self.v_ref = 0.0;
+        let phase = self.phase;
+        self.phase = Phase::Idle;
+        let mut status = self.status;
+        status.header.stamp_ns = stamp_ns;
+        status.steps += 1;
+        status.phase = PhaseCode::from(phase);
+        status.flags = flags;
+        status.diff_torque_nm = [0.0; 3];
+        status.common_v = 0.0;
+        if flags & (CONTROL_FLAG_ATTITUDE_INVALID | CONTROL_FLAG_INPUT_STALE) != 0 {
+            status.invalid_inputs += 1;
+        }
+        self.status = status;
+        let mut command = MotorCommand {
+            volts: [0.0; 3],
+            modes: [MotorModeCode::from(MotorMode::Brake); 3],
+            phase: PhaseCode::from(Phase::Idle),
+            ..MotorCommand::default()
+        };
+        command.header.stamp_ns = stamp_ns;
+        ControlOutput {
+            command,
+            status,
+            frame_turn: None,
+        }
+    }
+
+    /// The deadline passed without fresh inputs: counts the miss and brakes (the driver's own
+    /// command timeout would brake a moment later anyway; this keeps the status honest).
+    pub fn deadline_missed(&mut self, now_ns: u64) -> ControlOutput {
+        self.status.deadline_misses += 1;
+        self.brake(now_ns, CONTROL_FLAG_INPUT_STALE)
+    }
+
+    fn enter(&mut self, phase: Phase, nav: &NavCommand, x: f64, v: f64, inp: &ControlInputs) {
+        let r = self.params.wheel_radius_m;
+        let ke = self.params.motor.back_emf_v_per_rad_s;
+        match phase {
+            Phase::Idle => {}
+            Phase::Stabilise => {
+                self.hold_x_m = x;
+                self.hold_pid.preload(self.last_common_v, 0.0, x);
+                for k in 0..3 {
+                    self.wheel_hold_m[k] = r * inp.wheel_angle_rad[k];
+                    self.wheel_pids[k].gains = self.params.hold;
+                    self.wheel_pids[k].preload(self.last_common_v, 0.0, self.wheel_hold_m[k]);
+                }
+            }
+            Phase::Track | Phase::Steer => {
+                if !matches!(self.phase, Phase::Track | Phase::Steer) {
+                    self.v_ref = v;
+                    let ff = ke * self.v_ref / r;
+                    self.speed_pid.preload(self.last_common_v - ff, 0.0, v);
+                    for k in 0..3 {
+                        self.wheel_pids[k].gains = self.params.speed;
+                        self.wheel_pids[k].preload(
+                            self.last_common_v - ff,
+                            0.0,
+                            r * inp.wheel_speed_rad_s[k],
+                        );
+                    }
+                }
+            }
+        }
+        if phase == Phase::Steer {
+            self.start_turn(nav, x);
+        } else {
+            self.turn = None;
+            self.check.stop();
+        }
+        self.phase = phase;
+    }
+
+    fn start_turn(&mut self, nav: &NavCommand, x: f64) {
+        if self.last_turn_index == Some(nav.config_index) && nav.config_index != u32::MAX {
+            // This configuration's turn is already done: keep tracking the speed.
+            return;
+        }
+        let turn = Turn {
+            angle_rad: nav.turn_angle_rad,
+            plane_rad: nav.turn_plane_rad,
+            radius_m: nav.bend_radius_m,
+            start_m: nav.turn_start_m.max(0.0),
+        };
+        let usable = turn.angle_rad.is_finite()
+            && turn.angle_rad > 0.0
+            && turn.plane_rad.is_finite()
+            && turn.radius_m.is_finite()
+            && turn.radius_m > 0.0
+            && turn.start_m.is_finite();
+        if usable {
+            self.turn = Some(ActiveTurn {
+                turn,
+                entry_x_m: x,
+                config_index: nav.config_index,
+                done: false,
+            });
+            self.check.start();
+        } else {
+            self.turn = None;
+            self.check.stop();
+        }
+    }
+
+    /// One control step on fresh inputs under the navigator's command.
+    pub fn step(&mut self, nav: &NavCommand, inp: &ControlInputs) -> ControlOutput {
+        let p = &self.params;
+        let nominal = p.dt_s;
+        let dt = match self.last_stamp_ns {
+            Some(last) if inp.stamp_ns > last => {
+                let dt = (inp.stamp_ns - last) as f64 * 1e-9;
+                if dt > 5.0 * nominal { nominal } else { dt }
+            }
+            _ => nominal,
+        };
+        self.last_stamp_ns = Some(inp.stamp_ns);
+
+        let requested = nav.phase.get().unwrap_or(Phase::Idle);
+        if requested == Phase::Idle {
+            self.turn = None;
+            self.check.stop();
+            return self.brake(inp.stamp_ns, 0);
+        }
+        let finite = inp
+            .wheel_speed_rad_s
+            .iter()
+            .chain(inp.wheel_angle_rad.iter())
+            .chain(inp.body_rate_rad_s.iter())
+            .all(|v| v.is_finite())
+            && inp.attitude.coords.iter().all(|v| v.is_finite());
+        if !inp.attitude_valid || !finite {
+            return self.brake(inp.stamp_ns, CONTROL_FLAG_ATTITUDE_INVALID);
+        }
+
+        // Gains for the pipe the robot is in.
+        if nav.diameter_m.is_finite()
+            && nav.diameter_m > 0.0
+            && (nav.diameter_m - self.diameter_m).abs() > 1e-4
+        {
+            self.diameter_m = nav.diameter_m;
+            self.k = self.schedule.gain(self.diameter_m);
+        }
+
+        let (x, v) = self.odometry(inp);
+        let new_turn = requested == Phase::Steer
+            && self.phase == Phase::Steer
+            && self.turn.is_none_or(|t| t.config_index != nav.config_index)
+            && self.last_turn_index != Some(nav.config_index);
+        if requested != self.phase || new_turn {
+            self.enter(requested, nav, x, v, inp);
+        }
+        let p = &self.params;
+        let r = p.wheel_radius_m;
+        let ke = p.motor.back_emf_v_per_rad_s;
+        let mut flags = 0u8;
+        let mut status = self.status;
+
+        // Reference attitude: the pipe frame, turned by the bend's progress in phase 3.
+        let q_cur = self.frame.inverse() * inp.attitude;
+        let mut q_ref = UnitQuaternion::identity();
+        let mut w_ref = Vector3::zeros();
+        let mut frame_turn = None;
+        let mut steer_speeds = None;
+        status.turn_reached_rad = 0.0;
+        status.turn_target_rad = 0.0;
+        if let Some(t) = self.turn.as_mut().filter(|t| !t.done) {
+            let turn = t.turn;
+            let d = x - t.entry_x_m - turn.start_m;
+            let len = turn.length_m();
+            let in_bend = d >= 0.0 && d < len;
+            let past = d >= len;
+            let theta = turn.curvature() * d.clamp(0.0, len);
+            q_ref = UnitQuaternion::from_scaled_axis(turn.axis() * theta);
+            if in_bend {
+                w_ref = turn.axis() * (turn.curvature() * v);
+                steer_speeds = Some(wheel_speeds(
+                    p.steering,
+                    &turn,
+                    self.v_ref,
+                    self.diameter_m,
+                    r,
+                ));
+            }
+            let reached = twist_angle(&q_cur, &turn.axis());
+            let st = self
+                .check
+                .update(reached, turn.angle_rad, in_bend, past, dt);
+            status.turn_reached_rad = reached as f32;
+            status.turn_target_rad = turn.angle_rad as f32;
+            if st == TurnStatus::Complete {
+                t.done = true;
+                let rot = turn.rotation();
+                self.frame *= rot;
+                frame_turn = Some(rot);
+                self.last_turn_index = Some(t.config_index);
+            }
+        }
+        status.turn_status = self.check.status().code();
+        let q_cur = self.frame.inverse() * inp.attitude;
+        let q_err = q_ref.inverse() * q_cur;
+        let (_, phi, psi) = euler_zyx(&q_err);
+        let w_err = inp.body_rate_rad_s - q_cur.inverse_transform_vector(&w_ref);
+        let state = Vector4::new(phi, w_err.y, psi, w_err.z);
+
+        // Differential torques: the stabiliser, plus the steering's wheel-speed feedback.
+        let mut tau = -(self.k * state);
+        let w = inp.wheel_speed_rad_s;
+        let w_mean = (w[0] + w[1] + w[2]) / 3.0;
+        if let Some(wd) = steer_speeds {
+            let wd_mean = (wd[0] + wd[1] + wd[2]) / 3.0;
+            for k in 0..3 {
+                tau[k] += p.steer_speed_gain_nm_s * ((wd[k] - wd_mean) - (w[k] - w_mean));
+            }
+        }
+        let peak = tau.amax();
+        if peak > p.torque_limit_nm {
+            tau *= p.torque_limit_nm / peak;
+            flags |= CONTROL_FLAG_TORQUE_LIMITED;
+        }
+
+        // Supply limit, then the differential part, which has priority over the common mode.
+        let mut v_lim = p.max_voltage_v;
+        if inp.battery_v.is_finite() && inp.battery_v > 0.0 {
+            v_lim = v_lim.min((inp.battery_v - p.bridge_drop_v).max(0.0));
+        }
+        let mut delta = [0.0; 3];
+        for k in 0..3 {
+            delta[k] = ke * (w[k] - w_mean) + p.motor.volts_per_nm * tau[k];
+        }
+        let dmax = delta.iter().fold(0.0f64, |m, d| m.max(d.abs()));
+        if dmax > v_lim && dmax > 0.0 {
+            let s = v_lim / dmax;
+            delta.iter_mut().for_each(|d| *d *= s);
+            flags |= CONTROL_FLAG_VOLTAGE_LIMITED;
+        }
+        let dhi = delta.iter().fold(f64::MIN, |m, &d| m.max(d));
+        let dlo = delta.iter().fold(f64::MAX, |m, &d| m.min(d));
+        let (lo, hi) = (-v_lim - dlo, v_lim - dhi);
+
+        // Common mode.
+        let target = if self.phase == Phase::Stabilise {
+            0.0
+        } else {
+            nav.speed_m_s
+        };
+        let step = p.max_accel_m_s2 * dt;
+        self.v_ref += (target - self.v_ref).clamp(-step, step);
+        let mut volts = [0.0; 3];
+        let common;
+        match p.mix {
+            MixMode::CommonDifferential => {
+                common = if self.phase == Phase::Stabilise {
+                    let t = self.hold_pid.update(self.hold_x_m - x, x, dt, lo, hi);
+                    flags |= if t.saturated {
+                        CONTROL_FLAG_VOLTAGE_LIMITED
+                    } else {
+                        0
+                    };
+                    t.output
+                } else {
+                    let ff = ke * self.v_ref / r;
+                    let t = self
+                        .speed_pid
+                        .update(self.v_ref - v, v, dt, lo - ff, hi - ff);
+                    flags |= if t.saturated {
+                        CONTROL_FLAG_VOLTAGE_LIMITED
+                    } else {
+                        0
+                    };
+                    ff + t.output
+                };
+                for k in 0..3 {
+                    volts[k] = (common + delta[k]).clamp(-v_lim, v_lim);
+                }
+            }
+            MixMode::PerWheel => {
+                let ff = ke * self.v_ref / r;
+                for k in 0..3 {
+                    let diff = p.motor.volts_per_nm * tau[k];
+                    let (lo_k, hi_k) = (-v_lim - diff, v_lim - diff);
+                    let out = if self.phase == Phase::Stabilise {
+                        let xk = r * inp.wheel_angle_rad[k];
+                        self.wheel_pids[k]
+                            .update(self.wheel_hold_m[k] - xk, xk, dt, lo_k, hi_k)
+                            .output
+                    } else {
+                        let vk = r * w[k];
+                        ff + self.wheel_pids[k]
+                            .update(self.v_ref - vk, vk, dt, lo_k - ff, hi_k - ff)
+                            .output
+                    };
+                    volts[k] = (out + diff).clamp(-v_lim, v_lim);
+                }
+                common = (volts[0] + volts[1] + volts[2]) / 3.0;
+            }
+        }
+        self.last_common_v = common;
+
+        status.header.stamp_ns = inp.stamp_ns;
+        status.steps += 1;
+        status.phase = PhaseCode::from(self.phase);
+        status.phi_err_rad = phi as f32;
+        status.psi_err_rad = psi as f32;
+        status.speed_m_s = v as f32;
+        status.speed_ref_m_s = self.v_ref as f32;
+        status.position_error_m = if self.phase == Phase::Stabilise {
+            (x - self.hold_x_m) as f32
+        } else {
+            0.0
+        };
+        status.diff_torque_nm = [tau[0] as f32, tau[1] as f32, tau[2] as f32];
+        status.common_v = common as f32;
+        status.dt_s = dt as f32;
+        status.diameter_m = self.diameter_m as f32;
+        status.config_index = nav.config_index;
+        status.flags = flags;
+        if flags & (CONTROL_FLAG_TORQUE_LIMITED | CONTROL_FLAG_VOLTAGE_LIMITED) != 0 {
+            status.saturated_steps += 1;
+        }
+        self.status = status;
+
+        let mut command = MotorCommand {
+            volts: volts.map(|v| v as f32),
+            modes: [MotorModeCode::from(MotorMode::Drive); 3],
+            phase: PhaseCode::from(self.phase),
+            ..MotorCommand::default()
+        };
+        command.header.stamp_ns = inp.stamp_ns;
+        ControlOutput {
+            command,
+            status,
+            frame_turn,
+        }
+    }
+}
