@@ -87,7 +87,7 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
-    /// Print the controller's gains and how they were designed.
+    /// Print the controller's gains and how they were designed, or simulate its step response.
     #[command(subcommand)]
     Tune(TuneCommand),
     /// Load and validate a configuration and print the effective result.
@@ -143,10 +143,65 @@ pub enum TuneCommand {
         #[arg(long)]
         json: bool,
     },
+    /// The gains in use from the configuration: the discrete LQR gain at the diameter, the
+    /// loop rate, the torque limit, the speed and hold PIDs, the acceleration limit and the
+    /// steering parameters.
+    Gains(crate::tune::GainsArgs),
+    /// A closed-loop step response in lockstep simulation (the robot's filter and controller
+    /// around the physical plant, its mismatch on): settling times, overshoot, steady-state
+    /// speed error, peak torque and voltage, saturation.
+    Step(crate::tune::StepArgs),
 }
 
 fn tune(loaded: &Loaded, cmd: &TuneCommand) -> ExitCode {
+    let report = |r: Result<String, crate::tune::TuneError>| match r {
+        Ok(text) => {
+            print!("{text}");
+            ExitCode::SUCCESS
+        }
+        Err(crate::tune::TuneError::Usage(m)) => {
+            eprintln!("pipebot: {m}");
+            ExitCode::from(EXIT_USAGE)
+        }
+        Err(crate::tune::TuneError::Failure(m)) => {
+            eprintln!("pipebot: {m}");
+            ExitCode::from(EXIT_FAILURE)
+        }
+    };
     match cmd {
+        TuneCommand::Gains(args) => {
+            let route = match load_route(loaded) {
+                Ok(r) => r,
+                Err(code) => return code,
+            };
+            let d = args
+                .diameter
+                .unwrap_or_else(|| crate::tune::default_diameter(route.as_ref()));
+            report(crate::tune::gains(&loaded.config, d).map(|g| {
+                if args.json {
+                    format!("{}\n", g.to_json())
+                } else {
+                    g.to_text()
+                }
+            }))
+        }
+        TuneCommand::Step(args) => {
+            let route = match load_route(loaded) {
+                Ok(r) => r,
+                Err(code) => return code,
+            };
+            report(
+                crate::tune::StepOptions::from_args(&loaded.config, route.as_ref(), args)
+                    .and_then(|o| crate::tune::step_response(&loaded.config, &o))
+                    .map(|s| {
+                        if args.json {
+                            format!("{}\n", s.to_json())
+                        } else {
+                            s.to_text()
+                        }
+                    }),
+            )
+        }
         TuneCommand::Lqr {
             diameter,
             q,
@@ -230,10 +285,11 @@ pub fn main() -> ExitCode {
                 Ok(l) => l,
                 Err(code) => return code,
             };
-            if let Err(code) = load_route(&loaded) {
-                return code;
-            }
-            run(loaded, only.as_deref(), sim)
+            let route = match load_route(&loaded) {
+                Ok(r) => r,
+                Err(code) => return code,
+            };
+            run(loaded, route, only.as_deref(), sim)
         }
         Command::Sim {
             ref network,
@@ -601,10 +657,25 @@ fn sim(
     ExitCode::SUCCESS
 }
 
-fn run(loaded: Loaded, only: Option<&str>, sim: bool) -> ExitCode {
+fn run(
+    loaded: Loaded,
+    route: Option<pipebot_route::RouteMap>,
+    only: Option<&str>,
+    sim: bool,
+) -> ExitCode {
     let mut loaded = loaded;
     logging::init(&loaded.config.log);
-    let mut specs = match crate::components::select(only) {
+    // The simulated robot is given the map of the network it is in.
+    let sim_route = if sim {
+        match sim_network(None, &loaded) {
+            Ok(r) => Some(r),
+            Err(code) => return code,
+        }
+    } else {
+        None
+    };
+    let start = pipebot_controller::StartPipe::of(route.as_ref().or(sim_route.as_ref()));
+    let mut specs = match crate::components::select(only, start) {
         Ok(s) => s,
         Err(m) => {
             eprintln!("pipebot: {m}");
@@ -612,11 +683,7 @@ fn run(loaded: Loaded, only: Option<&str>, sim: bool) -> ExitCode {
         }
     };
     // Kept alive until the daemon stops.
-    let _vmcu = if sim {
-        let route = match sim_network(None, &loaded) {
-            Ok(r) => r,
-            Err(code) => return code,
-        };
+    let _vmcu = if let Some(route) = sim_route {
         tracing::info!(
             network = route.name(),
             length_m = route.total_length_m(),

@@ -7,12 +7,19 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::Duration;
 
-use pipebot_msgs::ComponentState;
+use pipebot_controller::{ControllerService, StartPipe};
+use pipebot_msgs::{ComponentState, ImuSample, topics};
 
 use crate::component::{Component, Context, Spec};
 
-/// Every component, in start order.
+/// Every component, in start order, for a robot starting in the paper's 14-in pipe.
 pub fn all() -> Vec<Spec> {
+    all_for(StartPipe::of(None))
+}
+
+/// Every component, in start order, for a robot starting in `start` (the route's first
+/// segment).
+pub fn all_for(start: StartPipe) -> Vec<Spec> {
     vec![
         Spec {
             name: "health",
@@ -24,9 +31,26 @@ pub fn all() -> Vec<Spec> {
             name: "mcu",
             source: pipebot_msgs::source::LINK,
             about: "serial link to the MCU and the BMI160, HC-SR04 and motor drivers (real-time thread)",
-            factory: Arc::new(|_| Ok(Box::new(Mcu))),
+            factory: Arc::new(|_| Ok(Box::new(Mcu { start: None }))),
+        },
+        Spec {
+            name: "controller",
+            source: pipebot_msgs::source::CONTROLLER,
+            about: "motion controller: stabiliser, speed tracking, steering (in the driver thread when run with mcu)",
+            factory: Arc::new(move |_| Ok(Box::new(ControllerAlone { start }))),
         },
     ]
+}
+
+/// The driver thread hosting the controller: what `mcu` and `controller` in one process
+/// become (one wake-up from IMU frame to motor frame).
+fn mcu_with_controller(start: StartPipe) -> Spec {
+    Spec {
+        name: "mcu",
+        source: pipebot_msgs::source::LINK,
+        about: "serial link, drivers, attitude filter and motion controller (real-time thread)",
+        factory: Arc::new(move |_| Ok(Box::new(Mcu { start: Some(start) }))),
+    }
 }
 
 /// The console of `pipebot run --sim`: one line a second of what the robot is doing.
@@ -39,12 +63,18 @@ pub fn console() -> Spec {
     }
 }
 
-/// The driver thread: owns the serial port, runs the drivers back to back.
-struct Mcu;
+/// The driver thread: owns the serial port, runs the drivers back to back (and the
+/// controller behind them when `start` is set).
+struct Mcu {
+    start: Option<StartPipe>,
+}
 
 impl Component for Mcu {
     fn run(&mut self, ctx: &mut Context) -> anyhow::Result<()> {
-        let mut node = pipebot_mcu::McuNode::new(ctx.bus(), ctx.config())?;
+        let mut node = match self.start {
+            Some(start) => pipebot_mcu::McuNode::with_controller(ctx.bus(), ctx.config(), start)?,
+            None => pipebot_mcu::McuNode::new(ctx.bus(), ctx.config())?,
+        };
         while !ctx.should_stop() {
             node.step();
             let state = if node.link_state() == pipebot_msgs::LinkState::Up {
@@ -58,9 +88,77 @@ impl Component for Mcu {
     }
 }
 
-/// Picks the components named in `only` (comma-separated), or all of them.
-pub fn select(only: Option<&str>) -> Result<Vec<Spec>, String> {
-    let all = all();
+/// The controller in a process of its own (`pipebot run --only controller`): woken by the
+/// attitude samples of the driver thread in another process. It keeps its pipe frame to
+/// itself (the other process's attitude filter is not re-based after a bend).
+struct ControllerAlone {
+    start: StartPipe,
+}
+
+impl Component for ControllerAlone {
+    fn run(&mut self, ctx: &mut Context) -> anyhow::Result<()> {
+        let mut svc = ControllerService::new(ctx.bus(), ctx.config(), self.start)?;
+        let mut attitude = ctx.bus().subscriber_with_wakeup(&topics::ATTITUDE)?;
+        let mut imu = ctx.bus().subscriber(&topics::IMU)?;
+        let mut wheels = ctx.bus().subscriber(&topics::WHEELS)?;
+        let period = Duration::from_secs_f64(1.0 / ctx.config().control.rate_hz);
+        let (mut current, mut pending): (Option<ImuSample>, Option<ImuSample>) = (None, None);
+        while !ctx.should_stop() {
+            attitude.wait(period)?;
+            while let Some(w) = wheels.receive_copy()? {
+                svc.on_wheels(&w);
+            }
+            while let Some(a) = attitude.receive_copy()? {
+                // The IMU sample the estimate includes last: the newest not after it.
+                loop {
+                    match pending {
+                        Some(i) if i.header.stamp_ns <= a.header.stamp_ns => {
+                            current = Some(i);
+                            pending = None;
+                        }
+                        Some(_) => break,
+                        None => match imu.receive_copy()? {
+                            Some(i) => pending = Some(i),
+                            None => break,
+                        },
+                    }
+                }
+                if let Some(i) = current {
+                    let _ = svc.on_attitude(&i, &a, pipebot_bus::monotonic_ns());
+                }
+            }
+            svc.poll(pipebot_bus::monotonic_ns());
+            ctx.tick(ComponentState::Running);
+        }
+        Ok(())
+    }
+}
+
+/// Picks the components named in `only` (comma-separated), or all of them, for a robot
+/// starting in `start`. `mcu` and `controller` in one process become one driver thread that
+/// hosts the controller.
+pub fn select(only: Option<&str>, start: StartPipe) -> Result<Vec<Spec>, String> {
+    let picked = pick(only, start)?;
+    let with_mcu = picked.iter().any(|s| s.name == "mcu");
+    let with_controller = picked.iter().any(|s| s.name == "controller");
+    if !(with_mcu && with_controller) {
+        return Ok(picked);
+    }
+    Ok(picked
+        .into_iter()
+        .filter(|s| s.name != "controller")
+        .map(|s| {
+            if s.name == "mcu" {
+                mcu_with_controller(start)
+            } else {
+                s
+            }
+        })
+        .collect())
+}
+
+fn pick(only: Option<&str>, start: StartPipe) -> Result<Vec<Spec>, String> {
+    let all = all_for(start);
     let Some(only) = only else {
         return Ok(all);
     };

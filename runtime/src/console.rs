@@ -7,7 +7,8 @@ use pipebot_msgs::{ComponentState, RangeStatus, topics};
 
 use crate::component::{Component, Context};
 
-/// Prints link state, IMU rate and reading, range, wheel speeds and speed along the pipe.
+/// Prints link state, IMU rate and reading, attitude, controller phase, range, wheel speeds
+/// and speed along the pipe.
 pub struct Console;
 
 impl Component for Console {
@@ -17,6 +18,9 @@ impl Component for Console {
         let mut range = bus.subscriber(&topics::RANGE)?;
         let mut wheels = bus.subscriber(&topics::WHEELS)?;
         let mut link = bus.subscriber(&topics::LINK)?;
+        let mut control = bus.subscriber(&topics::CONTROLLER_STATUS)?;
+        let mut attitude = bus.subscriber(&topics::ATTITUDE)?;
+        let (mut last_control, mut last_attitude) = (None, None);
         let wheel_radius = ctx.config().robot.wheel_radius_m;
         let start = Instant::now();
         let mut next = start + Duration::from_secs(1);
@@ -41,6 +45,12 @@ impl Component for Console {
             }
             if let Some(s) = link.latest()? {
                 last_link = Some(s);
+            }
+            if let Some(s) = control.latest()? {
+                last_control = Some(s);
+            }
+            if let Some(s) = attitude.latest()? {
+                last_attitude = Some(s);
             }
             if Instant::now() >= next {
                 next += Duration::from_secs(1);
@@ -75,8 +85,22 @@ impl Component for Console {
                         w.battery_v
                     )
                 });
+                let att_s = last_attitude.map_or("-".to_owned(), |a| {
+                    if a.valid == 1 {
+                        format!(
+                            "φ {:+5.1}° ψ {:+5.1}°",
+                            a.phi_rad.to_degrees(),
+                            a.psi_rad.to_degrees()
+                        )
+                    } else {
+                        "aligning".to_owned()
+                    }
+                });
+                let phase_s = last_control
+                    .and_then(|c| c.phase.get())
+                    .map_or("-", |p| p.name());
                 println!(
-                    "t={:6.1}s  link {link_s:<11}  imu {imu_s}  range {range_s}  wheels {wheel_s}",
+                    "t={:6.1}s  link {link_s:<11}  imu {imu_s}  {att_s}  phase {phase_s}  range {range_s}  wheels {wheel_s}",
                     start.elapsed().as_secs_f64()
                 );
             }

@@ -19,6 +19,7 @@ pub mod logging;
 pub mod notify;
 pub mod supervisor;
 pub mod tools;
+pub mod tune;
 
 /// Exit code for a usage or configuration error (as clap uses for bad arguments).
 pub const EXIT_USAGE: u8 = 2;

@@ -342,7 +342,7 @@ fn daemon_killed_with_sigkill_restarts_cleanly_and_stops_on_sigterm() {
     );
     // Fully up: a heartbeat from every component (each has its own bus node).
     let mut seen = std::collections::BTreeSet::new();
-    while seen.len() < pipebot::components::all().len() {
+    while seen.len() < daemon_components() {
         let h = next_heartbeat(&mut beats);
         assert_eq!(h.pid, first.id());
         seen.insert(h.component.as_str().to_owned());
@@ -381,7 +381,7 @@ fn daemon_killed_with_sigkill_restarts_cleanly_and_stops_on_sigterm() {
     // One heartbeat publisher per component of the running daemon, none of the killed one.
     assert_eq!(
         hb.publishers,
-        pipebot::components::all().len(),
+        daemon_components(),
         "stale publisher of the killed daemon left behind"
     );
 
@@ -531,4 +531,12 @@ fn tune_lqr_prints_the_design_as_json_and_refuses_bad_weights() {
         .output()
         .unwrap();
     assert_usage_error(&out, "must be positive");
+}
+
+/// Components (threads with a heartbeat) of a plain `pipebot run`: mcu and controller share
+/// the driver thread.
+fn daemon_components() -> usize {
+    pipebot::components::select(None, pipebot_controller::StartPipe::of(None))
+        .unwrap()
+        .len()
 }

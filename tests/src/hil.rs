@@ -1,6 +1,7 @@
 //! The hardware-in-the-loop rig: the daemon's driver thread ([`pipebot_mcu::McuNode`], the real
 //! link and driver code) against the virtual MCU over a pty, on an isolated bus, with the test
-//! playing the controller and the watchdog.
+//! playing the controller and the watchdog — or, with [`RigOptions::controller`], the
+//! navigator and the watchdog while the daemon's own controller runs in the driver thread.
 //!
 //! The rig runs the node on the test's own thread ([`Rig::run_for`], [`Rig::run_until`]), so the
 //! test can read the node's clock sync and the bus between steps. Everything a test judges comes
@@ -12,12 +13,14 @@ use std::time::{Duration, Instant};
 
 use pipebot_bus::{Bus, Publisher, Subscriber};
 use pipebot_config::Config;
+use pipebot_controller::StartPipe;
 use pipebot_mcu::McuNode;
 use pipebot_msgs::{
-    Attitude, ImuSample, LinkStats, MotorCommand, MotorMode, Phase, RangeSample, SafetyMode,
-    SafetyState, WheelState, source, topics,
+    Attitude, ControllerStatus, ImuSample, LinkStats, MotorCommand, MotorMode, NavCommand, Phase,
+    RangeSample, SafetyMode, SafetyState, WheelState, source, topics,
 };
-use pipebot_vmcu::{SimplePlant, SimplePlantParams, VirtualMcu, VmcuConfig};
+use pipebot_plant::{PhysicalPlant, PhysicalPlantParams};
+use pipebot_vmcu::{Plant, SimplePlant, SimplePlantParams, VirtualMcu, VmcuConfig};
 
 use crate::TestBus;
 
@@ -29,6 +32,11 @@ pub struct RigOptions {
     pub vmcu: VmcuConfig,
     /// The plant's parameters (from `config` by default).
     pub plant: SimplePlantParams,
+    /// The physical plant instead of the simple one.
+    pub physical: Option<PhysicalPlantParams>,
+    /// Run the daemon's controller in the driver thread (the test then publishes
+    /// `pipebot/nav` instead of `pipebot/motor/cmd`).
+    pub controller: Option<StartPipe>,
     /// Name the port by a symlink, as a udev rule would.
     pub symlink: bool,
 }
@@ -42,6 +50,8 @@ impl RigOptions {
             config,
             vmcu,
             plant,
+            physical: None,
+            controller: None,
             symlink: false,
         }
     }
@@ -63,6 +73,8 @@ pub struct Rig {
     pub link: Vec<LinkStats>,
     /// What the test received on `pipebot/attitude`.
     pub attitude: Vec<Attitude>,
+    /// What the test received on `pipebot/controller/status`.
+    pub status: Vec<ControllerStatus>,
     /// The daemon's configuration.
     pub config: Config,
     imu_sub: Subscriber<ImuSample>,
@@ -70,10 +82,15 @@ pub struct Rig {
     wheels_sub: Subscriber<WheelState>,
     link_sub: Subscriber<LinkStats>,
     attitude_sub: Subscriber<Attitude>,
-    cmd_pub: Publisher<MotorCommand>,
+    status_sub: Subscriber<ControllerStatus>,
+    cmd_pub: Option<Publisher<MotorCommand>>,
+    nav_pub: Publisher<NavCommand>,
     safety_pub: Publisher<SafetyState>,
-    /// Voltages the test publishes as the controller while `Some`.
+    /// Voltages the test publishes as the controller while `Some` (rigs without the
+    /// daemon's controller).
     pub command: Option<[f32; 3]>,
+    /// The command the test publishes as the navigator while `Some`.
+    pub nav: Option<NavCommand>,
     /// Whether the test publishes "armed" as the watchdog.
     pub armed: bool,
     next_cmd: Instant,
@@ -106,7 +123,10 @@ impl Rig {
         } else {
             None
         };
-        let plant = Box::new(SimplePlant::new(opts.plant));
+        let plant: Box<dyn Plant> = match opts.physical.take() {
+            Some(p) => Box::new(PhysicalPlant::new(p)),
+            None => Box::new(SimplePlant::new(opts.plant)),
+        };
         let vmcu = VirtualMcu::spawn(opts.vmcu, plant).expect("spawn the virtual MCU");
         let port: PathBuf = vmcu
             .link_path()
@@ -114,7 +134,15 @@ impl Rig {
             .unwrap_or_else(|| vmcu.port_path());
         opts.config.link.port = port.display().to_string();
         let b = bus.open("hil");
-        let node = McuNode::new(&b, &opts.config).expect("start the driver thread");
+        let node = match opts.controller {
+            Some(start) => McuNode::with_controller(&b, &opts.config, start),
+            None => McuNode::new(&b, &opts.config),
+        }
+        .expect("start the driver thread");
+        let cmd_pub = opts.controller.is_none().then(|| {
+            b.publisher(&topics::MOTOR_CMD, source::id(source::CONTROLLER, 0))
+                .unwrap()
+        });
         let now = Instant::now();
         Self {
             imu_sub: b.subscriber(&topics::IMU).unwrap(),
@@ -122,8 +150,10 @@ impl Rig {
             wheels_sub: b.subscriber(&topics::WHEELS).unwrap(),
             link_sub: b.subscriber(&topics::LINK).unwrap(),
             attitude_sub: b.subscriber(&topics::ATTITUDE).unwrap(),
-            cmd_pub: b
-                .publisher(&topics::MOTOR_CMD, source::id(source::CONTROLLER, 0))
+            status_sub: b.subscriber(&topics::CONTROLLER_STATUS).unwrap(),
+            cmd_pub,
+            nav_pub: b
+                .publisher(&topics::NAV, source::id(source::NAVIGATOR, 0))
                 .unwrap(),
             safety_pub: b
                 .publisher(&topics::SAFETY, source::id(source::WATCHDOG, 0))
@@ -135,8 +165,10 @@ impl Rig {
             wheels: Vec::new(),
             link: Vec::new(),
             attitude: Vec::new(),
+            status: Vec::new(),
             config: opts.config,
             command: None,
+            nav: None,
             armed: false,
             next_cmd: now,
             next_safety: now,
@@ -151,7 +183,15 @@ impl Rig {
     pub fn step(&mut self) {
         let now = Instant::now();
         let now_ns = pipebot_bus::monotonic_ns();
-        if let Some(volts) = self.command
+        if let Some(nav) = self.nav
+            && now >= self.next_cmd
+        {
+            self.next_cmd = now + 4 * CONTROL_PERIOD;
+            let mut n = nav;
+            n.header.stamp_ns = now_ns;
+            self.nav_pub.publish(n).unwrap();
+        }
+        if let (Some(volts), Some(cmd_pub)) = (self.command, self.cmd_pub.as_mut())
             && now >= self.next_cmd
         {
             self.next_cmd = now + CONTROL_PERIOD;
@@ -162,7 +202,7 @@ impl Rig {
                 ..Default::default()
             };
             c.header.stamp_ns = now_ns;
-            self.cmd_pub.publish(c).unwrap();
+            cmd_pub.publish(c).unwrap();
         }
         if self.armed && now >= self.next_safety {
             self.next_safety = now + SAFETY_PERIOD;
@@ -189,6 +229,9 @@ impl Rig {
         }
         while let Some(s) = self.attitude_sub.receive_copy().unwrap() {
             self.attitude.push(s);
+        }
+        while let Some(s) = self.status_sub.receive_copy().unwrap() {
+            self.status.push(s);
         }
         assert_eq!(
             self.imu_sub.missed(),
@@ -236,6 +279,20 @@ impl Rig {
         })
     }
 
+    /// Runs `f` on the physical plant inside the virtual MCU.
+    pub fn with_physical<R: Send + 'static>(
+        &self,
+        f: impl FnOnce(&mut PhysicalPlant) -> R + Send + 'static,
+    ) -> R {
+        self.vmcu.with_plant(move |p| {
+            let plant = p
+                .as_any_mut()
+                .downcast_mut::<PhysicalPlant>()
+                .expect("the rig's plant is the physical plant");
+            f(plant)
+        })
+    }
+
     /// Forgets what was collected so far.
     pub fn clear(&mut self) {
         self.imu.clear();
@@ -243,5 +300,6 @@ impl Rig {
         self.wheels.clear();
         self.link.clear();
         self.attitude.clear();
+        self.status.clear();
     }
 }

@@ -528,3 +528,95 @@ fn the_attitude_filter_runs_behind_the_imu_driver_and_reads_the_tilt() {
             .any(|x| x.header.stamp_ns == last_imu.header.stamp_ns)
     );
 }
+
+#[test]
+fn the_daemons_controller_holds_0_2_m_s_and_the_attitude_on_a_straight() {
+    use pipebot_msgs::{NavCommand, Phase};
+    use pipebot_plant::{PhysicalPlantParams, PlantNoise};
+    const IN: f64 = 0.0254;
+    let bus = TestBus::new();
+    let mut opts = RigOptions::new(Config::default());
+    // The physical plant with its mismatch to the controller's model: inertia 15 % off, 2 ms
+    // actuation delay, BMI160 noise and offsets, traction limits.
+    let mut plant = PhysicalPlantParams::straight(30.0, 14.0 * IN, 0.0, 0.0);
+    plant.noise = Some(PlantNoise::bmi160(9));
+    plant.inertia_error_fraction = 0.15;
+    plant.actuation_delay_s = 0.002;
+    opts.physical = Some(plant);
+    opts.controller = Some(pipebot_controller::StartPipe {
+        diameter_m: 14.0 * IN,
+        inclination_rad: 0.0,
+    });
+    let mut rig = Rig::start(&bus, opts);
+    rig.armed = true;
+    rig.wait_streaming();
+    rig.run_until("a valid attitude", Duration::from_secs(20), |r| {
+        r.attitude.last().is_some_and(|a| a.valid == 1)
+    });
+    let mut nav = NavCommand {
+        speed_m_s: 0.2,
+        hold_arc_length_m: f64::NAN,
+        diameter_m: 14.0 * IN,
+        config_index: u32::MAX,
+        ..NavCommand::default()
+    };
+    nav.phase = Phase::Track.into();
+    rig.nav = Some(nav);
+    rig.run_until("the controller tracking", Duration::from_secs(10), |r| {
+        r.status
+            .last()
+            .is_some_and(|s| s.phase == Phase::Track.into())
+    });
+    rig.run_for(Duration::from_secs(3));
+    rig.clear();
+    rig.run_for(Duration::from_secs(3));
+
+    // Speed from the encoder samples' own angles and stamps (odometry).
+    let r = rig.config.robot.wheel_radius_m;
+    let (first, last) = (rig.wheels.first().unwrap(), rig.wheels.last().unwrap());
+    let mean = |w: &pipebot_msgs::WheelState| w.angle_rad.iter().sum::<f64>() / 3.0;
+    let dt = (last.header.stamp_ns - first.header.stamp_ns) as f64 * 1e-9;
+    let v = r * (mean(last) - mean(first)) / dt;
+    assert!(dt > 2.0, "{dt} s of wheel samples");
+    assert!(
+        (v - 0.2).abs() < 0.2 * 0.03,
+        "odometry speed {v} m/s over {dt:.2} s"
+    );
+    // Attitude from the daemon's own estimate and from the plant's truth.
+    let worst = rig
+        .attitude
+        .iter()
+        .fold(0.0f64, |m, a| m.max(a.phi_rad.abs()).max(a.psi_rad.abs()));
+    assert!(
+        worst.to_degrees() < 2.0,
+        "estimate deviated {:.2}°",
+        worst.to_degrees()
+    );
+    let truth = rig.with_physical(|p| *p.state());
+    assert!(
+        truth.phi_rad.abs().to_degrees() < 2.0 && truth.psi_rad.abs().to_degrees() < 2.0,
+        "true φ {:.2}°, ψ {:.2}°",
+        truth.phi_rad.to_degrees(),
+        truth.psi_rad.to_degrees()
+    );
+    assert!(
+        (truth.v_m_s - 0.2).abs() < 0.02,
+        "true speed {} m/s",
+        truth.v_m_s
+    );
+    // Every IMU sample ran a control step: one status per attitude sample.
+    assert!(rig.status.len() + 2 >= rig.attitude.len());
+    let s = rig.status.last().unwrap();
+    eprintln!(
+        "HIL straight at 0.2 m/s: odometry {v:.4} m/s over {dt:.2} s, worst |φ|,|ψ| estimate {:.2}°, \
+         truth φ {:.2}° ψ {:.2}° v {:.4} m/s; status steps {} deadline misses {} invalid {} saturated {}",
+        worst.to_degrees(),
+        truth.phi_rad.to_degrees(),
+        truth.psi_rad.to_degrees(),
+        truth.v_m_s,
+        s.steps,
+        s.deadline_misses,
+        s.invalid_inputs,
+        s.saturated_steps
+    );
+}

@@ -16,7 +16,7 @@
 use nalgebra::{UnitQuaternion, Vector3};
 use pipebot_attitude::{MahonyConfig, MahonyFilter};
 use pipebot_config::Config;
-use pipebot_controller::{ControlInputs, ControlOutput, Controller, ControllerParams};
+use pipebot_controller::{ControlInputs, ControlOutput, Controller, ControllerParams, StartPipe};
 use pipebot_motor::EdgeSpeedEstimator;
 use pipebot_msgs::{Attitude, ImuSample, MotorMode, NavCommand, Phase, PhaseCode};
 use pipebot_plant::{Lockstep, PhysicalPlant, PhysicalPlantParams, PlantState};
@@ -72,7 +72,7 @@ impl ClosedLoop {
         let d0 = params
             .route
             .diameter_at(params.start_m)
-            .unwrap_or(config.robot.max_pipe_diameter_m);
+            .unwrap_or_else(|| StartPipe::of(None).diameter_m);
         let cp = ControllerParams::from_config(config, d0);
         Self::with_controller(config, params, cp)
     }
@@ -92,8 +92,12 @@ impl ClosedLoop {
             per >= 1 && ((per as f64) * PLANT_STEP_S - 1.0 / odr).abs() < 1e-9,
             "the IMU rate must be a whole number of 1 ms plant steps"
         );
-        let controller =
-            Controller::with_robot(controller, &config.robot).expect("controller gains");
+        assert!(
+            (config.control.rate_hz - odr).abs() < 1e-9,
+            "the lockstep chain runs the controller on every IMU sample: control.rate_hz must \
+             equal imu.odr_hz"
+        );
+        let controller = Controller::new(controller, &config.robot).expect("controller gains");
         let nav = NavCommand {
             config_index: u32::MAX,
             hold_arc_length_m: f64::NAN,

@@ -11,6 +11,7 @@ use pipebot_plant::{PhysicalPlantParams, PlantNoise};
 
 const IN: f64 = 0.0254;
 const DEG: f64 = std::f64::consts::PI / 180.0;
+const PI_2: f64 = std::f64::consts::FRAC_PI_2;
 
 /// The plant's deliberate mismatch: what the design model leaves out. The IMU has the
 /// BMI160's noise and gyro offset; its accelerometer offset is what remains after
@@ -244,4 +245,191 @@ fn the_tests_have_teeth() {
     let e1 = phase1_case(15.0, 18.0, Some(per_wheel.clone())).expect_err("phase 1 per wheel");
     let e2 = phase2_case(0.3, -9.0, -18.0, Some(per_wheel)).expect_err("phase 2 per wheel");
     eprintln!("per-wheel PIDs: phase 1: {e1}\nper-wheel PIDs: phase 2: {e2}");
+}
+
+/// What a phase-3 pass through a 90° bend showed (degrees and seconds, true state).
+#[derive(Debug)]
+struct BendPass {
+    /// Time from entering the bend to the error check's completion, s.
+    complete_after_s: f64,
+    /// Largest |roll| (rotation about x) from the bend's start to completion, degrees.
+    roll_deg: f64,
+    /// Largest |rotation about the axis that is not the turn's| over the same span, degrees.
+    off_axis_deg: f64,
+    /// Largest lag about the turn axis behind the pipe over the same span, degrees.
+    on_axis_deg: f64,
+    /// Time after completion until |φ|, |ψ| stay below 2° under phase 2, s.
+    cancelled_after_s: f64,
+}
+
+/// Drives through a 90° bend under phase 3 at `speed` m/s (the navigator's command as it
+/// would be given 0.8 m before the bend) and reports the pass.
+fn bend_pass(
+    d_m: f64,
+    rc_m: f64,
+    turn: &str,
+    speed: f64,
+    rule: pipebot_config::Steering,
+) -> Result<BendPass, String> {
+    let plane = match turn {
+        "left" => 0.0,
+        "up" => 90.0 * DEG,
+        "right" => 180.0 * DEG,
+        _ => -90.0 * DEG,
+    };
+    let before = 0.8;
+    let params = mismatched(
+        PhysicalPlantParams::bend(d_m, rc_m, 90.0, turn, before, 3.0),
+        5,
+    );
+    let mut config = Config::default();
+    config.control.steering = rule;
+    let mut cl = ClosedLoop::new(&config, params);
+    assert!(cl.align_held(3.0, 0.0, 0.0));
+    let (_, _, yaw) = pipebot_attitude::euler_zyx(&cl.filter.orientation());
+    cl.filter.set_pipe_frame(0.0, yaw);
+    let s0 = cl.plant().state().s_m;
+    cl.nav.phase = pipebot_msgs::PhaseCode::from(Phase::Steer);
+    cl.nav.speed_m_s = speed;
+    cl.nav.turn_angle_rad = 90.0 * DEG;
+    cl.nav.turn_plane_rad = plane;
+    cl.nav.bend_radius_m = rc_m;
+    cl.nav.turn_start_m = before - s0;
+    cl.nav.diameter_m = d_m;
+    cl.nav.config_index = 0;
+    let bend_end = before + rc_m * 90.0 * DEG;
+    let vertical = matches!(turn, "up" | "down");
+    let mut rec = Vec::new();
+    let limit = 2.0 * (bend_end + 1.5) / speed + 5.0;
+    let mut t = 0.0;
+    while t < limit {
+        cl.run(0.1, |r| rec.push(*r));
+        t += 0.1;
+        let done = rec.iter().position(|r| r.output.status.turn_status == 3);
+        if let Some(i) = done
+            && rec.last().unwrap().t_s > rec[i].t_s + 3.0
+        {
+            break;
+        }
+    }
+    let entered = rec
+        .iter()
+        .find(|r| r.truth.s_m >= before)
+        .ok_or_else(|| format!("{turn} D {d_m}: never reached the bend"))?
+        .t_s;
+    let done = rec
+        .iter()
+        .find(|r| r.output.status.turn_status == 3)
+        .ok_or_else(|| {
+            let last = rec.last().unwrap();
+            format!(
+                "{turn} D {d_m} Rc {rc_m}: turn not completed: status {}, reached {:.1}°, s {:.2} m of bend end {:.2} m, φ {:.1}° ψ {:.1}°",
+                last.output.status.turn_status,
+                f64::from(last.output.status.turn_reached_rad) / DEG,
+                last.truth.s_m,
+                bend_end,
+                last.truth.phi_rad / DEG,
+                last.truth.psi_rad / DEG
+            )
+        })?
+        .t_s;
+    let span = rec.iter().filter(|r| r.t_s >= entered && r.t_s <= done);
+    let (mut roll, mut off, mut on) = (0.0f64, 0.0f64, 0.0f64);
+    for r in span {
+        let (on_axis, off_axis) = if vertical {
+            (r.truth.phi_rad, r.truth.psi_rad)
+        } else {
+            (r.truth.psi_rad, r.truth.phi_rad)
+        };
+        roll = roll.max(r.truth.roll_rad.abs());
+        off = off.max(off_axis.abs());
+        on = on.max(on_axis.abs());
+    }
+    let after: Vec<Record> = rec.iter().filter(|r| r.t_s >= done).copied().collect();
+    let cancelled = settle_time(&after, done, 2.0 * DEG)
+        .ok_or_else(|| format!("{turn} D {d_m}: deviation not cancelled after the turn"))?;
+    Ok(BendPass {
+        complete_after_s: done - entered,
+        roll_deg: roll / DEG,
+        off_axis_deg: off / DEG,
+        on_axis_deg: on / DEG,
+        cancelled_after_s: cancelled,
+    })
+}
+
+#[test]
+fn phase3_passes_the_papers_bend_and_t_junction_with_smaller_residuals() {
+    use pipebot_config::Steering;
+    // Fig. 12: 90° bend, Ri 12 in, Ro 24 in (D 12 in, Rc 18 in), φd = −90° (up), 10 in/s;
+    // paper: x 0.66°, z 13.33°. T-junction: Ri 14 in, Ro 28 in (D 14 in, Rc 21 in), φd = +90°
+    // (down), 15 in/s; paper: x 1.21°, z 22.46°.
+    let cases = [
+        ("bend", 12.0, 18.0, "up", 10.0, 0.66, 13.33),
+        ("T", 14.0, 21.0, "down", 15.0, 1.21, 22.46),
+    ];
+    for (name, d, rc, turn, v, x_max, z_max) in cases {
+        for rule in [Steering::Exact, Steering::Table6] {
+            let p = bend_pass(d * IN, rc * IN, turn, v * IN, rule).unwrap();
+            eprintln!("{name} ({rule:?}): {p:?}");
+            assert!(p.roll_deg <= x_max, "{name} {rule:?}: roll {p:?}");
+            assert!(p.off_axis_deg <= z_max, "{name} {rule:?}: off-axis {p:?}");
+            assert!(p.cancelled_after_s <= 2.0, "{name} {rule:?}: {p:?}");
+            // Completed right where the bend ends (its length at the passing speed), the
+            // body never lagging the pipe by more than a few degrees.
+            let pass_s = rc * IN * 90.0 * DEG / (v * IN);
+            assert!(p.complete_after_s < pass_s + 0.5, "{name} {rule:?}: {p:?}");
+            assert!(p.on_axis_deg < 5.0, "{name} {rule:?}: {p:?}");
+        }
+    }
+}
+
+#[test]
+fn phase3_passes_bends_across_the_robots_range() {
+    for d_in in [9.0, 12.0, 14.0, 17.0, 20.0] {
+        for turn in ["left", "up", "right", "down"] {
+            let d = d_in * IN;
+            let p = bend_pass(d, 1.5 * d, turn, 0.2, pipebot_config::Steering::Exact)
+                .unwrap_or_else(|e| panic!("{e}"));
+            eprintln!("{d_in} in {turn}: {p:?}");
+            assert!(
+                p.off_axis_deg < 10.0 && p.on_axis_deg < 10.0 && p.cancelled_after_s <= 2.0,
+                "{d_in} in {turn}: {p:?}"
+            );
+            assert!(
+                p.complete_after_s < 1.5 * d * PI_2 / 0.2 + 0.5,
+                "{d_in} in {turn}: {p:?}"
+            );
+        }
+    }
+}
+
+#[test]
+fn phase_transitions_are_bumpless() {
+    // Track at 0.25 m/s, hold (phase 1), track again: across each switch the common-mode
+    // voltage moves no more than in a normal step, and the robot neither jerks nor rolls back.
+    let mut cl = deviated(mismatched(straight_14in(0.0, -0.3), 13), 0.0, 0.0, None);
+    cl.command(Phase::Track, 0.25);
+    let mut rec = Vec::new();
+    cl.run(4.0, |r| rec.push(*r));
+    let switch1 = rec.len();
+    cl.command(Phase::Stabilise, 0.0);
+    cl.run(4.0, |r| rec.push(*r));
+    let switch2 = rec.len();
+    cl.command(Phase::Track, 0.25);
+    cl.run(4.0, |r| rec.push(*r));
+    let vc = |i: usize| f64::from(rec[i].output.status.common_v);
+    // The largest step-to-step change in steady tracking, as the yardstick.
+    let normal = (switch1 - 200..switch1 - 1)
+        .map(|i| (vc(i + 1) - vc(i)).abs())
+        .fold(0.0, f64::max);
+    for (name, at) in [("track → hold", switch1), ("hold → track", switch2)] {
+        let jump = (vc(at) - vc(at - 1)).abs();
+        eprintln!("{name}: common-mode step {jump:.3} V (steady tracking: up to {normal:.3} V)");
+        assert!(jump <= normal.max(0.05) * 3.0, "{name}: {jump} V jump");
+    }
+    // Phase 1 stops the robot from 0.25 m/s without rolling back against the flow.
+    let stop = &rec[switch1..switch2];
+    let s_min = stop.iter().map(|r| r.truth.s_m).fold(f64::MAX, f64::min);
+    let s_end = stop.last().unwrap().truth.s_m;
+    assert!(s_end - s_min < 0.01, "rolled back {} m", s_end - s_min);
 }

@@ -7,7 +7,9 @@
 //! them, sends what they queue, applies the motor commands and safety states from the bus to
 //! the motor driver, and publishes `pipebot/imu`, `pipebot/range`, `pipebot/wheels` and
 //! `pipebot/link`. The attitude filter runs right behind the IMU driver on the same wake-up
-//! and publishes `pipebot/attitude`.
+//! and publishes `pipebot/attitude`; with [`McuNode::with_controller`] the motion controller
+//! runs right behind it ([`pipebot_controller::ControllerService`]) and its motor command goes
+//! out through the safety gate in the same wake-up.
 //!
 //! The per-frame path allocates nothing and logs nothing: failures are counted
 //! ([`NodeCounters`]) and state changes are logged.
@@ -19,6 +21,7 @@ use pipebot_attitude::{MahonyConfig, MahonyFilter};
 use pipebot_bmi160::{Bmi160, Bmi160Options, Bmi160State};
 use pipebot_bus::{Bus, BusError, Publisher, Subscriber};
 use pipebot_config::Config;
+use pipebot_controller::{ControllerService, StartPipe};
 use pipebot_link::{LinkCtx, LinkEvent, SerialLink};
 use pipebot_motor::{MotorDriver, MotorDriverConfig, MotorState};
 use pipebot_msgs::{
@@ -56,6 +59,7 @@ struct Devices {
     imu_pub: Publisher<ImuSample>,
     range_pub: Publisher<RangeSample>,
     wheels_pub: Publisher<WheelState>,
+    control: Option<ControllerService>,
     counters: NodeCounters,
 }
 
@@ -85,6 +89,13 @@ impl Devices {
                         publish(&mut self.imu_pub, s, &mut self.counters);
                         let a = self.attitude.update(&s);
                         publish(&mut self.attitude_pub, a, &mut self.counters);
+                        if let Some(c) = self.control.as_mut()
+                            && let Some(turn) = c.on_attitude(&s, &a, ctx.now_ns)
+                        {
+                            // A bend passed: the filter's pipe frame follows it.
+                            self.attitude.turn_pipe_frame(&turn);
+                            c.attitude_rebased();
+                        }
                     }
                 }
                 Message::I2cReadReply(r) => self.imu.on_i2c_read_reply(r, ctx.now_ns, ctx.outbox),
@@ -96,6 +107,9 @@ impl Devices {
                 Message::EncoderCounts(c) => {
                     let s = self.motor.on_encoder_counts(c, frame.time_us, ctx.clock);
                     publish(&mut self.wheels_pub, s, &mut self.counters);
+                    if let Some(ctl) = self.control.as_mut() {
+                        ctl.on_wheels(&s);
+                    }
                 }
                 Message::Status(s) => self.motor.on_status(s),
                 Message::Nack(n) => self.on_nack(n, ctx.now_ns, ctx.outbox),
@@ -161,12 +175,30 @@ pub enum NodeError {
     /// The IMU configuration is not usable.
     #[error("imu: {0}")]
     Imu(#[from] pipebot_bmi160::Bmi160ConfigError),
+    /// The controller could not start.
+    #[error("controller: {0}")]
+    Controller(#[from] pipebot_controller::ServiceError),
 }
 
 impl McuNode {
     /// Builds the driver thread's state on `bus` (call on the thread that will run it: bus
     /// ports are bound to their thread).
     pub fn new(bus: &Bus, config: &Config) -> Result<Self, NodeError> {
+        Self::build(bus, config, None)
+    }
+
+    /// As [`McuNode::new`] with the motion controller in the thread, set up for the pipe the
+    /// robot starts in (the attitude's pipe frame gets its inclination). The controller is
+    /// then the one publisher of `pipebot/motor/cmd`.
+    pub fn with_controller(
+        bus: &Bus,
+        config: &Config,
+        start: StartPipe,
+    ) -> Result<Self, NodeError> {
+        Self::build(bus, config, Some(start))
+    }
+
+    fn build(bus: &Bus, config: &Config, start: Option<StartPipe>) -> Result<Self, NodeError> {
         let link = SerialLink::new(&config.link)?;
         let imu = Bmi160::new(&config.imu, Bmi160Options::default())?;
         let range = Hcsr04::new(&config.sonar);
@@ -178,15 +210,24 @@ impl McuNode {
                 ..MotorDriverConfig::default()
             },
         );
+        let mut attitude = MahonyFilter::new(MahonyConfig::from_config(config));
+        let control = match start {
+            Some(start) => {
+                attitude.set_pipe_frame(start.inclination_rad, 0.0);
+                Some(ControllerService::new(bus, config, start)?)
+            }
+            None => None,
+        };
         let devices = Devices {
             imu,
-            attitude: MahonyFilter::new(MahonyConfig::from_config(config)),
+            attitude,
             attitude_pub: bus.publisher(&topics::ATTITUDE, source::id(source::ATTITUDE, 0))?,
             range,
             motor,
             imu_pub: bus.publisher(&topics::IMU, source::id(source::BMI160, 0))?,
             range_pub: bus.publisher(&topics::RANGE, source::id(source::HCSR04, 0))?,
             wheels_pub: bus.publisher(&topics::WHEELS, source::id(source::MOTOR, 0))?,
+            control,
             counters: NodeCounters::default(),
         };
         let now = Instant::now();
@@ -215,6 +256,9 @@ impl McuNode {
         let now = Instant::now();
         let now_ns = pipebot_bus::monotonic_ns();
 
+        if let Some(c) = self.devices.control.as_mut() {
+            c.poll(now_ns);
+        }
         // The newest safety state first, so a disarm applies to this very command.
         if let Ok(Some(s)) = self.safety.latest() {
             self.devices.motor.on_safety(&s, now_ns);
@@ -300,6 +344,11 @@ impl McuNode {
     /// The range driver.
     pub fn range(&self) -> &Hcsr04 {
         &self.devices.range
+    }
+
+    /// The controller, when it runs in this thread.
+    pub fn controller(&self) -> Option<&ControllerService> {
+        self.devices.control.as_ref()
     }
 
     /// Hot-path failure counters.

@@ -385,7 +385,9 @@ bus_message! {
         /// Phase 2: speed to track along the pipe, m/s (negative = backwards); phase 3: the
         /// centreline speed through the bend.
         pub speed_m_s: f64,
-        /// Phase 1: arc length to hold, m (NaN: hold where phase 1 began).
+        /// Phase 1: arc length to hold, m (NaN: where phase 1 began). The controller holds the
+        /// odometry position where phase 1 began; correcting it to this arc length needs the
+        /// localizer and is the navigator's job (it commands a short phase 2 first).
         pub hold_arc_length_m: f64,
         /// Phase 3: rotation to perform, rad (positive about the bend's axis).
         pub turn_angle_rad: f64,

@@ -256,6 +256,17 @@ impl MahonyFilter {
             * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -inclination_rad);
     }
 
+    /// Turns the pipe frame by `rotation` (expressed in the current pipe frame): after a bend
+    /// the new segment's frame is the old one turned by the bend (exact for any bend plane,
+    /// where a heading and an inclination would meet the z-y-x singularity of a vertical
+    /// pipe). The kept inclination and heading are re-derived from the new frame.
+    pub fn turn_pipe_frame(&mut self, rotation: &UnitQuaternion<f64>) {
+        self.q_pipe *= rotation;
+        let (_, pitch, yaw) = euler_zyx(&self.q_pipe);
+        self.pipe_inclination_rad = -pitch;
+        self.pipe_heading_rad = yaw;
+    }
+
     /// Sets the robot's current heading (z-y-x yaw of the navigation-frame orientation) as the
     /// pipe's heading, keeping the inclination: after a configuration has been passed, the
     /// robot is taken to be aligned with the new segment, so ψ reads 0.

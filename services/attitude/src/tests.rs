@@ -408,3 +408,38 @@ fn from_config_follows_the_odr() {
     assert_eq!(m.stationary_samples, 80);
     assert_eq!(m.kp, MahonyConfig::default().kp);
 }
+
+#[test]
+fn turning_the_pipe_frame_up_a_riser_keeps_phi_and_psi_small() {
+    // Level, then a 90° bend up: a rotation of −90° about the robot's y (nose up).
+    let mut f = MahonyFilter::new(MahonyConfig::default());
+    let q0 = UnitQuaternion::identity();
+    let t = rest(&mut f, 1, 150, &q0, Vector3::zeros());
+    let (t, q) = rotate(
+        &mut f,
+        t,
+        q0,
+        Vector3::new(0.0, -std::f64::consts::FRAC_PI_2, 0.0),
+        1.0,
+    );
+    // Relative to the level frame the z-y-x pitch sits at its singularity.
+    assert!(
+        (deg(f.last().phi_rad) + 90.0).abs() < 0.5,
+        "{}",
+        deg(f.last().phi_rad)
+    );
+    let bend = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -std::f64::consts::FRAC_PI_2);
+    f.turn_pipe_frame(&bend);
+    assert!((deg(f.pipe_inclination_rad()) - 90.0).abs() < 1e-6);
+    // A further 2° nose-down relative to the riser (no gyro rate: the accelerometer pulls
+    // the estimate over with τ = 1/kp = 1 s) reads φ = +2°, ψ ≈ 0.
+    let q2 = q * zyx(0.0, 2f64.to_radians(), 0.0);
+    rest(&mut f, t, 1500, &q2, Vector3::zeros());
+    let att = f.last();
+    assert!(
+        (deg(att.phi_rad) - 2.0).abs() < 0.1,
+        "phi {}",
+        deg(att.phi_rad)
+    );
+    assert!(deg(att.psi_rad).abs() < 0.1, "psi {}", deg(att.psi_rad));
+}

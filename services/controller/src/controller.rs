@@ -91,8 +91,8 @@ pub struct ControllerParams {
 }
 
 impl ControllerParams {
-    /// From the daemon configuration; `diameter_m` is the pipe at the start (the route's first
-    /// segment, or the middle of the robot's range without a route).
+    /// From the daemon configuration; `diameter_m` is the pipe at the start (see
+    /// [`crate::StartPipe::of`]). The hold PID shares the speed PID's derivative filter.
     pub fn from_config(config: &Config, diameter_m: f64) -> Self {
         let c = &config.control;
         Self {
@@ -196,13 +196,9 @@ pub struct Controller {
 }
 
 impl Controller {
-    /// Builds the controller and solves its gain schedule (allocates; call at start-up).
-    pub fn new(params: ControllerParams) -> Result<Self, LqrError> {
-        Self::with_robot(params, &pipebot_config::RobotConfig::default())
-    }
-
-    /// As [`Controller::new`] with the robot's inertias and diameter range from `robot`.
-    pub fn with_robot(
+    /// Builds the controller for `robot` (its inertias and diameter range shape the gain
+    /// schedule) and solves the schedule (allocates; call at start-up).
+    pub fn new(
         params: ControllerParams,
         robot: &pipebot_config::RobotConfig,
     ) -> Result<Self, LqrError> {
@@ -234,7 +230,7 @@ impl Controller {
 
     /// From the daemon configuration (robot, motor, control) at the starting diameter.
     pub fn from_config(config: &Config, diameter_m: f64) -> Result<Self, LqrError> {
-        Self::with_robot(
+        Self::new(
             ControllerParams::from_config(config, diameter_m),
             &config.robot,
         )
@@ -297,18 +293,14 @@ impl Controller {
         }
         self.last_common_v = 0.0;
         self.v_ref = 0.0;
-        let phase = self.phase;
         self.phase = Phase::Idle;
         let mut status = self.status;
         status.header.stamp_ns = stamp_ns;
         status.steps += 1;
-        status.phase = PhaseCode::from(phase);
+        status.phase = PhaseCode::from(Phase::Idle);
         status.flags = flags;
         status.diff_torque_nm = [0.0; 3];
         status.common_v = 0.0;
-        if flags & (CONTROL_FLAG_ATTITUDE_INVALID | CONTROL_FLAG_INPUT_STALE) != 0 {
-            status.invalid_inputs += 1;
-        }
         self.status = status;
         let mut command = MotorCommand {
             volts: [0.0; 3],
@@ -328,6 +320,12 @@ impl Controller {
     /// command timeout would brake a moment later anyway; this keeps the status honest).
     pub fn deadline_missed(&mut self, now_ns: u64) -> ControlOutput {
         self.status.deadline_misses += 1;
+        self.brake(now_ns, CONTROL_FLAG_INPUT_STALE)
+    }
+
+    /// The wheel (or other) inputs are stale: counts an invalid input and brakes.
+    pub fn inputs_stale(&mut self, now_ns: u64) -> ControlOutput {
+        self.status.invalid_inputs += 1;
         self.brake(now_ns, CONTROL_FLAG_INPUT_STALE)
     }
 
@@ -428,6 +426,7 @@ impl Controller {
             .all(|v| v.is_finite())
             && inp.attitude.coords.iter().all(|v| v.is_finite());
         if !inp.attitude_valid || !finite {
+            self.status.invalid_inputs += 1;
             return self.brake(inp.stamp_ns, CONTROL_FLAG_ATTITUDE_INVALID);
         }
 

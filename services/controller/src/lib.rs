@@ -9,16 +9,20 @@
 //! * [`steering`]: phase 3's wheel-speed rules and the error check.
 //! * [`controller`]: the three phases on the common and differential modes, one `step` per
 //!   sample.
+//! * [`service`]: the controller on the bus (`pipebot/nav` in; `pipebot/motor/cmd` and
+//!   `pipebot/controller/status` out), hosted by the driver thread or its own process.
 
 pub mod controller;
 pub mod lqr;
 pub mod motor;
 pub mod pid;
 pub mod schedule;
+pub mod service;
 pub mod steering;
 
 pub use controller::{ControlInputs, ControlOutput, Controller, ControllerParams, MixMode};
 pub use motor::MotorInversion;
 pub use pid::{Pid, PidGains};
 pub use schedule::GainSchedule;
+pub use service::{ControllerService, ServiceError, StartPipe};
 pub use steering::{SteeringRule, Turn, TurnCheck, TurnStatus};
