@@ -60,6 +60,12 @@ macro_rules! with_topic {
         } else if name == topics::CONTROLLER_STATUS.name {
             let $t = topics::CONTROLLER_STATUS;
             $body
+        } else if name == topics::MISSION_STATUS.name {
+            let $t = topics::MISSION_STATUS;
+            $body
+        } else if name == topics::MEASURE.name {
+            let $t = topics::MEASURE;
+            $body
         } else {
             Err(unknown_topic(name))
         }

@@ -347,9 +347,24 @@ bus_message! {
     }
 }
 
+code_enum! {
+    /// What the localizer is doing.
+    LocalizerState / LocalizerStateCode {
+        /// No route or no wheel data yet.
+        Idle = 0,
+        /// Particles spread (global start or after a recovery); not yet converged.
+        Converging = 1,
+        /// Converged and tracking.
+        Tracking = 2,
+        /// The measurements stopped fitting the estimate (kidnapped or map wrong); particles
+        /// are being re-spread to recover.
+        Lost = 3,
+    }
+}
+
 bus_message! {
     /// Position estimate along the route (`pipebot/pose`, per wheel report and per range update).
-    PoseEstimate, type_name = "pipebot.PoseEstimate.v1", version = 1, size = 72,
+    PoseEstimate, type_name = "pipebot.PoseEstimate.v2", version = 2, size = 80,
     {
         /// Sample header.
         pub header: Header,
@@ -367,12 +382,17 @@ bus_message! {
         pub segment: u32,
         /// Index of the next configuration in the route map (`u32::MAX`: none).
         pub next_config: u32,
+        /// Mean likelihood of the last range measurement under the particles (a sudden drop
+        /// that persists means the estimate is wrong).
+        pub likelihood: f32,
         /// Kind of the next configuration.
         pub next_kind: ConfigKindCode,
         /// 1 when the filter has converged (spread below the configured threshold).
         pub converged: u8,
+        /// What the localizer is doing.
+        pub state: LocalizerStateCode,
         /// Reserved, zero.
-        pub reserved: [u8; 2],
+        pub reserved: [u8; 5],
     }
 }
 
@@ -628,5 +648,138 @@ bus_message! {
         pub flags: u8,
         /// Reserved, zero.
         pub reserved: u8,
+    }
+}
+
+code_enum! {
+    /// The mission's state (the paper's fig. 15).
+    MissionState / MissionStateCode {
+        /// No mission.
+        Idle = 0,
+        /// Waiting for the attitude and the localizer before moving off.
+        Starting = 1,
+        /// Phase 2 along a straight.
+        Travelling = 2,
+        /// Phase 1 at a stop mark, dwelling (measurements).
+        Dwelling = 3,
+        /// Phase 3 through a configuration.
+        Steering = 4,
+        /// Paused by an operator: stopped stabilised.
+        Paused = 5,
+        /// Reached B and stopped stabilised.
+        Completed = 6,
+        /// Stopped: the mission cannot go on (reason given).
+        Failed = 7,
+        /// Aborted by an operator: stopped stabilised.
+        Aborted = 8,
+    }
+}
+
+bus_message! {
+    /// The navigator's mission status (`pipebot/mission/status`, about 10 Hz and on changes).
+    MissionStatus, type_name = "pipebot.MissionStatus.v1", version = 1, size = 144,
+    {
+        /// Sample header.
+        pub header: Header,
+        /// Estimated arc length travelled from A, m.
+        pub arc_length_m: f64,
+        /// Length of the route to B's stop mark, m.
+        pub route_length_m: f64,
+        /// Time since the mission started, s.
+        pub elapsed_s: f64,
+        /// Estimated time to B at the mission speed, dwells included, s.
+        pub eta_s: f64,
+        /// Progress along the route, 0–1.
+        pub progress: f32,
+        /// Mission number since the daemon started (0: none yet).
+        pub mission_id: u32,
+        /// Index of the configuration being approached or passed (`u32::MAX`: none; the
+        /// configuration count: B).
+        pub config_index: u32,
+        /// Configurations on the route.
+        pub config_count: u32,
+        /// Stops made so far.
+        pub stops_done: u32,
+        /// State.
+        pub state: MissionStateCode,
+        /// Reserved, zero.
+        pub reserved: [u8; 3],
+        /// Why the mission failed or was refused, or what it is doing.
+        pub detail: FixedStr<64>,
+    }
+}
+
+bus_message! {
+    /// The measurement hook (`pipebot/mission/measure`): the robot stopped stabilised at a
+    /// configuration's mark (`started` = 1) or moves on (`started` = 0).
+    MeasureEvent, type_name = "pipebot.MeasureEvent.v1", version = 1, size = 88,
+    {
+        /// Sample header.
+        pub header: Header,
+        /// Estimated arc length of the stop, m.
+        pub arc_length_m: f64,
+        /// Its standard deviation, m.
+        pub std_m: f64,
+        /// Dwell planned at this stop, s.
+        pub dwell_s: f64,
+        /// Configuration index (the configuration count: B).
+        pub config_index: u32,
+        /// 1 at the dwell's start, 0 at its end.
+        pub started: u8,
+        /// Reserved, zero.
+        pub reserved: [u8; 3],
+        /// The measurement the map asks for (`"water-quality"`, …; empty: none).
+        pub measure: FixedStr<32>,
+    }
+}
+
+code_enum! {
+    /// What a mission request asks for.
+    MissionAction / MissionActionCode {
+        /// Report the status only.
+        Status = 0,
+        /// Start a mission on the route file `route_path` (empty: the configured route).
+        Start = 1,
+        /// Stop stabilised where the robot is, keeping the mission.
+        Pause = 2,
+        /// Go on after a pause.
+        Resume = 3,
+        /// End the mission, stopped stabilised.
+        Abort = 4,
+    }
+}
+
+bus_message! {
+    /// A request to the navigator's mission service (`pipebot/mission/control`,
+    /// request-response).
+    MissionRequest, type_name = "pipebot.MissionRequest.v1", version = 1, size = 280,
+    {
+        /// Sample header.
+        pub header: Header,
+        /// Mission speed along straights, m/s (0: the configured default).
+        pub speed_m_s: f64,
+        /// What to do.
+        pub action: MissionActionCode,
+        /// Reserved, zero.
+        pub reserved: [u8; 7],
+        /// Route map file for `Start`, absolute (the requesting tool resolves it).
+        pub route_path: FixedStr<240>,
+    }
+}
+
+bus_message! {
+    /// The navigator's answer to a [`MissionRequest`].
+    MissionReply, type_name = "pipebot.MissionReply.v1", version = 1, size = 280,
+    {
+        /// Sample header.
+        pub header: Header,
+        /// The mission status after the request.
+        pub status: MissionStatus,
+        /// 1 when the request was carried out, 0 when refused.
+        pub accepted: u8,
+        /// Reserved, zero.
+        pub reserved: [u8; 7],
+        /// Why it was refused, or what was done (e.g. the route's file:line error).
+        pub message: FixedStr<104>,
     }
 }

@@ -127,8 +127,14 @@ pub const LINK: Topic<LinkStats> = Topic::new("pipebot/link", Qos::stream(8, 2))
 pub const CONTROLLER_STATUS: Topic<ControllerStatus> =
     Topic::new("pipebot/controller/status", Qos::stream(8, 2));
 
+/// The navigator's mission status.
+pub const MISSION_STATUS: Topic<MissionStatus> =
+    Topic::new("pipebot/mission/status", Qos::stream(8, 2));
+/// The measurement hook: stops at a mark and departures.
+pub const MEASURE: Topic<MeasureEvent> = Topic::new("pipebot/mission/measure", Qos::stream(8, 2));
+
 /// Every pipebot topic.
-pub const ALL: [TopicInfo; 11] = [
+pub const ALL: [TopicInfo; 13] = [
     IMU.info(),
     RANGE.info(),
     WHEELS.info(),
@@ -137,6 +143,8 @@ pub const ALL: [TopicInfo; 11] = [
     NAV.info(),
     MOTOR_CMD.info(),
     CONTROLLER_STATUS.info(),
+    MISSION_STATUS.info(),
+    MEASURE.info(),
     SAFETY.info(),
     HEARTBEAT.info(),
     LINK.info(),
