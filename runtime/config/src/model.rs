@@ -28,6 +28,10 @@ pub struct Config {
     pub motor: MotorConfig,
     /// Motion control loop.
     pub control: ControlConfig,
+    /// Particle-filter localizer.
+    pub localizer: LocalizerConfig,
+    /// Navigator and missions.
+    pub mission: MissionConfig,
     /// Route map.
     pub route: RouteConfig,
     /// The virtual MCU and its plant (`pipebot sim`, `pipebot run --sim`, the HIL tests).
@@ -578,6 +582,119 @@ impl Default for RouteConfig {
     fn default() -> Self {
         Self {
             map: PathBuf::new(),
+        }
+    }
+}
+
+/// How the localizer's particles start.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum LocalizerInit {
+    /// At the insertion point A with `init_std_m`.
+    Insertion,
+    /// Uniform over the first segment (position unknown).
+    Global,
+}
+
+/// `[localizer]`: the particle filter over arc length along the route.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LocalizerConfig {
+    /// Number of particles (2000 suits a Raspberry Pi class CPU at the wheel rate).
+    pub particles: u32,
+    /// Seed of the filter's random numbers (the same seed and inputs: the same estimate).
+    pub seed: u64,
+    /// Where the particles start.
+    pub init: LocalizerInit,
+    /// Spread of the start at the insertion point, m.
+    pub init_std_m: f64,
+    /// Odometry noise: standard deviation per metre travelled (wheel slip), fraction.
+    pub slip_noise_fraction: f64,
+    /// How far the map's straights may be off, as a fraction of their length (the filter
+    /// keeps at least this uncertainty on odometry alone).
+    pub map_error_fraction: f64,
+    /// Resample when the effective sample size falls below this fraction of the particles.
+    pub resample_ess_fraction: f64,
+    /// The estimate counts as converged below this standard deviation, m.
+    pub converged_std_m: f64,
+    /// Beam model: standard deviation of a hit around the expected range, m.
+    pub sigma_hit_m: f64,
+    /// Beam model: weight of a hit.
+    pub z_hit: f64,
+    /// Beam model: weight of an unexpected short reading (debris, a step).
+    pub z_short: f64,
+    /// Beam model: weight of a max-range reading (no echo).
+    pub z_max: f64,
+    /// Beam model: weight of a random reading.
+    pub z_rand: f64,
+    /// Beam model: rate of the short readings' exponential, 1/m.
+    pub lambda_short: f64,
+    /// Consecutive range updates with a mean likelihood below `lost_likelihood` before the
+    /// estimate is declared lost (kidnapped) and recovered.
+    pub lost_after: u32,
+    /// Mean measurement likelihood below which an update counts toward `lost_after`.
+    pub lost_likelihood: f64,
+}
+
+impl Default for LocalizerConfig {
+    fn default() -> Self {
+        Self {
+            particles: 2000,
+            seed: 1,
+            init: LocalizerInit::Insertion,
+            init_std_m: 0.02,
+            slip_noise_fraction: 0.01,
+            map_error_fraction: 0.05,
+            resample_ess_fraction: 0.5,
+            converged_std_m: 0.05,
+            sigma_hit_m: 0.02,
+            z_hit: 0.8,
+            z_short: 0.05,
+            z_max: 0.05,
+            z_rand: 0.1,
+            lambda_short: 1.0,
+            lost_after: 5,
+            lost_likelihood: 0.05,
+        }
+    }
+}
+
+/// `[mission]`: the navigator's mission from A to B.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct MissionConfig {
+    /// Speed along straights, m/s.
+    pub speed_m_s: f64,
+    /// Speed through bends and T-junctions (phase 3), m/s (the paper: 10 in/s).
+    pub steer_speed_m_s: f64,
+    /// Speed for the last approach to a stop mark, m/s.
+    pub approach_speed_m_s: f64,
+    /// Distance before a stop mark where the approach speed begins, m.
+    pub approach_distance_m: f64,
+    /// Latency from a wheel or range measurement to the motors acting on it, s (the navigator
+    /// stops this much earlier at speed).
+    pub latency_s: f64,
+    /// Start the configured route's mission when the daemon starts (`run --sim` does).
+    pub autostart: bool,
+    /// Cap on each dwell, s (0: as the map says); the simulated default network uses short
+    /// dwells anyway.
+    pub max_dwell_s: f64,
+    /// A stop is made only once the estimate's standard deviation is below this, m; with a
+    /// larger one the robot creeps at the approach speed until it is (or passes the mark).
+    pub stop_std_m: f64,
+}
+
+impl Default for MissionConfig {
+    fn default() -> Self {
+        Self {
+            speed_m_s: 0.2,
+            steer_speed_m_s: 0.254,
+            approach_speed_m_s: 0.05,
+            approach_distance_m: 0.1,
+            latency_s: 0.02,
+            autostart: false,
+            max_dwell_s: 0.0,
+            stop_std_m: 0.05,
         }
     }
 }

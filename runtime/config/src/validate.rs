@@ -243,6 +243,71 @@ impl Config {
             "m/s²",
         )?;
 
+        let lo = &self.localizer;
+        range(
+            "localizer.particles",
+            lo.particles.into(),
+            10.0,
+            1_000_000.0,
+            "",
+        )?;
+        positive("localizer.init_std_m", lo.init_std_m, "m")?;
+        non_negative("localizer.slip_noise_fraction", lo.slip_noise_fraction, "")?;
+        range(
+            "localizer.map_error_fraction",
+            lo.map_error_fraction,
+            0.0,
+            0.5,
+            "",
+        )?;
+        range(
+            "localizer.resample_ess_fraction",
+            lo.resample_ess_fraction,
+            0.0,
+            1.0,
+            "",
+        )?;
+        positive("localizer.converged_std_m", lo.converged_std_m, "m")?;
+        positive("localizer.sigma_hit_m", lo.sigma_hit_m, "m")?;
+        for (key, v) in [
+            ("localizer.z_hit", lo.z_hit),
+            ("localizer.z_short", lo.z_short),
+            ("localizer.z_max", lo.z_max),
+            ("localizer.z_rand", lo.z_rand),
+        ] {
+            non_negative(key, v, "")?;
+        }
+        if lo.z_hit + lo.z_short + lo.z_max + lo.z_rand <= 0.0 {
+            return fail(
+                "localizer.z_hit",
+                "the beam model's weights z_hit, z_short, z_max, z_rand sum to 0".to_owned(),
+            );
+        }
+        positive("localizer.lambda_short", lo.lambda_short, "1/m")?;
+        range(
+            "localizer.lost_after",
+            lo.lost_after.into(),
+            1.0,
+            1000.0,
+            "",
+        )?;
+        range(
+            "localizer.lost_likelihood",
+            lo.lost_likelihood,
+            0.0,
+            1.0,
+            "",
+        )?;
+
+        let mi = &self.mission;
+        positive("mission.speed_m_s", mi.speed_m_s, "m/s")?;
+        positive("mission.steer_speed_m_s", mi.steer_speed_m_s, "m/s")?;
+        positive("mission.approach_speed_m_s", mi.approach_speed_m_s, "m/s")?;
+        non_negative("mission.approach_distance_m", mi.approach_distance_m, "m")?;
+        range("mission.latency_s", mi.latency_s, 0.0, 1.0, "s")?;
+        non_negative("mission.max_dwell_s", mi.max_dwell_s, "s")?;
+        positive("mission.stop_std_m", mi.stop_std_m, "m")?;
+
         let so = &self.sonar;
         if so.period_ms < 60 {
             return fail(

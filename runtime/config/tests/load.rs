@@ -96,7 +96,7 @@ fn unknown_section_is_refused() {
     assert_eq!(
         msg,
         format!(
-            "{path}:3:2: lnk: unknown key; expected one of: attitude, battery, bus, calibration, control, imu, link, log, motor, robot, route, sim, sonar, supervisor"
+            "{path}:3:2: lnk: unknown key; expected one of: attitude, battery, bus, calibration, control, imu, link, localizer, log, mission, motor, robot, route, sim, sonar, supervisor"
         )
     );
 }
@@ -516,4 +516,28 @@ fn new_keys_are_range_checked() {
          [attitude]\nkp = 0.0\nki = 0.0\n[motor]\ngear_efficiency = 1.0\n",
     );
     r.unwrap();
+}
+
+#[test]
+fn localizer_and_mission_keys_are_read_and_checked() {
+    let (r, _f) =
+        load("[localizer]\nparticles = 500\ninit = \"global\"\n[mission]\nspeed_m_s = 0.3\n");
+    let c = r.unwrap();
+    assert_eq!(c.localizer.particles, 500);
+    assert_eq!(c.localizer.init, pipebot_config::LocalizerInit::Global);
+    assert_eq!(c.mission.speed_m_s, 0.3);
+    let (msg, path) = err("[localizer]\ninit = \"somewhere\"\n");
+    assert_eq!(
+        msg,
+        format!(
+            "{path}:2:1: localizer.init: \"somewhere\" is not supported, expected one of \"insertion\", \"global\""
+        )
+    );
+    let (msg, _) = err("[mission]\nspeed_m_s = 0.0\n");
+    assert!(
+        msg.contains("mission.speed_m_s") && msg.contains("out of range"),
+        "{msg}"
+    );
+    let (msg, _) = err("[localizer]\nz_hit = 0.0\nz_short = 0.0\nz_max = 0.0\nz_rand = 0.0\n");
+    assert!(msg.contains("sum to 0"), "{msg}");
 }
