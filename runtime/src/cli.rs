@@ -33,10 +33,20 @@ pub enum Command {
         /// the same bus), e.g. `--only health`.
         #[arg(long, value_name = "COMPONENTS")]
         only: Option<String>,
-        /// Start a virtual MCU (with its plant) in this process and run against it; prints
-        /// the robot's state once a second.
+        /// Start a virtual MCU (with its plant) in this process and run the configured (or the
+        /// built-in default) network's mission against it; prints the robot's state once a
+        /// second and a summary at the end; exits 0 when the robot reached B.
         #[arg(long)]
         sim: bool,
+        /// With --sim: the simulated world's seed (noise, map error; `sim.seed`).
+        #[arg(long, value_name = "N", requires = "sim")]
+        seed: Option<u64>,
+        /// With --sim: the route map of the simulated network (and the mission's).
+        #[arg(long, value_name = "FILE", requires = "sim")]
+        network: Option<PathBuf>,
+        /// With --sim: write the mission summary as JSON to FILE.
+        #[arg(long, value_name = "FILE", requires = "sim")]
+        summary_json: Option<PathBuf>,
     },
     /// Start the virtual MCU alone and print its serial port, for the daemon or any serial
     /// tool to attach to; runs until Ctrl-C.
@@ -95,6 +105,9 @@ pub enum Command {
         /// The file to check (default: as for --config).
         file: Option<PathBuf>,
     },
+    /// Start, pause, resume or abort the mission, or show its status (asks the daemon's
+    /// navigator over the bus).
+    Mission(crate::mission::MissionArgs),
     /// List pipebot's topics on the bus with their publisher and subscriber counts.
     List,
     /// Print live samples of a topic (polls; attaching costs the publisher nothing).
@@ -280,8 +293,14 @@ pub fn main() -> ExitCode {
             print!("{}", l.config.to_toml());
             ExitCode::SUCCESS
         }
-        Command::Run { ref only, sim } => {
-            let loaded = match load_config(cli.config.as_deref()) {
+        Command::Run {
+            ref only,
+            sim,
+            seed,
+            ref network,
+            ref summary_json,
+        } => {
+            let mut loaded = match load_config(cli.config.as_deref()) {
                 Ok(l) => l,
                 Err(code) => return code,
             };
@@ -289,6 +308,13 @@ pub fn main() -> ExitCode {
                 Ok(r) => r,
                 Err(code) => return code,
             };
+            if let Some(seed) = seed {
+                loaded.config.sim.seed = seed;
+            }
+            let sim = sim.then(|| SimRun {
+                network: network.clone(),
+                summary_json: summary_json.clone(),
+            });
             run(loaded, route, only.as_deref(), sim)
         }
         Command::Sim {
@@ -365,6 +391,7 @@ pub fn main() -> ExitCode {
             };
             tune(&loaded, cmd)
         }
+        Command::Mission(ref args) => crate::mission::main(cli.config.as_deref(), args),
         Command::List => with_tool_bus(cli.config.as_deref(), "pipebot-list", tools::list),
         Command::Echo {
             ref topic,
@@ -473,24 +500,9 @@ fn spawn_vmcu(
         SimPlant::Physical(route) => {
             // Noise, IMU bias, sonar dropouts and a true network whose straights differ from
             // the map by a few per cent (real maps are inaccurate), all from one seed.
-            let sim = &config.sim;
-            let mut params = pipebot_plant::PhysicalPlantParams::realistic(config, route, sim.seed);
-            params.perturbation =
-                (sim.map_error_fraction > 0.0).then(|| pipebot_plant::MapPerturbation {
-                    length_sigma_fraction: sim.map_error_fraction,
-                    ..pipebot_plant::MapPerturbation::new(sim.seed)
-                });
-            params.inertia_error_fraction = sim.inertia_error_fraction;
-            params.actuation_delay_s = sim.actuation_delay_s;
-            params.obstacles = sim
-                .obstacles
-                .iter()
-                .map(|o| pipebot_plant::Obstacle {
-                    at_m: o.at_m,
-                    height_m: o.height_m,
-                })
-                .collect();
-            Box::new(pipebot_plant::PhysicalPlant::new(params))
+            Box::new(pipebot_plant::PhysicalPlant::new(
+                pipebot_plant::sim_params(config, route),
+            ))
         }
         SimPlant::Bench => {
             let mut params = pipebot_vmcu::SimplePlantParams::from_config(config);
@@ -657,25 +669,39 @@ fn sim(
     ExitCode::SUCCESS
 }
 
+/// What `run --sim` was asked for.
+struct SimRun {
+    network: Option<PathBuf>,
+    summary_json: Option<PathBuf>,
+}
+
 fn run(
     loaded: Loaded,
     route: Option<pipebot_route::RouteMap>,
     only: Option<&str>,
-    sim: bool,
+    sim: Option<SimRun>,
 ) -> ExitCode {
     let mut loaded = loaded;
     logging::init(&loaded.config.log);
-    // The simulated robot is given the map of the network it is in.
-    let sim_route = if sim {
-        match sim_network(None, &loaded) {
+    // The simulated robot is given the map of the network it is in, and runs its mission.
+    let sim_route = if let Some(s) = &sim {
+        match sim_network(s.network.as_deref(), &loaded) {
             Ok(r) => Some(r),
             Err(code) => return code,
         }
     } else {
         None
     };
+    let mission_route = sim_route.clone().or(route.clone()).map(Arc::new);
+    if sim.is_some() {
+        loaded.config.mission.autostart = true;
+        // No watchdog component yet (the watchdog issue): the simulated robot arms without
+        // one. A robot in a pipe never does.
+        loaded.config.motor.arm_without_watchdog = true;
+        tracing::warn!("run --sim: no watchdog yet, motors armed without one (simulation only)");
+    }
     let start = pipebot_controller::StartPipe::of(route.as_ref().or(sim_route.as_ref()));
-    let mut specs = match crate::components::select(only, start) {
+    let mut specs = match crate::components::select(only, start, mission_route) {
         Ok(s) => s,
         Err(m) => {
             eprintln!("pipebot: {m}");
@@ -696,7 +722,7 @@ fn run(
         loaded.config.link.port = vmcu.port_path().display().to_string();
         tracing::info!(port = %loaded.config.link.port, "virtual MCU started");
         specs.push(crate::components::console());
-        Some(vmcu)
+        Some(Arc::new(vmcu))
     } else {
         None
     };
@@ -715,11 +741,27 @@ fn run(
         components = %names.join(","),
         "pipebot starting"
     );
-    let supervisor = Supervisor::new(config.clone(), opts, specs);
+    let supervisor = Supervisor::new(config.clone(), opts.clone(), specs);
     if let Err(e) = supervisor.stop_on_signals() {
         eprintln!("pipebot: cannot install the signal handlers: {e}");
         return ExitCode::from(EXIT_FAILURE);
     }
+    let summary = Arc::new(std::sync::Mutex::new(None));
+    let quit = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let referee = _vmcu.as_ref().map(|vmcu| {
+        let (vmcu, handle, summary, quit) = (
+            vmcu.clone(),
+            supervisor.handle(),
+            summary.clone(),
+            quit.clone(),
+        );
+        let (opts, max_range) = (opts.clone(), config.sonar.max_range_m);
+        std::thread::spawn(move || {
+            if let Err(e) = crate::simrun::referee(vmcu, opts, handle, max_range, summary, quit) {
+                tracing::error!("sim referee: {e}");
+            }
+        })
+    });
     let mut started = std::collections::BTreeSet::new();
     let total = names.len();
     let outcome = supervisor.run(|ev| match ev {
@@ -731,6 +773,30 @@ fn run(
         Event::GaveUp(name, _) => notify::status(&format!("{name} failed; stopping")),
         _ => {}
     });
+    quit.store(true, std::sync::atomic::Ordering::Relaxed);
+    if let Some(r) = referee {
+        let _ = r.join();
+    }
+    if let Some(s) = &sim {
+        let summary = summary
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .clone();
+        let Some(summary) = summary else {
+            eprintln!("pipebot: the simulated mission did not end (stopped before B)");
+            return ExitCode::from(EXIT_FAILURE);
+        };
+        crate::simrun::print(&summary);
+        if let Some(path) = &s.summary_json
+            && let Err(e) = crate::simrun::write_json(&summary, path)
+        {
+            eprintln!("pipebot: cannot write {}: {e}", path.display());
+            return ExitCode::from(EXIT_FAILURE);
+        }
+        if !summary.reached_b {
+            return ExitCode::from(EXIT_FAILURE);
+        }
+    }
     match outcome {
         Outcome::Stopped => {
             tracing::info!("pipebot stopped");

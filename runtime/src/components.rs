@@ -9,17 +9,18 @@ use std::time::Duration;
 
 use pipebot_controller::{ControllerService, StartPipe};
 use pipebot_msgs::{ComponentState, ImuSample, topics};
+use pipebot_route::RouteMap;
 
 use crate::component::{Component, Context, Spec};
 
 /// Every component, in start order, for a robot starting in the paper's 14-in pipe.
 pub fn all() -> Vec<Spec> {
-    all_for(StartPipe::of(None))
+    all_for(StartPipe::of(None), None)
 }
 
 /// Every component, in start order, for a robot starting in `start` (the route's first
-/// segment).
-pub fn all_for(start: StartPipe) -> Vec<Spec> {
+/// segment) with the configured `route` (the mission's, when it starts by itself).
+pub fn all_for(start: StartPipe, route: Option<Arc<RouteMap>>) -> Vec<Spec> {
     vec![
         Spec {
             name: "health",
@@ -38,6 +39,16 @@ pub fn all_for(start: StartPipe) -> Vec<Spec> {
             source: pipebot_msgs::source::CONTROLLER,
             about: "motion controller: stabiliser, speed tracking, steering (in the driver thread when run with mcu)",
             factory: Arc::new(move |_| Ok(Box::new(ControllerAlone { start }))),
+        },
+        Spec {
+            name: "navigation",
+            source: pipebot_msgs::source::NAVIGATOR,
+            about: "localizer (particle filter) and navigator (missions, pipebot/mission/control)",
+            factory: Arc::new(move |_| {
+                Ok(Box::new(crate::navigation::Navigation {
+                    route: route.clone(),
+                }))
+            }),
         },
     ]
 }
@@ -137,8 +148,12 @@ impl Component for ControllerAlone {
 /// Picks the components named in `only` (comma-separated), or all of them, for a robot
 /// starting in `start`. `mcu` and `controller` in one process become one driver thread that
 /// hosts the controller.
-pub fn select(only: Option<&str>, start: StartPipe) -> Result<Vec<Spec>, String> {
-    let picked = pick(only, start)?;
+pub fn select(
+    only: Option<&str>,
+    start: StartPipe,
+    route: Option<Arc<RouteMap>>,
+) -> Result<Vec<Spec>, String> {
+    let picked = pick(only, start, route)?;
     let with_mcu = picked.iter().any(|s| s.name == "mcu");
     let with_controller = picked.iter().any(|s| s.name == "controller");
     if !(with_mcu && with_controller) {
@@ -157,8 +172,12 @@ pub fn select(only: Option<&str>, start: StartPipe) -> Result<Vec<Spec>, String>
         .collect())
 }
 
-fn pick(only: Option<&str>, start: StartPipe) -> Result<Vec<Spec>, String> {
-    let all = all_for(start);
+fn pick(
+    only: Option<&str>,
+    start: StartPipe,
+    route: Option<Arc<RouteMap>>,
+) -> Result<Vec<Spec>, String> {
+    let all = all_for(start, route);
     let Some(only) = only else {
         return Ok(all);
     };

@@ -13,6 +13,10 @@
 //! plant's ([`pipebot_plant::PhysicalPlant`]). Time is simulated (deterministic, as fast as
 //! the host goes): tests judge rates and settling from the simulated clock.
 
+pub mod mission;
+
+pub use mission::{MissionOptions, MissionSim, MissionSummary, StopSummary};
+
 use nalgebra::{UnitQuaternion, Vector3};
 use pipebot_attitude::{MahonyConfig, MahonyFilter};
 use pipebot_config::Config;
@@ -131,6 +135,11 @@ impl ClosedLoop {
     /// The plant, mutable (faults, obstacles, initial deviations).
     pub fn plant_mut(&mut self) -> &mut PhysicalPlant {
         self.ls.plant_mut()
+    }
+
+    /// Wheel angles as the encoders report them (counts × resolution), rad.
+    pub fn encoder_angles_rad(&self) -> [f64; 3] {
+        self.counts.map(|c| c as f64 * self.rad_per_count)
     }
 
     /// Simulated time, s.

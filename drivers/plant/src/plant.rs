@@ -69,9 +69,7 @@ use crate::arms::ArmParams;
 use crate::drag::DragModel;
 use crate::motor::{GearMotor, GearMotorParams};
 use crate::network::{MapPerturbation, Obstacle, corresponding_arc_length_m};
-use crate::sensors::{
-    HCSR04_HALF_ANGLE_DEG, SonarNoise, cone_bend_hit_m, in_line_of_sight, step_in_cone,
-};
+use crate::sensors::{HCSR04_HALF_ANGLE_DEG, SonarNoise, in_line_of_sight, step_in_cone};
 
 /// Angular positions β of wheels 1, 2, 3 about the pipe axis (0 = +y, toward +z), rad.
 pub const WHEEL_ANGLES_RAD: [f64; 3] = [0.0, 4.0 * FRAC_PI_2 * 2.0 / 3.0, 4.0 * FRAC_PI_2 / 3.0];
@@ -617,17 +615,18 @@ impl PhysicalPlant {
         });
     }
 
-    /// The noise-free rangefinder reading: the nearest of the centreline's wall, the cone's hit
-    /// on a bend's outer wall, and the obstacles in the cone, m.
+    /// The noise-free rangefinder reading: the nearest of what the cone sees on the true
+    /// network ([`RouteMap::expected_range_m`]: the centreline's wall, the cone's hit on a
+    /// bend's outer wall, the end cap; the localizer's geometry too) and the obstacles in the
+    /// cone, m.
     pub fn range_truth_m(&self) -> Option<f64> {
         let s = self.st.s_m;
         let max = self.params.range_max_m;
         let route = &self.true_route;
         let half = self.params.sonar_half_angle_deg.to_radians();
-        let mut best = route.wall_ahead_within(s, max).unwrap_or(f64::INFINITY);
-        if let Some(edge) = cone_bend_hit_m(route, s, half, max) {
-            best = best.min(edge);
-        }
+        let mut best = route
+            .expected_range_m(s, half, max)
+            .unwrap_or(f64::INFINITY);
         let total = route.total_length_m();
         let d = self.local.diameter_m;
         let blocks = self.params.blocks_at_m.iter().map(|&b| (b, f64::INFINITY));

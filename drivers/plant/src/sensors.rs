@@ -2,21 +2,11 @@
 //! bend's outer wall and against obstacles, its range noise and dropouts.
 //!
 //! The HC-SR04 radiates a cone of about 15° full angle (data sheet: "measuring angle 15°"),
-//! half-angle δ = 7.5°. The centreline ray is [`RouteMap::wall_ahead_within`]. The cone's edge
-//! toward a bend's outside meets the outer wall earlier: with the bend (centreline radius R,
-//! pipe D, outer radius R_o = R + D/2) starting s_b ahead, its centre at (s_b, −R) in the
-//! beam's plane (x ahead, y toward the outside), the edge ray (t cos δ, t sin δ) leaves the
-//! circle of radius R_o at the larger root of
-//! t² − 2t (s_b cos δ − R sin δ) + s_b² + R² − R_o² = 0, which counts if it lies inside the
-//! bend's remaining angle (otherwise the centreline's answer stands). From farther than
-//! D/(2 tan δ) (1.35 m in a 14-in pipe) the edge ray would meet the straight's wall first (at
-//! grazing incidence, no echo), so the steepest ray still entering the bend, tan δ' = D/(2 s_b),
-//! is used: it meets the outer wall at the bend's entry, √(s_b² + D²/4) away (the brief's
-//! "lateral offset s tan δ exceeds the clearance" rule, solved exactly). Seen from inside a bend
-//! the remaining bend is treated as one starting here (the beam along the tangent). A
-//! straight's walls run parallel to the beam: grazing, no echo. A tee turned into (the open
-//! branch) gives no echo, as in the route crate; a tee's far wall and the end cap are the
-//! route crate's. The reading is the nearer of the centreline's and the edge's.
+//! half-angle δ = 7.5° ([`HCSR04_HALF_ANGLE_DEG`]). What the cone sees of the network itself —
+//! the centreline ray ([`RouteMap::wall_ahead_within`]), the cone edge's earlier hit on a
+//! bend's outer wall, an open branch (no echo), a tee's far wall, the end cap — is the route
+//! crate's [`RouteMap::expected_range_m`], the one geometry the plant (on its true network) and
+//! the localizer (on its map) share. This module adds what the map does not know: obstacles.
 //!
 //! An obstacle of height h on the wall s ahead is seen when the cone's edge reaches below its
 //! top: h > D/2 − s tan δ; an impassable block always. Either only in line of sight (no bend
@@ -86,69 +76,6 @@ pub fn in_line_of_sight(route: &RouteMap, from: f64, to: f64) -> bool {
     true
 }
 
-/// Where the cone's edge (half-angle `half_angle_rad`) first meets a bend's outer wall, seen
-/// from arc length `s` (m): the distance along the edge ray, m, within `max_range_m`; `None`
-/// if the first bend ahead is not hit by the edge inside its angle, or a tee turned into or the
-/// route's end comes first.
-pub fn cone_bend_hit_m(
-    route: &RouteMap,
-    s: f64,
-    half_angle_rad: f64,
-    max_range_m: f64,
-) -> Option<f64> {
-    let first = route.segment_index_at(s)?;
-    if half_angle_rad <= 0.0 {
-        return None;
-    }
-    let mut d = 0.0_f64;
-    for (i, seg) in route.segments().iter().enumerate().skip(first) {
-        if d > max_range_m {
-            return None;
-        }
-        let len = seg.end_m - seg.start_m;
-        let local = if i == first {
-            (s - seg.start_m).clamp(0.0, len)
-        } else {
-            0.0
-        };
-        match &seg.kind {
-            SegmentKind::Straight(_) => d += len - local,
-            SegmentKind::Tee(t) if t.entry == TeeEntry::Run && t.exit == TeeExit::Straight => {
-                d += len - local;
-            }
-            SegmentKind::Tee(_) => return None,
-            SegmentKind::Bend(b) => {
-                let r = b.radius_m.max(1e-6);
-                let ro = r + seg.diameter_m / 2.0;
-                let remaining = b.angle_deg.to_radians() - local / r;
-                if remaining <= 1e-9 {
-                    continue;
-                }
-                // The steepest ray of the cone that still enters the bend: steeper ones meet the
-                // straight's wall first, at grazing incidence.
-                let clear = (seg.diameter_m / 2.0) * (1.0 - 1e-9);
-                let delta = if d > 0.0 {
-                    half_angle_rad.min(clear.atan2(d))
-                } else {
-                    half_angle_rad
-                };
-                let (sn, cs) = delta.sin_cos();
-                let half_b = cs * d - sn * r;
-                let c = d * d + r * r - ro * ro;
-                let disc = half_b * half_b - c;
-                if disc < 0.0 {
-                    return None;
-                }
-                let t = half_b + disc.sqrt();
-                let (x, y) = (t * cs, t * sn);
-                let angle = (x - d).atan2(y + r);
-                return (x >= d - 1e-12 && angle <= remaining && t <= max_range_m).then_some(t);
-            }
-        }
-    }
-    None
-}
-
 /// Whether an obstacle of height `height_m` on the wall of a pipe of diameter `diameter_m`,
 /// `distance_m` ahead, is inside a cone of half-angle `half_angle_rad`: h > D/2 − s tan δ.
 pub fn step_in_cone(height_m: f64, diameter_m: f64, distance_m: f64, half_angle_rad: f64) -> bool {
@@ -172,21 +99,25 @@ mod tests {
 
     #[test]
     fn the_cone_sees_a_bends_outer_wall_before_the_centreline() {
+        // The shared geometry (the route crate's) with the HC-SR04's cone.
         let route = bend_route();
         let half = HCSR04_HALF_ANGLE_DEG.to_radians();
         for s in [0.0, 0.5, 1.0, 1.5, 2.0, 2.1] {
             let centre = route.wall_ahead_within(s, 4.0).unwrap();
-            let edge = cone_bend_hit_m(&route, s, half, 4.0).unwrap();
-            assert!(edge < centre, "at {s}: {edge} vs {centre}");
-            assert!(edge > 0.0);
+            let cone = route.expected_range_m(s, half, 4.0).unwrap();
+            assert!(cone < centre, "at {s}: {cone} vs {centre}");
+            assert!(cone > 0.0);
         }
-        // With no cone, no edge; at the bend's start the centreline is √(R_o² − R²).
-        assert!(cone_bend_hit_m(&route, 0.5, 0.0, 4.0).is_none());
+        // With no cone, the centreline; at the bend's start √(R_o² − R²).
+        assert_eq!(
+            route.expected_range_m(0.5, 0.0, 4.0),
+            route.wall_ahead_within(0.5, 4.0)
+        );
         let (d, r) = (14.0 * INCH_M, 1.5 * 14.0 * INCH_M);
         let reach = ((r + d / 2.0).powi(2) - r * r).sqrt();
         assert!((route.wall_ahead_within(2.0, 4.0).unwrap() - reach).abs() < 1e-9);
         // Beyond the range: nothing.
-        assert!(cone_bend_hit_m(&route, 0.0, half, 1.0).is_none());
+        assert!(route.expected_range_m(0.0, half, 1.0).is_none());
     }
 
     #[test]

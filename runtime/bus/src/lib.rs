@@ -19,6 +19,7 @@ mod error;
 mod inventory;
 mod logging;
 mod publisher;
+pub mod rpc;
 mod service;
 mod subscriber;
 mod waiter;
@@ -32,6 +33,7 @@ pub use error::BusError;
 pub use inventory::{ServiceEntry, TopicStatus};
 pub use logging::route_iceoryx2_logs_into_tracing;
 pub use publisher::Publisher;
+pub use rpc::{Client, MISSION_SERVICE, Server};
 pub use subscriber::{Received, Subscriber};
 pub use waiter::{WaitEvent, Waiter};
 

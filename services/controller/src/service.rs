@@ -127,8 +127,12 @@ impl ControllerService {
         self.wheels = Some(*w);
     }
 
-    fn publish(&mut self, out: &ControlOutput) {
-        if self.commands.publish(out.command).is_err() {
+    fn publish(&mut self, out: &ControlOutput, now_ns: u64) {
+        // The command's stamp is when it was computed (the motor driver judges its freshness
+        // by it), not the measurement's, which is older by the link's latency.
+        let mut command = out.command;
+        command.header.stamp_ns = now_ns;
+        if self.commands.publish(command).is_err() {
             self.counters.publish_failures += 1;
         }
         if self.status.publish(out.status).is_err() {
@@ -168,7 +172,7 @@ impl ControllerService {
                 self.counters.stale_wheels += 1;
             }
             let out = self.controller.inputs_stale(att.header.stamp_ns);
-            self.publish(&out);
+            self.publish(&out, now_ns);
             return None;
         };
         let q = UnitQuaternion::from_quaternion(Quaternion::new(
@@ -192,7 +196,7 @@ impl ControllerService {
             battery_v: f64::from(w.battery_v),
         };
         let out = self.controller.step(&self.nav, &inputs);
-        self.publish(&out);
+        self.publish(&out, now_ns);
         out.frame_turn
     }
 
@@ -210,7 +214,7 @@ impl ControllerService {
         if late && self.nav.phase != PhaseCode::from(Phase::Idle) {
             self.last_step_ns = Some(now_ns);
             let out = self.controller.deadline_missed(now_ns);
-            self.publish(&out);
+            self.publish(&out, now_ns);
         }
     }
 }

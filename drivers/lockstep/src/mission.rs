@@ -1,0 +1,309 @@
+//! A whole mission in lockstep: the closed loop ([`ClosedLoop`]) plus the localizer (particle
+//! filter on the encoder odometry and the rangefinder) and the navigator, as the daemon wires
+//! them, against the physical plant whose true network differs from the robot's map.
+//!
+//! The summary is judged on the plant's truth: each stop's error is the robot's true distance
+//! to the true configuration minus the map's stop distance (the map's lengths are off, the
+//! stop distance is what the robot is asked to keep).
+
+use pipebot_config::Config;
+use pipebot_localizer::{ParticleFilter, WheelOdometry};
+use pipebot_msgs::{
+    ControllerStatus, MissionState, PoseEstimate, RangeSample, RangeSensor, RangeStatus,
+};
+use pipebot_navigator::Navigator;
+use pipebot_plant::{PhysicalPlant, PhysicalPlantParams};
+use pipebot_vmcu::Plant;
+use serde::{Deserialize, Serialize};
+
+use crate::ClosedLoop;
+
+/// How a simulated mission is run.
+#[derive(Debug, Clone)]
+pub struct MissionOptions {
+    /// Longest simulated time before the mission counts as not having reached B, s.
+    pub max_s: f64,
+    /// Cap on each dwell, s (0: as the map says).
+    pub max_dwell_s: f64,
+}
+
+impl Default for MissionOptions {
+    fn default() -> Self {
+        Self {
+            max_s: 900.0,
+            max_dwell_s: 0.0,
+        }
+    }
+}
+
+/// One stop, against the truth.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct StopSummary {
+    /// Configuration index (the configuration count: B).
+    pub configuration: u32,
+    /// True distance past the stop mark, m (+ beyond it).
+    pub position_error_m: f64,
+    /// The estimate's standard deviation at the stop, m.
+    pub std_m: f64,
+    /// The estimate's own error at the stop (estimate − truth, in map arc length), m.
+    pub estimate_error_m: f64,
+    /// Whether the rangefinder saw the wall that fixes this stop (a bend's outer wall, the
+    /// end cap, a T's stem) within range at the stop.
+    pub wall_seen: bool,
+    /// Simulated time of the stop, s.
+    pub t_s: f64,
+}
+
+/// What a mission did.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MissionSummary {
+    /// The robot stopped at B.
+    pub reached_b: bool,
+    /// Mission time, s.
+    pub duration_s: f64,
+    /// True distance travelled, m.
+    pub distance_m: f64,
+    /// Battery energy used, Wh.
+    pub energy_wh: f64,
+    /// The stops.
+    pub stops: Vec<StopSummary>,
+    /// The mission's final state and detail.
+    pub final_state: String,
+    /// Published pose estimates whose true error was outside 3σ, and their count.
+    pub outside_3sigma: (u64, u64),
+}
+
+/// The chain, the localizer and the navigator on one plant.
+pub struct MissionSim {
+    /// The closed loop (plant, filter, controller).
+    pub cl: ClosedLoop,
+    /// The localizer.
+    pub localizer: ParticleFilter,
+    /// The navigator.
+    pub nav: Navigator,
+    odometry: WheelOdometry,
+    range_period_s: f64,
+    next_range_s: f64,
+    config: Config,
+    last_status: ControllerStatus,
+    pose: PoseEstimate,
+}
+
+impl MissionSim {
+    /// A mission on `params.route` (the robot's map; the plant drives `params`' true network).
+    pub fn new(config: &Config, params: PhysicalPlantParams) -> Self {
+        let route = params.route.clone();
+        let cl = ClosedLoop::new(config, params);
+        let localizer = ParticleFilter::new(
+            route,
+            &config.localizer,
+            pipebot_plant::sensors::HCSR04_HALF_ANGLE_DEG.to_radians(),
+            config.sonar.max_range_m,
+        );
+        Self {
+            cl,
+            localizer,
+            nav: Navigator::new(&config.mission, &config.robot),
+            odometry: WheelOdometry::from_robot(&config.robot),
+            range_period_s: f64::from(config.sonar.period_ms) * 1e-3,
+            next_range_s: 0.0,
+            config: config.clone(),
+            last_status: ControllerStatus::default(),
+            pose: PoseEstimate::default(),
+        }
+    }
+
+    /// The last pose estimate.
+    pub fn pose(&self) -> &PoseEstimate {
+        &self.pose
+    }
+
+    fn range_sample(&self, t_ns: u64) -> RangeSample {
+        let p = self.cl.plant();
+        let so = &self.config.sonar;
+        let mut s = RangeSample {
+            min_range_m: so.min_range_m as f32,
+            max_range_m: so.max_range_m as f32,
+            field_of_view_rad: (2.0 * pipebot_plant::sensors::HCSR04_HALF_ANGLE_DEG).to_radians()
+                as f32,
+            sound_speed_m_s: 343.0,
+            sensor: RangeSensor::Hcsr04.into(),
+            ..RangeSample::default()
+        };
+        s.header.stamp_ns = t_ns;
+        match p.range_ahead_m() {
+            Some(r) if r >= so.min_range_m && r <= so.max_range_m => {
+                s.range_m = r as f32;
+                s.status = RangeStatus::Valid.into();
+            }
+            Some(r) if r < so.min_range_m => {
+                s.range_m = f32::NAN;
+                s.status = RangeStatus::OutOfRange.into();
+            }
+            _ => {
+                s.range_m = f32::NAN;
+                s.status = RangeStatus::NoEcho.into();
+            }
+        }
+        s
+    }
+
+    /// Aligns, starts the mission on the map and runs it to its end (or `opts.max_s`).
+    ///
+    /// # Panics
+    /// When the navigator refuses the route (a test setup error).
+    pub fn run(
+        &mut self,
+        opts: &MissionOptions,
+        mut observe: impl FnMut(&MissionSim),
+    ) -> MissionSummary {
+        assert!(
+            self.cl.align_held(3.0, 0.0, 0.0),
+            "attitude filter did not align"
+        );
+        let (_, _, yaw) = pipebot_attitude::euler_zyx(&self.cl.filter.orientation());
+        let incl = self
+            .cl
+            .plant()
+            .map_route()
+            .inclination_at(0.0)
+            .unwrap_or(0.0)
+            .to_radians();
+        self.cl.filter.set_pipe_frame(incl, yaw);
+        let route = self.cl.plant().map_route().clone();
+        let mut cfg = self.config.mission.clone();
+        if opts.max_dwell_s > 0.0 {
+            cfg.max_dwell_s = opts.max_dwell_s;
+        }
+        self.nav = Navigator::new(&cfg, &self.config.robot);
+        let t0 = self.cl.time_s();
+        self.nav
+            .start(route, (t0 * 1e9) as u64)
+            .expect("the navigator accepts the map");
+        self.odometry
+            .delta_from_angles(self.cl.encoder_angles_rad());
+        self.next_range_s = t0;
+        let s0 = self.cl.plant().state().s_m;
+        let soc0 = self.cl.plant().state().soc;
+        let (mut energy_j, mut distance) = (0.0, 0.0);
+        let mut last_s = s0;
+        let mut stops = Vec::new();
+        let (mut outside, mut poses) = (0u64, 0u64);
+        let dt = 1.0 / self.config.control.rate_hz;
+        while self.cl.time_s() - t0 < opts.max_s {
+            let rec = self.cl.control_step();
+            self.last_status = rec.output.status;
+            let t = self.cl.time_s();
+            let t_ns = (t * 1e9).round() as u64;
+            let st = *self.cl.plant().state();
+            energy_j += st.battery_v * st.battery_current_a * dt;
+            distance += (st.s_m - last_s).abs();
+            last_s = st.s_m;
+            if let Some(d) = self
+                .odometry
+                .delta_from_angles(self.cl.encoder_angles_rad())
+            {
+                self.localizer.predict(d, t_ns);
+            }
+            if t >= self.next_range_s {
+                self.next_range_s += self.range_period_s;
+                let r = self.range_sample(t_ns);
+                self.localizer.update_range(&r);
+            }
+            self.pose = self.localizer.estimate_wall_relative();
+            let truth_map = map_truth_m(self.cl.plant());
+            poses += 1;
+            if (self.pose.arc_length_m - truth_map).abs() > 3.0 * self.pose.std_m {
+                outside += 1;
+            }
+            let out = self.nav.step(&self.pose, &self.last_status, t_ns);
+            self.cl.nav = out.nav;
+            if let Some(m) = out.measure
+                && m.started == 1
+            {
+                stops.push(stop_summary(
+                    self.cl.plant(),
+                    m.config_index,
+                    &self.pose,
+                    self.config.sonar.max_range_m,
+                    t - t0,
+                ));
+            }
+            observe(self);
+            if matches!(
+                self.nav.state(),
+                MissionState::Completed | MissionState::Failed | MissionState::Aborted
+            ) {
+                break;
+            }
+        }
+        let status = self.nav.status();
+        let _ = (energy_j, distance);
+        MissionSummary {
+            reached_b: self.nav.state() == MissionState::Completed,
+            duration_s: self.cl.time_s() - t0,
+            distance_m: self.cl.plant().state().s_m - s0,
+            energy_wh: energy_used_wh(self.cl.plant(), soc0),
+            stops,
+            final_state: format!("{:?}: {}", self.nav.state(), status.detail.as_str()),
+            outside_3sigma: (outside, poses),
+        }
+    }
+}
+
+/// The robot's true position in map arc length, as the navigator needs it: the map's start of
+/// the next configuration minus the true distance to it (the map's straights are off, the
+/// configurations themselves are where the walls are); past the last one, B's end.
+pub fn map_truth_m(plant: &PhysicalPlant) -> f64 {
+    let s = plant.state().s_m;
+    let starts = plant.true_configuration_starts_m();
+    let map = plant.map_route();
+    for (k, c) in map.configurations().enumerate() {
+        if let Some(&ts) = starts.get(k)
+            && s < ts
+        {
+            return c.start_m() - (ts - s);
+        }
+    }
+    map.total_length_m() - (plant.true_route().total_length_m() - s)
+}
+
+/// A stop against the truth: the true distance past the stop mark of configuration
+/// `config_index` (the configuration count: B), with the estimate at the stop.
+pub fn stop_summary(
+    plant: &PhysicalPlant,
+    config_index: u32,
+    pose: &PoseEstimate,
+    max_range_m: f64,
+    t_s: f64,
+) -> StopSummary {
+    let k = config_index as usize;
+    let s = plant.state().s_m;
+    let starts = plant.true_configuration_starts_m();
+    let route = plant.map_route();
+    let (mark_true, stop_d) = match (starts.get(k), route.configurations().nth(k)) {
+        (Some(&ts), Some(c)) => {
+            let d = c.action().stop_distance_m;
+            (ts - d, d)
+        }
+        _ => {
+            let d = route.end().action.stop_distance_m;
+            (plant.true_route().total_length_m() - d, d)
+        }
+    };
+    let range = plant.range_truth_m();
+    StopSummary {
+        configuration: config_index,
+        position_error_m: s - mark_true,
+        std_m: pose.std_m,
+        estimate_error_m: pose.arc_length_m - map_truth_m(plant),
+        wall_seen: range.is_some_and(|r| r <= max_range_m && r < stop_d + 1.0),
+        t_s,
+    }
+}
+
+/// Battery energy used since the state of charge was `soc0`, Wh (charge × nominal voltage).
+pub fn energy_used_wh(plant: &PhysicalPlant, soc0: f64) -> f64 {
+    let b = &plant.params().battery;
+    (soc0 - plant.state().soc) * b.capacity_ah * b.nominal_v
+}

@@ -1,0 +1,378 @@
+//! `pipebot mission …`: start, pause, resume or abort the robot's mission, or show its status,
+//! by asking the navigator of a running daemon over the bus ([`pipebot_bus::MISSION_SERVICE`]).
+//!
+//! `start ROUTE` checks the route map here first (a file that does not parse is refused with
+//! its file:line error and nothing is sent); the daemon checks it again against the robot.
+//!
+//! Exit codes: 0 carried out, 1 refused by the daemon or no daemon answering, 2 usage or
+//! configuration error.
+
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::time::Duration;
+
+use clap::{Args, Subcommand};
+use pipebot_bus::{Bus, MISSION_SERVICE};
+use pipebot_msgs::{
+    FixedStr, MissionAction, MissionReply, MissionRequest, MissionState, MissionStatus, source,
+};
+
+use crate::{EXIT_FAILURE, EXIT_USAGE, logging};
+
+/// Highest mission speed accepted on the command line, m/s (as `pipebot plan`).
+const MAX_SPEED_M_S: f64 = 3.0;
+/// Longest wait for the daemon's answer that `--timeout` accepts, s.
+const MAX_TIMEOUT_S: f64 = 600.0;
+
+/// `pipebot mission …`.
+#[derive(Debug, Args)]
+pub struct MissionArgs {
+    /// How long to wait for the daemon's answer, s.
+    #[arg(long, global = true, default_value_t = 2.0, value_name = "S")]
+    pub timeout: f64,
+    /// What to ask for.
+    #[command(subcommand)]
+    pub command: MissionCommand,
+}
+
+/// The mission requests.
+#[derive(Debug, Subcommand)]
+pub enum MissionCommand {
+    /// Start a mission along a route map (checked here, then by the daemon against the robot).
+    Start {
+        /// Route map file (made absolute before it is sent: the daemon reads it itself).
+        route: PathBuf,
+        /// Mission speed along straights, m/s (default: the daemon's mission.speed_m_s).
+        #[arg(long, value_name = "M/S")]
+        speed: Option<f64>,
+    },
+    /// Stop stabilised where the robot is, keeping the mission.
+    Pause,
+    /// Go on after a pause.
+    Resume,
+    /// End the mission, stopped stabilised.
+    Abort,
+    /// Show the mission's state, position on the route, times and detail.
+    Status {
+        /// One JSON object (the MissionStatus fields) instead of the text.
+        #[arg(long)]
+        json: bool,
+    },
+}
+
+impl MissionCommand {
+    fn action(&self) -> MissionAction {
+        match self {
+            MissionCommand::Start { .. } => MissionAction::Start,
+            MissionCommand::Pause => MissionAction::Pause,
+            MissionCommand::Resume => MissionAction::Resume,
+            MissionCommand::Abort => MissionAction::Abort,
+            MissionCommand::Status { .. } => MissionAction::Status,
+        }
+    }
+
+    fn verb(&self) -> &'static str {
+        match self {
+            MissionCommand::Start { .. } => "start",
+            MissionCommand::Pause => "pause",
+            MissionCommand::Resume => "resume",
+            MissionCommand::Abort => "abort",
+            MissionCommand::Status { .. } => "status",
+        }
+    }
+}
+
+/// Runs `pipebot mission …` with the configuration `config` (as `--config`).
+pub fn main(config: Option<&Path>, args: &MissionArgs) -> ExitCode {
+    logging::init_tool();
+    let request = match build_request(&args.command) {
+        Ok(r) => r,
+        Err(m) => return usage(&m),
+    };
+    if !(args.timeout.is_finite() && args.timeout > 0.0 && args.timeout <= MAX_TIMEOUT_S) {
+        return usage(&format!(
+            "--timeout {} is out of range, expected 0 < S <= {MAX_TIMEOUT_S}",
+            args.timeout
+        ));
+    }
+    let loaded =
+        match pipebot_config::Config::load(pipebot_config::find_config_file(config).as_deref()) {
+            Ok(l) => l,
+            Err(e) => return usage(&e.to_string()),
+        };
+    let mut opts = crate::cli::bus_options(&loaded.config, "pipebot-mission");
+    // Tools may run as another user; cleaning up is the daemon's job.
+    opts.cleanup_dead_nodes = false;
+    let reply = Bus::open(&opts).and_then(|bus| {
+        bus.client::<MissionRequest, MissionReply>(MISSION_SERVICE)?
+            .call(request, Duration::from_secs_f64(args.timeout))
+    });
+    let reply = match reply {
+        Ok(r) => r,
+        Err(e) => {
+            eprintln!("pipebot: {e}");
+            return ExitCode::from(EXIT_FAILURE);
+        }
+    };
+    print_reply(&args.command, &reply)
+}
+
+fn usage(message: &str) -> ExitCode {
+    eprintln!("pipebot: {message}");
+    ExitCode::from(EXIT_USAGE)
+}
+
+/// The request `command` sends; for `start`, after loading its route map. The error is the
+/// one-line usage message (exit 2).
+pub fn build_request(command: &MissionCommand) -> Result<MissionRequest, String> {
+    let mut request = MissionRequest {
+        action: command.action().into(),
+        ..Default::default()
+    };
+    request.header.source = source::id(source::TOOL, 0);
+    if let MissionCommand::Start { route, speed } = command {
+        if let Some(v) = *speed {
+            if !(v.is_finite() && v > 0.0 && v <= MAX_SPEED_M_S) {
+                return Err(format!(
+                    "--speed {v} is out of range, expected 0 < M/S <= {MAX_SPEED_M_S}"
+                ));
+            }
+            request.speed_m_s = v;
+        }
+        pipebot_route::RouteMap::load(route).map_err(|e| format!("route map: {e}"))?;
+        let absolute = std::fs::canonicalize(route)
+            .or_else(|_| std::path::absolute(route))
+            .map_err(|e| format!("route map {}: {e}", route.display()))?;
+        let text = absolute.to_str().ok_or_else(|| {
+            format!(
+                "route map {}: the path is not UTF-8 and cannot be sent to the daemon",
+                absolute.display()
+            )
+        })?;
+        let capacity = core::mem::size_of_val(&request.route_path);
+        if text.len() > capacity {
+            return Err(format!(
+                "route map {text}: the path is {} bytes, a mission request carries at most \
+                 {capacity}; move or link the file to a shorter path",
+                text.len()
+            ));
+        }
+        request.route_path = FixedStr::new(text);
+    }
+    Ok(request)
+}
+
+fn print_reply(command: &MissionCommand, reply: &MissionReply) -> ExitCode {
+    let verb = command.verb();
+    let message = reply.message.as_str();
+    if reply.accepted == 0 {
+        let why = if message.is_empty() {
+            "no reason given"
+        } else {
+            message
+        };
+        eprintln!("pipebot: mission {verb} refused: {why}");
+        return ExitCode::from(EXIT_FAILURE);
+    }
+    match command {
+        MissionCommand::Status { json: true } => {
+            match serde_json::to_string(&reply.status) {
+                Ok(line) => println!("{line}"),
+                Err(e) => {
+                    eprintln!("pipebot: mission status: cannot write JSON: {e}");
+                    return ExitCode::from(EXIT_FAILURE);
+                }
+            }
+            ExitCode::SUCCESS
+        }
+        MissionCommand::Status { json: false } => {
+            if !message.is_empty() {
+                println!("{message}");
+            }
+            print!("{}", status_text(&reply.status));
+            ExitCode::SUCCESS
+        }
+        _ => {
+            if message.is_empty() {
+                println!("mission {verb}: accepted");
+            } else {
+                println!("mission {verb}: accepted: {message}");
+            }
+            println!("{}", status_line(&reply.status));
+            ExitCode::SUCCESS
+        }
+    }
+}
+
+fn state_name(status: &MissionStatus) -> String {
+    match status.state.get() {
+        Some(s) => s.name().to_owned(),
+        None => format!("unknown state {}", status.state.0),
+    }
+}
+
+/// Whether the mission is over (or none ran): no ETA then.
+fn finished(status: &MissionStatus) -> bool {
+    matches!(
+        status.state.get(),
+        None | Some(
+            MissionState::Idle
+                | MissionState::Completed
+                | MissionState::Failed
+                | MissionState::Aborted
+        )
+    )
+}
+
+/// "2/5" for the configuration CT₂ of five, "B" past the last one, "-" with none.
+fn configuration(status: &MissionStatus) -> String {
+    let (i, n) = (status.config_index, status.config_count);
+    if i == u32::MAX {
+        format!("-/{n}")
+    } else if i >= n {
+        format!("B (all {n} passed)")
+    } else {
+        format!("{}/{n}", i + 1)
+    }
+}
+
+/// "42 s", "4 min 12 s", "1 h 02 min"; "-" when not a time.
+fn duration(seconds: f64) -> String {
+    if !seconds.is_finite() || seconds < 0.0 {
+        return "-".to_owned();
+    }
+    let s = seconds.round() as u64;
+    if s < 60 {
+        format!("{seconds:.1} s")
+    } else if s < 3600 {
+        format!("{} min {:02} s", s / 60, s % 60)
+    } else {
+        format!("{} h {:02} min", s / 3600, (s % 3600) / 60)
+    }
+}
+
+fn eta(status: &MissionStatus) -> String {
+    if finished(status) || status.eta_s <= 0.0 {
+        "-".to_owned()
+    } else {
+        duration(status.eta_s)
+    }
+}
+
+/// The status in one line, after an accepted command.
+pub fn status_line(status: &MissionStatus) -> String {
+    format!(
+        "mission {}: {}, configuration {}, {:.1} % ({:.2} m of {:.2} m), ETA {}",
+        status.mission_id,
+        state_name(status),
+        configuration(status),
+        status.progress * 100.0,
+        status.arc_length_m,
+        status.route_length_m,
+        eta(status)
+    )
+}
+
+/// The status as `pipebot mission status` prints it: one field per line.
+pub fn status_text(status: &MissionStatus) -> String {
+    let mut out = String::new();
+    let mut line = |key: &str, value: String| out.push_str(&format!("{key:<14} {value}\n"));
+    let mission = if status.mission_id == 0 {
+        "none yet".to_owned()
+    } else {
+        status.mission_id.to_string()
+    };
+    line("mission", mission);
+    line("state", state_name(status));
+    line("configuration", configuration(status));
+    line("progress", format!("{:.1} %", status.progress * 100.0));
+    line(
+        "arc length",
+        format!(
+            "{:.2} m of {:.2} m",
+            status.arc_length_m, status.route_length_m
+        ),
+    );
+    line("elapsed", duration(status.elapsed_s));
+    line("ETA", eta(status));
+    line("stops done", status.stops_done.to_string());
+    let detail = status.detail.as_str();
+    line(
+        "detail",
+        if detail.is_empty() {
+            "-".to_owned()
+        } else {
+            detail.to_owned()
+        },
+    );
+    out
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pipebot_msgs::MissionStateCode;
+
+    fn travelling() -> MissionStatus {
+        MissionStatus {
+            arc_length_m: 12.345,
+            route_length_m: 31.6,
+            elapsed_s: 252.4,
+            eta_s: 61.0,
+            progress: 0.3906,
+            mission_id: 3,
+            config_index: 1,
+            config_count: 5,
+            stops_done: 1,
+            state: MissionStateCode::from(MissionState::Travelling),
+            detail: FixedStr::new("towards tee at 12.80 m"),
+            ..Default::default()
+        }
+    }
+
+    #[test]
+    fn status_text_shows_every_field_readably() {
+        let text = status_text(&travelling());
+        assert_eq!(
+            text,
+            "mission        3\n\
+             state          Travelling\n\
+             configuration  2/5\n\
+             progress       39.1 %\n\
+             arc length     12.35 m of 31.60 m\n\
+             elapsed        4 min 12 s\n\
+             ETA            1 min 01 s\n\
+             stops done     1\n\
+             detail         towards tee at 12.80 m\n"
+        );
+    }
+
+    #[test]
+    fn configuration_and_eta_edge_cases() {
+        let mut s = travelling();
+        s.config_index = 5;
+        assert_eq!(configuration(&s), "B (all 5 passed)");
+        s.config_index = u32::MAX;
+        assert_eq!(configuration(&s), "-/5");
+        s.state = MissionStateCode::from(MissionState::Completed);
+        assert_eq!(eta(&s), "-");
+        s.state = MissionStateCode(200);
+        assert_eq!(state_name(&s), "unknown state 200");
+        assert_eq!(duration(3.0 * 3600.0 + 125.0), "3 h 02 min");
+        assert_eq!(duration(f64::NAN), "-");
+    }
+
+    #[test]
+    fn requests_other_than_start_carry_no_route() {
+        let r = build_request(&MissionCommand::Abort).unwrap();
+        assert_eq!(r.action.get(), Some(MissionAction::Abort));
+        assert!(r.route_path.is_empty());
+        assert_eq!(r.speed_m_s, 0.0);
+        let err = build_request(&MissionCommand::Start {
+            route: PathBuf::from("/nonexistent/route.toml"),
+            speed: Some(9.0),
+        })
+        .unwrap_err();
+        assert!(err.contains("--speed 9"), "{err}");
+    }
+}

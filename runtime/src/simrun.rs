@@ -1,0 +1,135 @@
+//! `pipebot run --sim`'s mission referee: watches the mission from the bus like any tool,
+//! reads the simulated plant's truth at each stop, stops the daemon when the mission ends,
+//! and prints (and optionally writes) the summary judged on the truth.
+
+use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
+use std::time::Duration;
+
+use pipebot_bus::BusOptions;
+use pipebot_lockstep::{MissionSummary, StopSummary, mission};
+use pipebot_msgs::{MissionState, PoseEstimate, topics};
+use pipebot_plant::PhysicalPlant;
+use pipebot_vmcu::VirtualMcu;
+
+use crate::supervisor::Handle;
+
+/// Runs the referee until the mission ends (or the daemon stops); returns the summary.
+pub fn referee(
+    vmcu: Arc<VirtualMcu>,
+    bus: BusOptions,
+    stop: Handle,
+    max_range_m: f64,
+    done: Arc<Mutex<Option<MissionSummary>>>,
+    quit: Arc<std::sync::atomic::AtomicBool>,
+) -> anyhow::Result<()> {
+    let bus = pipebot_bus::Bus::open(&bus.named("sim-referee"))?;
+    let mut status = bus.subscriber(&topics::MISSION_STATUS)?;
+    let mut measure = bus.subscriber(&topics::MEASURE)?;
+    let mut pose_sub = bus.subscriber(&topics::POSE)?;
+    let mut pose = PoseEstimate::default();
+    let (s0, soc0) = vmcu.with_plant(|p| {
+        let p = physical(p);
+        (p.state().s_m, p.state().soc)
+    });
+    let mut stops: Vec<StopSummary> = Vec::new();
+    let mut started: Option<u64> = None;
+    while !quit.load(std::sync::atomic::Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(20));
+        if let Some(p) = pose_sub.latest()? {
+            pose = p;
+        }
+        while let Some(m) = measure.receive_copy()? {
+            if m.started == 1 {
+                let t = started.map_or(0.0, |t0| {
+                    (m.header.stamp_ns.saturating_sub(t0)) as f64 * 1e-9
+                });
+                let s = vmcu.with_plant(move |p| {
+                    mission::stop_summary(physical(p), m.config_index, &pose, max_range_m, t)
+                });
+                eprintln!(
+                    "stop at {}: {:+.1} mm from the mark (estimate σ {:.1} mm)",
+                    label(m.config_index, s.configuration),
+                    s.position_error_m * 1e3,
+                    s.std_m * 1e3
+                );
+                stops.push(s);
+            }
+        }
+        while let Some(st) = status.receive_copy()? {
+            let state = st.state.get();
+            if started.is_none() && !matches!(state, Some(MissionState::Idle) | None) {
+                started = Some(
+                    st.header
+                        .stamp_ns
+                        .saturating_sub((st.elapsed_s * 1e9) as u64),
+                );
+            }
+            if matches!(
+                state,
+                Some(MissionState::Completed | MissionState::Failed | MissionState::Aborted)
+            ) {
+                let (s, energy) = vmcu.with_plant(move |p| {
+                    let p = physical(p);
+                    (p.state().s_m, mission::energy_used_wh(p, soc0))
+                });
+                let summary = MissionSummary {
+                    reached_b: state == Some(MissionState::Completed),
+                    duration_s: st.elapsed_s,
+                    distance_m: s - s0,
+                    energy_wh: energy,
+                    stops: stops.clone(),
+                    final_state: format!("{:?}: {}", st.state, st.detail.as_str()),
+                    outside_3sigma: (0, 0),
+                };
+                *done
+                    .lock()
+                    .unwrap_or_else(std::sync::PoisonError::into_inner) = Some(summary);
+                stop.stop();
+                return Ok(());
+            }
+        }
+    }
+    Ok(())
+}
+
+fn physical(p: &mut dyn pipebot_vmcu::Plant) -> &mut PhysicalPlant {
+    p.as_any_mut()
+        .downcast_mut::<PhysicalPlant>()
+        .expect("run --sim drives the physical plant")
+}
+
+fn label(index: u32, _: u32) -> String {
+    format!("CT{}", index + 1)
+}
+
+/// Prints the summary for a person.
+pub fn print(summary: &MissionSummary) {
+    println!(
+        "mission {}: {:.1} s, {:.2} m, {:.3} Wh",
+        if summary.reached_b {
+            "reached B"
+        } else {
+            "did NOT reach B"
+        },
+        summary.duration_s,
+        summary.distance_m,
+        summary.energy_wh
+    );
+    for s in &summary.stops {
+        println!(
+            "  stop {:>2}: {:+7.1} mm from the mark, estimate σ {:5.1} mm{}",
+            s.configuration,
+            s.position_error_m * 1e3,
+            s.std_m * 1e3,
+            if s.wall_seen { ", wall in view" } else { "" }
+        );
+    }
+    println!("  final: {}", summary.final_state);
+}
+
+/// Writes the summary as JSON.
+pub fn write_json(summary: &MissionSummary, path: &PathBuf) -> std::io::Result<()> {
+    let text = serde_json::to_string_pretty(summary).map_err(std::io::Error::other)?;
+    std::fs::write(path, text + "\n")
+}

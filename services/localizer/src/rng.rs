@@ -1,0 +1,114 @@
+//! The filter's deterministic random numbers: xoshiro256++ (Blackman & Vigna, 2019) seeded
+//! through SplitMix64, with uniform doubles from the top 53 bits and normal deviates by
+//! Box–Muller (both of a pair used). Written out here (30 lines) rather than taken from `rand`:
+//! the stream must stay bit-identical across dependency updates, because the same seed and
+//! inputs must give the same estimates (replays, tests).
+
+use std::f64::consts::TAU;
+
+/// xoshiro256++ with a Box–Muller normal generator.
+#[derive(Debug, Clone)]
+pub(crate) struct Rng {
+    s: [u64; 4],
+    spare: Option<f64>,
+}
+
+impl Rng {
+    /// A generator whose state is four SplitMix64 outputs of `seed` (never all zero).
+    pub(crate) fn new(seed: u64) -> Self {
+        let mut x = seed;
+        let mut split = || {
+            x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
+            let mut z = x;
+            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
+            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
+            z ^ (z >> 31)
+        };
+        let s = [split(), split(), split(), split()];
+        Self { s, spare: None }
+    }
+
+    /// The next 64 random bits.
+    #[inline]
+    pub(crate) fn next_u64(&mut self) -> u64 {
+        let s = &mut self.s;
+        let result = s[0].wrapping_add(s[3]).rotate_left(23).wrapping_add(s[0]);
+        let t = s[1] << 17;
+        s[2] ^= s[0];
+        s[3] ^= s[1];
+        s[1] ^= s[2];
+        s[0] ^= s[3];
+        s[2] ^= t;
+        s[3] = s[3].rotate_left(45);
+        result
+    }
+
+    /// Uniform in [0, 1).
+    #[inline]
+    pub(crate) fn unit(&mut self) -> f64 {
+        // Through i64: one instruction on x86-64 (u64 → f64 is a sequence).
+        ((self.next_u64() >> 11) as i64) as f64 * (1.0 / (1u64 << 53) as f64)
+    }
+
+    /// Uniform in [−1, 1).
+    #[inline]
+    pub(crate) fn symmetric(&mut self) -> f64 {
+        // The top 53 bits as a signed number: [−2⁵², 2⁵²).
+        ((self.next_u64() as i64) >> 11) as f64 * (1.0 / (1u64 << 52) as f64)
+    }
+
+    /// A standard normal deviate.
+    pub(crate) fn gaussian(&mut self) -> f64 {
+        if let Some(z) = self.spare.take() {
+            return z;
+        }
+        let u1 = 1.0 - self.unit(); // (0, 1]: ln is finite
+        let u2 = self.unit();
+        let r = (-2.0 * u1.ln()).sqrt();
+        let (sn, cs) = (TAU * u2).sin_cos();
+        self.spare = Some(r * sn);
+        r * cs
+    }
+
+    /// A normal deviate of standard deviation `sd`, clipped to ±`clip` standard deviations.
+    pub(crate) fn gaussian_clipped(&mut self, sd: f64, clip: f64) -> f64 {
+        sd * self.gaussian().clamp(-clip, clip)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::Rng;
+
+    #[test]
+    fn reference_stream_and_moments() {
+        // xoshiro256++ from the state {1, 2, 3, 4}: the reference implementation's first
+        // outputs.
+        let mut r = Rng {
+            s: [1, 2, 3, 4],
+            spare: None,
+        };
+        assert_eq!(r.next_u64(), 41_943_041);
+        assert_eq!(r.next_u64(), 58_720_359);
+        assert_eq!(r.next_u64(), 3_588_806_011_781_223);
+
+        let mut g = Rng::new(7);
+        let n = 200_000;
+        let (mut sum, mut sq, mut u_sum) = (0.0, 0.0, 0.0);
+        for _ in 0..n {
+            let z = g.gaussian();
+            sum += z;
+            sq += z * z;
+            u_sum += g.unit();
+        }
+        let n = f64::from(n);
+        assert!((sum / n).abs() < 0.01, "{}", sum / n);
+        assert!((sq / n - 1.0).abs() < 0.01, "{}", sq / n);
+        assert!((u_sum / n - 0.5).abs() < 0.005);
+        // Same seed, same stream.
+        let (mut a, mut b) = (Rng::new(3), Rng::new(3));
+        for _ in 0..100 {
+            assert_eq!(a.gaussian().to_bits(), b.gaussian().to_bits());
+        }
+    }
+}

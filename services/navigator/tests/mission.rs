@@ -1,0 +1,700 @@
+//! The navigator driven through deploy/routes/default.toml with synthetic poses and controller
+//! statuses (tests/common: a kinematic robot, a perfect localizer and the controller's phase-3
+//! bookkeeping).
+#![allow(missing_docs)]
+
+mod common;
+
+use std::f64::consts::{FRAC_PI_2, FRAC_PI_4, PI};
+
+use common::{DT_S, World, default_route, navigator, phase_of, state_of};
+use pipebot_config::{MissionConfig, RobotConfig};
+use pipebot_msgs::{LocalizerState, MeasureEvent, MissionState, NavCommand, Phase};
+use pipebot_navigator::{MissionError, NavOutput, Navigator, check_segments, min_bend_radius_m};
+use pipebot_route::{INCH_M, RouteMap, SegmentKind};
+
+const D: f64 = 0.3556;
+const RC: f64 = 1.5 * D;
+
+/// Everything a whole mission produced.
+struct Run {
+    outputs: Vec<NavOutput>,
+    world: World,
+}
+
+impl Run {
+    fn states(&self) -> Vec<MissionState> {
+        let mut v: Vec<MissionState> = Vec::new();
+        for o in &self.outputs {
+            let s = state_of(o);
+            if v.last() != Some(&s) {
+                v.push(s);
+            }
+        }
+        v
+    }
+
+    fn measures(&self) -> Vec<(MeasureEvent, u64)> {
+        self.outputs
+            .iter()
+            .filter_map(|o| o.measure.map(|m| (m, o.status.header.stamp_ns)))
+            .collect()
+    }
+
+    /// The first phase-3 command for each configuration index.
+    fn first_steer(&self, index: u32) -> Option<NavCommand> {
+        self.outputs
+            .iter()
+            .map(|o| o.nav)
+            .find(|n| n.phase.get() == Some(Phase::Steer) && n.config_index == index)
+    }
+}
+
+fn run_mission(nav: &mut Navigator, world: World, limit_s: f64) -> Run {
+    let mut world = world;
+    let mut outputs = Vec::new();
+    world.run_until(nav, limit_s, |o, _| {
+        outputs.push(*o);
+        state_of(o) == MissionState::Completed
+    });
+    Run { outputs, world }
+}
+
+#[test]
+fn the_default_route_runs_from_a_to_b_through_its_five_configurations() {
+    let route = default_route();
+    assert_eq!(route.configuration_count(), 5);
+    let marks: Vec<f64> = route.configurations().map(|c| c.stop_at_m()).collect();
+    let starts: Vec<f64> = route.configurations().map(|c| c.start_m()).collect();
+    let b_mark = route.end_stop_at_m();
+    let mut nav = navigator();
+    nav.start(route.clone(), 1_000_000_000).unwrap();
+    assert_eq!(nav.state(), MissionState::Starting);
+    let world = World {
+        converge_at_ns: 2_000_000_000,
+        ..World::default()
+    };
+    let run = run_mission(&mut nav, world, 200.0);
+    let last = run.outputs.last().unwrap();
+    assert_eq!(
+        state_of(last),
+        MissionState::Completed,
+        "{:?}",
+        last.status.detail
+    );
+
+    // The states in order: fig. 15, once per configuration, then B.
+    use MissionState::*;
+    let mut expected = vec![Starting];
+    for _ in 0..5 {
+        expected.extend([Travelling, Dwelling, Steering]);
+    }
+    expected.extend([Travelling, Dwelling, Completed]);
+    assert_eq!(run.states(), expected);
+
+    // Phases by state: phase 1 while starting and dwelling, phase 2 travelling, phase 3 (or
+    // phase 2 for the tee taken straight on) steering; the map's diameter throughout.
+    for o in &run.outputs {
+        let phase = phase_of(o);
+        match state_of(o) {
+            Starting | Dwelling | Completed => assert_eq!(phase, Phase::Stabilise),
+            Travelling => assert!(matches!(phase, Phase::Track | Phase::Stabilise)),
+            Steering => assert!(matches!(phase, Phase::Steer | Phase::Track)),
+            s => panic!("unexpected state {s:?}"),
+        }
+        assert!((o.nav.diameter_m - D).abs() < 1e-12);
+    }
+    // Travelling at the mission speed, slowing to the approach speed before each mark.
+    let track_speeds: Vec<f64> = run
+        .outputs
+        .iter()
+        .filter(|o| state_of(o) == Travelling && phase_of(o) == Phase::Track)
+        .map(|o| o.nav.speed_m_s)
+        .collect();
+    assert!(track_speeds.contains(&0.2) && track_speeds.contains(&0.05));
+    assert!(track_speeds.iter().all(|&v| v == 0.2 || v == 0.05));
+
+    // Phase 3 for the bends and the tee into the right branch, with the map's geometry.
+    let tee_len = PI * (D + D) / 8.0;
+    let cases = [
+        (0, FRAC_PI_2, 0.0, RC),
+        (2, FRAC_PI_4, PI, RC),
+        (3, FRAC_PI_2, PI, tee_len / FRAC_PI_2),
+        (4, FRAC_PI_2, 0.0, RC),
+    ];
+    for (index, angle, plane, radius) in cases {
+        let n = run
+            .first_steer(index)
+            .unwrap_or_else(|| panic!("no steer for {index}"));
+        assert!(
+            (n.turn_angle_rad - angle).abs() < 1e-12,
+            "CT{} angle",
+            index + 1
+        );
+        assert!(
+            (n.turn_plane_rad - plane).abs() < 1e-12,
+            "CT{} plane",
+            index + 1
+        );
+        assert!(
+            (n.bend_radius_m - radius).abs() < 1e-12,
+            "CT{} radius",
+            index + 1
+        );
+        assert!((n.speed_m_s - 0.254).abs() < 1e-12);
+        // The robot stopped at the mark, so the bend starts about a stop distance ahead.
+        let stop = nav.stops()[index as usize];
+        let expected = starts[index as usize] - stop.estimated_m;
+        assert!((n.turn_start_m - expected).abs() < 1e-6, "CT{}", index + 1);
+        assert!((n.turn_start_m - 0.3556).abs() < 0.01, "{}", n.turn_start_m);
+    }
+    // The tee into the branch: radius D/2 for equal run and branch, its arc the tee's length.
+    assert!((tee_len / FRAC_PI_2 - D / 2.0).abs() < 1e-12);
+    // The tee straight on: no phase 3, phase 2 at the steering speed.
+    assert!(run.first_steer(1).is_none());
+    assert!(run.outputs.iter().any(|o| state_of(o) == Steering
+        && phase_of(o) == Phase::Track
+        && o.nav.config_index == 1
+        && (o.nav.speed_m_s - 0.254).abs() < 1e-12));
+
+    // Measure events: started = 1 then 0 at every stop, with the map's dwell and measure.
+    let events = run.measures();
+    assert_eq!(events.len(), 12);
+    let dwells = [2.0, 3.0, 2.0, 5.0, 3.0, 2.0];
+    for (k, pair) in events.chunks(2).enumerate() {
+        let ((start, t0), (end, t1)) = (pair[0], pair[1]);
+        assert_eq!((start.started, end.started), (1, 0));
+        assert_eq!((start.config_index, end.config_index), (k as u32, k as u32));
+        assert_eq!(start.dwell_s, dwells[k]);
+        let measure = if k == 1 || k == 3 {
+            "water-quality"
+        } else {
+            ""
+        };
+        assert_eq!(start.measure.as_str(), measure);
+        let dwelt = (t1 - t0) as f64 * 1e-9;
+        assert!(
+            dwelt >= dwells[k] && dwelt < dwells[k] + 2.0 * DT_S,
+            "{dwelt}"
+        );
+    }
+
+    // The stops on record, on their marks (the synthetic estimate is the truth).
+    let stops = nav.stops();
+    assert_eq!(stops.len(), 6);
+    for (k, st) in stops.iter().enumerate() {
+        assert_eq!(st.config_index, k as u32);
+        let mark = if k < 5 { marks[k] } else { b_mark };
+        assert_eq!(st.planned_m, mark);
+        assert!((st.estimated_m - mark).abs() < 0.005, "{k}: {st:?}");
+        assert!(st.commanded_at_m <= st.estimated_m + 1e-9 && st.std_m == 0.01);
+    }
+    assert_eq!(last.status.stops_done, 6);
+    assert_eq!(last.status.config_index, 5);
+    assert_eq!(last.status.config_count, 5);
+    assert!(last.status.detail.as_str().starts_with("completed at B"));
+    assert!(last.status.progress > 0.99);
+    assert_eq!(last.status.eta_s, 0.0);
+
+    // Completed: phase 1 held, never Idle.
+    let mut world = run.world;
+    for _ in 0..100 {
+        let o = world.step(&mut nav);
+        assert_eq!(phase_of(&o), Phase::Stabilise);
+        assert_eq!(state_of(&o), Completed);
+        assert!(o.measure.is_none());
+    }
+    assert!(world.v.abs() < 1e-12);
+    assert!(nav.pause(world.t_ns).is_err());
+    // A new mission may start after the last one ended.
+    nav.start(default_route(), world.t_ns).unwrap();
+    assert_eq!(nav.status().mission_id, 2);
+    assert!(nav.stops().is_empty());
+}
+
+#[test]
+fn starting_holds_phase_1_until_the_pose_has_converged() {
+    let mut nav = navigator();
+    nav.start(default_route(), 0).unwrap();
+    let mut world = World {
+        converged: false,
+        loc: LocalizerState::Converging,
+        ..World::default()
+    };
+    for _ in 0..100 {
+        let o = world.step(&mut nav);
+        assert_eq!(state_of(&o), MissionState::Starting);
+        assert_eq!(phase_of(&o), Phase::Stabilise);
+    }
+    world.converged = true;
+    world.loc = LocalizerState::Tracking;
+    let o = world.step(&mut nav);
+    assert_eq!(state_of(&o), MissionState::Travelling);
+    assert_eq!(phase_of(&o), Phase::Track);
+    assert_eq!(o.nav.speed_m_s, 0.2);
+    assert!(o.status.detail.as_str().starts_with("travelling to CT1"));
+}
+
+#[test]
+fn eta_and_progress_follow_the_route() {
+    let route = default_route();
+    let mut nav = navigator();
+    nav.start(route.clone(), 0).unwrap();
+    let mut world = World::default();
+    let o = world.step(&mut nav);
+    // At A: straights at 0.2 m/s, each configuration from its mark to its end at 0.254 m/s,
+    // and 17 s of dwells.
+    let steer: f64 = route
+        .configurations()
+        .map(|c| c.end_m() - c.stop_at_m())
+        .sum();
+    let b_mark = route.end_stop_at_m();
+    let expected = (b_mark - steer) / 0.2 + steer / 0.254 + 17.0;
+    assert!(
+        (o.status.eta_s - expected).abs() < 1e-9,
+        "{} {expected}",
+        o.status.eta_s
+    );
+    assert_eq!(o.status.route_length_m, b_mark);
+    assert_eq!(o.status.progress, 0.0);
+    let mut last_eta = o.status.eta_s;
+    let mut last_progress = 0.0f32;
+    world.run_until(&mut nav, 200.0, |o, _| {
+        assert!(
+            o.status.eta_s <= last_eta + 1e-9,
+            "{} > {last_eta}",
+            o.status.eta_s
+        );
+        assert!(o.status.progress >= last_progress);
+        last_eta = o.status.eta_s;
+        last_progress = o.status.progress;
+        state_of(o) == MissionState::Completed
+    });
+    assert_eq!(last_eta, 0.0);
+}
+
+#[test]
+fn pause_holds_phase_1_and_resume_returns_to_the_state() {
+    let mut nav = navigator();
+    nav.start(default_route(), 0).unwrap();
+    let mut world = World::default();
+    world.run_until(&mut nav, 20.0, |_, w| w.s > 0.5).unwrap();
+    nav.pause(world.t_ns).unwrap();
+    assert_eq!(nav.state(), MissionState::Paused);
+    assert_eq!(nav.pause(world.t_ns), Err(MissionError::AlreadyPaused));
+    for _ in 0..40 {
+        let o = world.step(&mut nav);
+        assert_eq!(phase_of(&o), Phase::Stabilise);
+        assert_eq!(state_of(&o), MissionState::Paused);
+    }
+    assert!(world.v.abs() < 1e-12);
+    nav.resume(world.t_ns).unwrap();
+    assert_eq!(nav.resume(world.t_ns), Err(MissionError::NotPaused));
+    let o = world.step(&mut nav);
+    assert_eq!(state_of(&o), MissionState::Travelling);
+    assert_eq!((phase_of(&o), o.nav.speed_m_s), (Phase::Track, 0.2));
+
+    // A pause during CT2's 3 s dwell stretches it by the pause.
+    world
+        .run_until(&mut nav, 60.0, |o, _| {
+            o.measure
+                .is_some_and(|m| m.config_index == 1 && m.started == 1)
+        })
+        .unwrap();
+    let t_start = world.t_ns;
+    world.run_until(&mut nav, 1.0, |_, _| false);
+    nav.pause(world.t_ns).unwrap();
+    world.run_until(&mut nav, 5.0, |o, _| {
+        assert_eq!(phase_of(o), Phase::Stabilise);
+        assert!(o.measure.is_none());
+        false
+    });
+    nav.resume(world.t_ns).unwrap();
+    assert_eq!(nav.state(), MissionState::Dwelling);
+    world
+        .run_until(&mut nav, 10.0, |o, _| {
+            o.measure.is_some_and(|m| m.started == 0)
+        })
+        .unwrap();
+    let dwelt = (world.t_ns - t_start) as f64 * 1e-9;
+    assert!((dwelt - 8.0).abs() < 0.2, "{dwelt}");
+}
+
+#[test]
+fn abort_stops_stabilised_for_good_and_closes_the_measurement() {
+    let mut nav = navigator();
+    assert_eq!(nav.abort(0), Err(MissionError::NoMission));
+    nav.start(default_route(), 0).unwrap();
+    assert!(matches!(
+        nav.start(default_route(), 0),
+        Err(MissionError::Busy { .. })
+    ));
+    let mut world = World::default();
+    world
+        .run_until(&mut nav, 60.0, |o, _| {
+            o.measure.is_some_and(|m| m.started == 1)
+        })
+        .unwrap();
+    nav.abort(world.t_ns).unwrap();
+    assert_eq!(nav.state(), MissionState::Aborted);
+    assert!(nav.status().detail.as_str().starts_with("aborted at 1.6"));
+    let o = world.step(&mut nav);
+    let m = o.measure.expect("the interrupted measurement is closed");
+    assert_eq!((m.started, m.config_index), (0, 0));
+    for _ in 0..100 {
+        let o = world.step(&mut nav);
+        assert_eq!(phase_of(&o), Phase::Stabilise);
+        assert_eq!(state_of(&o), MissionState::Aborted);
+    }
+    assert!(matches!(
+        nav.resume(world.t_ns),
+        Err(MissionError::Ended {
+            state: MissionState::Aborted
+        })
+    ));
+    // Aborting while travelling.
+    nav.start(default_route(), world.t_ns).unwrap();
+    world = World {
+        t_ns: world.t_ns,
+        ..World::default()
+    };
+    world.run_until(&mut nav, 20.0, |_, w| w.s > 0.3).unwrap();
+    nav.abort(world.t_ns).unwrap();
+    let o = world.step(&mut nav);
+    assert_eq!(phase_of(&o), Phase::Stabilise);
+    assert!(o.measure.is_none());
+}
+
+#[test]
+fn a_30_in_pipe_segment_is_refused_naming_segment_and_value() {
+    let route = default_route();
+    let robot = RobotConfig::default();
+    assert_eq!(check_segments(&robot, route.segments()), Ok(()));
+    // The route format itself refuses pipes over 20 in, so the 30-in segment is made by hand.
+    let mut segments = route.segments().to_vec();
+    segments[4].diameter_m = 30.0 * INCH_M;
+    let err = check_segments(&robot, &segments).unwrap_err();
+    assert!(matches!(
+        err,
+        MissionError::DiameterOutOfRange { segment: 4, diameter_m, .. } if diameter_m == 0.762
+    ));
+    let msg = err.to_string();
+    assert!(msg.contains("segment 4"), "{msg}");
+    assert!(msg.contains("0.7620 m (30.0 in)"), "{msg}");
+    assert!(msg.contains("0.2286–0.5080 m"), "{msg}");
+
+    // A tee's branch the robot turns into is checked too.
+    let mut segments = route.segments().to_vec();
+    if let SegmentKind::Tee(t) = &mut segments[7].kind {
+        t.branch_diameter_m = 8.0 * INCH_M;
+    }
+    let err = check_segments(&robot, &segments).unwrap_err();
+    assert!(matches!(
+        err,
+        MissionError::BranchDiameterOutOfRange { segment: 7, .. }
+    ));
+    assert!(err.to_string().contains("(8.0 in)"), "{err}");
+}
+
+#[test]
+fn start_refuses_a_route_the_robot_does_not_fit() {
+    // A robot whose arms reach 12 in at most, on the 14-in default network.
+    let robot = RobotConfig {
+        max_pipe_diameter_m: 12.0 * INCH_M,
+        ..RobotConfig::default()
+    };
+    let mut nav = Navigator::new(&MissionConfig::default(), &robot);
+    let err = nav.start(default_route(), 0).unwrap_err();
+    assert!(matches!(
+        err,
+        MissionError::DiameterOutOfRange { segment: 0, .. }
+    ));
+    assert!(
+        err.to_string()
+            .contains("segment 0: pipe diameter 0.3556 m (14.0 in)")
+    );
+    assert_eq!(nav.state(), MissionState::Idle);
+    assert!(nav.status().detail.as_str().contains("segment 0"));
+    // Nothing moves.
+    let mut world = World::default();
+    let o = world.step(&mut nav);
+    assert_eq!(phase_of(&o), Phase::Idle);
+}
+
+#[test]
+fn a_bend_too_tight_for_the_arms_is_refused() {
+    let text = r#"
+        name = "tight"
+        diameter_in = 9
+        [[segment]]
+        kind = "straight"
+        length_m = 2.0
+        [[segment]]
+        kind = "bend"
+        angle_deg = 90
+        radius_d = 0.5
+        turn = "up"
+        [[segment]]
+        kind = "straight"
+        length_m = 2.0
+    "#;
+    let route = RouteMap::from_toml_str(text, "tight.toml").unwrap();
+    let robot = RobotConfig::default();
+    let mut nav = navigator();
+    let err = nav.start(route, 0).unwrap_err();
+    let min = min_bend_radius_m(&robot, 9.0 * INCH_M);
+    assert!(matches!(
+        err,
+        MissionError::BendTooTight { segment: 1, radius_m, min_radius_m, .. }
+            if (radius_m - 0.1143).abs() < 1e-9 && min_radius_m == min
+    ));
+    let msg = err.to_string();
+    assert!(
+        msg.contains("segment 1: bend radius 0.1143 m below the 0.1712 m"),
+        "{msg}"
+    );
+    // The same bend at 1.5 D passes.
+    let ok = RouteMap::from_toml_str(&text.replace("0.5", "1.5"), "ok.toml").unwrap();
+    nav.start(ok, 0).unwrap();
+}
+
+#[test]
+fn a_lost_localizer_stops_the_robot_until_it_tracks_again() {
+    let mut nav = navigator();
+    nav.start(default_route(), 0).unwrap();
+    let mut world = World::default();
+    world.run_until(&mut nav, 20.0, |_, w| w.s > 0.6).unwrap();
+    world.loc = LocalizerState::Lost;
+    world.std_m = 1.0;
+    for _ in 0..100 {
+        let o = world.step(&mut nav);
+        assert_eq!(phase_of(&o), Phase::Stabilise);
+        assert_eq!(state_of(&o), MissionState::Paused);
+        assert!(
+            o.status
+                .detail
+                .as_str()
+                .starts_with("localizer lost at 0.6")
+        );
+    }
+    // Re-spread and converging: still holding.
+    world.loc = LocalizerState::Converging;
+    let o = world.step(&mut nav);
+    assert_eq!(phase_of(&o), Phase::Stabilise);
+    world.loc = LocalizerState::Tracking;
+    world.std_m = 0.01;
+    let o = world.step(&mut nav);
+    assert_eq!(state_of(&o), MissionState::Travelling);
+    assert_eq!(phase_of(&o), Phase::Track);
+    assert!(o.status.detail.as_str().starts_with("localizer recovered"));
+
+    // Lost for longer than 30 s: failed, stabilised.
+    world.run_until(&mut nav, 20.0, |_, w| w.s > 1.0).unwrap();
+    world.loc = LocalizerState::Lost;
+    let failed = world
+        .run_until(&mut nav, 40.0, |o, _| state_of(o) == MissionState::Failed)
+        .unwrap();
+    let detail = failed.status.detail.as_str();
+    assert!(
+        detail.starts_with("localizer lost for 30 s at 1.0"),
+        "{detail}"
+    );
+    world.loc = LocalizerState::Tracking;
+    for _ in 0..20 {
+        let o = world.step(&mut nav);
+        assert_eq!(phase_of(&o), Phase::Stabilise);
+        assert_eq!(state_of(&o), MissionState::Failed);
+    }
+}
+
+#[test]
+fn no_progress_in_a_turn_fails_the_mission_with_the_position() {
+    let mut nav = navigator();
+    nav.start(default_route(), 0).unwrap();
+    let mut world = World {
+        force_turn_status: Some(5),
+        ..World::default()
+    };
+    let failed = world
+        .run_until(&mut nav, 60.0, |o, _| state_of(o) == MissionState::Failed)
+        .unwrap();
+    let detail = failed.status.detail.as_str();
+    assert!(
+        detail.starts_with("no progress in the CT1 turn at 2.0"),
+        "{detail}"
+    );
+    assert_eq!(failed.status.config_index, 0);
+    assert_eq!(phase_of(&failed), Phase::Stabilise);
+    let o = world.step(&mut nav);
+    assert_eq!(phase_of(&o), Phase::Stabilise);
+}
+
+#[test]
+fn an_overshoot_is_reported_and_the_mission_goes_on() {
+    let mut nav = navigator();
+    nav.start(default_route(), 0).unwrap();
+    let mut world = World {
+        force_turn_status: Some(4),
+        ..World::default()
+    };
+    let o = world
+        .run_until(&mut nav, 60.0, |o, _| {
+            o.status.detail.as_str().contains("overshoot")
+        })
+        .unwrap();
+    assert!(
+        o.status
+            .detail
+            .as_str()
+            .starts_with("CT1 turn overshoot at 2.0")
+    );
+    assert_eq!(state_of(&o), MissionState::Steering);
+    world.force_turn_status = None;
+    let run = run_mission(&mut nav, world, 200.0);
+    assert_eq!(
+        state_of(run.outputs.last().unwrap()),
+        MissionState::Completed
+    );
+}
+
+#[test]
+fn a_pause_inside_a_turn_takes_effect_when_the_turn_completes() {
+    let mut nav = navigator();
+    nav.start(default_route(), 0).unwrap();
+    let mut world = World::default();
+    world
+        .run_until(&mut nav, 60.0, |_, w| w.turn_status == 2)
+        .unwrap();
+    world.step(&mut nav);
+    nav.pause(world.t_ns).unwrap();
+    assert_eq!(nav.state(), MissionState::Steering);
+    assert!(nav.status().detail.as_str().starts_with("pause pending"));
+    // Phase 3 carries on to the turn's end, then phase 1.
+    let mut steered = 0;
+    let held = world
+        .run_until(&mut nav, 10.0, |o, _| {
+            if phase_of(o) == Phase::Steer {
+                steered += 1;
+            }
+            phase_of(o) == Phase::Stabilise
+        })
+        .unwrap();
+    assert!(steered > 5);
+    assert_eq!(world.done_index, Some(0));
+    assert_eq!(state_of(&held), MissionState::Paused);
+    assert!(held.status.detail.as_str().starts_with("paused at 2.8"));
+    world.run_until(&mut nav, 2.0, |o, _| {
+        assert_eq!(phase_of(o), Phase::Stabilise);
+        false
+    });
+    // Resumed: the turn is done and the estimate past the bend's end: on to CT2.
+    nav.resume(world.t_ns).unwrap();
+    let o = world.step(&mut nav);
+    assert_eq!(state_of(&o), MissionState::Travelling);
+    assert_eq!((phase_of(&o), o.nav.speed_m_s), (Phase::Track, 0.2));
+    let run = run_mission(&mut nav, world, 200.0);
+    assert_eq!(
+        state_of(run.outputs.last().unwrap()),
+        MissionState::Completed
+    );
+}
+
+#[test]
+fn a_pause_before_the_bend_starts_the_turn_again_from_where_the_robot_is() {
+    let mut nav = navigator();
+    nav.start(default_route(), 0).unwrap();
+    let mut world = World::default();
+    // Steering towards CT1, still before its start.
+    let first = world
+        .run_until(&mut nav, 60.0, |o, _| phase_of(o) == Phase::Steer)
+        .unwrap();
+    world.run_until(&mut nav, 0.5, |_, _| false);
+    assert_eq!(world.turn_status, 1);
+    nav.pause(world.t_ns).unwrap();
+    world.run_until(&mut nav, 1.0, |o, _| {
+        assert_eq!(phase_of(o), Phase::Stabilise);
+        false
+    });
+    nav.resume(world.t_ns).unwrap();
+    let again = world.step(&mut nav);
+    assert_eq!(phase_of(&again), Phase::Steer);
+    let start = default_route().configuration(0).unwrap().start_m();
+    assert!(again.nav.turn_start_m < first.nav.turn_start_m - 0.05);
+    assert!((again.nav.turn_start_m - (start - again.status.arc_length_m)).abs() < 1e-9);
+}
+
+/// Feeds poses at a constant speed up to a stop mark and returns the arc length at which
+/// phase 1 was first commanded.
+fn stop_point(cfg: &MissionConfig, speed: f64, std_m: f64) -> (f64, Vec<(f64, f64)>) {
+    let route = default_route();
+    let mark = route.configuration(0).unwrap().stop_at_m();
+    let mut nav = Navigator::new(cfg, &RobotConfig::default());
+    nav.start_with_speed(route, speed, 0).unwrap();
+    assert_eq!(nav.speed_m_s(), speed);
+    let mut world = World {
+        std_m,
+        ..World::default()
+    };
+    let mut commanded = Vec::new();
+    let mut s = mark - 1.0;
+    while s < mark + 0.1 {
+        world.s = s;
+        world.v = speed;
+        let o = nav.step(&world.pose(), &world.ctl(), world.t_ns);
+        world.t_ns += 1_000_000;
+        if phase_of(&o) == Phase::Stabilise && state_of(&o) == MissionState::Dwelling {
+            return (s, commanded);
+        }
+        commanded.push((s, o.nav.speed_m_s));
+        s += 0.0005;
+    }
+    panic!("never stopped");
+}
+
+#[test]
+fn the_stop_comes_earlier_at_higher_speed_by_latency_times_speed() {
+    let cfg = MissionConfig {
+        latency_s: 0.2,
+        ..MissionConfig::default()
+    };
+    let mark = default_route().configuration(0).unwrap().stop_at_m();
+    let (slow, _) = stop_point(&cfg, 0.1, 0.01);
+    let (fast, _) = stop_point(&cfg, 0.3, 0.01);
+    assert!((slow - (mark - 0.02)).abs() <= 0.0006, "{slow} {mark}");
+    assert!((fast - (mark - 0.06)).abs() <= 0.0006, "{fast} {mark}");
+    assert!(((slow - fast) - 0.2 * (0.3 - 0.1)).abs() <= 0.0011);
+}
+
+#[test]
+fn the_approach_begins_at_the_approach_distance_plus_the_braking_distance() {
+    let cfg = MissionConfig::default();
+    let mark = default_route().configuration(0).unwrap().stop_at_m();
+    let (_, commanded) = stop_point(&cfg, 0.2, 0.01);
+    let slowed = commanded.iter().find(|(_, v)| *v < 0.2).unwrap();
+    // 0.1 m + 0.2² / (2 · 0.5) = 0.14 m before the mark.
+    assert!(
+        (mark - slowed.0 - 0.14).abs() <= 0.0006,
+        "{}",
+        mark - slowed.0
+    );
+    assert_eq!(slowed.1, 0.05);
+    assert!(
+        commanded
+            .iter()
+            .skip_while(|(_, v)| *v == 0.2)
+            .all(|(_, v)| *v == 0.05)
+    );
+}
+
+#[test]
+fn an_uncertain_estimate_creeps_to_the_mark_itself() {
+    let cfg = MissionConfig {
+        latency_s: 0.2,
+        ..MissionConfig::default()
+    };
+    let mark = default_route().configuration(0).unwrap().stop_at_m();
+    let (at, commanded) = stop_point(&cfg, 0.2, 0.08);
+    // No latency advance: at the mark, at the approach speed.
+    assert!(at >= mark && at < mark + 0.0006, "{at} {mark}");
+    assert!(commanded.iter().rev().take(100).all(|(_, v)| *v == 0.05));
+}
