@@ -695,10 +695,6 @@ fn run(
     let mission_route = sim_route.clone().or(route.clone()).map(Arc::new);
     if sim.is_some() {
         loaded.config.mission.autostart = true;
-        // No watchdog component yet (the watchdog issue): the simulated robot arms without
-        // one. A robot in a pipe never does.
-        loaded.config.motor.arm_without_watchdog = true;
-        tracing::warn!("run --sim: no watchdog yet, motors armed without one (simulation only)");
     }
     let start = pipebot_controller::StartPipe::of(route.as_ref().or(sim_route.as_ref()));
     let mut specs = match crate::components::select(only, start, mission_route) {
@@ -762,6 +758,7 @@ fn run(
             }
         })
     });
+    let keeper = crate::sdwatchdog::spawn(supervisor.liveness(), opts.clone(), quit.clone());
     let mut started = std::collections::BTreeSet::new();
     let total = names.len();
     let outcome = supervisor.run(|ev| match ev {
@@ -776,6 +773,9 @@ fn run(
     quit.store(true, std::sync::atomic::Ordering::Relaxed);
     if let Some(r) = referee {
         let _ = r.join();
+    }
+    if let Some(k) = keeper {
+        let _ = k.join();
     }
     if let Some(s) = &sim {
         let summary = summary

@@ -1,7 +1,7 @@
 //! What a component is, and the context the supervisor gives it.
 
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 
 use pipebot_bus::{Bus, BusOptions, Publisher};
@@ -49,6 +49,7 @@ pub struct Context {
     bus: Bus,
     config: Arc<Config>,
     stop: Arc<AtomicBool>,
+    ticks: Arc<AtomicU64>,
     heartbeat: Publisher<Heartbeat>,
     beat: Heartbeat,
     beat_period_ns: u64,
@@ -62,6 +63,7 @@ impl Context {
         bus_options: &BusOptions,
         config: Arc<Config>,
         stop: Arc<AtomicBool>,
+        ticks: Arc<AtomicU64>,
         restarts: u32,
     ) -> anyhow::Result<Self> {
         let bus = Bus::open(&bus_options.named(spec.name))?;
@@ -80,6 +82,7 @@ impl Context {
             bus,
             config,
             stop,
+            ticks,
             heartbeat,
             beat,
             beat_period_ns,
@@ -111,6 +114,7 @@ impl Context {
     /// (cheap enough to call every iteration: one clock read).
     pub fn tick(&mut self, state: ComponentState) {
         self.beat.tick += 1;
+        self.ticks.fetch_add(1, Ordering::Relaxed);
         let now = pipebot_bus::monotonic_ns();
         if now.saturating_sub(self.last_beat_ns) >= self.beat_period_ns {
             self.last_beat_ns = now;

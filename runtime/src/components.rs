@@ -41,6 +41,12 @@ pub fn all_for(start: StartPipe, route: Option<Arc<RouteMap>>) -> Vec<Spec> {
             factory: Arc::new(move |_| Ok(Box::new(ControllerAlone { start }))),
         },
         Spec {
+            name: "watchdog",
+            source: pipebot_msgs::source::WATCHDOG,
+            about: "arms the motors (pipebot/safety), recovers a stuck robot or stops it safely, failsafes",
+            factory: Arc::new(|_| Ok(Box::new(WatchdogComponent))),
+        },
+        Spec {
             name: "navigation",
             source: pipebot_msgs::source::NAVIGATOR,
             about: "localizer (particle filter) and navigator (missions, pipebot/mission/control)",
@@ -86,7 +92,14 @@ impl Component for Mcu {
             Some(start) => pipebot_mcu::McuNode::with_controller(ctx.bus(), ctx.config(), start)?,
             None => pipebot_mcu::McuNode::new(ctx.bus(), ctx.config())?,
         };
+        let hang_after = ctx.config().sim.fault_hang_control_after_s;
+        let started = std::time::Instant::now();
         while !ctx.should_stop() {
+            if hang_after > 0.0 && started.elapsed().as_secs_f64() >= hang_after {
+                // Injected fault: the loop hangs (no ticks) until shutdown.
+                ctx.sleep(Duration::from_millis(100));
+                continue;
+            }
             node.step();
             let state = if node.link_state() == pipebot_msgs::LinkState::Up {
                 ComponentState::Running
@@ -140,6 +153,37 @@ impl Component for ControllerAlone {
             }
             svc.poll(pipebot_bus::monotonic_ns());
             ctx.tick(ComponentState::Running);
+        }
+        Ok(())
+    }
+}
+
+/// The watchdog: decides and publishes `pipebot/safety` at `watchdog.rate_hz`, on a timer of
+/// its own (it must keep its rate when every other component has gone quiet).
+struct WatchdogComponent;
+
+impl Component for WatchdogComponent {
+    fn run(&mut self, ctx: &mut Context) -> anyhow::Result<()> {
+        let mut svc = pipebot_watchdog::WatchdogService::new(ctx.bus(), ctx.config())?;
+        let period_ns = (1e9 / ctx.config().watchdog.rate_hz) as u64;
+        let mut next = pipebot_bus::monotonic_ns();
+        while !ctx.should_stop() {
+            let now = pipebot_bus::monotonic_ns();
+            svc.poll(now)?;
+            let state = match svc.last().mode.get() {
+                Some(pipebot_msgs::SafetyMode::Normal | pipebot_msgs::SafetyMode::Recovering) => {
+                    ComponentState::Running
+                }
+                _ => ComponentState::Degraded,
+            };
+            ctx.tick(state);
+            // Fixed rate without drift; after a stall (a suspended VM) start afresh.
+            next += period_ns;
+            let now = pipebot_bus::monotonic_ns();
+            if next <= now {
+                next = now + period_ns;
+            }
+            std::thread::sleep(Duration::from_nanos(next - now));
         }
         Ok(())
     }

@@ -20,6 +20,7 @@ pub mod mission;
 pub mod navigation;
 pub mod notify;
 pub mod simrun;
+pub mod sdwatchdog;
 pub mod supervisor;
 pub mod tools;
 pub mod tune;

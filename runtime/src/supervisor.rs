@@ -3,7 +3,7 @@
 
 use std::panic::AssertUnwindSafe;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
@@ -52,11 +52,37 @@ impl Handle {
     }
 }
 
+/// Loop counters of the components, one per name, readable from any thread without a lock:
+/// the systemd watchdog keeper pets systemd only while the ones it guards keep counting.
+#[derive(Clone, Default)]
+pub struct Liveness {
+    ticks: Vec<(&'static str, Arc<AtomicU64>)>,
+}
+
+impl Liveness {
+    /// The counter of component `name`, if it runs in this process.
+    pub fn ticks(&self, name: &str) -> Option<u64> {
+        self.ticks
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, t)| t.load(Ordering::Relaxed))
+    }
+
+    fn counter(&self, name: &str) -> Arc<AtomicU64> {
+        self.ticks
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(_, t)| t.clone())
+            .unwrap_or_default()
+    }
+}
+
 /// Runs components under supervision.
 pub struct Supervisor {
     config: Arc<Config>,
     bus: BusOptions,
     specs: Vec<Spec>,
+    liveness: Liveness,
     tx: Sender<Event>,
     rx: Receiver<Event>,
 }
@@ -65,13 +91,22 @@ impl Supervisor {
     /// A supervisor for `specs` on the bus `bus`.
     pub fn new(config: Arc<Config>, bus: BusOptions, specs: Vec<Spec>) -> Self {
         let (tx, rx) = channel::unbounded();
+        let liveness = Liveness {
+            ticks: specs.iter().map(|s| (s.name, Arc::default())).collect(),
+        };
         Self {
             config,
             bus,
             specs,
+            liveness,
             tx,
             rx,
         }
+    }
+
+    /// The components' loop counters.
+    pub fn liveness(&self) -> Liveness {
+        self.liveness.clone()
     }
 
     /// A handle to stop the run from another thread.
@@ -111,9 +146,10 @@ impl Supervisor {
                 self.tx.clone(),
             );
             let name = spec.name;
+            let ticks = self.liveness.counter(name);
             let spawned = std::thread::Builder::new()
                 .name(name.to_owned())
-                .spawn(move || run_component(spec, config, bus, flag, tx));
+                .spawn(move || run_component(spec, config, bus, flag, ticks, tx));
             match spawned {
                 Ok(h) => threads.push((name, h)),
                 Err(e) => {
@@ -176,6 +212,7 @@ fn run_component(
     config: Arc<Config>,
     bus: BusOptions,
     stop: Arc<AtomicBool>,
+    ticks: Arc<AtomicU64>,
     tx: Sender<Event>,
 ) {
     let sup = &config.supervisor;
@@ -183,7 +220,14 @@ fn run_component(
     loop {
         let result = std::panic::catch_unwind(AssertUnwindSafe(|| -> anyhow::Result<()> {
             let mut component = (spec.factory)(&config)?;
-            let mut ctx = Context::open(&spec, &bus, config.clone(), stop.clone(), restarts)?;
+            let mut ctx = Context::open(
+                &spec,
+                &bus,
+                config.clone(),
+                stop.clone(),
+                ticks.clone(),
+                restarts,
+            )?;
             let _ = tx.send(Event::Started(spec.name));
             let r = component.run(&mut ctx);
             ctx.farewell();

@@ -8,7 +8,9 @@ use toml::Spanned;
 use toml::de::{DeTable, DeValue};
 
 use crate::error::{ConfigError, Origin};
-use crate::model::{Config, LocalizerInit, LogSink, Medium, RangeSensorKind, Steering};
+use crate::model::{
+    Config, FailsafeAction, LocalizerInit, LogSink, Medium, RangeSensorKind, Steering,
+};
 
 /// Prefix of the environment overrides: `PIPEBOT__SECTION__KEY`.
 pub const ENV_PREFIX: &str = "PIPEBOT";
@@ -352,6 +354,7 @@ fn unknown_variant_message(error: &config::ConfigError) -> Option<String> {
         enum_variants::<Medium>(),
         enum_variants::<Steering>(),
         enum_variants::<LocalizerInit>(),
+        enum_variants::<FailsafeAction>(),
     ]
     .into_iter()
     .flatten()

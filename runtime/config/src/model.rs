@@ -32,6 +32,8 @@ pub struct Config {
     pub localizer: LocalizerConfig,
     /// Navigator and missions.
     pub mission: MissionConfig,
+    /// Watchdog: arming, stuck-robot recovery, failsafes.
+    pub watchdog: WatchdogConfig,
     /// Route map.
     pub route: RouteConfig,
     /// The virtual MCU and its plant (`pipebot sim`, `pipebot run --sim`, the HIL tests).
@@ -462,6 +464,9 @@ pub struct SimConfig {
     pub inertia_error_fraction: f64,
     /// Delay between a motor output and its effect in the plant, s (loop delay).
     pub actuation_delay_s: f64,
+    /// Fault injection for the tests: the driver (control) thread hangs this long after it
+    /// starts, s (0: never). A hung control loop must stop the systemd watchdog's pets.
+    pub fault_hang_control_after_s: f64,
 }
 
 /// A step or debris in the simulated pipe.
@@ -489,6 +494,7 @@ impl Default for SimConfig {
             obstacles: Vec::new(),
             inertia_error_fraction: 0.15,
             actuation_delay_s: 0.002,
+            fault_hang_control_after_s: 0.0,
         }
     }
 }
@@ -682,6 +688,9 @@ pub struct MissionConfig {
     /// A stop is made only once the estimate's standard deviation is below this, m; with a
     /// larger one the robot creeps at the approach speed until it is (or passes the mark).
     pub stop_std_m: f64,
+    /// Fraction of the supply voltage the common mode may use while cruising, 0–1; the rest is
+    /// the torque a recovery retry has in hand.
+    pub cruise_effort: f64,
 }
 
 impl Default for MissionConfig {
@@ -695,6 +704,162 @@ impl Default for MissionConfig {
             autostart: false,
             max_dwell_s: 0.0,
             stop_std_m: 0.05,
+            cruise_effort: 0.8,
+        }
+    }
+}
+
+/// What the watchdog does when a failsafe trips.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FailsafeAction {
+    /// Flag it in `pipebot/safety` and log it; keep going.
+    Warn,
+    /// Brake (mode `Fault`) and pause the mission; resume by itself once the cause clears.
+    Pause,
+    /// Safe stop: brake, raise the alarm, fail the mission with the reason and position.
+    SafeStop,
+}
+
+/// `[watchdog]`: arming of the motors, stuck-robot detection and recovery, failsafes.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct WatchdogConfig {
+    /// Rate of `pipebot/safety`, Hz (the motor driver's `safety_timeout_ms` must cover at
+    /// least two periods).
+    pub rate_hz: f64,
+    /// Time after start-up before missing components and sensors count as faults, s.
+    pub startup_grace_s: f64,
+    /// Components whose heartbeat must stay fresh (names as in `pipebot run --only`; a
+    /// component not running in any process counts as dead once the grace has passed).
+    pub components: Vec<String>,
+    /// A heartbeat older than this counts as a dead component, s.
+    pub heartbeat_timeout_s: f64,
+    /// What a dead component does.
+    pub on_component_dead: FailsafeAction,
+
+    /// Stall: a wheel commanded at least this voltage, V …
+    pub stall_min_volts: f64,
+    /// … turning slower than this, rad/s …
+    pub stall_max_speed_rad_s: f64,
+    /// … drawing at least this current (measured, or estimated from the motor model), A …
+    pub stall_current_a: f64,
+    /// … for this long, s.
+    pub stall_time_s: f64,
+    /// Slip: the wheels' odometry speed at least this, m/s …
+    pub slip_min_speed_m_s: f64,
+    /// … while the rangefinder's range to the wall ahead closes at less than this fraction of
+    /// it …
+    pub slip_progress_fraction: f64,
+    /// … for this long, s.
+    pub slip_time_s: f64,
+    /// No progress: a travelling mission that advanced less than `no_progress_m` …
+    pub no_progress_m: f64,
+    /// … in this long, s.
+    pub no_progress_s: f64,
+
+    /// Recovery attempts before a safe stop.
+    pub max_attempts: u32,
+    /// Stabilised pause before each attempt (doubled after every failed one), s.
+    pub settle_s: f64,
+    /// Distance to back off before a retry, m.
+    pub back_off_m: f64,
+    /// Speed of the back-off and of the rocking, m/s.
+    pub back_off_speed_m_s: f64,
+    /// Speed of a retry, m/s.
+    pub retry_speed_m_s: f64,
+    /// Effort of a retry and of the rocking (fraction of the supply voltage), 0–1.
+    pub retry_effort: f64,
+    /// A retry has freed the robot once it is this far past the place it got stuck, m.
+    pub retry_clear_m: f64,
+    /// Longest one recovery step may take before the attempt counts as failed, s.
+    pub step_timeout_s: f64,
+    /// From this attempt on, rock before retrying (1: always; above max_attempts: never).
+    pub rock_from_attempt: u32,
+    /// Rocking: back-and-forth strokes.
+    pub rock_strokes: u32,
+    /// Rocking: length of one stroke, m.
+    pub rock_stroke_m: f64,
+
+    /// Serial link down.
+    pub on_link_down: FailsafeAction,
+    /// MCU reset (a new boot counter).
+    pub on_mcu_reset: FailsafeAction,
+    /// The link must be up this long after a reset or a reconnect before the fault clears, s.
+    pub link_settle_s: f64,
+    /// IMU frozen or saturated for longer than `imu_fault_s`, or silent that long.
+    pub on_imu_fault: FailsafeAction,
+    /// How long IMU samples may be frozen, saturated or missing, s.
+    pub imu_fault_s: f64,
+    /// No echo from the rangefinder for longer than `range_silent_s`.
+    pub on_range_silent: FailsafeAction,
+    /// How long the rangefinder may stay without a valid echo, s.
+    pub range_silent_s: f64,
+    /// One wheel's encoder silent while the other two turn.
+    pub on_encoder_dropout: FailsafeAction,
+    /// How long one encoder may stay silent while the other two turn, s.
+    pub encoder_dropout_s: f64,
+    /// Attitude (|φ| or |ψ| of the stabiliser) beyond `attitude_limit_deg`.
+    pub on_attitude: FailsafeAction,
+    /// Largest |φ| or |ψ| before the attitude failsafe trips, °.
+    pub attitude_limit_deg: f64,
+    /// How long the attitude may stay beyond the limit, s.
+    pub attitude_time_s: f64,
+    /// Remaining battery range below the distance back to the insertion point plus margin.
+    pub on_battery: FailsafeAction,
+    /// Margin on the distance back, as a fraction of it.
+    pub battery_margin_fraction: f64,
+    /// Distance over which the energy per metre is learned before the battery failsafe
+    /// judges, m (until then the planner's nominal figure is used).
+    pub battery_learn_m: f64,
+    /// Nominal energy per metre of travel before one has been measured, Wh/m.
+    pub battery_nominal_wh_per_m: f64,
+}
+
+impl Default for WatchdogConfig {
+    fn default() -> Self {
+        Self {
+            rate_hz: 50.0,
+            startup_grace_s: 3.0,
+            components: vec!["mcu".to_owned(), "navigation".to_owned()],
+            heartbeat_timeout_s: 0.5,
+            on_component_dead: FailsafeAction::Pause,
+            stall_min_volts: 2.0,
+            stall_max_speed_rad_s: 0.5,
+            stall_current_a: 0.5,
+            stall_time_s: 0.5,
+            slip_min_speed_m_s: 0.04,
+            slip_progress_fraction: 0.3,
+            slip_time_s: 0.8,
+            no_progress_m: 0.05,
+            no_progress_s: 30.0,
+            max_attempts: 3,
+            settle_s: 0.5,
+            back_off_m: 0.05,
+            back_off_speed_m_s: 0.1,
+            retry_speed_m_s: 0.1,
+            retry_effort: 1.0,
+            retry_clear_m: 0.05,
+            step_timeout_s: 2.0,
+            rock_from_attempt: 2,
+            rock_strokes: 2,
+            rock_stroke_m: 0.02,
+            on_link_down: FailsafeAction::Pause,
+            on_mcu_reset: FailsafeAction::Pause,
+            link_settle_s: 0.5,
+            on_imu_fault: FailsafeAction::SafeStop,
+            imu_fault_s: 0.2,
+            on_range_silent: FailsafeAction::Warn,
+            range_silent_s: 10.0,
+            on_encoder_dropout: FailsafeAction::SafeStop,
+            encoder_dropout_s: 0.5,
+            on_attitude: FailsafeAction::SafeStop,
+            attitude_limit_deg: 30.0,
+            attitude_time_s: 0.5,
+            on_battery: FailsafeAction::SafeStop,
+            battery_margin_fraction: 0.2,
+            battery_learn_m: 1.0,
+            battery_nominal_wh_per_m: 0.003,
         }
     }
 }

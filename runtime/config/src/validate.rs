@@ -307,6 +307,85 @@ impl Config {
         range("mission.latency_s", mi.latency_s, 0.0, 1.0, "s")?;
         non_negative("mission.max_dwell_s", mi.max_dwell_s, "s")?;
         positive("mission.stop_std_m", mi.stop_std_m, "m")?;
+        interval(
+            "mission.cruise_effort",
+            mi.cruise_effort,
+            Bound::Open(0.0),
+            Bound::Closed(1.0),
+            "",
+        )?;
+
+        let w = &self.watchdog;
+        range("watchdog.rate_hz", w.rate_hz, 5.0, 1000.0, "Hz")?;
+        if 2000.0 / w.rate_hz > self.motor.safety_timeout_ms {
+            return fail(
+                "watchdog.rate_hz",
+                format!(
+                    "{} Hz: two periods ({:.0} ms) exceed motor.safety_timeout_ms ({} ms), so \
+                     the motors would brake between safety samples",
+                    w.rate_hz,
+                    2000.0 / w.rate_hz,
+                    self.motor.safety_timeout_ms
+                ),
+            );
+        }
+        non_negative("watchdog.startup_grace_s", w.startup_grace_s, "s")?;
+        positive("watchdog.heartbeat_timeout_s", w.heartbeat_timeout_s, "s")?;
+        for (i, c) in w.components.iter().enumerate() {
+            if c.trim().is_empty() {
+                return fail(
+                    &format!("watchdog.components[{i}]"),
+                    "empty component name".to_owned(),
+                );
+            }
+        }
+        non_negative("watchdog.stall_min_volts", w.stall_min_volts, "V")?;
+        positive("watchdog.stall_max_speed_rad_s", w.stall_max_speed_rad_s, "rad/s")?;
+        non_negative("watchdog.stall_current_a", w.stall_current_a, "A")?;
+        positive("watchdog.stall_time_s", w.stall_time_s, "s")?;
+        positive("watchdog.slip_min_speed_m_s", w.slip_min_speed_m_s, "m/s")?;
+        range(
+            "watchdog.slip_progress_fraction",
+            w.slip_progress_fraction,
+            0.0,
+            1.0,
+            "",
+        )?;
+        positive("watchdog.slip_time_s", w.slip_time_s, "s")?;
+        positive("watchdog.no_progress_m", w.no_progress_m, "m")?;
+        positive("watchdog.no_progress_s", w.no_progress_s, "s")?;
+        range("watchdog.max_attempts", w.max_attempts.into(), 0.0, 100.0, "")?;
+        non_negative("watchdog.settle_s", w.settle_s, "s")?;
+        non_negative("watchdog.back_off_m", w.back_off_m, "m")?;
+        positive("watchdog.back_off_speed_m_s", w.back_off_speed_m_s, "m/s")?;
+        positive("watchdog.retry_speed_m_s", w.retry_speed_m_s, "m/s")?;
+        interval(
+            "watchdog.retry_effort",
+            w.retry_effort,
+            Bound::Open(0.0),
+            Bound::Closed(1.0),
+            "",
+        )?;
+        positive("watchdog.retry_clear_m", w.retry_clear_m, "m")?;
+        positive("watchdog.step_timeout_s", w.step_timeout_s, "s")?;
+        positive("watchdog.rock_stroke_m", w.rock_stroke_m, "m")?;
+        non_negative("watchdog.link_settle_s", w.link_settle_s, "s")?;
+        positive("watchdog.imu_fault_s", w.imu_fault_s, "s")?;
+        positive("watchdog.range_silent_s", w.range_silent_s, "s")?;
+        positive("watchdog.encoder_dropout_s", w.encoder_dropout_s, "s")?;
+        range("watchdog.attitude_limit_deg", w.attitude_limit_deg, 1.0, 90.0, "°")?;
+        positive("watchdog.attitude_time_s", w.attitude_time_s, "s")?;
+        non_negative(
+            "watchdog.battery_margin_fraction",
+            w.battery_margin_fraction,
+            "",
+        )?;
+        non_negative("watchdog.battery_learn_m", w.battery_learn_m, "m")?;
+        positive(
+            "watchdog.battery_nominal_wh_per_m",
+            w.battery_nominal_wh_per_m,
+            "Wh/m",
+        )?;
 
         let so = &self.sonar;
         if so.period_ms < 60 {

@@ -96,7 +96,7 @@ fn unknown_section_is_refused() {
     assert_eq!(
         msg,
         format!(
-            "{path}:3:2: lnk: unknown key; expected one of: attitude, battery, bus, calibration, control, imu, link, localizer, log, mission, motor, robot, route, sim, sonar, supervisor"
+            "{path}:3:2: lnk: unknown key; expected one of: attitude, battery, bus, calibration, control, imu, link, localizer, log, mission, motor, robot, route, sim, sonar, supervisor, watchdog"
         )
     );
 }

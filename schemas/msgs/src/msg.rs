@@ -178,6 +178,62 @@ code_enum! {
 }
 
 code_enum! {
+    /// A step of the watchdog's recovery of a stuck robot.
+    RecoveryStep / RecoveryStepCode {
+        /// No recovery.
+        None = 0,
+        /// Stopped and stabilised (phase 1), letting the robot settle.
+        Stabilise = 1,
+        /// Backing off a set distance.
+        BackOff = 2,
+        /// Driving on again with more torque.
+        Retry = 3,
+        /// Rocking back and forth to free the wheels.
+        Rock = 4,
+    }
+}
+
+code_enum! {
+    /// Why the watchdog changed mode (`SafetyState::reason`).
+    SafetyReason / SafetyReasonCode {
+        /// None.
+        None = 0,
+        /// Starting up; waiting for the components and the link.
+        Starting = 1,
+        /// All conditions nominal.
+        Nominal = 2,
+        /// Wheels commanded, not turning, current high.
+        Stall = 3,
+        /// Wheels turning, the robot not moving.
+        Slip = 4,
+        /// No progress along the mission for too long.
+        NoProgress = 5,
+        /// Recovery succeeded.
+        Recovered = 6,
+        /// Every recovery attempt failed.
+        RecoveryFailed = 7,
+        /// A component stopped beating (or its node died).
+        ComponentDead = 8,
+        /// The serial link to the MCU is down.
+        LinkDown = 9,
+        /// The MCU reset.
+        McuReset = 10,
+        /// The IMU's samples froze or saturated.
+        ImuFault = 11,
+        /// No echo from the rangefinder for too long.
+        RangeSilent = 12,
+        /// One encoder silent while the others turn.
+        EncoderDropout = 13,
+        /// Attitude beyond its limits.
+        Attitude = 14,
+        /// Battery: remaining range below the way back plus margin.
+        Battery = 15,
+        /// An operator asked for the stop.
+        Operator = 16,
+    }
+}
+
+code_enum! {
     /// Kind of a route-map configuration (the paper's CTᵢ).
     ConfigKind / ConfigKindCode {
         /// None ahead (the extraction point comes next).
@@ -398,7 +454,7 @@ bus_message! {
 
 bus_message! {
     /// What the navigator wants the controller to do (`pipebot/nav`).
-    NavCommand, type_name = "pipebot.NavCommand.v2", version = 2, size = 88,
+    NavCommand, type_name = "pipebot.NavCommand.v3", version = 3, size = 96,
     {
         /// Sample header.
         pub header: Header,
@@ -429,6 +485,11 @@ bus_message! {
         pub phase: PhaseCode,
         /// Reserved, zero.
         pub reserved: [u8; 3],
+        /// Fraction of the supply voltage the common mode may use, 0–1 (0 or NaN: all of it).
+        /// Missions cruise below 1 so a recovery retry has torque in hand.
+        pub effort: f32,
+        /// Reserved, zero.
+        pub reserved2: u32,
     }
 }
 
@@ -450,7 +511,7 @@ bus_message! {
 
 bus_message! {
     /// Arming and mode of the watchdog (`pipebot/safety`; exactly one publisher; fixed rate).
-    SafetyState, type_name = "pipebot.SafetyState.v1", version = 1, size = 80,
+    SafetyState, type_name = "pipebot.SafetyState.v2", version = 2, size = 96,
     {
         /// Sample header.
         pub header: Header,
@@ -458,12 +519,22 @@ bus_message! {
         pub armed: u8,
         /// Current mode.
         pub mode: SafetyModeCode,
-        /// Machine-readable reason code of the last transition (0 = none).
+        /// Machine-readable reason of the last transition (a [`SafetyReason`] code; 0 = none).
         pub reason: u16,
         /// Number of the recovery attempt in progress (0 = none).
         pub recovery_attempt: u16,
-        /// Reserved, zero.
-        pub reserved: u16,
+        /// Recovery step in progress (meaningful in mode `Recovering`).
+        pub recovery_step: RecoveryStepCode,
+        /// 1 while an alarm is raised (safe stop, a fault that needs an operator).
+        pub alarm: u8,
+        /// Recovering: the speed the navigator is to command along the pipe, m/s (0: hold).
+        pub speed_m_s: f32,
+        /// Recovering: the effort (fraction of the supply voltage) for the common mode, 0–1.
+        pub effort: f32,
+        /// Active failsafes and detectors, `SAFETY_FLAG_*` bits.
+        pub flags: u32,
+        /// Robot position (the localizer's arc length) at the last transition, m.
+        pub position_m: f32,
         /// Human-readable reason, e.g. "stall: wheel 2 not turning at 1.2 A".
         pub detail: FixedStr<48>,
     }
@@ -591,6 +662,29 @@ mod tests {
         );
     }
 }
+
+/// [`SafetyState::flags`] bit: a wheel stalls (commanded, not turning, current high).
+pub const SAFETY_FLAG_STALL: u32 = 1 << 0;
+/// [`SafetyState::flags`] bit: the wheels slip (turning, no progress seen by the rangefinder).
+pub const SAFETY_FLAG_SLIP: u32 = 1 << 1;
+/// [`SafetyState::flags`] bit: no progress along the mission for too long.
+pub const SAFETY_FLAG_NO_PROGRESS: u32 = 1 << 2;
+/// [`SafetyState::flags`] bit: a component's heartbeat is missing or its node died.
+pub const SAFETY_FLAG_COMPONENT_DEAD: u32 = 1 << 3;
+/// [`SafetyState::flags`] bit: the serial link is down.
+pub const SAFETY_FLAG_LINK_DOWN: u32 = 1 << 4;
+/// [`SafetyState::flags`] bit: the MCU reset (held until the link has been up for a while).
+pub const SAFETY_FLAG_MCU_RESET: u32 = 1 << 5;
+/// [`SafetyState::flags`] bit: the IMU's samples are frozen or saturated.
+pub const SAFETY_FLAG_IMU_FAULT: u32 = 1 << 6;
+/// [`SafetyState::flags`] bit: no echo from the rangefinder for too long.
+pub const SAFETY_FLAG_RANGE_SILENT: u32 = 1 << 7;
+/// [`SafetyState::flags`] bit: one encoder silent while the others turn.
+pub const SAFETY_FLAG_ENCODER_DROPOUT: u32 = 1 << 8;
+/// [`SafetyState::flags`] bit: attitude beyond its limits.
+pub const SAFETY_FLAG_ATTITUDE: u32 = 1 << 9;
+/// [`SafetyState::flags`] bit: remaining battery range below the way back plus margin.
+pub const SAFETY_FLAG_BATTERY: u32 = 1 << 10;
 
 /// [`ControllerStatus::flags`] bit: the attitude estimate was invalid (motors braked).
 pub const CONTROL_FLAG_ATTITUDE_INVALID: u8 = 1 << 0;

@@ -185,7 +185,7 @@ mod tests {
         }
         assert_eq!(
             by_name("pipebot/safety").unwrap().type_name,
-            "pipebot.SafetyState.v1"
+            "pipebot.SafetyState.v2"
         );
         assert!(by_name("pipebot/nope").is_none());
     }

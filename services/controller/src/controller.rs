@@ -533,7 +533,17 @@ impl Controller {
         }
         let dhi = delta.iter().fold(f64::MIN, |m, &d| m.max(d));
         let dlo = delta.iter().fold(f64::MAX, |m, &d| m.min(d));
-        let (lo, hi) = (-v_lim - dlo, v_lim - dhi);
+        let (mut lo, mut hi) = (-v_lim - dlo, v_lim - dhi);
+        // Cruising (phases 2 and 3) the common mode keeps to the navigator's effort, leaving
+        // torque in hand for a recovery retry; the hold (phase 1) has the whole supply.
+        let effort = f64::from(nav.effort);
+        let cruise_lim = if self.phase != Phase::Stabilise && effort > 0.0 && effort < 1.0 {
+            effort * v_lim
+        } else {
+            v_lim
+        };
+        lo = lo.max(-cruise_lim);
+        hi = hi.min(cruise_lim);
 
         // Common mode.
         let target = if self.phase == Phase::Stabilise {
@@ -575,7 +585,10 @@ impl Controller {
                 let ff = ke * self.v_ref / r;
                 for k in 0..3 {
                     let diff = p.motor.volts_per_nm * tau[k];
-                    let (lo_k, hi_k) = (-v_lim - diff, v_lim - diff);
+                    let (lo_k, hi_k) = (
+                        (-v_lim - diff).max(-cruise_lim),
+                        (v_lim - diff).min(cruise_lim),
+                    );
                     let out = if self.phase == Phase::Stabilise {
                         let xk = r * inp.wheel_angle_rad[k];
                         self.wheel_pids[k]

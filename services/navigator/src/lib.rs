@@ -68,7 +68,9 @@ mod plan;
 pub mod service;
 mod text;
 
-pub use navigator::{LOST_TIMEOUT_S, NavOutput, Navigator, NavigatorOptions, StopRecord};
+pub use navigator::{
+    LOST_TIMEOUT_S, NavOutput, Navigator, NavigatorOptions, SAFETY_STALE_NS, StopRecord,
+};
 pub use plan::{check_route, check_segments, min_bend_radius_m};
 pub use service::NavigatorService;
 

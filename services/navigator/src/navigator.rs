@@ -13,6 +13,10 @@ use crate::MissionError;
 use crate::plan::{Maneuver, Stop, check_route, plan};
 use crate::text::fixed;
 
+mod safety;
+pub use safety::SAFETY_STALE_NS;
+use safety::SafetyView;
+
 /// How long the navigator holds for a lost localizer before it fails the mission, s.
 pub const LOST_TIMEOUT_S: f64 = 30.0;
 
@@ -222,6 +226,8 @@ pub struct Navigator {
     detail: FixedStr<64>,
     pending_measure: Option<MeasureEvent>,
     status: MissionStatus,
+    /// What the watchdog says (arming, recovery setpoints), and the pause it caused.
+    safety: SafetyView,
 }
 
 impl Navigator {
@@ -255,6 +261,7 @@ impl Navigator {
             detail: FixedStr::new("no mission"),
             pending_measure: None,
             status: MissionStatus::default(),
+            safety: SafetyView::default(),
         };
         nav.refresh_status(0);
         nav
@@ -404,11 +411,13 @@ impl Navigator {
             self.last_s = pose.arc_length_m;
             self.last_std = pose.std_m;
         }
-        let nav = match self.mode {
+        self.follow_safety(now_ns);
+        let mut nav = match self.mode {
             Mode::Idle => self.command(Phase::Idle, 0.0, u32::MAX, now_ns),
             m if m.is_ended() => self.hold(now_ns),
             _ => self.step_active(pose, ctl, now_ns, usable, tracking, &mut measure),
         };
+        self.recovery_override(&mut nav, now_ns);
         self.refresh_status(now_ns);
         NavOutput {
             nav,
@@ -918,6 +927,8 @@ impl Navigator {
             config_index,
             phase: phase.into(),
             reserved: [0; 3],
+            effort: self.cfg.cruise_effort as f32,
+            reserved2: 0,
         }
     }
 

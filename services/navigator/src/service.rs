@@ -1,4 +1,4 @@
-//! The navigator on the bus: `pipebot/pose` and `pipebot/controller/status` in;
+//! The navigator on the bus: `pipebot/pose`, `pipebot/controller/status` and `pipebot/safety` in;
 //! `pipebot/nav`, `pipebot/mission/status` and `pipebot/mission/measure` out; the mission
 //! request-response service `pipebot/mission/control` answered.
 //!
@@ -11,7 +11,7 @@ use pipebot_bus::{Bus, BusError, Publisher, Server, Subscriber, rpc::MISSION_SER
 use pipebot_config::Config;
 use pipebot_msgs::{
     ControllerStatus, FixedStr, MeasureEvent, MissionAction, MissionReply, MissionRequest,
-    MissionStatus, NavCommand, PoseEstimate, source, topics,
+    MissionStatus, NavCommand, PoseEstimate, SafetyState, source, topics,
 };
 use pipebot_route::RouteMap;
 
@@ -25,6 +25,7 @@ pub struct NavigatorService {
     nav: Navigator,
     ctl_sub: Subscriber<ControllerStatus>,
     ctl: ControllerStatus,
+    safety_sub: Subscriber<SafetyState>,
     nav_pub: Publisher<NavCommand>,
     status_pub: Publisher<MissionStatus>,
     measure_pub: Publisher<MeasureEvent>,
@@ -42,6 +43,7 @@ impl NavigatorService {
             nav: Navigator::new(&config.mission, &config.robot),
             ctl_sub: bus.subscriber(&topics::CONTROLLER_STATUS)?,
             ctl: ControllerStatus::default(),
+            safety_sub: bus.subscriber(&topics::SAFETY)?,
             nav_pub: bus.publisher(&topics::NAV, src)?,
             status_pub: bus.publisher(&topics::MISSION_STATUS, src)?,
             measure_pub: bus.publisher(&topics::MEASURE, src)?,
@@ -104,6 +106,9 @@ impl NavigatorService {
     pub fn on_pose(&mut self, pose: &PoseEstimate, now_ns: u64) -> NavOutput {
         if let Ok(Some(c)) = self.ctl_sub.latest() {
             self.ctl = c;
+        }
+        if let Ok(Some(s)) = self.safety_sub.latest() {
+            self.nav.on_safety(&s);
         }
         let out = self.nav.step(pose, &self.ctl, now_ns);
         self.publish(&out, now_ns);

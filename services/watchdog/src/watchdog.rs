@@ -1,0 +1,644 @@
+//! The watchdog's decision: from the latest samples, the mode (starting, normal, recovering,
+//! fault, safe stop), whether the motors are armed, and what a recovery asks the navigator.
+//!
+//! Pure logic on the samples' own stamps and a caller-given `now`: the daemon feeds it host
+//! monotonic time, the lockstep simulator simulated time.
+
+use pipebot_config::{Config, FailsafeAction, WatchdogConfig};
+use pipebot_msgs::{
+    ConfigKind, ControllerStatus, FixedStr, Heartbeat, IMU_FLAG_ACCEL_SATURATED, IMU_FLAG_FROZEN,
+    IMU_FLAG_GYRO_SATURATED, ImuSample, LinkState, LinkStats, MissionState, MissionStatus,
+    MotorCommand, Phase, PoseEstimate, RangeSample, RangeStatus, RecoveryStep, SAFETY_FLAG_ATTITUDE,
+    SAFETY_FLAG_BATTERY, SAFETY_FLAG_COMPONENT_DEAD, SAFETY_FLAG_ENCODER_DROPOUT,
+    SAFETY_FLAG_IMU_FAULT, SAFETY_FLAG_LINK_DOWN, SAFETY_FLAG_MCU_RESET, SAFETY_FLAG_NO_PROGRESS,
+    SAFETY_FLAG_RANGE_SILENT, SAFETY_FLAG_SLIP, SAFETY_FLAG_STALL, SafetyMode, SafetyReason,
+    SafetyState, WheelState,
+};
+
+use crate::battery::BatteryMonitor;
+use crate::persist::{Persist, nanos, secs};
+use crate::recovery::{Outcome, Recovery};
+use crate::stuck::{ProgressMonitor, SlipDetector, StallDetector, Stuck};
+
+/// A mode change, for the log.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Transition {
+    /// Mode before.
+    pub from: SafetyMode,
+    /// Mode after.
+    pub to: SafetyMode,
+    /// Why.
+    pub reason: SafetyReason,
+    /// What, in words.
+    pub detail: String,
+    /// The localizer's arc length at the change, m.
+    pub position_m: f64,
+}
+
+/// Counters of what the watchdog has seen.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct WatchdogStats {
+    /// Stuck detections (stall, slip, no progress), including during recoveries.
+    pub stuck_events: u64,
+    /// Recoveries begun.
+    pub recoveries: u64,
+    /// Recoveries that freed the robot.
+    pub recovered: u64,
+    /// Safe stops.
+    pub safe_stops: u64,
+    /// Entries into the fault mode.
+    pub faults: u64,
+}
+
+/// One failsafe condition the watchdog judges each step.
+#[derive(Debug, Clone, Copy)]
+struct Failsafe {
+    flag: u32,
+    reason: SafetyReason,
+    action: FailsafeAction,
+}
+
+/// The watchdog.
+pub struct Watchdog {
+    cfg: WatchdogConfig,
+    wheel_radius_m: f64,
+    start_ns: Option<u64>,
+    stall: StallDetector,
+    slip: SlipDetector,
+    progress: ProgressMonitor,
+    recovery: Recovery,
+    battery: BatteryMonitor,
+    pending_stuck: Option<Stuck>,
+    stuck_cause: Option<Stuck>,
+    last_step: RecoveryStep,
+
+    link: Option<LinkStats>,
+    mcu_resets: Option<u64>,
+    reset_pending: bool,
+    link_up: Persist,
+    last_wheels_ns: Option<u64>,
+    last_imu_ns: Option<u64>,
+    imu_bad: Persist,
+    last_range_ns: Option<u64>,
+    last_echo_ns: Option<u64>,
+    echo_expected: Persist,
+    enc_counts: Option<[i32; 3]>,
+    enc_silent: [Persist; 3],
+    attitude_bad: Persist,
+    controller: Option<ControllerStatus>,
+    heartbeats: Vec<(FixedStr<24>, u64)>,
+    pose: Option<PoseEstimate>,
+    mission: Option<MissionStatus>,
+    x_m: f64,
+
+    mode: SafetyMode,
+    reason: SafetyReason,
+    detail: FixedStr<48>,
+    position_m: f64,
+    flags: u32,
+    latched_mission: Option<u32>,
+    transition: Option<Transition>,
+    messages: [Option<String>; 16],
+    stats: WatchdogStats,
+}
+
+impl Watchdog {
+    /// A watchdog for the configured robot, starting (motors disarmed).
+    pub fn new(config: &Config) -> Self {
+        let cfg = config.watchdog.clone();
+        Self {
+            wheel_radius_m: config.robot.wheel_radius_m,
+            start_ns: None,
+            stall: StallDetector::new(&cfg, &config.robot, &config.motor),
+            slip: SlipDetector::new(&cfg, &config.robot),
+            progress: ProgressMonitor::new(&cfg),
+            recovery: Recovery::new(&cfg),
+            battery: BatteryMonitor::new(&config.battery, &cfg, config.robot.wheel_radius_m),
+            pending_stuck: None,
+            stuck_cause: None,
+            last_step: RecoveryStep::None,
+            link: None,
+            mcu_resets: None,
+            reset_pending: false,
+            link_up: Persist::default(),
+            last_wheels_ns: None,
+            last_imu_ns: None,
+            imu_bad: Persist::default(),
+            last_range_ns: None,
+            last_echo_ns: None,
+            echo_expected: Persist::default(),
+            enc_counts: None,
+            enc_silent: [Persist::default(); 3],
+            attitude_bad: Persist::default(),
+            controller: None,
+            heartbeats: Vec::new(),
+            pose: None,
+            mission: None,
+            x_m: 0.0,
+            mode: SafetyMode::Starting,
+            reason: SafetyReason::Starting,
+            detail: FixedStr::new("starting"),
+            position_m: f64::NAN,
+            flags: 0,
+            latched_mission: None,
+            transition: None,
+            messages: Default::default(),
+            stats: WatchdogStats::default(),
+            cfg,
+        }
+    }
+
+    /// The current mode.
+    pub fn mode(&self) -> SafetyMode {
+        self.mode
+    }
+
+    /// What the watchdog has counted.
+    pub fn stats(&self) -> WatchdogStats {
+        self.stats
+    }
+
+    /// The battery's bookkeeping.
+    pub fn battery(&self) -> &BatteryMonitor {
+        &self.battery
+    }
+
+    /// The last mode change, once (for the log).
+    pub fn take_transition(&mut self) -> Option<Transition> {
+        self.transition.take()
+    }
+
+    /// A wheel report (`pipebot/wheels`).
+    pub fn on_wheels(&mut self, w: &WheelState) {
+        let t = w.header.stamp_ns;
+        self.last_wheels_ns = Some(t);
+        self.x_m = w.angle_rad.iter().sum::<f64>() / 3.0 * self.wheel_radius_m;
+        self.battery.on_wheels(w);
+        self.slip.on_wheels(w);
+        if let Some(s) = self.stall.on_wheels(w) {
+            self.pending_stuck.get_or_insert(s);
+        }
+        // Encoder dropout: one wheel's count frozen while the other two turn.
+        if let Some(prev) = self.enc_counts {
+            let moved: [bool; 3] = std::array::from_fn(|k| w.counts[k] != prev[k]);
+            let turning: [bool; 3] = std::array::from_fn(|k| {
+                moved[k] && f64::from(w.speed_rad_s[k]).abs() >= self.cfg.stall_max_speed_rad_s
+            });
+            for (k, onset) in self.enc_silent.iter_mut().enumerate() {
+                let others = (0..3).filter(|&j| j != k).all(|j| turning[j]);
+                // A moving wheel clears its onset; a still one with the others turning starts
+                // or keeps it (reports between edges show no count change either way).
+                if moved[k] {
+                    onset.reset();
+                } else if others {
+                    onset.update(true, t);
+                }
+            }
+        }
+        self.enc_counts = Some(w.counts);
+    }
+
+    /// The controller's motor command (`pipebot/motor/cmd`).
+    pub fn on_motor_command(&mut self, c: &MotorCommand) {
+        self.stall.on_command(c);
+    }
+
+    /// An IMU sample (`pipebot/imu`).
+    pub fn on_imu(&mut self, s: &ImuSample) {
+        let t = s.header.stamp_ns;
+        self.last_imu_ns = Some(t);
+        let bad = s.flags & (IMU_FLAG_FROZEN | IMU_FLAG_ACCEL_SATURATED | IMU_FLAG_GYRO_SATURATED);
+        self.imu_bad.update(bad != 0, t);
+    }
+
+    /// The controller's status (`pipebot/controller/status`): the stabiliser's errors.
+    pub fn on_controller_status(&mut self, s: &ControllerStatus) {
+        let limit = self.cfg.attitude_limit_deg.to_radians();
+        let active = s.phase.get().is_some_and(|p| p != Phase::Idle);
+        let off = f64::from(s.phi_err_rad).abs().max(f64::from(s.psi_err_rad).abs());
+        self.attitude_bad
+            .update(active && off > limit, s.header.stamp_ns);
+        self.controller = Some(*s);
+    }
+
+    /// A rangefinder reading (`pipebot/range`).
+    pub fn on_range(&mut self, r: &RangeSample) {
+        let t = r.header.stamp_ns;
+        self.last_range_ns = Some(t);
+        let valid = r.status.get() == Some(RangeStatus::Valid);
+        if valid {
+            self.last_echo_ns = Some(t);
+        }
+        // An echo is expected when the map puts a reflecting wall (a bend's outer wall, the
+        // end cap) well inside the sensor's range.
+        let expected = self.pose.is_some_and(|p| {
+            let reflects = matches!(
+                p.next_kind.get(),
+                Some(ConfigKind::Bend | ConfigKind::Extraction | ConfigKind::None)
+            );
+            reflects
+                && p.converged != 0
+                && p.distance_to_next_m.is_finite()
+                && p.distance_to_next_m < 0.8 * f64::from(r.max_range_m)
+        });
+        self.echo_expected.update(expected && !valid, t);
+        if let Some(s) = self.slip.on_range(r) {
+            self.pending_stuck.get_or_insert(s);
+        }
+    }
+
+    /// A pose estimate (`pipebot/pose`).
+    pub fn on_pose(&mut self, p: &PoseEstimate) {
+        self.pose = Some(*p);
+        let travelling = self.mode == SafetyMode::Normal
+            && self
+                .mission
+                .is_some_and(|m| m.state.get() == Some(MissionState::Travelling));
+        if let Some(s) = self
+            .progress
+            .on_pose(p.arc_length_m, travelling, p.header.stamp_ns)
+        {
+            self.pending_stuck.get_or_insert(s);
+        }
+    }
+
+    /// The navigator's mission status (`pipebot/mission/status`).
+    pub fn on_mission(&mut self, m: &MissionStatus) {
+        // A new mission clears a latched safe stop: the operator has decided to go on.
+        if let Some(id) = self.latched_mission
+            && m.mission_id != id
+            && matches!(
+                m.state.get(),
+                Some(MissionState::Starting | MissionState::Travelling)
+            )
+        {
+            self.latched_mission = None;
+            self.set(SafetyMode::Normal, SafetyReason::Operator, "new mission", 0);
+        }
+        self.mission = Some(*m);
+    }
+
+    /// Link statistics (`pipebot/link`).
+    pub fn on_link(&mut self, l: &LinkStats) {
+        if let Some(before) = self.mcu_resets
+            && l.mcu_resets > before
+        {
+            self.reset_pending = true;
+            self.link_up.reset();
+        }
+        self.mcu_resets = Some(l.mcu_resets);
+        self.link = Some(*l);
+    }
+
+    /// A component heartbeat (`pipebot/heartbeat`).
+    pub fn on_heartbeat(&mut self, h: &Heartbeat) {
+        let t = h.header.stamp_ns;
+        match self.heartbeats.iter_mut().find(|(n, _)| *n == h.component) {
+            Some((_, last)) => *last = t,
+            None => self.heartbeats.push((h.component, t)),
+        }
+    }
+
+    fn in_grace(&self, now_ns: u64) -> bool {
+        self.start_ns
+            .is_some_and(|s| secs(now_ns.saturating_sub(s)) < self.cfg.startup_grace_s)
+    }
+
+    /// Failsafe conditions at `now_ns`, with a message for each that holds.
+    fn failsafes(&mut self, now_ns: u64) -> [(Failsafe, bool); 8] {
+        let c = &self.cfg;
+        let grace = self.in_grace(now_ns);
+        let link_state = self.link.and_then(|l| l.state.get());
+        let link_up = link_state == Some(LinkState::Up);
+        let up_for = self.link_up.update(link_up, now_ns);
+        if self.reset_pending && up_for >= c.link_settle_s {
+            self.reset_pending = false;
+        }
+        let stale = |last: Option<u64>, limit: f64| {
+            last.is_none_or(|t| secs(now_ns.saturating_sub(t)) > limit)
+        };
+        // The MCU gone quiet with the port still open: as bad as the link down.
+        let mcu_silent =
+            link_up && stale(self.last_wheels_ns, c.imu_fault_s) && stale(self.last_imu_ns, c.imu_fault_s);
+        let link_down = !grace && (!link_up || mcu_silent);
+        let imu_fault = link_up
+            && !mcu_silent
+            && !grace
+            && (self.imu_bad.held_s(now_ns) >= c.imu_fault_s || stale(self.last_imu_ns, c.imu_fault_s));
+        let range_silent = link_up
+            && !grace
+            && (stale(self.last_range_ns, c.range_silent_s)
+                || self.echo_expected.held_s(now_ns) >= c.range_silent_s);
+        let dropout = self
+            .enc_silent
+            .iter()
+            .position(|p| p.held_s(now_ns) >= c.encoder_dropout_s);
+        let attitude = self.attitude_bad.held_s(now_ns) >= c.attitude_time_s;
+        let way_out = self.pose.map(|p| {
+            let back = p.arc_length_m;
+            let on = self
+                .mission
+                .map_or(f64::INFINITY, |m| m.route_length_m - m.arc_length_m);
+            back.min(on).max(0.0)
+        });
+        let battery = way_out.and_then(|d| self.battery.short_of(d));
+        let mut dead = None;
+        if !grace && self.start_ns.is_some() {
+            for name in &c.components {
+                let beat = self
+                    .heartbeats
+                    .iter()
+                    .find(|(n, _)| n.as_str() == name.as_str())
+                    .map(|&(_, t)| t);
+                if stale(beat, c.heartbeat_timeout_s) {
+                    dead = Some(name.clone());
+                    break;
+                }
+            }
+        }
+
+        let msg = &mut self.messages;
+        msg[0] = link_down.then(|| {
+            if mcu_silent {
+                "link: MCU silent".to_owned()
+            } else {
+                format!("link {}", link_state.map_or("unknown", LinkState::name))
+            }
+        });
+        msg[1] = self.reset_pending.then(|| "MCU reset".to_owned());
+        msg[2] = imu_fault.then(|| {
+            if stale(self.last_imu_ns, c.imu_fault_s) {
+                "IMU silent".to_owned()
+            } else {
+                "IMU frozen or saturated".to_owned()
+            }
+        });
+        msg[3] = range_silent.then(|| format!("no echo for {:.0} s", c.range_silent_s));
+        msg[4] = dropout.map(|k| format!("encoder {} silent", k + 1));
+        msg[5] = attitude.then(|| {
+            let s = self.controller.unwrap_or_default();
+            format!(
+                "attitude φ {:.0}° ψ {:.0}°",
+                f64::from(s.phi_err_rad).to_degrees(),
+                f64::from(s.psi_err_rad).to_degrees()
+            )
+        });
+        msg[6] = battery.map(|r| {
+            format!(
+                "battery: {:.1} m of range, {:.1} m out",
+                r.range_m,
+                way_out.unwrap_or(0.0)
+            )
+        });
+        msg[7] = dead.map(|n| format!("component {n} dead"));
+        let f = |flag, reason, action| Failsafe {
+            flag,
+            reason,
+            action,
+        };
+        [
+            (
+                f(SAFETY_FLAG_LINK_DOWN, SafetyReason::LinkDown, c.on_link_down),
+                link_down,
+            ),
+            (
+                f(SAFETY_FLAG_MCU_RESET, SafetyReason::McuReset, c.on_mcu_reset),
+                self.reset_pending,
+            ),
+            (
+                f(SAFETY_FLAG_IMU_FAULT, SafetyReason::ImuFault, c.on_imu_fault),
+                imu_fault,
+            ),
+            (
+                f(
+                    SAFETY_FLAG_RANGE_SILENT,
+                    SafetyReason::RangeSilent,
+                    c.on_range_silent,
+                ),
+                range_silent,
+            ),
+            (
+                f(
+                    SAFETY_FLAG_ENCODER_DROPOUT,
+                    SafetyReason::EncoderDropout,
+                    c.on_encoder_dropout,
+                ),
+                dropout.is_some(),
+            ),
+            (
+                f(SAFETY_FLAG_ATTITUDE, SafetyReason::Attitude, c.on_attitude),
+                attitude,
+            ),
+            (
+                f(SAFETY_FLAG_BATTERY, SafetyReason::Battery, c.on_battery),
+                battery.is_some(),
+            ),
+            (
+                f(
+                    SAFETY_FLAG_COMPONENT_DEAD,
+                    SafetyReason::ComponentDead,
+                    c.on_component_dead,
+                ),
+                self.messages[7].is_some(),
+            ),
+        ]
+    }
+
+    fn set(&mut self, mode: SafetyMode, reason: SafetyReason, detail: &str, _flags: u32) {
+        if mode == self.mode && reason == self.reason {
+            return;
+        }
+        let position_m = self.pose.map_or(f64::NAN, |p| p.arc_length_m);
+        self.transition = Some(Transition {
+            from: self.mode,
+            to: mode,
+            reason,
+            detail: detail.to_owned(),
+            position_m,
+        });
+        match mode {
+            SafetyMode::SafeStop => self.stats.safe_stops += 1,
+            SafetyMode::Fault if self.mode != SafetyMode::Fault => self.stats.faults += 1,
+            _ => {}
+        }
+        self.mode = mode;
+        self.reason = reason;
+        self.detail = FixedStr::new(detail);
+        self.position_m = position_m;
+    }
+
+    fn safe_stop(&mut self, reason: SafetyReason, detail: &str) {
+        self.recovery.cancel();
+        self.latched_mission = Some(self.mission.map_or(0, |m| m.mission_id));
+        self.set(SafetyMode::SafeStop, reason, detail, 0);
+    }
+
+    fn reset_detectors(&mut self) {
+        self.stall.reset();
+        self.slip.reset();
+        self.progress.reset();
+        self.pending_stuck = None;
+    }
+
+    /// Decides the mode at `now_ns` and returns the `pipebot/safety` sample (header stamp
+    /// `now_ns`; the caller sets the source and sequence number).
+    pub fn step(&mut self, now_ns: u64) -> SafetyState {
+        self.start_ns.get_or_insert(now_ns);
+        let checks = self.failsafes(now_ns);
+        let mut flags = 0u32;
+        let mut stop: Option<(SafetyReason, usize)> = None;
+        let mut pause: Option<(SafetyReason, usize)> = None;
+        for (i, (fs, holds)) in checks.iter().enumerate() {
+            if !holds {
+                continue;
+            }
+            flags |= fs.flag;
+            match fs.action {
+                FailsafeAction::SafeStop if stop.is_none() => stop = Some((fs.reason, i)),
+                FailsafeAction::Pause if pause.is_none() => pause = Some((fs.reason, i)),
+                _ => {}
+            }
+        }
+        let stuck = self.pending_stuck.take();
+        if let Some(s) = stuck {
+            self.stats.stuck_events += 1;
+            flags |= match s {
+                Stuck::Stall { .. } => SAFETY_FLAG_STALL,
+                Stuck::Slip { .. } => SAFETY_FLAG_SLIP,
+                Stuck::NoProgress { .. } => SAFETY_FLAG_NO_PROGRESS,
+            };
+        }
+        self.flags = flags;
+
+        if self.latched_mission.is_some() {
+            // Safe stop holds until a new mission starts.
+        } else if let Some((reason, i)) = stop {
+            let detail = self.messages[i].clone().unwrap_or_default();
+            self.safe_stop(reason, &detail);
+        } else if let Some((reason, i)) = pause {
+            self.recovery.cancel();
+            self.stuck_cause = None;
+            self.reset_detectors();
+            let detail = self.messages[i].clone().unwrap_or_default();
+            self.set(SafetyMode::Fault, reason, &detail, flags);
+        } else if self.in_grace(now_ns) && self.mode == SafetyMode::Starting && !self.ready() {
+            // Still starting: the link and the components are coming up.
+        } else if self.recovery.active() {
+            let attempt = self.recovery.attempt();
+            match self.recovery.update(self.x_m, now_ns, stuck.is_some()) {
+                Outcome::Continue => {
+                    let detail = format!(
+                        "{} (attempt {})",
+                        self.stuck_cause.map(|s| s.to_string()).unwrap_or_default(),
+                        self.recovery.attempt()
+                    );
+                    self.set(SafetyMode::Recovering, self.reason, &detail, flags);
+                    self.detail = FixedStr::new(&detail);
+                }
+                Outcome::Succeeded => {
+                    self.stats.recovered += 1;
+                    let detail = format!("recovered on attempt {attempt}");
+                    self.stuck_cause = None;
+                    self.set(SafetyMode::Normal, SafetyReason::Recovered, &detail, flags);
+                }
+                Outcome::Failed => {
+                    let detail = format!(
+                        "stuck, {} attempts failed: {}",
+                        self.cfg.max_attempts,
+                        self.stuck_cause.map(|s| s.to_string()).unwrap_or_default()
+                    );
+                    self.stuck_cause = None;
+                    self.safe_stop(SafetyReason::RecoveryFailed, &detail);
+                }
+            }
+            let step = self.recovery.setpoint().0;
+            if step != self.last_step {
+                self.last_step = step;
+                self.reset_detectors();
+            }
+        } else if let Some(s) = stuck
+            && self.mission_under_way()
+        {
+            self.stats.recoveries += 1;
+            self.stuck_cause = Some(s);
+            self.recovery.begin(self.x_m, now_ns);
+            self.last_step = self.recovery.setpoint().0;
+            self.reset_detectors();
+            let reason = match s {
+                Stuck::Stall { .. } => SafetyReason::Stall,
+                Stuck::Slip { .. } => SafetyReason::Slip,
+                Stuck::NoProgress { .. } => SafetyReason::NoProgress,
+            };
+            if self.cfg.max_attempts == 0 {
+                self.safe_stop(reason, &s.to_string());
+            } else {
+                self.set(SafetyMode::Recovering, reason, &format!("{s} (attempt 1)"), flags);
+            }
+        } else if self.mode != SafetyMode::Normal {
+            self.set(SafetyMode::Normal, SafetyReason::Nominal, "nominal", flags);
+        }
+        self.sample(now_ns)
+    }
+
+    fn ready(&self) -> bool {
+        let link_up = self
+            .link
+            .is_some_and(|l| l.state.get() == Some(LinkState::Up));
+        let beating = self.cfg.components.iter().all(|name| {
+            self.heartbeats
+                .iter()
+                .any(|(n, _)| n.as_str() == name.as_str())
+        });
+        link_up && beating
+    }
+
+    fn mission_under_way(&self) -> bool {
+        self.mission.is_none_or(|m| {
+            matches!(
+                m.state.get(),
+                Some(MissionState::Travelling | MissionState::Steering | MissionState::Starting)
+            )
+        })
+    }
+
+    fn sample(&self, now_ns: u64) -> SafetyState {
+        let (step, speed, effort) = if self.mode == SafetyMode::Recovering {
+            self.recovery.setpoint()
+        } else {
+            (RecoveryStep::None, 0.0, 0.0)
+        };
+        let mut s = SafetyState {
+            armed: u8::from(matches!(
+                self.mode,
+                SafetyMode::Normal | SafetyMode::Recovering
+            )),
+            mode: self.mode.into(),
+            reason: self.reason as u16,
+            recovery_attempt: if self.mode == SafetyMode::Recovering {
+                self.recovery.attempt() as u16
+            } else {
+                0
+            },
+            recovery_step: step.into(),
+            alarm: u8::from(self.mode == SafetyMode::SafeStop),
+            speed_m_s: speed as f32,
+            effort: effort as f32,
+            flags: self.flags,
+            position_m: self.position_m as f32,
+            detail: self.detail,
+            ..SafetyState::default()
+        };
+        s.header.stamp_ns = now_ns;
+        s
+    }
+
+    /// Seconds since the first step (for tests and the log).
+    pub fn uptime_s(&self, now_ns: u64) -> f64 {
+        self.start_ns.map_or(0.0, |s| secs(now_ns.saturating_sub(s)))
+    }
+
+    /// Ends a grace period early (the lockstep simulator starts with everything up).
+    pub fn skip_grace(&mut self, now_ns: u64) {
+        self.start_ns = Some(now_ns.saturating_sub(nanos(self.cfg.startup_grace_s) + 1));
+    }
+}
