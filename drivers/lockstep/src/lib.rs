@@ -13,16 +13,23 @@
 //! plant's ([`pipebot_plant::PhysicalPlant`]). Time is simulated (deterministic, as fast as
 //! the host goes): tests judge rates and settling from the simulated clock.
 
+pub mod guard;
 pub mod mission;
 
-pub use mission::{MissionOptions, MissionSim, MissionSummary, StopSummary};
+pub use guard::{Guard, SafetyEvent};
+pub use mission::{
+    Fault, Kidnap, KidnapRecord, MissionOptions, MissionSim, MissionSummary, StopSummary,
+    map_truth_m,
+};
 
 use nalgebra::{UnitQuaternion, Vector3};
 use pipebot_attitude::{MahonyConfig, MahonyFilter};
 use pipebot_config::Config;
 use pipebot_controller::{ControlInputs, ControlOutput, Controller, ControllerParams, StartPipe};
 use pipebot_motor::EdgeSpeedEstimator;
-use pipebot_msgs::{Attitude, ImuSample, MotorMode, NavCommand, Phase, PhaseCode};
+use pipebot_msgs::{
+    Attitude, IMU_FLAG_FROZEN, ImuSample, MotorMode, NavCommand, Phase, PhaseCode, WheelState,
+};
 use pipebot_plant::{Lockstep, PhysicalPlant, PhysicalPlantParams, PlantState};
 use pipebot_vmcu::{Plant, WheelDrive};
 use pipebot_wire::MotorMode as WireMode;
@@ -42,6 +49,20 @@ pub struct Record {
     /// The controller's output.
     pub output: ControlOutput,
 }
+
+/// Sensor faults injected between the plant and the robot's code (what a broken part
+/// reports), for the watchdog's fault-injection tests.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct SensorFaults {
+    /// The IMU repeats its last reading (a hung BMI160 behind a working bus).
+    pub imu_frozen: bool,
+    /// An encoder reports no edges (a broken wire): its count stays where it was.
+    pub encoder_dead: [bool; 3],
+}
+
+/// Identical IMU readings in a row after which the sample is flagged frozen (the BMI160
+/// driver's `frozen_bursts` default).
+pub const FROZEN_SAMPLES: u32 = 20;
 
 /// The chain and the plant.
 pub struct ClosedLoop {
@@ -63,6 +84,18 @@ pub struct ClosedLoop {
     bridge_drop_v: f64,
     max_duty: f64,
     imu_seq: u64,
+    /// The motor driver's safety gate: while false the wheels are braked whatever the
+    /// controller asks (a disarming watchdog).
+    pub armed: bool,
+    /// Injected sensor faults.
+    pub faults: SensorFaults,
+    last_raw: Option<ImuSample>,
+    same_imu: u32,
+    imu: ImuSample,
+    wheels: WheelState,
+    dead_counts: [i64; 3],
+    motor_model: pipebot_motor::MotorModel,
+    gear_ratio: f64,
 }
 
 impl ClosedLoop {
@@ -124,6 +157,15 @@ impl ClosedLoop {
             bridge_drop_v: config.motor.bridge_drop_v,
             max_duty: config.motor.max_duty,
             imu_seq: 0,
+            armed: true,
+            faults: SensorFaults::default(),
+            last_raw: None,
+            same_imu: 0,
+            imu: ImuSample::default(),
+            wheels: WheelState::default(),
+            dead_counts: [0; 3],
+            motor_model: pipebot_motor::MotorModel::from_config(&config.motor),
+            gear_ratio: config.robot.gear_ratio,
         }
     }
 
@@ -139,7 +181,27 @@ impl ClosedLoop {
 
     /// Wheel angles as the encoders report them (counts × resolution), rad.
     pub fn encoder_angles_rad(&self) -> [f64; 3] {
-        self.counts.map(|c| c as f64 * self.rad_per_count)
+        std::array::from_fn(|k| self.reported_count(k) as f64 * self.rad_per_count)
+    }
+
+    /// The count encoder `k` reports (a dead one: where it died).
+    fn reported_count(&self, k: usize) -> i64 {
+        if self.faults.encoder_dead[k] {
+            self.dead_counts[k]
+        } else {
+            self.counts[k]
+        }
+    }
+
+    /// The IMU sample of the last control step, as the BMI160 driver would publish it.
+    pub fn imu_sample(&self) -> &ImuSample {
+        &self.imu
+    }
+
+    /// The wheel report of the last control step, as the motor driver would publish it
+    /// (currents estimated by the watchdog from the motor model: not measured).
+    pub fn wheel_state(&self) -> &WheelState {
+        &self.wheels
     }
 
     /// Simulated time, s.
@@ -222,15 +284,40 @@ impl ClosedLoop {
                 * self.gyro_lsb) as f32;
         }
         s.temperature_c = imu.temperature_c as f32;
+        if self.faults.imu_frozen
+            && let Some(last) = self.last_raw
+        {
+            s.accel_m_s2 = last.accel_m_s2;
+            s.gyro_rad_s = last.gyro_rad_s;
+            s.temperature_c = last.temperature_c;
+        }
+        let same = self
+            .last_raw
+            .is_some_and(|l| l.accel_m_s2 == s.accel_m_s2 && l.gyro_rad_s == s.gyro_rad_s);
+        self.same_imu = if same { self.same_imu + 1 } else { 0 };
+        if self.same_imu >= FROZEN_SAMPLES {
+            s.flags |= IMU_FLAG_FROZEN;
+        }
+        self.last_raw = Some(s);
+        self.imu = s;
         let att = self.filter.update(&s);
 
         let report_us = self.t_us();
         let mut speed = [0.0; 3];
         let mut angle = [0.0; 3];
         for k in 0..3 {
-            let cps = self.estimators[k].update(self.counts[k], self.last_edge_us[k], report_us);
+            if !self.faults.encoder_dead[k] {
+                self.dead_counts[k] = self.counts[k];
+            }
+            let count = self.reported_count(k);
+            let edge = if self.faults.encoder_dead[k] {
+                0
+            } else {
+                self.last_edge_us[k]
+            };
+            let cps = self.estimators[k].update(count, edge, report_us);
             speed[k] = cps * self.rad_per_count;
-            angle[k] = self.counts[k] as f64 * self.rad_per_count;
+            angle[k] = count as f64 * self.rad_per_count;
         }
         let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
             att.q_wxyz[0],
@@ -256,11 +343,33 @@ impl ClosedLoop {
         };
         let out = self.controller.step(&self.nav, &inputs);
         let truth = *self.ls.plant().state();
+        let mut w = WheelState {
+            speed_rad_s: speed.map(|x| x as f32),
+            angle_rad: angle,
+            counts: std::array::from_fn(|k| self.reported_count(k) as i32),
+            applied_v: out.command.volts,
+            modes: out.command.modes,
+            battery_v: battery as f32,
+            gated: u8::from(!self.armed),
+            ..WheelState::default()
+        };
+        w.header.stamp_ns = t_ns;
+        // The motor driver's current estimate from the motor model (no sense pins).
+        for (k, (current, &w_k)) in w.current_a.iter_mut().zip(&speed).enumerate() {
+            let v = if self.armed && w.modes[k].get() == Some(MotorMode::Drive) {
+                f64::from(w.applied_v[k])
+            } else {
+                0.0
+            };
+            *current = self.motor_model.current_a(v, w_k * self.gear_ratio) as f32;
+        }
+        self.wheels = w;
 
         // The motor driver's conversion to duty, the MCU applying it.
         let supply = (battery - self.bridge_drop_v).max(1.0);
         for k in 0..3 {
             let mode = out.command.modes[k].get().unwrap_or(MotorMode::Brake);
+            let mode = if self.armed { mode } else { MotorMode::Brake };
             self.drive[k] = match mode {
                 MotorMode::Drive => {
                     let duty = (f64::from(out.command.volts[k]) / supply)

@@ -17,6 +17,7 @@ use pipebot_vmcu::Plant;
 use serde::{Deserialize, Serialize};
 
 use crate::ClosedLoop;
+use crate::guard::Guard;
 
 /// How a simulated mission is run.
 #[derive(Debug, Clone)]
@@ -25,6 +26,56 @@ pub struct MissionOptions {
     pub max_s: f64,
     /// Cap on each dwell, s (0: as the map says).
     pub max_dwell_s: f64,
+    /// A test fault: the truth jumps along the route once during the mission.
+    pub kidnap: Option<Kidnap>,
+    /// Run the watchdog in the loop, gating the motors and reaching the navigator, as the
+    /// daemon does.
+    pub watchdog: bool,
+    /// Faults injected during the mission (the watchdog's fault-injection tests).
+    pub faults: Vec<Fault>,
+}
+
+/// A fault injected during a mission.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Fault {
+    /// When the robot's true arc length reaches `at_m`, an impassable obstacle appears
+    /// `ahead_m` in front of it; it clears `clear_after_s` after the robot first touches it
+    /// (`None`: it stays).
+    Obstacle {
+        /// True arc length where it is placed, m.
+        at_m: f64,
+        /// Distance ahead of the robot, m.
+        ahead_m: f64,
+        /// Time from contact to clearing, s.
+        clear_after_s: Option<f64>,
+    },
+    /// A slick stretch of wall of wheel–wall friction `mu` from true arc length `from_m` to
+    /// `to_m` (known from the start, as a patch of biofilm is).
+    Slick {
+        /// Start, true arc length, m.
+        from_m: f64,
+        /// End, m.
+        to_m: f64,
+        /// Friction coefficient on it.
+        mu: f64,
+    },
+    /// From mission time `at_s` on, encoder `wheel` reports no edges.
+    EncoderDead {
+        /// Mission time, s.
+        at_s: f64,
+        /// Wheel index, 0–2.
+        wheel: usize,
+    },
+    /// From mission time `at_s` on, the IMU repeats its last reading.
+    ImuFrozen {
+        /// Mission time, s.
+        at_s: f64,
+    },
+    /// From mission time `at_s` on, the rangefinder hears no echo.
+    RangeSilent {
+        /// Mission time, s.
+        at_s: f64,
+    },
 }
 
 impl Default for MissionOptions {
@@ -32,8 +83,35 @@ impl Default for MissionOptions {
         Self {
             max_s: 900.0,
             max_dwell_s: 0.0,
+            kidnap: None,
+            watchdog: true,
+            faults: Vec::new(),
         }
     }
+}
+
+/// A kidnap (test fault): at mission time `at_s` the robot's true position jumps by `by_m`
+/// along the true route ([`PhysicalPlant::teleport_to_s`]), unseen by the odometry, so that
+/// the localizer's belief is suddenly wrong by that much.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Kidnap {
+    /// Mission time of the jump (since the mission started, after the alignment), s.
+    pub at_s: f64,
+    /// The jump along the true route, m (+ towards B, − back towards A).
+    pub by_m: f64,
+}
+
+/// A kidnap that happened: when, and from where to where.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct KidnapRecord {
+    /// Mission time of the jump, s.
+    pub t_s: f64,
+    /// True arc length before and after the jump, m.
+    pub from_true_m: f64,
+    /// See `from_true_m`.
+    pub to_true_m: f64,
+    /// The localizer's range updates before the jump (its `stats().range_updates`).
+    pub range_updates: u64,
 }
 
 /// One stop, against the truth.
@@ -87,6 +165,10 @@ pub struct MissionSim {
     config: Config,
     last_status: ControllerStatus,
     pose: PoseEstimate,
+    mission_t0_s: f64,
+    kidnapped: Option<KidnapRecord>,
+    guard: Option<Guard>,
+    range_silent: bool,
 }
 
 impl MissionSim {
@@ -110,12 +192,31 @@ impl MissionSim {
             config: config.clone(),
             last_status: ControllerStatus::default(),
             pose: PoseEstimate::default(),
+            mission_t0_s: 0.0,
+            kidnapped: None,
+            guard: None,
+            range_silent: false,
         }
     }
 
     /// The last pose estimate.
     pub fn pose(&self) -> &PoseEstimate {
         &self.pose
+    }
+
+    /// Time since the mission started (after the alignment), s.
+    pub fn mission_time_s(&self) -> f64 {
+        self.cl.time_s() - self.mission_t0_s
+    }
+
+    /// The watchdog of the last run (with [`MissionOptions::watchdog`]).
+    pub fn guard(&self) -> Option<&Guard> {
+        self.guard.as_ref()
+    }
+
+    /// The kidnap of [`MissionOptions::kidnap`], once it happened.
+    pub fn kidnapped(&self) -> Option<KidnapRecord> {
+        self.kidnapped
     }
 
     fn range_sample(&self, t_ns: u64) -> RangeSample {
@@ -131,7 +232,7 @@ impl MissionSim {
             ..RangeSample::default()
         };
         s.header.stamp_ns = t_ns;
-        match p.range_ahead_m() {
+        match p.range_ahead_m().filter(|_| !self.range_silent) {
             Some(r) if r >= so.min_range_m && r <= so.max_range_m => {
                 s.range_m = r as f32;
                 s.status = RangeStatus::Valid.into();
@@ -177,6 +278,8 @@ impl MissionSim {
         }
         self.nav = Navigator::new(&cfg, &self.config.robot);
         let t0 = self.cl.time_s();
+        self.mission_t0_s = t0;
+        self.kidnapped = None;
         self.nav
             .start(route, (t0 * 1e9) as u64)
             .expect("the navigator accepts the map");
@@ -190,10 +293,43 @@ impl MissionSim {
         let mut stops = Vec::new();
         let (mut outside, mut poses) = (0u64, 0u64);
         let dt = 1.0 / self.config.control.rate_hz;
+        self.guard = opts.watchdog.then(|| {
+            let mut g = Guard::new(&self.config);
+            g.start((t0 * 1e9) as u64);
+            g
+        });
+        self.range_silent = false;
+        let mut faults = FaultState::new(&opts.faults);
+        for f in &opts.faults {
+            if let Fault::Slick { from_m, to_m, mu } = *f {
+                self.cl.plant_mut().add_slick_patch(from_m, to_m, mu);
+            }
+        }
         while self.cl.time_s() - t0 < opts.max_s {
             let rec = self.cl.control_step();
             self.last_status = rec.output.status;
             let t = self.cl.time_s();
+            faults.apply(self, t - t0);
+            if let Some(g) = &mut self.guard {
+                g.on_control(&self.cl, &rec.output.command, &rec.output.status);
+            }
+            if let Some(k) = opts.kidnap
+                && self.kidnapped.is_none()
+                && t - t0 >= k.at_s
+            {
+                // Between two control steps, as a jump would be: the odometry of this step is
+                // taken at the new place and shows nothing.
+                let from = self.cl.plant().state().s_m;
+                self.cl.plant_mut().teleport_to_s(from + k.by_m);
+                self.kidnapped = Some(KidnapRecord {
+                    t_s: t - t0,
+                    from_true_m: from,
+                    to_true_m: self.cl.plant().state().s_m,
+                    range_updates: self.localizer.stats().range_updates,
+                });
+                // The travelled distance counts real motion only.
+                last_s = self.cl.plant().state().s_m;
+            }
             let t_ns = (t * 1e9).round() as u64;
             let st = *self.cl.plant().state();
             energy_j += st.battery_v * st.battery_current_a * dt;
@@ -209,8 +345,17 @@ impl MissionSim {
                 self.next_range_s += self.range_period_s;
                 let r = self.range_sample(t_ns);
                 self.localizer.update_range(&r);
+                if let Some(g) = &mut self.guard {
+                    g.on_range(&r);
+                }
             }
             self.pose = self.localizer.estimate_wall_relative();
+            if let Some(g) = &mut self.guard {
+                g.on_pose(&self.pose);
+                if let Some(safety) = g.step(t_ns, &mut self.cl) {
+                    self.nav.on_safety(&safety);
+                }
+            }
             let truth_map = map_truth_m(self.cl.plant());
             poses += 1;
             if (self.pose.arc_length_m - truth_map).abs() > 3.0 * self.pose.std_m {
@@ -218,6 +363,9 @@ impl MissionSim {
             }
             let out = self.nav.step(&self.pose, &self.last_status, t_ns);
             self.cl.nav = out.nav;
+            if let Some(g) = &mut self.guard {
+                g.on_mission(&out.status);
+            }
             if let Some(m) = out.measure
                 && m.started == 1
             {
@@ -239,10 +387,12 @@ impl MissionSim {
         }
         let status = self.nav.status();
         let _ = (energy_j, distance);
+        // A kidnap's jump is no distance travelled.
+        let jump = self.kidnapped.map_or(0.0, |k| k.to_true_m - k.from_true_m);
         MissionSummary {
             reached_b: self.nav.state() == MissionState::Completed,
             duration_s: self.cl.time_s() - t0,
-            distance_m: self.cl.plant().state().s_m - s0,
+            distance_m: self.cl.plant().state().s_m - s0 - jump,
             energy_wh: energy_used_wh(self.cl.plant(), soc0),
             stops,
             final_state: format!("{:?}: {}", self.nav.state(), status.detail.as_str()),
@@ -306,4 +456,67 @@ pub fn stop_summary(
 pub fn energy_used_wh(plant: &PhysicalPlant, soc0: f64) -> f64 {
     let b = &plant.params().battery;
     (soc0 - plant.state().soc) * b.capacity_ah * b.nominal_v
+}
+
+/// Where the injected faults stand during a run.
+struct FaultState {
+    faults: Vec<(Fault, bool)>,
+    /// An obstacle placed (its true arc length) and when the robot first touched it.
+    obstacle: Option<(f64, Option<f64>)>,
+}
+
+impl FaultState {
+    fn new(faults: &[Fault]) -> Self {
+        Self {
+            faults: faults.iter().map(|&f| (f, false)).collect(),
+            obstacle: None,
+        }
+    }
+
+    /// Applies what is due at mission time `t` (s).
+    fn apply(&mut self, sim: &mut MissionSim, t: f64) {
+        let s = sim.cl.plant().state().s_m;
+        for (f, done) in &mut self.faults {
+            if *done {
+                continue;
+            }
+            match *f {
+                Fault::Obstacle { at_m, ahead_m, .. } if s >= at_m => {
+                    sim.cl.plant_mut().block_ahead(ahead_m);
+                    self.obstacle = Some((s + ahead_m, None));
+                    *done = true;
+                }
+                Fault::EncoderDead { at_s, wheel } if t >= at_s => {
+                    sim.cl.faults.encoder_dead[wheel] = true;
+                    *done = true;
+                }
+                Fault::ImuFrozen { at_s } if t >= at_s => {
+                    sim.cl.faults.imu_frozen = true;
+                    *done = true;
+                }
+                Fault::RangeSilent { at_s } if t >= at_s => {
+                    sim.range_silent = true;
+                    *done = true;
+                }
+                Fault::Slick { .. } => *done = true,
+                _ => {}
+            }
+        }
+        // A transient obstacle clears a set time after the robot first touched it.
+        let clear_after = self.faults.iter().find_map(|(f, _)| match *f {
+            Fault::Obstacle { clear_after_s, .. } => clear_after_s,
+            _ => None,
+        });
+        if let Some((face, touched)) = &mut self.obstacle {
+            if touched.is_none() && *face - s < 0.01 {
+                *touched = Some(t);
+            }
+            if let (Some(t_touch), Some(after)) = (*touched, clear_after)
+                && t - t_touch >= after
+            {
+                sim.cl.plant_mut().clear_blocks();
+                self.obstacle = None;
+            }
+        }
+    }
 }

@@ -195,6 +195,9 @@ pub struct PhysicalPlantParams {
     pub blocks_at_m: Vec<f64>,
     /// Steps and debris with a height at true arc lengths (climbable or not), m.
     pub obstacles: Vec<Obstacle>,
+    /// Slick stretches of wall (biofilm, silt): `(from_m, to_m, μ)` at true arc lengths, where
+    /// the wheel–wall friction coefficient is μ instead of the arms'.
+    pub slick_patches: Vec<(f64, f64, f64)>,
     /// Delay between a drive and the motors seeing it, s.
     pub actuation_delay_s: f64,
     /// Largest internal integration step, s.
@@ -242,6 +245,7 @@ impl PhysicalPlantParams {
             initial_soc: 1.0,
             blocks_at_m: Vec::new(),
             obstacles: Vec::new(),
+            slick_patches: Vec::new(),
             actuation_delay_s: 0.0,
             substep_s: 1.0e-4,
             mounting_rpy_deg: config.imu.mounting_rpy_deg,
@@ -552,6 +556,31 @@ impl PhysicalPlant {
         self.st.psi_rate_rad_s = 0.0;
     }
 
+    /// **Test fault** (a kidnap): moves the robot instantly to true arc length `s_m` (m along
+    /// the true route, clamped to it; a non-finite value is ignored), as if it had been picked
+    /// up and put down further on (or back). Everything the robot's own sensors integrate is
+    /// kept — the wheel angles and speeds (the odometry sees no motion), the speed along the
+    /// pipe, the motors and the delayed drive, the battery — and so is the attitude relative
+    /// to the local pipe frame (φ, ψ, roll and their rates), which is what the state holds;
+    /// the arms take the new pipe's radius at once. The IMU then reads the new segment's
+    /// inclination and the rangefinder the new geometry. A jump across a straight-on tee keeps
+    /// the travel direction; one across a bend leaves the body turned against its pipe frame,
+    /// which no real robot can be, so tests should not jump across a turn.
+    pub fn teleport_to_s(&mut self, s_m: f64) {
+        if !s_m.is_finite() {
+            return;
+        }
+        self.st.s_m = s_m.clamp(0.0, self.true_route.total_length_m());
+        self.update_local();
+        let r = self.local.diameter_m / 2.0;
+        for (rho, rate) in self.st.arm_radius_m.iter_mut().zip(&mut self.arm_rate) {
+            if (*rho - r).abs() > 1e-9 {
+                *rho = r;
+                *rate = 0.0;
+            }
+        }
+    }
+
     /// A plant from a daemon configuration on `route`, boxed for the virtual MCU.
     pub fn boxed_from_config(config: &Config, route: RouteMap) -> Box<dyn Plant> {
         Box::new(Self::new(PhysicalPlantParams::from_config(config, route)))
@@ -649,6 +678,12 @@ impl PhysicalPlant {
         self.params.blocks_at_m.push(self.st.s_m + distance_m);
     }
 
+    /// Adds a slick stretch of wall from true arc length `from_m` to `to_m` where the
+    /// wheel–wall friction coefficient is `mu` (see [`PhysicalPlantParams::slick_patches`]).
+    pub fn add_slick_patch(&mut self, from_m: f64, to_m: f64, mu: f64) {
+        self.params.slick_patches.push((from_m, to_m, mu));
+    }
+
     /// Removes every blocking obstacle and every step.
     pub fn clear_blocks(&mut self) {
         self.params.blocks_at_m.clear();
@@ -731,6 +766,11 @@ impl PhysicalPlant {
         let mut mz = 0.0;
         let mut roll_res = 0.0;
         let mut n_sum = 0.0;
+        let mu = p
+            .slick_patches
+            .iter()
+            .find(|&&(from, to, _)| (from..to).contains(&st.s_m))
+            .map_or(p.arms.friction_coefficient, |&(_, _, mu)| mu);
         for (k, beta0) in WHEEL_ANGLES_RAD.iter().enumerate() {
             // Arm: follows the wall with its spring and damping.
             let wn = p.arms.natural_frequency_rad_s;
@@ -761,7 +801,7 @@ impl PhysicalPlant {
             let mut w_new = (j * w + h * (tau - r_w * kc * delta + r_w * c_eff * u))
                 / (j + h * (r_w * r_w * c_eff + b));
             let mut f = kc * delta + c_eff * (r_w * w_new - u);
-            let limit = p.arms.friction_coefficient * n;
+            let limit = mu * n;
             st.slipping[k] = f.abs() > limit;
             if st.slipping[k] {
                 // Slide: kinetic friction at the limit, the deflection at its elastic limit.
@@ -1216,6 +1256,43 @@ mod tests {
         assert!(c < r - 0.05, "{c} vs {r}");
         assert!((r - route.wall_ahead_within(0.0, 4.0).unwrap()).abs() < 1e-12);
         assert_eq!(cone.range_ahead_m(), Some(c));
+    }
+
+    #[test]
+    fn a_teleport_moves_the_truth_and_nothing_the_robot_integrates() {
+        let mut p = PhysicalPlant::new(PhysicalPlantParams::from_config(
+            &Config::default(),
+            bend_route(),
+        ));
+        run(&mut p, 1.0, &drive3([6.0; 3]));
+        p.set_attitude(0.01, -0.02);
+        let before = *p.state();
+        let range_before = p.range_truth_m();
+        // From the first straight into the second, 0.5 m before the tee: position and geometry
+        // change, what the robot integrates does not.
+        let to = p.true_route().configuration(1).unwrap().start_m() - 0.5;
+        p.teleport_to_s(to);
+        let after = *p.state();
+        assert_eq!(after.s_m, to);
+        assert_eq!(after.wheel_angle_rad, before.wheel_angle_rad);
+        assert_eq!(after.wheel_speed_rad_s, before.wheel_speed_rad_s);
+        assert_eq!(after.v_m_s, before.v_m_s);
+        assert_eq!(
+            (after.phi_rad, after.psi_rad, after.roll_rad),
+            (before.phi_rad, before.psi_rad, before.roll_rad)
+        );
+        assert_eq!(after.soc, before.soc);
+        assert_ne!(p.range_truth_m(), range_before);
+        // Backwards too, clamped to the route; a non-finite target is ignored.
+        p.teleport_to_s(-3.0);
+        assert_eq!(p.state().s_m, 0.0);
+        p.teleport_to_s(f64::NAN);
+        assert_eq!(p.state().s_m, 0.0);
+        p.teleport_to_s(1e6);
+        assert_eq!(p.state().s_m, p.true_route().total_length_m());
+        // It keeps running from there.
+        run(&mut p, 0.1, &drive3([6.0; 3]));
+        assert!(p.state().s_m.is_finite());
     }
 
     #[test]

@@ -340,7 +340,11 @@ impl Config {
             }
         }
         non_negative("watchdog.stall_min_volts", w.stall_min_volts, "V")?;
-        positive("watchdog.stall_max_speed_rad_s", w.stall_max_speed_rad_s, "rad/s")?;
+        positive(
+            "watchdog.stall_max_speed_rad_s",
+            w.stall_max_speed_rad_s,
+            "rad/s",
+        )?;
         non_negative("watchdog.stall_current_a", w.stall_current_a, "A")?;
         positive("watchdog.stall_time_s", w.stall_time_s, "s")?;
         positive("watchdog.slip_min_speed_m_s", w.slip_min_speed_m_s, "m/s")?;
@@ -354,7 +358,13 @@ impl Config {
         positive("watchdog.slip_time_s", w.slip_time_s, "s")?;
         positive("watchdog.no_progress_m", w.no_progress_m, "m")?;
         positive("watchdog.no_progress_s", w.no_progress_s, "s")?;
-        range("watchdog.max_attempts", w.max_attempts.into(), 0.0, 100.0, "")?;
+        range(
+            "watchdog.max_attempts",
+            w.max_attempts.into(),
+            0.0,
+            100.0,
+            "",
+        )?;
         non_negative("watchdog.settle_s", w.settle_s, "s")?;
         non_negative("watchdog.back_off_m", w.back_off_m, "m")?;
         positive("watchdog.back_off_speed_m_s", w.back_off_speed_m_s, "m/s")?;
@@ -373,7 +383,13 @@ impl Config {
         positive("watchdog.imu_fault_s", w.imu_fault_s, "s")?;
         positive("watchdog.range_silent_s", w.range_silent_s, "s")?;
         positive("watchdog.encoder_dropout_s", w.encoder_dropout_s, "s")?;
-        range("watchdog.attitude_limit_deg", w.attitude_limit_deg, 1.0, 90.0, "°")?;
+        range(
+            "watchdog.attitude_limit_deg",
+            w.attitude_limit_deg,
+            1.0,
+            90.0,
+            "°",
+        )?;
         positive("watchdog.attitude_time_s", w.attitude_time_s, "s")?;
         non_negative(
             "watchdog.battery_margin_fraction",

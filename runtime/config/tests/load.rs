@@ -235,12 +235,16 @@ fn arbitrary_text_never_panics() {
     // Mutations of the default file: truncations and byte replacements.
     let base = std::fs::read_to_string(deploy_default()).unwrap();
     let bytes = base.as_bytes();
-    for cut in (0..bytes.len()).step_by(7) {
+    // About 300 truncations and 6 × 100 replacements spread over the whole file, whatever
+    // its length (each is a full load through the `config` crate).
+    let cut_step = (bytes.len() / 300).max(7);
+    let replace_step = (bytes.len() / 100).max(53);
+    for cut in (0..bytes.len()).step_by(cut_step) {
         let text = String::from_utf8_lossy(&bytes[..cut]).into_owned();
         let _ = load(&text);
     }
     for (i, b) in [b'=', b'[', b'"', b'\n', b'x', b']'].iter().enumerate() {
-        for pos in (i..bytes.len()).step_by(53) {
+        for pos in (i..bytes.len()).step_by(replace_step) {
             let mut m = bytes.to_vec();
             m[pos] = *b;
             let _ = load(&String::from_utf8_lossy(&m));

@@ -14,12 +14,34 @@ use crate::persist::nanos;
 #[derive(Debug, Clone, Copy, PartialEq)]
 enum Step {
     Idle,
-    Settle { until_ns: u64 },
-    BackOff { target_x: f64, deadline_ns: u64 },
-    Rock { stroke: u32, from_x: f64, deadline_ns: u64 },
-    Retry { clear_x: f64, deadline_ns: u64 },
-    FinalSettle { until_ns: u64 },
+    Settle {
+        until_ns: u64,
+    },
+    BackOff {
+        target_x: f64,
+        deadline_ns: u64,
+    },
+    Rock {
+        stroke: u32,
+        from_x: f64,
+        deadline_ns: u64,
+    },
+    Retry {
+        clear_x: f64,
+        deadline_ns: u64,
+    },
+    /// Past the clearing point: driving on until the stuck detectors have had time to speak
+    /// (wheels sliding on an obstacle move the odometry too).
+    Confirm {
+        until_ns: u64,
+    },
+    FinalSettle {
+        until_ns: u64,
+    },
 }
+
+/// Time a retry drives on past the clearing point beyond the stuck detectors' own delay, s.
+const CONFIRM_MARGIN_S: f64 = 0.6;
 
 /// What one recovery update decided.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -46,6 +68,7 @@ pub struct Recovery {
     rock_from: u32,
     rock_strokes: u32,
     rock_stroke_m: f64,
+    confirm_ns: u64,
     attempt: u32,
     stuck_x: f64,
     step: Step,
@@ -66,6 +89,7 @@ impl Recovery {
             rock_from: cfg.rock_from_attempt.max(1),
             rock_strokes: cfg.rock_strokes,
             rock_stroke_m: cfg.rock_stroke_m,
+            confirm_ns: nanos(cfg.stall_time_s.max(cfg.slip_time_s) + CONFIRM_MARGIN_S),
             attempt: 0,
             stuck_x: 0.0,
             step: Step::Idle,
@@ -85,8 +109,14 @@ impl Recovery {
     /// Starts a recovery of a robot stuck at odometry position `x` m. With no attempts
     /// configured it goes straight to the final settle.
     pub fn begin(&mut self, x: f64, now_ns: u64) {
+        self.begin_after(x, now_ns, 0);
+    }
+
+    /// Starts a recovery that continues `done` attempts already made (the robot got stuck
+    /// again where a recovery had just freed it: the freeing did not last).
+    pub fn begin_after(&mut self, x: f64, now_ns: u64, done: u32) {
         self.stuck_x = x;
-        self.attempt = 0;
+        self.attempt = done;
         self.next_attempt(now_ns);
     }
 
@@ -124,14 +154,14 @@ impl Recovery {
                         deadline_ns: timeout,
                     }
                 } else {
-                    self.after_back_off(x, timeout)
+                    self.after_back_off(x, now_ns, timeout)
                 };
             }
             Step::BackOff {
                 target_x,
                 deadline_ns,
             } if x <= target_x || now_ns >= deadline_ns => {
-                self.step = self.after_back_off(x, timeout);
+                self.step = self.after_back_off(x, now_ns, timeout);
             }
             Step::Rock {
                 stroke,
@@ -144,7 +174,7 @@ impl Recovery {
                     Step::Rock {
                         stroke: stroke + 1,
                         from_x: x,
-                        deadline_ns: timeout,
+                        deadline_ns: self.stroke_deadline(now_ns),
                     }
                 };
             }
@@ -152,12 +182,20 @@ impl Recovery {
                 clear_x,
                 deadline_ns,
             } => {
-                if x >= clear_x {
-                    self.cancel();
-                    return Outcome::Succeeded;
-                }
                 if stuck_again || now_ns >= deadline_ns {
                     self.next_attempt(now_ns);
+                } else if x >= clear_x {
+                    self.step = Step::Confirm {
+                        until_ns: now_ns + self.confirm_ns,
+                    };
+                }
+            }
+            Step::Confirm { until_ns } => {
+                if stuck_again {
+                    self.next_attempt(now_ns);
+                } else if now_ns >= until_ns {
+                    self.cancel();
+                    return Outcome::Succeeded;
                 }
             }
             Step::FinalSettle { until_ns } if now_ns >= until_ns => {
@@ -169,12 +207,17 @@ impl Recovery {
         Outcome::Continue
     }
 
-    fn after_back_off(&self, x: f64, timeout: u64) -> Step {
+    /// A stroke that does not complete in three times its travel time meets something.
+    fn stroke_deadline(&self, now_ns: u64) -> u64 {
+        now_ns + nanos(3.0 * self.rock_stroke_m / self.back_off_speed.max(1e-3))
+    }
+
+    fn after_back_off(&self, x: f64, now_ns: u64, timeout: u64) -> Step {
         if self.attempt >= self.rock_from && self.rock_strokes > 0 {
             Step::Rock {
                 stroke: 0,
                 from_x: x,
-                deadline_ns: timeout,
+                deadline_ns: self.stroke_deadline(now_ns),
             }
         } else {
             self.retry(timeout)
@@ -204,7 +247,9 @@ impl Recovery {
                     self.retry_effort,
                 )
             }
-            Step::Retry { .. } => (RecoveryStep::Retry, self.retry_speed, self.retry_effort),
+            Step::Retry { .. } | Step::Confirm { .. } => {
+                (RecoveryStep::Retry, self.retry_speed, self.retry_effort)
+            }
         }
     }
 }
@@ -246,7 +291,11 @@ mod tests {
         assert_eq!(step, RecoveryStep::Retry, "attempt 1 does not rock");
         assert!(v > 0.0 && effort == 1.0);
         assert_eq!(r.update(1.04, 1500 * MS, false), Outcome::Continue);
-        assert_eq!(r.update(1.051, 1600 * MS, false), Outcome::Succeeded);
+        assert_eq!(r.update(1.051, 1600 * MS, false), Outcome::Continue);
+        // Past the clearing point it drives on until the detectors would have spoken.
+        assert_eq!(r.setpoint().0, RecoveryStep::Retry);
+        assert_eq!(r.update(1.1, 2000 * MS, false), Outcome::Continue);
+        assert_eq!(r.update(1.2, 2500 * MS, false), Outcome::Succeeded);
         assert!(!r.active());
     }
 

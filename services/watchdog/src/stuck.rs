@@ -2,7 +2,7 @@
 //! turning, the wall ahead not coming closer) and no progress along the mission.
 
 use pipebot_config::{RobotConfig, WatchdogConfig};
-use pipebot_msgs::{MotorCommand, MotorMode, RangeSample, RangeStatus, WheelState};
+use pipebot_msgs::{MotorCommand, MotorMode, Phase, RangeSample, RangeStatus, WheelState};
 
 use crate::persist::{Persist, secs};
 
@@ -64,16 +64,6 @@ impl std::fmt::Display for Stuck {
     }
 }
 
-/// The motor model the stall detector estimates currents with when the L298N sense pins are
-/// not wired: `I = (V − k_e n ω) / R`.
-#[derive(Debug, Clone, Copy)]
-struct MotorModel {
-    /// Back-EMF per wheel rad/s, V·s/rad (k_e times the gear ratio).
-    ke_wheel: f64,
-    /// Winding resistance, Ω.
-    r_ohm: f64,
-}
-
 /// Stall of any one wheel: commanded at least `stall_min_volts`, slower than
 /// `stall_max_speed_rad_s`, at least `stall_current_a`, for `stall_time_s`.
 #[derive(Debug, Clone)]
@@ -82,24 +72,19 @@ pub struct StallDetector {
     max_w: f64,
     min_i: f64,
     time_s: f64,
-    model: MotorModel,
     volts: [f64; 3],
     driving: bool,
     held: Persist,
 }
 
 impl StallDetector {
-    /// A detector with the watchdog's thresholds and the robot's motor constants.
-    pub fn new(cfg: &WatchdogConfig, robot: &RobotConfig, motor: &pipebot_config::MotorConfig) -> Self {
+    /// A detector with the watchdog's thresholds.
+    pub fn new(cfg: &WatchdogConfig) -> Self {
         Self {
             min_v: cfg.stall_min_volts,
             max_w: cfg.stall_max_speed_rad_s,
             min_i: cfg.stall_current_a,
             time_s: cfg.stall_time_s,
-            model: MotorModel {
-                ke_wheel: motor.torque_constant_nm_per_a * robot.gear_ratio,
-                r_ohm: motor.winding_resistance_ohm,
-            },
             volts: [0.0; 3],
             driving: false,
             held: Persist::default(),
@@ -108,7 +93,10 @@ impl StallDetector {
 
     /// The controller's latest motor command.
     pub fn on_command(&mut self, cmd: &MotorCommand) {
-        self.driving = cmd.modes.iter().all(|m| m.get() == Some(MotorMode::Drive));
+        // Only a robot asked to move can stall: holding (phase 1) against flow or slope draws
+        // current at zero speed by design.
+        let moving = matches!(cmd.phase.get(), Some(Phase::Track | Phase::Steer));
+        self.driving = moving && cmd.modes.iter().all(|m| m.get() == Some(MotorMode::Drive));
         for k in 0..3 {
             self.volts[k] = f64::from(cmd.volts[k]);
         }
@@ -116,22 +104,21 @@ impl StallDetector {
 
     /// A wheel report; returns the stall once it has lasted `stall_time_s`.
     ///
-    /// A stall is the whole robot held: every wheel slower than `stall_max_speed_rad_s` and at
-    /// least one driven hard and drawing current. One wheel still while the other two turn is
-    /// an encoder dropout (a wheel pressed to the wall turns when the body moves), not this.
+    /// A stall is the whole robot held: the wheels' common-mode speed below
+    /// `stall_max_speed_rad_s` and at least one wheel driven hard and drawing current. The
+    /// wheels of a held robot do not all stand still — the stabiliser's differential torques
+    /// rock the body against the obstacle — so single wheels may turn; their mean does not.
     pub fn on_wheels(&mut self, w: &WheelState) -> Option<Stuck> {
         let t = w.header.stamp_ns;
         let mut worst: Option<Stuck> = None;
-        let mut all_slow = true;
+        let mean = w.speed_rad_s.iter().map(|&x| f64::from(x)).sum::<f64>() / 3.0;
+        let all_slow = mean.abs() < self.max_w;
         for k in 0..3 {
             let v = self.volts[k];
             let speed = f64::from(w.speed_rad_s[k]);
-            all_slow &= speed.abs() < self.max_w;
-            let current = if w.current_measured != 0 {
-                f64::from(w.current_a[k]).abs()
-            } else {
-                ((v - self.model.ke_wheel * speed) / self.model.r_ohm).abs()
-            };
+            // The driver's figure: measured where the sense pins are wired, else its motor
+            // model's estimate from the applied voltage and the speed.
+            let current = f64::from(w.current_a[k]).abs();
             let pushing = v.abs() >= self.min_v && current >= self.min_i;
             let worse = match worst {
                 Some(Stuck::Stall { current_a, .. }) => current > current_a,
@@ -207,12 +194,17 @@ impl SlipDetector {
     /// A rangefinder reading; returns the slip once it has lasted `slip_time_s`.
     pub fn on_range(&mut self, r: &RangeSample) -> Option<Stuck> {
         let t = r.header.stamp_ns;
-        if r.status.get() != Some(RangeStatus::Valid) || !r.range_m.is_finite() {
-            self.echo = None;
-            self.held.reset();
-            return None;
-        }
-        let range = f64::from(r.range_m);
+        let range = match r.status.get() {
+            Some(RangeStatus::Valid) if r.range_m.is_finite() => f64::from(r.range_m),
+            // Closer than the sensor measures: something is at the nose (what a robot pushing
+            // at an obstacle sees), at most the minimum range away.
+            Some(RangeStatus::OutOfRange) if r.min_range_m > 0.0 => f64::from(r.min_range_m),
+            _ => {
+                self.echo = None;
+                self.held.reset();
+                return None;
+            }
+        };
         let Some((t0, r0)) = self.echo else {
             self.echo = Some((t, range));
             return None;
@@ -304,13 +296,19 @@ mod tests {
         MotorCommand {
             volts: [volts; 3],
             modes: [MotorModeCode::from(MotorMode::Drive); 3],
+            phase: Phase::Track.into(),
             ..MotorCommand::default()
         }
     }
 
+    /// A report at `speed` with the current a 6 V drive draws there (the driver's model).
     fn wheels(t_ms: u64, speed: f32) -> WheelState {
+        let c = Config::default();
+        let ke = c.motor.torque_constant_nm_per_a * c.robot.gear_ratio;
+        let i = (6.0 - ke * f64::from(speed)) / c.motor.winding_resistance_ohm;
         let mut w = WheelState {
             speed_rad_s: [speed; 3],
+            current_a: [i as f32; 3],
             ..WheelState::default()
         };
         w.header.stamp_ns = t_ms * 1_000_000;
@@ -330,7 +328,7 @@ mod tests {
     #[test]
     fn a_blocked_wheel_stalls_after_the_stall_time_and_a_turning_one_never() {
         let c = Config::default();
-        let mut d = StallDetector::new(&c.watchdog, &c.robot, &c.motor);
+        let mut d = StallDetector::new(&c.watchdog);
         d.on_command(&cmd(6.0));
         let mut found = None;
         for t in (0..2000).step_by(5) {
@@ -343,14 +341,14 @@ mod tests {
         assert!((500..=505).contains(&t), "detected at {t} ms");
         assert!(matches!(s, Stuck::Stall { wheel: 0, .. }), "{s}");
         // At its free speed the back-EMF leaves little current: no stall.
-        let mut d = StallDetector::new(&c.watchdog, &c.robot, &c.motor);
+        let mut d = StallDetector::new(&c.watchdog);
         d.on_command(&cmd(6.0));
         let free = 6.0 / (c.motor.torque_constant_nm_per_a * c.robot.gear_ratio);
         for t in (0..2000).step_by(5) {
             assert_eq!(d.on_wheels(&wheels(t, free as f32 * 0.95)), None);
         }
         // A braked (not driven) robot does not stall.
-        let mut d = StallDetector::new(&c.watchdog, &c.robot, &c.motor);
+        let mut d = StallDetector::new(&c.watchdog);
         d.on_command(&MotorCommand::default());
         for t in (0..2000).step_by(5) {
             assert_eq!(d.on_wheels(&wheels(t, 0.0)), None);
@@ -372,7 +370,8 @@ mod tests {
             }
         }
         let (t, s) = detected.expect("slip");
-        assert!((800..=1200).contains(&t), "detected at {t} ms: {s}");
+        // The onset is the first window's start; 0.6 s later, at the next echo.
+        assert!((550..=900).contains(&t), "detected at {t} ms: {s}");
         // Moving at the odometry's speed towards the wall: no slip.
         let mut d = SlipDetector::new(&c.watchdog, &c.robot);
         for k in 0..100u64 {

@@ -8,17 +8,26 @@ use pipebot_config::{Config, FailsafeAction, WatchdogConfig};
 use pipebot_msgs::{
     ConfigKind, ControllerStatus, FixedStr, Heartbeat, IMU_FLAG_ACCEL_SATURATED, IMU_FLAG_FROZEN,
     IMU_FLAG_GYRO_SATURATED, ImuSample, LinkState, LinkStats, MissionState, MissionStatus,
-    MotorCommand, Phase, PoseEstimate, RangeSample, RangeStatus, RecoveryStep, SAFETY_FLAG_ATTITUDE,
-    SAFETY_FLAG_BATTERY, SAFETY_FLAG_COMPONENT_DEAD, SAFETY_FLAG_ENCODER_DROPOUT,
-    SAFETY_FLAG_IMU_FAULT, SAFETY_FLAG_LINK_DOWN, SAFETY_FLAG_MCU_RESET, SAFETY_FLAG_NO_PROGRESS,
-    SAFETY_FLAG_RANGE_SILENT, SAFETY_FLAG_SLIP, SAFETY_FLAG_STALL, SafetyMode, SafetyReason,
-    SafetyState, WheelState,
+    MotorCommand, Phase, PoseEstimate, RangeSample, RangeStatus, RecoveryStep,
+    SAFETY_FLAG_ATTITUDE, SAFETY_FLAG_BATTERY, SAFETY_FLAG_COMPONENT_DEAD,
+    SAFETY_FLAG_ENCODER_DROPOUT, SAFETY_FLAG_IMU_FAULT, SAFETY_FLAG_LINK_DOWN,
+    SAFETY_FLAG_MCU_RESET, SAFETY_FLAG_NO_PROGRESS, SAFETY_FLAG_RANGE_SILENT, SAFETY_FLAG_SLIP,
+    SAFETY_FLAG_STALL, SafetyMode, SafetyReason, SafetyState, WheelState,
 };
 
 use crate::battery::BatteryMonitor;
 use crate::persist::{Persist, nanos, secs};
 use crate::recovery::{Outcome, Recovery};
 use crate::stuck::{ProgressMonitor, SlipDetector, StallDetector, Stuck};
+
+/// How far the other two wheels must have turned while one encoder stayed silent, rad (a
+/// quarter turn: 8 cm of travel on the paper's wheels).
+const DROPOUT_TURN_RAD: f64 = 1.5;
+
+/// Getting stuck again this close (pose, m) …
+const REPEAT_DISTANCE_M: f64 = 0.3;
+/// … this soon after a recovery freed the robot counts as the same blockage, s.
+const REPEAT_WINDOW_S: f64 = 30.0;
 
 /// A mode change, for the log.
 #[derive(Debug, Clone, PartialEq)]
@@ -70,6 +79,10 @@ pub struct Watchdog {
     battery: BatteryMonitor,
     pending_stuck: Option<Stuck>,
     stuck_cause: Option<Stuck>,
+    /// The last recovery that succeeded: where (pose, m), when (ns) and after how many
+    /// attempts, so that getting stuck again at the same place escalates instead of
+    /// starting over.
+    last_freed: Option<(f64, u64, u32)>,
     last_step: RecoveryStep,
 
     link: Option<LinkStats>,
@@ -84,12 +97,16 @@ pub struct Watchdog {
     echo_expected: Persist,
     enc_counts: Option<[i32; 3]>,
     enc_silent: [Persist; 3],
+    /// The other two wheels' angles when wheel k's count stopped, rad.
+    enc_from: [Option<(f64, f64)>; 3],
+    enc_angles: [f64; 3],
     attitude_bad: Persist,
     controller: Option<ControllerStatus>,
     heartbeats: Vec<(FixedStr<24>, u64)>,
     pose: Option<PoseEstimate>,
     mission: Option<MissionStatus>,
     x_m: f64,
+    phase: Phase,
 
     mode: SafetyMode,
     reason: SafetyReason,
@@ -109,13 +126,14 @@ impl Watchdog {
         Self {
             wheel_radius_m: config.robot.wheel_radius_m,
             start_ns: None,
-            stall: StallDetector::new(&cfg, &config.robot, &config.motor),
+            stall: StallDetector::new(&cfg),
             slip: SlipDetector::new(&cfg, &config.robot),
             progress: ProgressMonitor::new(&cfg),
             recovery: Recovery::new(&cfg),
             battery: BatteryMonitor::new(&config.battery, &cfg, config.robot.wheel_radius_m),
             pending_stuck: None,
             stuck_cause: None,
+            last_freed: None,
             last_step: RecoveryStep::None,
             link: None,
             mcu_resets: None,
@@ -129,12 +147,15 @@ impl Watchdog {
             echo_expected: Persist::default(),
             enc_counts: None,
             enc_silent: [Persist::default(); 3],
+            enc_from: [None; 3],
+            enc_angles: [0.0; 3],
             attitude_bad: Persist::default(),
             controller: None,
             heartbeats: Vec::new(),
             pose: None,
             mission: None,
             x_m: 0.0,
+            phase: Phase::Idle,
             mode: SafetyMode::Starting,
             reason: SafetyReason::Starting,
             detail: FixedStr::new("starting"),
@@ -178,29 +199,35 @@ impl Watchdog {
         if let Some(s) = self.stall.on_wheels(w) {
             self.pending_stuck.get_or_insert(s);
         }
-        // Encoder dropout: one wheel's count frozen while the other two turn.
+        // Encoder dropout: one wheel's count frozen while the robot travels on the other two
+        // (both turning the same way, the common mode a real speed).
         if let Some(prev) = self.enc_counts {
             let moved: [bool; 3] = std::array::from_fn(|k| w.counts[k] != prev[k]);
-            let turning: [bool; 3] = std::array::from_fn(|k| {
-                moved[k] && f64::from(w.speed_rad_s[k]).abs() >= self.cfg.stall_max_speed_rad_s
-            });
+            let min = self.cfg.stall_max_speed_rad_s;
             for (k, onset) in self.enc_silent.iter_mut().enumerate() {
-                let others = (0..3).filter(|&j| j != k).all(|j| turning[j]);
-                // A moving wheel clears its onset; a still one with the others turning starts
-                // or keeps it (reports between edges show no count change either way).
+                let [a, b] = [(k + 1) % 3, (k + 2) % 3].map(|j| f64::from(w.speed_rad_s[j]));
+                let travelling = a.abs() >= min && b.abs() >= min && a.signum() == b.signum();
+                // A moving wheel clears its onset; a still one while the robot travels starts
+                // or keeps it (reports between edges show no count change either way), and
+                // the others must have turned a good way since (a rocking body does not).
                 if moved[k] {
                     onset.reset();
-                } else if others {
+                    self.enc_from[k] = None;
+                } else if travelling {
                     onset.update(true, t);
+                    self.enc_from[k]
+                        .get_or_insert((w.angle_rad[(k + 1) % 3], w.angle_rad[(k + 2) % 3]));
                 }
             }
         }
         self.enc_counts = Some(w.counts);
+        self.enc_angles = w.angle_rad;
     }
 
     /// The controller's motor command (`pipebot/motor/cmd`).
     pub fn on_motor_command(&mut self, c: &MotorCommand) {
         self.stall.on_command(c);
+        self.phase = c.phase.get().unwrap_or(Phase::Idle);
     }
 
     /// An IMU sample (`pipebot/imu`).
@@ -214,8 +241,15 @@ impl Watchdog {
     /// The controller's status (`pipebot/controller/status`): the stabiliser's errors.
     pub fn on_controller_status(&mut self, s: &ControllerStatus) {
         let limit = self.cfg.attitude_limit_deg.to_radians();
-        let active = s.phase.get().is_some_and(|p| p != Phase::Idle);
-        let off = f64::from(s.phi_err_rad).abs().max(f64::from(s.psi_err_rad).abs());
+        // Phases 1 and 2: in phase 3 the reference turns with the bend and the errors run
+        // large by design; the controller's own turn check (no progress, overshoot) covers it.
+        let active = s
+            .phase
+            .get()
+            .is_some_and(|p| matches!(p, Phase::Stabilise | Phase::Track));
+        let off = f64::from(s.phi_err_rad)
+            .abs()
+            .max(f64::from(s.psi_err_rad).abs());
         self.attitude_bad
             .update(active && off > limit, s.header.stamp_ns);
         self.controller = Some(*s);
@@ -242,7 +276,11 @@ impl Watchdog {
                 && p.distance_to_next_m < 0.8 * f64::from(r.max_range_m)
         });
         self.echo_expected.update(expected && !valid, t);
-        if let Some(s) = self.slip.on_range(r) {
+        // Slip is judged along straights (phase 2): through a bend or a tee the wall the cone
+        // sees turns away and its range does not close with the travel.
+        if self.phase != Phase::Track {
+            self.slip.reset();
+        } else if let Some(s) = self.slip.on_range(r) {
             self.pending_stuck.get_or_insert(s);
         }
     }
@@ -318,21 +356,29 @@ impl Watchdog {
             last.is_none_or(|t| secs(now_ns.saturating_sub(t)) > limit)
         };
         // The MCU gone quiet with the port still open: as bad as the link down.
-        let mcu_silent =
-            link_up && stale(self.last_wheels_ns, c.imu_fault_s) && stale(self.last_imu_ns, c.imu_fault_s);
+        let mcu_silent = link_up
+            && stale(self.last_wheels_ns, c.imu_fault_s)
+            && stale(self.last_imu_ns, c.imu_fault_s);
         let link_down = !grace && (!link_up || mcu_silent);
+        // IMU silence counts only once the link has been up that long: after an MCU reset or a
+        // replug the link reports Up a few ms before the first burst arrives, and the last
+        // sample is from before the reset.
+        let imu_silent = up_for >= c.imu_fault_s && stale(self.last_imu_ns, c.imu_fault_s);
         let imu_fault = link_up
             && !mcu_silent
             && !grace
-            && (self.imu_bad.held_s(now_ns) >= c.imu_fault_s || stale(self.last_imu_ns, c.imu_fault_s));
+            && (self.imu_bad.held_s(now_ns) >= c.imu_fault_s || imu_silent);
         let range_silent = link_up
             && !grace
             && (stale(self.last_range_ns, c.range_silent_s)
                 || self.echo_expected.held_s(now_ns) >= c.range_silent_s);
-        let dropout = self
-            .enc_silent
-            .iter()
-            .position(|p| p.held_s(now_ns) >= c.encoder_dropout_s);
+        let dropout = (0..3).find(|&k| {
+            let turned = self.enc_from[k].is_some_and(|(a0, b0)| {
+                let (a, b) = (self.enc_angles[(k + 1) % 3], self.enc_angles[(k + 2) % 3]);
+                (a - a0).abs() >= DROPOUT_TURN_RAD && (b - b0).abs() >= DROPOUT_TURN_RAD
+            });
+            turned && self.enc_silent[k].held_s(now_ns) >= c.encoder_dropout_s
+        });
         let attitude = self.attitude_bad.held_s(now_ns) >= c.attitude_time_s;
         let way_out = self.pose.map(|p| {
             let back = p.arc_length_m;
@@ -398,15 +444,27 @@ impl Watchdog {
         };
         [
             (
-                f(SAFETY_FLAG_LINK_DOWN, SafetyReason::LinkDown, c.on_link_down),
+                f(
+                    SAFETY_FLAG_LINK_DOWN,
+                    SafetyReason::LinkDown,
+                    c.on_link_down,
+                ),
                 link_down,
             ),
             (
-                f(SAFETY_FLAG_MCU_RESET, SafetyReason::McuReset, c.on_mcu_reset),
+                f(
+                    SAFETY_FLAG_MCU_RESET,
+                    SafetyReason::McuReset,
+                    c.on_mcu_reset,
+                ),
                 self.reset_pending,
             ),
             (
-                f(SAFETY_FLAG_IMU_FAULT, SafetyReason::ImuFault, c.on_imu_fault),
+                f(
+                    SAFETY_FLAG_IMU_FAULT,
+                    SafetyReason::ImuFault,
+                    c.on_imu_fault,
+                ),
                 imu_fault,
             ),
             (
@@ -537,6 +595,7 @@ impl Watchdog {
                 }
                 Outcome::Succeeded => {
                     self.stats.recovered += 1;
+                    self.last_freed = Some((self.pose_m(), now_ns, attempt));
                     let detail = format!("recovered on attempt {attempt}");
                     self.stuck_cause = None;
                     self.set(SafetyMode::Normal, SafetyReason::Recovered, &detail, flags);
@@ -561,7 +620,17 @@ impl Watchdog {
         {
             self.stats.recoveries += 1;
             self.stuck_cause = Some(s);
-            self.recovery.begin(self.x_m, now_ns);
+            let here = self.pose_m();
+            let done = match self.last_freed {
+                Some((at, t, n))
+                    if (here - at).abs() < REPEAT_DISTANCE_M
+                        && secs(now_ns.saturating_sub(t)) < REPEAT_WINDOW_S =>
+                {
+                    n
+                }
+                _ => 0,
+            };
+            self.recovery.begin_after(self.x_m, now_ns, done);
             self.last_step = self.recovery.setpoint().0;
             self.reset_detectors();
             let reason = match s {
@@ -572,12 +641,17 @@ impl Watchdog {
             if self.cfg.max_attempts == 0 {
                 self.safe_stop(reason, &s.to_string());
             } else {
-                self.set(SafetyMode::Recovering, reason, &format!("{s} (attempt 1)"), flags);
+                let detail = format!("{s} (attempt {})", self.recovery.attempt());
+                self.set(SafetyMode::Recovering, reason, &detail, flags);
             }
         } else if self.mode != SafetyMode::Normal {
             self.set(SafetyMode::Normal, SafetyReason::Nominal, "nominal", flags);
         }
         self.sample(now_ns)
+    }
+
+    fn pose_m(&self) -> f64 {
+        self.pose.map_or(f64::NAN, |p| p.arc_length_m)
     }
 
     fn ready(&self) -> bool {
@@ -634,7 +708,8 @@ impl Watchdog {
 
     /// Seconds since the first step (for tests and the log).
     pub fn uptime_s(&self, now_ns: u64) -> f64 {
-        self.start_ns.map_or(0.0, |s| secs(now_ns.saturating_sub(s)))
+        self.start_ns
+            .map_or(0.0, |s| secs(now_ns.saturating_sub(s)))
     }
 
     /// Ends a grace period early (the lockstep simulator starts with everything up).
