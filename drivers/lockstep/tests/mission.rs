@@ -32,6 +32,7 @@ fn mission(seed: u64, speed: f64) -> MissionSummary {
         &MissionOptions {
             max_s: 600.0,
             max_dwell_s: 1.0,
+            ..MissionOptions::default()
         },
         |_| {},
     )

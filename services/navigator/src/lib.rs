@@ -11,7 +11,8 @@
 //!
 //! ```text
 //!  Idle ──start(route)──▶ Starting ──pose Tracking and converged──▶ Travelling(CT1)
-//!  phase 0                phase 1                                   phase 2
+//!  phase 0                phase 1; pose Converging: phase 2 towards  phase 2
+//!                         CT1's mark, phase 1 once there (30 s: Failed)
 //!
 //!  Travelling(k)  phase 2 at speed_m_s; within approach_distance + v²/(2a) of stop k's mark:
 //!       │         approach_speed_m_s (latched)
@@ -31,7 +32,8 @@
 //!  any active state ──pause──▶ Paused (phase 1) ──resume──▶ the same state (a dwell resumes)
 //!  any active state ──abort──▶ Aborted (phase 1)
 //!  Travelling/Steering ──pose Lost──▶ Paused "localizer lost" (phase 1) ──Tracking──▶ the same
-//!  any but Starting ──lost for more than 30 s──▶ Failed (phase 1)
+//!       (Tracking elsewhere than the last fix + odometry: Failed, naming both)
+//!  any but Starting ──lost for more than 30 s──▶ Failed (phase 1), naming the last fix
 //!  Completed, Failed, Aborted: phase 1 for good (never phase 0: the watchdog decides on the
 //!  motors); a new start() begins the next mission.
 //! ```
@@ -57,6 +59,19 @@
 //! * **Turn start**: `turn_start_m` = start − estimate when phase 3 is commanded, frozen for
 //!   the engagement and measured again after a hold (the controller restarts an unfinished
 //!   turn from where it is when phase 3 is commanded again).
+//! * **Global start** (the localizer `Converging`: the position unknown along the first
+//!   segment): a robot standing still sees nothing new, so it drives towards the first stop
+//!   in phase 2 — the mission speed while the estimate's mean + 3σ is short of the approach
+//!   zone, the approach speed from there — and holds in phase 1 at the mark until the filter
+//!   converges; no stop is made and no measurement started on an unconverged estimate. Held
+//!   there for 30 s, the mission fails naming the position and σ.
+//! * **Recovery after a loss** is accepted where the last fix carried on by the odometry
+//!   says the robot is (3σ of each, 5 % of the odometry, 5 cm): a loss from a few misleading
+//!   echoes ends where it began. Anywhere else the mission fails naming the last fix and the
+//!   new one: the robot holds while lost, and a fix from a stationary view is a guess between
+//!   look-alike features (2 of 3 were metres off after kidnaps on the default network); and if
+//!   it is right, the robot was carried past (or back over) stops and turns the mission's
+//!   record does not know about. Either way an operator decides.
 //! * **No mission**: phase 0 (Idle) before the first mission only; a refused start leaves the
 //!   state as it was and puts the reason in the status's detail.
 //! * **ETA**: straights at the mission speed, each configuration from its mark to its end at

@@ -48,6 +48,9 @@ pub struct NavigatorOptions {
     pub reposition_std_m: f64,
     /// Corrections per stop at most.
     pub max_repositions: u32,
+    /// A fix after a loss is accepted only within this of the last fix carried on by the
+    /// odometry (plus 3σ of each and 5 % of the odometry), m; see [`Navigator::step`].
+    pub refix_margin_m: f64,
 }
 
 impl Default for NavigatorOptions {
@@ -60,6 +63,7 @@ impl Default for NavigatorOptions {
             mark_tolerance_m: 0.008,
             reposition_std_m: 0.015,
             max_repositions: 3,
+            refix_margin_m: 0.05,
         }
     }
 }
@@ -219,6 +223,17 @@ pub struct Navigator {
     /// The last step held the robot for the pause (not deferred by a turn).
     pause_held: bool,
     lost_since: Option<u64>,
+    /// The last fix before the loss and its σ, m.
+    lost_fix: (f64, f64),
+    /// While lost: the odometry's distance since the loss (the estimate's speed integrated),
+    /// m, and the time of the last step it was integrated to.
+    lost_odometry_m: f64,
+    lost_step_ns: u64,
+    /// Starting on an unconverged estimate: when the robot began holding at the first stop's
+    /// mark for the filter to converge (see [`Navigator::seek`]).
+    seek_hold_since: Option<u64>,
+    /// Starting: phase 2 has been commanded while the estimate converges.
+    seeking: bool,
     /// The last step found the controller inside a turn.
     in_turn: bool,
     last_s: f64,
@@ -255,6 +270,11 @@ impl Navigator {
             paused_since: None,
             pause_held: false,
             lost_since: None,
+            lost_fix: (0.0, 0.0),
+            lost_odometry_m: 0.0,
+            lost_step_ns: 0,
+            seek_hold_since: None,
+            seeking: false,
             in_turn: false,
             last_s: 0.0,
             last_std: 0.0,
@@ -307,6 +327,8 @@ impl Navigator {
         self.paused_since = None;
         self.pause_held = false;
         self.lost_since = None;
+        self.seek_hold_since = None;
+        self.seeking = false;
         self.in_turn = false;
         self.pending_measure = None;
         self.last_s = 0.0;
@@ -439,12 +461,17 @@ impl Navigator {
         if let Some(cmd) = self.watch_turn(ctl, now) {
             return cmd;
         }
-        // The localizer: hold while it is lost, fail when it stays lost.
+        // The localizer: hold while it is lost, fail when it stays lost or comes back
+        // somewhere else. The position named is the last fix before the loss, not where the
+        // robot is: a loss means it is not where the filter thought.
         if self.mode != Mode::Starting {
             if !usable {
                 match self.lost_since {
                     None => {
                         self.lost_since = Some(now);
+                        self.lost_fix = (self.last_s, self.last_std);
+                        self.lost_odometry_m = 0.0;
+                        self.lost_step_ns = now;
                         self.detail = fixed(format_args!(
                             "localizer lost at {:.2} m: holding",
                             self.last_s
@@ -452,20 +479,35 @@ impl Navigator {
                     }
                     Some(t0) if secs(now.saturating_sub(t0)) > self.opts.lost_timeout_s => {
                         let waited = secs(now.saturating_sub(t0));
-                        let s = self.last_s;
+                        let (s, std) = self.lost_fix;
                         return self.fail(
                             now,
-                            format_args!("localizer lost for {waited:.0} s at {s:.2} m"),
+                            format_args!(
+                                "localizer lost at {s:.2} m (std {std:.3} m) for {waited:.0} s: stopped"
+                            ),
                         );
                     }
                     Some(_) => {}
                 }
-            } else if tracking && self.lost_since.is_some() {
-                self.lost_since = None;
-                self.detail = fixed(format_args!(
-                    "localizer recovered at {:.2} m",
-                    pose.arc_length_m
-                ));
+            }
+            if self.lost_since.is_some() {
+                // The odometry goes on while the filter is lost (the robot brakes, or
+                // finishes a turn).
+                let dt = secs(now.saturating_sub(self.lost_step_ns));
+                if pose.speed_m_s.is_finite() {
+                    self.lost_odometry_m += pose.speed_m_s * dt;
+                }
+                self.lost_step_ns = now;
+                if tracking {
+                    self.lost_since = None;
+                    if let Some(cmd) = self.check_refix(pose, now) {
+                        return cmd;
+                    }
+                    self.detail = fixed(format_args!(
+                        "localizer recovered at {:.2} m",
+                        pose.arc_length_m
+                    ));
+                }
             }
         }
         let lost = self.lost_since.is_some();
@@ -485,6 +527,8 @@ impl Navigator {
                     self.mode = Mode::Travelling { approach: false };
                     self.detail_travelling();
                     self.travel(pose, now, lost)
+                } else if usable {
+                    self.seek(pose, now)
                 } else {
                     self.hold(now)
                 }
@@ -495,6 +539,89 @@ impl Navigator {
             Mode::Steering { .. } => self.steer(pose, now, lost),
             _ => self.hold(now),
         }
+    }
+
+    /// A fix after a loss: accepted where the last fix carried on by the odometry since the
+    /// loss says the robot is (within 3σ of each, 5 % of the odometry and
+    /// `refix_margin_m`: a loss from a few misleading echoes, debris or a dropout burst, ends
+    /// where it began); anywhere else the mission fails, naming both positions. The robot
+    /// holds while lost, so such a fix comes from a stationary view, and a stationary view is
+    /// ambiguous in a pipe — a wall, a valve or a bend's outer wall 0.7 m ahead look the same —
+    /// so the filter's collapse onto one of the hypotheses its re-spread admits is chance, not
+    /// evidence (on the default network 2 of 3 such fixes after a kidnap by a segment were
+    /// metres off). Either the robot moved without the odometry seeing it (a kidnap: the
+    /// mission's record of stops and turns no longer holds) or the fix is wrong: in both cases
+    /// the mission stops for an operator. `None`: accepted.
+    fn check_refix(&mut self, pose: &PoseEstimate, now: u64) -> Option<NavCommand> {
+        let (last, last_std) = self.lost_fix;
+        let odometry = self.lost_odometry_m;
+        let (s, std) = (pose.arc_length_m, pose.std_m);
+        let off = s - (last + odometry);
+        let tolerance = 3.0 * (last_std + std) + 0.05 * odometry.abs() + self.opts.refix_margin_m;
+        if off.abs() <= tolerance {
+            return None;
+        }
+        Some(self.fail(
+            now,
+            format_args!("localizer lost at {last:.2} m, re-fixed {off:+.2} m off at {s:.2} m"),
+        ))
+    }
+
+    /// Starting on an estimate that has not converged (a global start: the position unknown
+    /// along the first segment). A robot that stands still sees nothing new — with no wall in
+    /// range, or a wall further than σ_map × distance allows, the filter cannot converge — so
+    /// it drives on in phase 2 towards the first stop while the filter converges: at the
+    /// mission speed while even the far side of the estimate (mean + 3σ) is short of the
+    /// stop's approach zone, at the approach speed from there. Once the estimate reaches the
+    /// stop's mark unconverged it holds in phase 1 — no stop is made, and no measurement
+    /// started, on an estimate not known to be on the mark — and after `lost_timeout_s` held
+    /// there the mission fails, naming the position and σ. A converged estimate hands over to
+    /// Travelling (see [`Navigator::step`]), which makes the stop.
+    fn seek(&mut self, pose: &PoseEstimate, now: u64) -> NavCommand {
+        let stop = &self.stops[self.target];
+        let which = label(stop);
+        let mark = stop.mark_m;
+        let (s, std) = (pose.arc_length_m, pose.std_m);
+        if s >= mark {
+            let since = match self.seek_hold_since {
+                Some(t) => t,
+                None => {
+                    self.seek_hold_since = Some(now);
+                    self.detail = fixed(format_args!(
+                        "starting: at {which} mark, std {std:.3} m: holding to converge"
+                    ));
+                    now
+                }
+            };
+            let waited = secs(now.saturating_sub(since));
+            if waited > self.opts.lost_timeout_s {
+                return self.fail(
+                    now,
+                    format_args!(
+                        "localizer unconverged at {which} mark {waited:.0} s: {s:.2} m, std {std:.3} m"
+                    ),
+                );
+            }
+            return self.hold(now);
+        }
+        if !self.seeking || self.seek_hold_since.is_some() {
+            self.seeking = true;
+            self.seek_hold_since = None;
+            self.detail = fixed(format_args!(
+                "starting: converging (std {std:.3} m), driving to {which}"
+            ));
+        }
+        let v = pose.speed_m_s.max(0.0);
+        let cruise = self.speed_m_s;
+        let v_brake = cruise.max(v);
+        let braking = v_brake * v_brake / (2.0 * self.opts.brake_decel_m_s2);
+        let far = s + 3.0 * std;
+        let speed = if mark - far > self.cfg.approach_distance_m + braking {
+            cruise
+        } else {
+            self.cfg.approach_speed_m_s.min(cruise)
+        };
+        self.command(Phase::Track, speed, u32::MAX, now)
     }
 
     /// Phase 2 towards the current stop, slowing for it and stopping at its mark.

@@ -92,12 +92,14 @@ fn the_default_route_runs_from_a_to_b_through_its_five_configurations() {
     expected.extend([Travelling, Dwelling, Completed]);
     assert_eq!(run.states(), expected);
 
-    // Phases by state: phase 1 while starting and dwelling, phase 2 travelling, phase 3 (or
-    // phase 2 for the tee taken straight on) steering; the map's diameter throughout.
+    // Phases by state: phase 1 while dwelling, phase 2 travelling (and starting while the
+    // pose converges), phase 3 (or phase 2 for the tee taken straight on) steering; the map's
+    // diameter throughout.
     for o in &run.outputs {
         let phase = phase_of(o);
         match state_of(o) {
-            Starting | Dwelling | Completed => assert_eq!(phase, Phase::Stabilise),
+            Starting => assert_eq!(phase, Phase::Track),
+            Dwelling | Completed => assert_eq!(phase, Phase::Stabilise),
             Travelling => assert!(matches!(phase, Phase::Track | Phase::Stabilise)),
             Steering => assert!(matches!(phase, Phase::Steer | Phase::Track)),
             s => panic!("unexpected state {s:?}"),
@@ -213,12 +215,14 @@ fn the_default_route_runs_from_a_to_b_through_its_five_configurations() {
 }
 
 #[test]
-fn starting_holds_phase_1_until_the_pose_has_converged() {
+fn starting_holds_phase_1_until_the_pose_is_usable_and_converged() {
     let mut nav = navigator();
     nav.start(default_route(), 0).unwrap();
+    // No usable pose yet (the localizer idle): phase 1. (Converging, the robot drives on to
+    // converge: tests/localisation.rs.)
     let mut world = World {
         converged: false,
-        loc: LocalizerState::Converging,
+        loc: LocalizerState::Idle,
         ..World::default()
     };
     for _ in 0..100 {
@@ -496,7 +500,7 @@ fn a_lost_localizer_stops_the_robot_until_it_tracks_again() {
         .unwrap();
     let detail = failed.status.detail.as_str();
     assert!(
-        detail.starts_with("localizer lost for 30 s at 1.0"),
+        detail.starts_with("localizer lost at 1.0") && detail.ends_with("for 30 s: stopped"),
         "{detail}"
     );
     world.loc = LocalizerState::Tracking;

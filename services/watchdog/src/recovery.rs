@@ -294,8 +294,8 @@ mod tests {
         assert_eq!(r.update(1.051, 1600 * MS, false), Outcome::Continue);
         // Past the clearing point it drives on until the detectors would have spoken.
         assert_eq!(r.setpoint().0, RecoveryStep::Retry);
-        assert_eq!(r.update(1.1, 2000 * MS, false), Outcome::Continue);
-        assert_eq!(r.update(1.2, 2500 * MS, false), Outcome::Succeeded);
+        assert_eq!(r.update(1.1, 2500 * MS, false), Outcome::Continue);
+        assert_eq!(r.update(1.2, 2900 * MS, false), Outcome::Succeeded);
         assert!(!r.active());
     }
 

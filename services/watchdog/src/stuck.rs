@@ -162,6 +162,10 @@ pub struct SlipDetector {
     last: Option<Stuck>,
 }
 
+/// Echoes nearer than this fraction of the cone's pipe-wall distance are from something
+/// ahead.
+const WALL_FRACTION: f64 = 0.8;
+
 /// Shortest time between the two echoes a range rate is taken from, s (the HC-SR04's ±3 mm
 /// over 0.3 s: ±0.02 m/s).
 pub const SLIP_WINDOW_S: f64 = 0.3;
@@ -191,11 +195,26 @@ impl SlipDetector {
         }
     }
 
-    /// A rangefinder reading; returns the slip once it has lasted `slip_time_s`.
-    pub fn on_range(&mut self, r: &RangeSample) -> Option<Stuck> {
+    /// A rangefinder reading in a pipe of inner diameter `diameter_m` (0: unknown); returns
+    /// the slip once it has lasted `slip_time_s`.
+    ///
+    /// Only echoes from something ahead count: beyond the distance where the cone meets the
+    /// pipe wall (D/2 / tan(half angle), 1.4 m in the paper's 14-in pipe) the sensor hears the
+    /// wall around it, at a range that does not change with travel.
+    pub fn on_range(&mut self, r: &RangeSample, diameter_m: f64) -> Option<Stuck> {
         let t = r.header.stamp_ns;
+        let half = f64::from(r.field_of_view_rad) / 2.0;
+        let wall_m = if diameter_m > 0.0 && half > 0.0 {
+            diameter_m / 2.0 / half.tan()
+        } else {
+            f64::INFINITY
+        };
         let range = match r.status.get() {
-            Some(RangeStatus::Valid) if r.range_m.is_finite() => f64::from(r.range_m),
+            Some(RangeStatus::Valid)
+                if r.range_m.is_finite() && f64::from(r.range_m) < WALL_FRACTION * wall_m =>
+            {
+                f64::from(r.range_m)
+            }
             // Closer than the sensor measures: something is at the nose (what a robot pushing
             // at an obstacle sees), at most the minimum range away.
             Some(RangeStatus::OutOfRange) if r.min_range_m > 0.0 => f64::from(r.min_range_m),
@@ -364,7 +383,7 @@ mod tests {
         for k in 0..40u64 {
             let t = k * 65;
             d.on_wheels(&wheels(t, w));
-            if let Some(s) = d.on_range(&range(t, 2.0)) {
+            if let Some(s) = d.on_range(&range(t, 2.0), 0.0) {
                 detected = Some((t, s));
                 break;
             }
@@ -378,7 +397,7 @@ mod tests {
             let t = k * 65;
             d.on_wheels(&wheels(t, w));
             let r = 3.0 - 0.1 * t as f32 * 1e-3;
-            assert_eq!(d.on_range(&range(t, r)), None, "at {t} ms");
+            assert_eq!(d.on_range(&range(t, r), 0.0), None, "at {t} ms");
         }
         // Backwards with the wall receding: no slip either (the sign matters).
         let mut d = SlipDetector::new(&c.watchdog, &c.robot);
@@ -386,7 +405,7 @@ mod tests {
             let t = k * 65;
             d.on_wheels(&wheels(t, -w));
             let r = 1.0 + 0.1 * t as f32 * 1e-3;
-            assert_eq!(d.on_range(&range(t, r)), None, "at {t} ms");
+            assert_eq!(d.on_range(&range(t, r), 0.0), None, "at {t} ms");
         }
     }
 

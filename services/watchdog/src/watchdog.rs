@@ -280,7 +280,10 @@ impl Watchdog {
         // sees turns away and its range does not close with the travel.
         if self.phase != Phase::Track {
             self.slip.reset();
-        } else if let Some(s) = self.slip.on_range(r) {
+        } else if let Some(s) = self
+            .slip
+            .on_range(r, self.controller.map_or(0.0, |c| f64::from(c.diameter_m)))
+        {
             self.pending_stuck.get_or_insert(s);
         }
     }

@@ -38,9 +38,10 @@ impl Navigator {
             self.safety.paused = false;
             return;
         }
-        if self.mode == Mode::Starting {
+        if self.mode == Mode::Starting && !self.seeking {
             // Waiting for a converged pose, holding: a disarmed watchdog only delays the start
-            // (the motors are braked meanwhile).
+            // (the motors are braked meanwhile). Driving to converge (a global start), the
+            // robot moves: the watchdog is followed as on the way.
             return;
         }
         let stale = now.saturating_sub(s.header.stamp_ns) > SAFETY_STALE_NS;
