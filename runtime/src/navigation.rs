@@ -16,6 +16,11 @@ use crate::component::{Component, Context};
 /// HC-SR04 beam half-angle, degrees (the sensor's 15° cone).
 const SONAR_HALF_ANGLE_DEG: f64 = 7.5;
 
+/// With the wheels and the rangefinder silent (link down, MCU rebooting) no pose comes; the
+/// navigator is then stepped on the last one (at rest) this often, ns, so that it still
+/// follows the watchdog (pauses on its fault, resumes after it) and its status stays true.
+const SILENT_STEP_NS: u64 = 100_000_000;
+
 /// Localizer and navigator in one thread.
 pub struct Navigation {
     /// The configured route (mission autostart), if any.
@@ -50,6 +55,8 @@ impl Component for Navigation {
             }
         }
         let mut publish_failures = 0u64;
+        let mut last_pose: Option<PoseEstimate> = None;
+        let mut last_step_ns = 0u64;
         while !ctx.should_stop() {
             wheels.wait(Duration::from_millis(20))?;
             let now = pipebot_bus::monotonic_ns();
@@ -59,6 +66,7 @@ impl Component for Navigation {
                 mission_id = status.mission_id;
                 filter = svc.navigator().route().map(filter_for);
                 odometry = WheelOdometry::from_robot(&config.robot);
+                last_pose = None;
                 tracing::info!(
                     mission = mission_id,
                     "localizer set up on the mission's route"
@@ -81,7 +89,20 @@ impl Component for Navigation {
                 if pose_pub.publish(pose).is_err() {
                     publish_failures += 1;
                 }
-                svc.on_pose(&pose, pipebot_bus::monotonic_ns());
+                last_step_ns = pipebot_bus::monotonic_ns();
+                svc.on_pose(&pose, last_step_ns);
+                last_pose = Some(pose);
+            }
+            let now = pipebot_bus::monotonic_ns();
+            if let Some(mut pose) = last_pose
+                && now.saturating_sub(last_step_ns) >= SILENT_STEP_NS
+            {
+                // Not republished: the localizer has nothing new to say. No speed either: the
+                // motors stop without the link (gate, MCU timeout), and a stale speed would be
+                // integrated or extrapolated as if the robot still moved.
+                pose.speed_m_s = 0.0;
+                last_step_ns = now;
+                svc.on_pose(&pose, now);
             }
             ctx.tick(ComponentState::Running);
         }

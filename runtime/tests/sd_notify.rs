@@ -18,7 +18,8 @@ struct Note {
 fn receive_until(sock: &UnixDatagram, until: Instant, notes: &mut Vec<Note>) {
     let mut buf = [0u8; 4096];
     while Instant::now() < until {
-        sock.set_read_timeout(Some(Duration::from_millis(50))).unwrap();
+        sock.set_read_timeout(Some(Duration::from_millis(50)))
+            .unwrap();
         if let Ok(n) = sock.recv(&mut buf) {
             notes.push(Note {
                 at: Instant::now(),

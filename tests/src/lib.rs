@@ -116,3 +116,5 @@ pub fn child_role() -> Option<String> {
 }
 /// The hardware-in-the-loop rig: driver thread against the virtual MCU over a pty.
 pub mod hil;
+/// `pipebot` daemons as child processes: the binary, stderr files, stopped on drop.
+pub mod procs;

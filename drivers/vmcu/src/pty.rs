@@ -33,6 +33,12 @@ pub(crate) fn open_pty() -> io::Result<(Arc<File>, PathBuf)> {
     let path = nix::unistd::ttyname(&pty.slave)?;
     let flags = OFlag::from_bits_truncate(fcntl(&pty.master, FcntlArg::F_GETFL)?);
     fcntl(&pty.master, FcntlArg::F_SETFL(flags | OFlag::O_NONBLOCK))?;
+    // Not inherited by child processes: a child holding the master open would keep the port
+    // alive after an unplug (the daemon would never see the hang-up).
+    fcntl(
+        &pty.master,
+        FcntlArg::F_SETFD(nix::fcntl::FdFlag::FD_CLOEXEC),
+    )?;
     drop(pty.slave);
     Ok((Arc::new(File::from(pty.master)), path))
 }

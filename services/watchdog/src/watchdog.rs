@@ -340,9 +340,13 @@ impl Watchdog {
         }
     }
 
+    /// Within the start-up grace: only before the first arming (a watchdog that has armed, or
+    /// one restarted mid-mission once it has, judges every failsafe at once).
     fn in_grace(&self, now_ns: u64) -> bool {
-        self.start_ns
-            .is_some_and(|s| secs(now_ns.saturating_sub(s)) < self.cfg.startup_grace_s)
+        self.mode == SafetyMode::Starting
+            && self
+                .start_ns
+                .is_some_and(|s| secs(now_ns.saturating_sub(s)) < self.cfg.startup_grace_s)
     }
 
     /// Failsafe conditions at `now_ns`, with a message for each that holds.
