@@ -724,3 +724,147 @@ impl Watchdog {
         self.start_ns = Some(now_ns.saturating_sub(nanos(self.cfg.startup_grace_s) + 1));
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use pipebot_config::Config;
+    use pipebot_msgs::{LinkState, LinkStats, MissionState, MissionStatus};
+
+    use super::*;
+
+    const MS: u64 = 1_000_000;
+
+    /// A watchdog past its grace with the link up and no components to watch.
+    fn armed() -> Watchdog {
+        let mut c = Config::default();
+        c.watchdog.components.clear();
+        let mut w = Watchdog::new(&c);
+        w.on_link(&link(LinkState::Up));
+        w.skip_grace(0);
+        w
+    }
+
+    fn link(state: LinkState) -> LinkStats {
+        LinkStats {
+            state: state.into(),
+            ..LinkStats::default()
+        }
+    }
+
+    /// Feeds fresh IMU and wheel samples at `t` (the MCU is talking).
+    fn alive(w: &mut Watchdog, t: u64) {
+        let mut i = ImuSample::default();
+        i.header.stamp_ns = t;
+        i.accel_m_s2 = [0.0, 0.0, 9.81 + (t % 7) as f32 * 1e-3];
+        w.on_imu(&i);
+        let mut s = WheelState::default();
+        s.header.stamp_ns = t;
+        w.on_wheels(&s);
+        let mut r = RangeSample::default();
+        r.header.stamp_ns = t;
+        w.on_range(&r);
+    }
+
+    #[test]
+    fn a_stabiliser_error_beyond_the_limit_stops_safely_in_phase_2_but_not_in_phase_3() {
+        for (phase, stops) in [(Phase::Track, true), (Phase::Steer, false)] {
+            let mut w = armed();
+            let mut t = 0;
+            let mut mode = SafetyMode::Starting;
+            while t < 2000 * MS {
+                t += 20 * MS;
+                alive(&mut w, t);
+                let mut s = ControllerStatus {
+                    phase: phase.into(),
+                    ..ControllerStatus::default()
+                };
+                s.header.stamp_ns = t;
+                // 35° off from 1 s on.
+                if t >= 1000 * MS {
+                    s.psi_err_rad = 35f32.to_radians();
+                }
+                w.on_controller_status(&s);
+                mode = w.step(t).mode.get().unwrap();
+                if mode == SafetyMode::SafeStop {
+                    break;
+                }
+            }
+            assert_eq!(mode == SafetyMode::SafeStop, stops, "{phase:?}");
+            if stops {
+                // After the 0.5 s the limit may be exceeded.
+                assert!((1500 * MS..=1560 * MS).contains(&t), "{} ms", t / MS);
+            }
+        }
+    }
+
+    #[test]
+    fn a_paused_fault_clears_by_itself_and_a_safe_stop_holds_until_a_new_mission() {
+        let mut w = armed();
+        let mut t = 20 * MS;
+        alive(&mut w, t);
+        assert_eq!(w.step(t).mode.get(), Some(SafetyMode::Normal));
+        // Link down: disarmed, Fault, flag set; link back: normal again.
+        w.on_link(&link(LinkState::Down));
+        t += 20 * MS;
+        let s = w.step(t);
+        assert_eq!(s.mode.get(), Some(SafetyMode::Fault));
+        assert_eq!(s.armed, 0);
+        assert_ne!(s.flags & SAFETY_FLAG_LINK_DOWN, 0);
+        assert_eq!(s.reason, SafetyReason::LinkDown as u16);
+        w.on_link(&link(LinkState::Up));
+        t += 20 * MS;
+        alive(&mut w, t);
+        let s = w.step(t);
+        assert_eq!(s.mode.get(), Some(SafetyMode::Normal));
+        assert_eq!(s.armed, 1);
+        // A frozen IMU (safe-stop by default): latched, alarm raised, even once it clears.
+        let mission = |id, state: MissionState| MissionStatus {
+            mission_id: id,
+            state: state.into(),
+            ..MissionStatus::default()
+        };
+        w.on_mission(&mission(1, MissionState::Travelling));
+        for _ in 0..20 {
+            t += 20 * MS;
+            let mut i = ImuSample::default();
+            i.header.stamp_ns = t;
+            i.flags = IMU_FLAG_FROZEN;
+            w.on_imu(&i);
+            w.step(t);
+        }
+        let s = w.step(t);
+        assert_eq!(s.mode.get(), Some(SafetyMode::SafeStop));
+        assert_eq!((s.armed, s.alarm), (0, 1));
+        for _ in 0..10 {
+            t += 20 * MS;
+            alive(&mut w, t);
+            assert_eq!(w.step(t).mode.get(), Some(SafetyMode::SafeStop));
+        }
+        // The operator starts a new mission: armed again.
+        w.on_mission(&mission(2, MissionState::Starting));
+        t += 20 * MS;
+        alive(&mut w, t);
+        assert_eq!(w.step(t).mode.get(), Some(SafetyMode::Normal));
+    }
+
+    #[test]
+    fn missing_components_count_as_dead_after_the_grace_only() {
+        let c = Config::default();
+        let mut w = Watchdog::new(&c);
+        w.on_link(&link(LinkState::Up));
+        let mut t = 0;
+        let mut first_fault = None;
+        while t < 5000 * MS {
+            t += 20 * MS;
+            alive(&mut w, t);
+            let s = w.step(t);
+            if s.mode.get() == Some(SafetyMode::Fault) && first_fault.is_none() {
+                first_fault = Some((t, s));
+            }
+        }
+        let (at, s) = first_fault.expect("the missing components are a fault");
+        assert!(at >= 3000 * MS, "before the grace ended: {} ms", at / MS);
+        assert_eq!(s.reason, SafetyReason::ComponentDead as u16);
+        assert!(s.detail.as_str().contains("mcu"), "{}", s.detail.as_str());
+    }
+}
