@@ -5,8 +5,10 @@ use pipebot_config::{LocalizerConfig, LocalizerInit};
 use pipebot_msgs::{ConfigKind, Header, LocalizerState, PoseEstimate, RangeSample, RangeStatus};
 use pipebot_route::{RouteMap, SegmentKind};
 
+use wide::{f64x4, u64x4};
+
 use crate::rng::Rng;
-use crate::table::{BeamParams, Entry, RangeTable, WINDOW, window_bases};
+use crate::table::{BeamParams, Entry, GAUSS_STEPS, RangeTable, View, WINDOW, window_bases};
 
 /// Time constant of the speed's low-pass over the odometry, s.
 const SPEED_TAU_S: f64 = 0.1;
@@ -61,6 +63,9 @@ struct Seg {
     end: f64,
     /// Ordinal of the window's first straight here (see `table::window_bases`).
     base: u32,
+    /// First and last index of the table's entries with this window (as floats, for the
+    /// measurement update's SIMD compare; [1, 0]: none).
+    window: [f64; 2],
     straight: bool,
     /// A straight with listed reflectors (whose levers come from the table).
     reflectors: bool,
@@ -71,7 +76,7 @@ struct Seg {
 struct Segments(Vec<Seg>);
 
 impl Segments {
-    fn new(route: &RouteMap) -> Self {
+    fn new(route: &RouteMap, table: &RangeTable) -> Self {
         let bases = window_bases(route);
         Self(
             route
@@ -82,6 +87,7 @@ impl Segments {
                     start: s.start_m,
                     end: s.end_m,
                     base,
+                    window: table.window(base),
                     straight: matches!(s.kind, SegmentKind::Straight(_)),
                     reflectors: s.straight().is_some_and(|st| !st.obstacles_at_m.is_empty()),
                 })
@@ -122,7 +128,8 @@ impl Noise {
     }
 }
 
-/// One particle.
+/// One particle, as the cold paths (drawing, segment crossings, resampling) handle it; the
+/// filter keeps its particles in a [`Cloud`].
 #[derive(Debug, Clone, Copy, Default)]
 struct Particle {
     /// Arc length on the map, m.
@@ -149,6 +156,64 @@ impl Particle {
     }
 }
 
+/// The particles as a structure of arrays: each hot loop streams only the fields it needs
+/// (`predict` arc length, scale and segment, `update_range` arc length, segment and length
+/// errors, `estimate` arc length) in unit stride, four consecutive particles one SIMD load.
+///
+/// Arc length stays f64: on a route of kilometres an f32's step is 0.06–0.5 mm, the size of
+/// one odometry step (about 1 mm at 200 Hz), so rounding would bias the motion. The length
+/// errors and slip scales could be f32, but they enter f64 arithmetic with arc lengths and
+/// the conversions would cost more than the memory they save at the sizes in use (10k
+/// particles: 0.5 MB, in L2).
+#[derive(Debug, Clone, Default)]
+struct Cloud {
+    /// Arc length on the map, m.
+    s: Vec<f64>,
+    /// Map metres per odometry metre (see [`Particle::scale`]).
+    scale: Vec<f64>,
+    /// Slip scale in the current segment.
+    eta: Vec<f64>,
+    /// Length errors of the window's straights, one vector per window position (the
+    /// measurement update reads them for consecutive particles at once).
+    err: [Vec<f64>; WINDOW],
+    /// Segment index.
+    seg: Vec<u32>,
+}
+
+impl Cloud {
+    fn new(n: usize) -> Self {
+        Self {
+            s: vec![0.0; n],
+            scale: vec![1.0; n],
+            eta: vec![0.0; n],
+            err: std::array::from_fn(|_| vec![0.0; n]),
+            seg: vec![0; n],
+        }
+    }
+
+    #[inline]
+    fn get(&self, i: usize) -> Particle {
+        Particle {
+            s: self.s[i],
+            scale: self.scale[i],
+            eta: self.eta[i],
+            err: std::array::from_fn(|j| self.err[j][i]),
+            seg: self.seg[i],
+        }
+    }
+
+    #[inline]
+    fn set(&mut self, i: usize, p: Particle) {
+        self.s[i] = p.s;
+        self.scale[i] = p.scale;
+        self.eta[i] = p.eta;
+        for (e, &pe) in self.err.iter_mut().zip(&p.err) {
+            e[i] = pe;
+        }
+        self.seg[i] = p.seg;
+    }
+}
+
 /// A particle filter over arc length along a route map (see the crate docs).
 ///
 /// Sans-IO: feed it odometry ([`ParticleFilter::predict`]) and range samples
@@ -165,9 +230,9 @@ pub struct ParticleFilter {
     table: RangeTable,
     segs: Segments,
     noise: Noise,
-    particles: Vec<Particle>,
-    /// Resampling target, swapped with `particles`.
-    spare: Vec<Particle>,
+    cloud: Cloud,
+    /// Resampling target, swapped with `cloud`.
+    spare: Cloud,
     w: Vec<f64>,
     rng: Rng,
     state: LocalizerState,
@@ -248,7 +313,8 @@ impl ParticleFilter {
             fitting: map.max(slip),
             white: slip,
         };
-        let segs = Segments::new(&route);
+        let segs = Segments::new(&route, &table);
+        let rng = Rng::new(cfg.seed);
         let mut f = Self {
             route,
             n,
@@ -257,10 +323,10 @@ impl ParticleFilter {
             table,
             segs,
             noise,
-            particles: vec![Particle::default(); n],
-            spare: vec![Particle::default(); n],
+            cloud: Cloud::new(n),
+            spare: Cloud::new(n),
             w: vec![1.0 / n as f64; n],
-            rng: Rng::new(cfg.seed),
+            rng,
             state: LocalizerState::Idle,
             last_odometry_ns: None,
             last_stamp_ns: 0,
@@ -277,7 +343,8 @@ impl ParticleFilter {
                 LocalizerInit::Insertion => (f.rng.gaussian() * f.cfg.init_std_m.abs()).max(0.0),
                 LocalizerInit::Global => f.rng.unit() * first_end,
             };
-            f.particles[i] = f.fresh(s.min(f.s_max));
+            let p = f.fresh(s.min(f.s_max));
+            f.cloud.set(i, p);
         }
         f
     }
@@ -314,7 +381,7 @@ impl ParticleFilter {
 
     /// The particles: arc length (m) and normalised weight of each.
     pub fn particles(&self) -> impl Iterator<Item = (f64, f64)> + '_ {
-        self.particles.iter().zip(&self.w).map(|(p, &w)| (p.s, w))
+        self.cloud.s.iter().copied().zip(self.w.iter().copied())
     }
 
     /// What the filter is doing.
@@ -331,7 +398,7 @@ impl ParticleFilter {
     /// geometry, no length errors), m; `None`: no echo expected.
     pub fn table_range_m(&self, s: f64) -> Option<f64> {
         let (r, e) = self.table.lookup(s);
-        (r.is_finite() && e.p_echo >= 0.5).then_some(r)
+        (e.p_echo >= 0.5).then_some(r)
     }
 
     /// Grid step of the lookup table, m, and its number of entries.
@@ -375,22 +442,78 @@ impl ParticleFilter {
         let white = self.noise.white * delta_odometry_m.abs().sqrt() * 3f64.sqrt();
         let s_max = self.s_max;
         let segs = &self.segs;
-        // A local copy keeps the generator's state in registers.
-        let mut rng = self.rng.clone();
         let noise = self.noise;
-        for p in &mut self.particles {
-            let s = (p.s + delta_odometry_m * p.scale + white * rng.symmetric()).clamp(0.0, s_max);
-            p.s = s;
-            let k = p.seg as usize;
-            let g = &segs.0[k];
-            if s >= g.end || s < g.start {
-                let k2 = segs.walk(k, s);
+        // A local copy keeps the generator's state in registers through the move; the
+        // crossings, after it, draw from `self.rng` again.
+        let mut noise_rng = self.rng.clone();
+        let Cloud {
+            s,
+            scale,
+            eta,
+            err,
+            seg,
+        } = &mut self.cloud;
+        // Slices, not the vectors: their pointers and lengths stay in registers (see
+        // `table::View`).
+        let (bounds, s) = (&segs.0[..], &mut s[..]);
+        let [e0, e1, e2] = err;
+        let step = |s: f64, scale: f64, u: f64| {
+            clamp(s + delta_odometry_m * scale + white * u, 0.0, s_max)
+        };
+        let out = |x: f64, k: u32| {
+            let g = &bounds[k as usize];
+            (x >= g.end) | (x < g.start)
+        };
+        // Four particles at a time in SIMD (the same numbers as `step`: `fast_max`/`fast_min`
+        // are the selects of `clamp`, and positions are finite), with 32 random bits each. The
+        // bounds check is two vector compares where the four share a segment (the cloud spans a
+        // segment or two); the rare crossing is handled after the loop.
+        let mut crossed = false;
+        {
+            let (s4, s_rest) = s.as_chunks_mut::<4>();
+            let (k4, k_rest) = scale[..].as_chunks::<4>();
+            let (g4, g_rest) = seg.as_chunks::<4>();
+            let (delta, white4) = (f64x4::splat(delta_odometry_m), f64x4::splat(white));
+            let hi = f64x4::splat(s_max);
+            for ((s, k), g) in s4.iter_mut().zip(k4).zip(g4) {
+                let u = noise_rng.symmetric4();
+                let x = f64x4::new(*s) + delta * f64x4::new(*k) + white4 * u;
+                let x = x.fast_max(f64x4::ZERO).fast_min(hi);
+                *s = x.to_array();
+                if g.iter().all(|&gl| gl == g[0]) {
+                    let b = &bounds[g[0] as usize];
+                    let o = x.simd_ge(f64x4::splat(b.end)) | x.simd_lt(f64x4::splat(b.start));
+                    crossed |= o.any();
+                } else {
+                    crossed |= (0..4).any(|l| out(s[l], g[l]));
+                }
+            }
+            let u = noise_rng.symmetric4().to_array();
+            for (((s, &k), &g), u) in s_rest.iter_mut().zip(k_rest).zip(g_rest).zip(u) {
+                *s = step(*s, k, u);
+                crossed |= out(*s, g);
+            }
+        }
+        self.rng = noise_rng;
+        let rng = &mut self.rng;
+        if crossed {
+            for i in 0..s.len() {
+                let k = seg[i] as usize;
+                let k2 = segs.walk(k, s[i]);
                 if k2 != k {
-                    cross(p, k, k2, segs, noise, &mut rng);
+                    let mut p = Particle {
+                        s: s[i],
+                        scale: scale[i],
+                        eta: eta[i],
+                        err: [e0[i], e1[i], e2[i]],
+                        seg: seg[i],
+                    };
+                    cross(&mut p, k, k2, segs, noise, rng);
+                    (scale[i], eta[i], seg[i]) = (p.scale, p.eta, p.seg);
+                    [e0[i], e1[i], e2[i]] = p.err;
                 }
             }
         }
-        self.rng = rng;
     }
 
     /// Measurement update with one forward rangefinder sample: beam-model weights, effective
@@ -433,67 +556,37 @@ impl ParticleFilter {
             }
             None => 0.0,
         };
-        let c = &self.cfg;
-        // Outcomes: an echo where the geometry gives one (hit, short, random), an echo in
-        // open pipe (short or random), no echo where a wall is expected (the max-range spike
-        // and the uniform part's density at max range: a missing echo is a max-range reading),
-        // no echo in open pipe (the "hit" of open pipe, plus the same).
-        let rand = c.z_rand / self.max_range_m;
-        let no_echo_wall = c.z_max + rand;
-        let no_echo_open = c.z_hit + c.z_max + rand;
-        let open_short =
-            c.z_short * c.lambda_short / (1.0 - (-c.lambda_short * self.max_range_m).exp());
-        let decay = z.map_or(0.0, |z| (-c.lambda_short * z).exp());
-        let table = &self.table;
-        let segs = &self.segs;
-        let gauss_table = &*GAUSS;
+        let reading = self.reading(z, shift);
+        let Cloud { s, err, seg, .. } = &self.cloud;
         // The weights sum to 1 before the update, so their sum after it is the mean
         // likelihood.
-        let mut total = 0.0;
-        match z {
-            Some(z) => {
-                let open = open_short * decay;
-                for (p, w) in self.particles.iter_mut().zip(self.w.iter_mut()) {
-                    let (r, e) = expected(p, shift, table, segs);
-                    let like = if r.is_finite() {
-                        let x = (z - r) * e.inv_sigma;
-                        let hit = e.hit_norm * gauss(x, gauss_table);
-                        // Branch-free: which side of the wall a particle is on is a coin
-                        // toss near the estimate.
-                        let short = f64::from(u8::from(z <= r)) * e.short_norm * decay;
-                        e.p_echo * (hit + short - open) + open + rand
-                    } else {
-                        open + rand
-                    };
-                    *w *= like;
-                    total += *w;
-                }
-            }
-            None => {
-                for (p, w) in self.particles.iter_mut().zip(self.w.iter_mut()) {
-                    let (r, e) = expected(p, shift, table, segs);
-                    let like = if r.is_finite() {
-                        e.p_echo * (no_echo_wall - no_echo_open) + no_echo_open
-                    } else {
-                        no_echo_open
-                    };
-                    *w *= like;
-                    total += *w;
-                }
-            }
-        }
+        let args = (self.table.view(), &self.segs.0[..], &*GAUSS);
+        let total = if z.is_some() {
+            weigh::<true>(&reading, args, s, err, seg, &mut self.w)
+        } else {
+            weigh::<false>(&reading, args, s, err, seg, &mut self.w)
+        };
         let mean = total;
         if total > 0.0 && total.is_finite() {
             // Normalise, with a floor: particles far in the tails would otherwise sink into
             // subnormal numbers within a few dozen updates without resampling, where every
-            // operation on them costs a hundred times more.
+            // operation on them costs a hundred times more. Four partial sums of squares, so
+            // that the pass vectorises.
             let inv = 1.0 / total;
-            let mut sq = 0.0;
-            for w in &mut self.w {
-                *w = (*w * inv).max(WEIGHT_FLOOR);
-                sq += *w * *w;
+            let mut sq = [0.0f64; 4];
+            let (w4, rest) = self.w.as_chunks_mut::<4>();
+            for w in w4 {
+                for l in 0..4 {
+                    let v = floor_weight(w[l] * inv);
+                    w[l] = v;
+                    sq[l] += v * v;
+                }
             }
-            self.ess = 1.0 / sq;
+            for w in rest {
+                *w = floor_weight(*w * inv);
+                sq[0] += *w * *w;
+            }
+            self.ess = 1.0 / ((sq[0] + sq[1]) + (sq[2] + sq[3]));
         } else {
             self.stats.degenerate_updates += 1;
             self.w.fill(1.0 / self.n as f64);
@@ -531,6 +624,67 @@ impl ParticleFilter {
         }
     }
 
+    /// The beam model's constants for the echo `z` (`None`: no echo), particles moved by
+    /// `shift`. Outcomes: an echo where the geometry gives one (hit, short, random), an echo
+    /// in open pipe (short or random), no echo where a wall is expected (the max-range spike
+    /// and the uniform part's density at max range: a missing echo is a max-range reading),
+    /// no echo in open pipe (the "hit" of open pipe, plus the same).
+    fn reading(&self, z: Option<f64>, shift: f64) -> Reading {
+        let c = &self.cfg;
+        let rand = c.z_rand / self.max_range_m;
+        let no_echo_wall = c.z_max + rand;
+        let no_echo_open = c.z_hit + c.z_max + rand;
+        let open_short =
+            c.z_short * c.lambda_short / (1.0 - (-c.lambda_short * self.max_range_m).exp());
+        let decay = z.map_or(0.0, |z| (-c.lambda_short * z).exp());
+        let open = open_short * decay;
+        Reading {
+            z: z.unwrap_or(0.0),
+            shift,
+            decay,
+            open,
+            open_rand: open + rand,
+            wall: no_echo_wall - no_echo_open,
+            no_echo_open,
+        }
+    }
+
+    /// For the tests: each block of particles' SIMD likelihoods of the echo `z` (`None`: no
+    /// echo) with the particles moved by `shift`, against the scalar path's, bit for bit;
+    /// panics on a difference, returns the number of blocks the SIMD path took.
+    #[cfg(test)]
+    pub(crate) fn check_simd_likelihoods(&self, z: Option<f64>, shift: f64) -> usize {
+        let reading = self.reading(z, shift);
+        let tables = (self.table.view(), &self.segs.0[..], &*GAUSS);
+        let c = &self.cloud;
+        let mut simd = 0;
+        for i in (0..self.n - self.n % BLOCK).step_by(BLOCK) {
+            let lanes = |v: &[f64]| f64x4::new(std::array::from_fn(|l| v[i + l]));
+            let e = [lanes(&c.err[0]), lanes(&c.err[1]), lanes(&c.err[2])];
+            let k = std::array::from_fn(|l| c.seg[i + l]);
+            let block = if z.is_some() {
+                likelihood_block::<true>(&reading, tables, lanes(&c.s), e, k)
+            } else {
+                likelihood_block::<false>(&reading, tables, lanes(&c.s), e, k)
+            };
+            let Some(block) = block else { continue };
+            simd += 1;
+            for (l, &like) in block.to_array().iter().enumerate() {
+                let p = c.get(i + l);
+                let (table, segs, gauss) = tables;
+                let (r, j) = expected(p.s + shift, &p.err, &segs[p.seg as usize], table);
+                let seen = Seen::of(table.entry(j));
+                let one = if z.is_some() {
+                    reading.likelihood::<true>(r, seen, gauss)
+                } else {
+                    reading.likelihood::<false>(r, seen, gauss)
+                };
+                assert_eq!(like.to_bits(), one.to_bits(), "particle {}: {p:?}", i + l);
+            }
+        }
+        simd
+    }
+
     /// Low-variance (systematic) resampling; the weights become uniform. Unseen length errors
     /// of the copies are drawn anew.
     fn resample(&mut self) {
@@ -545,7 +699,7 @@ impl ParticleFilter {
                 j += 1;
                 cum += self.w[j];
             }
-            let mut p = self.particles[j];
+            let mut p = self.cloud.get(j);
             // Errors that have not shaped the particle yet are still their prior: drawn anew,
             // so that resampling's genetic drift cannot thin them out.
             let g = &self.segs.0[p.seg as usize];
@@ -559,10 +713,10 @@ impl ParticleFilter {
             if fresh {
                 p.rescale(g.straight);
             }
-            self.spare[i] = p;
+            self.spare.set(i, p);
             target += step;
         }
-        std::mem::swap(&mut self.particles, &mut self.spare);
+        std::mem::swap(&mut self.cloud, &mut self.spare);
         self.w.fill(step);
     }
 
@@ -577,9 +731,8 @@ impl ParticleFilter {
         self.stats.rejuvenations += 1;
         let mut mean = [0.0f64; WINDOW];
         let mut sq = [0.0f64; WINDOW];
-        for (p, &w) in self.particles.iter().zip(&self.w) {
-            for j in 0..WINDOW {
-                let e = p.err[j];
+        for (j, err) in self.cloud.err.iter().enumerate() {
+            for (&e, &w) in err.iter().zip(&self.w) {
                 mean[j] += w * e;
                 sq[j] += w * e * e;
             }
@@ -591,7 +744,7 @@ impl ParticleFilter {
         let limit = CLIP_SIGMAS * self.noise.map;
         let mut previous = f64::NAN;
         for i in 0..self.n {
-            let mut p = self.particles[i];
+            let mut p = self.cloud.get(i);
             // Copies of one ancestor are consecutive and equal.
             let copy = p.s == previous;
             previous = p.s;
@@ -615,7 +768,7 @@ impl ParticleFilter {
                 }
             }
             p.rescale(straight);
-            self.particles[i] = p;
+            self.cloud.set(i, p);
         }
     }
 
@@ -634,40 +787,36 @@ impl ParticleFilter {
         };
         for i in (1..self.n).step_by(2) {
             let s = lo + self.rng.unit() * (hi - lo);
-            self.particles[i] = self.fresh(s);
+            let p = self.fresh(s);
+            self.cloud.set(i, p);
         }
         self.ess = self.n as f64;
     }
 
-    /// Weighted mean and standard deviation of the particles' arc lengths, m (one pass,
-    /// about the first particle against cancellation).
     /// A particle's position as the navigator needs it: relative to the end of the straight it
     /// is in. `s` is proportional along the map's straight; with the particle's own length
     /// error `e` the true distance to the straight's end is `(end − s)(1 + e)`, so the map
     /// position at that true distance before the end is `s − (end − s)·e`. (What a stop mark
     /// before a configuration is measured against; at a wall the two agree with the reading.)
-    fn wall_relative(&self, p: &Particle) -> f64 {
-        let g = &self.segs.0[p.seg as usize];
-        if g.straight && p.s >= g.start && p.s < g.end {
-            p.s - (g.end - p.s) * p.err[0]
+    #[inline(always)]
+    fn wall_relative(&self, i: usize) -> f64 {
+        let s = self.cloud.s[i];
+        let g = &self.segs.0[self.cloud.seg[i] as usize];
+        if g.straight && s >= g.start && s < g.end {
+            s - (g.end - s) * self.cloud.err[0][i]
         } else {
-            p.s
+            s
         }
     }
 
+    /// Weighted mean and standard deviation of the particles' arc lengths, m.
     fn mean_std(&self) -> (f64, f64) {
-        self.mean_std_by(|p| p.s)
+        moments_of(&self.cloud.s, &self.w)
     }
 
-    fn mean_std_by(&self, at: impl Fn(&Particle) -> f64) -> (f64, f64) {
-        let origin = at(&self.particles[0]);
-        let (mut m1, mut m2) = (0.0, 0.0);
-        for (p, &w) in self.particles.iter().zip(&self.w) {
-            let d = at(p) - origin;
-            m1 += w * d;
-            m2 += w * d * d;
-        }
-        (origin + m1, (m2 - m1 * m1).max(0.0).sqrt())
+    /// Weighted mean and standard deviation of the particles' wall-relative positions, m.
+    fn mean_std_wall_relative(&self) -> (f64, f64) {
+        moments(&self.w, self.wall_relative(0), |i| self.wall_relative(i))
     }
 
     /// The estimate: weighted mean and standard deviation of the particles, the odometry's
@@ -687,7 +836,7 @@ impl ParticleFilter {
     /// over a straight is the straight's whole length uncertainty (honest about the distance
     /// to the next configuration); at a wall in view both estimates agree with the reading.
     pub fn estimate_wall_relative(&self) -> PoseEstimate {
-        self.estimate_with(self.mean_std_by(|p| self.wall_relative(p)))
+        self.estimate_with(self.mean_std_wall_relative())
     }
 
     fn estimate_with(&self, (mean, std): (f64, f64)) -> PoseEstimate {
@@ -730,6 +879,57 @@ impl ParticleFilter {
     }
 }
 
+/// Weighted mean and standard deviation of `v` over the weights `w` (normalised), in one pass
+/// about the first value (against cancellation). Four partial sums each: a single one would be
+/// a chain of dependent additions, one per particle (four cycles each), the whole cost of the
+/// estimate; four lanes of unit-stride loads vectorise.
+fn moments_of(v: &[f64], w: &[f64]) -> (f64, f64) {
+    let n = w.len();
+    let v = &v[..n];
+    let origin = v[0];
+    let (mut m1, mut m2) = (f64x4::ZERO, f64x4::ZERO);
+    let (v4, v_rest) = v.as_chunks::<4>();
+    let (w4, w_rest) = w.as_chunks::<4>();
+    let o = f64x4::splat(origin);
+    for (v, w) in v4.iter().zip(w4) {
+        let d = f64x4::new(*v) - o;
+        let wd = f64x4::new(*w) * d;
+        m1 += wd;
+        m2 += wd * d;
+    }
+    let (mut r1, mut r2) = (0.0, 0.0);
+    for (&v, &w) in v_rest.iter().zip(w_rest) {
+        let d = v - origin;
+        r1 += w * d;
+        r2 += w * d * d;
+    }
+    let m1 = m1.reduce_add() + r1;
+    let m2 = m2.reduce_add() + r2;
+    (origin + m1, (m2 - m1 * m1).max(0.0).sqrt())
+}
+
+/// [`moments_of`] for values computed per particle, `at(i)` (about `origin`).
+#[inline(always)]
+fn moments(w: &[f64], origin: f64, at: impl Fn(usize) -> f64) -> (f64, f64) {
+    let (mut m1, mut m2) = ([0.0f64; 4], [0.0f64; 4]);
+    let (w4, rest) = w.as_chunks::<4>();
+    for (c, w) in w4.iter().enumerate() {
+        for l in 0..4 {
+            let d = at(4 * c + l) - origin;
+            m1[l] += w[l] * d;
+            m2[l] += w[l] * d * d;
+        }
+    }
+    for (i, &w) in rest.iter().enumerate() {
+        let d = at(4 * w4.len() + i) - origin;
+        m1[0] += w * d;
+        m2[0] += w * d * d;
+    }
+    let m1 = (m1[0] + m1[1]) + (m1[2] + m1[3]);
+    let m2 = (m2[0] + m2[1]) + (m2[2] + m2[3]);
+    (origin + m1, (m2 - m1 * m1).max(0.0).sqrt())
+}
+
 /// Particle `p` moved from segment `from` into `to`: shift its window of length errors (fresh
 /// ones for straights entering it), draw its slip scale for the new segment.
 #[inline(never)]
@@ -752,75 +952,338 @@ fn cross(p: &mut Particle, from: usize, to: usize, segs: &Segments, noise: Noise
     p.rescale(straight);
 }
 
-/// Steps per standard deviation of [`GAUSS`].
-const GAUSS_STEPS: f64 = 32.0;
+/// The beam model's constants for one reading (see `update_range`).
+#[derive(Debug, Clone, Copy)]
+struct Reading {
+    /// The echo's range, m (unused without an echo).
+    z: f64,
+    /// The particles' move to the reading's time, m.
+    shift: f64,
+    /// e^(−λ z): the short readings' density at z over its factor.
+    decay: f64,
+    /// The short readings' density at z in open pipe.
+    open: f64,
+    /// `open` plus the uniform part's density.
+    open_rand: f64,
+    /// No echo: the likelihood's change from open pipe to a wall, per unit of `p_echo`.
+    wall: f64,
+    /// No echo in open pipe.
+    no_echo_open: f64,
+}
 
-/// exp(−x²/2) for x = k / 32, k = 0…255 (x up to 8σ), then two zeros.
-static GAUSS: std::sync::LazyLock<[f64; 258]> = std::sync::LazyLock::new(|| {
-    std::array::from_fn(|k| {
+/// What a particle's likelihood needs from its table entry.
+#[derive(Debug, Clone, Copy, Default)]
+struct Seen {
+    inv_sigma_steps: f64,
+    hit: f64,
+    short: f64,
+    p_echo: f64,
+}
+
+impl Seen {
+    #[inline(always)]
+    fn of(e: &Entry) -> Self {
+        Self {
+            inv_sigma_steps: e.inv_sigma_steps,
+            hit: e.hit,
+            short: e.short,
+            p_echo: e.p_echo,
+        }
+    }
+}
+
+impl Reading {
+    /// p(z | r) for a particle expecting `r` from a table entry with `e` (`ECHO`: a reading,
+    /// else none). With an echo, per entry: hit · gauss + short · decay below the wall, the
+    /// open pipe's short readings where no echo is expected, and the uniform part:
+    /// p_echo (hit_norm g + short_norm decay − open) + open + rand, with the p_echo factors
+    /// premultiplied in the table. Without one: the max-range spike where a wall is expected,
+    /// the open pipe's "hit" where none is.
+    #[inline(always)]
+    fn likelihood<const ECHO: bool>(&self, r: f64, e: Seen, gauss_table: &GaussTable) -> f64 {
+        if ECHO {
+            let hit = e.hit * gauss_at((self.z - r) * e.inv_sigma_steps, gauss_table);
+            // Branch-free (a select here compiles to a branch): which side of the wall a
+            // particle is on is a coin toss near the estimate.
+            let short = f64::from(u8::from(self.z <= r)) * e.short * self.decay;
+            (hit + short) + (self.open_rand - e.p_echo * self.open)
+        } else {
+            e.p_echo * self.wall + self.no_echo_open
+        }
+    }
+}
+
+/// Particles per block of the measurement update (one `f64x4`: two SSE2 or NEON registers,
+/// one AVX register).
+const BLOCK: usize = 4;
+
+/// The measurement update's tables: the range table, the segments, the Gaussian.
+type Tables<'t> = (View<'t>, &'t [Seg], &'t GaussTable);
+
+/// Multiplies the weights `w` by the likelihood of `reading` for each particle (arc length
+/// `s`, length errors `err`, segment `seg`) and returns their new sum.
+///
+/// [`BLOCK`] particles at a time in SIMD ([`likelihood_block`]) where the block's particles
+/// share a segment, the common case; only the table reads are scalar. One particle after
+/// another, a particle's chain of dependent operations (segment, lookup position, table
+/// index, entry, reading, Gaussian, weight) is longer than what the processor overlaps and
+/// every operation is an instruction of its own. Other blocks (particles in several segments,
+/// in a straight with reflectors, reading a table point of another window) take the scalar
+/// path, which computes the same numbers.
+fn weigh<const ECHO: bool>(
+    reading: &Reading,
+    tables: Tables<'_>,
+    s: &[f64],
+    err: &[Vec<f64>; WINDOW],
+    seg: &[u32],
+    w: &mut [f64],
+) -> f64 {
+    let (table, segs, gauss_table) = tables;
+    let n = w.len();
+    let (s, seg) = (&s[..n], &seg[..n]);
+    let err: [&[f64]; WINDOW] = std::array::from_fn(|j| &err[j][..n]);
+    let one = |i: usize| {
+        let e = std::array::from_fn(|j| err[j][i]);
+        let (r, k) = expected(s[i] + reading.shift, &e, &segs[seg[i] as usize], table);
+        reading.likelihood::<ECHO>(r, Seen::of(table.entry(k)), gauss_table)
+    };
+    let mut total = f64x4::ZERO;
+    let (w4, w_rest) = w.as_chunks_mut::<BLOCK>();
+    let s4 = s.as_chunks::<BLOCK>().0;
+    let k4 = seg.as_chunks::<BLOCK>().0;
+    let [e0, e1, e2] = err.map(|e| e.as_chunks::<BLOCK>().0);
+    let blocks = w4.iter_mut().zip(s4).zip(k4).zip(e0).zip(e1).zip(e2);
+    for (c, (((((w, s), k), e0), e1), e2)) in blocks.enumerate() {
+        let e = [f64x4::new(*e0), f64x4::new(*e1), f64x4::new(*e2)];
+        let like = match likelihood_block::<ECHO>(reading, tables, f64x4::new(*s), e, *k) {
+            Some(like) => like,
+            None => {
+                let i = c * BLOCK;
+                f64x4::new([one(i), one(i + 1), one(i + 2), one(i + 3)])
+            }
+        };
+        let v = f64x4::new(*w) * like;
+        *w = v.to_array();
+        total += v;
+    }
+    let mut rest = 0.0;
+    for (l, w) in w_rest.iter_mut().enumerate() {
+        *w *= one(n - n % BLOCK + l);
+        rest += *w;
+    }
+    total.reduce_add() + rest
+}
+
+/// The likelihoods of a block of particles (arc lengths `x`, length errors `e`, segments
+/// `k`) in SIMD, the same numbers as [`expected`] and [`Reading::likelihood`] give one by
+/// one; `None` for the blocks the scalar path handles (see [`weigh`]).
+#[inline(always)]
+fn likelihood_block<const ECHO: bool>(
+    reading: &Reading,
+    (table, segs, gauss_table): Tables<'_>,
+    x: f64x4,
+    e: [f64x4; WINDOW],
+    k: [u32; BLOCK],
+) -> Option<f64x4> {
+    if k.iter().any(|&kl| kl != k[0]) {
+        return None;
+    }
+    let g = &segs[k[0] as usize];
+    if g.reflectors {
+        return None;
+    }
+    let x = x + f64x4::splat(reading.shift);
+    let zero = f64x4::ZERO;
+    // The lookup position and the own error the sensitivities still apply (`moved_lookup`);
+    // `own` is `None` where every lookup moved (the common case in a straight: l₀ · 0 adds
+    // nothing, so leaving it out gives the same numbers).
+    let (at, own) = if g.straight {
+        let end = f64x4::splat(g.end);
+        let moved_at = x + (x - end) * e[0];
+        let moved = x.simd_lt(end) & moved_at.simd_gt(f64x4::splat(g.start + REGIME_MARGIN_M));
+        if moved.all() {
+            (moved_at, None)
+        } else {
+            (moved.select(moved_at, x), Some(moved.select(zero, e[0])))
+        }
+    } else {
+        (x, Some(e[0]))
+    };
+    // The nearest grid points (`View::nearest`): positions are finite, so the clamps need not
+    // mind NaN.
+    let at = table
+        .grid(at)
+        .fast_max(zero)
+        .fast_min(f64x4::splat(table.last()));
+    let (index, at_index) = round_parts4(at);
+    // Table points of another window than the segment's: the scalar path.
+    let [lo, hi] = g.window;
+    if (at_index.simd_lt(f64x4::splat(lo)) | at_index.simd_gt(f64x4::splat(hi))).any() {
+        return None;
+    }
+    let off = at - at_index;
+    let entries: [&Entry; BLOCK] = [
+        table.entry(index[0]),
+        table.entry(index[1]),
+        table.entry(index[2]),
+        table.entry(index[3]),
+    ];
+    let field = |f: fn(&Entry) -> f64| {
+        f64x4::new([f(entries[0]), f(entries[1]), f(entries[2]), f(entries[3])])
+    };
+    let p_echo = field(|en| en.p_echo);
+    if !ECHO {
+        return Some(p_echo * f64x4::splat(reading.wall) + f64x4::splat(reading.no_echo_open));
+    }
+    let further = field(|en| en.l[1]) * e[1] + field(|en| en.l[2]) * e[2];
+    let sensitivities = match own {
+        Some(own) => field(|en| en.l[0]) * own + further,
+        None => further,
+    };
+    let r = (field(|en| en.r) + field(|en| en.slope) * off) + sensitivities;
+    // The Gaussian (`gauss_at`), its table read per lane.
+    let z = f64x4::splat(reading.z);
+    let u = ((z - r) * field(|en| en.inv_sigma_steps)).abs();
+    let u = u.fast_min(f64x4::splat(256.0));
+    let (k, fk) = round_parts4(u - f64x4::splat(0.5));
+    let ad = |l: usize| gauss_table[k[l] & (GAUSS_LEN - 1)];
+    let (a0, a1, a2, a3) = (ad(0), ad(1), ad(2), ad(3));
+    let gauss = f64x4::new([a0[0], a1[0], a2[0], a3[0]])
+        + (u - fk) * f64x4::new([a0[1], a1[1], a2[1], a3[1]]);
+    let hit = field(|en| en.hit) * gauss;
+    let short = z
+        .simd_le(r)
+        .select(field(|en| en.short) * f64x4::splat(reading.decay), zero);
+    Some((hit + short) + (f64x4::splat(reading.open_rand) - p_echo * f64x4::splat(reading.open)))
+}
+
+/// [`round_parts`](crate::table::round_parts) per lane: the integers as indices and as floats.
+#[inline(always)]
+fn round_parts4(x: f64x4) -> ([usize; BLOCK], f64x4) {
+    use crate::table::ROUND_MAGIC;
+    let magic = f64x4::splat(ROUND_MAGIC);
+    let t = x + magic;
+    let bits = t.to_bits() - u64x4::splat(ROUND_MAGIC.to_bits());
+    let b = bits.to_array();
+    (
+        [b[0] as usize, b[1] as usize, b[2] as usize, b[3] as usize],
+        t - magic,
+    )
+}
+
+/// In a straight without reflectors ending at `end`: the lookup position of a particle at `x`
+/// with length error `e` for it, and whether it moved. The particle reads what the map reads
+/// the lever (end − x) times e further back, x + (x − end) e, unless that would go back to
+/// within `REGIME_MARGIN_M` of the straight's start (`lo` is the start plus the margin) or it
+/// is past the end. (The test "back < back_max − margin" with lever end − x and back_max
+/// x − start, in fewer operations.)
+#[inline(always)]
+fn moved_lookup(x: f64, e: f64, end: f64, lo: f64) -> (f64, bool) {
+    let moved_at = x + (x - end) * e;
+    let moved = (x < end) & (moved_at > lo);
+    (if moved { moved_at } else { x }, moved)
+}
+
+/// Points of [`GAUSS`]: 256 steps to 8σ, zeros after, to a power of two so that a masked index
+/// needs no bounds check.
+const GAUSS_LEN: usize = 512;
+
+/// [`GAUSS`]'s type.
+type GaussTable = [[f64; 2]; GAUSS_LEN];
+
+/// exp(−x²/2) for x = k / 32, k = 0…255 (x up to 8σ), zero from k = 256 on, each with the
+/// difference to the next point: [value, next − value], one 16-byte load per lookup.
+static GAUSS: std::sync::LazyLock<GaussTable> = std::sync::LazyLock::new(|| {
+    let value = |k: usize| {
         let x = k as f64 / GAUSS_STEPS;
         if k < 256 { (-0.5 * x * x).exp() } else { 0.0 }
-    })
+    };
+    std::array::from_fn(|k| [value(k), value(k + 1) - value(k)])
 });
 
-/// exp(−x²/2) from [`GAUSS`], linear between its points (relative error below
+/// exp(−x²/2) from [`GAUSS`] for x = `u` / [`GAUSS_STEPS`] (`u` a residual's position in
+/// the table, see `Entry::inv_sigma_steps`), linear between its points (relative error below
 /// 1.2 |x² − 1| / 8192: 1e-3 at 3σ; 0 from 8σ on): the library's `exp` would cost more than
 /// the rest of a particle's update, and a table gives the same result on every platform.
-#[inline]
-fn gauss(x: f64, table: &[f64; 258]) -> f64 {
-    let u = (x.abs() * GAUSS_STEPS).min(256.0);
-    let k = crate::table::floor_index(u).min(256);
-    let f = u - k as f64;
-    let (a, b) = (table[k], table[k + 1]);
-    a + f * (b - a)
+/// ⌊|u|⌋ by [`floor_parts`](crate::table::floor_parts), which gives it as a float too; NaN
+/// reads as 8σ (0).
+#[inline(always)]
+fn gauss_at(u: f64, table: &GaussTable) -> f64 {
+    let u = u.abs();
+    let u = if u < 256.0 { u } else { 256.0 };
+    let (k, fk) = crate::table::floor_parts(u);
+    // k ≤ 256 (255.5 rounds to even): the mask only tells the compiler so.
+    let [a, d] = table[k & (GAUSS_LEN - 1)];
+    a + (u - fk) * d
 }
 
 #[cfg(test)]
 pub(crate) fn gauss_for_test(x: f64) -> f64 {
-    gauss(x, &GAUSS)
+    gauss_at(x * GAUSS_STEPS, &GAUSS)
 }
 
-/// The reading particle `p` expects (its lookup moved by `shift`, m; NaN: no echo) and the
+/// `x` clamped to [`lo`, `hi`] by two selects (`maxsd`, `minsd`); NaN gives `lo`. (`f64::clamp`
+/// checks lo ≤ hi on every call and keeps NaN.)
+#[inline(always)]
+fn clamp(x: f64, lo: f64, hi: f64) -> f64 {
+    let x = if x > lo { x } else { lo };
+    if x < hi { x } else { hi }
+}
+
+/// A normalised weight, floored at [`WEIGHT_FLOOR`] (a select: `maxpd` when vectorised).
+#[inline(always)]
+fn floor_weight(w: f64) -> f64 {
+    if w > WEIGHT_FLOOR { w } else { WEIGHT_FLOOR }
+}
+
+/// The reading a particle at `x` (its arc length moved to the reading's time, m) with length
+/// errors `err` in segment `g` expects (0 with `p_echo` 0 where no echo is expected), and the
 /// table entry it comes from. In a straight the particle's own length error moves the lookup
 /// (exact across the geometry's kinks: a particle whose straight is (1 + e) times the map's
 /// reads what the map reads lever × e further back); the straights further on enter linearly
 /// through the sensitivities. (Linear for the own straight too where the move would go back
 /// past the straight's start or the last reflector passed, whose geometry is another.)
+///
+/// Branches only on what the segment decides (reflectors; a table point in another window
+/// than the particle's segment, near a segment's end): the cloud is mostly in one segment, so
+/// they are predicted; the rest are selects.
 #[inline(always)]
-fn expected<'t>(
-    p: &Particle,
-    shift: f64,
-    table: &'t RangeTable,
-    segs: &Segments,
-) -> (f64, &'t Entry) {
-    let x = p.s + shift;
-    let g = &segs.0[p.seg as usize];
-    let mut first = 0;
-    let mut at = x;
-    if g.straight {
-        let [lever, back_max] = if g.reflectors {
-            table.lever_back(x)
-        } else {
-            [g.end - x, x - g.start]
-        };
-        let back = lever * p.err[0];
-        if lever > 0.0 && back < back_max - REGIME_MARGIN_M {
-            at = x - back;
-            first = 1;
-        }
-    }
-    let (mut r, e) = table.lookup(at);
-    if e.base == g.base {
-        let own = if first == 0 { e.l[0] * p.err[0] } else { 0.0 };
-        r += own + e.l[1] * p.err[1] + e.l[2] * p.err[2];
+fn expected(x: f64, err: &[f64; WINDOW], g: &Seg, table: View<'_>) -> (f64, usize) {
+    let (at, moved) = if g.reflectors {
+        // The lever runs to the reflector in view, the way back to the last one passed.
+        let [lever, back_max] = table.lever_back(x);
+        let back = lever * err[0];
+        let moved = (lever > 0.0) & (back < back_max - REGIME_MARGIN_M);
+        (if moved { x - back } else { x }, moved)
+    } else if g.straight {
+        moved_lookup(x, err[0], g.end, g.start + REGIME_MARGIN_M)
     } else {
-        let dq = i64::from(e.base) - i64::from(g.base);
-        for (j, &l) in e.l.iter().enumerate() {
-            let q = j as i64 + dq;
-            if (first as i64..WINDOW as i64).contains(&q) {
-                r += l * p.err[q as usize];
-            }
+        (x, false)
+    };
+    // A moved lookup has taken the own straight's error into account already.
+    let own = if moved { 0.0 } else { err[0] };
+    let (r, i) = table.lookup_index(at);
+    let e = table.entry(i);
+    if e.base == g.base {
+        (r + (e.l[0] * own + e.l[1] * err[1] + e.l[2] * err[2]), i)
+    } else {
+        (r + shifted(e, g.base, moved, err), i)
+    }
+}
+
+/// The sensitivities' part of the reading where the table point's window (from `e.base`) is
+/// not the particle's (from `base`): window positions shifted by the difference, errors outside
+/// the particle's window (and its own straight's, if `moved`) left out.
+#[inline(never)]
+fn shifted(e: &Entry, base: u32, moved: bool, err: &[f64; WINDOW]) -> f64 {
+    let first = i64::from(moved);
+    let dq = i64::from(e.base) - i64::from(base);
+    let mut r = 0.0;
+    for (j, &l) in e.l.iter().enumerate() {
+        let q = j as i64 + dq;
+        if (first..WINDOW as i64).contains(&q) {
+            r += l * err[q as usize];
         }
     }
-    (r, e)
+    r
 }

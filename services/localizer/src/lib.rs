@@ -124,14 +124,21 @@
 //!
 //! A small xoshiro256++ seeded by SplitMix64 (`cfg.seed`), Box–Muller for normals, written out
 //! in the crate (no `rand` dependency): the same seed and inputs give bit-identical estimates,
-//! independent of dependency updates.
+//! independent of dependency updates. The motion update's white noise takes 32 bits per
+//! particle, two particles per draw.
 //!
 //! # Cost
 //!
 //! Every buffer is allocated in [`ParticleFilter::new`]; `predict`, `update_range` and
-//! `estimate` do not allocate (`tests/no_alloc.rs`). Per particle, `predict` is about 50
-//! instructions (a third of them the random draw), `update_range` about 130, `estimate` 9;
-//! see `benches/update.rs` for times. The table takes 40 bytes per 5 mm of route (1 MB for
+//! `estimate` do not allocate (`tests/no_alloc.rs`). The particles are a structure of arrays
+//! (one vector per field) and the three loops work on four particles at a time in SIMD
+//! ([`wide`]: SSE2 on the x86-64 baseline, AVX where enabled, NEON on aarch64), the table
+//! reads per lane: per particle, `predict` is about 25 instructions on the x86-64 baseline,
+//! `update_range` about 75 (40 of them reading the table's entry and the Gaussian),
+//! `estimate` 1 (valgrind's callgrind; before: 49, 133 and 9). Blocks whose particles are in
+//! different segments, in a straight with reflectors or read a table point of another window
+//! take a scalar path that computes the same numbers (a unit test compares them bit for bit).
+//! See `benches/update.rs` for times. The table takes 96 bytes per 5 mm of route (2.5 MB for
 //! 130 m; the grid coarsens beyond a million points) and its construction differences the
 //! geometry once per straight.
 #![forbid(unsafe_code)]

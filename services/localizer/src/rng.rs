@@ -50,11 +50,29 @@ impl Rng {
         ((self.next_u64() >> 11) as i64) as f64 * (1.0 / (1u64 << 53) as f64)
     }
 
-    /// Uniform in [−1, 1).
-    #[inline]
-    pub(crate) fn symmetric(&mut self) -> f64 {
-        // The top 53 bits as a signed number: [−2⁵², 2⁵²).
-        ((self.next_u64() as i64) >> 11) as f64 * (1.0 / (1u64 << 52) as f64)
+    /// Four independent uniforms in [−1, 1) from two draws, 32 bits each (the motion update's
+    /// white noise: half the generator's work per particle; 2³² levels are far finer than the
+    /// noise needs). Each 32-bit half becomes the top of the mantissa of a number in [1, 2),
+    /// mapped by 2x − 3 (exact): integer shifts and an or, which SIMD has, where it has no
+    /// integer-to-float conversion (x86-64 before AVX-512).
+    #[inline(always)]
+    pub(crate) fn symmetric4(&mut self) -> wide::f64x4 {
+        use wide::{f64x4, u64x4};
+        let (a, b) = (self.next_u64(), self.next_u64());
+        let halves = u64x4::new([a & 0xFFFF_FFFF, a >> 32, b & 0xFFFF_FFFF, b >> 32]);
+        let one = f64x4::from_bits((halves << 20) | u64x4::splat(0x3FF0_0000_0000_0000));
+        one * f64x4::splat(2.0) - f64x4::splat(3.0)
+    }
+
+    /// [`Rng::symmetric4`]'s mapping for one draw in scalar code: the reference its test
+    /// compares with.
+    #[cfg(test)]
+    fn symmetric_pair(&mut self) -> [f64; 2] {
+        const ONE: u64 = 0x3FF0_0000_0000_0000;
+        let b = self.next_u64();
+        let lo = f64::from_bits(((b & 0xFFFF_FFFF) << 20) | ONE);
+        let hi = f64::from_bits(((b >> 32) << 20) | ONE);
+        [lo * 2.0 - 3.0, hi * 2.0 - 3.0]
     }
 
     /// A standard normal deviate.
@@ -79,6 +97,42 @@ impl Rng {
 #[cfg(test)]
 mod tests {
     use super::Rng;
+
+    #[test]
+    fn symmetric4_is_uniform_and_independent() {
+        let mut g = Rng::new(11);
+        let n = 100_000;
+        let (mut sum, mut sq, mut cross) = ([0.0f64; 4], [0.0f64; 4], [0.0f64; 3]);
+        let (mut lo, mut hi) = (f64::INFINITY, f64::NEG_INFINITY);
+        for _ in 0..n {
+            let u = g.symmetric4().to_array();
+            for k in 0..4 {
+                sum[k] += u[k];
+                sq[k] += u[k] * u[k];
+                lo = lo.min(u[k]);
+                hi = hi.max(u[k]);
+            }
+            for k in 0..3 {
+                cross[k] += u[k] * u[k + 1];
+            }
+        }
+        let m = f64::from(n);
+        for k in 0..4 {
+            assert!((sum[k] / m).abs() < 0.01, "{}", sum[k] / m);
+            assert!((sq[k] / m - 1.0 / 3.0).abs() < 0.005, "{}", sq[k] / m);
+        }
+        for c in cross {
+            assert!((c / m).abs() < 0.005, "{}", c / m);
+        }
+        assert!(lo >= -1.0 && hi < 1.0 && lo < -0.999 && hi > 0.999);
+        // The SIMD mapping is the scalar one, bit for bit.
+        let (mut a, mut b) = (Rng::new(5), Rng::new(5));
+        for _ in 0..1000 {
+            let four = a.symmetric4().to_array().map(f64::to_bits);
+            let [p, q] = [b.symmetric_pair(), b.symmetric_pair()];
+            assert_eq!(four, [p[0], p[1], q[0], q[1]].map(f64::to_bits));
+        }
+    }
 
     #[test]
     fn reference_stream_and_moments() {

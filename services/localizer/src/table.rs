@@ -20,8 +20,12 @@ pub(crate) const WINDOW: usize = 3;
 /// Grid step of the table, m.
 pub(crate) const TABLE_STEP_M: f64 = 0.005;
 
-/// Largest number of table entries (32 bytes each): longer routes get a coarser grid.
+/// Largest number of table entries (80 bytes each, plus 16 of levers): longer routes get a
+/// coarser grid.
 const MAX_ENTRIES: usize = 1 << 20;
+
+/// Steps per standard deviation of the measurement update's Gaussian table (a power of two).
+pub(crate) const GAUSS_STEPS: f64 = 32.0;
 
 /// Relative lengthening used to difference the readings.
 const EPSILON: f64 = 0.01;
@@ -36,10 +40,14 @@ const EXTRA: usize = 3;
 /// idealised geometry and starve the particle cloud.
 const GEOMETRY_SD_M: f64 = 0.01;
 
-/// One grid point (f64 throughout: conversions would cost more than the cache).
+/// One grid point, 80 bytes (f64 throughout: conversions would cost more than the cache; the
+/// particle cloud touches a few dozen neighbouring points per update, which stay in L1).
+///
+/// Every field is finite, also where no echo is expected (`r` 0, `p_echo`, `hit` and `short`
+/// 0 there), so that the likelihood is one branch-free expression for every particle.
 #[derive(Debug, Clone, Copy, Default)]
 pub(crate) struct Entry {
-    /// The map's expected reading, m; NaN: no echo.
+    /// The map's expected reading, m; 0 where no echo is expected (`p_echo` 0).
     pub r: f64,
     /// Its change per grid step where it is continuous (0 across a jump), m.
     pub slope: f64,
@@ -47,16 +55,19 @@ pub(crate) struct Entry {
     pub l: [f64; WINDOW],
     /// Ordinal (among the straights) of the window's first straight at this point.
     pub base: u32,
-    /// 1 / σ of a hit, 1/m (σ_hit and the straights beyond the window).
-    pub inv_sigma: f64,
-    /// z_hit / (σ √(2π) η): the hit density's factor, η its truncation to [0, max], 1/m.
-    pub hit_norm: f64,
-    /// z_short λ / (1 − e^(−λ r)): the short readings' factor below a wall, 1/m.
-    pub short_norm: f64,
+    /// [`GAUSS_STEPS`] / σ of a hit (σ_hit and the straights beyond the window), 1/m: a
+    /// residual times this is the Gaussian table's position (a power of two, so the same
+    /// numbers as scaling the residual by 1 / σ first).
+    pub inv_sigma_steps: f64,
+    /// `p_echo` z_hit / (σ √(2π) η): the hit density's factor, η its truncation to [0, max],
+    /// 1/m (premultiplied: one multiplication less per particle).
+    pub hit: f64,
+    /// `p_echo` z_short λ / (1 − e^(−λ r)): the short readings' factor below a wall, 1/m.
+    pub short: f64,
     /// Probability that the geometry gives an echo here at all: 1 (0) farther than a few
     /// [`GEOMETRY_SD_M`] inside (outside) the stretch where the map sees a wall, a normal CDF
     /// of the distance to the stretch's end in between (where the reading is borrowed from
-    /// the nearest point that sees the wall).
+    /// the nearest point that sees the wall); 0 where it is below 1e-6.
     pub p_echo: f64,
 }
 
@@ -78,6 +89,8 @@ pub(crate) struct BeamParams {
 pub(crate) struct RangeTable {
     step: f64,
     inv_step: f64,
+    /// Index of the last entry, as a float (the lookup's upper clamp).
+    last: f64,
     /// The grid points' data.
     entries: Vec<Entry>,
     /// In a straight: how far the reading's distance runs along this straight, m — to the
@@ -96,19 +109,37 @@ pub(crate) struct RangeTable {
 /// 2⁵² + 2⁵¹: added to a number in [0, 2⁵¹) it leaves that number rounded to an integer in
 /// the low mantissa bits (the hardware's round-to-nearest), without Rust's saturating
 /// float-to-int cast (five instructions).
-const ROUND_MAGIC: f64 = 6_755_399_441_055_744.0;
+pub(crate) const ROUND_MAGIC: f64 = 6_755_399_441_055_744.0;
 
-/// `x` rounded to the nearest integer, for 0 ≤ x < 2⁵¹ (ties to even).
-#[inline]
-pub(crate) fn round_index(x: f64) -> usize {
-    ((x + ROUND_MAGIC).to_bits() - ROUND_MAGIC.to_bits()) as usize
+/// `x` rounded to the nearest integer, for 0 ≤ x < 2⁵¹ (ties to even), as an index and as a
+/// float (exact: the magic number's subtraction; no int-to-float conversion either).
+#[inline(always)]
+pub(crate) fn round_parts(x: f64) -> (usize, f64) {
+    let t = x + ROUND_MAGIC;
+    (
+        (t.to_bits() - ROUND_MAGIC.to_bits()) as usize,
+        t - ROUND_MAGIC,
+    )
 }
 
 /// ⌊x⌋ for 0 ≤ x < 2⁵¹, give or take one at exact integers (ties round to even), which the
-/// callers' linear interpolation does not mind.
-#[inline]
+/// callers' linear interpolation does not mind; as an index and as a float. (x − ½ rounded:
+/// in [−½, 0) that is 0, ties to even included, so no clamp at 0 is needed.)
+#[inline(always)]
+pub(crate) fn floor_parts(x: f64) -> (usize, f64) {
+    round_parts(x - 0.5)
+}
+
+/// `x` rounded to the nearest integer, for 0 ≤ x < 2⁵¹ (ties to even).
+#[cfg(test)]
+pub(crate) fn round_index(x: f64) -> usize {
+    round_parts(x).0
+}
+
+/// ⌊x⌋ as [`floor_parts`] gives it.
+#[cfg(test)]
 pub(crate) fn floor_index(x: f64) -> usize {
-    round_index((x - 0.5).max(0.0))
+    floor_parts(x).0
 }
 
 /// Index of each segment's window base: the ordinal of the first straight at or after it.
@@ -342,15 +373,17 @@ impl RangeTable {
             } else {
                 (0.0, 0.0)
             };
-            r_out.push(if p_echo > 1e-6 { ri } else { f64::NAN });
+            let seen = p_echo > 1e-6;
+            r_out.push(if seen { ri } else { f64::NAN });
+            let p_echo = if seen { p_echo } else { 0.0 };
             entries.push(Entry {
                 r: 0.0,
                 slope: 0.0,
                 l: l[src],
                 base: base[i],
-                inv_sigma: 1.0 / sigma,
-                hit_norm,
-                short_norm,
+                inv_sigma_steps: GAUSS_STEPS / sigma,
+                hit: p_echo * hit_norm,
+                short: p_echo * short_norm,
                 p_echo,
             });
         }
@@ -365,7 +398,8 @@ impl RangeTable {
                 (Some(a), None) | (None, Some(a)) => a,
                 (None, None) => 0.0,
             };
-            entries[i].r = ri;
+            // No echo: 0 with `p_echo` 0 (a NaN would poison the branch-free likelihood).
+            entries[i].r = if ri.is_finite() { ri } else { 0.0 };
             entries[i].slope = slope;
         }
         let mut seen_from = vec![f64::INFINITY; straights.len() + WINDOW + 1];
@@ -384,6 +418,7 @@ impl RangeTable {
         Self {
             step,
             inv_step: 1.0 / step,
+            last: (n - 1) as f64,
             entries,
             lever_back,
             seen_from,
@@ -400,21 +435,34 @@ impl RangeTable {
         self.entries.len()
     }
 
-    /// The grid point nearest `s` and the offset of `s` from it, in steps.
-    #[inline]
-    fn nearest(&self, s: f64) -> (usize, f64) {
-        let x = (s * self.inv_step).clamp(0.0, (self.entries.len() - 1) as f64);
-        let i = round_index(x);
-        (i, x - i as f64)
+    /// First and last index of the entries whose window starts at straight `base`, as floats
+    /// ([1, 0] if there are none). The window bases grow along the route, so they are one
+    /// stretch.
+    pub(crate) fn window(&self, base: u32) -> [f64; 2] {
+        let first = self.entries.iter().position(|e| e.base == base);
+        let last = self.entries.iter().rposition(|e| e.base == base);
+        match (first, last) {
+            (Some(a), Some(b)) => [a as f64, b as f64],
+            _ => [1.0, 0.0],
+        }
     }
 
-    /// The reading at `s` (the nearest grid point's, along its slope; NaN: no echo) and that
-    /// point's entry.
+    /// The table as the hot loops read it (see [`View`]).
+    #[inline]
+    pub(crate) fn view(&self) -> View<'_> {
+        View {
+            entries: &self.entries,
+            lever_back: &self.lever_back,
+            inv_step: self.inv_step,
+            last: self.last,
+        }
+    }
+
+    /// The reading at `s` (the nearest grid point's, along its slope; 0 where `p_echo` is 0)
+    /// and that point's entry.
     #[inline]
     pub(crate) fn lookup(&self, s: f64) -> (f64, &Entry) {
-        let (i, off) = self.nearest(s);
-        let e = &self.entries[i];
-        (e.r + e.slope * off.clamp(-0.5, 0.5), e)
+        self.view().lookup(s)
     }
 
     /// Whether a particle at `s` with window base `base` has been shaped by its error `j`.
@@ -427,6 +475,74 @@ impl RangeTable {
 
     /// The lever and the distance back at the grid point nearest `s` (see the field), m.
     #[inline]
+    pub(crate) fn lever_back(&self, s: f64) -> [f64; 2] {
+        self.view().lever_back(s)
+    }
+}
+
+/// The table's slices and constants copied out of it: a loop over the particles that reads
+/// them from locals keeps them in registers, where the same loop through `&RangeTable` reloads
+/// them after every store of a weight (the compiler cannot tell that the store does not
+/// change the table).
+#[derive(Debug, Clone, Copy)]
+pub(crate) struct View<'t> {
+    entries: &'t [Entry],
+    lever_back: &'t [[f64; 2]],
+    inv_step: f64,
+    /// Index of the last entry, as a float.
+    last: f64,
+}
+
+impl<'t> View<'t> {
+    /// The grid point nearest `s` (clamped to the table; NaN: the first) and the offset of `s`
+    /// from it, in steps (within ±½). The clamps are selects (`maxsd`/`minsd`), the rounding
+    /// [`round_parts`].
+    #[inline(always)]
+    fn nearest(&self, s: f64) -> (usize, f64) {
+        let x = s * self.inv_step;
+        let x = if x > 0.0 { x } else { 0.0 };
+        let x = if x < self.last { x } else { self.last };
+        let (i, fi) = round_parts(x);
+        (i, x - fi)
+    }
+
+    /// The reading at `s` (the nearest grid point's, along its slope; 0 where `p_echo` is 0)
+    /// and that point's entry.
+    #[inline(always)]
+    pub(crate) fn lookup(&self, s: f64) -> (f64, &'t Entry) {
+        let (r, i) = self.lookup_index(s);
+        (r, &self.entries[i])
+    }
+
+    /// As [`View::lookup`], with the entry's index.
+    #[inline(always)]
+    pub(crate) fn lookup_index(&self, s: f64) -> (f64, usize) {
+        let (i, off) = self.nearest(s);
+        let e = &self.entries[i];
+        (e.r + e.slope * off, i)
+    }
+
+    /// Entry `i`.
+    #[inline(always)]
+    pub(crate) fn entry(&self, i: usize) -> &'t Entry {
+        &self.entries[i]
+    }
+
+    /// Arc lengths in grid steps.
+    #[inline(always)]
+    pub(crate) fn grid(&self, s: wide::f64x4) -> wide::f64x4 {
+        s * wide::f64x4::splat(self.inv_step)
+    }
+
+    /// Index of the last entry, as a float.
+    #[inline(always)]
+    pub(crate) fn last(&self) -> f64 {
+        self.last
+    }
+
+    /// The lever and the distance back at the grid point nearest `s`, m (see
+    /// [`RangeTable::lever_back`]).
+    #[inline(always)]
     pub(crate) fn lever_back(&self, s: f64) -> [f64; 2] {
         self.lever_back[self.nearest(s).0]
     }

@@ -413,6 +413,41 @@ fn wheel_odometry_is_the_mean_wheel_arc() {
 }
 
 #[test]
+fn the_simd_likelihoods_are_the_scalar_ones() {
+    // Through the whole default network (straights, bends, tees, a reflector, walls coming
+    // into view), from an insertion and a global start: every block the SIMD path takes gives
+    // the scalar path's likelihoods bit for bit, with and without an echo.
+    let map = default_route();
+    for init in [LocalizerInit::Insertion, LocalizerInit::Global] {
+        let c = LocalizerConfig {
+            init,
+            ..cfg(1000, 9)
+        };
+        let mut f = ParticleFilter::new(map.clone(), &c, HALF, 4.0);
+        let (mut s, mut t, mut k) = (0.0, 0u64, 0u32);
+        let mut simd = 0;
+        while s < map.total_length_m() {
+            s += 0.0015;
+            t += DT_NS;
+            k += 1;
+            f.predict(0.0015, t);
+            if k.is_multiple_of(12) {
+                let z = map.expected_range_m(s, HALF, 4.0);
+                for shift in [0.0, 0.004, -0.004] {
+                    for reading in [z, Some(z.unwrap_or(3.0) + 0.05), None] {
+                        simd += f.check_simd_likelihoods(reading, shift);
+                    }
+                }
+                f.update_range(&sample(t, z));
+            }
+        }
+        // Most blocks take the SIMD path.
+        let blocks = (map.total_length_m() / 0.0015 / 12.0) as usize * 9 * 250;
+        assert!(simd > blocks / 2, "{init:?}: {simd} of {blocks}");
+    }
+}
+
+#[test]
 fn the_gaussian_table_matches_the_library() {
     let mut x = 0.0f64;
     while x < 9.0 {
