@@ -129,27 +129,34 @@ fn a_persistent_obstacle_ends_in_a_safe_stop_within_ten_seconds_with_the_alarm_a
 }
 
 #[test]
-fn wheels_slipping_on_an_impassable_slick_patch_are_detected_and_the_mission_stopped() {
+fn wheels_slipping_on_an_impassable_slick_patch_end_in_a_safe_stop() {
     // A stretch where the wheels find almost no grip, in sight of the first bend's wall (within
-    // the 1.1 m where the sensor hears it rather than the pipe around it): no retry gets across.
+    // the 1.1 m where the sensor hears it rather than the pipe around it).
     let r = run(
         &Config::default(),
         vec![Fault::Slick {
-            from_m: 1.3,
-            to_m: 1.55,
+            from_m: 1.42,
+            to_m: 1.62,
             mu: 0.02,
         }],
     );
     let rec = first(&r, SafetyMode::Recovering).expect("a recovery");
     assert_eq!(rec.transition.reason, SafetyReason::Slip);
-    assert!(rec.transition.position_m > 1.2 && rec.transition.position_m < 1.7);
-    // The wheels sliding on the patch move the odometry and not the robot: the localizer,
-    // seeing the wall stay put, loses track during the recovery, and the navigator ends the
-    // mission on the inconsistent re-fix before the watchdog's attempts run out. The robot
-    // holds there and the mission fails with the position.
+    assert!(rec.transition.position_m > 1.35 && rec.transition.position_m < 1.75);
+    // No retry gets across: a safe stop, the mission failed with the reason and position. (The
+    // navigator leaves the localizer's disagreement with the sliding odometry to the
+    // recovery meanwhile.)
+    let stop = first(&r, SafetyMode::SafeStop).expect("a safe stop");
+    assert_eq!(stop.transition.reason, SafetyReason::RecoveryFailed);
+    assert!(
+        stop.transition.detail.contains("slip"),
+        "{}",
+        stop.transition.detail
+    );
+    assert!(r.alarm);
     assert!(!r.summary.reached_b);
     let f = &r.summary.final_state;
-    assert!(f.starts_with("Failed: localizer lost at 1."), "{f}");
+    assert!(f.starts_with("Failed: safe stop at 1."), "{f}");
 }
 
 #[test]

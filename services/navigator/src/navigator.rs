@@ -463,8 +463,11 @@ impl Navigator {
         }
         // The localizer: hold while it is lost, fail when it stays lost or comes back
         // somewhere else. The position named is the last fix before the loss, not where the
-        // robot is: a loss means it is not where the filter thought.
-        if self.mode != Mode::Starting {
+        // robot is: a loss means it is not where the filter thought. Not while the watchdog
+        // recovers a stuck robot: wheels spinning or sliding then move the odometry and not the
+        // robot, the filter disagrees with its own motion model by design, and the recovery's
+        // outcome (freed, or a safe stop) is the watchdog's to decide.
+        if self.mode != Mode::Starting && !self.safety_recovering(now) {
             if !usable {
                 match self.lost_since {
                     None => {

@@ -82,6 +82,14 @@ impl Navigator {
         }
     }
 
+    /// Whether a fresh safety sample says the watchdog is recovering a stuck robot.
+    pub(super) fn safety_recovering(&self, now: u64) -> bool {
+        self.safety.last.is_some_and(|s| {
+            now.saturating_sub(s.header.stamp_ns) <= SAFETY_STALE_NS
+                && s.mode.get() == Some(SafetyMode::Recovering)
+        })
+    }
+
     /// During a recovery, the watchdog's step replaces the mission's command: hold stabilised
     /// for a zero speed, otherwise phase 2 at its speed and effort.
     pub(super) fn recovery_override(&mut self, nav: &mut NavCommand, now: u64) {
