@@ -461,6 +461,33 @@ impl World {
     /// Until the mission travels along the first straight, armed, past [`INJECT_AT_M`], and
     /// the watchdog's start-up grace is over (it judges no failsafe before, armed or not, so
     /// a fault injected earlier would measure the grace).
+    /// Waits for the watchdog's Fault with `flag` and `why` after `since_ns` and the mission
+    /// paused; returns the first Fault sample (disarmed) and the first Paused status.
+    fn wait_fault_paused(
+        &mut self,
+        since_ns: u64,
+        flag: u32,
+        why: SafetyReason,
+    ) -> (SafetyState, MissionStatus) {
+        self.until(&format!("Fault ({why:?}) and the mission paused"), |w| {
+            w.safety_since(since_ns).any(|s| {
+                mode(s) == Some(SafetyMode::Fault) && s.flags & flag != 0 && reason(s) == Some(why)
+            }) && w
+                .last_status()
+                .is_some_and(|s| state(s) == Some(MissionState::Paused))
+        });
+        let fault = *self
+            .safety_since(since_ns)
+            .find(|s| mode(s) == Some(SafetyMode::Fault))
+            .unwrap();
+        assert_eq!(fault.armed, 0);
+        let paused = *self
+            .status_since(since_ns)
+            .find(|s| state(s) == Some(MissionState::Paused))
+            .unwrap();
+        (fault, paused)
+    }
+
     fn wait_travelling(&mut self) {
         let grace_ns = ((self.config.watchdog.startup_grace_s + 0.2) * 1e9) as u64;
         self.until(
@@ -826,25 +853,9 @@ fn an_unplugged_link_pauses_the_mission_and_a_replug_resumes_it() {
     let unplug_ns = monotonic_ns();
     w.vmcu.unplug();
     let unplug_us = w.sim_us(unplug_ns);
-    w.until("Fault (link down) and the mission paused", |w| {
-        w.safety_since(unplug_ns).any(|s| {
-            mode(s) == Some(SafetyMode::Fault)
-                && s.flags & SAFETY_FLAG_LINK_DOWN != 0
-                && reason(s) == Some(SafetyReason::LinkDown)
-        }) && w
-            .last_status()
-            .is_some_and(|s| state(s) == Some(MissionState::Paused))
-    });
-    let fault = *w
-        .safety_since(unplug_ns)
-        .find(|s| mode(s) == Some(SafetyMode::Fault))
-        .unwrap();
+    let (fault, paused) =
+        w.wait_fault_paused(unplug_ns, SAFETY_FLAG_LINK_DOWN, SafetyReason::LinkDown);
     assert_eq!(reason(&fault), Some(SafetyReason::LinkDown));
-    assert_eq!(fault.armed, 0);
-    let paused = *w
-        .status_since(unplug_ns)
-        .find(|s| state(s) == Some(MissionState::Paused))
-        .unwrap();
     figure(format!(
         "watchdog Fault ({}) +{:.2} s, mission paused +{:.2} s",
         fault.detail.as_str(),
@@ -901,27 +912,11 @@ fn an_mcu_reset_pauses_the_mission_until_the_link_is_back() {
     let reset_ns = monotonic_ns();
     w.vmcu.reset();
     let reset_us = w.sim_us(reset_ns);
-    w.until("Fault (MCU reset) and the mission paused", |w| {
-        w.safety_since(reset_ns).any(|s| {
-            mode(s) == Some(SafetyMode::Fault)
-                && s.flags & SAFETY_FLAG_MCU_RESET != 0
-                && reason(s) == Some(SafetyReason::McuReset)
-        }) && w
-            .last_status()
-            .is_some_and(|s| state(s) == Some(MissionState::Paused))
-    });
-    let fault = *w
-        .safety_since(reset_ns)
-        .find(|s| mode(s) == Some(SafetyMode::Fault))
-        .unwrap();
-    assert_eq!(fault.armed, 0);
+    let (fault, paused) =
+        w.wait_fault_paused(reset_ns, SAFETY_FLAG_MCU_RESET, SafetyReason::McuReset);
     let reset_fault = *w
         .safety_since(reset_ns)
         .find(|s| reason(s) == Some(SafetyReason::McuReset))
-        .unwrap();
-    let paused = *w
-        .status_since(reset_ns)
-        .find(|s| state(s) == Some(MissionState::Paused))
         .unwrap();
     figure(format!(
         "watchdog Fault +{:.2} s ({:?}: {}), McuReset +{:.2} s, mission paused +{:.2} s",
