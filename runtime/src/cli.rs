@@ -124,6 +124,18 @@ pub enum Command {
         #[arg(long, default_value_t = 10, value_name = "MS")]
         poll_ms: u64,
     },
+    /// Record live topics to an MCAP file (Foxglove-readable), until Ctrl-C.
+    Record(crate::record::RecordArgs),
+    /// Publish a recording back on the bus under its own prefix (never on the live topics).
+    Replay(crate::replay::ReplayArgs),
+    /// Live terminal view of a running daemon: topics, link, safety, controller, pose, mission.
+    Top(crate::top::TopArgs),
+    /// PNG plots of a recording: attitude, wheel speeds, speed, range, pose, phase.
+    Plot(crate::plot::PlotArgs),
+    /// Message layouts for other languages (`--python`: ctypes structures for iceoryx2).
+    Schema(crate::schema::SchemaArgs),
+    /// Install the systemd units, the `pipebot` user, the udev rule and the default config.
+    InstallService(crate::install::InstallArgs),
     /// Measure a topic's rate and jitter from the samples' own time stamps.
     Hz {
         /// Topic, e.g. pipebot/imu.
@@ -392,6 +404,12 @@ pub fn main() -> ExitCode {
             tune(&loaded, cmd)
         }
         Command::Mission(ref args) => crate::mission::main(cli.config.as_deref(), args),
+        Command::Record(ref args) => crate::record::main(cli.config.as_deref(), args),
+        Command::Replay(ref args) => crate::replay::main(cli.config.as_deref(), args),
+        Command::Top(ref args) => crate::top::main(cli.config.as_deref(), args),
+        Command::Plot(ref args) => crate::plot::main(cli.config.as_deref(), args),
+        Command::Schema(ref args) => crate::schema::main(cli.config.as_deref(), args),
+        Command::InstallService(ref args) => crate::install::main(cli.config.as_deref(), args),
         Command::List => with_tool_bus(cli.config.as_deref(), "pipebot-list", tools::list),
         Command::Echo {
             ref topic,

@@ -15,14 +15,21 @@ pub mod cli;
 pub mod component;
 pub mod components;
 pub mod console;
+pub mod install;
 pub mod logging;
 pub mod mission;
 pub mod navigation;
 pub mod notify;
+pub mod plot;
+pub mod record;
+pub mod replay;
+pub mod rt;
+pub mod schema;
 pub mod sdwatchdog;
 pub mod simrun;
 pub mod supervisor;
 pub mod tools;
+pub mod top;
 pub mod tune;
 
 /// Exit code for a usage or configuration error (as clap uses for bad arguments).
