@@ -1,0 +1,1080 @@
+//! Hardware-in-the-loop checks of the real MCU firmware: `drivers/firmware/mega2560` built with
+//! avr-gcc and run in simavr by the simulation bench (`drivers/firmware/simbench`), its UART on
+//! a pty, against the daemon's real driver thread (`pipebot_mcu::McuNode`). The bench plays
+//! the devices (BMI160 register file, HC-SR04 echoes, encoder pulse trains, battery on ADC0)
+//! and prints the L298N pins it reads back; the test plays the controller and the watchdog,
+//! like `hil.rs` does against the virtual MCU.
+//!
+//! The bench runs the AVR paced to real time. Times are judged from stamps (the bench's MCU
+//! time for pins and received frames, the samples' host stamps), not from wall-clock margins.
+//! Skipped with a printed reason when avr-gcc or the simavr headers are not installed (Debian:
+//! gcc-avr avr-libc binutils-avr simavr libsimavr-dev).
+
+use std::io::{BufRead, BufReader, Write};
+use std::path::{Path, PathBuf};
+use std::process::{Child, ChildStdin, Command, Stdio};
+use std::sync::{Arc, Mutex, OnceLock};
+use std::time::{Duration, Instant};
+
+use pipebot_bus::{Bus, Publisher, Subscriber};
+use pipebot_config::Config;
+use pipebot_mcu::McuNode;
+use pipebot_msgs::{
+    IMU_FLAG_ACCEL_SATURATED, ImuSample, LinkState, LinkStats, MotorCommand, MotorMode, Phase,
+    RangeSample, RangeStatus, SafetyMode, SafetyState, WheelState, source, topics,
+};
+use pipebot_system_tests::TestBus;
+use pipebot_wire::{Capabilities, ResetCause};
+
+const G: f64 = 9.80665;
+/// The bench's simulated specific force, m/s² (sensor axes): tilted so every axis has a sign.
+const ACCEL: [f64; 3] = [1.0, -2.0, 9.0];
+/// The bench's simulated rotation rate, rad/s.
+const GYRO: [f64; 3] = [0.5, -0.25, 0.125];
+/// One test at a time: each runs a real-time simulation that needs a core of its own.
+static ONE_AT_A_TIME: Mutex<()> = Mutex::new(());
+
+/// The firmware ELF and the bench binary, built once per test process; `None` (with the
+/// reason printed) when the toolchain is missing.
+fn built() -> Option<&'static (PathBuf, PathBuf)> {
+    static BUILT: OnceLock<Option<(PathBuf, PathBuf)>> = OnceLock::new();
+    BUILT
+        .get_or_init(|| {
+            let have_avr_gcc = Command::new("avr-gcc")
+                .arg("--version")
+                .stdout(Stdio::null())
+                .status()
+                .is_ok_and(|s| s.success());
+            if !have_avr_gcc {
+                println!(
+                    "skipped: avr-gcc not found (apt-get install gcc-avr avr-libc binutils-avr)"
+                );
+                return None;
+            }
+            if !Path::new("/usr/include/simavr/sim_avr.h").exists() {
+                println!(
+                    "skipped: simavr headers not found (apt-get install simavr libsimavr-dev)"
+                );
+                return None;
+            }
+            let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
+            let target = std::env::var_os("CARGO_TARGET_DIR")
+                .map(PathBuf::from)
+                .unwrap_or_else(|| root.join("target"));
+            let out = target.join("firmware");
+            let make = |dir: &str, sub: &str| {
+                let o = Command::new("make")
+                    .arg("-C")
+                    .arg(root.join(dir))
+                    .arg(format!("OUT={}", out.join(sub).display()))
+                    .output()
+                    .expect("run make");
+                let text = String::from_utf8_lossy(&o.stdout).into_owned()
+                    + &String::from_utf8_lossy(&o.stderr);
+                assert!(o.status.success(), "make in {dir} failed:\n{text}");
+                text
+            };
+            let fw = make("drivers/firmware/mega2560", "mega2560");
+            if let Some(line) = fw.lines().find(|l| l.starts_with("firmware:")) {
+                println!("{line}");
+            }
+            make("drivers/firmware/simbench", "simbench");
+            Some((
+                out.join("mega2560/pipebot-mega2560.elf"),
+                out.join("simbench/pipebot-simbench"),
+            ))
+        })
+        .as_ref()
+}
+
+/// L298N pins of one channel as the bench read them back.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+struct Pins {
+    in1: bool,
+    in2: bool,
+    /// EN compare value, 0…255 (255 = constantly high).
+    pwm: u8,
+}
+
+/// A `MOTOR` line: the outputs changed at `us` (MCU time since the last reset).
+#[derive(Debug, Clone, Copy)]
+struct MotorLine {
+    us: f64,
+    pins: [Pins; 3],
+}
+
+const FULL_BRAKE: [Pins; 3] = [Pins {
+    in1: false,
+    in2: false,
+    pwm: 255,
+}; 3];
+
+/// The simulation bench process.
+struct Bench {
+    child: Child,
+    stdin: ChildStdin,
+    lines: Arc<Mutex<Vec<String>>>,
+    port: String,
+}
+
+impl Bench {
+    fn start(elf: &Path, bench: &Path, args: &[&str]) -> Self {
+        let mut child = Command::new(bench)
+            .arg(elf)
+            .args(args)
+            .stdin(Stdio::piped())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .expect("start the simulation bench");
+        let stdin = child.stdin.take().unwrap();
+        let mut out = BufReader::new(child.stdout.take().unwrap());
+        let mut first = String::new();
+        out.read_line(&mut first).unwrap();
+        let port = first
+            .strip_prefix("PTY ")
+            .unwrap_or_else(|| panic!("bench printed {first:?} instead of its pty"))
+            .trim()
+            .to_owned();
+        let lines = Arc::new(Mutex::new(Vec::new()));
+        let sink = Arc::clone(&lines);
+        std::thread::spawn(move || {
+            for line in out.lines() {
+                let Ok(line) = line else { break };
+                sink.lock().unwrap().push(line);
+            }
+        });
+        Self {
+            child,
+            stdin,
+            lines,
+            port,
+        }
+    }
+
+    fn send(&mut self, cmd: &str) {
+        writeln!(self.stdin, "{cmd}").expect("bench stdin");
+    }
+
+    fn lines(&self, prefix: &str) -> Vec<Vec<f64>> {
+        self.lines
+            .lock()
+            .unwrap()
+            .iter()
+            .filter_map(|l| l.strip_prefix(prefix))
+            .map(|rest| {
+                rest.split_whitespace()
+                    .flat_map(|w| w.split(':'))
+                    .map(|w| w.parse().unwrap_or(f64::NAN))
+                    .collect()
+            })
+            .collect()
+    }
+
+    fn motor_log(&self) -> Vec<MotorLine> {
+        self.lines
+            .lock()
+            .unwrap()
+            .iter()
+            .filter_map(|l| l.strip_prefix("MOTOR "))
+            .map(|rest| {
+                let mut w = rest.split_whitespace();
+                let us = w.next().unwrap().parse().unwrap();
+                let pins = core::array::from_fn(|_| {
+                    let (dir, pwm) = w.next().unwrap().split_once(':').unwrap();
+                    Pins {
+                        in1: dir.as_bytes()[0] == b'1',
+                        in2: dir.as_bytes()[1] == b'1',
+                        pwm: pwm.parse().unwrap(),
+                    }
+                });
+                MotorLine { us, pins }
+            })
+            .collect()
+    }
+
+    /// Worst lag behind real time so far, ms.
+    fn max_lag_ms(&self) -> f64 {
+        self.lines("STAT ").last().map_or(0.0, |s| s[1])
+    }
+
+    fn clear(&self) {
+        self.lines.lock().unwrap().clear();
+    }
+}
+
+impl Drop for Bench {
+    fn drop(&mut self) {
+        let _ = writeln!(self.stdin, "quit");
+        let end = Instant::now() + Duration::from_secs(2);
+        while Instant::now() < end {
+            if let Ok(Some(_)) = self.child.try_wait() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let _ = self.child.kill();
+        let _ = self.child.wait();
+    }
+}
+
+/// The daemon's driver thread against the bench, stepped by the test.
+struct Rig {
+    bench: Bench,
+    node: McuNode,
+    imu: Vec<ImuSample>,
+    range: Vec<RangeSample>,
+    wheels: Vec<WheelState>,
+    link: Vec<LinkStats>,
+    imu_sub: Subscriber<ImuSample>,
+    range_sub: Subscriber<RangeSample>,
+    wheels_sub: Subscriber<WheelState>,
+    link_sub: Subscriber<LinkStats>,
+    cmd_pub: Publisher<MotorCommand>,
+    safety_pub: Publisher<SafetyState>,
+    command: Option<[f32; 3]>,
+    armed: bool,
+    next_cmd: Instant,
+    next_safety: Instant,
+    config: Config,
+    _bus: Bus,
+}
+
+impl Rig {
+    fn start(bus: &TestBus, mut config: Config, bench: Bench) -> Self {
+        config.link.port = bench.port.clone();
+        let b = bus.open("firmware-sim");
+        let node = McuNode::new(&b, &config).expect("start the driver thread");
+        let now = Instant::now();
+        Self {
+            imu_sub: b.subscriber(&topics::IMU).unwrap(),
+            range_sub: b.subscriber(&topics::RANGE).unwrap(),
+            wheels_sub: b.subscriber(&topics::WHEELS).unwrap(),
+            link_sub: b.subscriber(&topics::LINK).unwrap(),
+            cmd_pub: b
+                .publisher(&topics::MOTOR_CMD, source::id(source::CONTROLLER, 0))
+                .unwrap(),
+            safety_pub: b
+                .publisher(&topics::SAFETY, source::id(source::WATCHDOG, 0))
+                .unwrap(),
+            bench,
+            node,
+            imu: Vec::new(),
+            range: Vec::new(),
+            wheels: Vec::new(),
+            link: Vec::new(),
+            command: None,
+            armed: false,
+            next_cmd: now,
+            next_safety: now,
+            config,
+            _bus: b,
+        }
+    }
+
+    fn step(&mut self) {
+        let now = Instant::now();
+        let now_ns = pipebot_bus::monotonic_ns();
+        if let Some(volts) = self.command
+            && now >= self.next_cmd
+        {
+            self.next_cmd = now + Duration::from_millis(5);
+            let mut c = MotorCommand {
+                volts,
+                modes: [MotorMode::Drive.into(); 3],
+                phase: Phase::Track.into(),
+                ..Default::default()
+            };
+            c.header.stamp_ns = now_ns;
+            self.cmd_pub.publish(c).unwrap();
+        }
+        if self.armed && now >= self.next_safety {
+            self.next_safety = now + Duration::from_millis(20);
+            let mut s = SafetyState {
+                armed: 1,
+                mode: SafetyMode::Normal.into(),
+                ..Default::default()
+            };
+            s.header.stamp_ns = now_ns;
+            self.safety_pub.publish(s).unwrap();
+        }
+        self.node.step();
+        while let Some(s) = self.imu_sub.receive_copy().unwrap() {
+            self.imu.push(s);
+        }
+        while let Some(s) = self.range_sub.receive_copy().unwrap() {
+            self.range.push(s);
+        }
+        while let Some(s) = self.wheels_sub.receive_copy().unwrap() {
+            self.wheels.push(s);
+        }
+        while let Some(s) = self.link_sub.receive_copy().unwrap() {
+            self.link.push(s);
+        }
+    }
+
+    fn run_for(&mut self, d: Duration) {
+        let end = Instant::now() + d;
+        while Instant::now() < end {
+            self.step();
+        }
+    }
+
+    /// Steps until `cond` holds; panics naming `what` after `limit` (a generous bound).
+    fn run_until(&mut self, what: &str, limit: Duration, mut cond: impl FnMut(&Rig) -> bool) {
+        let end = Instant::now() + limit;
+        while !cond(self) {
+            assert!(
+                Instant::now() < end,
+                "timed out waiting for: {what} (bench lag {:.1} ms; link {:?}, IMU driver {:?}, \
+                 {} IMU samples; link stats {:?})",
+                self.bench.max_lag_ms(),
+                self.node.link_state(),
+                self.node.imu().state(),
+                self.imu.len(),
+                self.node.link().stats()
+            );
+            self.step();
+        }
+    }
+
+    fn wait_streaming(&mut self) {
+        self.run_until("link up and IMU streaming", Duration::from_secs(20), |r| {
+            r.node.link_state() == LinkState::Up && r.imu.len() >= 5
+        });
+    }
+
+    fn clear(&mut self) {
+        self.imu.clear();
+        self.range.clear();
+        self.wheels.clear();
+        self.link.clear();
+    }
+
+    fn errors(&self) -> u64 {
+        let s = self.node.link().stats();
+        s.crc_errors
+            + s.length_errors
+            + s.cobs_errors
+            + s.oversize_errors
+            + s.version_errors
+            + s.unknown_types
+    }
+}
+
+fn config() -> Config {
+    let mut c = Config::default();
+    // Fast offset compensation would zero the reference readings (the bench does not emulate
+    // the offset registers).
+    c.imu.fast_offset_compensation = false;
+    c
+}
+
+fn start(
+    config: Config,
+    args: &[&str],
+) -> Option<(std::sync::MutexGuard<'static, ()>, TestBus, Rig)> {
+    let (elf, bench) = built()?;
+    let turn = ONE_AT_A_TIME
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let mut b = Bench::start(elf, bench, args);
+    b.send(&format!("accel {} {} {}", ACCEL[0], ACCEL[1], ACCEL[2]));
+    b.send(&format!("gyro {} {} {}", GYRO[0], GYRO[1], GYRO[2]));
+    b.send(&format!("sound {}", config.sonar.sound_speed_m_s()));
+    b.send("battery 12.0");
+    let bus = TestBus::new();
+    let rig = Rig::start(&bus, config, b);
+    // Bound in this order by the callers, so the rig (bench, node) goes first, then the bus,
+    // then the turn.
+    Some((turn, bus, rig))
+}
+
+/// Rate and sensortime steps of the collected IMU samples, then their values.
+fn imu_checks(rig: &Rig, accel_range_g: u32, gyro_range_dps: u32, what: &str) {
+    let n = rig.imu.len();
+    assert!(n > 250, "{what}: only {n} IMU samples");
+    let first = rig.imu.first().unwrap().header.stamp_ns;
+    let last = rig.imu.last().unwrap().header.stamp_ns;
+    let rate = (n - 1) as f64 / ((last - first) as f64 * 1e-9);
+    assert!((rate - 200.0).abs() < 10.0, "{what}: IMU rate {rate:.2} Hz");
+    // Sensortime advances by one 200 Hz ODR period (128 ticks of 39 µs) per burst; a burst
+    // delayed behind a host I²C request may read a few ticks late, never a whole period.
+    let mut exact = 0;
+    for (k, w) in rig.imu.windows(2).enumerate() {
+        let d = w[1].sensor_time.wrapping_sub(w[0].sensor_time) & 0xFF_FFFF;
+        assert!(
+            (120..=136).contains(&d),
+            "{what}: sensortime step {d} at sample {k} of {n} (bench lag {:.1} ms; {:?})",
+            rig.bench.max_lag_ms(),
+            rig.node.imu().stats()
+        );
+        exact += usize::from(d == 128);
+        assert!(
+            w[1].header.stamp_ns > w[0].header.stamp_ns,
+            "{what}: stamps at sample {k} of {n}: {} then {} ns (sensortime {} then {}; bench \
+             lag {:.1} ms)",
+            w[0].header.stamp_ns,
+            w[1].header.stamp_ns,
+            w[0].sensor_time,
+            w[1].sensor_time,
+            rig.bench.max_lag_ms()
+        );
+    }
+    assert!(
+        exact * 10 >= (n - 1) * 9,
+        "{what}: only {exact} of {n} steps are 128 ticks"
+    );
+    imu_values(rig, accel_range_g, gyro_range_dps, what);
+}
+
+/// Every collected IMU sample decodes to the bench's truth within 1.5 LSB.
+fn imu_values(rig: &Rig, accel_range_g: u32, gyro_range_dps: u32, what: &str) {
+    let lsb_accel = f64::from(accel_range_g) * G / 32768.0;
+    let lsb_gyro = (f64::from(gyro_range_dps) / 32768.0).to_radians();
+    for s in &rig.imu {
+        for i in 0..3 {
+            let e = (f64::from(s.accel_m_s2[i]) - ACCEL[i]).abs();
+            assert!(
+                e <= 1.5 * lsb_accel,
+                "{what}: accel[{i}] {} vs {} at ±{accel_range_g} g",
+                s.accel_m_s2[i],
+                ACCEL[i]
+            );
+            let e = (f64::from(s.gyro_rad_s[i]) - GYRO[i]).abs();
+            assert!(
+                e <= 1.5 * lsb_gyro,
+                "{what}: gyro[{i}] {} vs {} at ±{gyro_range_dps} °/s",
+                s.gyro_rad_s[i],
+                GYRO[i]
+            );
+        }
+        assert_eq!(s.flags & IMU_FLAG_ACCEL_SATURATED, 0);
+    }
+}
+
+#[test]
+fn firmware_in_simavr_handshakes_streams_ranges_counts_and_drives() {
+    let Some((_turn, _bus, mut rig)) = start(config(), &[]) else {
+        return;
+    };
+    rig.wait_streaming();
+
+    // Handshake: what the firmware says about itself.
+    let hello = *rig.node.link().core().hello().expect("a hello");
+    assert_eq!(hello.protocol_version, 1);
+    assert_eq!(hello.firmware_id_bytes(), b"pbm-1.0");
+    assert_eq!(hello.boot_count, 1, "first boot on an erased EEPROM");
+    assert!(
+        hello
+            .capabilities
+            .contains(Capabilities::PERSISTENT_BOOT_COUNT)
+    );
+    assert!(hello.capabilities.contains(Capabilities::WATCHDOG));
+    assert!(!hello.capabilities.contains(Capabilities::CURRENT_SENSE));
+    assert_eq!(hello.reset_cause, ResetCause::POWER_ON);
+
+    // IMU streaming and scaling at the configured ranges.
+    rig.clear();
+    rig.run_for(Duration::from_secs(2));
+    let (ag, gd) = (rig.config.imu.accel_range_g, rig.config.imu.gyro_range_dps);
+    imu_checks(&rig, ag, gd, "default ranges");
+
+    // Ranges: echo widths from the simulated HC-SR04, and no echo without a wall.
+    for d in [0.3, 1.5, 3.5] {
+        rig.bench.send(&format!("sonar {d}"));
+        rig.run_for(Duration::from_millis(150)); // measurements begun before the move
+        rig.clear();
+        rig.run_until("three range samples", Duration::from_secs(5), |r| {
+            r.range.len() >= 3
+        });
+        for s in &rig.range {
+            assert_eq!(s.status.get(), Some(RangeStatus::Valid), "at {d} m");
+            assert!(
+                (f64::from(s.range_m) - d).abs() < 0.01,
+                "{} m for {d} m",
+                s.range_m
+            );
+        }
+    }
+    rig.bench.send("sonar -1");
+    rig.run_for(Duration::from_millis(150));
+    rig.clear();
+    rig.run_until("two range samples", Duration::from_secs(5), |r| {
+        r.range.len() >= 2
+    });
+    for s in &rig.range {
+        assert_eq!(s.status.get(), Some(RangeStatus::NoEcho));
+        assert!(s.range_m.is_nan());
+    }
+
+    // Wheel velocity from the encoder pulse trains (x4 counts per wheel revolution).
+    let r = &rig.config.robot;
+    let counts_per_rad = 4.0 * f64::from(r.encoder_ppr) * r.gear_ratio / std::f64::consts::TAU;
+    let omega = [5.0, -3.0, 2.0];
+    for (i, w) in omega.iter().enumerate() {
+        rig.bench.send(&format!("wheel {i} {}", w * counts_per_rad));
+    }
+    rig.run_for(Duration::from_millis(300));
+    rig.clear();
+    rig.run_for(Duration::from_millis(300));
+    let last = *rig.wheels.last().expect("wheel samples");
+    for (i, (w, m)) in omega.iter().zip(last.speed_rad_s).enumerate() {
+        let m = f64::from(m);
+        assert!(
+            (m - w).abs() <= 0.02 * w.abs(),
+            "wheel {i}: {m} rad/s for {w} rad/s"
+        );
+    }
+    assert!(
+        (f64::from(last.battery_v) - 12.0).abs() < 0.05,
+        "battery {} V",
+        last.battery_v
+    );
+
+    // Motor outputs: the L298N pins for commanded voltages (duty V / (battery − drop)).
+    rig.armed = true;
+    let volts = [6.0f32, -3.0, 4.5];
+    rig.command = Some(volts);
+    rig.run_for(Duration::from_millis(400));
+    let battery = f64::from(rig.wheels.last().unwrap().battery_v);
+    let drop = rig.config.motor.bridge_drop_v;
+    let now = *rig.bench.motor_log().last().unwrap();
+    for (i, v) in volts.iter().enumerate() {
+        let expected = (f64::from(v.abs()) / (battery - drop) * 32767.0) / 128.0;
+        let p = now.pins[i];
+        assert_eq!(
+            (p.in1, p.in2),
+            (*v > 0.0, *v < 0.0),
+            "motor {i} direction: {p:?}"
+        );
+        assert!(
+            (f64::from(p.pwm) - expected).abs() <= 3.0,
+            "motor {i}: EN compare {} for {expected:.1}",
+            p.pwm
+        );
+    }
+
+    // The MCU's own timeout: the host goes silent; 250 ms after the last MotorSet it received
+    // (whatever it said) the firmware brakes by itself and sends a Status with MOTOR_TIMEOUT
+    // at once (both in the bench's MCU time).
+    rig.bench.clear();
+    rig.run_for(Duration::from_millis(100));
+    std::thread::sleep(Duration::from_millis(500));
+    let last_set = rig
+        .bench
+        .lines("RX ")
+        .into_iter()
+        .rfind(|l| l[1] == 138.0)
+        .expect("MotorSet frames")[0];
+    let timeout = rig
+        .bench
+        .lines("STATUS ")
+        .into_iter()
+        .find(|l| l[0] > last_set && (l[2] as u16) & 1 != 0)
+        .expect("no Status with MOTOR_TIMEOUT after the host went silent");
+    let dt_ms = (timeout[0] - last_set) / 1e3;
+    assert!(
+        (dt_ms - 250.0).abs() < 2.0,
+        "MOTOR_TIMEOUT {dt_ms:.2} ms after the last MotorSet"
+    );
+    let brake = *rig.bench.motor_log().last().unwrap();
+    assert_eq!(brake.pins, FULL_BRAKE, "braked by the timeout");
+    assert!(
+        brake.us <= timeout[0] + 100.0,
+        "the pins braked at {} µs, after the timeout Status went out at {} µs",
+        brake.us,
+        timeout[0]
+    );
+
+    // Corrupted bytes both ways (the robot driving, so MotorSets flow at 200 Hz): counted on
+    // both sides, never accepted, the link carries on.
+    rig.run_for(Duration::from_millis(300));
+    let err_before = rig.errors();
+    let nacks_before = rig.node.link().stats().nacks;
+    rig.bench.send("corrupt_tx 400");
+    rig.bench.send("corrupt_rx 200");
+    rig.clear();
+    rig.run_for(Duration::from_secs(2));
+    rig.bench.send("corrupt_tx 0");
+    rig.bench.send("corrupt_rx 0");
+    rig.run_for(Duration::from_millis(200));
+    let flips = rig.bench.lines("STAT ").last().unwrap().clone();
+    let errs = rig.errors() - err_before;
+    let nacks = rig.node.link().stats().nacks - nacks_before;
+    println!(
+        "corruption: {} bytes flipped to the host, {} to the MCU; host counted {errs} errors, \
+         MCU nacked {nacks}",
+        flips[3], flips[4]
+    );
+    assert!(
+        flips[3] > 10.0 && flips[4] > 5.0,
+        "bench flipped too few bytes: {flips:?}"
+    );
+    assert!(errs > 0, "no receive error counted on the host");
+    assert!(
+        nacks > 0,
+        "the MCU nacked none of the corrupted host frames"
+    );
+    // Every sample accepted while bytes were flipped still decodes to the truth.
+    assert!(
+        rig.imu.len() > 300,
+        "IMU under corruption: {}",
+        rig.imu.len()
+    );
+    imu_values(&rig, ag, gd, "under corruption");
+    rig.armed = false;
+    rig.command = None;
+    let err_after = rig.errors();
+    rig.clear();
+    rig.run_for(Duration::from_millis(500));
+    assert_eq!(
+        rig.errors(),
+        err_after,
+        "errors after the corruption stopped"
+    );
+    assert!(
+        rig.imu.len() > 80,
+        "IMU after the corruption: {}",
+        rig.imu.len()
+    );
+    assert_eq!(rig.node.link_state(), LinkState::Up);
+
+    // Reset of the simulated MCU: a new boot count from EEPROM, the daemon configures again.
+    rig.bench.send("reset");
+    rig.clear();
+    rig.run_until(
+        "IMU samples after the reset",
+        Duration::from_secs(20),
+        |r| r.imu.len() >= 20 && r.link.last().is_some_and(|l| l.mcu_resets >= 1),
+    );
+    let stats = *rig.link.last().unwrap();
+    assert_eq!(stats.mcu_resets, 1);
+    assert_eq!(stats.boot_counter, 2, "boot counter after one reset");
+    let hello = *rig.node.link().core().hello().unwrap();
+    assert_eq!(hello.reset_cause, ResetCause::EXTERNAL);
+    rig.run_until(
+        "range and wheels after the reset",
+        Duration::from_secs(10),
+        |r| !r.range.is_empty() && r.wheels.len() > 10,
+    );
+    let lag = rig.bench.max_lag_ms();
+    println!("simavr bench: worst lag behind real time {lag:.1} ms");
+}
+
+#[test]
+fn firmware_in_simavr_streams_at_16_g_across_the_sensortime_wrap() {
+    let mut c = config();
+    c.imu.accel_range_g = 16;
+    c.imu.gyro_range_dps = 2000;
+    // The BMI160's 24-bit sensortime starts 2.5 s before its wrap.
+    let start_ticks = format!("{}", 0xFF_FFFF - 64_000);
+    let Some((_turn, _bus, mut rig)) = start(c, &["--sensortime-start", &start_ticks]) else {
+        return;
+    };
+    rig.wait_streaming();
+    rig.clear();
+    rig.run_for(Duration::from_secs(3));
+    let wraps = rig
+        .imu
+        .windows(2)
+        .filter(|w| w[1].sensor_time < w[0].sensor_time)
+        .count();
+    assert_eq!(wraps, 1, "sensortime should wrap once in the window");
+    imu_checks(&rig, 16, 2000, "±16 g");
+    let s = rig.node.link().stats();
+    assert_eq!(s.crc_errors + s.length_errors + s.cobs_errors, 0);
+}
+
+/// The bench's pty opened directly (no daemon): raw frames in, decoded frames out.
+struct RawPort {
+    port: std::fs::File,
+    frames: Arc<Mutex<Vec<pipebot_wire::Frame>>>,
+    seq: u16,
+}
+
+impl RawPort {
+    fn open(path: &str) -> Self {
+        let port = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(path)
+            .expect("open the bench's pty");
+        let frames = Arc::new(Mutex::new(Vec::new()));
+        let sink = Arc::clone(&frames);
+        let mut reader = port.try_clone().unwrap();
+        std::thread::spawn(move || {
+            use std::io::Read;
+            let mut dec = pipebot_wire::Decoder::accepting(pipebot_wire::Direction::McuToHost);
+            let mut buf = [0u8; 4096];
+            while let Ok(n) = reader.read(&mut buf) {
+                if n == 0 {
+                    break;
+                }
+                dec.push(&buf[..n], |r| {
+                    if let Ok(f) = r {
+                        sink.lock().unwrap().push(f);
+                    }
+                });
+            }
+        });
+        Self {
+            port,
+            frames,
+            seq: 0,
+        }
+    }
+
+    /// Sends `msg` as a valid frame; returns its sequence number.
+    fn send(&mut self, msg: impl Into<pipebot_wire::Message>) -> u16 {
+        let seq = self.seq;
+        self.seq = self.seq.wrapping_add(1);
+        let f = pipebot_wire::encode_to_buf(&pipebot_wire::Frame::new(seq, 0, msg)).unwrap();
+        self.port.write_all(f.as_bytes()).unwrap();
+        seq
+    }
+
+    /// Sends raw frame bytes (header + payload, then `crc` or the right CRC) COBS-framed.
+    fn send_raw(&mut self, raw: &[u8], crc: Option<u32>) {
+        let mut r = raw.to_vec();
+        let c = crc.unwrap_or_else(|| pipebot_wire::crc32c(raw));
+        r.extend_from_slice(&c.to_le_bytes());
+        self.send_bytes(&cobs(&r));
+    }
+
+    /// Sends `encoded` between two delimiters.
+    fn send_bytes(&mut self, encoded: &[u8]) {
+        let mut w = vec![0u8];
+        w.extend_from_slice(encoded);
+        w.push(0);
+        self.port.write_all(&w).unwrap();
+        // Framing, length and CRC failures are nacked at most once per 10 ms.
+        std::thread::sleep(Duration::from_millis(25));
+    }
+
+    fn wait_for(
+        &self,
+        what: &str,
+        mut f: impl FnMut(&pipebot_wire::Frame) -> bool,
+    ) -> pipebot_wire::Frame {
+        let end = Instant::now() + Duration::from_secs(5);
+        loop {
+            if let Some(x) = self.frames.lock().unwrap().iter().find(|x| f(x)) {
+                return *x;
+            }
+            assert!(Instant::now() < end, "timed out waiting for {what}");
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+
+    fn nacks(&self) -> Vec<pipebot_wire::Nack> {
+        self.frames
+            .lock()
+            .unwrap()
+            .iter()
+            .filter_map(|f| match f.msg {
+                pipebot_wire::Message::Nack(n) => Some(n),
+                _ => None,
+            })
+            .collect()
+    }
+}
+
+/// COBS encoding (PROTOCOL.md section 3) of a raw frame shorter than 254 bytes.
+fn cobs(raw: &[u8]) -> Vec<u8> {
+    let mut out = vec![0u8];
+    let mut code_at = 0;
+    for &b in raw {
+        if b == 0 {
+            out[code_at] = (out.len() - code_at) as u8;
+            code_at = out.len();
+            out.push(0);
+        } else {
+            out.push(b);
+        }
+    }
+    out[code_at] = (out.len() - code_at) as u8;
+    out
+}
+
+/// A raw header: version, type, seq, time 0.
+fn header(version: u8, ty: u8, seq: u16) -> Vec<u8> {
+    let mut h = vec![version, ty];
+    h.extend_from_slice(&seq.to_le_bytes());
+    h.extend_from_slice(&[0; 4]);
+    h
+}
+
+#[test]
+fn firmware_in_simavr_answers_every_frame_as_protocol_md_section_5_says() {
+    use pipebot_wire::{
+        Faults, Heartbeat, HelloRequest, I2cRead, I2cStatus, I2cWrite, ImuStreamStart, Message,
+        MessageType, MotorCommand as WireMotor, MotorMode as WireMode, MotorSet, NackCode,
+        SonarConfigure, SonarStatus, StatusConfigure,
+    };
+    let Some((elf, bench)) = built() else {
+        return;
+    };
+    let _turn = ONE_AT_A_TIME
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let mut b = Bench::start(elf, bench, &[]);
+    b.send("battery 11.5");
+    let mut p = RawPort::open(&b.port);
+    let is = |ty: MessageType| move |f: &pipebot_wire::Frame| f.msg_type() == ty;
+
+    // Hello at boot with seq 0, repeated every second until a valid frame arrives.
+    let first = p.wait_for("the boot hello", is(MessageType::Hello));
+    let Message::Hello(h) = first.msg else {
+        unreachable!()
+    };
+    assert_eq!(h.firmware_id_bytes(), b"pbm-1.0");
+    let repeat = p.wait_for("a repeated hello", |f| {
+        f.msg_type() == MessageType::Hello && f.seq != first.seq
+    });
+    let dt = repeat.time_us.wrapping_sub(first.time_us);
+    assert!(
+        (dt as i64 - 1_000_000).abs() < 1000,
+        "hello repeated after {dt} µs"
+    );
+
+    // Application rejections: Nack BadArgument with the offending field's payload offset.
+    let mut expect = Vec::new();
+    let s = p.send(SonarConfigure {
+        enabled: true,
+        period_ms: 59,
+        echo_timeout_us: 38_000,
+    });
+    expect.push((0x87, s, NackCode::BadArgument, 1));
+    let s = p.send(SonarConfigure {
+        enabled: true,
+        period_ms: 60,
+        echo_timeout_us: 60_001,
+    });
+    expect.push((0x87, s, NackCode::BadArgument, 3));
+    let s = p.send(I2cRead {
+        tag: 1,
+        addr: 0x68,
+        reg: 0,
+        count: 0,
+    });
+    expect.push((0x84, s, NackCode::BadArgument, 3));
+    let s = p.send(I2cWrite::new(2, 0x80, 0x7E, &[0xB6]).unwrap());
+    expect.push((0x83, s, NackCode::BadArgument, 1));
+    let s = p.send(ImuStreamStart {
+        addr: 0x68,
+        start_reg: 0x0C,
+        len: 16,
+        period_us: 999,
+    });
+    expect.push((0x85, s, NackCode::BadArgument, 3));
+    // Decoder failures 4–7: always nacked, with the frame's own type and sequence number.
+    p.send_raw(&header(2, 0x81, 100), None);
+    expect.push((0x81, 100, NackCode::BadVersion, 2));
+    p.send_raw(&header(1, 0x90, 101), None);
+    expect.push((0x90, 101, NackCode::UnknownType, 0));
+    let mut short_motor = header(1, 0x8A, 102);
+    short_motor.extend_from_slice(&[1, 0, 0, 1, 0, 0, 1, 0]);
+    p.send_raw(&short_motor, None);
+    expect.push((0x8A, 102, NackCode::BadLength, 0));
+    let mut bad_mode = header(1, 0x8A, 103);
+    bad_mode.extend_from_slice(&[3, 0, 0, 1, 0, 0, 1, 0, 0]);
+    p.send_raw(&bad_mode, None);
+    expect.push((0x8A, 103, NackCode::BadArgument, 0xFF));
+    // Failures 1–3 (rate-limited; the sends are 25 ms apart).
+    p.send_raw(&header(1, 0x81, 104), Some(0x1234_5678));
+    expect.push((0x81, 104, NackCode::BadCrc, 0));
+    p.send_bytes(&cobs(&[1, 0x81, 0, 0, 0]));
+    expect.push((0, 0, NackCode::BadLength, 0));
+    p.send_bytes(&[5, 1, 2]); // a block running past the end
+    expect.push((0, 0, NackCode::BadFraming, 0));
+    p.send_bytes(&[7u8; 40]); // oversize
+    expect.push((0, 0, NackCode::BadFraming, 0));
+    std::thread::sleep(Duration::from_millis(50));
+    let got: Vec<_> = p
+        .nacks()
+        .iter()
+        .map(|n| (n.ref_type, n.ref_seq, n.code, n.detail))
+        .collect();
+    assert_eq!(got, expect);
+
+    // No Hello repeat after the first valid frame; HelloRequest gets one.
+    let hellos = |p: &RawPort| {
+        p.frames
+            .lock()
+            .unwrap()
+            .iter()
+            .filter(|f| f.msg_type() == MessageType::Hello)
+            .count()
+    };
+    let before = hellos(&p);
+    p.send(HelloRequest);
+    std::thread::sleep(Duration::from_millis(1200));
+    assert_eq!(
+        hellos(&p),
+        before + 1,
+        "one hello for the request, no repeats"
+    );
+
+    // Heartbeat: echoed at once, MCU receive and transmit times in order.
+    p.send(Heartbeat {
+        id: 77,
+        host_time_us: 123_456_789_012,
+    });
+    let hb = p.wait_for("a heartbeat reply", is(MessageType::HeartbeatReply));
+    let Message::HeartbeatReply(r) = hb.msg else {
+        unreachable!()
+    };
+    assert_eq!((r.id, r.host_time_us), (77, 123_456_789_012));
+    let turnaround = r.mcu_tx_time_us.wrapping_sub(r.mcu_rx_time_us);
+    assert!(
+        turnaround < 2000,
+        "heartbeat answered {turnaround} µs after it arrived"
+    );
+    assert_eq!(hb.time_us, r.mcu_tx_time_us);
+
+    // I2C bridge: the simulated BMI160 answers at 0x68; nobody at 0x50.
+    p.send(I2cRead {
+        tag: 9,
+        addr: 0x68,
+        reg: 0x00,
+        count: 1,
+    });
+    let rr = p.wait_for("an I2C read reply", is(MessageType::I2cReadReply));
+    let Message::I2cReadReply(rr) = rr.msg else {
+        unreachable!()
+    };
+    assert_eq!(
+        (rr.tag, rr.status, rr.bytes()),
+        (9, I2cStatus::Ok, &[0xD1][..])
+    );
+    p.send(I2cRead {
+        tag: 10,
+        addr: 0x50,
+        reg: 0x00,
+        count: 2,
+    });
+    let absent = p.wait_for(
+        "a NACKed I2C read",
+        |f| matches!(f.msg, Message::I2cReadReply(r) if r.tag == 10),
+    );
+    let Message::I2cReadReply(absent) = absent.msg else {
+        unreachable!()
+    };
+    assert_eq!((absent.status, absent.len), (I2cStatus::AddressNack, 0));
+
+    // Status: every 20 ms when asked; MOTOR_TIMEOUT until a MotorSet, then a Status at once.
+    p.send(StatusConfigure { period_ms: 20 });
+    std::thread::sleep(Duration::from_millis(100));
+    let statuses = |p: &RawPort| -> Vec<(u32, pipebot_wire::Status)> {
+        p.frames
+            .lock()
+            .unwrap()
+            .iter()
+            .filter_map(|f| match f.msg {
+                Message::Status(s) => Some((f.time_us, s)),
+                _ => None,
+            })
+            .collect()
+    };
+    let st = statuses(&p);
+    let (_, last) = *st.last().expect("status frames");
+    assert!(last.faults.contains(Faults::MOTOR_TIMEOUT));
+    assert_eq!(
+        last.rx_frame_errors,
+        expect.len() as u32,
+        "rejected frames counted"
+    );
+    assert!(
+        (f64::from(last.battery_mv) - 11_500.0).abs() < 40.0,
+        "battery {} mV",
+        last.battery_mv
+    );
+    assert!(
+        st.iter().any(|(_, s)| s.faults.contains(Faults::I2C_ERROR)),
+        "the NACKed read set I2C_ERROR"
+    );
+    // Periodic reports off, so that every Status from now on is one sent at once.
+    p.send(StatusConfigure { period_ms: 0 });
+    std::thread::sleep(Duration::from_millis(50));
+    let n_before = statuses(&p).len();
+    let drive = WireMotor {
+        mode: WireMode::Drive,
+        duty: 16_384,
+    };
+    p.send(MotorSet { motors: [drive; 3] });
+    std::thread::sleep(Duration::from_millis(20));
+    let st = statuses(&p);
+    assert_eq!(
+        st.len(),
+        n_before + 1,
+        "one Status at once for the MotorSet"
+    );
+    let (cleared_at, cleared) = st[n_before];
+    assert!(!cleared.faults.contains(Faults::MOTOR_TIMEOUT));
+    // 250 ms later the firmware brakes by itself and says so at once.
+    std::thread::sleep(Duration::from_millis(400));
+    let st = statuses(&p);
+    assert_eq!(st.len(), n_before + 2, "one Status at once for the timeout");
+    let (timeout_at, timed_out) = st[n_before + 1];
+    assert!(timed_out.faults.contains(Faults::MOTOR_TIMEOUT));
+    let since_clear = timeout_at.wrapping_sub(cleared_at);
+    assert!(
+        (i64::from(since_clear) - 250_000).abs() < 2_000,
+        "timeout Status {since_clear} µs after the clearing one"
+    );
+    // HC-SR04: an echo line held high is reported as Stuck (no trigger sent, SONAR_STUCK),
+    // and measurements resume once it falls.
+    b.send("echo_stuck 1");
+    b.send("sonar 1.0");
+    p.send(SonarConfigure {
+        enabled: true,
+        period_ms: 60,
+        echo_timeout_us: 38_000,
+    });
+    let echoes = |p: &RawPort| -> Vec<pipebot_wire::SonarEcho> {
+        p.frames
+            .lock()
+            .unwrap()
+            .iter()
+            .filter_map(|f| match f.msg {
+                Message::SonarEcho(e) => Some(e),
+                _ => None,
+            })
+            .collect()
+    };
+    std::thread::sleep(Duration::from_millis(150));
+    let stuck = echoes(&p);
+    assert!(stuck.len() >= 2, "{stuck:?}");
+    assert!(
+        stuck
+            .iter()
+            .all(|e| e.status == SonarStatus::Stuck && e.echo_width_us == 0)
+    );
+    p.send(StatusConfigure { period_ms: 20 });
+    std::thread::sleep(Duration::from_millis(50));
+    assert!(
+        statuses(&p)
+            .iter()
+            .any(|(_, s)| s.faults.contains(Faults::SONAR_STUCK))
+    );
+    b.send("echo_stuck 0");
+    std::thread::sleep(Duration::from_millis(200));
+    let after = echoes(&p);
+    let ok = after.last().unwrap();
+    let expected = 2.0 * 1.0 / 343.4 * 1e6;
+    assert_eq!(ok.status, SonarStatus::Ok, "{after:?}");
+    assert!(
+        (f64::from(ok.echo_width_us) - expected).abs() < 3.0,
+        "echo {} µs for {expected:.0} µs",
+        ok.echo_width_us
+    );
+
+    let m = b.motor_log();
+    assert_eq!(m.last().unwrap().pins, FULL_BRAKE);
+    assert!(
+        m.iter()
+            .any(|l| l.pins.iter().all(|p| p.in1 && !p.in2 && p.pwm == 128)),
+        "drive at half duty: IN1 high, IN2 low, EN 16384 >> 7 = 128: {m:?}"
+    );
+}
