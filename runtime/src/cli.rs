@@ -47,6 +47,10 @@ pub enum Command {
         /// With --sim: write the mission summary as JSON to FILE.
         #[arg(long, value_name = "FILE", requires = "sim")]
         summary_json: Option<PathBuf>,
+        /// Record every topic to the MCAP file FILE (the `recorder` component, whatever
+        /// `recorder.enabled` says; rotated as `[recorder]` says); e.g. for `pipebot plot`.
+        #[arg(long, value_name = "FILE")]
+        record: Option<PathBuf>,
     },
     /// Start the virtual MCU alone and print its serial port, for the daemon or any serial
     /// tool to attach to; runs until Ctrl-C.
@@ -311,6 +315,7 @@ pub fn main() -> ExitCode {
             seed,
             ref network,
             ref summary_json,
+            ref record,
         } => {
             let mut loaded = match load_config(cli.config.as_deref()) {
                 Ok(l) => l,
@@ -327,7 +332,7 @@ pub fn main() -> ExitCode {
                 network: network.clone(),
                 summary_json: summary_json.clone(),
             });
-            run(loaded, route, only.as_deref(), sim)
+            run(loaded, route, only.as_deref(), sim, record.clone())
         }
         Command::Sim {
             ref network,
@@ -698,6 +703,7 @@ fn run(
     route: Option<pipebot_route::RouteMap>,
     only: Option<&str>,
     sim: Option<SimRun>,
+    record: Option<PathBuf>,
 ) -> ExitCode {
     let mut loaded = loaded;
     logging::init(&loaded.config.log);
@@ -722,6 +728,19 @@ fn run(
             return ExitCode::from(EXIT_USAGE);
         }
     };
+    // The recorder runs when enabled, named in --only, or asked for with --record.
+    if let Some(file) = record {
+        specs.retain(|s| s.name != "recorder");
+        specs.push(crate::components::recorder(Some(file)));
+    } else if loaded.config.recorder.enabled && only.is_none() {
+        specs.push(crate::components::recorder(None));
+    }
+    if specs.iter().any(|s| s.name == "recorder")
+        && let Err(m) = crate::record::check_config(&loaded.config)
+    {
+        eprintln!("pipebot: {m}");
+        return ExitCode::from(EXIT_USAGE);
+    }
     // Kept alive until the daemon stops.
     let _vmcu = if let Some(route) = sim_route {
         tracing::info!(

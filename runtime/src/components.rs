@@ -59,6 +59,28 @@ pub fn all_for(start: StartPipe, route: Option<Arc<RouteMap>>) -> Vec<Spec> {
     ]
 }
 
+/// The MCAP recorder (`[recorder]`): into `file`, or a new file in `recorder.dir`. Not in
+/// [`all_for`]: `pipebot run` adds it when `recorder.enabled` is true or `--record` is given;
+/// `--only recorder` picks it whatever `enabled` says.
+pub fn recorder(file: Option<std::path::PathBuf>) -> Spec {
+    Spec {
+        name: "recorder",
+        source: pipebot_msgs::source::TOOL,
+        about: "records the topics to MCAP files ([recorder]; polls, costs the publishers nothing)",
+        factory: {
+            // Counts the starts, so a restarted recorder never overwrites the file before.
+            let starts = Arc::new(std::sync::atomic::AtomicU32::new(0));
+            Arc::new(move |_| {
+                let start = starts.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+                Ok(Box::new(crate::record::RecorderComponent {
+                    file: file.clone(),
+                    start,
+                }))
+            })
+        },
+    }
+}
+
 /// The driver thread hosting the controller: what `mcu` and `controller` in one process
 /// become (one wake-up from IMU frame to motor frame).
 fn mcu_with_controller(start: StartPipe) -> Spec {
@@ -221,10 +243,11 @@ fn pick(
     start: StartPipe,
     route: Option<Arc<RouteMap>>,
 ) -> Result<Vec<Spec>, String> {
-    let all = all_for(start, route);
+    let mut all = all_for(start, route);
     let Some(only) = only else {
         return Ok(all);
     };
+    all.push(recorder(None));
     let mut picked = Vec::new();
     for name in only.split(',').map(str::trim).filter(|n| !n.is_empty()) {
         match all.iter().find(|s| s.name == name) {

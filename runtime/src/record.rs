@@ -1,14 +1,275 @@
-//! `pipebot record`: record live topics to an MCAP file (issue 8).
+//! `pipebot record`: record live topics to an MCAP file (issue 8), and the daemon's
+//! `recorder` component (`[recorder]`, `pipebot run --sim --record FILE`).
 
-use std::path::Path;
+use std::path::{Path, PathBuf};
 use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use pipebot_config::Config;
+use pipebot_msgs::ComponentState;
+use pipebot_recorder::{RecordError, RecordOptions, Recorder, Report};
+
+use crate::component::{Component, Context};
+use crate::{EXIT_FAILURE, EXIT_USAGE, logging};
+
+/// How often the bus side drains the subscribers: well inside the shortest topic queue
+/// (IMU: 32 samples at 200 Hz = 160 ms).
+const POLL: Duration = Duration::from_millis(10);
 
 /// Arguments of `pipebot record`.
 #[derive(Debug, clap::Args)]
-pub struct RecordArgs {}
+pub struct RecordArgs {
+    /// Topics to record, e.g. `pipebot/imu pipebot/attitude` (default: every pipebot topic).
+    pub topics: Vec<String>,
+    /// The MCAP file; when it rotates, the next files are `<stem>_0002.mcap`, … next to it.
+    #[arg(long, short, value_name = "FILE")]
+    pub output: PathBuf,
+    /// Start a new file after this many MB (10⁶ bytes) of messages.
+    #[arg(long, value_name = "MB")]
+    pub rotate_mb: Option<f64>,
+    /// Start a new file after this many seconds.
+    #[arg(long, value_name = "S")]
+    pub rotate_s: Option<f64>,
+    /// Samples queued for the disk writer; beyond it samples are dropped and counted.
+    #[arg(long, default_value_t = 4096, value_name = "N")]
+    pub queue: usize,
+    /// Close and sync a chunk at least this often, ms: the most a crash (SIGKILL, power
+    /// loss) can lose.
+    #[arg(long, default_value_t = 500, value_name = "MS")]
+    pub flush_ms: u64,
+    /// Stop after this many seconds (default: at SIGINT/SIGTERM).
+    #[arg(long, value_name = "S")]
+    pub duration: Option<f64>,
+}
+
+fn positive_or_none(what: &str, v: Option<f64>, unit: &str) -> Result<Option<f64>, String> {
+    match v {
+        None => Ok(None),
+        Some(x) if x.is_finite() && x > 0.0 && x <= 1e9 => Ok(Some(x)),
+        Some(x) => Err(format!("{what} {x}: expected a positive number of {unit}")),
+    }
+}
+
+/// The recorder options `pipebot record` was given.
+fn options(args: &RecordArgs, config: &Config) -> Result<RecordOptions, String> {
+    let mut o = RecordOptions::new(&args.output);
+    o.rotate_bytes =
+        positive_or_none("--rotate-mb", args.rotate_mb, "MB")?.map(|mb| ((mb * 1e6) as u64).max(1));
+    o.rotate_after =
+        positive_or_none("--rotate-s", args.rotate_s, "s")?.map(Duration::from_secs_f64);
+    if args.queue == 0 {
+        return Err("--queue: expected at least 1 sample".into());
+    }
+    o.queue_len = args.queue;
+    if !(10..=10_000).contains(&args.flush_ms) {
+        return Err(format!(
+            "--flush-ms {}: expected 10 to 10000 ms",
+            args.flush_ms
+        ));
+    }
+    o.flush_interval = Duration::from_millis(args.flush_ms);
+    o.metadata.insert("config".into(), config.to_toml());
+    Ok(o)
+}
 
 /// Runs `pipebot record`.
-pub fn main(_config: Option<&Path>, _args: &RecordArgs) -> ExitCode {
-    eprintln!("pipebot: record is not built yet");
-    ExitCode::from(crate::EXIT_FAILURE)
+pub fn main(config: Option<&Path>, args: &RecordArgs) -> ExitCode {
+    logging::init_tool();
+    let file = pipebot_config::find_config_file(config);
+    let loaded = match Config::load(file.as_deref()) {
+        Ok(l) => l,
+        Err(e) => {
+            eprintln!("pipebot: {e}");
+            return ExitCode::from(EXIT_USAGE);
+        }
+    };
+    for t in &args.topics {
+        if pipebot_msgs::topics::by_name(t).is_none() {
+            eprintln!("pipebot: {}", pipebot_recorder::unknown_topic(t));
+            return ExitCode::from(EXIT_USAGE);
+        }
+    }
+    if let Some(d) = args.duration
+        && !(d.is_finite() && d > 0.0)
+    {
+        eprintln!("pipebot: --duration {d}: expected a positive number of seconds");
+        return ExitCode::from(EXIT_USAGE);
+    }
+    let opts = match options(args, &loaded.config) {
+        Ok(o) => o,
+        Err(m) => {
+            eprintln!("pipebot: {m}");
+            return ExitCode::from(EXIT_USAGE);
+        }
+    };
+    let mut bus_opts = crate::cli::bus_options(&loaded.config, "pipebot-record");
+    // Tools may run as another user; cleaning up is the daemon's job.
+    bus_opts.cleanup_dead_nodes = false;
+    let bus = match pipebot_bus::Bus::open(&bus_opts) {
+        Ok(b) => b,
+        Err(e) => {
+            eprintln!("pipebot: {e}");
+            return ExitCode::from(EXIT_FAILURE);
+        }
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        let _ = signal_hook::flag::register(sig, stop.clone());
+    }
+    let mut rec = match Recorder::start(&bus, &args.topics, opts) {
+        Ok(r) => r,
+        Err(e @ (RecordError::Io { .. } | RecordError::Mcap { .. })) => {
+            eprintln!("pipebot: {e}");
+            return ExitCode::from(EXIT_USAGE);
+        }
+        Err(e) => {
+            eprintln!("pipebot: {e}");
+            return ExitCode::from(EXIT_FAILURE);
+        }
+    };
+    eprintln!(
+        "recording {} topics to {} (Ctrl-C to stop)",
+        rec.topics().len(),
+        args.output.display()
+    );
+    let started = Instant::now();
+    let mut failure = None;
+    while !stop.load(Ordering::Relaxed)
+        && args
+            .duration
+            .is_none_or(|d| started.elapsed().as_secs_f64() < d)
+    {
+        if let Err(e) = rec.poll() {
+            failure = Some(e);
+            break;
+        }
+        std::thread::sleep(POLL);
+    }
+    // What arrived since the last poll.
+    if failure.is_none()
+        && let Err(e) = rec.poll()
+    {
+        failure = Some(e);
+    }
+    let report = rec.finish();
+    print_report(&report);
+    match report.error.or(failure) {
+        Some(e) => {
+            eprintln!("pipebot: recording ended early: {e}");
+            ExitCode::from(EXIT_FAILURE)
+        }
+        None => ExitCode::SUCCESS,
+    }
+}
+
+/// Prints the files and the per-topic counts.
+fn print_report(report: &Report) {
+    println!(
+        "recorded {} samples ({} dropped) in {} file(s):",
+        report.written(),
+        report.dropped(),
+        report.files.len()
+    );
+    for f in &report.files {
+        println!("  {}", f.display());
+    }
+    print!("{}", report.table());
+}
+
+/// Checks `[recorder]` against pipebot's topics (the config crate does not know them); the
+/// error names the key at fault.
+pub fn check_config(config: &Config) -> Result<(), String> {
+    for (i, t) in config.recorder.topics.iter().enumerate() {
+        if pipebot_msgs::topics::by_name(t).is_none() {
+            return Err(format!(
+                "recorder.topics[{i}]: {}",
+                pipebot_recorder::unknown_topic(t)
+            ));
+        }
+    }
+    Ok(())
+}
+
+/// The daemon's recorder: `[recorder]`'s topics into `dir/pipebot_<UTC start>.mcap` (rotated
+/// as configured), or into `file` for `pipebot run --record FILE`.
+pub struct RecorderComponent {
+    /// An explicit file (`--record`); `None`: a new file in `recorder.dir`.
+    pub file: Option<PathBuf>,
+    /// Starts before this one (restarts after a failure): a restarted recorder with an
+    /// explicit file writes `<stem>_restart<N>.mcap` beside it rather than overwrite it.
+    pub start: u32,
+}
+
+impl RecorderComponent {
+    fn options(&self, config: &Config) -> RecordOptions {
+        let rc = &config.recorder;
+        let explicit = self.file.as_ref().map(|f| {
+            if self.start == 0 {
+                return f.clone();
+            }
+            let stem = f.file_stem().unwrap_or_default().to_string_lossy();
+            let ext = f
+                .extension()
+                .map_or_else(String::new, |e| format!(".{}", e.to_string_lossy()));
+            f.with_file_name(format!("{stem}_restart{}{ext}", self.start))
+        });
+        let path = explicit.unwrap_or_else(|| {
+            // 2026-12-13T14:07:04Z → 20261213T140704Z: sortable and valid in every file system.
+            let stamp: String = pipebot_recorder::utc_now()
+                .chars()
+                .filter(|c| c.is_ascii_alphanumeric())
+                .collect();
+            rc.dir.join(format!("pipebot_{stamp}.mcap"))
+        });
+        let mut o = RecordOptions::new(path);
+        o.rotate_bytes = (rc.rotate_mb > 0).then(|| rc.rotate_mb * 1_000_000);
+        o.rotate_after = (rc.rotate_s > 0).then(|| Duration::from_secs(rc.rotate_s));
+        o.queue_len = rc.queue;
+        o.metadata.insert("config".into(), config.to_toml());
+        o
+    }
+}
+
+impl Component for RecorderComponent {
+    fn run(&mut self, ctx: &mut Context) -> anyhow::Result<()> {
+        let opts = self.options(ctx.config());
+        let path = opts.path.clone();
+        let topics = ctx.config().recorder.topics.clone();
+        let mut rec = Recorder::start(ctx.bus(), &topics, opts)?;
+        tracing::info!(file = %path.display(), topics = rec.topics().len(), "recording");
+        let mut failure = None;
+        while !ctx.should_stop() {
+            if let Err(e) = rec.poll() {
+                failure = Some(e);
+                break;
+            }
+            ctx.tick(ComponentState::Running);
+            std::thread::sleep(POLL);
+        }
+        if failure.is_none()
+            && let Err(e) = rec.poll()
+        {
+            failure = Some(e);
+        }
+        let report = rec.finish();
+        for t in &report.topics {
+            tracing::info!(
+                topic = t.topic,
+                written = t.written,
+                queue_full = t.queue_full,
+                seq_gaps = t.seq_gaps,
+                "recorded"
+            );
+        }
+        if self.file.is_some() {
+            // `run --sim --record FILE`: the counts next to the mission summary.
+            print_report(&report);
+        }
+        match report.error.or(failure) {
+            Some(e) => Err(anyhow::anyhow!("recorder: {e}")),
+            None => Ok(()),
+        }
+    }
 }

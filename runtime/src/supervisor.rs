@@ -136,6 +136,8 @@ impl Supervisor {
     /// (the daemon uses it for sd_notify and logs, tests to observe).
     pub fn run(self, mut on_event: impl FnMut(&Event)) -> Outcome {
         let stop = Arc::new(AtomicBool::new(false));
+        // Before the threads start: MCL_FUTURE then covers their stacks too.
+        crate::rt::lock_memory(&self.config.realtime);
         let mut threads: Vec<(&'static str, JoinHandle<()>)> = Vec::new();
         for spec in &self.specs {
             let spec = spec.clone();
@@ -216,6 +218,8 @@ fn run_component(
     tx: Sender<Event>,
 ) {
     let sup = &config.supervisor;
+    // Once per thread, kept across the component's restarts.
+    crate::rt::apply_to_this_thread(&config.realtime, crate::rt::ThreadClass::of(spec.name));
     let mut restarts = 0u32;
     loop {
         let result = std::panic::catch_unwind(AssertUnwindSafe(|| -> anyhow::Result<()> {

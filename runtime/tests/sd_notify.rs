@@ -110,3 +110,85 @@ fn the_systemd_watchdog_is_petted_while_the_control_loop_runs_and_not_once_it_ha
     assert!(ready < notes.len());
     assert!(first("STOPPING=1").is_some(), "no STOPPING=1:\n{stderr}");
 }
+
+/// A robot powered without its MCU: the configured port does not exist, yet the daemon says
+/// READY=1 (so systemd does not restart-loop it), keeps petting the watchdog (the control
+/// thread ticks with the link down) and keeps running until told to stop.
+#[test]
+fn ready_is_sent_without_the_mcu_and_the_daemon_keeps_running() {
+    let bus = TestBus::new();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("notify.sock");
+    let sock = UnixDatagram::bind(&path).unwrap();
+    let missing = dir.path().join("no-such-mcu");
+    let mut child = Command::new(env!("CARGO_BIN_EXE_pipebot"))
+        .env("PIPEBOT_CONFIG", "")
+        .env_remove("RUST_LOG")
+        .env_remove("WATCHDOG_PID")
+        .envs(bus.pipebot_env())
+        .env("PIPEBOT__LINK__PORT", &missing)
+        .env("NOTIFY_SOCKET", &path)
+        .env("WATCHDOG_USEC", "400000")
+        .arg("run")
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    let mut notes = Vec::new();
+    // READY within the start-up; then at least two more seconds of observation.
+    while !notes.iter().any(|n: &Note| n.text.contains("READY=1"))
+        && t0.elapsed() < Duration::from_secs(20)
+    {
+        receive_until(
+            &sock,
+            Instant::now() + Duration::from_millis(200),
+            &mut notes,
+        );
+    }
+    let ready_at = notes
+        .iter()
+        .find(|n| n.text.contains("READY=1"))
+        .map(|n| n.at);
+    receive_until(&sock, Instant::now() + Duration::from_secs(2), &mut notes);
+    let still_running = child.try_wait().unwrap().is_none();
+    let term = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(term.success());
+    receive_until(&sock, Instant::now() + Duration::from_secs(2), &mut notes);
+    let _ = child.kill();
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+
+    let ready_at = ready_at.unwrap_or_else(|| panic!("no READY=1 without the MCU:\n{stderr}"));
+    assert!(
+        still_running,
+        "the daemon exited without its MCU:\n{stderr}"
+    );
+    let pets_after_ready = notes
+        .iter()
+        .filter(|n| n.at > ready_at && n.text.contains("WATCHDOG=1"))
+        .count();
+    // 2 s at one pet per 200 ms: about 10; the link being down must not stop them.
+    assert!(
+        pets_after_ready >= 5,
+        "{pets_after_ready} pets with the link down:\n{stderr}"
+    );
+    assert!(
+        notes
+            .iter()
+            .any(|n| n.text.contains("STATUS=link") && !n.text.contains("link Up")),
+        "no STATUS with the link down: {:?}",
+        notes
+            .iter()
+            .map(|n| n.text.as_str())
+            .take(8)
+            .collect::<Vec<_>>()
+    );
+    assert!(
+        notes.iter().any(|n| n.text.contains("STOPPING=1")),
+        "no STOPPING=1:\n{stderr}"
+    );
+}

@@ -690,7 +690,9 @@ fn a_killed_controller_process_brakes_the_motors_and_its_restart_resumes_the_mis
         pipebot_bus::dead_nodes(w.observer.iceoryx2_config()) >= 1,
         "SIGKILL left no dead node?"
     );
-    // The watchdog misses the controller's heartbeat (0.5 s) and the navigator pauses.
+    // The watchdog sees the controller's node dead in iceoryx2's node list (scanned every
+    // 100 ms) — or, should a live participant's cleanup remove the node before a scan,
+    // misses its heartbeat (0.5 s) — and the navigator pauses.
     w.until("Fault (component dead) and the mission paused", |w| {
         w.safety_since(kill_ns).any(|s| {
             mode(s) == Some(SafetyMode::Fault) && s.flags & SAFETY_FLAG_COMPONENT_DEAD != 0

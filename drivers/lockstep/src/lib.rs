@@ -87,6 +87,9 @@ pub struct ClosedLoop {
     /// The motor driver's safety gate: while false the wheels are braked whatever the
     /// controller asks (a disarming watchdog).
     pub armed: bool,
+    /// Control steps in which a drive output reached the plant while disarmed (must stay 0:
+    /// the fault suites assert it, from the plant's side of the gate).
+    pub drive_while_disarmed: u64,
     /// Injected sensor faults.
     pub faults: SensorFaults,
     last_raw: Option<ImuSample>,
@@ -158,6 +161,7 @@ impl ClosedLoop {
             max_duty: config.motor.max_duty,
             imu_seq: 0,
             armed: true,
+            drive_while_disarmed: 0,
             faults: SensorFaults::default(),
             last_raw: None,
             same_imu: 0,
@@ -382,6 +386,10 @@ impl ClosedLoop {
                 }
                 _ => brake(),
             };
+        }
+        // What the plant's MCU applies, judged on its side of the gate.
+        if !self.armed && self.drive.iter().any(|d| d.mode == WireMode::Drive) {
+            self.drive_while_disarmed += 1;
         }
         for _ in 0..self.plant_steps_per_control {
             let before = self.ls.plant().wheel_angles_rad();

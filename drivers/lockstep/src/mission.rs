@@ -380,7 +380,10 @@ impl MissionSim {
             observe(self);
             if matches!(
                 self.nav.state(),
-                MissionState::Completed | MissionState::Failed | MissionState::Aborted
+                MissionState::Completed
+                    | MissionState::Failed
+                    | MissionState::Aborted
+                    | MissionState::Returned
             ) {
                 break;
             }

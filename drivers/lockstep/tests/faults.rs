@@ -57,6 +57,10 @@ fn run(config: &Config, faults: Vec<Fault>) -> Run {
         },
     );
     let events = sim.guard().map(|g| g.events().to_vec()).unwrap_or_default();
+    assert_eq!(
+        sim.cl.drive_while_disarmed, 0,
+        "drive reached the plant disarmed"
+    );
     eprintln!("{}: {}", summary.reached_b, summary.final_state);
     for e in &events {
         let t = &e.transition;
@@ -216,4 +220,112 @@ fn a_draining_battery_stops_the_robot_before_the_charge_runs_out() {
     assert!(!r.summary.reached_b);
     eprintln!("state of charge at the end {:.3}", r.soc_end);
     assert!(r.soc_end > 0.05, "the charge ran out: {:.3}", r.soc_end);
+}
+
+/// The true arc length of the robot at the end of a run, m.
+fn truth_at_end(config: &Config, route: RouteMap, max_dwell_s: f64) -> (Run, f64) {
+    let mut end_s = f64::NAN;
+    let mut sim = MissionSim::new(config, sim_params(config, route));
+    let summary = sim.run(
+        &MissionOptions {
+            max_s: 400.0,
+            max_dwell_s,
+            ..MissionOptions::default()
+        },
+        |m| end_s = m.cl.plant().state().s_m,
+    );
+    let events = sim.guard().map(|g| g.events().to_vec()).unwrap_or_default();
+    assert_eq!(
+        sim.cl.drive_while_disarmed, 0,
+        "drive reached the plant disarmed"
+    );
+    eprintln!("{}", summary.final_state);
+    for e in &events {
+        let t = &e.transition;
+        eprintln!(
+            "  {:7.2} s {:?} -> {:?} ({:?}) at {:.2} m: {}",
+            e.t_s, t.from, t.to, t.reason, t.position_m, t.detail
+        );
+    }
+    let soc_end = sim.cl.plant().state().soc;
+    (
+        Run {
+            summary,
+            events,
+            contact_s: None,
+            soc_end,
+            alarm: false,
+        },
+        end_s,
+    )
+}
+
+#[test]
+fn a_draining_battery_with_return_brings_the_robot_back_to_a_through_the_bend() {
+    // The battery of the safe-stop test: it runs short in the first bend (CT1, 2.0–2.84 m),
+    // where A is nearer than B; the robot finishes the turn, then backs through the bend to A.
+    let mut c = Config::default();
+    c.battery.capacity_ah = 0.006;
+    c.watchdog.on_battery = FailsafeAction::Return;
+    let (r, end_s) = truth_at_end(&c, default_network(), 1.0);
+    assert!(
+        r.summary.final_state.starts_with("Returned"),
+        "{}",
+        r.summary.final_state
+    );
+    assert!(first(&r, SafetyMode::SafeStop).is_none(), "no safe stop");
+    let ask = r
+        .events
+        .iter()
+        .find(|e| e.transition.reason == SafetyReason::Battery)
+        .expect("the watchdog asked for the return");
+    assert_eq!(ask.transition.to, SafetyMode::Normal);
+    eprintln!(
+        "return asked at {:.2} m, robot back at {end_s:.3} m (truth), {:.1} s, {:.3} of the charge left",
+        ask.transition.position_m, r.summary.duration_s, r.soc_end
+    );
+    assert!(
+        ask.transition.position_m > 1.0,
+        "asked past the first straight"
+    );
+    // Back at the insertion point: within the mission's stop tolerance of A.
+    assert!(end_s.abs() < 0.1, "ended {end_s:.3} m from A");
+    assert!(r.soc_end > 0.05, "the charge ran out: {:.3}", r.soc_end);
+}
+
+#[test]
+fn a_battery_short_nearer_b_goes_on_to_b_skipping_the_measurements() {
+    // Past the half-way point the way out shrinks faster than the range (the margin is a
+    // fraction of it), so only time spent without travel runs a battery short there: the
+    // dwells: here CT4's (at 8.9 m) is as long as a real probe's (120 s).
+    let long_dwell = include_str!("../../../deploy/routes/default.toml").replacen(
+        "dwell_s = 5",
+        "dwell_s = 120",
+        1,
+    );
+    let route =
+        RouteMap::from_toml_str(&long_dwell, "default.toml with a long CT4 dwell").expect("parses");
+    let mut c = Config::default();
+    c.battery.capacity_ah = 0.02;
+    c.watchdog.on_battery = FailsafeAction::Return;
+    let (r, end_s) = truth_at_end(&c, route, 0.0);
+    let ask = r
+        .events
+        .iter()
+        .find(|e| e.transition.reason == SafetyReason::Battery);
+    eprintln!(
+        "return asked at {:?} m, end at {end_s:.2} m, {:.3} of the charge left",
+        ask.map(|e| e.transition.position_m),
+        r.soc_end
+    );
+    let ask = ask.expect("the watchdog asked for the return");
+    assert!(ask.transition.position_m > 6.7, "asked nearer B");
+    assert!(r.summary.reached_b, "{}", r.summary.final_state);
+    // The 120 s measurement under way was cut short, and CT5's and B's dwells skipped: from
+    // the ask to B is the drive alone (4.5 m at 0.15 m/s with a stop and a turn).
+    let rest = r.summary.duration_s - ask.t_s;
+    eprintln!("B reached {rest:.1} s after the ask");
+    assert!(rest < 60.0, "{rest:.1} s from the ask to B");
+    assert!(first(&r, SafetyMode::SafeStop).is_none(), "no safe stop");
+    assert!(r.soc_end > 0.0);
 }

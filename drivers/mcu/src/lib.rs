@@ -61,6 +61,56 @@ struct Devices {
     wheels_pub: Publisher<WheelState>,
     control: Option<ControllerService>,
     counters: NodeCounters,
+    /// Read time of the bytes that delivered the last IMU burst of this wake-up, ns.
+    imu_rx_ns: Option<u64>,
+}
+
+/// Where the driver thread's time goes, for the latency benchmark
+/// (`cargo bench -p pipebot-mcu --bench latency`); off in the daemon ([`McuNode::enable_probe`]).
+/// Recording is allocation-free (fixed histograms, values saturate at 10 s).
+#[derive(Debug, Clone)]
+pub struct ChainProbe {
+    /// IMU burst's bytes read → its motor frame's bytes written, in one wake-up, ns.
+    pub chain_ns: hdrhistogram::Histogram<u64>,
+    /// |interval between wake-ups that delivered IMU bursts − the nominal period|, ns: the
+    /// control loop's period jitter (two bursts read at once count as one late and one early).
+    pub jitter_ns: hdrhistogram::Histogram<u64>,
+    nominal_ns: u64,
+    last_rx_ns: Option<u64>,
+}
+
+impl ChainProbe {
+    /// A probe for a loop whose nominal period is `nominal_ns` (the IMU's ODR).
+    pub fn new(nominal_ns: u64) -> Self {
+        let h = || {
+            hdrhistogram::Histogram::new_with_bounds(1, 10_000_000_000, 3)
+                .expect("static histogram bounds are valid")
+        };
+        Self {
+            chain_ns: h(),
+            jitter_ns: h(),
+            nominal_ns,
+            last_rx_ns: None,
+        }
+    }
+
+    /// Clears the histograms (after a warm-up).
+    pub fn reset(&mut self) {
+        self.chain_ns.reset();
+        self.jitter_ns.reset();
+        self.last_rx_ns = None;
+    }
+
+    fn record(&mut self, rx_ns: u64, written_ns: u64) {
+        self.chain_ns
+            .saturating_record(written_ns.saturating_sub(rx_ns).max(1));
+        if let Some(last) = self.last_rx_ns {
+            let dt = rx_ns.saturating_sub(last);
+            self.jitter_ns
+                .saturating_record(dt.abs_diff(self.nominal_ns).max(1));
+        }
+        self.last_rx_ns = Some(rx_ns);
+    }
 }
 
 impl Devices {
@@ -85,6 +135,7 @@ impl Devices {
             }
             LinkEvent::Frame { frame, .. } => match &frame.msg {
                 Message::ImuBurst(b) => {
+                    self.imu_rx_ns = Some(ctx.now_ns);
                     if let Some(s) = self.imu.on_imu_burst(b, frame.time_us, ctx.clock) {
                         publish(&mut self.imu_pub, s, &mut self.counters);
                         let a = self.attitude.update(&s);
@@ -161,6 +212,7 @@ pub struct McuNode {
     last_state: Option<LinkState>,
     last_imu_state: Option<Bmi160State>,
     last_motor_state: Option<MotorState>,
+    probe: Option<Box<ChainProbe>>,
 }
 
 /// Why the driver thread could not start.
@@ -229,6 +281,7 @@ impl McuNode {
             wheels_pub: bus.publisher(&topics::WHEELS, source::id(source::MOTOR, 0))?,
             control,
             counters: NodeCounters::default(),
+            imu_rx_ns: None,
         };
         let now = Instant::now();
         Ok(Self {
@@ -243,7 +296,19 @@ impl McuNode {
             last_state: None,
             last_imu_state: None,
             last_motor_state: None,
+            probe: None,
         })
+    }
+
+    /// Starts timing the IMU-to-motor chain and the loop period ([`ChainProbe`]; the nominal
+    /// period from the IMU's ODR, Hz).
+    pub fn enable_probe(&mut self, odr_hz: f64) {
+        self.probe = Some(Box::new(ChainProbe::new((1e9 / odr_hz) as u64)));
+    }
+
+    /// The probe, when enabled.
+    pub fn probe_mut(&mut self) -> Option<&mut ChainProbe> {
+        self.probe.as_deref_mut()
     }
 
     /// One iteration: waits for frames (at most until the next tick), handles them, applies
@@ -278,12 +343,18 @@ impl McuNode {
         self.devices.imu.poll(now_ns, &mut self.outbox);
         self.devices.range.poll(now_ns, &mut self.outbox);
         self.devices.motor.poll(now_ns, &mut self.outbox);
+        let mut motor_frame = false;
         for msg in self.outbox.drain() {
+            motor_frame |= matches!(msg, Message::MotorSet(_));
             if self.link.send(msg).is_err() {
                 self.devices.counters.send_failures += 1;
             }
         }
         self.link.flush();
+        let imu_rx = self.devices.imu_rx_ns.take();
+        if let (Some(probe), Some(rx), true) = (self.probe.as_deref_mut(), imu_rx, motor_frame) {
+            probe.record(rx, pipebot_bus::monotonic_ns());
+        }
 
         if self.link.state() == LinkState::Configuring
             && matches!(

@@ -112,6 +112,9 @@ pub(crate) fn topic_status(bus: &Bus) -> Result<Vec<TopicStatus>, BusError> {
         status_of(bus, &SAFETY, &entries),
         status_of(bus, &HEARTBEAT, &entries),
         status_of(bus, &LINK, &entries),
+        status_of(bus, &CONTROLLER_STATUS, &entries),
+        status_of(bus, &MISSION_STATUS, &entries),
+        status_of(bus, &MEASURE, &entries),
     ];
     Ok(all.into_iter().flatten().collect())
 }

@@ -27,9 +27,12 @@ mod waiter;
 use std::path::PathBuf;
 
 use iceoryx2::config::Config as IoxConfig;
+use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 
 pub use error::BusError;
+/// iceoryx2's configuration (where the bus lives), for callers that scan the bus themselves.
+pub use iceoryx2::config::Config as IceoryxConfig;
 pub use inventory::{ServiceEntry, TopicStatus};
 pub use logging::route_iceoryx2_logs_into_tracing;
 pub use publisher::Publisher;
@@ -231,6 +234,35 @@ pub fn dead_nodes(config: &IoxConfig) -> usize {
     let _ = Node::<Ipc>::list(config, |state| {
         if matches!(state, NodeState::Dead(_)) {
             dead += 1;
+        }
+        CallbackProgression::Continue
+    });
+    dead
+}
+
+/// A node on the bus whose process died without cleaning up.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct DeadNode {
+    /// The node's name (pipebot names a component's node after the component).
+    pub name: String,
+    /// iceoryx2's unique id of the node, hex (a restarted component gets a new one).
+    pub id: String,
+}
+
+/// The dead nodes on the bus, with their names (allocates: for a watchdog's slow poll, not
+/// for a control loop). A node whose details cannot be read is listed with an empty name.
+pub fn dead_node_list(config: &IoxConfig) -> Vec<DeadNode> {
+    let mut dead = Vec::new();
+    let _ = Node::<Ipc>::list(config, |state| {
+        if let NodeState::Dead(view) = state {
+            dead.push(DeadNode {
+                name: view
+                    .details()
+                    .as_ref()
+                    .map(|d| d.name().as_str().to_owned())
+                    .unwrap_or_default(),
+                id: view.id().to_string(),
+            });
         }
         CallbackProgression::Continue
     });

@@ -83,6 +83,29 @@ impl<T: BusMessage> Publisher<T> {
         }
     }
 
+    /// Publishes `msg` with its header exactly as given (stamp, sequence number and source):
+    /// for `pipebot replay`, which reproduces a recording sample for sample on a bus of its
+    /// own. Returns the sample's sequence number.
+    pub fn publish_verbatim(&mut self, msg: T) -> Result<u64, BusError> {
+        let seq = msg.header().seq;
+        let sent = self
+            .port
+            .loan_uninit()
+            .map_err(|e| e.into())
+            .and_then(|s| s.write_payload(msg).send());
+        match sent {
+            Ok(_) => {
+                self.seq += 1;
+                let _ = self.notifier.notify();
+                Ok(seq)
+            }
+            Err(e) => {
+                self.send_failures += 1;
+                Err(BusError::iox(format!("send on {}", self.topic), e))
+            }
+        }
+    }
+
     /// Sequence number the next sample gets (= samples published so far).
     pub fn next_seq(&self) -> u64 {
         self.seq

@@ -42,6 +42,45 @@ pub struct Config {
     pub calibration: CalibrationConfig,
     /// The battery and the electronics' own draw (energy and range planning).
     pub battery: BatteryConfig,
+    /// Real-time scheduling of the daemon's threads and locked memory.
+    pub realtime: RealtimeConfig,
+    /// The daemon's MCAP recorder.
+    pub recorder: RecorderConfig,
+}
+
+/// `[recorder]`: the daemon's `recorder` component, writing the topics to MCAP files.
+/// Off in the compiled-in defaults (tests, `run --sim` and a desktop `pipebot run` fill no
+/// disk); on in the installed /etc/pipebot/pipebot.toml, so the robot under systemd records
+/// every run.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RecorderConfig {
+    /// Run the recorder in `pipebot run` (`--only recorder` and `run --record` run it anyway).
+    pub enabled: bool,
+    /// Directory of the recordings, absolute; each daemon start begins
+    /// `pipebot_<UTC start>.mcap`, rotated files are `…_0002.mcap`, `…_0003.mcap`, ….
+    pub dir: PathBuf,
+    /// Topics to record, e.g. `["pipebot/imu", "pipebot/attitude"]`; empty: every topic.
+    pub topics: Vec<String>,
+    /// Start a new file after this many MB (10⁶ bytes) of messages; 0: never.
+    pub rotate_mb: u64,
+    /// Start a new file after this many seconds; 0: never.
+    pub rotate_s: u64,
+    /// Samples queued between the bus and the disk writer; overflow is dropped and counted.
+    pub queue: usize,
+}
+
+impl Default for RecorderConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            dir: PathBuf::from("/var/lib/pipebot/recordings"),
+            topics: Vec::new(),
+            rotate_mb: 256,
+            rotate_s: 600,
+            queue: 4096,
+        }
+    }
 }
 
 /// `[battery]`: the robot's battery and the load of its electronics.
@@ -719,6 +758,10 @@ pub enum FailsafeAction {
     Pause,
     /// Safe stop: brake, raise the alarm, fail the mission with the reason and position.
     SafeStop,
+    /// Battery only (`on_battery`): end the inspection and drive to the nearer exit — back to
+    /// the insertion point A in reverse, through the bends and tees behind, or on to B with
+    /// the remaining measurements skipped.
+    Return,
 }
 
 /// `[watchdog]`: arming of the motors, stuck-robot detection and recovery, failsafes.
@@ -805,7 +848,8 @@ pub struct WatchdogConfig {
     pub attitude_limit_deg: f64,
     /// How long the attitude may stay beyond the limit, s.
     pub attitude_time_s: f64,
-    /// Remaining battery range below the distance back to the insertion point plus margin.
+    /// Remaining battery range below the distance back to the insertion point plus margin
+    /// (`return` allowed here only).
     pub on_battery: FailsafeAction,
     /// Margin on the distance back, as a fraction of it.
     pub battery_margin_fraction: f64,
@@ -860,6 +904,53 @@ impl Default for WatchdogConfig {
             battery_margin_fraction: 0.2,
             battery_learn_m: 1.0,
             battery_nominal_wh_per_m: 0.003,
+        }
+    }
+}
+
+/// `[realtime]`: SCHED_FIFO priorities and CPU affinity of the daemon's threads by class
+/// (driver thread, controller, the others), locked memory and pre-faulted stacks. Where the
+/// system refuses (no CAP_SYS_NICE and RLIMIT_RTPRIO too low, RLIMIT_MEMLOCK limited) the
+/// daemon warns once per kind and runs with normal scheduling.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RealtimeConfig {
+    /// Apply the settings below; off: every thread normal (SCHED_OTHER), nothing locked.
+    pub enabled: bool,
+    /// SCHED_FIFO priority of the driver thread (`mcu`: serial link, drivers, attitude and
+    /// the controller when it runs in the same process), 1–99.
+    pub driver_priority: u8,
+    /// SCHED_FIFO priority of the controller in a thread of its own (`--only controller`),
+    /// 1–99.
+    pub controller_priority: u8,
+    /// SCHED_FIFO priority of every other component thread, 1–99; 0: normal scheduling.
+    pub other_priority: u8,
+    /// CPUs (numbers as in /proc/cpuinfo) the driver thread may run on; empty: any.
+    pub driver_cpus: Vec<u16>,
+    /// CPUs the controller thread may run on; empty: any.
+    pub controller_cpus: Vec<u16>,
+    /// CPUs the other component threads may run on; empty: any.
+    pub other_cpus: Vec<u16>,
+    /// Lock the daemon's memory, present and future (`mlockall(MCL_CURRENT | MCL_FUTURE)`),
+    /// so the control loop never waits for a page to be read back in.
+    pub lock_memory: bool,
+    /// Stack touched in each real-time thread before its component runs, so its first
+    /// deep call does not page-fault, KiB (at most 1024; the threads' stacks are 2 MiB).
+    pub prefault_stack_kib: u32,
+}
+
+impl Default for RealtimeConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            driver_priority: 80,
+            controller_priority: 75,
+            other_priority: 0,
+            driver_cpus: Vec::new(),
+            controller_cpus: Vec::new(),
+            other_cpus: Vec::new(),
+            lock_memory: true,
+            prefault_stack_kib: 256,
         }
     }
 }

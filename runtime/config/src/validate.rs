@@ -1,6 +1,6 @@
 //! Range, unit and cross-field checks of a parsed configuration.
 
-use crate::model::Config;
+use crate::model::{Config, FailsafeAction};
 
 /// BMI160 output data rates (ODR code n gives 100·2^(n−8) Hz) usable by both accel and gyro
 /// and streamable by the MCU (its shortest burst period is 1000 µs, so 1600 Hz is out).
@@ -328,6 +328,25 @@ impl Config {
                     self.motor.safety_timeout_ms
                 ),
             );
+        }
+        for (key, action) in [
+            ("watchdog.on_component_dead", w.on_component_dead),
+            ("watchdog.on_link_down", w.on_link_down),
+            ("watchdog.on_mcu_reset", w.on_mcu_reset),
+            ("watchdog.on_imu_fault", w.on_imu_fault),
+            ("watchdog.on_range_silent", w.on_range_silent),
+            ("watchdog.on_encoder_dropout", w.on_encoder_dropout),
+            ("watchdog.on_attitude", w.on_attitude),
+        ] {
+            if action == FailsafeAction::Return {
+                return fail(
+                    key,
+                    "\"return\" is only for watchdog.on_battery (a robot that cannot trust its \
+                     link, sensors or attitude must not drive a kilometre); use \"warn\", \
+                     \"pause\" or \"safe-stop\""
+                        .to_owned(),
+                );
+            }
         }
         non_negative("watchdog.startup_grace_s", w.startup_grace_s, "s")?;
         positive("watchdog.heartbeat_timeout_s", w.heartbeat_timeout_s, "s")?;
@@ -688,6 +707,65 @@ impl Config {
         )?;
         positive("control.steer_no_progress_s", c.steer_no_progress_s, "s")?;
         positive("control.lqr_torque_limit_nm", c.lqr_torque_limit_nm, "N·m")?;
+
+        let r = &self.recorder;
+        if !r.dir.is_absolute() {
+            return fail(
+                "recorder.dir",
+                format!("{:?} must be an absolute path", r.dir),
+            );
+        }
+        range("recorder.rotate_mb", r.rotate_mb as f64, 0.0, 1e6, "MB")?;
+        range("recorder.rotate_s", r.rotate_s as f64, 0.0, 1e6, "s")?;
+        range("recorder.queue", r.queue as f64, 16.0, 1e6, "samples")?;
+        // Topic names are checked against pipebot's topics when the recorder starts (this
+        // crate does not know them); here only their form.
+        for (i, t) in r.topics.iter().enumerate() {
+            if !t.starts_with("pipebot/") {
+                return fail(
+                    &format!("recorder.topics[{i}]"),
+                    format!("{t:?}: expected a pipebot topic such as \"pipebot/imu\""),
+                );
+            }
+        }
+        self.realtime.validate()?;
         Ok(())
+    }
+}
+
+impl crate::model::RealtimeConfig {
+    /// `[realtime]`: priorities within SCHED_FIFO's 1–99, CPU numbers within a CPU set.
+    fn validate(&self) -> Check {
+        for (key, prio, lowest) in [
+            ("realtime.driver_priority", self.driver_priority, 1),
+            ("realtime.controller_priority", self.controller_priority, 1),
+            ("realtime.other_priority", self.other_priority, 0),
+        ] {
+            range(key, f64::from(prio), f64::from(lowest), 99.0, "")?;
+        }
+        for (key, cpus) in [
+            ("realtime.driver_cpus", &self.driver_cpus),
+            ("realtime.controller_cpus", &self.controller_cpus),
+            ("realtime.other_cpus", &self.other_cpus),
+        ] {
+            for (n, cpu) in cpus.iter().enumerate() {
+                if usize::from(*cpu) >= 1024 {
+                    return fail(
+                        &format!("{key}[{n}]"),
+                        format!("CPU {cpu} is out of range, expected 0 to 1023"),
+                    );
+                }
+                if cpus[..n].contains(cpu) {
+                    return fail(&format!("{key}[{n}]"), format!("CPU {cpu} is listed twice"));
+                }
+            }
+        }
+        range(
+            "realtime.prefault_stack_kib",
+            f64::from(self.prefault_stack_kib),
+            0.0,
+            1024.0,
+            "KiB",
+        )
     }
 }

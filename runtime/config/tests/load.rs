@@ -3,7 +3,7 @@
 use std::io::Write;
 use std::path::{Path, PathBuf};
 
-use pipebot_config::{Config, ConfigError, Steering};
+use pipebot_config::{Config, ConfigError, FailsafeAction, Steering};
 
 fn deploy_default() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/pipebot.toml")
@@ -35,6 +35,11 @@ fn documented_default_file_equals_compiled_defaults() {
     let mut expected = Config::default();
     expected.route.map = "routes/default.toml".into();
     expected.calibration.file = "calibration.toml".into();
+    // The robot's: the bus in the unit's RuntimeDirectory, real-time threads on.
+    expected.bus.root = "/run/pipebot/bus".into();
+    expected.realtime.enabled = true;
+    // The recorder on (off in the compiled-in defaults).
+    expected.recorder.enabled = true;
     assert_eq!(loaded.config, expected);
     let map = loaded.route_map_path().unwrap();
     assert!(
@@ -96,7 +101,7 @@ fn unknown_section_is_refused() {
     assert_eq!(
         msg,
         format!(
-            "{path}:3:2: lnk: unknown key; expected one of: attitude, battery, bus, calibration, control, imu, link, localizer, log, mission, motor, robot, route, sim, sonar, supervisor, watchdog"
+            "{path}:3:2: lnk: unknown key; expected one of: attitude, battery, bus, calibration, control, imu, link, localizer, log, mission, motor, realtime, recorder, robot, route, sim, sonar, supervisor, watchdog"
         )
     );
 }
@@ -204,6 +209,16 @@ fn cross_field_checks() {
         msg.contains("robot.max_pipe_diameter_m: 0.508 m is wider than the arms reach"),
         "{msg}"
     );
+    // Only the battery may send the robot home.
+    let (msg, path) = err("[watchdog]\non_link_down = \"return\"\n");
+    assert!(
+        msg.starts_with(&format!(
+            "{path}:2:1: watchdog.on_link_down: \"return\" is only for watchdog.on_battery"
+        )),
+        "{msg}"
+    );
+    let (r, _f) = load("[watchdog]\non_battery = \"return\"\n");
+    assert_eq!(r.unwrap().watchdog.on_battery, FailsafeAction::Return);
     // A cross-field failure whose key is not in the file points at the nearest section.
     let (msg, path) = err("[robot]\nhub_radius_m = 0.2\n");
     assert!(

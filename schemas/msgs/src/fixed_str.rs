@@ -3,7 +3,7 @@
 use core::fmt;
 
 use iceoryx2::prelude::ZeroCopySend;
-use serde::{Serialize, Serializer};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 /// A string of at most `N` bytes, NUL-padded, stored inline (no heap, no pointers).
 ///
@@ -69,6 +69,14 @@ impl<const N: usize> fmt::Display for FixedStr<N> {
 impl<const N: usize> Serialize for FixedStr<N> {
     fn serialize<S: Serializer>(&self, serializer: S) -> Result<S::Ok, S::Error> {
         serializer.serialize_str(self.as_str())
+    }
+}
+
+/// Longer strings are truncated as by [`FixedStr::new`].
+impl<'de, const N: usize> Deserialize<'de> for FixedStr<N> {
+    fn deserialize<D: Deserializer<'de>>(deserializer: D) -> Result<Self, D::Error> {
+        let s = <std::borrow::Cow<'de, str>>::deserialize(deserializer)?;
+        Ok(Self::new(&s))
     }
 }
 

@@ -3,10 +3,10 @@
 use core::fmt::Debug;
 
 use iceoryx2::prelude::ZeroCopySend;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 
 /// Identification and timing of one sample; the first field of every bus message.
-#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize)]
+#[derive(Debug, Default, Clone, Copy, PartialEq, Eq, ZeroCopySend, Serialize, Deserialize)]
 #[repr(C)]
 pub struct Header {
     /// Host monotonic time (CLOCK_MONOTONIC, ns) at which the data was measured — for MCU data

@@ -25,6 +25,7 @@
 
 pub mod fixed_str;
 pub mod header;
+pub mod layout;
 pub mod msg;
 pub mod source;
 pub mod topics;

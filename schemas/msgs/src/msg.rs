@@ -4,7 +4,7 @@
 //! written by another process can never form an invalid Rust enum.
 
 use iceoryx2::prelude::ZeroCopySend;
-use serde::{Serialize, Serializer};
+use serde::{Deserialize, Deserializer, Serialize, Serializer};
 
 use crate::fixed_str::FixedStr;
 use crate::header::{BusMessage, Header};
@@ -74,6 +74,32 @@ macro_rules! code_enum {
                 }
             }
         }
+
+        // The inverse of `Serialize` (a recording read back by `pipebot replay`): the
+        // variant's name, or the raw code this build did not know when it was written.
+        impl<'de> Deserialize<'de> for $code {
+            fn deserialize<D: Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+                #[derive(Deserialize)]
+                #[serde(untagged)]
+                enum NameOrCode {
+                    Name(String),
+                    Code(u8),
+                }
+                match NameOrCode::deserialize(d)? {
+                    NameOrCode::Code(c) => Ok($code(c)),
+                    NameOrCode::Name(n) => $name::ALL
+                        .iter()
+                        .find(|v| v.name() == n)
+                        .map(|v| $code(*v as u8))
+                        .ok_or_else(|| {
+                            serde::de::Error::custom(format!(
+                                concat!("unknown ", stringify!($name), " {:?}"),
+                                n
+                            ))
+                        }),
+                }
+            }
+        }
     };
 }
 
@@ -86,7 +112,7 @@ macro_rules! bus_message {
         { $($(#[$fmeta:meta])* pub $field:ident : $ty:ty),+ $(,)? }
     ) => {
         $(#[$meta])*
-        #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend, Serialize)]
+        #[derive(Debug, Default, Clone, Copy, PartialEq, ZeroCopySend, Serialize, Deserialize)]
         #[repr(C)]
         #[type_name($type_name)]
         pub struct $name {
@@ -244,6 +270,8 @@ code_enum! {
         Tee = 2,
         /// The extraction point B.
         Extraction = 3,
+        /// The insertion point A (the end of a return).
+        Insertion = 4,
     }
 }
 
@@ -685,6 +713,9 @@ pub const SAFETY_FLAG_ENCODER_DROPOUT: u32 = 1 << 8;
 pub const SAFETY_FLAG_ATTITUDE: u32 = 1 << 9;
 /// [`SafetyState::flags`] bit: remaining battery range below the way back plus margin.
 pub const SAFETY_FLAG_BATTERY: u32 = 1 << 10;
+/// [`SafetyState::flags`] bit: the watchdog asks the navigator to end the inspection and head
+/// for the nearer exit (`watchdog.on_battery = "return"`); latched until a new mission.
+pub const SAFETY_FLAG_RETURN: u32 = 1 << 11;
 
 /// [`ControllerStatus::flags`] bit: the attitude estimate was invalid (motors braked).
 pub const CONTROL_FLAG_ATTITUDE_INVALID: u8 = 1 << 0;
@@ -766,6 +797,9 @@ code_enum! {
         Failed = 7,
         /// Aborted by an operator: stopped stabilised.
         Aborted = 8,
+        /// Back at the insertion point A after a return (battery): stopped stabilised, the
+        /// inspection incomplete.
+        Returned = 9,
     }
 }
 

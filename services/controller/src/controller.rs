@@ -167,6 +167,9 @@ pub struct ControlOutput {
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct ActiveTurn {
     turn: Turn,
+    /// Passed backwards (a commanded speed < 0: a return): the bend is entered from its end,
+    /// and the rotation runs the other way about the same axis.
+    reverse: bool,
     entry_x_m: f64,
     config_index: u32,
     done: bool,
@@ -388,6 +391,7 @@ impl Controller {
         if usable {
             self.turn = Some(ActiveTurn {
                 turn,
+                reverse: nav.speed_m_s < 0.0,
                 entry_x_m: x,
                 config_index: nav.config_index,
                 done: false,
@@ -463,11 +467,14 @@ impl Controller {
         status.turn_target_rad = 0.0;
         if let Some(t) = self.turn.as_mut().filter(|t| !t.done) {
             let turn = t.turn;
-            let d = x - t.entry_x_m - turn.start_m;
+            // A bend's axis is the same in the frames before and after it, so a bend passed
+            // backwards is the same turn with the distance and the rotation counted negative.
+            let sign = if t.reverse { -1.0 } else { 1.0 };
+            let d = sign * (x - t.entry_x_m) - turn.start_m;
             let len = turn.length_m();
             let in_bend = d >= 0.0 && d < len;
             let past = d >= len;
-            let theta = turn.curvature() * d.clamp(0.0, len);
+            let theta = sign * turn.curvature() * d.clamp(0.0, len);
             q_ref = UnitQuaternion::from_scaled_axis(turn.axis() * theta);
             if in_bend {
                 w_ref = turn.axis() * (turn.curvature() * v);
@@ -479,7 +486,7 @@ impl Controller {
                     r,
                 ));
             }
-            let reached = twist_angle(&q_cur, &turn.axis());
+            let reached = sign * twist_angle(&q_cur, &turn.axis());
             let st = self
                 .check
                 .update(reached, turn.angle_rad, in_bend, past, dt);
@@ -487,7 +494,11 @@ impl Controller {
             status.turn_target_rad = turn.angle_rad as f32;
             if st == TurnStatus::Complete {
                 t.done = true;
-                let rot = turn.rotation();
+                let rot = if t.reverse {
+                    turn.rotation().inverse()
+                } else {
+                    turn.rotation()
+                };
                 self.frame *= rot;
                 frame_turn = Some(rot);
                 self.last_turn_index = Some(t.config_index);

@@ -13,7 +13,10 @@ use crate::MissionError;
 use crate::plan::{Maneuver, Stop, check_route, plan};
 use crate::text::fixed;
 
+mod exit;
 mod safety;
+use exit::ExitView;
+pub use exit::REVERSE_INDEX_BIT;
 pub use safety::SAFETY_STALE_NS;
 use safety::SafetyView;
 
@@ -133,6 +136,8 @@ enum Mode {
     Completed,
     Failed,
     Aborted,
+    /// Back at A after a return (battery).
+    Returned,
 }
 
 impl Mode {
@@ -148,7 +153,10 @@ impl Mode {
     }
 
     fn is_ended(self) -> bool {
-        matches!(self, Mode::Completed | Mode::Failed | Mode::Aborted)
+        matches!(
+            self,
+            Mode::Completed | Mode::Failed | Mode::Aborted | Mode::Returned
+        )
     }
 
     fn base_state(self) -> MissionState {
@@ -161,6 +169,7 @@ impl Mode {
             Mode::Completed => MissionState::Completed,
             Mode::Failed => MissionState::Failed,
             Mode::Aborted => MissionState::Aborted,
+            Mode::Returned => MissionState::Returned,
         }
     }
 }
@@ -170,21 +179,25 @@ impl Mode {
 struct Label {
     index: u32,
     end: bool,
+    insertion: bool,
 }
 
 fn label(stop: &Stop) -> Label {
     Label {
         index: stop.index,
         end: stop.is_end(),
+        insertion: stop.kind == ConfigKind::Insertion,
     }
 }
 
 impl fmt::Display for Label {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
-        if self.end {
+        if self.insertion {
+            f.write_str("A")
+        } else if self.end {
             f.write_str("B")
         } else {
-            write!(f, "CT{}", self.index + 1)
+            write!(f, "CT{}", (self.index & !REVERSE_INDEX_BIT) + 1)
         }
     }
 }
@@ -195,6 +208,7 @@ fn kind_word(kind: ConfigKind) -> &'static str {
         ConfigKind::Bend => "bend",
         ConfigKind::Tee => "tee",
         ConfigKind::Extraction => "end",
+        ConfigKind::Insertion => "insertion",
         ConfigKind::None => "none",
     }
 }
@@ -243,6 +257,11 @@ pub struct Navigator {
     status: MissionStatus,
     /// What the watchdog says (arming, recovery setpoints), and the pause it caused.
     safety: SafetyView,
+    /// Heading back to A (a battery return): `stops` is the way back in the mirrored
+    /// coordinate −s, so the travel, stop and steer logic runs unchanged; see `exit`.
+    reverse: bool,
+    /// The return the watchdog asked for.
+    exit: ExitView,
 }
 
 impl Navigator {
@@ -282,6 +301,8 @@ impl Navigator {
             pending_measure: None,
             status: MissionStatus::default(),
             safety: SafetyView::default(),
+            reverse: false,
+            exit: ExitView::default(),
         };
         nav.refresh_status(0);
         nav
@@ -331,6 +352,8 @@ impl Navigator {
         self.seeking = false;
         self.in_turn = false;
         self.pending_measure = None;
+        self.reverse = false;
+        self.exit = ExitView::default();
         self.last_s = 0.0;
         self.last_std = 0.0;
         self.target = self.first_target(0.0);
@@ -356,7 +379,7 @@ impl Navigator {
                 label(stop)
             ));
         } else {
-            self.detail = fixed(format_args!("paused at {:.2} m", self.last_s));
+            self.detail = fixed(format_args!("paused at {:.2} m", self.real_s()));
         }
         self.refresh_status(now_ns);
         Ok(())
@@ -377,7 +400,7 @@ impl Navigator {
             _ => {}
         }
         self.pause_held = false;
-        self.detail = fixed(format_args!("resumed at {:.2} m", self.last_s));
+        self.detail = fixed(format_args!("resumed at {:.2} m", self.real_s()));
         self.refresh_status(now_ns);
         Ok(())
     }
@@ -385,7 +408,7 @@ impl Navigator {
     /// Aborts the mission: phase 1 (stabilised) from now on, state Aborted.
     pub fn abort(&mut self, now_ns: u64) -> Result<(), MissionError> {
         self.check_running()?;
-        let s = self.last_s;
+        let s = self.real_s();
         self.end(Mode::Aborted, now_ns, format_args!("aborted at {s:.2} m"));
         self.refresh_status(now_ns);
         Ok(())
@@ -417,9 +440,17 @@ impl Navigator {
     }
 
     /// One step at the pose rate: the latest pose estimate and controller status, and the
-    /// current time `now_ns` (monotonic, ns). Does not allocate.
+    /// current time `now_ns` (monotonic, ns). Does not allocate, but for the one plan of the
+    /// way back when a return to A begins.
     pub fn step(&mut self, pose: &PoseEstimate, ctl: &ControllerStatus, now_ns: u64) -> NavOutput {
         let mut measure = self.pending_measure.take();
+        let mirrored;
+        let pose = if self.reverse {
+            mirrored = exit::mirror(pose);
+            &mirrored
+        } else {
+            pose
+        };
         let finite =
             pose.arc_length_m.is_finite() && pose.std_m.is_finite() && pose.speed_m_s.is_finite();
         let loc = pose.state.get();
@@ -434,6 +465,7 @@ impl Navigator {
             self.last_std = pose.std_m;
         }
         self.follow_safety(now_ns);
+        self.follow_exit(now_ns, &mut measure);
         let mut nav = match self.mode {
             Mode::Idle => self.command(Phase::Idle, 0.0, u32::MAX, now_ns),
             m if m.is_ended() => self.hold(now_ns),
@@ -649,8 +681,9 @@ impl Navigator {
                 approach = true;
                 self.mode = Mode::Travelling { approach };
                 self.detail = fixed(format_args!(
-                    "approaching {} (mark {mark:.2} m)",
-                    label(stop)
+                    "approaching {} (mark {:.2} m)",
+                    label(stop),
+                    self.dir() * mark
                 ));
             }
         }
@@ -665,11 +698,12 @@ impl Navigator {
                 correcting: false,
             };
             let stop = &self.stops[self.target];
+            let at = self.dir() * s;
             self.detail = if confident {
-                fixed(format_args!("stopping at {} ({s:.2} m)", label(stop)))
+                fixed(format_args!("stopping at {} ({at:.2} m)", label(stop)))
             } else {
                 fixed(format_args!(
-                    "stopping at {} ({s:.2} m), std {:.3} m",
+                    "stopping at {} ({at:.2} m), std {:.3} m",
                     label(stop),
                     pose.std_m
                 ))
@@ -743,7 +777,10 @@ impl Navigator {
             };
             return self.hold(now);
         }
-        if still || timed_out {
+        if (still || timed_out) && self.reverse {
+            // A stop on the way back only steadies the robot for the turn behind it.
+            self.mode = Mode::Dwelling { since_ns: now };
+        } else if still || timed_out {
             let stop = &self.stops[self.target];
             let elapsed_s = secs(now.saturating_sub(self.start_ns));
             self.records.push(StopRecord {
@@ -791,7 +828,13 @@ impl Navigator {
         if secs(now.saturating_sub(since_ns)) < stop.dwell_s {
             return self.hold(now);
         }
-        *measure = Some(self.measure_event(0, now));
+        if self.reverse {
+            if stop.is_end() {
+                return self.returned(now);
+            }
+        } else {
+            *measure = Some(self.measure_event(0, now));
+        }
         let stop = &self.stops[self.target];
         if stop.is_end() {
             let (s, std) = (self.last_s, self.last_std);
@@ -998,9 +1041,14 @@ impl Navigator {
     fn detail_travelling(&mut self) {
         let stop = &self.stops[self.target];
         self.detail = fixed(format_args!(
-            "travelling to {} (stop at {:.2} m)",
+            "{} to {} (stop at {:.2} m)",
+            if self.reverse {
+                "returning"
+            } else {
+                "travelling"
+            },
             label(stop),
-            stop.mark_m
+            self.dir() * stop.mark_m
         ));
     }
 
@@ -1038,10 +1086,11 @@ impl Navigator {
         let diameter_m = match (&self.route, phase) {
             (_, Phase::Idle) | (None, _) => 0.0,
             (Some(route), _) => {
-                let s = self.last_s.clamp(0.0, route.total_length_m());
+                let s = self.real_s().clamp(0.0, route.total_length_m());
                 route.diameter_at(s).unwrap_or(route.diameter_m())
             }
         };
+        let speed_m_s = if self.reverse { -speed_m_s } else { speed_m_s };
         NavCommand {
             header: Header {
                 stamp_ns: now,
@@ -1118,10 +1167,13 @@ impl Navigator {
         };
         let config_index = match self.mode {
             Mode::Idle => u32::MAX,
-            _ => self.stops.get(self.target).map_or(u32::MAX, |st| st.index),
+            _ => self
+                .stops
+                .get(self.target)
+                .map_or(u32::MAX, |st| st.index & !REVERSE_INDEX_BIT),
         };
         let progress = if route_length_m > 0.0 {
-            (self.last_s / route_length_m).clamp(0.0, 1.0)
+            (self.real_s() / route_length_m).clamp(0.0, 1.0)
         } else {
             0.0
         };
@@ -1130,7 +1182,7 @@ impl Navigator {
                 stamp_ns: now,
                 ..Header::default()
             },
-            arc_length_m: self.last_s,
+            arc_length_m: self.real_s(),
             route_length_m,
             elapsed_s,
             eta_s: self.eta_s(now),

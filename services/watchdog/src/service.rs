@@ -13,6 +13,9 @@ use pipebot_msgs::{
 
 use crate::watchdog::Watchdog;
 
+/// How often the watchdog reads iceoryx2's node list for dead nodes, ns (a directory scan).
+const NODE_SCAN_PERIOD_NS: u64 = 100_000_000;
+
 /// The watchdog with its bus ports.
 pub struct WatchdogService {
     wd: Watchdog,
@@ -28,6 +31,8 @@ pub struct WatchdogService {
     safety: Publisher<SafetyState>,
     last: SafetyState,
     publish_failures: u64,
+    iox_config: pipebot_bus::IceoryxConfig,
+    last_node_scan_ns: u64,
 }
 
 impl WatchdogService {
@@ -48,6 +53,8 @@ impl WatchdogService {
             safety: bus.publisher(&topics::SAFETY, source::id(source::WATCHDOG, 0))?,
             last: SafetyState::default(),
             publish_failures: 0,
+            iox_config: bus.iceoryx2_config().clone(),
+            last_node_scan_ns: 0,
         })
     }
 
@@ -95,6 +102,14 @@ impl WatchdogService {
         }
         while let Some(r) = self.range.receive_copy()? {
             self.wd.on_range(&r);
+        }
+        // iceoryx2's node list: a process killed outright leaves its node dead at once,
+        // before its heartbeat goes stale.
+        if now_ns.saturating_sub(self.last_node_scan_ns) >= NODE_SCAN_PERIOD_NS {
+            self.last_node_scan_ns = now_ns;
+            for n in pipebot_bus::dead_node_list(&self.iox_config) {
+                self.wd.on_dead_node(&n.name, &n.id, now_ns);
+            }
         }
         let s = self.wd.step(now_ns);
         if let Some(t) = self.wd.take_transition() {

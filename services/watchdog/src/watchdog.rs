@@ -11,8 +11,8 @@ use pipebot_msgs::{
     MotorCommand, Phase, PoseEstimate, RangeSample, RangeStatus, RecoveryStep,
     SAFETY_FLAG_ATTITUDE, SAFETY_FLAG_BATTERY, SAFETY_FLAG_COMPONENT_DEAD,
     SAFETY_FLAG_ENCODER_DROPOUT, SAFETY_FLAG_IMU_FAULT, SAFETY_FLAG_LINK_DOWN,
-    SAFETY_FLAG_MCU_RESET, SAFETY_FLAG_NO_PROGRESS, SAFETY_FLAG_RANGE_SILENT, SAFETY_FLAG_SLIP,
-    SAFETY_FLAG_STALL, SafetyMode, SafetyReason, SafetyState, WheelState,
+    SAFETY_FLAG_MCU_RESET, SAFETY_FLAG_NO_PROGRESS, SAFETY_FLAG_RANGE_SILENT, SAFETY_FLAG_RETURN,
+    SAFETY_FLAG_SLIP, SAFETY_FLAG_STALL, SafetyMode, SafetyReason, SafetyState, WheelState,
 };
 
 use crate::battery::BatteryMonitor;
@@ -57,7 +57,12 @@ pub struct WatchdogStats {
     pub safe_stops: u64,
     /// Entries into the fault mode.
     pub faults: u64,
+    /// Returns asked of the navigator (battery).
+    pub returns: u64,
 }
+
+/// Dead nodes remembered (their ids, so a node listed dead on every scan counts once).
+const MAX_DEAD_NODES: usize = 32;
 
 /// One failsafe condition the watchdog judges each step.
 #[derive(Debug, Clone, Copy)]
@@ -114,6 +119,10 @@ pub struct Watchdog {
     position_m: f64,
     flags: u32,
     latched_mission: Option<u32>,
+    /// Dead nodes of watched components seen in iceoryx2's node list: id, name, first seen.
+    dead_nodes: Vec<(String, String, u64)>,
+    /// The mission the battery failsafe asked to return (`on_battery = "return"`), latched.
+    returning: Option<u32>,
     transition: Option<Transition>,
     messages: [Option<String>; 16],
     stats: WatchdogStats,
@@ -162,6 +171,8 @@ impl Watchdog {
             position_m: f64::NAN,
             flags: 0,
             latched_mission: None,
+            returning: None,
+            dead_nodes: Vec::new(),
             transition: None,
             messages: Default::default(),
             stats: WatchdogStats::default(),
@@ -316,6 +327,9 @@ impl Watchdog {
             self.latched_mission = None;
             self.set(SafetyMode::Normal, SafetyReason::Operator, "new mission", 0);
         }
+        if self.returning.is_some_and(|id| id != m.mission_id) {
+            self.returning = None;
+        }
         self.mission = Some(*m);
     }
 
@@ -338,6 +352,23 @@ impl Watchdog {
             Some((_, last)) => *last = t,
             None => self.heartbeats.push((h.component, t)),
         }
+    }
+
+    /// A dead node seen in iceoryx2's node list at `now_ns` (`name`: the node's name, which
+    /// pipebot gives after the component; `id`: its unique id). A watched component whose
+    /// node died counts as dead from the first sighting until it beats again — a second
+    /// liveness signal beside the heartbeat, and the faster one after a SIGKILL.
+    pub fn on_dead_node(&mut self, name: &str, id: &str, now_ns: u64) {
+        if !self.cfg.components.iter().any(|c| c == name)
+            || self.dead_nodes.iter().any(|(i, _, _)| i == id)
+        {
+            return;
+        }
+        if self.dead_nodes.len() >= MAX_DEAD_NODES {
+            self.dead_nodes.remove(0);
+        }
+        self.dead_nodes
+            .push((id.to_owned(), name.to_owned(), now_ns));
     }
 
     /// Within the start-up grace: only before the first arming (a watchdog that has armed, or
@@ -404,7 +435,15 @@ impl Watchdog {
                     .find(|(n, _)| n.as_str() == name.as_str())
                     .map(|&(_, t)| t);
                 if stale(beat, c.heartbeat_timeout_s) {
-                    dead = Some(name.clone());
+                    dead = Some(format!("component {name} dead (no heartbeat)"));
+                    break;
+                }
+                let node_died = self
+                    .dead_nodes
+                    .iter()
+                    .any(|(_, n, seen)| n == name && beat.is_none_or(|b| b <= *seen));
+                if node_died {
+                    dead = Some(format!("component {name} dead (its node died)"));
                     break;
                 }
             }
@@ -443,7 +482,7 @@ impl Watchdog {
                 way_out.unwrap_or(0.0)
             )
         });
-        msg[7] = dead.map(|n| format!("component {n} dead"));
+        msg[7] = dead;
         let f = |flag, reason, action| Failsafe {
             flag,
             reason,
@@ -553,6 +592,7 @@ impl Watchdog {
         let mut flags = 0u32;
         let mut stop: Option<(SafetyReason, usize)> = None;
         let mut pause: Option<(SafetyReason, usize)> = None;
+        let mut go_back: Option<usize> = None;
         for (i, (fs, holds)) in checks.iter().enumerate() {
             if !holds {
                 continue;
@@ -561,8 +601,31 @@ impl Watchdog {
             match fs.action {
                 FailsafeAction::SafeStop if stop.is_none() => stop = Some((fs.reason, i)),
                 FailsafeAction::Pause if pause.is_none() => pause = Some((fs.reason, i)),
+                FailsafeAction::Return if go_back.is_none() => go_back = Some(i),
                 _ => {}
             }
+        }
+        // A return is asked once per mission and stays asked: the robot heading for the exit
+        // draws on, and the shortfall it answers only grows.
+        let mut new_return = None;
+        if let Some(i) = go_back
+            && self.returning.is_none()
+            && self.latched_mission.is_none()
+            && self.mission.is_some_and(|m| {
+                matches!(
+                    m.state.get(),
+                    Some(
+                        MissionState::Travelling | MissionState::Steering | MissionState::Dwelling
+                    )
+                )
+            })
+        {
+            self.returning = self.mission.map(|m| m.mission_id);
+            self.stats.returns += 1;
+            new_return = Some(self.messages[i].clone().unwrap_or_default());
+        }
+        if self.returning.is_some() {
+            flags |= SAFETY_FLAG_RETURN;
         }
         let stuck = self.pending_stuck.take();
         if let Some(s) = stuck {
@@ -651,6 +714,9 @@ impl Watchdog {
                 let detail = format!("{s} (attempt {})", self.recovery.attempt());
                 self.set(SafetyMode::Recovering, reason, &detail, flags);
             }
+        } else if let Some(why) = new_return {
+            let detail = format!("{why}: return to the nearer exit");
+            self.set(SafetyMode::Normal, SafetyReason::Battery, &detail, flags);
         } else if self.mode != SafetyMode::Normal {
             self.set(SafetyMode::Normal, SafetyReason::Nominal, "nominal", flags);
         }
@@ -866,5 +932,62 @@ mod tests {
         assert!(at >= 3000 * MS, "before the grace ended: {} ms", at / MS);
         assert_eq!(s.reason, SafetyReason::ComponentDead as u16);
         assert!(s.detail.as_str().contains("mcu"), "{}", s.detail.as_str());
+    }
+
+    #[test]
+    fn a_dead_node_is_a_dead_component_at_once_until_it_beats_again() {
+        let c = Config::default();
+        let mut w = Watchdog::new(&c);
+        w.on_link(&link(LinkState::Up));
+        let beat = |w: &mut Watchdog, name: &str, t: u64| {
+            let mut h = Heartbeat::default();
+            h.header.stamp_ns = t;
+            h.component = FixedStr::new(name);
+            w.on_heartbeat(&h);
+        };
+        let mut t = 0;
+        let mode_at = |w: &mut Watchdog, t: u64, nav_beats: bool| {
+            alive(w, t);
+            beat(w, "mcu", t);
+            if nav_beats {
+                beat(w, "navigation", t);
+            }
+            w.step(t)
+        };
+        while t < 4000 * MS {
+            t += 20 * MS;
+            let s = mode_at(&mut w, t, true);
+            assert_ne!(
+                s.mode.get(),
+                Some(SafetyMode::Fault),
+                "{}",
+                s.detail.as_str()
+            );
+        }
+        // Killed: no more beats; the node list shows it dead on the next scan.
+        let killed = t;
+        w.on_dead_node("health", "1", t); // not watched: ignored
+        w.on_dead_node("navigation", "2a", t);
+        t += 20 * MS;
+        let s = mode_at(&mut w, t, false);
+        assert_eq!(s.mode.get(), Some(SafetyMode::Fault));
+        assert_eq!(s.reason, SafetyReason::ComponentDead as u16);
+        assert!(
+            s.detail
+                .as_str()
+                .contains("navigation dead (its node died)"),
+            "{}",
+            s.detail.as_str()
+        );
+        assert!(((t - killed) as f64) < c.watchdog.heartbeat_timeout_s * 1e9);
+        // Restarted: it beats again; the old node, still listed, does not count twice.
+        t += 200 * MS;
+        w.on_dead_node("navigation", "2a", t);
+        let mut normal = false;
+        for _ in 0..100 {
+            t += 20 * MS;
+            normal |= mode_at(&mut w, t, true).mode.get() == Some(SafetyMode::Normal);
+        }
+        assert!(normal, "back to normal once it beats again");
     }
 }

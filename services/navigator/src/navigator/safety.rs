@@ -75,11 +75,18 @@ impl Navigator {
                     };
                     self.detail = fixed(format_args!(
                         "paused by the watchdog at {:.2} m: {why}",
-                        self.last_s
+                        self.real_s()
                     ));
                 }
             }
         }
+    }
+
+    /// The watchdog's latest sample if it is fresh.
+    pub(super) fn safety_fresh(&self, now: u64) -> Option<SafetyState> {
+        self.safety
+            .last
+            .filter(|s| now.saturating_sub(s.header.stamp_ns) <= SAFETY_STALE_NS)
     }
 
     /// Whether a fresh safety sample says the watchdog is recovering a stuck robot.

@@ -1,0 +1,400 @@
+//! Reading a recording: MCAP records → the time series the panels draw.
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+
+use mcap::read::{ChunkFlattener, Options};
+use mcap::records::Record;
+use pipebot_msgs::topics;
+use serde_json::Value;
+
+use super::PlotError;
+
+/// One plotted quantity: where it comes from and how it is read from a message's JSON.
+#[derive(Debug, Clone, Copy)]
+pub struct SeriesSpec {
+    /// Id used by the panels.
+    pub id: &'static str,
+    /// Topic (MCAP channel) it is read from.
+    pub topic: &'static str,
+    /// Legend label.
+    pub label: &'static str,
+    /// The field it is read from (JSON pointer, for the warning about missing fields).
+    pub field: &'static str,
+    /// The value in the panel's unit: `None` when the message lacks the field, NaN for "no
+    /// valid value in this sample" (a gap in the line).
+    pub extract: fn(&Value) -> Option<f64>,
+}
+
+fn num(v: &Value, pointer: &str) -> Option<f64> {
+    match v.pointer(pointer)? {
+        // serde_json writes NaN and infinities as null.
+        Value::Null => Some(f64::NAN),
+        x => x.as_f64(),
+    }
+}
+
+fn degrees(v: &Value, pointer: &str) -> Option<f64> {
+    num(v, pointer).map(f64::to_degrees)
+}
+
+/// The phase's integer code: the JSON carries the name (`"Track"`), or the number for a code
+/// the recording's writer did not know.
+fn phase_code(v: &Value) -> Option<f64> {
+    match v.pointer("/phase")? {
+        Value::String(s) => Some(
+            pipebot_msgs::Phase::ALL
+                .iter()
+                .find(|p| p.name() == s)
+                .map_or(f64::NAN, |p| *p as u8 as f64),
+        ),
+        x => x.as_f64(),
+    }
+}
+
+/// The range, NaN unless the measurement is valid (no echo is a gap, not a zero).
+fn valid_range(v: &Value) -> Option<f64> {
+    let r = num(v, "/range_m")?;
+    let valid = pipebot_msgs::RangeStatus::Valid.name();
+    Some(match v.pointer("/status") {
+        Some(Value::String(s)) if s == valid => r,
+        _ => f64::NAN,
+    })
+}
+
+/// Every series the panels can draw.
+pub const SERIES: &[SeriesSpec] = &[
+    SeriesSpec {
+        id: "phi",
+        topic: topics::ATTITUDE.name,
+        label: "φ",
+        field: "/phi_rad",
+        extract: |v| degrees(v, "/phi_rad"),
+    },
+    SeriesSpec {
+        id: "psi",
+        topic: topics::ATTITUDE.name,
+        label: "ψ",
+        field: "/psi_rad",
+        extract: |v| degrees(v, "/psi_rad"),
+    },
+    SeriesSpec {
+        id: "speed_odometry",
+        topic: topics::CONTROLLER_STATUS.name,
+        label: "odometry",
+        field: "/speed_m_s",
+        extract: |v| num(v, "/speed_m_s"),
+    },
+    SeriesSpec {
+        id: "speed_reference",
+        topic: topics::CONTROLLER_STATUS.name,
+        label: "reference",
+        field: "/speed_ref_m_s",
+        extract: |v| num(v, "/speed_ref_m_s"),
+    },
+    SeriesSpec {
+        id: "speed_localizer",
+        topic: topics::POSE.name,
+        label: "localizer",
+        field: "/speed_m_s",
+        extract: |v| num(v, "/speed_m_s"),
+    },
+    SeriesSpec {
+        id: "wheel1",
+        topic: topics::WHEELS.name,
+        label: "wheel 1",
+        field: "/speed_rad_s/0",
+        extract: |v| num(v, "/speed_rad_s/0"),
+    },
+    SeriesSpec {
+        id: "wheel2",
+        topic: topics::WHEELS.name,
+        label: "wheel 2",
+        field: "/speed_rad_s/1",
+        extract: |v| num(v, "/speed_rad_s/1"),
+    },
+    SeriesSpec {
+        id: "wheel3",
+        topic: topics::WHEELS.name,
+        label: "wheel 3",
+        field: "/speed_rad_s/2",
+        extract: |v| num(v, "/speed_rad_s/2"),
+    },
+    SeriesSpec {
+        id: "range",
+        topic: topics::RANGE.name,
+        label: "range",
+        field: "/range_m",
+        extract: valid_range,
+    },
+    SeriesSpec {
+        id: "arc_length",
+        topic: topics::POSE.name,
+        label: "arc length from A",
+        field: "/arc_length_m",
+        extract: |v| num(v, "/arc_length_m"),
+    },
+    SeriesSpec {
+        id: "distance_to_next",
+        topic: topics::POSE.name,
+        label: "to next configuration",
+        field: "/distance_to_next_m",
+        extract: |v| num(v, "/distance_to_next_m"),
+    },
+    SeriesSpec {
+        id: "phase",
+        topic: topics::CONTROLLER_STATUS.name,
+        label: "phase",
+        field: "/phase",
+        extract: phase_code,
+    },
+];
+
+/// The series with id `id`.
+pub fn series_spec(id: &str) -> Option<&'static SeriesSpec> {
+    SERIES.iter().find(|s| s.id == id)
+}
+
+/// One series read from a recording.
+#[derive(Debug, Clone, Default)]
+pub struct SeriesData {
+    /// (log time in host CLOCK_MONOTONIC ns, value) in time order; NaN marks a gap.
+    pub points: Vec<(u64, f64)>,
+}
+
+/// What `pipebot plot` read from a recording.
+#[derive(Debug, Default)]
+pub struct Recording {
+    series: BTreeMap<&'static str, SeriesData>,
+    /// Messages per topic.
+    messages: BTreeMap<String, u64>,
+    /// Metadata record `pipebot`.
+    metadata: BTreeMap<String, String>,
+    warnings: Vec<String>,
+}
+
+/// Counters of what could not be used, reported as warnings.
+#[derive(Default)]
+struct Skipped {
+    not_json: BTreeMap<String, u64>,
+    bad_json: BTreeMap<String, u64>,
+    unknown_channel: u64,
+    missing_field: BTreeMap<(&'static str, &'static str), u64>,
+}
+
+impl Recording {
+    /// Reads the MCAP file at `path`; a truncated or damaged file gives what precedes the
+    /// damage (everything up to the last complete chunk) and a warning.
+    pub fn read(path: &Path) -> Result<Self, PlotError> {
+        let buf = std::fs::read(path)
+            .map_err(|e| PlotError::Usage(format!("cannot read {}: {e}", path.display())))?;
+        Self::from_bytes(&buf).map_err(|e| PlotError::Usage(format!("{}: {e}", path.display())))
+    }
+
+    /// Reads a recording held in memory.
+    pub fn from_bytes(buf: &[u8]) -> Result<Self, String> {
+        if !buf.starts_with(mcap::MAGIC) {
+            return Err("not an MCAP file (no MCAP magic at its start)".into());
+        }
+        // A recorder killed by SIGKILL or a power loss leaves no footer and no end magic: read
+        // linearly up to where the file stops.
+        let complete = buf.len() >= 2 * mcap::MAGIC.len() && buf.ends_with(mcap::MAGIC);
+        let mut options = Options::ValidateChunkCrcs.into();
+        if !complete {
+            options |= Options::IgnoreEndMagic;
+        }
+        let reader = ChunkFlattener::new_with_options(buf, options)
+            .map_err(|e| format!("not a readable MCAP file: {e}"))?;
+        let mut rec = Recording::default();
+        let mut skipped = Skipped::default();
+        let mut channels: HashMap<u16, (String, bool)> = HashMap::new();
+        let mut total = 0u64;
+        let mut damage = None;
+        for record in reader {
+            match record {
+                Err(e) => {
+                    damage = Some(e.to_string());
+                    break;
+                }
+                Ok(Record::Channel(c)) => {
+                    let json = c.message_encoding == "json";
+                    channels.insert(c.id, (c.topic, json));
+                }
+                Ok(Record::Metadata(m)) if m.name == "pipebot" => rec.metadata = m.metadata,
+                Ok(Record::Message { header, data }) => {
+                    total += 1;
+                    let Some((topic, json)) = channels.get(&header.channel_id) else {
+                        skipped.unknown_channel += 1;
+                        continue;
+                    };
+                    *rec.messages.entry(topic.clone()).or_default() += 1;
+                    if !json {
+                        *skipped.not_json.entry(topic.clone()).or_default() += 1;
+                        continue;
+                    }
+                    let specs = SERIES.iter().filter(|s| s.topic == topic);
+                    if specs.clone().next().is_none() {
+                        continue; // a topic no panel draws
+                    }
+                    let value: Value = match serde_json::from_slice(&data) {
+                        Ok(v) => v,
+                        Err(_) => {
+                            *skipped.bad_json.entry(topic.clone()).or_default() += 1;
+                            continue;
+                        }
+                    };
+                    for spec in specs {
+                        match (spec.extract)(&value) {
+                            Some(y) => rec
+                                .series
+                                .entry(spec.id)
+                                .or_default()
+                                .points
+                                .push((header.log_time, y)),
+                            None => {
+                                *skipped
+                                    .missing_field
+                                    .entry((spec.topic, spec.field))
+                                    .or_default() += 1
+                            }
+                        }
+                    }
+                }
+                Ok(_) => {}
+            }
+        }
+        match (damage, complete) {
+            (Some(e), true) => rec.warnings.push(format!(
+                "damaged ({e}); plotting the {total} messages before the damage"
+            )),
+            (Some(_), false) | (None, false) => rec.warnings.push(format!(
+                "truncated (no MCAP footer: recorder killed or power lost?); plotting the \
+                 {total} messages up to its last complete chunk"
+            )),
+            (None, true) => {}
+        }
+        rec.report_skipped(&skipped);
+        for s in rec.series.values_mut() {
+            // Chunks hold messages in arrival order; stamps of different sources interleave.
+            s.points.sort_by_key(|p| p.0);
+        }
+        Ok(rec)
+    }
+
+    fn report_skipped(&mut self, s: &Skipped) {
+        for (topic, n) in &s.not_json {
+            self.warnings.push(format!(
+                "{n} messages on {topic} are not JSON-encoded; skipped"
+            ));
+        }
+        for (topic, n) in &s.bad_json {
+            self.warnings.push(format!(
+                "{n} messages on {topic} did not parse as JSON; skipped"
+            ));
+        }
+        if s.unknown_channel > 0 {
+            self.warnings.push(format!(
+                "{} messages on channels without a channel record; skipped",
+                s.unknown_channel
+            ));
+        }
+        for ((topic, field), n) in &s.missing_field {
+            self.warnings.push(format!(
+                "{n} messages on {topic} lack the field {field}; not plotted"
+            ));
+        }
+    }
+
+    /// Problems met while reading (truncation, skipped messages), one line each.
+    pub fn warnings(&self) -> &[String] {
+        &self.warnings
+    }
+
+    /// True when the series `id` has at least one sample.
+    pub fn has_series(&self, id: &str) -> bool {
+        self.series.get(id).is_some_and(|s| !s.points.is_empty())
+    }
+
+    /// The series `id`, if the recording has samples of it.
+    pub fn series(&self, id: &str) -> Option<&SeriesData> {
+        self.series.get(id).filter(|s| !s.points.is_empty())
+    }
+
+    /// Topics with messages in the recording, with their message counts.
+    pub fn topics(&self) -> Vec<String> {
+        self.messages
+            .iter()
+            .map(|(t, n)| format!("{t} ({n})"))
+            .collect()
+    }
+
+    /// Messages read on `topic`.
+    pub fn message_count(&self, topic: &str) -> u64 {
+        self.messages.get(topic).copied().unwrap_or(0)
+    }
+
+    /// `started_utc` of the recorder's `pipebot` metadata record, when present.
+    pub fn started_utc(&self) -> Option<&str> {
+        self.metadata.get("started_utc").map(String::as_str)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn every_series_reads_a_default_message_of_its_topic() {
+        use pipebot_msgs::*;
+        let json = |t: &str| -> Value {
+            match t {
+                "pipebot/attitude" => serde_json::to_value(Attitude::default()),
+                "pipebot/controller/status" => serde_json::to_value(ControllerStatus::default()),
+                "pipebot/pose" => serde_json::to_value(PoseEstimate::default()),
+                "pipebot/wheels" => serde_json::to_value(WheelState::default()),
+                "pipebot/range" => serde_json::to_value(RangeSample::default()),
+                other => panic!("no sample for {other}"),
+            }
+            .unwrap()
+        };
+        for s in SERIES {
+            assert!(
+                topics::by_name(s.topic).is_some(),
+                "{}: unknown topic {}",
+                s.id,
+                s.topic
+            );
+            let v = (s.extract)(&json(s.topic));
+            assert!(v.is_some(), "{}: field {} missing", s.id, s.field);
+        }
+        let status = ControllerStatus {
+            phase: Phase::Steer.into(),
+            ..Default::default()
+        };
+        assert_eq!(
+            phase_code(&serde_json::to_value(status).unwrap()),
+            Some(3.0)
+        );
+        let mut r = RangeSample {
+            range_m: 1.5,
+            status: RangeStatus::NoEcho.into(),
+            ..Default::default()
+        };
+        assert!(
+            valid_range(&serde_json::to_value(r).unwrap())
+                .unwrap()
+                .is_nan()
+        );
+        r.status = RangeStatus::Valid.into();
+        assert_eq!(valid_range(&serde_json::to_value(r).unwrap()), Some(1.5));
+    }
+
+    #[test]
+    fn not_mcap_is_refused() {
+        assert!(
+            Recording::from_bytes(b"hello")
+                .unwrap_err()
+                .contains("not an MCAP")
+        );
+    }
+}
