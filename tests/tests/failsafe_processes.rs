@@ -691,7 +691,7 @@ fn a_killed_controller_process_brakes_the_motors_and_its_restart_resumes_the_mis
         "SIGKILL left no dead node?"
     );
     // The watchdog sees the controller's node dead in iceoryx2's node list (scanned every
-    // 100 ms) — or, should a live participant's cleanup remove the node before a scan,
+    // 250 ms) — or, should a live participant's cleanup remove the node before a scan,
     // misses its heartbeat (0.5 s) — and the navigator pauses.
     w.until("Fault (component dead) and the mission paused", |w| {
         w.safety_since(kill_ns).any(|s| {

@@ -25,6 +25,7 @@
 //! cargo bench -p pipebot-mcu --bench latency            # 10 s per case, about 3 min
 //! PIPEBOT_BENCH_QUICK=1 cargo bench -p pipebot-mcu --bench latency   # 3 s per case
 //! cargo bench -p pipebot-mcu --bench latency -- diag    # recorder + 8 subscribers vs none
+//! PIPEBOT_BENCH_FIFO=1 cargo bench -p pipebot-mcu --bench latency   # measured threads SCHED_FIFO 80
 //! ```
 
 use std::hint::black_box;
@@ -62,6 +63,30 @@ fn unpin() {
         let _ = set.set(cpu);
     }
     let _ = sched_setaffinity(Pid::from_raw(0), &set);
+}
+
+/// With `PIPEBOT_BENCH_FIFO=1`, the measured threads run SCHED_FIFO at priority 80, as the
+/// installed configuration runs the driver thread (`realtime.driver_priority`); needs root or
+/// an RLIMIT_RTPRIO, else it says so once and runs normally.
+fn realtime() {
+    if std::env::var("PIPEBOT_BENCH_FIFO").is_ok_and(|v| v == "1") && !set_fifo(80) {
+        static WARNED: AtomicBool = AtomicBool::new(false);
+        if !WARNED.swap(true, Ordering::Relaxed) {
+            eprintln!("SCHED_FIFO refused (not root, no RLIMIT_RTPRIO): normal scheduling");
+        }
+    }
+}
+
+#[allow(unsafe_code)] // FFI: sched_setscheduler has no safe wrapper in libc or nix.
+fn set_fifo(priority: i32) -> bool {
+    let param = libc::sched_param {
+        sched_priority: priority,
+    };
+    // SAFETY: `param` is a valid sched_param that outlives the call; pid 0 is this thread.
+    // RESET_ON_FORK: threads it starts (the diagnostics) run normally.
+    unsafe {
+        libc::sched_setscheduler(0, libc::SCHED_FIFO | libc::SCHED_RESET_ON_FORK, &param) == 0
+    }
 }
 
 fn pin(cpu: usize) {
@@ -238,6 +263,7 @@ fn chain_on_this_thread(odr_hz: u32, secs: f64, diag: bool) -> Chain {
         .publisher(&topics::NAV, source::id(source::NAVIGATOR, 0))
         .expect("nav publisher");
     pin(MEASURED_CPU);
+    realtime();
     node.enable_probe(f64::from(odr_hz));
     let hold = |now| NavCommand {
         header: Header {
@@ -317,6 +343,7 @@ fn raw_wakeup(rate_hz: u32, secs: f64) -> Histogram<u64> {
         );
         thread::spawn(move || {
             pin(MEASURED_CPU);
+            realtime();
             let node = NodeBuilder::new()
                 .config(&config)
                 .create::<ipc::Service>()
@@ -370,6 +397,7 @@ fn raw_wakeup(rate_hz: u32, secs: f64) -> Histogram<u64> {
 fn raw_timer(rate_hz: u32, secs: f64) -> Histogram<u64> {
     thread::spawn(move || {
         pin(MEASURED_CPU);
+        realtime();
         let mut h = hist();
         let period = Duration::from_secs_f64(1.0 / f64::from(rate_hz));
         let end = Instant::now() + Duration::from_secs_f64(secs);

@@ -9,7 +9,10 @@
 //! `pipebot/link`. The attitude filter runs right behind the IMU driver on the same wake-up
 //! and publishes `pipebot/attitude`; with [`McuNode::with_controller`] the motion controller
 //! runs right behind it ([`pipebot_controller::ControllerService`]) and its motor command goes
-//! out through the safety gate in the same wake-up.
+//! out through the safety gate in the same wake-up — handed to the motor driver directly, and
+//! the wake-up's IMU sample, attitude, command and controller status published only once the
+//! motor frame is written, so the bus's per-subscriber deliveries (every diagnostic tool and
+//! the recorder add one) are not on the way from the IMU to the motors.
 //!
 //! The per-frame path allocates nothing and logs nothing: failures are counted
 //! ([`NodeCounters`]) and state changes are logged.
@@ -63,6 +66,10 @@ struct Devices {
     counters: NodeCounters,
     /// Read time of the bytes that delivered the last IMU burst of this wake-up, ns.
     imu_rx_ns: Option<u64>,
+    /// With the controller in this thread: the IMU sample and attitude of this wake-up,
+    /// published once the motor frame is written (see [`McuNode::step`]).
+    pending_imu: Option<ImuSample>,
+    pending_attitude: Option<Attitude>,
 }
 
 /// Where the driver thread's time goes, for the latency benchmark
@@ -137,9 +144,20 @@ impl Devices {
                 Message::ImuBurst(b) => {
                     self.imu_rx_ns = Some(ctx.now_ns);
                     if let Some(s) = self.imu.on_imu_burst(b, frame.time_us, ctx.clock) {
-                        publish(&mut self.imu_pub, s, &mut self.counters);
                         let a = self.attitude.update(&s);
-                        publish(&mut self.attitude_pub, a, &mut self.counters);
+                        if self.control.is_some() {
+                            // Held until the motor frame is out; an older one of the same
+                            // wake-up (bursts read together) goes out now, in order.
+                            if let Some(old) = self.pending_imu.replace(s) {
+                                publish(&mut self.imu_pub, old, &mut self.counters);
+                            }
+                            if let Some(old) = self.pending_attitude.replace(a) {
+                                publish(&mut self.attitude_pub, old, &mut self.counters);
+                            }
+                        } else {
+                            publish(&mut self.imu_pub, s, &mut self.counters);
+                            publish(&mut self.attitude_pub, a, &mut self.counters);
+                        }
                         if let Some(c) = self.control.as_mut()
                             && let Some(turn) = c.on_attitude(&s, &a, ctx.now_ns)
                         {
@@ -189,6 +207,21 @@ impl Devices {
     }
 }
 
+impl Devices {
+    /// Publishes what the wake-up held back for the motor frame's sake.
+    fn publish_pending(&mut self) {
+        if let Some(s) = self.pending_imu.take() {
+            publish(&mut self.imu_pub, s, &mut self.counters);
+        }
+        if let Some(a) = self.pending_attitude.take() {
+            publish(&mut self.attitude_pub, a, &mut self.counters);
+        }
+        if let Some(c) = self.control.as_mut() {
+            c.publish_pending();
+        }
+    }
+}
+
 fn publish<T: pipebot_msgs::BusMessage>(
     p: &mut Publisher<T>,
     sample: T,
@@ -203,7 +236,8 @@ fn publish<T: pipebot_msgs::BusMessage>(
 pub struct McuNode {
     link: SerialLink,
     devices: Devices,
-    commands: Subscriber<MotorCommand>,
+    /// Commands of a controller in another thread or process (`None`: it runs here).
+    commands: Option<Subscriber<MotorCommand>>,
     safety: Subscriber<SafetyState>,
     link_pub: Publisher<LinkStats>,
     outbox: Outbox,
@@ -266,9 +300,15 @@ impl McuNode {
         let control = match start {
             Some(start) => {
                 attitude.set_pipe_frame(start.inclination_rad, 0.0);
-                Some(ControllerService::new(bus, config, start)?)
+                let mut c = ControllerService::new(bus, config, start)?;
+                c.defer_publishing();
+                Some(c)
             }
             None => None,
+        };
+        let commands = match control {
+            Some(_) => None,
+            None => Some(bus.subscriber(&topics::MOTOR_CMD)?),
         };
         let devices = Devices {
             imu,
@@ -282,12 +322,14 @@ impl McuNode {
             control,
             counters: NodeCounters::default(),
             imu_rx_ns: None,
+            pending_imu: None,
+            pending_attitude: None,
         };
         let now = Instant::now();
         Ok(Self {
             link,
             devices,
-            commands: bus.subscriber(&topics::MOTOR_CMD)?,
+            commands,
             safety: bus.subscriber(&topics::SAFETY)?,
             link_pub: bus.publisher(&topics::LINK, source::id(source::LINK, 0))?,
             outbox: Outbox::new(),
@@ -328,7 +370,19 @@ impl McuNode {
         if let Ok(Some(s)) = self.safety.latest() {
             self.devices.motor.on_safety(&s, now_ns);
         }
-        if let Ok(Some(cmd)) = self.commands.latest() {
+        // The controller of this thread hands its command over directly (it publishes it
+        // after the motor frame is out); another one's comes over the bus.
+        let own = self
+            .devices
+            .control
+            .as_mut()
+            .and_then(ControllerService::take_command);
+        let cmd = match (own, self.commands.as_mut()) {
+            (Some(c), _) => Some(c),
+            (None, Some(sub)) => sub.latest().ok().flatten(),
+            (None, None) => None,
+        };
+        if let Some(cmd) = cmd {
             self.devices
                 .motor
                 .on_command(&cmd, now_ns, &mut self.outbox);
@@ -355,6 +409,7 @@ impl McuNode {
         if let (Some(probe), Some(rx), true) = (self.probe.as_deref_mut(), imu_rx, motor_frame) {
             probe.record(rx, pipebot_bus::monotonic_ns());
         }
+        self.devices.publish_pending();
 
         if self.link.state() == LinkState::Configuring
             && matches!(

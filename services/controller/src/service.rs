@@ -66,6 +66,11 @@ pub struct ControllerService {
     last_input_ns: Option<u64>,
     period_ns: u64,
     counters: ServiceCounters,
+    /// In the driver thread: the last output, held for [`ControllerService::take_command`]
+    /// and published by [`ControllerService::publish_pending`] after the motor frame is out.
+    deferred: bool,
+    pending: Option<(MotorCommand, ControllerStatus)>,
+    fresh: Option<MotorCommand>,
 }
 
 /// Why the service could not start.
@@ -104,7 +109,39 @@ impl ControllerService {
             last_input_ns: None,
             period_ns: (1e9 / config.control.rate_hz).round() as u64,
             counters: ServiceCounters::default(),
+            deferred: false,
+            pending: None,
+            fresh: None,
         })
+    }
+
+    /// Holds each output for the caller instead of publishing it at once (the driver thread:
+    /// it applies [`take_command`](Self::take_command) to the motor driver, writes the motor
+    /// frame, and only then publishes with [`publish_pending`](Self::publish_pending), so the
+    /// bus's per-subscriber deliveries are not on the way from the IMU to the motors).
+    pub fn defer_publishing(&mut self) {
+        self.deferred = true;
+    }
+
+    /// The newest command computed since the last call (deferred mode), for the motor driver.
+    pub fn take_command(&mut self) -> Option<MotorCommand> {
+        self.fresh.take()
+    }
+
+    /// Publishes the held output (deferred mode); nothing when none is held.
+    pub fn publish_pending(&mut self) {
+        if let Some((command, status)) = self.pending.take() {
+            self.send(command, status);
+        }
+    }
+
+    fn send(&mut self, command: MotorCommand, status: ControllerStatus) {
+        if self.commands.publish(command).is_err() {
+            self.counters.publish_failures += 1;
+        }
+        if self.status.publish(status).is_err() {
+            self.counters.publish_failures += 1;
+        }
     }
 
     /// The controller.
@@ -132,12 +169,16 @@ impl ControllerService {
         // by it), not the measurement's, which is older by the link's latency.
         let mut command = out.command;
         command.header.stamp_ns = now_ns;
-        if self.commands.publish(command).is_err() {
-            self.counters.publish_failures += 1;
+        if !self.deferred {
+            self.send(command, out.status);
+            return;
         }
-        if self.status.publish(out.status).is_err() {
-            self.counters.publish_failures += 1;
+        // Two steps in one wake-up (bursts read together): the older output goes out now, so
+        // none is lost.
+        if let Some((c, s)) = self.pending.replace((command, out.status)) {
+            self.send(c, s);
         }
+        self.fresh = Some(command);
     }
 
     /// An attitude estimate and the IMU sample it includes last (for the body rates) arrived

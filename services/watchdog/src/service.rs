@@ -14,7 +14,7 @@ use pipebot_msgs::{
 use crate::watchdog::Watchdog;
 
 /// How often the watchdog reads iceoryx2's node list for dead nodes, ns (a directory scan).
-const NODE_SCAN_PERIOD_NS: u64 = 100_000_000;
+const NODE_SCAN_PERIOD_NS: u64 = 250_000_000;
 
 /// The watchdog with its bus ports.
 pub struct WatchdogService {
