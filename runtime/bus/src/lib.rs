@@ -109,11 +109,32 @@ impl BusOptions {
         // iceoryx2 removes what processes killed by SIGKILL or power loss left behind when a
         // node is created or dropped; tools that may run as another user leave that to the
         // daemon.
+        // Connections a port keeps to publishers (clients, servers) that left while their
+        // samples were still queued: iceoryx2's default of 128 costs each subscriber 0.46 MB
+        // of private memory (3.6 kB per slot), 8 MB for the daemon's 17 subscribers; a port
+        // that reads its queue every period needs a few. Local to this process's ports.
+        config
+            .defaults
+            .publish_subscribe
+            .subscriber_expired_connection_buffer = EXPIRED_CONNECTIONS;
+        config
+            .defaults
+            .request_response
+            .client_expired_connection_buffer = EXPIRED_CONNECTIONS;
+        config
+            .defaults
+            .request_response
+            .server_expired_connection_buffer = EXPIRED_CONNECTIONS;
         config.global.node.cleanup_dead_nodes_on_creation = self.cleanup_dead_nodes;
         config.global.node.cleanup_dead_nodes_on_destruction = self.cleanup_dead_nodes;
         Ok(config)
     }
 }
+
+/// Expired connections (publishers that left with samples still queued) each port keeps
+/// readable until it drains them; beyond that the oldest one's samples are dropped (iceoryx2
+/// warns).
+pub const EXPIRED_CONNECTIONS: usize = 8;
 
 /// One participant on the pipebot bus: an iceoryx2 node with pipebot's settings.
 pub struct Bus {
