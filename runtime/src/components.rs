@@ -277,8 +277,8 @@ struct Health {
 
 impl Component for Health {
     fn run(&mut self, ctx: &mut Context) -> anyhow::Result<()> {
-        // Listing the topics opens every service: seconds apart, it costs ~0.1 % of a core.
-        let scan_every = Duration::from_secs(5);
+        // Listing the topics opens every service (~0.4 % of a core every 2 s): every 10 s.
+        let scan_every = Duration::from_secs(10);
         let mut last_scan: Option<std::time::Instant> = None;
         while !ctx.should_stop() {
             ctx.tick(ComponentState::Running);

@@ -134,7 +134,7 @@ impl BusOptions {
 /// Expired connections (publishers that left with samples still queued) each port keeps
 /// readable until it drains them; beyond that the oldest one's samples are dropped (iceoryx2
 /// warns).
-pub const EXPIRED_CONNECTIONS: usize = 8;
+pub const EXPIRED_CONNECTIONS: usize = 4;
 
 /// One participant on the pipebot bus: an iceoryx2 node with pipebot's settings.
 pub struct Bus {
