@@ -1,13 +1,21 @@
 //! The navigation component: the localizer (particle filter on the wheel odometry and the
-//! rangefinder) and the navigator (the mission) back to back in one thread, woken by the
-//! wheel reports. They share the mission's route: a mission started over
-//! `pipebot/mission/control` with another route file re-creates the filter on it.
+//! rangefinder) and the navigator (the mission) back to back in one thread, stepped at
+//! `localizer.rate_hz` (50 Hz). Each step takes the wheel reports queued since the last one as
+//! one prediction (the filter's odometry noise is a random walk, so the sum of four 5 ms
+//! deltas is the same prediction as four), then the range reports, then publishes one pose
+//! and steps the navigator. Woken by every 200 Hz wheel report instead, the thread cost three
+//! times the CPU (`cargo bench -p pipebot --bench resources`) for a pose no consumer needs at
+//! that rate: the controller runs on the IMU and the wheels in the driver thread, and the
+//! navigator's decisions move the robot by millimetres in 20 ms. The lockstep simulation
+//! steps its navigation at the same rate. Both share the mission's route: a mission started
+//! over `pipebot/mission/control` with another route file re-creates the filter on it.
 
 use std::sync::Arc;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
+use pipebot_bus::{BusError, Subscriber};
 use pipebot_localizer::{ParticleFilter, WheelOdometry};
-use pipebot_msgs::{ComponentState, PoseEstimate, source, topics};
+use pipebot_msgs::{ComponentState, PoseEstimate, RangeSample, WheelState, source, topics};
 use pipebot_navigator::NavigatorService;
 use pipebot_route::RouteMap;
 
@@ -21,6 +29,68 @@ const SONAR_HALF_ANGLE_DEG: f64 = 7.5;
 /// follows the watchdog (pauses on its fault, resumes after it) and its status stays true.
 const SILENT_STEP_NS: u64 = 100_000_000;
 
+/// Range reports one step takes (the `pipebot/range` queue holds 8; more wait for the next).
+const RANGE_BATCH: usize = 8;
+
+/// Feeds the reports queued since the last step to the filter in stamp order: the odometry
+/// up to each echo as one prediction, then the echo, then the rest of the odometry. Taken in
+/// two batches instead (all odometry, then the echoes), each echo meets particles moved on by
+/// up to a step's travel and pulls the estimate back by it: the real-time mission's stops at
+/// a wall came out 5–10 mm further than the lockstep's. Returns whether the filter changed.
+/// With no filter (no mission) the reports are only consumed.
+fn take_reports(
+    mut filter: Option<&mut ParticleFilter>,
+    odometry: &mut WheelOdometry,
+    wheels: &mut Subscriber<WheelState>,
+    range: &mut Subscriber<RangeSample>,
+) -> Result<bool, BusError> {
+    let mut echoes = [RangeSample::default(); RANGE_BATCH];
+    let mut n_echoes = 0;
+    while n_echoes < RANGE_BATCH
+        && let Some(r) = range.receive_copy()?
+    {
+        echoes[n_echoes] = r;
+        n_echoes += 1;
+    }
+    let mut next_echo = 0;
+    let mut travelled: Option<(f64, u64)> = None;
+    let mut changed = false;
+    while let Some(w) = wheels.receive_copy()? {
+        while next_echo < n_echoes && echoes[next_echo].header.stamp_ns <= w.header.stamp_ns {
+            changed |= predict(filter.as_deref_mut(), &mut travelled);
+            if let Some(f) = filter.as_deref_mut() {
+                f.update_range(&echoes[next_echo]);
+                changed = true;
+            }
+            next_echo += 1;
+        }
+        if let Some(d) = odometry.delta_m(&w) {
+            let sum = travelled.map_or(0.0, |(m, _)| m);
+            travelled = Some((sum + d, w.header.stamp_ns));
+        }
+    }
+    changed |= predict(filter.as_deref_mut(), &mut travelled);
+    for echo in &echoes[next_echo..n_echoes] {
+        if let Some(f) = filter.as_deref_mut() {
+            f.update_range(echo);
+            changed = true;
+        }
+    }
+    Ok(changed)
+}
+
+/// The odometry gathered so far (distance, m; stamp of its last report, ns) as one
+/// prediction; whether there was any.
+fn predict(filter: Option<&mut ParticleFilter>, travelled: &mut Option<(f64, u64)>) -> bool {
+    match (filter, travelled.take()) {
+        (Some(f), Some((d, stamp_ns))) => {
+            f.predict(d, stamp_ns);
+            true
+        }
+        _ => false,
+    }
+}
+
 /// Localizer and navigator in one thread.
 pub struct Navigation {
     /// The configured route (mission autostart), if any.
@@ -32,7 +102,7 @@ impl Component for Navigation {
         let config = ctx.config().clone();
         let bus = ctx.bus();
         let mut svc = NavigatorService::new(bus, &config)?;
-        let mut wheels = bus.subscriber_with_wakeup(&topics::WHEELS)?;
+        let mut wheels = bus.subscriber(&topics::WHEELS)?;
         let mut range = bus.subscriber(&topics::RANGE)?;
         let mut pose_pub = bus.publisher(&topics::POSE, source::id(source::LOCALIZER, 0))?;
         let filter_for = |r: &RouteMap| {
@@ -57,8 +127,13 @@ impl Component for Navigation {
         let mut publish_failures = 0u64;
         let mut last_pose: Option<PoseEstimate> = None;
         let mut last_step_ns = 0u64;
+        let period = Duration::from_secs_f64(1.0 / config.localizer.rate_hz);
+        let mut next_step = Instant::now();
         while !ctx.should_stop() {
-            wheels.wait(Duration::from_millis(20))?;
+            // A late step is not caught up with a burst: the queued reports are one batch.
+            let now = Instant::now();
+            next_step = (next_step + period).max(now);
+            std::thread::sleep(next_step - now);
             let now = pipebot_bus::monotonic_ns();
             svc.poll(now);
             let status = svc.navigator().status();
@@ -72,20 +147,9 @@ impl Component for Navigation {
                     "localizer set up on the mission's route"
                 );
             }
-            let mut poses: [Option<PoseEstimate>; 2] = [None, None];
-            while let Some(w) = wheels.receive_copy()? {
-                if let (Some(f), Some(d)) = (filter.as_mut(), odometry.delta_m(&w)) {
-                    f.predict(d, w.header.stamp_ns);
-                    poses[0] = Some(f.estimate_wall_relative());
-                }
-            }
-            while let Some(r) = range.receive_copy()? {
-                if let Some(f) = filter.as_mut() {
-                    f.update_range(&r);
-                    poses[1] = Some(f.estimate_wall_relative());
-                }
-            }
-            for pose in poses.into_iter().flatten() {
+            let stepped = take_reports(filter.as_mut(), &mut odometry, &mut wheels, &mut range)?;
+            if stepped && let Some(f) = filter.as_ref() {
+                let pose = f.estimate_wall_relative();
                 if pose_pub.publish(pose).is_err() {
                     publish_failures += 1;
                 }
@@ -110,5 +174,107 @@ impl Component for Navigation {
             tracing::warn!(publish_failures, "pose samples not published");
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pipebot_bus::{Bus, BusOptions};
+    use pipebot_config::Config;
+    use pipebot_msgs::RangeStatus;
+
+    fn filter(config: &Config, route: &RouteMap) -> ParticleFilter {
+        ParticleFilter::new(
+            route.clone(),
+            &config.localizer,
+            SONAR_HALF_ANGLE_DEG.to_radians(),
+            config.sonar.max_range_m,
+        )
+    }
+
+    fn wheel(k: u32, config: &Config) -> WheelState {
+        let mut w = WheelState::default();
+        w.header.stamp_ns = u64::from(k) * 5_000_000;
+        // 1 cm per report on every wheel.
+        w.angle_rad = [f64::from(k) * 0.01 / config.robot.wheel_radius_m; 3];
+        w
+    }
+
+    #[test]
+    fn an_echo_meets_the_odometry_up_to_its_own_stamp() {
+        let dir = tempfile::tempdir().unwrap();
+        let bus = Bus::open(&BusOptions {
+            root: Some(dir.path().join("bus")),
+            prefix: Some(format!("pbnav{}_", std::process::id())),
+            ..BusOptions::new("nav")
+        })
+        .unwrap();
+        let config = Config::default();
+        let route =
+            RouteMap::from_toml_str(include_str!("../../deploy/routes/default.toml"), "default")
+                .unwrap();
+        let mut wheels = bus.subscriber(&topics::WHEELS).unwrap();
+        let mut range = bus.subscriber(&topics::RANGE).unwrap();
+        let mut wheels_pub = bus
+            .publisher(&topics::WHEELS, source::id(source::MOTOR, 0))
+            .unwrap();
+        let mut range_pub = bus
+            .publisher(&topics::RANGE, source::id(source::HCSR04, 0))
+            .unwrap();
+        // Reports at 0, 5, 10, 15, 20 ms and an echo at 12 ms, queued as in one step.
+        let reports: Vec<WheelState> = (0..5).map(|k| wheel(k, &config)).collect();
+        let mut echo = RangeSample {
+            range_m: 2.0,
+            status: RangeStatus::Valid.into(),
+            ..RangeSample::default()
+        };
+        echo.header.stamp_ns = 12_000_000;
+        for w in &reports {
+            wheels_pub.publish(*w).unwrap();
+        }
+        range_pub.publish(echo).unwrap();
+
+        let mut under_test = filter(&config, &route);
+        let mut odometry = WheelOdometry::from_robot(&config.robot);
+        assert!(
+            take_reports(
+                Some(&mut under_test),
+                &mut odometry,
+                &mut wheels,
+                &mut range
+            )
+            .unwrap()
+        );
+        assert!(
+            wheels.receive_copy().unwrap().is_none() && range.receive_copy().unwrap().is_none()
+        );
+
+        // By hand: the odometry to 10 ms, the echo, the odometry to 20 ms.
+        let deltas: Vec<f64> = {
+            let mut o = WheelOdometry::from_robot(&config.robot);
+            reports.iter().map(|w| o.delta_m(w).unwrap()).collect()
+        };
+        let mut in_order = filter(&config, &route);
+        in_order.predict(deltas[..3].iter().fold(0.0, |s, d| s + d), 10_000_000);
+        in_order.update_range(&echo);
+        in_order.predict(deltas[3..].iter().fold(0.0, |s, d| s + d), 20_000_000);
+        // And as two batches, the order this replaced.
+        let mut batched = filter(&config, &route);
+        batched.predict(deltas.iter().fold(0.0, |s, d| s + d), 20_000_000);
+        batched.update_range(&echo);
+
+        let got = under_test.estimate_wall_relative();
+        let want = in_order.estimate_wall_relative();
+        let other = batched.estimate_wall_relative();
+        assert_eq!(
+            (got.arc_length_m, got.std_m),
+            (want.arc_length_m, want.std_m)
+        );
+        assert_ne!(
+            (got.arc_length_m, got.std_m),
+            (other.arc_length_m, other.std_m),
+            "the test cannot tell the orders apart"
+        );
     }
 }

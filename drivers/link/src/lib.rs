@@ -8,10 +8,10 @@
 //! * [`ClockSync`]: maps the MCU's µs stamps to host `CLOCK_MONOTONIC` ns (offset and drift
 //!   from min-delay heartbeat round trips, least squares; see its module docs). It is the
 //!   [`TimeBase`](pipebot_wire::TimeBase) the device drivers stamp their samples with.
-//! * [`SerialLink`]: the I/O shell over `tokio-serial` on a current-thread tokio runtime of its
-//!   own. The real-time thread calls its blocking [`SerialLink::poll`], which waits for bytes
-//!   or a deadline, so the whole chain costs one wake-up per IMU frame (DESIGN.md, latency
-//!   budget). It reopens a lost port with exponential backoff, forever.
+//! * [`SerialLink`]: the I/O shell over a port opened with `tokio-serial`. The real-time
+//!   thread calls its blocking [`SerialLink::poll`], which sleeps in one `ppoll(2)` until bytes
+//!   come or a deadline, so the whole chain costs one wake-up per IMU frame (DESIGN.md, latency
+//!   budget) and two system calls (the poll and the read) before the frame is decoded. It reopens a lost port with exponential backoff, forever.
 //!
 //! All times are host `CLOCK_MONOTONIC` in ns ([`monotonic_ns`]) unless a name says µs.
 //!
@@ -55,7 +55,7 @@
 //!     }
 //! }
 //! ```
-#![forbid(unsafe_code)]
+#![deny(unsafe_code)]
 
 mod clock_sync;
 mod core;

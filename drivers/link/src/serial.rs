@@ -1,16 +1,14 @@
-//! The I/O shell: owns the serial port on a current-thread tokio runtime and drives a
-//! [`LinkCore`].
+//! The I/O shell: owns the serial port (opened through `tokio-serial`) and drives a
+//! [`LinkCore`], sleeping in `ppoll(2)` on the port between frames.
 
-use std::future::Future;
 use std::io;
-use std::pin::Pin;
-use std::task::Poll;
+use std::os::fd::{AsRawFd, BorrowedFd};
 use std::time::{Duration, Instant};
 
 use pipebot_config::LinkConfig;
 use pipebot_msgs::{LinkState, LinkStats};
 use pipebot_wire::Message;
-use tokio::io::{AsyncRead, AsyncWrite, ReadBuf};
+use rustix::event::{PollFd, PollFlags, Timespec};
 use tokio_serial::{DataBits, FlowControl, Parity, SerialStream, StopBits};
 
 use crate::clock_sync::ClockSync;
@@ -24,7 +22,8 @@ pub const RX_CHUNK_LEN: usize = 1024;
 /// The serial link: opens the configured port (8N1, no flow control, exclusive, the
 /// configured baud), keeps it open, and reopens it with exponential backoff after it went
 /// away, never giving up. Owned by the real-time thread, which calls [`poll`](Self::poll);
-/// that thread must not itself run inside a tokio runtime (the link blocks on its own). `Send`:
+/// that thread must not itself run inside a tokio runtime (the port is registered with one of
+/// the link's own, which tokio-serial needs to open it; the waiting is a plain `ppoll`). `Send`:
 /// it may be built elsewhere and moved to that thread.
 #[derive(Debug)]
 pub struct SerialLink {
@@ -41,19 +40,11 @@ pub struct SerialLink {
     pending_loss: Option<String>,
 }
 
-enum Wait {
-    Read(usize),
-    Wrote(usize),
-    Timeout,
-    Error(io::Error),
-}
-
 impl SerialLink {
     /// A link for `cfg`, in state `Down`; the first [`poll`](Self::poll) opens the port.
     pub fn new(cfg: &LinkConfig) -> Result<Self, LinkError> {
         let rt = tokio::runtime::Builder::new_current_thread()
             .enable_io()
-            .enable_time()
             .build()
             .map_err(|e| LinkError::Runtime(e.to_string()))?;
         let backoff_initial = Duration::from_millis(cfg.reconnect_backoff_ms.max(1));
@@ -73,7 +64,7 @@ impl SerialLink {
     }
 
     /// Runs the link until bytes arrived and were handled, or until `until`, whichever comes
-    /// first (the deadline is met to tokio's 1 ms timer resolution). Opens or reopens the port
+    /// first (the deadline is met to the µs: `ppoll(2)`). Opens or reopens the port
     /// when due, feeds received bytes to the core (events go to `on_event`, which may queue
     /// messages in [`LinkCtx::outbox`] and stamp samples with [`LinkCtx::clock`]), runs the
     /// handshake and heartbeat timers and writes pending bytes. Returns the bytes received.
@@ -112,17 +103,27 @@ impl SerialLink {
             let wake = now
                 .checked_add(to_timer)
                 .map_or(until, |timer| until.min(timer));
-            match wait(&self.rt, port, &mut self.rx, self.core.tx_pending(), wake) {
-                Wait::Read(0) => self.lost("hangup".to_owned(), on_event),
-                Wait::Read(n) => {
-                    let now_ns = monotonic_ns();
-                    self.core.receive(&self.rx[..n], now_ns, on_event);
-                    received += n;
+            let want_write = !self.core.tx_pending().is_empty();
+            match wait(port, want_write, wake) {
+                Ok(Ready { readable, writable }) => {
+                    if writable {
+                        self.write_pending(on_event);
+                    }
+                    if readable && let Some(port) = self.port.as_mut() {
+                        match port.try_read(&mut self.rx) {
+                            Ok(0) => self.lost("hangup".to_owned(), on_event),
+                            Ok(n) => {
+                                let now_ns = monotonic_ns();
+                                self.core.receive(&self.rx[..n], now_ns, on_event);
+                                received += n;
+                            }
+                            Err(e) if is_transient(&e) => {}
+                            Err(e) => self.lost(e.to_string(), on_event),
+                        }
+                    }
                 }
-                Wait::Wrote(n) => self.core.tx_consume(n),
-                Wait::Timeout => {}
-                Wait::Error(e) if is_transient(&e) => {}
-                Wait::Error(e) => self.lost(e.to_string(), on_event),
+                Err(e) if is_transient(&e) => {}
+                Err(e) => self.lost(e.to_string(), on_event),
             }
         }
     }
@@ -242,37 +243,45 @@ impl SerialLink {
     }
 }
 
-/// Waits until the port is readable (and reads), takes pending bytes (if any), or `wake`.
-fn wait(
-    rt: &tokio::runtime::Runtime,
-    port: &mut SerialStream,
-    rx: &mut [u8],
-    tx: &[u8],
-    wake: Instant,
-) -> Wait {
-    rt.block_on(async {
-        let sleep = tokio::time::sleep_until(tokio::time::Instant::from_std(wake));
-        tokio::pin!(sleep);
-        std::future::poll_fn(|cx| {
-            if !tx.is_empty() {
-                match Pin::new(&mut *port).poll_write(cx, tx) {
-                    Poll::Ready(Ok(n)) => return Poll::Ready(Wait::Wrote(n)),
-                    Poll::Ready(Err(e)) => return Poll::Ready(Wait::Error(e)),
-                    Poll::Pending => {}
-                }
-            }
-            let mut buf = ReadBuf::new(&mut *rx);
-            match Pin::new(&mut *port).poll_read(cx, &mut buf) {
-                Poll::Ready(Ok(())) => return Poll::Ready(Wait::Read(buf.filled().len())),
-                Poll::Ready(Err(e)) => return Poll::Ready(Wait::Error(e)),
-                Poll::Pending => {}
-            }
-            match sleep.as_mut().poll(cx) {
-                Poll::Ready(()) => Poll::Ready(Wait::Timeout),
-                Poll::Pending => Poll::Pending,
-            }
-        })
-        .await
+/// What the port is ready for after a [`wait`].
+struct Ready {
+    readable: bool,
+    writable: bool,
+}
+
+/// Sleeps in one `ppoll(2)` until the port is readable (or hung up, or in error: the read
+/// that follows reports it), writable when `want_write`, or `wake` (µs resolution). One
+/// system call per wake-up, and the read that follows is the only other one: the port's
+/// descriptor is level-triggered here, so nothing has to be drained to `EAGAIN` as with
+/// tokio's edge-triggered readiness (measured: a third of the driver thread's CPU went to
+/// the runtime's `block_on`, its timer wheel and the extra `epoll_wait`/`read` calls). A
+/// signal interrupting the sleep is a spurious wake-up (`Interrupted`, transient).
+#[allow(unsafe_code)] // tokio-serial's port is `AsRawFd` only; rustix's poll takes a `BorrowedFd`.
+fn wait(port: &SerialStream, want_write: bool, wake: Instant) -> io::Result<Ready> {
+    let left = wake.saturating_duration_since(Instant::now());
+    let timeout = Timespec {
+        tv_sec: left.as_secs().try_into().unwrap_or(i64::MAX),
+        tv_nsec: left.subsec_nanos().into(),
+    };
+    let mut flags = PollFlags::IN;
+    if want_write {
+        flags |= PollFlags::OUT;
+    }
+    // SAFETY: the descriptor belongs to `port`, which is borrowed for this whole function and
+    // so stays open while `fd` is used; `fd` does not outlive it.
+    let fd = unsafe { BorrowedFd::borrow_raw(port.as_raw_fd()) };
+    let mut fds = [PollFd::from_borrowed_fd(fd, flags)];
+    let n = rustix::event::poll(&mut fds, Some(&timeout))?;
+    if n == 0 {
+        return Ok(Ready {
+            readable: false,
+            writable: false,
+        });
+    }
+    let got = fds[0].revents();
+    Ok(Ready {
+        readable: got.intersects(PollFlags::IN | PollFlags::HUP | PollFlags::ERR),
+        writable: want_write && got.contains(PollFlags::OUT),
     })
 }
 

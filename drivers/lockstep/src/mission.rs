@@ -293,6 +293,9 @@ impl MissionSim {
         let mut stops = Vec::new();
         let (mut outside, mut poses) = (0u64, 0u64);
         let dt = 1.0 / self.config.control.rate_hz;
+        let nav_period_s = 1.0 / self.config.localizer.rate_hz;
+        let mut next_nav_s = t0;
+        let (mut odometry_m, mut odometry_new) = (0.0, false);
         self.guard = opts.watchdog.then(|| {
             let mut g = Guard::new(&self.config);
             g.start((t0 * 1e9) as u64);
@@ -339,22 +342,43 @@ impl MissionSim {
                 .odometry
                 .delta_from_angles(self.cl.encoder_angles_rad())
             {
-                self.localizer.predict(d, t_ns);
+                odometry_m += d;
+                odometry_new = true;
             }
             if t >= self.next_range_s {
                 self.next_range_s += self.range_period_s;
                 let r = self.range_sample(t_ns);
+                // In stamp order, as the daemon's navigation step takes its batch: the
+                // odometry up to the echo, then the echo.
+                if odometry_new {
+                    self.localizer.predict(odometry_m, t_ns);
+                    (odometry_m, odometry_new) = (0.0, false);
+                }
                 self.localizer.update_range(&r);
                 if let Some(g) = &mut self.guard {
                     g.on_range(&r);
                 }
             }
+            if let Some(g) = &mut self.guard
+                && let Some(safety) = g.step(t_ns, &mut self.cl)
+            {
+                self.nav.on_safety(&safety);
+            }
+            // The navigation thread's step (`localizer.rate_hz`): as in the daemon, the wheel
+            // reports since the last echo are one prediction, then one estimate and one
+            // navigator step.
+            if t + 0.5 * dt < next_nav_s {
+                observe(self);
+                continue;
+            }
+            next_nav_s += nav_period_s;
+            if odometry_new {
+                self.localizer.predict(odometry_m, t_ns);
+                (odometry_m, odometry_new) = (0.0, false);
+            }
             self.pose = self.localizer.estimate_wall_relative();
             if let Some(g) = &mut self.guard {
                 g.on_pose(&self.pose);
-                if let Some(safety) = g.step(t_ns, &mut self.cl) {
-                    self.nav.on_safety(&safety);
-                }
             }
             let truth_map = map_truth_m(self.cl.plant());
             poses += 1;

@@ -57,12 +57,21 @@ impl<T: BusMessage> Publisher<T> {
     /// Publishes `msg` with the next sequence number and this publisher's source; the caller
     /// sets `header.stamp_ns` (the measurement time). Returns the sequence number used.
     pub fn publish(&mut self, mut msg: T) -> Result<u64, BusError> {
-        let seq = self.seq;
-        {
-            let h = msg.header_mut();
-            h.seq = seq;
-            h.source = self.source;
-        }
+        let h = msg.header_mut();
+        h.seq = self.seq;
+        h.source = self.source;
+        self.send(msg)
+    }
+
+    /// Publishes `msg` with its header exactly as given (stamp, sequence number and source):
+    /// for `pipebot replay`, which reproduces a recording sample for sample on a bus of its
+    /// own. Returns the sample's sequence number.
+    pub fn publish_verbatim(&mut self, msg: T) -> Result<u64, BusError> {
+        self.send(msg)
+    }
+
+    fn send(&mut self, msg: T) -> Result<u64, BusError> {
+        let seq = msg.header().seq;
         let sent = self
             .port
             .loan_uninit()
@@ -73,29 +82,6 @@ impl<T: BusMessage> Publisher<T> {
                 self.seq += 1;
                 // A failed notify loses a wake-up, not the sample: the listener's next wake
                 // (next sample or its own tick) still finds it.
-                let _ = self.notifier.notify();
-                Ok(seq)
-            }
-            Err(e) => {
-                self.send_failures += 1;
-                Err(BusError::iox(format!("send on {}", self.topic), e))
-            }
-        }
-    }
-
-    /// Publishes `msg` with its header exactly as given (stamp, sequence number and source):
-    /// for `pipebot replay`, which reproduces a recording sample for sample on a bus of its
-    /// own. Returns the sample's sequence number.
-    pub fn publish_verbatim(&mut self, msg: T) -> Result<u64, BusError> {
-        let seq = msg.header().seq;
-        let sent = self
-            .port
-            .loan_uninit()
-            .map_err(|e| e.into())
-            .and_then(|s| s.write_payload(msg).send());
-        match sent {
-            Ok(_) => {
-                self.seq += 1;
                 let _ = self.notifier.notify();
                 Ok(seq)
             }

@@ -2,7 +2,7 @@
 
 use std::time::Duration;
 
-use iceoryx2::port::listener::Listener;
+use iceoryx2::port::listener::{Listener, ListenerWaitError};
 use iceoryx2::port::subscriber::{Subscriber as IoxSubscriber, SubscriberCreateError};
 use iceoryx2::prelude::*;
 use iceoryx2::sample::Sample;
@@ -107,10 +107,15 @@ impl<T: BusMessage> Subscriber<T> {
             });
         };
         let mut woken = false;
-        listener
-            .timed_wait(|_| woken = true, timeout)
-            .map_err(|e| BusError::iox(format!("wait on {}", self.topic), e))?;
-        Ok(woken)
+        match listener.timed_wait(|_| woken = true, timeout) {
+            Ok(_) => Ok(woken),
+            // A signal delivered to this thread (a debugger or strace attaching, SIGSTOP and
+            // SIGCONT from job control) ends the sleep early: a spurious wake-up, not a fault.
+            // It used to fail the component (found with strace: 3 restarts, then the daemon
+            // gave up).
+            Err(ListenerWaitError::InterruptSignal) => Ok(false),
+            Err(e) => Err(BusError::iox(format!("wait on {}", self.topic), e)),
+        }
     }
 
     /// Consumes pending wake-ups without blocking (after a [`crate::Waiter`] reported this

@@ -645,6 +645,9 @@ pub enum LocalizerInit {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LocalizerConfig {
+    /// Rate of the navigation thread's step, Hz: one prediction from the wheel reports since
+    /// the last step, the range reports, one estimate on `pipebot/pose`, one navigator step.
+    pub rate_hz: f64,
     /// Number of particles (2000 suits a Raspberry Pi class CPU at the wheel rate).
     pub particles: u32,
     /// Seed of the filter's random numbers (the same seed and inputs: the same estimate).
@@ -684,6 +687,7 @@ pub struct LocalizerConfig {
 impl Default for LocalizerConfig {
     fn default() -> Self {
         Self {
+            rate_hz: 50.0,
             particles: 2000,
             seed: 1,
             init: LocalizerInit::Insertion,

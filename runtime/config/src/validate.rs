@@ -79,6 +79,10 @@ fn interval(key: &str, value: f64, lo: Bound, hi: Bound, unit: &str) -> Check {
     )
 }
 
+/// Wheel reports the navigation thread may find queued per step: `pipebot/wheels` keeps 16
+/// per subscriber, and a late step must not lose any.
+const MAX_WHEEL_REPORTS_PER_STEP: f64 = 8.0;
+
 /// `lo <= value <= hi`.
 fn range(key: &str, value: f64, lo: f64, hi: f64, unit: &str) -> Check {
     interval(key, value, Bound::Closed(lo), Bound::Closed(hi), unit)
@@ -244,6 +248,21 @@ impl Config {
         )?;
 
         let lo = &self.localizer;
+        range("localizer.rate_hz", lo.rate_hz, 5.0, 200.0, "Hz")?;
+        let per_step = self.motor.encoder_rate_hz / lo.rate_hz;
+        if per_step > MAX_WHEEL_REPORTS_PER_STEP {
+            return fail(
+                "localizer.rate_hz",
+                format!(
+                    "{} Hz: {per_step:.1} wheel reports (motor.encoder_rate_hz = {}) would \
+                     queue per step, more than the {MAX_WHEEL_REPORTS_PER_STEP} the \
+                     pipebot/wheels queue holds with margin; raise it to at least {:.1} Hz",
+                    lo.rate_hz,
+                    self.motor.encoder_rate_hz,
+                    self.motor.encoder_rate_hz / MAX_WHEEL_REPORTS_PER_STEP
+                ),
+            );
+        }
         range(
             "localizer.particles",
             lo.particles.into(),

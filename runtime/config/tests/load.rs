@@ -217,6 +217,17 @@ fn cross_field_checks() {
         )),
         "{msg}"
     );
+    // The navigation thread's step must not let the wheel reports overflow its queue.
+    let (msg, path) = err("[localizer]\nrate_hz = 10.0\n");
+    assert!(
+        msg.starts_with(&format!(
+            "{path}:2:1: localizer.rate_hz: 10 Hz: 20.0 wheel reports (motor.encoder_rate_hz = \
+             200) would queue per step"
+        )) && msg.ends_with("raise it to at least 25.0 Hz"),
+        "{msg}"
+    );
+    let (r, _f) = load("[localizer]\nrate_hz = 10.0\n[motor]\nencoder_rate_hz = 50.0\n");
+    assert_eq!(r.unwrap().localizer.rate_hz, 10.0);
     let (r, _f) = load("[watchdog]\non_battery = \"return\"\n");
     assert_eq!(r.unwrap().watchdog.on_battery, FailsafeAction::Return);
     // A cross-field failure whose key is not in the file points at the nearest section.

@@ -447,7 +447,7 @@ code_enum! {
 }
 
 bus_message! {
-    /// Position estimate along the route (`pipebot/pose`, per wheel report and per range update).
+    /// Position estimate along the route (`pipebot/pose`, per navigation step and per range update).
     PoseEstimate, type_name = "pipebot.PoseEstimate.v2", version = 2, size = 80,
     {
         /// Sample header.
