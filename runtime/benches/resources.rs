@@ -10,6 +10,7 @@
 //!
 //! ```text
 //! cargo bench -p pipebot --bench resources
+//! cargo bench -p pipebot --bench resources --profile robot   # the installed build
 //! PIPEBOT_BENCH_QUICK=1 cargo bench -p pipebot --bench resources
 //! ```
 

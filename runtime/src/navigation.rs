@@ -1,14 +1,13 @@
 //! The navigation component: the localizer (particle filter on the wheel odometry and the
 //! rangefinder) and the navigator (the mission) back to back in one thread, stepped at
-//! `localizer.rate_hz` (50 Hz). Each step takes the wheel reports queued since the last one as
-//! one prediction (the filter's odometry noise is a random walk, so the sum of four 5 ms
-//! deltas is the same prediction as four), then the range reports, then publishes one pose
-//! and steps the navigator. Woken by every 200 Hz wheel report instead, the thread cost three
-//! times the CPU (`cargo bench -p pipebot --bench resources`) for a pose no consumer needs at
-//! that rate: the controller runs on the IMU and the wheels in the driver thread, and the
-//! navigator's decisions move the robot by millimetres in 20 ms. The lockstep simulation
-//! steps its navigation at the same rate. Both share the mission's route: a mission started
-//! over `pipebot/mission/control` with another route file re-creates the filter on it.
+//! `localizer.rate_hz` (50 Hz). Each step feeds the filter the wheel and range reports queued
+//! since the last one, in stamp order, then publishes one pose and steps the navigator. Woken
+//! by every 200 Hz wheel report instead, the thread cost three times the CPU (`cargo bench -p
+//! pipebot --bench resources`) for a pose no consumer needs at that rate: the controller runs
+//! on the IMU and the wheels in the driver thread, and the navigator's decisions move the
+//! robot by a millimetre in 20 ms at the approach speed. The lockstep simulation steps its
+//! navigation at the same rate. Both share the mission's route: a mission started over
+//! `pipebot/mission/control` with another route file re-creates the filter on it.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -32,12 +31,11 @@ const SILENT_STEP_NS: u64 = 100_000_000;
 /// Range reports one step takes (the `pipebot/range` queue holds 8; more wait for the next).
 const RANGE_BATCH: usize = 8;
 
-/// Feeds the reports queued since the last step to the filter in stamp order: the odometry
-/// up to each echo as one prediction, then the echo, then the rest of the odometry. Taken in
-/// two batches instead (all odometry, then the echoes), each echo meets particles moved on by
-/// up to a step's travel and pulls the estimate back by it: the real-time mission's stops at
-/// a wall came out 5–10 mm further than the lockstep's. Returns whether the filter changed.
-/// With no filter (no mission) the reports are only consumed.
+/// Feeds the reports queued since the last step to the filter in stamp order: each wheel
+/// report's odometry as its own prediction, each echo after the reports stamped before it.
+/// (Taken as batches instead — the odometry as one prediction, then the echoes — the
+/// estimates at the wall stops came out up to 17 mm off in lockstep against 6 mm.) Returns
+/// whether the filter changed. With no filter (no mission) the reports are only consumed.
 fn take_reports(
     mut filter: Option<&mut ParticleFilter>,
     odometry: &mut WheelOdometry,
@@ -53,23 +51,20 @@ fn take_reports(
         n_echoes += 1;
     }
     let mut next_echo = 0;
-    let mut travelled: Option<(f64, u64)> = None;
     let mut changed = false;
     while let Some(w) = wheels.receive_copy()? {
         while next_echo < n_echoes && echoes[next_echo].header.stamp_ns <= w.header.stamp_ns {
-            changed |= predict(filter.as_deref_mut(), &mut travelled);
             if let Some(f) = filter.as_deref_mut() {
                 f.update_range(&echoes[next_echo]);
                 changed = true;
             }
             next_echo += 1;
         }
-        if let Some(d) = odometry.delta_m(&w) {
-            let sum = travelled.map_or(0.0, |(m, _)| m);
-            travelled = Some((sum + d, w.header.stamp_ns));
+        if let (Some(d), Some(f)) = (odometry.delta_m(&w), filter.as_deref_mut()) {
+            f.predict(d, w.header.stamp_ns);
+            changed = true;
         }
     }
-    changed |= predict(filter.as_deref_mut(), &mut travelled);
     for echo in &echoes[next_echo..n_echoes] {
         if let Some(f) = filter.as_deref_mut() {
             f.update_range(echo);
@@ -77,18 +72,6 @@ fn take_reports(
         }
     }
     Ok(changed)
-}
-
-/// The odometry gathered so far (distance, m; stamp of its last report, ns) as one
-/// prediction; whether there was any.
-fn predict(filter: Option<&mut ParticleFilter>, travelled: &mut Option<(f64, u64)>) -> bool {
-    match (filter, travelled.take()) {
-        (Some(f), Some((d, stamp_ns))) => {
-            f.predict(d, stamp_ns);
-            true
-        }
-        _ => false,
-    }
 }
 
 /// Localizer and navigator in one thread.
@@ -250,18 +233,21 @@ mod tests {
             wheels.receive_copy().unwrap().is_none() && range.receive_copy().unwrap().is_none()
         );
 
-        // By hand: the odometry to 10 ms, the echo, the odometry to 20 ms.
+        // By hand: the reports to 10 ms, the echo, the reports to 20 ms.
         let deltas: Vec<f64> = {
             let mut o = WheelOdometry::from_robot(&config.robot);
             reports.iter().map(|w| o.delta_m(w).unwrap()).collect()
         };
         let mut in_order = filter(&config, &route);
-        in_order.predict(deltas[..3].iter().fold(0.0, |s, d| s + d), 10_000_000);
-        in_order.update_range(&echo);
-        in_order.predict(deltas[3..].iter().fold(0.0, |s, d| s + d), 20_000_000);
-        // And as two batches, the order this replaced.
         let mut batched = filter(&config, &route);
-        batched.predict(deltas.iter().fold(0.0, |s, d| s + d), 20_000_000);
+        for (w, d) in reports.iter().zip(&deltas) {
+            if w.header.stamp_ns == 15_000_000 {
+                in_order.update_range(&echo);
+            }
+            in_order.predict(*d, w.header.stamp_ns);
+            batched.predict(*d, w.header.stamp_ns);
+        }
+        // And with the echo after all the odometry, the order this replaced.
         batched.update_range(&echo);
 
         let got = under_test.estimate_wall_relative();

@@ -169,6 +169,7 @@ pub struct MissionSim {
     kidnapped: Option<KidnapRecord>,
     guard: Option<Guard>,
     range_silent: bool,
+    nav_steps: u64,
 }
 
 impl MissionSim {
@@ -196,7 +197,14 @@ impl MissionSim {
             kidnapped: None,
             guard: None,
             range_silent: false,
+            nav_steps: 0,
         }
+    }
+
+    /// Navigation steps (estimate + navigator, at `localizer.rate_hz`) so far: what the
+    /// navigator saw changes only when this does.
+    pub fn navigation_steps(&self) -> u64 {
+        self.nav_steps
     }
 
     /// The last pose estimate.
@@ -295,7 +303,6 @@ impl MissionSim {
         let dt = 1.0 / self.config.control.rate_hz;
         let nav_period_s = 1.0 / self.config.localizer.rate_hz;
         let mut next_nav_s = t0;
-        let (mut odometry_m, mut odometry_new) = (0.0, false);
         self.guard = opts.watchdog.then(|| {
             let mut g = Guard::new(&self.config);
             g.start((t0 * 1e9) as u64);
@@ -342,18 +349,11 @@ impl MissionSim {
                 .odometry
                 .delta_from_angles(self.cl.encoder_angles_rad())
             {
-                odometry_m += d;
-                odometry_new = true;
+                self.localizer.predict(d, t_ns);
             }
             if t >= self.next_range_s {
                 self.next_range_s += self.range_period_s;
                 let r = self.range_sample(t_ns);
-                // In stamp order, as the daemon's navigation step takes its batch: the
-                // odometry up to the echo, then the echo.
-                if odometry_new {
-                    self.localizer.predict(odometry_m, t_ns);
-                    (odometry_m, odometry_new) = (0.0, false);
-                }
                 self.localizer.update_range(&r);
                 if let Some(g) = &mut self.guard {
                     g.on_range(&r);
@@ -364,18 +364,15 @@ impl MissionSim {
             {
                 self.nav.on_safety(&safety);
             }
-            // The navigation thread's step (`localizer.rate_hz`): as in the daemon, the wheel
-            // reports since the last echo are one prediction, then one estimate and one
-            // navigator step.
+            // The navigation thread's step (`localizer.rate_hz`): as in the daemon, the
+            // filter has taken every report in stamp order; one estimate and one navigator
+            // step.
             if t + 0.5 * dt < next_nav_s {
                 observe(self);
                 continue;
             }
             next_nav_s += nav_period_s;
-            if odometry_new {
-                self.localizer.predict(odometry_m, t_ns);
-                (odometry_m, odometry_new) = (0.0, false);
-            }
+            self.nav_steps += 1;
             self.pose = self.localizer.estimate_wall_relative();
             if let Some(g) = &mut self.guard {
                 g.on_pose(&self.pose);

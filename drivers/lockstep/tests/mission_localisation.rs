@@ -112,9 +112,17 @@ impl Sample {
     }
 }
 
+/// Runs the mission, sampling at every navigation step (what the navigator saw: the filter's
+/// state between two steps is never seen by it).
 fn run(sim: &mut MissionSim, opts: &MissionOptions) -> (MissionSummary, Vec<Sample>) {
     let mut samples = Vec::new();
-    let summary = sim.run(opts, |s| samples.push(Sample::of(s)));
+    let mut seen = 0;
+    let summary = sim.run(opts, |s| {
+        if s.navigation_steps() != seen {
+            seen = s.navigation_steps();
+            samples.push(Sample::of(s));
+        }
+    });
     (summary, samples)
 }
 
