@@ -645,8 +645,8 @@ pub enum LocalizerInit {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct LocalizerConfig {
-    /// Rate of the navigation thread's step, Hz: one prediction from the wheel reports since
-    /// the last step, the range reports, one estimate on `pipebot/pose`, one navigator step.
+    /// Rate of the navigation thread's step, Hz: the wheel and range reports since the last
+    /// step in stamp order, then one estimate on `pipebot/pose` and one navigator step.
     pub rate_hz: f64,
     /// Number of particles (2000 suits a Raspberry Pi class CPU at the wheel rate).
     pub particles: u32,
