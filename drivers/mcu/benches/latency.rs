@@ -42,7 +42,7 @@ use pipebot_bus::{Bus, BusOptions, monotonic_ns};
 use pipebot_config::Config;
 use pipebot_controller::StartPipe;
 use pipebot_mcu::McuNode;
-use pipebot_msgs::{Header, LinkState, NavCommand, Phase, source, topics};
+use pipebot_msgs::{LinkState, NavCommand, source, topics};
 use pipebot_vmcu::{SimplePlant, SimplePlantParams, VirtualMcu, VmcuConfig};
 
 /// CPU of the measured threads; the load runs on the other one.
@@ -265,18 +265,7 @@ fn chain_on_this_thread(odr_hz: u32, secs: f64, diag: bool) -> Chain {
     pin(MEASURED_CPU);
     realtime();
     node.enable_probe(f64::from(odr_hz));
-    let hold = |now| NavCommand {
-        header: Header {
-            stamp_ns: now,
-            ..Header::default()
-        },
-        phase: Phase::Stabilise.into(),
-        hold_arc_length_m: f64::NAN,
-        diameter_m: 14.0 * 0.0254,
-        config_index: u32::MAX,
-        effort: 1.0,
-        ..NavCommand::default()
-    };
+    let hold = |now| NavCommand::hold_here(now, 14.0 * 0.0254);
     // Up and streaming first (the handshake and the IMU's configuration), then a warm-up.
     let t0 = Instant::now();
     let mut warm_until = None;

@@ -17,7 +17,7 @@ use pipebot_bus::{Bus, BusOptions, monotonic_ns};
 use pipebot_config::Config;
 use pipebot_controller::StartPipe;
 use pipebot_mcu::McuNode;
-use pipebot_msgs::{Header, LinkState, NavCommand, Phase, source, topics};
+use pipebot_msgs::{LinkState, NavCommand, source, topics};
 use pipebot_vmcu::{SimplePlant, SimplePlantParams, VirtualMcu, VmcuConfig};
 
 struct Counting;
@@ -92,18 +92,7 @@ fn the_driver_threads_wake_ups_do_not_allocate() {
     let mut nav_pub = bus
         .publisher(&topics::NAV, source::id(source::NAVIGATOR, 0))
         .unwrap();
-    let hold = |now| NavCommand {
-        header: Header {
-            stamp_ns: now,
-            ..Header::default()
-        },
-        phase: Phase::Stabilise.into(),
-        hold_arc_length_m: f64::NAN,
-        diameter_m: 14.0 * 0.0254,
-        config_index: u32::MAX,
-        effort: 1.0,
-        ..NavCommand::default()
-    };
+    let hold = |now| NavCommand::hold_here(now, 14.0 * 0.0254);
     // Up, streaming and a second of warm-up (first samples, first commands, the statistics).
     let t0 = Instant::now();
     let mut warm_until = None;

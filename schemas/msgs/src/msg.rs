@@ -521,6 +521,26 @@ bus_message! {
     }
 }
 
+impl NavCommand {
+    /// Phase 1 where the robot stands (held where phase 1 begins, the whole supply voltage),
+    /// stamped `stamp_ns`, in a pipe of inner diameter `diameter_m` (m): the command a bench or
+    /// a test gives to have the controller stabilise the robot in place.
+    pub fn hold_here(stamp_ns: u64, diameter_m: f64) -> Self {
+        Self {
+            header: Header {
+                stamp_ns,
+                ..Header::default()
+            },
+            phase: Phase::Stabilise.into(),
+            hold_arc_length_m: f64::NAN,
+            diameter_m,
+            config_index: u32::MAX,
+            effort: 1.0,
+            ..Self::default()
+        }
+    }
+}
+
 bus_message! {
     /// Motor outputs from the controller (`pipebot/motor/cmd`; exactly one publisher).
     MotorCommand, type_name = "pipebot.MotorCommand.v1", version = 1, size = 40,
@@ -641,6 +661,19 @@ bus_message! {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn hold_here_is_phase_1_at_the_start_with_full_effort() {
+        let c = NavCommand::hold_here(42, 0.3556);
+        assert_eq!(c.header.stamp_ns, 42);
+        assert_eq!(c.phase.get(), Some(Phase::Stabilise));
+        assert!(c.hold_arc_length_m.is_nan(), "held where phase 1 begins");
+        assert_eq!(
+            (c.diameter_m, c.effort, c.config_index),
+            (0.3556, 1.0, u32::MAX)
+        );
+        assert_eq!(c.speed_m_s, 0.0);
+    }
 
     fn check<T: BusMessage>() {
         // SAFETY: type_name only returns the static string the derive was given.
