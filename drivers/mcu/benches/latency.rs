@@ -152,6 +152,15 @@ struct Chain {
 
 /// Diagnostic load on the bus of the chain: the recorder and eight subscribers, each in a
 /// thread of its own, until dropped.
+/// Reads a diagnostic subscriber's queue empty, as a tool does; returns the samples read.
+fn drain<T: pipebot_msgs::BusMessage>(sub: &mut pipebot_bus::Subscriber<T>) -> u64 {
+    let mut n = 0;
+    while let Ok(Some(_)) = sub.receive_copy() {
+        n += 1;
+    }
+    n
+}
+
 struct Diagnostics {
     stop: Arc<AtomicBool>,
     threads: Vec<thread::JoinHandle<u64>>,
@@ -194,30 +203,14 @@ impl Diagnostics {
                 let mut nav = bus.subscriber(&topics::NAV).expect("sub");
                 let mut n = 0u64;
                 while !stop.load(Ordering::Relaxed) {
-                    while let Ok(Some(_)) = imu.receive_copy() {
-                        n += 1;
-                    }
-                    while let Ok(Some(_)) = att.receive_copy() {
-                        n += 1;
-                    }
-                    while let Ok(Some(_)) = wheels.receive_copy() {
-                        n += 1;
-                    }
-                    while let Ok(Some(_)) = range.receive_copy() {
-                        n += 1;
-                    }
-                    while let Ok(Some(_)) = cmd.receive_copy() {
-                        n += 1;
-                    }
-                    while let Ok(Some(_)) = status.receive_copy() {
-                        n += 1;
-                    }
-                    while let Ok(Some(_)) = link.receive_copy() {
-                        n += 1;
-                    }
-                    while let Ok(Some(_)) = nav.receive_copy() {
-                        n += 1;
-                    }
+                    n += drain(&mut imu)
+                        + drain(&mut att)
+                        + drain(&mut wheels)
+                        + drain(&mut range)
+                        + drain(&mut cmd)
+                        + drain(&mut status)
+                        + drain(&mut link)
+                        + drain(&mut nav);
                     thread::sleep(Duration::from_millis(100));
                 }
                 n
