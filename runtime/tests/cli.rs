@@ -360,13 +360,17 @@ fn daemon_killed_with_sigkill_restarts_cleanly_and_stops_on_sigterm() {
             .spawn()
             .unwrap(),
     );
-    let h = loop {
+    // Fully up again: a heartbeat from every component of the new daemon (the publisher count
+    // below is taken then; after only the first heartbeat the others may not have opened
+    // theirs yet, which once read 2 of 4 in CI).
+    let mut seen = std::collections::BTreeSet::new();
+    while seen.len() < daemon_components() {
         let h = next_heartbeat(&mut beats);
         if h.pid == second.id() {
-            break h;
+            assert_eq!(h.restarts, 0);
+            seen.insert(h.component.as_str().to_owned());
         }
-    };
-    assert_eq!(h.restarts, 0);
+    }
     assert_eq!(
         pipebot_bus::dead_nodes(observer.iceoryx2_config()),
         0,
