@@ -368,8 +368,14 @@ mod tests {
         let mut events = Vec::new();
         let outcome = sup.run(|e| {
             events.push(e.clone());
-            // Once the third run is up, ask for shutdown.
-            if matches!(e, Event::Started(_)) && runs.load(Ordering::SeqCst) == 3 {
+            // Once the third run is up, ask for shutdown. Counted from the events, not from
+            // `runs`: `Started` is sent before the component's `run` counts itself, and a
+            // check of `runs` that came first waited for a fourth start that never came.
+            let started = events
+                .iter()
+                .filter(|e| matches!(e, Event::Started(_)))
+                .count();
+            if matches!(e, Event::Started(_)) && started == 3 {
                 handle.stop();
             }
         });
@@ -394,6 +400,7 @@ mod tests {
             3
         );
         assert!(events.contains(&Event::Exited("flaky")));
+        assert_eq!(runs.load(Ordering::SeqCst), 3);
     }
 
     #[test]
