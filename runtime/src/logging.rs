@@ -1,6 +1,7 @@
 //! Logging: tracing to stderr, or to journald when systemd runs the daemon.
 
 use pipebot_config::{LogConfig, LogSink};
+use std::io::IsTerminal;
 use tracing_subscriber::EnvFilter;
 use tracing_subscriber::layer::SubscriberExt;
 use tracing_subscriber::util::SubscriberInitExt;
@@ -42,6 +43,9 @@ pub fn init(config: &LogConfig) {
         .with(
             tracing_subscriber::fmt::layer()
                 .with_writer(std::io::stderr)
+                // Colours for a person at a terminal only: a log file or a pipe gets plain text
+                // (`key=value` that grep and the tests read).
+                .with_ansi(std::io::stderr().is_terminal())
                 .with_thread_names(true)
                 .with_target(true),
         )

@@ -224,6 +224,15 @@ impl RecorderComponent {
             rc.dir.join(format!("pipebot_{stamp}.mcap"))
         });
         let mut o = RecordOptions::new(path);
+        if self.file.is_none() && (rc.keep_mb > 0 || rc.min_free_mb > 0) {
+            // Only the directory of the daemon's own recordings: never next to a file a user
+            // named with --record.
+            o.retention = Some(pipebot_recorder::Retention {
+                prefix: "pipebot_".into(),
+                max_total_bytes: (rc.keep_mb > 0).then(|| rc.keep_mb * 1_000_000),
+                min_free_bytes: (rc.min_free_mb > 0).then(|| rc.min_free_mb * 1_000_000),
+            });
+        }
         o.rotate_bytes = (rc.rotate_mb > 0).then(|| rc.rotate_mb * 1_000_000);
         o.rotate_after = (rc.rotate_s > 0).then(|| Duration::from_secs(rc.rotate_s));
         o.queue_len = rc.queue;
@@ -260,6 +269,7 @@ impl Component for RecorderComponent {
                 written = t.written,
                 queue_full = t.queue_full,
                 seq_gaps = t.seq_gaps,
+                disk_full = t.disk_full,
                 "recorded"
             );
         }

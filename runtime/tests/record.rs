@@ -72,13 +72,15 @@ fn rust_read(path: &Path) -> (Vec<(String, u64)>, bool) {
     (out, complete)
 }
 
-/// The per-topic lines of a recorder's table: topic → (written, queue_full, seq_gaps).
+/// The per-topic lines of a recorder's table: topic → (written, queue_full, seq_gaps); its
+/// last column, disk_full, must be 0 (no retention floor in these recordings).
 fn parse_table(stdout: &str) -> BTreeMap<String, (u64, u64, u64)> {
     stdout
         .lines()
         .filter_map(|l| {
             let f: Vec<&str> = l.split_whitespace().collect();
-            if f.len() == 4 && f[0].starts_with("pipebot/") {
+            if f.len() == 5 && f[0].starts_with("pipebot/") {
+                assert_eq!(f[4], "0", "disk_full of {}", f[0]);
                 Some((
                     f[0].to_owned(),
                     (f[1].parse().ok()?, f[2].parse().ok()?, f[3].parse().ok()?),
@@ -178,6 +180,7 @@ fn check_complete(file: &Value, counts: &BTreeMap<String, (u64, u64, u64)>) {
         assert_eq!(drops[topic]["written"], written, "{topic}");
         assert_eq!(drops[topic]["queue_full"], full, "{topic}");
         assert_eq!(drops[topic]["seq_gaps"], gaps, "{topic}");
+        assert_eq!(drops[topic]["disk_full"], 0, "{topic}");
     }
     assert!(meta["config"].as_str().unwrap().contains("[recorder]"));
     assert!(!meta["version"].as_str().unwrap().is_empty());
@@ -666,38 +669,88 @@ fn the_daemon_component_records_into_its_directory_as_configured() {
     let bus = TestBus::new();
     let dir = tempfile::tempdir().unwrap();
     let rec_dir = dir.path().join("recordings");
-    let config = config_file(
-        dir.path(),
-        &format!(
-            "enabled = true\ndir = {:?}\ntopics = [\"pipebot/imu\"]\nrotate_s = 0\nqueue = 64",
-            rec_dir.display().to_string()
-        ),
-    );
-    let stop = Arc::new(AtomicBool::new(false));
-    let publisher = publish(&bus, false, stop.clone());
-    let mut cmd = pipebot(&bus);
-    cmd.arg("-c")
-        .arg(&config)
-        .args(["run", "--only", "recorder"]);
-    let mut daemon = Daemon::spawn("recorder", cmd, dir.path());
-    std::thread::sleep(Duration::from_millis(1500));
-    let status = daemon.stop(Duration::from_secs(5));
-    stop.store(true, Ordering::Relaxed);
-    publisher.join().unwrap();
-    assert!(status.is_some_and(|s| s.success()), "{}", daemon.stderr());
-    let files: Vec<PathBuf> = std::fs::read_dir(&rec_dir)
-        .unwrap()
-        .map(|e| e.unwrap().path())
-        .collect();
-    assert_eq!(files.len(), 1, "{files:?}");
-    let name = files[0].file_name().unwrap().to_string_lossy().into_owned();
+    // Earlier recordings (3 MB each, named as the recorder names them) and a file that is not
+    // the recorder's: a 4 MB budget deletes the oldest recording, and nothing else.
+    std::fs::create_dir_all(&rec_dir).unwrap();
+    let old = |name: &str| {
+        let p = rec_dir.join(name);
+        std::fs::write(&p, vec![0u8; 3_000_000]).unwrap();
+        p
+    };
+    let oldest = old("pipebot_20200101T000000Z.mcap");
+    let older = old("pipebot_20200102T000000Z.mcap");
+    let foreign = old("survey_20200101.mcap");
+    let recorder = |extra: &str| {
+        config_file(
+            dir.path(),
+            &format!(
+                "enabled = true\ndir = {:?}\ntopics = [\"pipebot/imu\"]\nrotate_s = 0\n\
+                 queue = 64\nrotate_mb = 1\n{extra}",
+                rec_dir.display().to_string()
+            ),
+        )
+    };
+    let record = |config: &Path| {
+        let stop = Arc::new(AtomicBool::new(false));
+        let publisher = publish(&bus, false, stop.clone());
+        let mut cmd = pipebot(&bus);
+        cmd.arg("-c")
+            .arg(config)
+            .args(["run", "--only", "recorder"]);
+        let mut daemon = Daemon::spawn("recorder", cmd, dir.path());
+        std::thread::sleep(Duration::from_millis(1500));
+        let status = daemon.stop(Duration::from_secs(5));
+        stop.store(true, Ordering::Relaxed);
+        publisher.join().unwrap();
+        assert!(status.is_some_and(|s| s.success()), "{}", daemon.stderr());
+        daemon.stderr()
+    };
+    let own = || -> Vec<PathBuf> {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(&rec_dir)
+            .unwrap()
+            .map(|e| e.unwrap().path())
+            .filter(|p| {
+                p.file_name()
+                    .unwrap()
+                    .to_string_lossy()
+                    .starts_with("pipebot_")
+            })
+            .collect();
+        v.sort();
+        v
+    };
+    record(&recorder("keep_mb = 4"));
+    assert!(!oldest.exists(), "the oldest recording went for the budget");
+    assert!(older.exists() && foreign.exists());
+    let files = own();
+    assert_eq!(files.len(), 2, "{files:?}");
+    assert_eq!(files[0], older);
+    let name = files[1].file_name().unwrap().to_string_lossy().into_owned();
     assert!(
         name.starts_with("pipebot_") && name.ends_with("Z.mcap") && name.len() == 29,
         "pipebot_<UTC start>.mcap: {name}"
     );
-    let (msgs, complete) = rust_read(&files[0]);
+    let (msgs, complete) = rust_read(&files[1]);
     assert!(complete, "closed on SIGTERM");
     assert!(msgs.len() > 50 && msgs.iter().all(|m| m.0 == "pipebot/imu"));
+
+    // A free-space floor no disk meets: every older recording goes, the new file is still a
+    // complete MCAP with its channel, and what was not written is counted, not silently lost.
+    std::thread::sleep(Duration::from_millis(1100)); // a new UTC second: a new file name
+    let stderr = record(&recorder("min_free_mb = 1000000000"));
+    assert!(!older.exists() && foreign.exists(), "{stderr}");
+    let files = own();
+    assert_eq!(files.len(), 1, "{files:?}");
+    let (msgs, complete) = rust_read(&files[0]);
+    assert!(complete && msgs.is_empty(), "{} messages", msgs.len());
+    assert!(stderr.contains("recording paused"), "{stderr}");
+    let disk_full = stderr
+        .lines()
+        .find(|l| l.contains("recorded") && l.contains("pipebot/imu"))
+        .and_then(|l| l.split("disk_full=").nth(1))
+        .and_then(|v| v.split_whitespace().next())
+        .and_then(|v| v.parse::<u64>().ok());
+    assert!(disk_full.is_some_and(|n| n > 50), "{disk_full:?}: {stderr}");
 
     // Unknown topics and bad values are refused before anything starts, naming the key.
     let config = config_file(dir.path(), "enabled = true\ntopics = [\"pipebot/nope\"]");

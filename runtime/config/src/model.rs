@@ -68,6 +68,13 @@ pub struct RecorderConfig {
     pub rotate_s: u64,
     /// Samples queued between the bus and the disk writer; overflow is dropped and counted.
     pub queue: usize,
+    /// Keep the recordings in `dir` under this many MB in all: the oldest `pipebot_*.mcap`
+    /// go first (the one being written never); 0: no budget. At least `rotate_mb`.
+    pub keep_mb: u64,
+    /// Keep this many MB free on `dir`'s file system: the oldest recordings go, and with none
+    /// left the recorder stops writing (counted as `disk_full`) until space is free; 0: no
+    /// floor.
+    pub min_free_mb: u64,
 }
 
 impl Default for RecorderConfig {
@@ -79,6 +86,8 @@ impl Default for RecorderConfig {
             rotate_mb: 256,
             rotate_s: 600,
             queue: 4096,
+            keep_mb: 0,
+            min_free_mb: 0,
         }
     }
 }

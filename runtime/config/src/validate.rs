@@ -737,6 +737,18 @@ impl Config {
         range("recorder.rotate_mb", r.rotate_mb as f64, 0.0, 1e6, "MB")?;
         range("recorder.rotate_s", r.rotate_s as f64, 0.0, 1e6, "s")?;
         range("recorder.queue", r.queue as f64, 16.0, 1e6, "samples")?;
+        range("recorder.keep_mb", r.keep_mb as f64, 0.0, 1e9, "MB")?;
+        range("recorder.min_free_mb", r.min_free_mb as f64, 0.0, 1e9, "MB")?;
+        if r.keep_mb > 0 && r.keep_mb < r.rotate_mb {
+            return fail(
+                "recorder.keep_mb",
+                format!(
+                    "{} MB is less than recorder.rotate_mb ({} MB): the file being written \
+                     alone would outgrow the budget",
+                    r.keep_mb, r.rotate_mb
+                ),
+            );
+        }
         // Topic names are checked against pipebot's topics when the recorder starts (this
         // crate does not know them); here only their form.
         for (i, t) in r.topics.iter().enumerate() {

@@ -38,8 +38,10 @@ fn documented_default_file_equals_compiled_defaults() {
     // The robot's: the bus in the unit's RuntimeDirectory, real-time threads on.
     expected.bus.root = "/run/pipebot/bus".into();
     expected.realtime.enabled = true;
-    // The recorder on (off in the compiled-in defaults).
+    // The recorder on (off in the compiled-in defaults), its directory kept in bounds.
     expected.recorder.enabled = true;
+    expected.recorder.keep_mb = 8000;
+    expected.recorder.min_free_mb = 1000;
     assert_eq!(loaded.config, expected);
     let map = loaded.route_map_path().unwrap();
     assert!(
@@ -228,6 +230,17 @@ fn cross_field_checks() {
     );
     let (r, _f) = load("[localizer]\nrate_hz = 10.0\n[motor]\nencoder_rate_hz = 50.0\n");
     assert_eq!(r.unwrap().localizer.rate_hz, 10.0);
+    // A recording budget one file outgrows is refused.
+    let (msg, path) = err("[recorder]\nrotate_mb = 256\nkeep_mb = 100\n");
+    assert_eq!(
+        msg,
+        format!(
+            "{path}:3:1: recorder.keep_mb: 100 MB is less than recorder.rotate_mb (256 MB): the \
+             file being written alone would outgrow the budget"
+        )
+    );
+    let (r, _f) = load("[recorder]\nrotate_mb = 0\nkeep_mb = 100\n");
+    assert_eq!(r.unwrap().recorder.keep_mb, 100);
     let (r, _f) = load("[watchdog]\non_battery = \"return\"\n");
     assert_eq!(r.unwrap().watchdog.on_battery, FailsafeAction::Return);
     // A cross-field failure whose key is not in the file points at the nearest section.

@@ -19,9 +19,13 @@
 //! * Size- and age-based rotation: the first file is the path given, the next ones
 //!   `<stem>_0002.mcap`, `<stem>_0003.mcap`, … ([`segment_path`]); each file declares every
 //!   channel and reads on its own.
+//! * Retention ([`Retention`], for a directory of the recorder's own files): the oldest
+//!   files go to keep the total under a budget and the disk above a free-space floor; below
+//!   the floor with nothing left to delete, samples are counted (`disk_full`), not written.
 #![warn(missing_docs)]
 
 mod decode;
+mod retention;
 mod schema;
 mod writer;
 
@@ -38,6 +42,7 @@ use pipebot_msgs::{BusMessage, Topic, topics};
 use serde::de::DeserializeOwned;
 
 pub use decode::decode;
+pub use retention::Retention;
 pub use schema::json_schema;
 pub use writer::segment_path;
 
@@ -106,6 +111,9 @@ pub struct RecordOptions {
     pub chunk_bytes: u64,
     /// `fsync` each closed chunk (durable against power loss, not only against SIGKILL).
     pub sync: bool,
+    /// Which older recordings to delete as this one grows (`None`: none; only for a
+    /// directory that holds the recorder's files, never for a path a user gave).
+    pub retention: Option<Retention>,
     /// Key-values of each file's `pipebot` metadata record (`version`, `started_utc`,
     /// `config`); the recorder adds `drops` and `segment` when it closes the file.
     pub metadata: BTreeMap<String, String>,
@@ -126,6 +134,7 @@ impl RecordOptions {
             flush_interval: Duration::from_millis(500),
             chunk_bytes: 1024 * 1024,
             sync: true,
+            retention: None,
             metadata,
         }
     }
@@ -163,6 +172,8 @@ pub struct TopicReport {
     pub queue_full: u64,
     /// Samples lost before the recorder read them (gaps in `header.seq`).
     pub seq_gaps: u64,
+    /// Samples not written because the disk was below the retention floor.
+    pub disk_full: u64,
 }
 
 /// The outcome of a recording.
@@ -172,6 +183,8 @@ pub struct Report {
     pub files: Vec<PathBuf>,
     /// Counts per recorded topic, over all files.
     pub topics: Vec<TopicReport>,
+    /// Older recordings the retention policy deleted, oldest first.
+    pub deleted: Vec<PathBuf>,
     /// The error that ended the recording early, if any (the files listed are closed).
     pub error: Option<RecordError>,
 }
@@ -182,21 +195,24 @@ impl Report {
         self.topics.iter().map(|t| t.written).sum()
     }
 
-    /// Samples dropped or lost in all.
+    /// Samples dropped, lost or not written for want of disk, in all.
     pub fn dropped(&self) -> u64 {
-        self.topics.iter().map(|t| t.queue_full + t.seq_gaps).sum()
+        self.topics
+            .iter()
+            .map(|t| t.queue_full + t.seq_gaps + t.disk_full)
+            .sum()
     }
 
     /// A table for a person: one line per topic.
     pub fn table(&self) -> String {
         let mut s = format!(
-            "{:<28} {:>9} {:>11} {:>9}\n",
-            "TOPIC", "WRITTEN", "QUEUE_FULL", "SEQ_GAPS"
+            "{:<28} {:>9} {:>11} {:>9} {:>10}\n",
+            "TOPIC", "WRITTEN", "QUEUE_FULL", "SEQ_GAPS", "DISK_FULL"
         );
         for t in &self.topics {
             s += &format!(
-                "{:<28} {:>9} {:>11} {:>9}\n",
-                t.topic, t.written, t.queue_full, t.seq_gaps
+                "{:<28} {:>9} {:>11} {:>9} {:>10}\n",
+                t.topic, t.written, t.queue_full, t.seq_gaps, t.disk_full
             );
         }
         s
@@ -427,9 +443,17 @@ impl Recorder {
     /// exit; returns what was recorded.
     pub fn finish(mut self) -> Report {
         self.tx = None;
-        let (files, error) = match self.writer.take().map(JoinHandle::join) {
+        let writer::WriterResult {
+            files,
+            deleted,
+            error,
+        } = match self.writer.take().map(JoinHandle::join) {
             Some(Ok(r)) => r,
-            Some(Err(_)) | None => (Vec::new(), Some(RecordError::WriterGone)),
+            Some(Err(_)) | None => writer::WriterResult {
+                files: Vec::new(),
+                deleted: Vec::new(),
+                error: Some(RecordError::WriterGone),
+            },
         };
         let mut topics: Vec<TopicReport> = self
             .names
@@ -439,6 +463,7 @@ impl Recorder {
                 written: 0,
                 queue_full: 0,
                 seq_gaps: 0,
+                disk_full: 0,
             })
             .collect();
         for (_, per_file) in &files {
@@ -446,11 +471,13 @@ impl Recorder {
                 sum.written += f.written;
                 sum.queue_full += f.queue_full;
                 sum.seq_gaps += f.seq_gaps;
+                sum.disk_full += f.disk_full;
             }
         }
         Report {
             files: files.into_iter().map(|(p, _)| p).collect(),
             topics,
+            deleted,
             error,
         }
     }

@@ -1,4 +1,4 @@
-//! The writer thread: MCAP files, chunk flushing, rotation, the per-file metadata.
+//! The writer thread: MCAP files, chunk flushing, rotation, retention, the per-file metadata.
 
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -11,10 +11,15 @@ use std::time::{Duration, Instant};
 use crossbeam::channel::{Receiver, RecvTimeoutError};
 use mcap::records::{MessageHeader, Metadata};
 
+use crate::retention;
 use crate::{Item, RecordError, RecordOptions, TopicCounters, TopicReport};
 
 /// Bytes a message record adds to its payload (opcode, length, channel, sequence, two times).
 const MESSAGE_OVERHEAD: u64 = 1 + 8 + 2 + 4 + 8 + 8;
+
+/// How often the writer checks the retention policy besides at start and at each rotation:
+/// the open file grows against the budget, and other writers eat the free space.
+const RETENTION_CHECK: Duration = Duration::from_secs(2);
 
 /// One topic as the files declare it.
 #[derive(Debug, Clone)]
@@ -74,6 +79,8 @@ pub(crate) struct Segment {
     index: u32,
     channel_ids: Vec<u16>,
     written: Vec<u64>,
+    /// Samples of each topic not written while the disk was short of space (retention).
+    disk_full: Vec<u64>,
     /// (queue_full, seq_gaps) of each topic when the file was opened.
     drops_at_open: Vec<(u64, u64)>,
     bytes: u64,
@@ -136,6 +143,7 @@ impl Segment {
             index,
             channel_ids,
             written: vec![0; channels.len()],
+            disk_full: vec![0; channels.len()],
             drops_at_open: counters.iter().map(TopicCounters::drops).collect(),
             bytes: 0,
             opened: Instant::now(),
@@ -187,13 +195,15 @@ impl Segment {
             .iter()
             .zip(counters)
             .zip(self.written.iter().zip(&self.drops_at_open))
-            .map(|((c, k), (&written, &(full0, gaps0)))| {
+            .zip(&self.disk_full)
+            .map(|(((c, k), (&written, &(full0, gaps0))), &disk_full)| {
                 let (full, gaps) = k.drops();
                 TopicReport {
                     topic: c.topic,
                     written,
                     queue_full: full - full0,
                     seq_gaps: gaps - gaps0,
+                    disk_full,
                 }
             })
             .collect();
@@ -228,17 +238,56 @@ fn drops_json(reports: &[TopicReport]) -> String {
                 "written": r.written,
                 "queue_full": r.queue_full,
                 "seq_gaps": r.seq_gaps,
+                "disk_full": r.disk_full,
             }),
         );
     }
     serde_json::Value::Object(m).to_string()
 }
 
-/// What the writer thread returns: the files closed and each one's counts.
-pub(crate) type WriterResult = (Vec<(PathBuf, Vec<TopicReport>)>, Option<RecordError>);
+/// What the writer thread returns.
+pub(crate) struct WriterResult {
+    /// The files closed, in order, and each one's counts.
+    pub files: Vec<(PathBuf, Vec<TopicReport>)>,
+    /// Older recordings deleted by the retention policy, oldest first.
+    pub deleted: Vec<PathBuf>,
+    /// What ended the recording early.
+    pub error: Option<RecordError>,
+}
+
+/// The retention policy's state in the writer: whether writing is paused for want of space.
+struct Keeper {
+    deleted: Vec<PathBuf>,
+    paused: bool,
+    next_check: Instant,
+}
+
+impl Keeper {
+    /// Applies the policy (if any) with `open` the file being written.
+    fn check(&mut self, opts: &RecordOptions, open: &Path) {
+        let Some(policy) = &opts.retention else {
+            return;
+        };
+        let done = retention::enforce(policy, open);
+        self.deleted.extend(done.deleted);
+        if done.short_of_space != self.paused {
+            if done.short_of_space {
+                tracing::warn!(
+                    dir = %open.parent().unwrap_or(Path::new(".")).display(),
+                    "recording paused: the disk is below its free-space floor with no old \
+                     recording left to delete; samples are counted as disk_full"
+                );
+            } else {
+                tracing::info!(file = %open.display(), "recording resumed: space is free again");
+            }
+            self.paused = done.short_of_space;
+        }
+        self.next_check = Instant::now() + RETENTION_CHECK;
+    }
+}
 
 /// Runs the writer until the bus side hangs up: writes samples, closes a chunk every
-/// `flush_interval`, rotates on size and age.
+/// `flush_interval`, rotates on size and age, applies the retention policy.
 pub(crate) fn run(
     rx: Receiver<Item>,
     first: Segment,
@@ -248,11 +297,18 @@ pub(crate) fn run(
 ) -> WriterResult {
     let mut done = Vec::new();
     let mut seg = first;
+    let mut keeper = Keeper {
+        deleted: Vec::new(),
+        paused: false,
+        next_check: Instant::now(),
+    };
+    keeper.check(&opts, &seg.path);
     let mut next_flush = Instant::now() + opts.flush_interval;
     let result = (|| -> Result<(), RecordError> {
         loop {
             let wait = next_flush.saturating_duration_since(Instant::now());
             match rx.recv_timeout(wait) {
+                Ok(item) if keeper.paused => seg.disk_full[item.channel as usize] += 1,
                 Ok(item) => seg.write(&item)?,
                 Err(RecvTimeoutError::Timeout) => {}
                 Err(RecvTimeoutError::Disconnected) => return Ok(()),
@@ -270,19 +326,29 @@ pub(crate) fn run(
                 let path = closed.path.clone();
                 done.push(closed.close(&opts, &channels, &counters)?);
                 tracing::info!(file = %path.display(), "recording rotated");
+                keeper.check(&opts, &seg.path);
                 next_flush = Instant::now() + opts.flush_interval;
+            } else if now >= keeper.next_check {
+                keeper.check(&opts, &seg.path);
             }
         }
     })();
     let written_before: u64 = seg.written.iter().sum();
-    match seg.close(&opts, &channels, &counters) {
-        Ok(last) => done.push(last),
+    let error = match seg.close(&opts, &channels, &counters) {
+        Ok(last) => {
+            done.push(last);
+            result.err()
+        }
         Err(e) => {
             tracing::error!(written_before, "cannot close the recording: {e}");
-            return (done, Some(result.err().unwrap_or(e)));
+            Some(result.err().unwrap_or(e))
         }
+    };
+    WriterResult {
+        files: done,
+        deleted: keeper.deleted,
+        error,
     }
-    (done, result.err())
 }
 
 /// Bounds of the flush interval the options accept.
