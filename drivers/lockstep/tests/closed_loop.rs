@@ -263,13 +263,16 @@ struct BendPass {
 }
 
 /// Drives through a 90° bend under phase 3 at `speed` m/s (the navigator's command as it
-/// would be given 0.8 m before the bend) and reports the pass.
+/// would be given 0.8 m before the bend) and reports the pass. With `brake_at_deg`, the
+/// controller is given one stale-input step (what the driver does when a wheel report comes
+/// late) once the turn has reached that many degrees.
 fn bend_pass(
     d_m: f64,
     rc_m: f64,
     turn: &str,
     speed: f64,
     rule: pipebot_config::Steering,
+    brake_at_deg: Option<f64>,
 ) -> Result<BendPass, String> {
     let plane = match turn {
         "left" => 0.0,
@@ -302,9 +305,23 @@ fn bend_pass(
     let mut rec = Vec::new();
     let limit = 2.0 * (bend_end + 1.5) / speed + 5.0;
     let mut t = 0.0;
+    let mut brake_at = brake_at_deg.map(|d| d * DEG);
     while t < limit {
-        cl.run(0.1, |r| rec.push(*r));
-        t += 0.1;
+        match brake_at {
+            Some(at) => {
+                cl.run(0.005, |r| rec.push(*r));
+                t += 0.005;
+                if f64::from(rec.last().unwrap().output.status.turn_reached_rad) >= at {
+                    cl.controller
+                        .inputs_stale((cl.time_s() * 1e9).round() as u64);
+                    brake_at = None;
+                }
+            }
+            None => {
+                cl.run(0.1, |r| rec.push(*r));
+                t += 0.1;
+            }
+        }
         let done = rec.iter().position(|r| r.output.status.turn_status == 3);
         if let Some(i) = done
             && rec.last().unwrap().t_s > rec[i].t_s + 3.0
@@ -369,7 +386,7 @@ fn phase3_passes_the_papers_bend_and_t_junction_with_smaller_residuals() {
     ];
     for (name, d, rc, turn, v, x_max, z_max) in cases {
         for rule in [Steering::Exact, Steering::Table6] {
-            let p = bend_pass(d * IN, rc * IN, turn, v * IN, rule).unwrap();
+            let p = bend_pass(d * IN, rc * IN, turn, v * IN, rule, None).unwrap();
             eprintln!("{name} ({rule:?}): {p:?}");
             assert!(p.roll_deg <= x_max, "{name} {rule:?}: roll {p:?}");
             assert!(p.off_axis_deg <= z_max, "{name} {rule:?}: off-axis {p:?}");
@@ -384,11 +401,26 @@ fn phase3_passes_the_papers_bend_and_t_junction_with_smaller_residuals() {
 }
 
 #[test]
+fn a_brake_in_the_middle_of_a_turn_does_not_start_it_again() {
+    // Seen in the real-time mission: one stale wheel report mid-bend braked for a step, the
+    // turn began afresh from there and the controller steered the robot 50° back towards the
+    // pipe it came from, which the localizer and the watchdog took for a lost or tilted robot.
+    use pipebot_config::Steering;
+    let (d, rc, v) = (12.0 * IN, 18.0 * IN, 10.0 * IN);
+    let clean = bend_pass(d, rc, "left", v, Steering::Exact, None).unwrap();
+    let braked = bend_pass(d, rc, "left", v, Steering::Exact, Some(45.0)).unwrap();
+    eprintln!("clean: {clean:?}\nbraked at 45°: {braked:?}");
+    let pass_s = rc * 90.0 * DEG / v;
+    assert!(braked.complete_after_s < pass_s + 0.5, "{braked:?}");
+    assert!(braked.on_axis_deg < 5.0, "{braked:?}");
+}
+
+#[test]
 fn phase3_passes_bends_across_the_robots_range() {
     for d_in in [9.0, 12.0, 14.0, 17.0, 20.0] {
         for turn in ["left", "up", "right", "down"] {
             let d = d_in * IN;
-            let p = bend_pass(d, 1.5 * d, turn, 0.2, pipebot_config::Steering::Exact)
+            let p = bend_pass(d, 1.5 * d, turn, 0.2, pipebot_config::Steering::Exact, None)
                 .unwrap_or_else(|e| panic!("{e}"));
             eprintln!("{d_in} in {turn}: {p:?}");
             assert!(

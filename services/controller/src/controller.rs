@@ -376,6 +376,16 @@ impl Controller {
             // This configuration's turn is already done: keep tracking the speed.
             return;
         }
+        if self
+            .turn
+            .is_some_and(|t| !t.done && t.config_index == nav.config_index)
+        {
+            // Back in phase 3 after a brake (a stale input, a missed deadline) in the middle
+            // of this turn: the turn goes on from its progress. Started afresh it would measure
+            // its progress from here and steer the robot back towards the pipe it came from.
+            // (A hold the navigator asks for leaves phase 3 and ends the turn.)
+            return;
+        }
         let turn = Turn {
             angle_rad: nav.turn_angle_rad,
             plane_rad: nav.turn_plane_rad,
