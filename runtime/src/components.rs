@@ -65,7 +65,7 @@ pub fn all_for(start: StartPipe, route: Option<Arc<RouteMap>>) -> Vec<Spec> {
 pub fn recorder(file: Option<std::path::PathBuf>) -> Spec {
     Spec {
         name: "recorder",
-        source: pipebot_msgs::source::TOOL,
+        source: pipebot_msgs::source::RECORDER,
         about: "records the topics to MCAP files ([recorder]; polls, costs the publishers nothing)",
         factory: {
             // Counts the starts, so a restarted recorder never overwrites the file before.
@@ -304,5 +304,27 @@ impl Component for Health {
             ctx.sleep(Duration::from_millis(100));
         }
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    /// Subscribers tell lost samples by gaps in each source's `seq`: two components of one
+    /// process heartbeating under one source id interleave their numbers into false gaps (a
+    /// recorder sharing the console's id counted 18 000 lost heartbeats in one `run --sim`).
+    #[test]
+    fn the_components_of_a_process_have_their_own_source_ids() {
+        let mut specs = super::all();
+        specs.push(super::recorder(None));
+        specs.push(super::console());
+        for (i, a) in specs.iter().enumerate() {
+            for b in &specs[i + 1..] {
+                assert_ne!(
+                    a.source, b.source,
+                    "{} and {} share a source id",
+                    a.name, b.name
+                );
+            }
+        }
     }
 }

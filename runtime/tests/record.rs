@@ -231,6 +231,12 @@ fn a_recorded_simulated_mission_reads_back_in_full() {
         daemon.stderr()
     );
 
+    // Every component heartbeats under its own source id: no false gaps (the recorder and
+    // the console once shared one and counted thousands).
+    for c in [&counts, &daemon_counts] {
+        assert_eq!(c["pipebot/heartbeat"].2, 0, "heartbeat seq gaps: {c:?}");
+    }
+
     // The Rust reader first (always available).
     for (path, c) in [(&standalone, &counts), (&during, &daemon_counts)] {
         let (msgs, complete) = rust_read(path);
