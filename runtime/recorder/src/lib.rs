@@ -183,8 +183,6 @@ pub struct Report {
     pub files: Vec<PathBuf>,
     /// Counts per recorded topic, over all files.
     pub topics: Vec<TopicReport>,
-    /// Older recordings the retention policy deleted, oldest first.
-    pub deleted: Vec<PathBuf>,
     /// The error that ended the recording early, if any (the files listed are closed).
     pub error: Option<RecordError>,
 }
@@ -443,15 +441,10 @@ impl Recorder {
     /// exit; returns what was recorded.
     pub fn finish(mut self) -> Report {
         self.tx = None;
-        let writer::WriterResult {
-            files,
-            deleted,
-            error,
-        } = match self.writer.take().map(JoinHandle::join) {
+        let writer::WriterResult { files, error } = match self.writer.take().map(JoinHandle::join) {
             Some(Ok(r)) => r,
             Some(Err(_)) | None => writer::WriterResult {
                 files: Vec::new(),
-                deleted: Vec::new(),
                 error: Some(RecordError::WriterGone),
             },
         };
@@ -477,7 +470,6 @@ impl Recorder {
         Report {
             files: files.into_iter().map(|(p, _)| p).collect(),
             topics,
-            deleted,
             error,
         }
     }

@@ -249,15 +249,12 @@ fn drops_json(reports: &[TopicReport]) -> String {
 pub(crate) struct WriterResult {
     /// The files closed, in order, and each one's counts.
     pub files: Vec<(PathBuf, Vec<TopicReport>)>,
-    /// Older recordings deleted by the retention policy, oldest first.
-    pub deleted: Vec<PathBuf>,
     /// What ended the recording early.
     pub error: Option<RecordError>,
 }
 
 /// The retention policy's state in the writer: whether writing is paused for want of space.
 struct Keeper {
-    deleted: Vec<PathBuf>,
     paused: bool,
     next_check: Instant,
 }
@@ -269,7 +266,6 @@ impl Keeper {
             return;
         };
         let done = retention::enforce(policy, open);
-        self.deleted.extend(done.deleted);
         if done.short_of_space != self.paused {
             if done.short_of_space {
                 tracing::warn!(
@@ -298,7 +294,6 @@ pub(crate) fn run(
     let mut done = Vec::new();
     let mut seg = first;
     let mut keeper = Keeper {
-        deleted: Vec::new(),
         paused: false,
         next_check: Instant::now(),
     };
@@ -344,11 +339,7 @@ pub(crate) fn run(
             Some(result.err().unwrap_or(e))
         }
     };
-    WriterResult {
-        files: done,
-        deleted: keeper.deleted,
-        error,
-    }
+    WriterResult { files: done, error }
 }
 
 /// Bounds of the flush interval the options accept.
