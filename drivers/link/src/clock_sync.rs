@@ -10,10 +10,16 @@ const MAX_SAMPLE_AGE_NS: u64 = 120_000_000_000;
 const BOUND_CAP: usize = 64;
 /// Bucket width for one-way bound points, MCU ns.
 const BOUND_BUCKET_NS: u64 = 250_000_000;
-/// The slope is fitted only once the selected samples span this much MCU time, ns.
-const MIN_SLOPE_SPAN_NS: u64 = 1_000_000_000;
+/// Prior standard deviation of the MCU clock's rate against the host's (500 ppm: a crystal is
+/// tens of ppm off, this leaves room for a poor one or a resonator's temperature).
+const DRIFT_PRIOR_SD: f64 = 500e-6;
+/// The drift counts as fitted once its posterior standard deviation is below this (20 ppm).
+const DRIFT_FITTED_SD: f64 = 20e-6;
 /// Replies arriving later than this after their heartbeat are discarded, ns.
 const MAX_ROUND_TRIP_NS: u64 = 1_000_000_000;
+/// Residual delays below this count as this in the fit's weights, ns (an unpaced line or a
+/// 4 µs `micros()` step can make δ zero or negative; one sample must not take all the weight).
+const DELAY_FLOOR_NS: i64 = 20_000;
 /// A fitted slope further than this from 1 is rejected as nonsense (2 %).
 const MAX_DRIFT: f64 = 0.02;
 
@@ -72,15 +78,19 @@ pub struct RoundTrip {
 ///   (T₂ + T₃)/2 happened at host time (t₁ + t₄ + ser_out − ser_back)/2 if both legs had the
 ///   same delay; the residual delay δ = (t₄ − t₁) − (T₃ − T₂) − ser_out − ser_back bounds the
 ///   error of that sample by ±δ/2.
-/// * **Selection**: of the samples of the last 120 s (at most 256), only those with δ at or
-///   below the window's lowest quarter are used (USB and scheduler queueing only ever add
-///   delay, so the fastest round trips are the most symmetric; a 20 ms outlier never passes).
-/// * **Fit**: ordinary least squares host = a + b·mcu over the selected samples (once they
-///   span ≥ 1 s; before that b keeps its previous value, initially 1). Least squares over a
-///   min-RTT-filtered window was chosen over a PLL or Kalman filter because it has no gains to
-///   tune, converges in one window whatever the drift (a resonator is off by up to 0.5 %), is
-///   insensitive to the heartbeat rate, and is what PROTOCOL.md 8.7 specifies; the filter
-///   costs a few µs per heartbeat (5–10 Hz), nothing per frame.
+/// * **Fit**: weighted least squares host = a + b·mcu over the round trips of the last 120 s
+///   (at most 256), each weighted by the inverse of its worst-case error variance, 1/(δ/2)²
+///   (δ floored at 20 µs). USB and scheduler queueing only ever add delay, so the fastest round
+///   trips are the most symmetric and carry the weight; a 20 ms outlier weighs 10⁴ times less
+///   than a clean 200 µs one and needs no threshold to be left out. The slope has a prior,
+///   1 ± 500 ppm, added to the data's precision Σw(x − x̄)² (ridge regression): while the
+///   window holds one fast round trip and a few slow ones, their "slope" is not believed; once
+///   fast ones span seconds, the data decides. (This replaced least squares over the fastest
+///   quarter of the window, which took its slope from 7 round trips at 5 s and reached 434 µs
+///   in CI, 11 ms with 30 % of the legs delayed.) Least squares was chosen over a PLL or Kalman
+///   filter because it has no gains to tune, converges in one window whatever the drift, is
+///   insensitive to the heartbeat rate, and is what PROTOCOL.md 8.7 specifies; the fit costs
+///   a few µs per heartbeat (5–10 Hz), nothing per frame.
 /// * **One-way bound**: every MCU frame was stamped before it was sent, so it cannot have
 ///   been stamped after the host read it: host(T) ≤ t_rx. Before the first round trip the
 ///   mapping is taken from the first frame's arrival (slope 1) and lowered by every frame that
@@ -91,9 +101,17 @@ pub struct RoundTrip {
 ///   arrival itself is a bound that holds for both.)
 /// * **Reset**: [`ClockSync::reset`] on an MCU reset or a reopened port.
 ///
-/// Accuracy in the unit tests (200 ppm fast, 4 µs `micros()` steps, one-way delays
-/// 50–500 µs, 5 % 20 ms outliers, 5 Hz heartbeats): after 5 s the largest error of 11 000
-/// frame times is 68 µs, RMS 27 µs; the drift comes out within 1 ppm.
+/// Accuracy in the unit tests (one-way delays 50–500 µs, 20 ms outliers, 4 µs `micros()`
+/// steps, 5 Hz heartbeats, 200 Hz frames; largest error of each 30 s run after its first 5 s,
+/// 2000 runs at drifts within ±500 ppm, `error_distribution`):
+///
+/// | legs 20 ms late | p50    | p99    | max     | previous fit (fastest quarter), max |
+/// |-----------------|--------|--------|---------|-------------------------------------|
+/// | 5 %             | 52 µs  | 114 µs | 165 µs  | 329 µs                              |
+/// | 30 %            | 74 µs  | 195 µs | 342 µs  | 11 ms                               |
+/// | 50 %, after 10 s| 75 µs  | 211 µs | 484 µs  | 18 ms                               |
+///
+/// At 200 ppm the drift comes out within 1 ppm after a minute.
 #[derive(Debug, Clone)]
 pub struct ClockSync {
     ns_per_byte: u64,
@@ -108,7 +126,6 @@ pub struct ClockSync {
     map: Option<Mapping>,
     slope_fitted: bool,
     round_trips: u64,
-    used_samples: usize,
     last: Option<RoundTrip>,
 }
 
@@ -132,7 +149,6 @@ impl ClockSync {
             map: None,
             slope_fitted: false,
             round_trips: 0,
-            used_samples: 0,
             last: None,
         }
     }
@@ -248,7 +264,7 @@ impl ClockSync {
         self.round_trips > 0
     }
 
-    /// Whether the drift has been fitted (the samples span ≥ 1 s), i.e. the mapping settled.
+    /// Whether the drift is known to ±20 ppm (one standard deviation), i.e. the mapping settled.
     pub fn drift_fitted(&self) -> bool {
         self.slope_fitted
     }
@@ -256,11 +272,6 @@ impl ClockSync {
     /// Round trips used since the last reset.
     pub fn round_trips(&self) -> u64 {
         self.round_trips
-    }
-
-    /// Samples used by the latest fit (the low-delay quarter of the window).
-    pub fn samples_used(&self) -> usize {
-        self.used_samples
     }
 
     /// The latest round trip, if any.
@@ -316,57 +327,44 @@ impl ClockSync {
     }
 
     fn refit(&mut self, newest: Sample) {
-        // Delays of the samples in the window, to find the lowest quarter.
-        let mut delays = [0i64; SAMPLE_CAP];
-        let mut n = 0;
-        for s in &self.samples[..self.n_samples] {
-            if in_window(s, &newest) {
-                delays[n] = s.delay_ns;
-                n += 1;
-            }
-        }
-        let delays = &mut delays[..n];
-        let quarter = n / 4;
-        let (_, &mut threshold, _) = delays.select_nth_unstable(quarter);
-
+        // Weighted least squares with a prior on the slope (see the type's doc).
         let x0 = newest.mcu_ns;
         let y0 = newest.host_ns;
-        let (mut sx, mut sy, mut count) = (0.0f64, 0.0f64, 0usize);
-        let (mut min_x, mut max_x) = (u64::MAX, 0u64);
-        for s in self.selected(&newest, threshold) {
-            sx += (i128::from(s.mcu_ns) - i128::from(x0)) as f64;
-            sy += (s.host_ns - y0) as f64;
-            count += 1;
-            min_x = min_x.min(s.mcu_ns);
-            max_x = max_x.max(s.mcu_ns);
+        let dx = |s: &Sample| (i128::from(s.mcu_ns) - i128::from(x0)) as f64;
+        let dy = |s: &Sample| (s.host_ns - y0) as f64;
+        let (mut sw, mut sx, mut sy) = (0.0f64, 0.0f64, 0.0f64);
+        for s in self.windowed(&newest) {
+            let w = weight(s);
+            sw += w;
+            sx += w * dx(s);
+            sy += w * dy(s);
         }
-        let cnt = count as f64;
-        let (mx, my) = (sx / cnt, sy / cnt);
-        let prior = match self.map {
-            Some(m) if self.slope_fitted => m.slope,
-            _ => 1.0,
+        let (mx, my) = (sx / sw, sy / sw);
+        let (mut sxx, mut sxy) = (0.0f64, 0.0f64);
+        for s in self.windowed(&newest) {
+            let w = weight(s);
+            sxx += w * (dx(s) - mx) * (dx(s) - mx);
+            sxy += w * (dx(s) - mx) * (dy(s) - my);
+        }
+        // Posterior of the slope: the data's precision Σw(x − x̄)² plus the prior's.
+        let prior_precision = 1.0 / (DRIFT_PRIOR_SD * DRIFT_PRIOR_SD);
+        let precision = sxx + prior_precision;
+        let posterior = (sxy + prior_precision) / precision;
+        let slope = if posterior.is_finite() && (posterior - 1.0).abs() < MAX_DRIFT {
+            self.slope_fitted = precision.sqrt().recip() <= DRIFT_FITTED_SD;
+            posterior
+        } else {
+            match self.map {
+                Some(m) if self.slope_fitted => m.slope,
+                _ => 1.0,
+            }
         };
-        let mut slope = prior;
-        if count >= 2 && max_x - min_x >= MIN_SLOPE_SPAN_NS {
-            let (mut sxx, mut sxy) = (0.0f64, 0.0f64);
-            for s in self.selected(&newest, threshold) {
-                let dx = (i128::from(s.mcu_ns) - i128::from(x0)) as f64 - mx;
-                let dy = (s.host_ns - y0) as f64 - my;
-                sxx += dx * dx;
-                sxy += dx * dy;
-            }
-            let fitted = sxy / sxx;
-            if fitted.is_finite() && (fitted - 1.0).abs() < MAX_DRIFT {
-                slope = fitted;
-                self.slope_fitted = true;
-            }
-        }
         let mut map = Mapping {
             mcu_ref_ns: x0,
             host_ref_ns: y0 + (my - slope * mx).round() as i64,
             slope,
         };
-        // One-way bounds: no frame may map after its arrival minus its line time.
+        // One-way bounds: no frame may map after its arrival.
         let late = self.bounds[..self.n_bounds]
             .iter()
             .chain(self.bucket.iter())
@@ -377,17 +375,12 @@ impl ClockSync {
             map.host_ref_ns -= late;
         }
         self.map = Some(map);
-        self.used_samples = count;
     }
 
-    fn selected<'a>(
-        &'a self,
-        newest: &'a Sample,
-        threshold: i64,
-    ) -> impl Iterator<Item = &'a Sample> + 'a {
+    fn windowed<'a>(&'a self, newest: &'a Sample) -> impl Iterator<Item = &'a Sample> + 'a {
         self.samples[..self.n_samples]
             .iter()
-            .filter(move |s| in_window(s, newest) && s.delay_ns <= threshold)
+            .filter(move |s| in_window(s, newest))
     }
 }
 
@@ -399,6 +392,13 @@ impl TimeBase for ClockSync {
             .resolve(mcu_time_us)
             .map_or(0, |us| self.map_ns(us.saturating_mul(1000)))
     }
+}
+
+/// Fit weight of a round trip, 1/ns²: the inverse of its worst-case error variance (δ/2)²,
+/// δ floored at [`DELAY_FLOOR_NS`].
+fn weight(s: &Sample) -> f64 {
+    let half = s.delay_ns.max(DELAY_FLOOR_NS) as f64 / 2.0;
+    1.0 / (half * half)
 }
 
 fn in_window(s: &Sample, newest: &Sample) -> bool {
@@ -610,6 +610,63 @@ pub(crate) mod tests {
         );
     }
 
+    /// Largest errors of `seeds` random runs (drift ±500 ppm, any start), µs, sorted.
+    fn sweep(seeds: usize, outlier_p: f64, settle_s: u64) -> Vec<f64> {
+        let mut rng = Rng(42);
+        let mut errs: Vec<f64> = (0..seeds)
+            .map(|_| {
+                let drift = rng.range(0, 1000) as f64 - 500.0;
+                let start = rng.range(0, 1 << 32);
+                let seed = rng.next_u64();
+                simulate(model(start, drift), seed, 30, settle_s, outlier_p).max_err_ns / 1e3
+            })
+            .collect();
+        errs.sort_by(f64::total_cmp);
+        errs
+    }
+
+    #[test]
+    fn three_quarters_of_the_round_trips_20ms_late_do_not_pull_the_fit() {
+        // Half the legs 20 ms late: only a quarter of the round trips are clean. (The previous
+        // estimator, least squares over the fastest quarter, was off by more than 1.9 ms in half
+        // of 2000 such runs.)
+        let errs = sweep(40, 0.5, 10);
+        let worst = errs[errs.len() - 1];
+        assert!(worst < 500.0, "worst {worst:.0} µs of {errs:?}");
+    }
+
+    /// The distribution behind the bounds in the property test and the doc comment:
+    /// `cargo test --release -p pipebot-link --lib clock_sync::tests::error_distribution -- --ignored --nocapture`.
+    #[test]
+    #[ignore = "a measurement: 4000 runs, a minute in a debug build"]
+    fn error_distribution() {
+        for (p, settle) in [(0.05, 5), (0.3, 5), (0.5, 5), (0.5, 10)] {
+            let errs = sweep(2000, p, settle);
+            let q = |f: f64| errs[((errs.len() - 1) as f64 * f) as usize];
+            eprintln!(
+                "outliers {:.0} %, settle {settle} s: worst error per run p50 {:.0} p90 {:.0} p99 {:.0} p99.9 {:.0} max {:.0} µs",
+                p * 100.0,
+                q(0.5),
+                q(0.9),
+                q(0.99),
+                q(0.999),
+                errs[errs.len() - 1]
+            );
+        }
+    }
+
+    #[test]
+    fn the_seed_that_failed_ci_in_session_6() {
+        // The fastest-quarter fit took its slope from 7 round trips and extrapolated 117 ppm
+        // off for 2 s: 434 µs.
+        let out = simulate(model(0, 0.0), 16_868_948_948_354_089_773, 30, 5, 0.05);
+        assert!(
+            out.max_err_ns < 150_000.0,
+            "max error {} ns",
+            out.max_err_ns
+        );
+    }
+
     #[test]
     fn survives_the_u32_wrap() {
         // Starts 20 s before micros() wraps; runs 60 s.
@@ -705,11 +762,10 @@ pub(crate) mod tests {
         ) {
             let out = simulate(model(start, drift), seed, 30, 5, 0.05);
             // One-way delays are uniform in 50–500 µs, so one exchange leaves the offset
-            // uncertain by up to (500 − 50)/2 = 225 µs; drift tracking between replies adds
-            // more at high drift (seeds found 252 µs, and 355 µs at 477 ppm; both kept in
-            // proptest-regressions/). What the robot needs: stamps good to well under one
-            // control period (5 ms).
-            proptest::prop_assert!(out.max_err_ns < 400_000.0, "max error {} ns", out.max_err_ns);
+            // uncertain by up to (500 − 50)/2 = 225 µs; the weighted fit's worst of 2000 runs
+            // is 167 µs (`error_distribution`). What the robot needs: stamps good to well
+            // under one control period (5 ms).
+            proptest::prop_assert!(out.max_err_ns < 300_000.0, "max error {} ns", out.max_err_ns);
             proptest::prop_assert!((out.drift_ppb - drift * 1000.0).abs() < 20_000.0,
                 "drift {} ppb, truth {} ppm", out.drift_ppb, drift);
         }
