@@ -309,9 +309,10 @@ impl Component for Health {
 
 #[cfg(test)]
 mod tests {
-    /// Subscribers tell lost samples by gaps in each source's `seq`: two components of one
-    /// process heartbeating under one source id interleave their numbers into false gaps (a
-    /// recorder sharing the console's id counted 18 000 lost heartbeats in one `run --sim`).
+    /// Every sample names its sender by source id (recordings keep it); two components under
+    /// one id cannot be told apart. (A recorder sharing the console's id also counted 18 000
+    /// false lost heartbeats in one `run --sim`, before subscribers counted gaps per publisher
+    /// port.)
     #[test]
     fn the_components_of_a_process_have_their_own_source_ids() {
         let mut specs = super::all();

@@ -198,6 +198,68 @@ fn subscriber_that_never_reads_does_not_block_its_publisher() {
 }
 
 #[test]
+fn loss_is_counted_per_publisher_not_per_source_id() {
+    let bus = TestBus::new();
+    let reader = bus.open("reader");
+    let mut sub = reader.subscriber(&topics::IMU).unwrap();
+    let imu = |stamp_ns| {
+        let mut s = ImuSample::default();
+        s.header.stamp_ns = stamp_ns;
+        s
+    };
+    let drain = |sub: &mut pipebot_bus::Subscriber<ImuSample>| {
+        let mut n = 0;
+        while sub.receive().unwrap().is_some() {
+            n += 1;
+        }
+        n
+    };
+    // Two processes' publishers under one source id (two tools, or a component restarted
+    // while the old one's samples are still queued): their numbers interleave, nothing lost.
+    let (a, b) = (bus.open("a"), bus.open("b"));
+    let mut pa = a
+        .publisher(&topics::IMU, source::id(source::TOOL, 0))
+        .unwrap();
+    let mut pb = b
+        .publisher(&topics::IMU, source::id(source::TOOL, 0))
+        .unwrap();
+    for i in 0..10 {
+        pa.publish(imu(i)).unwrap();
+        pb.publish(imu(i)).unwrap();
+        pb.publish(imu(i)).unwrap();
+        // Read each round, so that the two numberings interleave whatever order the
+        // subscriber takes its publishers in.
+        assert_eq!(drain(&mut sub), 3);
+    }
+    assert_eq!(sub.missed(), 0, "interleaved publishers counted as loss");
+    // A real loss on one of them is still counted, and only it.
+    let buffer = topics::IMU.qos.buffer as u64;
+    for i in 0..buffer + 3 {
+        pa.publish(imu(i)).unwrap();
+    }
+    assert_eq!(drain(&mut sub), buffer as usize);
+    assert_eq!(sub.missed(), 3);
+    drop((pa, pb));
+
+    // More publishers than are tracked at once, one after the other (a component restarted
+    // again and again): the newest one's loss is counted all the same.
+    for round in 0..12 {
+        let mut p = a
+            .publisher(&topics::IMU, source::id(source::TOOL, 0))
+            .unwrap();
+        p.publish(imu(round)).unwrap();
+        assert_eq!(drain(&mut sub), 1);
+        if round == 11 {
+            for i in 0..buffer + 4 {
+                p.publish(imu(i)).unwrap();
+            }
+            drain(&mut sub);
+        }
+    }
+    assert_eq!(sub.missed(), 3 + 4, "loss of a late publisher not counted");
+}
+
+#[test]
 fn event_wakeup_delivers_across_nodes() {
     let bus = TestBus::new();
     let a = bus.open("a");

@@ -11,8 +11,23 @@ use pipebot_msgs::{BusMessage, Topic};
 use crate::service::{TopicService, open_event, open_topic};
 use crate::{Bus, BusError, Ipc};
 
-/// Publishers whose sequence numbers a subscriber tracks separately.
-const TRACKED_SOURCES: usize = 8;
+/// Publishers whose sequence numbers a subscriber tracks at once; beyond that the one heard
+/// from longest ago is forgotten (publishers come and go as components restart).
+const TRACKED_PUBLISHERS: usize = 8;
+
+/// The sequence numbers of one publisher port and source: a port that replays a recording
+/// carries several sources, and two processes may publish under one source id.
+#[derive(Debug, Clone, Copy, Default)]
+struct Track {
+    /// iceoryx2's system-wide unique id of the publisher port.
+    publisher: u128,
+    /// `Header::source` of its samples.
+    source: u32,
+    /// The last sequence number received.
+    last: u64,
+    /// [`Subscriber::received`] when it was last heard from, to forget the oldest.
+    heard: u64,
+}
 
 /// A received sample, borrowed from shared memory (zero-copy) until dropped.
 pub type Received<T> = Sample<Ipc, T, ()>;
@@ -20,13 +35,14 @@ pub type Received<T> = Sample<Ipc, T, ()>;
 /// A subscriber on one pipebot topic.
 ///
 /// Samples lost because this subscriber fell behind (safe overflow drops the oldest) show up
-/// as gaps in the publishers' sequence numbers and are counted in [`Subscriber::missed`].
+/// as gaps in each publisher's sequence numbers (per iceoryx2 publisher port and source id)
+/// and are counted in [`Subscriber::missed`].
 pub struct Subscriber<T: BusMessage> {
     port: IoxSubscriber<Ipc, T, ()>,
     listener: Option<Listener<Ipc>>,
     service: TopicService<T>,
     topic: &'static str,
-    last_seq: [(u32, u64); TRACKED_SOURCES],
+    tracks: [Track; TRACKED_PUBLISHERS],
     tracked: usize,
     received: u64,
     missed: u64,
@@ -61,7 +77,7 @@ impl<T: BusMessage> Subscriber<T> {
             listener,
             service,
             topic: topic.name,
-            last_seq: [(0, 0); TRACKED_SOURCES],
+            tracks: [Track::default(); TRACKED_PUBLISHERS],
             tracked: 0,
             received: 0,
             missed: 0,
@@ -73,7 +89,7 @@ impl<T: BusMessage> Subscriber<T> {
         match self.port.receive() {
             Ok(Some(sample)) => {
                 let h = *sample.payload().header();
-                self.account(h.source, h.seq);
+                self.account(sample.header().publisher_id().value(), h.source, h.seq);
                 Ok(Some(sample))
             }
             Ok(None) => Ok(None),
@@ -151,19 +167,34 @@ impl<T: BusMessage> Subscriber<T> {
         self.topic
     }
 
-    fn account(&mut self, source: u32, seq: u64) {
+    fn account(&mut self, publisher: u128, source: u32, seq: u64) {
         self.received += 1;
-        let tracked = &mut self.last_seq[..self.tracked];
-        if let Some((_, last)) = tracked.iter_mut().find(|(s, _)| *s == source) {
-            // A smaller number means the publisher restarted, not a loss.
-            if seq > *last + 1 {
-                self.missed += seq - *last - 1;
+        let heard = self.received;
+        let tracks = &mut self.tracks[..self.tracked];
+        if let Some(t) = tracks
+            .iter_mut()
+            .find(|t| t.publisher == publisher && t.source == source)
+        {
+            // A smaller number means the source started again (a replay looping), not a loss.
+            if seq > t.last + 1 {
+                self.missed += seq - t.last - 1;
             }
-            *last = seq;
-        } else if self.tracked < TRACKED_SOURCES {
-            // Samples before the first one we saw were history we never asked for.
-            self.last_seq[self.tracked] = (source, seq);
+            t.last = seq;
+            t.heard = heard;
+            return;
+        }
+        // Samples before the first one we saw were history we never asked for.
+        let new = Track {
+            publisher,
+            source,
+            last: seq,
+            heard,
+        };
+        if self.tracked < TRACKED_PUBLISHERS {
+            self.tracks[self.tracked] = new;
             self.tracked += 1;
+        } else if let Some(oldest) = self.tracks.iter_mut().min_by_key(|t| t.heard) {
+            *oldest = new;
         }
     }
 }
