@@ -25,6 +25,7 @@
 #![warn(missing_docs)]
 
 mod decode;
+mod reserve;
 mod retention;
 mod schema;
 mod writer;
@@ -172,7 +173,7 @@ pub struct TopicReport {
     pub queue_full: u64,
     /// Samples lost before the recorder read them (gaps in `header.seq`).
     pub seq_gaps: u64,
-    /// Samples not written because the disk was below the retention floor.
+    /// Samples not written because the disk was below the retention floor, or full.
     pub disk_full: u64,
 }
 

@@ -5,12 +5,13 @@ use std::fs::File;
 use std::io::{BufWriter, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
-use std::sync::atomic::Ordering;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::time::{Duration, Instant};
 
 use crossbeam::channel::{Receiver, RecvTimeoutError};
 use mcap::records::{MessageHeader, Metadata};
 
+use crate::reserve::{Reserve, Room, is_full_io};
 use crate::retention;
 use crate::{Item, RecordError, RecordOptions, TopicCounters, TopicReport};
 
@@ -35,11 +36,16 @@ pub(crate) struct ChannelSpec {
 pub(crate) struct Sink {
     file: BufWriter<File>,
     sync: bool,
+    /// Bytes taken so far (the file's length once flushed), shared with the [`Segment`] for
+    /// its [`Reserve`].
+    pos: Arc<AtomicU64>,
 }
 
 impl Write for Sink {
     fn write(&mut self, buf: &[u8]) -> std::io::Result<usize> {
-        self.file.write(buf)
+        let n = self.file.write(buf)?;
+        self.pos.fetch_add(n as u64, Ordering::Relaxed);
+        Ok(n)
     }
     fn flush(&mut self) -> std::io::Result<()> {
         self.file.flush()?;
@@ -79,8 +85,17 @@ pub(crate) struct Segment {
     index: u32,
     channel_ids: Vec<u16>,
     written: Vec<u64>,
-    /// Samples of each topic not written while the disk was short of space (retention).
+    /// Samples of each topic not written while the disk was short of space (retention) or
+    /// full (the reserve).
     disk_full: Vec<u64>,
+    /// Space allocated ahead of the file's end.
+    reserve: Reserve,
+    /// Bytes the MCAP writer has written to the file (see [`Sink`]).
+    pos: Arc<AtomicU64>,
+    /// Chunks closed by a flush so far (others closed when full), for the summary's size.
+    flushes: u64,
+    /// Whether the disk was full at the last sample (to log the change once).
+    full: bool,
     /// (queue_full, seq_gaps) of each topic when the file was opened.
     drops_at_open: Vec<(u64, u64)>,
     bytes: u64,
@@ -107,10 +122,21 @@ impl Segment {
             std::fs::create_dir_all(dir).map_err(io)?;
         }
         let file = File::create(&path).map_err(io)?;
+        let mut reserve = Reserve::new(file.try_clone().map_err(io)?, opts.chunk_bytes);
+        let pos = Arc::new(AtomicU64::new(0));
         let sink = Sink {
             file: BufWriter::with_capacity(256 * 1024, file),
             sync: opts.sync,
+            pos: pos.clone(),
         };
+        // Room for the schemas and channels, and for closing the file at once.
+        let declarations: u64 = channels.iter().map(|c| c.schema.len() as u64 + 256).sum();
+        if reserve.make_room(0, declarations, 0) == Room::Full {
+            let _ = std::fs::remove_file(&path);
+            return Err(io(std::io::Error::from_raw_os_error(
+                rustix::io::Errno::NOSPC.raw_os_error(),
+            )));
+        }
         let mcap_err = |e: mcap::McapError| RecordError::Mcap {
             path: path.clone(),
             reason: e.to_string(),
@@ -144,6 +170,10 @@ impl Segment {
             channel_ids,
             written: vec![0; channels.len()],
             disk_full: vec![0; channels.len()],
+            reserve,
+            pos,
+            flushes: 0,
+            full: false,
             drops_at_open: counters.iter().map(TopicCounters::drops).collect(),
             bytes: 0,
             opened: Instant::now(),
@@ -158,7 +188,27 @@ impl Segment {
         }
     }
 
+    /// Writes one sample, or counts it as `disk_full` if the disk has no room for it.
     fn write(&mut self, item: &Item) -> Result<(), RecordError> {
+        let bytes = item.data.len() as u64 + MESSAGE_OVERHEAD;
+        let room = self
+            .reserve
+            .make_room(self.pos.load(Ordering::Relaxed), bytes, self.flushes);
+        if (room == Room::Full) != self.full {
+            self.full = room == Room::Full;
+            if self.full {
+                tracing::warn!(
+                    file = %self.path.display(),
+                    "recording paused: the disk is full; samples are counted as disk_full"
+                );
+            } else {
+                tracing::info!(file = %self.path.display(), "recording resumed: the disk has room again");
+            }
+        }
+        if self.full {
+            self.disk_full[item.channel as usize] += 1;
+            return Ok(());
+        }
         let header = MessageHeader {
             channel_id: self.channel_ids[item.channel as usize],
             // The convention: MCAP's 32-bit sequence is the low half of header.seq.
@@ -180,6 +230,7 @@ impl Segment {
         if self.dirty {
             self.writer.flush().map_err(|e| self.mcap_err(e))?;
             self.dirty = false;
+            self.flushes += 1;
         }
         Ok(())
     }
@@ -218,11 +269,15 @@ impl Segment {
             .map_err(|e| self.mcap_err(e))?;
         self.writer.finish().map_err(|e| self.mcap_err(e))?;
         let mut sink = self.writer.into_inner();
-        sink.flush().map_err(|e| RecordError::Io {
+        let io = |e| RecordError::Io {
             what: "close",
             path: self.path.clone(),
             source: e,
-        })?;
+        };
+        sink.flush().map_err(io)?;
+        self.reserve
+            .release(self.pos.load(Ordering::Relaxed))
+            .map_err(io)?;
         Ok((self.path, reports))
     }
 }
@@ -299,6 +354,8 @@ pub(crate) fn run(
     };
     keeper.check(&opts, &seg.path);
     let mut next_flush = Instant::now() + opts.flush_interval;
+    // While a rotation failed for want of space: when to try again.
+    let mut rotate_at: Option<Instant> = None;
     let result = (|| -> Result<(), RecordError> {
         loop {
             let wait = next_flush.saturating_duration_since(Instant::now());
@@ -315,8 +372,23 @@ pub(crate) fn run(
             }
             let full = opts.rotate_bytes.is_some_and(|b| seg.bytes >= b);
             let old = opts.rotate_after.is_some_and(|d| seg.opened.elapsed() >= d);
-            if full || old {
-                let next = Segment::create(&opts, &channels, &counters, seg.index + 1)?;
+            if (full || old) && rotate_at.is_none_or(|t| now >= t) {
+                let next = match Segment::create(&opts, &channels, &counters, seg.index + 1) {
+                    Ok(next) => next,
+                    // No room for a new file: this one goes on (its reserve closes it).
+                    Err(RecordError::Io { source, path, .. }) if is_full_io(&source) => {
+                        if rotate_at.is_none() {
+                            tracing::warn!(
+                                file = %path.display(),
+                                "cannot rotate: the disk is full; the open file goes on"
+                            );
+                        }
+                        rotate_at = Some(now + RETENTION_CHECK);
+                        continue;
+                    }
+                    Err(e) => return Err(e),
+                };
+                rotate_at = None;
                 let closed = std::mem::replace(&mut seg, next);
                 let path = closed.path.clone();
                 done.push(closed.close(&opts, &channels, &counters)?);
@@ -349,4 +421,117 @@ pub(crate) const FLUSH_RANGE: (Duration, Duration) =
 /// Marks a counter update visible to the writer's snapshot.
 pub(crate) fn load(a: &std::sync::atomic::AtomicU64) -> u64 {
     a.load(Ordering::Relaxed)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::os::unix::fs::MetadataExt;
+    use std::process::Command;
+
+    /// A tmpfs of a few MiB on a temporary directory, unmounted when dropped.
+    struct SmallDisk(tempfile::TempDir);
+
+    impl SmallDisk {
+        /// `None` where this process may not mount (no CAP_SYS_ADMIN).
+        fn mount(mib: u32) -> Option<Self> {
+            let dir = tempfile::tempdir().unwrap();
+            let ok = Command::new("mount")
+                .args(["-t", "tmpfs", "-o", &format!("size={mib}m"), "tmpfs"])
+                .arg(dir.path())
+                .status()
+                .is_ok_and(|s| s.success());
+            ok.then_some(Self(dir))
+        }
+    }
+
+    impl Drop for SmallDisk {
+        fn drop(&mut self) {
+            let _ = Command::new("umount").arg("-l").arg(self.0.path()).status();
+        }
+    }
+
+    fn item(seq: u64) -> Item {
+        Item {
+            channel: 0,
+            stamp_ns: 1_000_000 * (seq + 1),
+            seq,
+            data: format!("{{\"seq\":{seq},\"pad\":\"{}\"}}", "x".repeat(200)).into_bytes(),
+        }
+    }
+
+    #[test]
+    fn a_full_disk_pauses_the_recording_and_the_file_still_closes_complete() {
+        let Some(disk) = SmallDisk::mount(6) else {
+            eprintln!("skipped: cannot mount a tmpfs here (needs CAP_SYS_ADMIN)");
+            return;
+        };
+        // 2 MiB of someone else's file, freed halfway through.
+        let filler = disk.0.path().join("filler");
+        std::fs::write(&filler, vec![1u8; 2 << 20]).unwrap();
+        let opts = RecordOptions {
+            chunk_bytes: 64 * 1024,
+            sync: false,
+            ..RecordOptions::new(disk.0.path().join("full.mcap"))
+        };
+        let channels = vec![ChannelSpec {
+            topic: "pipebot/imu",
+            type_name: "pipebot.ImuSample",
+            schema: b"{}".to_vec(),
+        }];
+        let counters: Arc<[TopicCounters]> = vec![TopicCounters::default()].into();
+        let first = Segment::create(&opts, &channels, &counters, 1).unwrap();
+        let (tx, rx) = crossbeam::channel::bounded(16);
+        let writer = {
+            let (opts, channels, counters) = (opts.clone(), channels.clone(), counters.clone());
+            std::thread::spawn(move || run(rx, first, opts, channels, counters))
+        };
+        // 230 B a sample: 40 000 samples are 9 MB, more than the disk holds.
+        let sent_before = 40_000;
+        for seq in 0..sent_before {
+            tx.send(item(seq)).unwrap();
+        }
+        std::fs::remove_file(&filler).unwrap();
+        // The writer asks the disk again every 500 ms.
+        std::thread::sleep(Duration::from_millis(1200));
+        let sent_after = 5_000;
+        for seq in sent_before..sent_before + sent_after {
+            tx.send(item(seq)).unwrap();
+        }
+        drop(tx);
+        let out = writer.join().unwrap();
+        assert!(out.error.is_none(), "{:?}", out.error);
+        let [(path, reports)] = &out.files[..] else {
+            panic!("one file expected: {:?}", out.files)
+        };
+        let r = &reports[0];
+        assert_eq!(r.written + r.disk_full, sent_before + sent_after);
+        assert!(r.disk_full > 10_000, "the disk filled: {r:?}");
+
+        // Complete: its summary says what was written, and every message reads.
+        let buf = std::fs::read(path).unwrap();
+        let summary = mcap::Summary::read(&buf).unwrap().expect("a summary");
+        assert_eq!(summary.stats.unwrap().message_count, r.written);
+        let seqs: Vec<u64> = mcap::MessageStream::new(&buf)
+            .unwrap()
+            .map(|m| u64::from(m.unwrap().sequence))
+            .collect();
+        assert_eq!(seqs.len() as u64, r.written);
+        // The oldest samples first, then a gap, then samples from after the space came back.
+        assert_eq!(seqs[0], 0);
+        assert!(seqs.windows(2).all(|w| w[0] < w[1]));
+        let resumed = seqs.iter().filter(|&&s| s >= sent_before).count() as u64;
+        assert!(
+            resumed > 1_000,
+            "{resumed} samples written after space was freed"
+        );
+        // The space allocated ahead was given back.
+        let meta = std::fs::metadata(path).unwrap();
+        assert!(
+            meta.blocks() * 512 <= meta.len() + 64 * 1024,
+            "{} bytes allocated for a {} byte file",
+            meta.blocks() * 512,
+            meta.len()
+        );
+    }
 }
