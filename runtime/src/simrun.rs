@@ -48,9 +48,10 @@ pub fn referee(
                     mission::stop_summary(physical(p), m.config_index, &pose, max_range_m, t)
                 });
                 eprintln!(
-                    "stop at {}: {:+.1} mm from the mark (estimate σ {:.1} mm)",
+                    "stop at {}: {:+.1} mm from the mark (estimate {:+.1} mm off, σ {:.1} mm)",
                     label(m.config_index, s.configuration),
                     s.position_error_m * 1e3,
+                    s.estimate_error_m * 1e3,
                     s.std_m * 1e3
                 );
                 stops.push(s);
@@ -118,9 +119,10 @@ pub fn print(summary: &MissionSummary) {
     );
     for s in &summary.stops {
         println!(
-            "  stop {:>2}: {:+7.1} mm from the mark, estimate σ {:5.1} mm{}",
+            "  stop {:>2}: {:+7.1} mm from the mark, estimate {:+6.1} mm off, σ {:5.1} mm{}",
             s.configuration,
             s.position_error_m * 1e3,
+            s.estimate_error_m * 1e3,
             s.std_m * 1e3,
             if s.wall_seen { ", wall in view" } else { "" }
         );
