@@ -761,12 +761,17 @@ fn run(
     };
     let config = Arc::new(loaded.config);
     let opts = bus_options(&config, "pipebot");
-    // Open the bus once up front: cleans up after a killed predecessor and fails early with
-    // one clear message if the bus is unusable.
-    if let Err(e) = pipebot_bus::Bus::open(&opts) {
-        eprintln!("pipebot: {e}");
-        return ExitCode::from(EXIT_FAILURE);
-    }
+    // Open the bus once up front as this process's daemon mark, held until the daemon stops:
+    // cleans up after a killed predecessor, fails early with one clear message if the bus is
+    // unusable, and tells the subscribers in other daemon processes (`--only`) that this
+    // process's publishers are the daemon's (pipebot_bus::daemon).
+    let _daemon_mark = match pipebot_bus::daemon::DaemonMark::hold(&opts) {
+        Ok(m) => m,
+        Err(e) => {
+            eprintln!("pipebot: {e}");
+            return ExitCode::from(EXIT_FAILURE);
+        }
+    };
     let names: Vec<&str> = specs.iter().map(|s| s.name).collect();
     tracing::info!(
         config = %loaded.file.as_ref().map_or("compiled-in defaults".into(), |f| f.display().to_string()),

@@ -15,6 +15,7 @@
 //! `Send`): each component opens its own [`Bus`] on its own thread.
 #![warn(missing_docs)]
 
+pub mod daemon;
 mod error;
 mod inventory;
 mod logging;

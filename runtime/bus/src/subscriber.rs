@@ -29,6 +29,68 @@ struct Track {
     heard: u64,
 }
 
+/// Publisher ports whose verdict a trusting subscriber remembers, each kind (trusted, refused);
+/// beyond that the oldest verdict is forgotten and judged again if that port sends again.
+const REMEMBERED_VERDICTS: usize = 8;
+
+/// The publisher filter of a subscriber that acts only on the daemon's samples
+/// ([`Subscriber::only_from_daemon`]).
+struct Trust {
+    /// The bus, for the list of live daemon processes.
+    config: Box<crate::IceoryxConfig>,
+    /// Publisher ports judged the daemon's.
+    trusted: [u128; REMEMBERED_VERDICTS],
+    /// Publisher ports judged foreign (or unknown).
+    refused: [u128; REMEMBERED_VERDICTS],
+    /// Next slot to overwrite in `trusted` / `refused` (round robin; slots start unused as 0,
+    /// which no iceoryx2 id is).
+    next_trusted: usize,
+    next_refused: usize,
+    /// Samples dropped because their publisher was not the daemon's.
+    refused_samples: u64,
+    /// Distinct publisher ports refused.
+    refused_publishers: u64,
+    /// The creator of the last refused publisher, if known.
+    last_refused: Option<crate::daemon::Verdict>,
+}
+
+impl Trust {
+    /// Whether publisher port `id` of `service` belongs to the daemon; judged once per port
+    /// (that first judgement reads the bus's files and allocates), remembered after.
+    fn admit<T: BusMessage>(&mut self, service: &TopicService<T>, id: u128) -> bool {
+        if self.trusted.contains(&id) {
+            return true;
+        }
+        if self.refused.contains(&id) {
+            return false;
+        }
+        let mut node = None;
+        service.dynamic_config().list_publishers(|d| {
+            if d.publisher_id.value() == id {
+                node = Some(d.node_id);
+                CallbackProgression::Stop
+            } else {
+                CallbackProgression::Continue
+            }
+        });
+        let verdict = match node.as_ref().and_then(crate::daemon::node_pid) {
+            Some(pid) => crate::daemon::judge_pid(&self.config, pid),
+            None => crate::daemon::Verdict::Unknown,
+        };
+        if verdict.trusted() {
+            self.trusted[self.next_trusted] = id;
+            self.next_trusted = (self.next_trusted + 1) % REMEMBERED_VERDICTS;
+            true
+        } else {
+            self.refused[self.next_refused] = id;
+            self.next_refused = (self.next_refused + 1) % REMEMBERED_VERDICTS;
+            self.refused_publishers += 1;
+            self.last_refused = Some(verdict);
+            false
+        }
+    }
+}
+
 /// A received sample, borrowed from shared memory (zero-copy) until dropped.
 pub type Received<T> = Sample<Ipc, T, ()>;
 
@@ -46,6 +108,7 @@ pub struct Subscriber<T: BusMessage> {
     tracked: usize,
     received: u64,
     missed: u64,
+    trust: Option<Trust>,
 }
 
 impl<T: BusMessage> Subscriber<T> {
@@ -81,19 +144,62 @@ impl<T: BusMessage> Subscriber<T> {
             tracked: 0,
             received: 0,
             missed: 0,
+            trust: None,
         })
+    }
+
+    /// Acts only on samples the daemon published (see [`crate::daemon`]): a sample from any
+    /// other publisher port is dropped before [`Subscriber::receive`] returns and counted in
+    /// [`Subscriber::refused`]. For every topic whose content can move a wheel.
+    pub fn only_from_daemon(mut self, bus: &Bus) -> Self {
+        self.trust = Some(Trust {
+            config: Box::new(bus.iceoryx2_config().clone()),
+            trusted: [0; REMEMBERED_VERDICTS],
+            refused: [0; REMEMBERED_VERDICTS],
+            next_trusted: 0,
+            next_refused: 0,
+            refused_samples: 0,
+            refused_publishers: 0,
+            last_refused: None,
+        });
+        self
+    }
+
+    /// Samples dropped because their publisher was not the daemon's (0 without
+    /// [`Subscriber::only_from_daemon`]).
+    pub fn refused(&self) -> u64 {
+        self.trust.as_ref().map_or(0, |t| t.refused_samples)
+    }
+
+    /// Distinct publisher ports whose samples were refused.
+    pub fn refused_publishers(&self) -> u64 {
+        self.trust.as_ref().map_or(0, |t| t.refused_publishers)
+    }
+
+    /// Who the last refused publisher was (its creator's pid when known).
+    pub fn last_refused(&self) -> Option<crate::daemon::Verdict> {
+        self.trust.as_ref().and_then(|t| t.last_refused)
     }
 
     /// The next sample, borrowed from shared memory; `None` when the queue is empty.
     pub fn receive(&mut self) -> Result<Option<Received<T>>, BusError> {
-        match self.port.receive() {
-            Ok(Some(sample)) => {
-                let h = *sample.payload().header();
-                self.account(sample.header().publisher_id().value(), h.source, h.seq);
-                Ok(Some(sample))
+        loop {
+            match self.port.receive() {
+                Ok(Some(sample)) => {
+                    let publisher = sample.header().publisher_id().value();
+                    if let Some(trust) = &mut self.trust
+                        && !trust.admit(&self.service, publisher)
+                    {
+                        trust.refused_samples += 1;
+                        continue;
+                    }
+                    let h = *sample.payload().header();
+                    self.account(publisher, h.source, h.seq);
+                    return Ok(Some(sample));
+                }
+                Ok(None) => return Ok(None),
+                Err(e) => return Err(BusError::iox(format!("receive on {}", self.topic), e)),
             }
-            Ok(None) => Ok(None),
-            Err(e) => Err(BusError::iox(format!("receive on {}", self.topic), e)),
         }
     }
 

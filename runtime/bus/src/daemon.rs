@@ -1,0 +1,157 @@
+//! Which processes on the bus are the daemon, and whether a publisher belongs to one.
+//!
+//! Motion intent has one source, the daemon's own components, so every subscriber that acts on
+//! a sample that can move a wheel (`pipebot/nav`, `pipebot/motor/cmd`, `pipebot/safety`, the
+//! mission status the watchdog arms by) asks who sent it. A publisher is the daemon's when its
+//! iceoryx2 node was created by
+//! * this process (the daemon in one process, and every in-process test harness), or
+//! * another live process that holds a [`DaemonMark`] on the same bus (root and prefix) and
+//!   runs the same executable as this one (`pipebot run --only …` split over processes).
+//!
+//! Both facts come from places a stray script cannot fake by accident: the node id iceoryx2
+//! creates embeds its creator's pid, and `/proc/<pid>/exe` names the program. Someone with the
+//! daemon's user rights and intent could still forge a mark by running a copy of pipebot; the
+//! bus is private to that user (0750), which is where that boundary lies.
+
+use std::path::PathBuf;
+
+use iceoryx2::node::NodeView;
+use iceoryx2::prelude::*;
+
+use crate::{Bus, BusError, BusOptions, IceoryxConfig, Ipc};
+
+/// Name of the node every `pipebot run` process holds for as long as it runs.
+pub const DAEMON_NODE_NAME: &str = "pipebot-daemon";
+
+/// A running daemon process's mark on the bus: an iceoryx2 node named [`DAEMON_NODE_NAME`].
+/// Dropped when the daemon stops (a SIGKILLed one leaves a dead node, which never counts).
+#[derive(Debug)]
+pub struct DaemonMark {
+    _bus: Bus,
+}
+
+impl DaemonMark {
+    /// Opens the bus as this process's daemon node (removing what dead processes left, as every
+    /// [`Bus::open`] does).
+    pub fn hold(options: &BusOptions) -> Result<Self, BusError> {
+        Ok(Self {
+            _bus: Bus::open(&options.named(DAEMON_NODE_NAME))?,
+        })
+    }
+}
+
+/// The pids of the live processes holding a [`DaemonMark`] on the bus `config` describes
+/// (this one included when it holds one). Allocates and reads the bus's files: for start-up
+/// checks and the first sample of a new publisher, not for a control loop.
+pub fn live_daemon_pids(config: &IceoryxConfig) -> Vec<u32> {
+    let mut pids = Vec::new();
+    let _ = Node::<Ipc>::list(config, |state| {
+        if let NodeState::Alive(view) = state
+            && view
+                .details()
+                .as_ref()
+                .is_some_and(|d| d.name().as_str() == DAEMON_NODE_NAME)
+            && let Ok(pid) = view.id().pid::<Ipc>()
+        {
+            let pid = pid.value() as u32;
+            if !pids.contains(&pid) {
+                pids.push(pid);
+            }
+        }
+        CallbackProgression::Continue
+    });
+    pids
+}
+
+/// The process that created the node `node` (iceoryx2 embeds it in the id), if readable.
+pub fn node_pid(node: &iceoryx2::identifiers::UniqueNodeId) -> Option<u32> {
+    node.pid::<Ipc>().ok().map(|p| p.value() as u32)
+}
+
+/// Whether process `pid` runs the same executable file as this process (compared by device
+/// and inode, so a rebuilt or moved binary is a different program). `false` when either
+/// cannot be read (another user's process, a process that exited).
+pub fn same_executable(pid: u32) -> bool {
+    use std::os::unix::fs::MetadataExt;
+    let theirs = std::fs::metadata(PathBuf::from(format!("/proc/{pid}/exe")));
+    let ours = std::fs::metadata("/proc/self/exe");
+    match (theirs, ours) {
+        (Ok(t), Ok(o)) => t.dev() == o.dev() && t.ino() == o.ino(),
+        _ => false,
+    }
+}
+
+/// Why a publisher's samples are, or are not, taken as the daemon's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Verdict {
+    /// Created in this process.
+    ThisProcess,
+    /// Created by another live daemon process (same executable, holds a [`DaemonMark`]).
+    DaemonProcess(u32),
+    /// Created by process `pid`, which is not a daemon of this bus.
+    Foreign(u32),
+    /// The publisher is not (or no longer) listed on the topic, or its creator is unknown.
+    Unknown,
+}
+
+impl Verdict {
+    /// Whether samples with this verdict may be acted on.
+    pub fn trusted(self) -> bool {
+        matches!(self, Verdict::ThisProcess | Verdict::DaemonProcess(_))
+    }
+}
+
+/// Judges the creator `pid` of a publisher's node on the bus `config`.
+pub fn judge_pid(config: &IceoryxConfig, pid: u32) -> Verdict {
+    if pid == std::process::id() {
+        return Verdict::ThisProcess;
+    }
+    if live_daemon_pids(config).contains(&pid) && same_executable(pid) {
+        Verdict::DaemonProcess(pid)
+    } else {
+        Verdict::Foreign(pid)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn options(tag: &str) -> BusOptions {
+        let dir = std::env::temp_dir().join(format!(
+            "pipebot-daemon-test-{tag}-{}",
+            std::process::id()
+        ));
+        BusOptions {
+            root: Some(dir),
+            prefix: Some(format!("pbdt{tag}{}_", std::process::id())),
+            ..BusOptions::new("test")
+        }
+    }
+
+    #[test]
+    fn a_held_mark_lists_this_process_and_dropping_it_removes_it() {
+        let opts = options("mark");
+        let config = opts.iceoryx2_config().unwrap();
+        assert!(!live_daemon_pids(&config).contains(&std::process::id()));
+        let mark = DaemonMark::hold(&opts).unwrap();
+        assert_eq!(live_daemon_pids(&config), vec![std::process::id()]);
+        drop(mark);
+        assert!(live_daemon_pids(&config).is_empty());
+    }
+
+    #[test]
+    fn this_process_is_trusted_and_an_unmarked_one_is_not() {
+        let opts = options("judge");
+        let config = opts.iceoryx2_config().unwrap();
+        assert_eq!(
+            judge_pid(&config, std::process::id()),
+            Verdict::ThisProcess
+        );
+        // pid 1 runs another program and holds no mark on this bus.
+        assert_eq!(judge_pid(&config, 1), Verdict::Foreign(1));
+        assert!(!Verdict::Foreign(1).trusted());
+        assert!(same_executable(std::process::id()));
+        assert!(!same_executable(1) || std::process::id() == 1);
+    }
+}
