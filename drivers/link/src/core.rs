@@ -109,6 +109,17 @@ pub struct LinkCounters {
     pub heartbeat_replies: u64,
     /// Host time of the latest received bytes, ns (0: none yet).
     pub last_rx_ns: u64,
+    /// Opens of the port tried (the path existed); a failed one waits out the backoff.
+    pub open_attempts: u64,
+    /// Looks at the port's path while it was absent (one `stat(2)` each, every
+    /// [`PORT_PROBE_PERIOD`](crate::PORT_PROBE_PERIOD)).
+    pub port_probes: u64,
+    /// Times the port's path came back after it had been found absent (a replug).
+    pub port_returns: u64,
+    /// Host time the port's path was last seen to come back, ns (0: never).
+    pub port_returned_ns: u64,
+    /// Host time of the latest successful open of the port, ns (0: never).
+    pub opened_ns: u64,
 }
 
 /// Fixed transmit buffer with the host's sequence counter.
@@ -284,6 +295,7 @@ impl LinkCore {
             s.counters.reconnects += 1;
         }
         s.ever_opened = true;
+        s.counters.opened_ns = now_ns;
         s.state = LinkState::Handshake;
         s.tx.clear();
         s.tx.seq = 0;
@@ -414,6 +426,11 @@ impl LinkCore {
     /// The link's own counters.
     pub fn counters(&self) -> &LinkCounters {
         &self.s.counters
+    }
+
+    /// The counters, for the I/O shell's port watch.
+    pub(crate) fn counters_mut(&mut self) -> &mut LinkCounters {
+        &mut self.s.counters
     }
 
     /// The decoder's counters (every rejection category).

@@ -1,6 +1,7 @@
 //! The I/O shell: owns the serial port (opened through `tokio-serial`) and drives a
 //! [`LinkCore`], sleeping in `ppoll(2)` on the port between frames.
 
+use std::ffi::CString;
 use std::io;
 use std::os::fd::{AsRawFd, BorrowedFd};
 use std::time::{Duration, Instant};
@@ -19,9 +20,20 @@ use crate::monotonic_ns;
 /// Bytes read from the port at most per wake-up (about 10 ms of line time at 1 Mbaud).
 pub const RX_CHUNK_LEN: usize = 1024;
 
+/// How often the link looks for the port's path while it is absent (unplugged, or the udev
+/// symlink not yet made): one `stat(2)` each, so a replugged MCU's port is opened at most this
+/// long after its device node (or symlink) appears.
+pub const PORT_PROBE_PERIOD: Duration = Duration::from_millis(50);
+
 /// The serial link: opens the configured port (8N1, no flow control, exclusive, the
-/// configured baud), keeps it open, and reopens it with exponential backoff after it went
-/// away, never giving up. Owned by the real-time thread, which calls [`poll`](Self::poll);
+/// configured baud), keeps it open, and reopens it after it went away, never giving up.
+///
+/// Reopening: while the port's path does not exist (a dangling udev symlink counts as
+/// absent) the link looks for it every [`PORT_PROBE_PERIOD`] with one `stat(2)` and opens it
+/// as soon as it is back, so a replug costs at most that plus the MCU's boot. The exponential
+/// backoff (`link.reconnect_backoff_ms` doubling up to `link.reconnect_backoff_max_ms`) is
+/// only for a path that exists but cannot be opened (no permission, busy, not a tty), and it
+/// starts over when the path comes back after an absence. Owned by the real-time thread, which calls [`poll`](Self::poll);
 /// that thread must not itself run inside a tokio runtime (the port is registered with one of
 /// the link's own, which tokio-serial needs to open it; the waiting is a plain `ppoll`). `Send`:
 /// it may be built elsewhere and moved to that thread.
@@ -38,6 +50,13 @@ pub struct SerialLink {
     backoff: Duration,
     next_open: Instant,
     pending_loss: Option<String>,
+    /// The path as a C string, built once so that probing it allocates nothing (`None`: the
+    /// path has an interior NUL and is only ever tried with an open).
+    probe_path: Option<CString>,
+    /// The path was absent at the last look.
+    absent: bool,
+    /// Next look at the path while a backoff runs (has the port gone meanwhile?).
+    next_probe: Instant,
 }
 
 impl SerialLink {
@@ -60,6 +79,9 @@ impl SerialLink {
             backoff: backoff_initial,
             next_open: Instant::now(),
             pending_loss: None,
+            probe_path: CString::new(cfg.port.as_bytes()).ok(),
+            absent: false,
+            next_probe: Instant::now(),
         })
     }
 
@@ -82,8 +104,13 @@ impl SerialLink {
             if let Some(detail) = self.pending_loss.take() {
                 self.lost(detail, on_event);
             }
-            if self.port.is_none() && Instant::now() >= self.next_open {
-                self.try_open();
+            if self.port.is_none() {
+                let now = Instant::now();
+                if now >= self.next_open {
+                    self.look_and_open();
+                } else if now >= self.next_probe {
+                    self.probe_during_backoff();
+                }
             }
             let timer_ns = self.core.poll(monotonic_ns());
             self.write_pending(on_event);
@@ -95,7 +122,7 @@ impl SerialLink {
                 return received;
             }
             let Some(port) = self.port.as_mut() else {
-                let wake = until.min(self.next_open);
+                let wake = until.min(self.next_open).min(self.next_probe);
                 std::thread::sleep(wake.saturating_duration_since(now));
                 continue;
             };
@@ -178,12 +205,72 @@ impl SerialLink {
         self.port.is_some()
     }
 
-    /// Current reconnect delay: the wait before the next open attempt after a failure.
+    /// Current reconnect delay: the wait before the next open attempt after a failed open of
+    /// a port that exists (an absent port is looked for every [`PORT_PROBE_PERIOD`] instead).
     pub fn backoff(&self) -> Duration {
         self.backoff
     }
 
+    /// Whether the port's path was absent at the last look (unplugged).
+    pub fn port_absent(&self) -> bool {
+        self.absent
+    }
+
+    /// Opens the port if its path exists; otherwise looks again in [`PORT_PROBE_PERIOD`].
+    /// Allocation-free while the path stays absent (the driver thread ticks through this).
+    fn look_and_open(&mut self) {
+        if self.path_absent() {
+            self.mark_absent();
+            return;
+        }
+        if self.absent {
+            // Back after an absence (a replug): open now, with a fresh backoff.
+            self.absent = false;
+            self.backoff = self.backoff_initial;
+            let c = self.core.counters_mut();
+            c.port_returns += 1;
+            c.port_returned_ns = monotonic_ns();
+        }
+        self.try_open();
+    }
+
+    /// While a backoff runs after a failed open or a lost port: if the path has gone
+    /// meanwhile, switch to looking for it (its return then opens at once, not after the
+    /// backoff).
+    fn probe_during_backoff(&mut self) {
+        if self.path_absent() {
+            self.mark_absent();
+        } else {
+            self.next_probe = Instant::now() + PORT_PROBE_PERIOD;
+        }
+    }
+
+    /// One `stat(2)` of the port's path (following symlinks); counted as a probe when absent.
+    fn path_absent(&mut self) -> bool {
+        let absent = self
+            .probe_path
+            .as_deref()
+            .is_some_and(|p| matches!(rustix::fs::stat(p), Err(e) if is_absent(e)));
+        if absent {
+            self.core.counters_mut().port_probes += 1;
+        }
+        absent
+    }
+
+    /// The path is gone: report it once (not per look) and look again soon.
+    fn mark_absent(&mut self) {
+        if !self.absent {
+            self.absent = true;
+            self.core.set_error(LinkError::PortNotFound {
+                port: self.port_path.clone(),
+            });
+        }
+        self.next_open = Instant::now() + PORT_PROBE_PERIOD;
+        self.next_probe = self.next_open;
+    }
+
     fn try_open(&mut self) {
+        self.core.counters_mut().open_attempts += 1;
         let _guard = self.rt.enter();
         let builder = tokio_serial::new(&self.port_path, self.baud)
             .data_bits(DataBits::Eight)
@@ -196,16 +283,21 @@ impl SerialLink {
                 self.port = Some(port);
                 self.core.port_opened(monotonic_ns());
             }
-            Err(e) => {
-                self.core
-                    .set_error(open_error(&self.port_path, self.baud, &e));
-                self.schedule_reopen();
-            }
+            Err(e) => match open_error(&self.port_path, self.baud, &e) {
+                // Gone between the look and the open (or a symlink to a vanished node).
+                LinkError::PortNotFound { .. } => self.mark_absent(),
+                err => {
+                    self.core.set_error(err);
+                    self.schedule_reopen();
+                }
+            },
         }
     }
 
     fn schedule_reopen(&mut self) {
-        self.next_open = Instant::now() + self.backoff;
+        let now = Instant::now();
+        self.next_open = now + self.backoff;
+        self.next_probe = now + PORT_PROBE_PERIOD;
         self.backoff = (self.backoff * 2).min(self.backoff_max);
     }
 
@@ -283,6 +375,12 @@ fn wait(port: &SerialStream, want_write: bool, wake: Instant) -> io::Result<Read
         readable: got.intersects(PollFlags::IN | PollFlags::HUP | PollFlags::ERR),
         writable: want_write && got.contains(PollFlags::OUT),
     })
+}
+
+/// Whether a `stat(2)` error means the path is not there (rather than unreadable, which an
+/// open then reports with its own message).
+fn is_absent(e: rustix::io::Errno) -> bool {
+    e == rustix::io::Errno::NOENT || e == rustix::io::Errno::NOTDIR
 }
 
 fn is_transient(e: &io::Error) -> bool {

@@ -440,13 +440,92 @@ fn missing_port_gives_one_clear_message_naming_it() {
             port.display()
         )
     );
-    // It retried with a growing backoff (50, 100, 200, capped at 400 ms).
+    // An absent path is looked for (a stat every 50 ms), never opened, and the backoff does
+    // not grow: it is for a port that exists but fails to open.
+    assert!(link.port_absent());
+    let c = link.core().counters();
+    assert!(c.port_probes >= 2, "{c:?}");
+    assert_eq!(c.open_attempts, 0, "{c:?}");
+    assert_eq!(link.backoff(), Duration::from_millis(50));
+}
+
+#[test]
+fn a_port_that_exists_but_fails_to_open_is_retried_with_a_growing_backoff() {
+    let dir = tempfile::tempdir().unwrap();
+    // A regular file: it opens, but it is no tty.
+    let port = dir.path().join("not-a-tty");
+    File::create(&port).unwrap();
+    let mut link = SerialLink::new(&config(&port)).unwrap();
+    let mut events = Vec::new();
+    let capped = run(&mut link, &mut events, Duration::from_secs(5), |_, l| {
+        l.backoff() == Duration::from_millis(400)
+    });
+    assert!(capped, "{:?}", link.backoff());
+    assert!(events.is_empty());
+    assert!(!link.port_absent());
+    let err = link
+        .last_error()
+        .map(ToString::to_string)
+        .unwrap_or_default();
     assert!(
-        link.backoff() > Duration::from_millis(100),
-        "{:?}",
-        link.backoff()
+        err.starts_with(&format!("cannot open serial port {}", port.display())),
+        "{err}"
     );
-    assert!(link.backoff() <= Duration::from_millis(400));
+    // Opens at 0, 50 and 150 ms; the next wait is capped at 400 ms.
+    assert_eq!(link.backoff(), Duration::from_millis(400));
+    let attempts = link.core().counters().open_attempts;
+    assert_eq!(attempts, 3, "{attempts} opens");
+}
+
+#[test]
+fn a_port_back_after_a_long_backoff_is_opened_at_once() {
+    let dir = tempfile::tempdir().unwrap();
+    let port = dir.path().join("pipebot-mcu");
+    // Something that cannot be opened first, until the backoff reaches its 4 s cap.
+    File::create(&port).unwrap();
+    let mut cfg = config(&port);
+    cfg.reconnect_backoff_ms = 250;
+    cfg.reconnect_backoff_max_ms = 4_000;
+    let mut link = SerialLink::new(&cfg).unwrap();
+    let mut events = Vec::new();
+    let capped = run(&mut link, &mut events, Duration::from_secs(10), |_, l| {
+        l.backoff() == Duration::from_secs(4)
+    });
+    assert!(capped, "{:?}", link.backoff());
+    // It goes away during the 4 s wait (unplugged), and comes back as the MCU's port.
+    std::fs::remove_file(&port).unwrap();
+    let gone = run(&mut link, &mut events, Duration::from_secs(3), |_, l| {
+        l.port_absent()
+    });
+    assert!(
+        gone,
+        "the port's absence was not noticed during the backoff"
+    );
+    let (master, _slave, slave_path) = pty();
+    let appeared_ns = monotonic_ns();
+    point(&port, &slave_path);
+    let mcu = start_mcu(master, 5);
+    let streaming = run(&mut link, &mut events, Duration::from_secs(10), |ev, _| {
+        imu_count(ev) >= 20
+    });
+    assert!(streaming, "{:?} {:?}", link.last_error(), link.stats());
+    let c = *link.core().counters();
+    // Judged on the link's own stamps: opened within a probe period (plus scheduling) of the
+    // path's return, not after the 4 s backoff.
+    let open_after = c.opened_ns - appeared_ns;
+    eprintln!(
+        "port opened {} ms after it appeared",
+        open_after / 1_000_000
+    );
+    assert!(open_after < 1_000_000_000, "opened {open_after} ns after");
+    assert!(c.port_returned_ns >= appeared_ns && c.port_returned_ns <= c.opened_ns);
+    assert_eq!(c.port_returns, 1);
+    assert_eq!(
+        link.backoff(),
+        Duration::from_millis(250),
+        "backoff starts over"
+    );
+    drop(mcu);
 }
 
 #[test]

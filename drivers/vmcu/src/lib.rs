@@ -124,7 +124,7 @@ pub use bmi160::{
 };
 pub use config::{Bmi160Params, SonarParams, VmcuConfig};
 pub use lateness::LatenessStats;
-pub use logs::{MotorLogEntry, MotorSource, SentFrame, Truth, VmcuStats};
+pub use logs::{MotorLogEntry, MotorSource, PlugEvent, SentFrame, Truth, VmcuStats};
 pub use plant::{
     ImuNoise, ImuTruth, Plant, STANDARD_GRAVITY, SimplePlant, SimplePlantParams, WallContact,
     WheelDrive,
@@ -356,11 +356,19 @@ impl VirtualMcu {
         lock(&self.shared).motors.iter().copied().collect()
     }
 
-    /// Forgets the frame and motor logs.
+    /// Every [`unplug`](Self::unplug) and [`replug`](Self::replug) since spawn (up to
+    /// `log_capacity`), oldest first, with its instant on the MCU's and the host's clocks:
+    /// what a replug test measures the host's reconnect from.
+    pub fn plug_log(&self) -> Vec<PlugEvent> {
+        lock(&self.shared).plugs.iter().copied().collect()
+    }
+
+    /// Forgets the frame, motor and plug logs.
     pub fn clear_logs(&self) {
         let mut sh = lock(&self.shared);
         sh.frames.clear();
         sh.motors.clear();
+        sh.plugs.clear();
     }
 
     /// Counters since spawn.

@@ -59,6 +59,24 @@ pub struct MotorLogEntry {
     pub outputs: [MotorCommand; 3],
 }
 
+/// One pull or plug-in of the virtual USB cable, as the MCU saw it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PlugEvent {
+    /// Plugged in (`true`, a replug: the MCU rebooted at this instant) or pulled (`false`).
+    pub plugged: bool,
+    /// When, simulation µs (MCU crystal since spawn; comparable with
+    /// [`SentFrame::start_sim_us`]).
+    pub sim_time_us: u64,
+    /// The same instant on the MCU clock (wire form; after a replug the new boot's clock,
+    /// which restarts here).
+    pub mcu_time_us: u32,
+    /// Boot counter after the event.
+    pub boot_count: u32,
+    /// The same instant on the host's `CLOCK_MONOTONIC`, ns (the time base of the bus
+    /// samples' stamps).
+    pub host_ns: u64,
+}
+
 /// Counters since spawn (across resets and replugs).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct VmcuStats {
@@ -148,6 +166,7 @@ pub(crate) struct Shared {
     pub(crate) stats: VmcuStats,
     pub(crate) frames: VecDeque<SentFrame>,
     pub(crate) motors: VecDeque<MotorLogEntry>,
+    pub(crate) plugs: VecDeque<PlugEvent>,
     pub(crate) capacity: usize,
     /// How late the core thread woke for its due events.
     pub(crate) lateness: LatenessHistogram,
@@ -159,6 +178,7 @@ impl Shared {
             stats: VmcuStats::default(),
             frames: VecDeque::new(),
             motors: VecDeque::new(),
+            plugs: VecDeque::new(),
             capacity: capacity.max(1),
             lateness: LatenessHistogram::default(),
         }
@@ -169,6 +189,13 @@ impl Shared {
             self.frames.pop_front();
         }
         self.frames.push_back(f);
+    }
+
+    pub(crate) fn log_plug(&mut self, p: PlugEvent) {
+        if self.plugs.len() == self.capacity {
+            self.plugs.pop_front();
+        }
+        self.plugs.push_back(p);
     }
 
     pub(crate) fn log_motor(&mut self, m: MotorLogEntry) {

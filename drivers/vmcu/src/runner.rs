@@ -11,7 +11,7 @@ use pipebot_wire::{DecodeError, Frame, ResetCause};
 
 use crate::clock::SimClock;
 use crate::firmware::{Firmware, Outgoing};
-use crate::logs::{Shared, Truth};
+use crate::logs::{PlugEvent, Shared, Truth};
 use crate::plant::Plant;
 use crate::rng::Rng;
 
@@ -167,6 +167,7 @@ impl Core {
             CoreMsg::WithPlant(f) => self.fw.with_plant(now, f),
             CoreMsg::Reset(cause) => self.fw.reset(now, cause),
             CoreMsg::Port { port, reply } => {
+                let host_ns = host_monotonic_ns();
                 self.flush();
                 self.port = port.map(|(file, generation)| Port {
                     file,
@@ -178,6 +179,16 @@ impl Core {
                 }
                 if self.port.is_some() {
                     self.fw.reset(now, ResetCause::EXTERNAL);
+                }
+                if let Ok(mut sh) = self.shared.lock() {
+                    let event = PlugEvent {
+                        plugged: self.port.is_some(),
+                        sim_time_us: now,
+                        mcu_time_us: self.fw.mcu_time(now),
+                        boot_count: sh.stats.boot_count,
+                        host_ns,
+                    };
+                    sh.log_plug(event);
                 }
                 let _ = reply.send(());
             }
@@ -234,4 +245,10 @@ impl Core {
             }
         }
     }
+}
+
+/// The host's `CLOCK_MONOTONIC` now, ns (the bus samples' time base).
+fn host_monotonic_ns() -> u64 {
+    let ts = rustix::time::clock_gettime(rustix::time::ClockId::Monotonic);
+    u64::try_from(ts.tv_sec).unwrap_or(0) * 1_000_000_000 + u64::try_from(ts.tv_nsec).unwrap_or(0)
 }
