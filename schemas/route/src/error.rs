@@ -24,6 +24,12 @@ pub enum ErrorKind {
     OutOfRange,
     /// The route has no segment.
     EmptyRoute,
+    /// The file is not a regular file (a FIFO, a device, a directory, a socket): never opened.
+    NotAFile,
+    /// The file is larger than [`MAX_ROUTE_BYTES`](crate::MAX_ROUTE_BYTES).
+    TooLarge,
+    /// The route has more than [`MAX_SEGMENTS`](crate::MAX_SEGMENTS) segments.
+    TooManySegments,
     /// A configuration (or B) lies too close behind the previous one for the robot to stop
     /// before it.
     TooClose,
@@ -76,9 +82,51 @@ pub enum RouteError {
         #[source]
         source: std::io::Error,
     },
+    /// The path names something other than a regular file; it was not opened.
+    #[error("{origin}: cannot read route map: it is a {found}, not a regular file")]
+    NotAFile {
+        /// The path that was given.
+        origin: String,
+        /// What it is: "FIFO", "character device", "directory", …
+        found: &'static str,
+    },
+    /// The file is larger than the limit; at most `limit + 1` bytes of it were read.
+    #[error("{origin}: route map too large: {}; at most {} are accepted", found_size(*.size, *.grew), bytes(*.limit))]
+    TooLarge {
+        /// The path that was read.
+        origin: String,
+        /// Its size from its metadata, bytes; or, when it `grew` while being read, the bytes
+        /// read when reading stopped (limit + 1).
+        size: u64,
+        /// The file was within the limit by its metadata and turned out longer.
+        grew: bool,
+        /// The limit, bytes ([`MAX_ROUTE_BYTES`](crate::MAX_ROUTE_BYTES)).
+        limit: u64,
+    },
     /// The text is not a valid route map; the first problem in file order.
     #[error("{0}")]
     Invalid(Box<Diagnostic>),
+}
+
+/// "1048576 bytes (1 MiB)", "2000 bytes".
+fn bytes(n: u64) -> String {
+    const MIB: u64 = 1 << 20;
+    if n >= MIB && n.is_multiple_of(MIB) {
+        format!("{n} bytes ({} MiB)", n / MIB)
+    } else {
+        format!("{n} bytes")
+    }
+}
+
+fn found_size(size: u64, grew: bool) -> String {
+    if grew {
+        format!(
+            "more than {} (it grew while being read)",
+            bytes(size.saturating_sub(1))
+        )
+    } else {
+        bytes(size)
+    }
 }
 
 impl RouteError {
@@ -86,6 +134,8 @@ impl RouteError {
     pub fn kind(&self) -> ErrorKind {
         match self {
             RouteError::Io { .. } => ErrorKind::Io,
+            RouteError::NotAFile { .. } => ErrorKind::NotAFile,
+            RouteError::TooLarge { .. } => ErrorKind::TooLarge,
             RouteError::Invalid(d) => d.kind,
         }
     }
@@ -93,7 +143,9 @@ impl RouteError {
     /// The origin (file name) the error refers to.
     pub fn origin(&self) -> &str {
         match self {
-            RouteError::Io { origin, .. } => origin,
+            RouteError::Io { origin, .. }
+            | RouteError::NotAFile { origin, .. }
+            | RouteError::TooLarge { origin, .. } => origin,
             RouteError::Invalid(d) => &d.origin,
         }
     }
@@ -101,7 +153,9 @@ impl RouteError {
     /// The diagnostic with line, column and key path, unless the file could not be read.
     pub fn diagnostic(&self) -> Option<&Diagnostic> {
         match self {
-            RouteError::Io { .. } => None,
+            RouteError::Io { .. } | RouteError::NotAFile { .. } | RouteError::TooLarge { .. } => {
+                None
+            }
             RouteError::Invalid(d) => Some(d),
         }
     }

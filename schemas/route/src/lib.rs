@@ -4,6 +4,7 @@
 mod beam;
 mod error;
 mod geometry;
+mod load;
 mod model;
 mod parse;
 mod write;
@@ -11,6 +12,7 @@ mod write;
 use std::path::Path;
 
 pub use error::{Diagnostic, ErrorKind, RouteError};
+pub use load::{MAX_ROUTE_BYTES, MAX_SEGMENTS};
 pub use model::{
     Action, Bend, Configuration, DEFAULT_MEASURE_DWELL_S, DEFAULT_STOP_DISTANCE_M, End,
     FORMAT_VERSION, INCH_M, MAX_DIAMETER_M, MAX_DWELL_S, MAX_FLOW_M_S, MIN_DIAMETER_M,
@@ -20,7 +22,8 @@ pub use model::{
 
 impl RouteMap {
     /// Parses and validates a route map from TOML text. `origin` names the text in errors
-    /// (usually the file's path). On failure the error is the first problem in file order; see
+    /// (usually the file's path). More than [`MAX_SEGMENTS`] segments are refused before any is
+    /// validated (the text's size is [`RouteMap::load`]'s to limit). On failure the error is the first problem in file order; see
     /// [`RouteMap::diagnose`] for all of them.
     pub fn from_toml_str(text: &str, origin: &str) -> Result<RouteMap, RouteError> {
         parse::parse(text, origin).map_err(|mut diags| {
@@ -50,13 +53,17 @@ impl RouteMap {
     }
 
     /// Reads, parses and validates the route map at `path`; errors name the path.
+    ///
+    /// Within the limits, checked before parsing: only a regular file is opened (a FIFO, a
+    /// device, a socket or a directory is refused from its metadata, [`RouteError::NotAFile`]),
+    /// of at most [`MAX_ROUTE_BYTES`] ([`RouteError::TooLarge`], also when it grows while being
+    /// read: no more than the limit and one byte is ever read), with at most [`MAX_SEGMENTS`]
+    /// segments ([`ErrorKind::TooManySegments`], counted before any segment is looked at).
+    /// Never blocks on what is not a file.
     pub fn load(path: impl AsRef<Path>) -> Result<RouteMap, RouteError> {
         let path = path.as_ref();
         let origin = path.display().to_string();
-        let text = std::fs::read_to_string(path).map_err(|source| RouteError::Io {
-            origin: origin.clone(),
-            source,
-        })?;
+        let text = load::read_route_file(path, &origin)?;
         RouteMap::from_toml_str(&text, &origin)
     }
 }

@@ -6,6 +6,7 @@ use toml::Spanned;
 use toml::de::{DeTable, DeValue};
 
 use crate::error::{Diagnostic, ErrorKind, line_col};
+use crate::load::MAX_SEGMENTS;
 use crate::model::{
     Action, Bend, DEFAULT_MEASURE_DWELL_S, DEFAULT_STOP_DISTANCE_M, End, FORMAT_VERSION, INCH_M,
     MAX_DIAMETER_M, MAX_DWELL_S, MAX_FLOW_M_S, MIN_DIAMETER_M, RouteMap, Segment, SegmentKind,
@@ -540,6 +541,20 @@ impl<'t> Parser<'t> {
                     ErrorKind::EmptyRoute,
                     "empty route: a route needs at least one segment from A to B",
                 ),
+                DeValue::Array(items) if items.len() > MAX_SEGMENTS => {
+                    // Before any segment is looked at: per-segment work is what a huge map
+                    // would make expensive.
+                    self.push(
+                        &items[MAX_SEGMENTS].span(),
+                        &format!("segment[{MAX_SEGMENTS}]"),
+                        ErrorKind::TooManySegments,
+                        format!(
+                            "too many segments: the route has {}, at most {MAX_SEGMENTS} are accepted",
+                            items.len()
+                        ),
+                    );
+                    return None;
+                }
                 DeValue::Array(items) => {
                     for (i, item) in items.iter().enumerate() {
                         let path = format!("segment[{i}]");

@@ -4,6 +4,7 @@ mod errors;
 mod examples;
 mod fuzz;
 mod geometry;
+mod limits;
 
 /// 1-based number of the first line of `text` that contains `needle`.
 pub fn line_of(text: &str, needle: &str) -> usize {
