@@ -22,9 +22,17 @@
 //! * Retention ([`Retention`], for a directory of the recorder's own files): the oldest
 //!   files go to keep the total under a budget and the disk above a free-space floor; below
 //!   the floor with nothing left to delete, samples are counted (`disk_full`), not written.
+//!   Files count by the space they take on the disk (their blocks), reserves included.
+//! * A recording never overwrites a file: each is created new (`O_EXCL`), and a name taken
+//!   (a restart within the same second, a clock stepped back) becomes `<stem>-1.mcap`,
+//!   `<stem>-2.mcap`, … ([`create_new`]). The writer holds a lock on the open file.
+//! * A file cut short ([`repair`]): its summary and footer are rebuilt from its complete
+//!   records, the torn tail dropped and counted, the space reserved ahead given back, so
+//!   that indexed readers open it.
 #![warn(missing_docs)]
 
 mod decode;
+pub mod repair;
 mod reserve;
 mod retention;
 mod schema;
@@ -43,9 +51,10 @@ use pipebot_msgs::{BusMessage, Topic, topics};
 use serde::de::DeserializeOwned;
 
 pub use decode::decode;
+pub use repair::{Outcome as RepairOutcome, RepairError, Repaired, repair, repair_dir};
 pub use retention::Retention;
 pub use schema::json_schema;
-pub use writer::segment_path;
+pub use writer::{create_new, segment_path};
 
 /// Why recording failed.
 #[derive(Debug, thiserror::Error)]
@@ -359,6 +368,7 @@ impl TopicVisitor for MakeTap<'_> {
 /// Ports are bound to the thread that created them: create, poll and finish the recorder on
 /// one thread.
 pub struct Recorder {
+    path: PathBuf,
     taps: Vec<Box<dyn Tap>>,
     tx: Option<Sender<Item>>,
     counters: Arc<[TopicCounters]>,
@@ -372,7 +382,7 @@ impl Recorder {
     pub fn start(
         bus: &Bus,
         topic_names: &[String],
-        opts: RecordOptions,
+        mut opts: RecordOptions,
     ) -> Result<Self, RecordError> {
         opts.check()?;
         let mut names: Vec<&str> = Vec::new();
@@ -400,6 +410,10 @@ impl Recorder {
         let counters: Arc<[TopicCounters]> =
             (0..names.len()).map(|_| TopicCounters::default()).collect();
         let first = writer::Segment::create(&opts, &channels, &counters, 1)?;
+        // The name taken may differ from the one asked for (it existed): the rotated files
+        // are named after the one taken, so they never collide with the older recording's.
+        opts.path = first.path().to_path_buf();
+        let path = opts.path.clone();
         let (tx, rx) = crossbeam::channel::bounded(opts.queue_len);
         let c = counters.clone();
         let writer = std::thread::Builder::new()
@@ -411,12 +425,19 @@ impl Recorder {
                 source: e,
             })?;
         Ok(Self {
+            path,
             taps,
             tx: Some(tx),
             counters,
             names: names.clone(),
             writer: Some(writer),
         })
+    }
+
+    /// The first file, as created: the path asked for, or `<stem>-N.<ext>` when a file of
+    /// that name existed.
+    pub fn path(&self) -> &std::path::Path {
+        &self.path
     }
 
     /// The topics recorded, in channel order.

@@ -114,13 +114,19 @@ impl Reserve {
         if self.allocated_to <= len {
             return Ok(());
         }
-        // A truncation to the same length frees nothing on some filesystems (tmpfs); one
-        // byte up and back down frees every block past the end on all of them.
-        self.file.set_len(len + 1)?;
-        self.file.set_len(len)?;
+        give_back(&self.file, len)?;
         self.allocated_to = len;
         Ok(())
     }
+}
+
+/// Frees every block allocated past `len` (a reserve left by a writer that died), leaving
+/// the file `len` bytes long.
+pub(crate) fn give_back(file: &File, len: u64) -> io::Result<()> {
+    // A truncation to the same length frees nothing on some filesystems (tmpfs); one byte
+    // up and back down frees every block past the end on all of them.
+    file.set_len(len + 1)?;
+    file.set_len(len)
 }
 
 /// Whether an error means the disk (or the user's quota) is full.

@@ -25,7 +25,40 @@ pub struct Retention {
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub(crate) struct OwnFile {
     pub path: PathBuf,
+    /// Bytes it takes on the disk: its length, or the blocks allocated to it when more (a
+    /// reserve allocated ahead, by the open file or left by a writer that died).
     pub bytes: u64,
+}
+
+/// Bytes `meta`'s file takes on the disk: the larger of its length and its allocated blocks
+/// (a sparse file takes less than its length, a file with space reserved ahead more).
+pub(crate) fn disk_bytes(meta: &std::fs::Metadata) -> u64 {
+    use std::os::unix::fs::MetadataExt;
+    meta.len().max(meta.blocks().saturating_mul(512))
+}
+
+/// The order of a recording's name among the recorder's files, oldest first:
+/// `<base>[-<taken>][_<segment>][-<taken>].mcap` as (base, collision suffix of the
+/// recording, segment, collision suffix of the segment), so that `x.mcap`, `x_0002.mcap`,
+/// `x-1.mcap`, `x-1_0002.mcap` sort in the order they were written (byte order puts `-`
+/// before `.` and `_`).
+fn age_key(name: &str) -> (String, u32, u32, u32) {
+    fn strip_number(s: &str, sep: char, min_digits: usize) -> Option<(&str, u32)> {
+        let (head, digits) = s.rsplit_once(sep)?;
+        (digits.len() >= min_digits && digits.bytes().all(|b| b.is_ascii_digit()))
+            .then(|| digits.parse().ok().map(|n| (head, n)))
+            .flatten()
+    }
+    let stem = name.strip_suffix(".mcap").unwrap_or(name);
+    let (stem, late) = strip_number(stem, '-', 1).unwrap_or((stem, 0));
+    match strip_number(stem, '_', 4) {
+        Some((base, segment)) => {
+            let (base, taken) = strip_number(base, '-', 1).unwrap_or((base, 0));
+            (base.to_owned(), taken, segment, late)
+        }
+        // No segment number: the suffix is the recording's own.
+        None => (stem.to_owned(), late, 1, 0),
+    }
 }
 
 /// What enforcing the policy did.
@@ -37,7 +70,7 @@ pub(crate) struct Enforced {
     pub short_of_space: bool,
 }
 
-/// The recorder's own files in `dir`, sorted by name (oldest first).
+/// The recorder's own files in `dir`, sorted by name (oldest first, [`age_key`]).
 fn own_files(dir: &Path, prefix: &str) -> std::io::Result<Vec<OwnFile>> {
     let mut files = Vec::new();
     for entry in std::fs::read_dir(dir)? {
@@ -51,11 +84,14 @@ fn own_files(dir: &Path, prefix: &str) -> std::io::Result<Vec<OwnFile>> {
         if meta.is_file() {
             files.push(OwnFile {
                 path: entry.path(),
-                bytes: meta.len(),
+                bytes: disk_bytes(&meta),
             });
         }
     }
-    files.sort_by(|a, b| a.path.cmp(&b.path));
+    files.sort_by_cached_key(|f| {
+        let name = f.path.file_name().unwrap_or_default().to_string_lossy();
+        age_key(&name)
+    });
     Ok(files)
 }
 
@@ -205,6 +241,55 @@ mod tests {
     }
 
     #[test]
+    fn renamed_and_rotated_files_sort_in_the_order_they_were_written() {
+        let mut names = vec![
+            "pipebot_20261213T140705Z.mcap",
+            "pipebot_20261213T140704Z-1_0002.mcap",
+            "pipebot_20261213T140704Z-1.mcap",
+            "pipebot_20261213T140704Z_0002-1.mcap",
+            "pipebot_20261213T140704Z_0002.mcap",
+            "pipebot_20261213T140704Z-2.mcap",
+            "pipebot_20261213T140704Z.mcap",
+            "pipebot_20261213T140704Z_0010.mcap",
+        ];
+        names.sort_by_key(|n| age_key(n));
+        assert_eq!(
+            names,
+            vec![
+                "pipebot_20261213T140704Z.mcap",
+                "pipebot_20261213T140704Z_0002.mcap",
+                "pipebot_20261213T140704Z_0002-1.mcap",
+                "pipebot_20261213T140704Z_0010.mcap",
+                "pipebot_20261213T140704Z-1.mcap",
+                "pipebot_20261213T140704Z-1_0002.mcap",
+                "pipebot_20261213T140704Z-2.mcap",
+                "pipebot_20261213T140705Z.mcap",
+            ]
+        );
+    }
+
+    #[test]
+    fn space_allocated_past_the_end_counts_against_the_budget() {
+        let dir = tempfile::tempdir().unwrap();
+        let reserved = dir.path().join("pipebot_20261201T000000Z.mcap");
+        let f = std::fs::File::create(&reserved).unwrap();
+        std::io::Write::write_all(&mut &f, &[7u8; 1000]).unwrap();
+        // 4 MiB allocated ahead, as a writer killed with its reserve leaves it.
+        if rustix::fs::fallocate(&f, rustix::fs::FallocateFlags::KEEP_SIZE, 0, 4 << 20).is_err() {
+            eprintln!("skipped: this filesystem cannot allocate ahead");
+            return;
+        }
+        let open = dir.path().join("pipebot_20261213T000000Z.mcap");
+        std::fs::write(&open, [0u8; 10]).unwrap();
+        let files = own_files(dir.path(), "pipebot_").unwrap();
+        assert_eq!(files[0].path, reserved);
+        assert!(files[0].bytes >= 4 << 20, "{files:?}");
+        // A 2 MB budget: the file of 1000 bytes takes 4 MiB and goes.
+        let done = enforce(&policy(Some(2_000_000), None), &open);
+        assert_eq!(done.deleted, vec![reserved]);
+    }
+
+    #[test]
     fn enforce_deletes_only_the_recorders_own_oldest_files() {
         let dir = tempfile::tempdir().unwrap();
         let write = |name: &str, bytes: usize| {
@@ -212,13 +297,14 @@ mod tests {
             std::fs::write(&p, vec![0u8; bytes]).unwrap();
             p
         };
-        let oldest = write("pipebot_20261201T000000Z.mcap", 1000);
-        let older = write("pipebot_20261201T000000Z_0002.mcap", 1000);
-        let newer = write("pipebot_20261212T000000Z.mcap", 1000);
-        let open = write("pipebot_20261213T000000Z.mcap", 500);
-        let other = write("survey_2026.mcap", 5000);
-        let notes = write("pipebot_notes.txt", 5000);
-        let done = enforce(&policy(Some(2000), None), &open);
+        // Sizes well above a block, which the count rounds each file up to.
+        let oldest = write("pipebot_20261201T000000Z.mcap", 100_000);
+        let older = write("pipebot_20261201T000000Z_0002.mcap", 100_000);
+        let newer = write("pipebot_20261212T000000Z.mcap", 100_000);
+        let open = write("pipebot_20261213T000000Z.mcap", 50_000);
+        let other = write("survey_2026.mcap", 500_000);
+        let notes = write("pipebot_notes.txt", 500_000);
+        let done = enforce(&policy(Some(200_000), None), &open);
         assert_eq!(done.deleted, vec![oldest.clone(), older.clone()]);
         assert!(!done.short_of_space);
         for gone in [&oldest, &older] {

@@ -1,8 +1,8 @@
 //! The writer thread: MCAP files, chunk flushing, rotation, retention, the per-file metadata.
 
 use std::collections::BTreeMap;
-use std::fs::File;
-use std::io::{BufWriter, Seek, SeekFrom, Write};
+use std::fs::{File, OpenOptions};
+use std::io::{self, BufWriter, Seek, SeekFrom, Write};
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -78,6 +78,59 @@ pub fn segment_path(base: &Path, index: u32) -> PathBuf {
     base.with_file_name(name)
 }
 
+/// Highest collision suffix [`create_new`] tries (`<stem>-9999.<ext>`).
+const MAX_SUFFIX: u32 = 9999;
+
+/// `path` with the collision suffix `n` (`run.mcap`, 3 → `run-3.mcap`).
+fn suffixed(path: &Path, n: u32) -> PathBuf {
+    let stem = path
+        .file_stem()
+        .map_or_else(|| "recording".into(), |s| s.to_string_lossy().into_owned());
+    let name = match path.extension() {
+        Some(ext) => format!("{stem}-{n}.{}", ext.to_string_lossy()),
+        None => format!("{stem}-{n}"),
+    };
+    path.with_file_name(name)
+}
+
+/// Creates a new file at `path`, or, when that name is taken (a restart within the same
+/// second, a clock stepped back, a name given twice), at `<stem>-1.<ext>`, `<stem>-2.<ext>`,
+/// …: an existing file is never opened, let alone truncated (`O_EXCL`, so two recorders
+/// racing for one name get two files). Returns the file and the name it got.
+pub fn create_new(path: &Path) -> io::Result<(File, PathBuf)> {
+    for n in 0..=MAX_SUFFIX {
+        let p = if n == 0 {
+            path.to_path_buf()
+        } else {
+            suffixed(path, n)
+        };
+        match OpenOptions::new()
+            .read(true)
+            .write(true)
+            .create_new(true)
+            .open(&p)
+        {
+            Ok(f) => return Ok((f, p)),
+            Err(e) if e.kind() == io::ErrorKind::AlreadyExists => {}
+            Err(e) => return Err(e),
+        }
+    }
+    Err(io::Error::new(
+        io::ErrorKind::AlreadyExists,
+        format!("the name and its {MAX_SUFFIX} numbered variants are all taken"),
+    ))
+}
+
+/// Takes the advisory lock that tells a repair ([`crate::repair`]) the file is being
+/// written; the kernel drops it when the writer closes the file or dies.
+pub(crate) fn lock_for_writing(file: &File) {
+    // A filesystem without flock (some network filesystems) records unlocked: a repair
+    // there could not tell an open recording from a crashed one, hence the warning.
+    if let Err(e) = rustix::fs::flock(file, rustix::fs::FlockOperation::NonBlockingLockExclusive) {
+        tracing::warn!("cannot lock the recording ({e}): a repair would not know it is open");
+    }
+}
+
 /// One open MCAP file.
 pub(crate) struct Segment {
     writer: mcap::Writer<Sink>,
@@ -112,16 +165,25 @@ impl Segment {
         counters: &[TopicCounters],
         index: u32,
     ) -> Result<Self, RecordError> {
-        let path = segment_path(&opts.path, index);
-        let io = |e: std::io::Error| RecordError::Io {
+        let wanted = segment_path(&opts.path, index);
+        let io_err = |path: &Path, e: std::io::Error| RecordError::Io {
             what: "create",
-            path: path.clone(),
+            path: path.to_path_buf(),
             source: e,
         };
-        if let Some(dir) = path.parent().filter(|d| !d.as_os_str().is_empty()) {
-            std::fs::create_dir_all(dir).map_err(io)?;
+        if let Some(dir) = wanted.parent().filter(|d| !d.as_os_str().is_empty()) {
+            std::fs::create_dir_all(dir).map_err(|e| io_err(&wanted, e))?;
         }
-        let file = File::create(&path).map_err(io)?;
+        let (file, path) = create_new(&wanted).map_err(|e| io_err(&wanted, e))?;
+        if path != wanted {
+            tracing::warn!(
+                taken = %wanted.display(),
+                file = %path.display(),
+                "a file of that name exists: recording to a new name instead"
+            );
+        }
+        lock_for_writing(&file);
+        let io = |e: std::io::Error| io_err(&path, e);
         let mut reserve = Reserve::new(file.try_clone().map_err(io)?, opts.chunk_bytes);
         let pos = Arc::new(AtomicU64::new(0));
         let sink = Sink {
@@ -179,6 +241,11 @@ impl Segment {
             opened: Instant::now(),
             dirty: false,
         })
+    }
+
+    /// The file's name as created.
+    pub(crate) fn path(&self) -> &Path {
+        &self.path
     }
 
     fn mcap_err(&self, e: mcap::McapError) -> RecordError {
