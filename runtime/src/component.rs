@@ -1,5 +1,6 @@
 //! What a component is, and the context the supervisor gives it.
 
+use std::cell::Cell;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
@@ -36,6 +37,97 @@ pub struct Spec {
     pub factory: Factory,
 }
 
+/// The components the robot's safety rests on: when one of them is given up the supervisor
+/// brakes the motors and the process exits for systemd to restart it, and the systemd
+/// watchdog guards each of them. Every other component (recorder, health, console) is
+/// retried for as long as the daemon runs and never stops it.
+pub const CRITICAL: [&str; 4] = ["mcu", "controller", "watchdog", "navigation"];
+
+impl Spec {
+    /// Whether the robot's safety rests on this component ([`CRITICAL`]).
+    pub fn is_critical(&self) -> bool {
+        is_critical(self.name)
+    }
+}
+
+/// Whether the component called `name` is one of the [`CRITICAL`] ones.
+pub fn is_critical(name: &str) -> bool {
+    CRITICAL.contains(&name)
+}
+
+/// How long the loop of critical component `name` may go without a tick before the systemd
+/// watchdog keeper counts it as hung: 20 of its nominal loop periods, at least 250 ms (so a
+/// loaded machine's scheduling delays are not taken for a hang); `None` for a non-critical
+/// component.
+pub fn loop_deadline(name: &str, config: &Config) -> Option<Duration> {
+    let period_s = match name {
+        // The driver thread waits for frames at most one link tick between steps.
+        "mcu" => pipebot_mcu::TICK.as_secs_f64(),
+        "controller" => 1.0 / config.control.rate_hz,
+        "watchdog" => 1.0 / config.watchdog.rate_hz,
+        "navigation" => 1.0 / config.localizer.rate_hz,
+        _ => return None,
+    };
+    Some(Duration::from_secs_f64((20.0 * period_s).max(0.25)))
+}
+
+/// The supervisor's request to brake the motors before the process exits (a critical
+/// component was given up), and the driver thread's answer that the brake is out.
+#[derive(Debug, Default)]
+pub struct SafeStop {
+    requested: AtomicBool,
+    confirmed: AtomicBool,
+}
+
+impl SafeStop {
+    /// Asks the driver thread of this process to brake and hold the motors braked.
+    pub fn request(&self) {
+        self.requested.store(true, Ordering::SeqCst);
+    }
+
+    /// True once a safe stop was asked for.
+    pub fn requested(&self) -> bool {
+        self.requested.load(Ordering::Relaxed)
+    }
+
+    /// The driver thread says the brake went out to the MCU.
+    pub fn confirm(&self) {
+        self.confirmed.store(true, Ordering::SeqCst);
+    }
+
+    /// True once the driver thread confirmed the brake.
+    pub fn confirmed(&self) -> bool {
+        self.confirmed.load(Ordering::SeqCst)
+    }
+}
+
+/// The test faults (`sim.fault_component`, `sim.fault_hang_after_s`,
+/// `sim.fault_fail_after_s`) as host monotonic times, ns; both `None` outside the tests.
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct Faults {
+    /// The loop stops ticking (hangs until shutdown) from this time on.
+    pub hang_at_ns: Option<u64>,
+    /// The component fails from this time on: `should_stop` turns true and the supervisor
+    /// counts the run as failed.
+    pub fail_at_ns: Option<u64>,
+}
+
+impl Faults {
+    /// The faults the configuration injects into component `name` of a daemon started at
+    /// `started_ns`.
+    pub(crate) fn of(name: &str, config: &Config, started_ns: u64) -> Self {
+        let sim = &config.sim;
+        if sim.fault_component != name {
+            return Self::default();
+        }
+        let at = |s: f64| (s > 0.0).then(|| started_ns + (s * 1e9) as u64);
+        Self {
+            hang_at_ns: at(sim.fault_hang_after_s),
+            fail_at_ns: at(sim.fault_fail_after_s),
+        }
+    }
+}
+
 impl std::fmt::Debug for Spec {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         f.debug_struct("Spec").field("name", &self.name).finish()
@@ -54,6 +146,9 @@ pub struct Context {
     beat: Heartbeat,
     beat_period_ns: u64,
     last_beat_ns: u64,
+    safe_stop: Arc<SafeStop>,
+    faults: Faults,
+    injected_failure: Cell<bool>,
 }
 
 impl Context {
@@ -65,6 +160,8 @@ impl Context {
         stop: Arc<AtomicBool>,
         ticks: Arc<AtomicU64>,
         restarts: u32,
+        safe_stop: Arc<SafeStop>,
+        faults: Faults,
     ) -> anyhow::Result<Self> {
         let bus = Bus::open(&bus_options.named(spec.name))?;
         let source = pipebot_msgs::source::id(spec.source, 0);
@@ -87,6 +184,9 @@ impl Context {
             beat,
             beat_period_ns,
             last_beat_ns: 0,
+            safe_stop,
+            faults,
+            injected_failure: Cell::new(false),
         })
     }
 
@@ -105,9 +205,35 @@ impl Context {
         &self.config
     }
 
-    /// True once the daemon is shutting down.
+    /// True once the daemon is shutting down (or an injected test fault fails the component).
     pub fn should_stop(&self) -> bool {
-        self.stop.load(Ordering::Relaxed)
+        if let Some(at) = self.faults.fail_at_ns
+            && !self.injected_failure.get()
+            && pipebot_bus::monotonic_ns() >= at
+        {
+            tracing::warn!(
+                component = self.name,
+                "test fault: failing (sim.fault_fail_after_s)"
+            );
+            self.injected_failure.set(true);
+        }
+        self.injected_failure.get() || self.stop.load(Ordering::Relaxed)
+    }
+
+    /// True once an injected test fault failed the component (`sim.fault_fail_after_s`).
+    pub(crate) fn injected_failure(&self) -> bool {
+        self.injected_failure.get()
+    }
+
+    /// True once the supervisor asked this process's driver thread to brake and hold the
+    /// motors braked (a critical component was given up; the process exits next).
+    pub fn safe_stop_requested(&self) -> bool {
+        self.safe_stop.requested()
+    }
+
+    /// The driver thread tells the supervisor that the brake it asked for went out.
+    pub fn confirm_safe_stop(&self) {
+        self.safe_stop.confirm();
     }
 
     /// Counts one loop iteration and publishes the heartbeat when its period has passed
@@ -116,6 +242,11 @@ impl Context {
         self.beat.tick += 1;
         self.ticks.fetch_add(1, Ordering::Relaxed);
         let now = pipebot_bus::monotonic_ns();
+        if let Some(at) = self.faults.hang_at_ns
+            && now >= at
+        {
+            self.hang();
+        }
         if now.saturating_sub(self.last_beat_ns) >= self.beat_period_ns {
             self.last_beat_ns = now;
             self.beat.state = state.into();
@@ -123,6 +254,19 @@ impl Context {
             if let Err(e) = self.heartbeat.publish(self.beat) {
                 tracing::debug!(component = self.name, "heartbeat not sent: {e}");
             }
+        }
+    }
+
+    /// The injected hang (`sim.fault_hang_after_s`): no ticks, no heartbeats until shutdown.
+    #[cold]
+    fn hang(&mut self) {
+        tracing::warn!(
+            component = self.name,
+            "test fault: the loop hangs (sim.fault_hang_after_s)"
+        );
+        self.faults.hang_at_ns = None;
+        while !self.stop.load(Ordering::Relaxed) {
+            std::thread::sleep(Duration::from_millis(50));
         }
     }
 

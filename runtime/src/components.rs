@@ -116,12 +116,14 @@ impl Component for Mcu {
         };
         let hang_after = ctx.config().sim.fault_hang_control_after_s;
         let started = std::time::Instant::now();
+        let mut safe_stop = SafeStopProgress::Idle;
         while !ctx.should_stop() {
             if hang_after > 0.0 && started.elapsed().as_secs_f64() >= hang_after {
                 // Injected fault: the loop hangs (no ticks) until shutdown.
                 ctx.sleep(Duration::from_millis(100));
                 continue;
             }
+            safe_stop = safe_stop.advance(ctx, &mut node);
             node.step();
             let state = if node.link_state() == pipebot_msgs::LinkState::Up {
                 ComponentState::Running
@@ -131,6 +133,52 @@ impl Component for Mcu {
             ctx.tick(state);
         }
         Ok(())
+    }
+}
+
+/// The driver thread's part in the supervisor's safe stop (a critical component was given
+/// up): brake, hold the brake, and confirm once a brake frame went out to the MCU after the
+/// request — or, with the link down, once the MCU's own 250 ms `MotorSet` timeout has passed.
+#[derive(Debug, Clone, Copy)]
+enum SafeStopProgress {
+    /// Not asked for.
+    Idle,
+    /// Brake held since `at`; `brakes` brake frames had been sent before it.
+    Braking { at: std::time::Instant, brakes: u64 },
+    /// Confirmed to the supervisor.
+    Confirmed,
+}
+
+impl SafeStopProgress {
+    fn advance(self, ctx: &Context, node: &mut pipebot_mcu::McuNode) -> Self {
+        match self {
+            Self::Idle if ctx.safe_stop_requested() => {
+                node.hold_brake();
+                Self::Braking {
+                    at: std::time::Instant::now(),
+                    brakes: node.motor().stats().brakes_sent,
+                }
+            }
+            Self::Braking { at, brakes } => {
+                let motor = node.motor();
+                let braked = matches!(motor.state(), pipebot_motor::MotorState::Gated(_))
+                    && motor.stats().brakes_sent > brakes;
+                let link_down = node.link_state() != pipebot_msgs::LinkState::Up
+                    && at.elapsed() >= Duration::from_millis(300);
+                if braked || link_down {
+                    tracing::warn!(
+                        brakes_sent = motor.stats().brakes_sent - brakes,
+                        link = ?node.link_state(),
+                        "safe stop: motors braked"
+                    );
+                    ctx.confirm_safe_stop();
+                    Self::Confirmed
+                } else {
+                    self
+                }
+            }
+            other => other,
+        }
     }
 }
 

@@ -1,21 +1,24 @@
-//! The systemd watchdog keeper: `WATCHDOG=1` at half of `WatchdogSec` while the control
-//! thread (`mcu`, which keeps ticking with the link down, so an unplugged cable never gets the
-//! daemon killed) and the watchdog component both keep counting; `STATUS=` with the link,
-//! safety and mission state. A hung control loop or watchdog stops the pets and systemd
-//! restarts the daemon.
+//! The systemd watchdog keeper: `WATCHDOG=1` every half `WatchdogSec` while every critical
+//! component of this process ([`crate::component::CRITICAL`]: the driver thread `mcu`, which
+//! keeps ticking with the link down so an unplugged cable never gets the daemon killed, the
+//! controller, the watchdog, navigation) and the supervisor's own loop keep counting, each
+//! against its own deadline ([`crate::component::loop_deadline`]: 20 loop periods, at least
+//! 250 ms). `STATUS=` with the link, safety and mission state and the alarms of non-critical
+//! components that are down. A hung loop stops the pets and systemd restarts the process —
+//! whichever components it runs: `pipebot@navigation` is guarded by its navigation loop.
 
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use pipebot_bus::{Bus, BusOptions};
 use pipebot_msgs::{LinkStats, MissionStatus, SafetyState, topics};
 
 use crate::notify;
-use crate::supervisor::Liveness;
+use crate::supervisor::{Alarm, Liveness};
 
-/// Components whose loops the systemd watchdog guards, when they run in this process.
-pub const GUARDED: [&str; 2] = ["mcu", "watchdog"];
+/// Longest sleep of the keeper between two looks at the counters.
+const CHECK_EVERY: Duration = Duration::from_millis(50);
 
 /// Starts the keeper thread when systemd expects pets (`WATCHDOG_USEC` set for this process).
 pub fn spawn(
@@ -24,28 +27,87 @@ pub fn spawn(
     quit: Arc<AtomicBool>,
 ) -> Option<std::thread::JoinHandle<()>> {
     let period = notify::watchdog_period()?;
-    let guarded: Vec<&'static str> = GUARDED
-        .into_iter()
-        .filter(|n| liveness.ticks(n).is_some())
+    let guarded: Vec<String> = liveness
+        .guarded()
+        .iter()
+        .map(|(n, d)| format!("{n} ({} ms)", d.as_millis()))
         .collect();
     tracing::info!(
         ?period,
-        guarded = guarded.join(","),
+        guarded = guarded.join(", "),
         "systemd watchdog enabled"
     );
     std::thread::Builder::new()
         .name("sd-watchdog".into())
-        .spawn(move || keep(liveness, guarded, period / 2, bus, quit))
+        .spawn(move || keep(liveness, period / 2, bus, quit))
         .ok()
 }
 
-fn keep(
-    liveness: Liveness,
-    guarded: Vec<&'static str>,
-    every: Duration,
-    bus: BusOptions,
-    quit: Arc<AtomicBool>,
-) {
+/// Each guarded loop's last count and when it last changed.
+pub struct Guard {
+    loops: Vec<Loop>,
+}
+
+struct Loop {
+    name: &'static str,
+    deadline: Duration,
+    count: Option<u64>,
+    changed: Instant,
+    hung: bool,
+}
+
+impl Guard {
+    /// Starts watching the loops `liveness` guards, as of `now`, each given `grace` beyond
+    /// its deadline for its first count (a component's start-up: bus node, drivers, route).
+    pub fn new(liveness: &Liveness, now: Instant, grace: Duration) -> Self {
+        Self {
+            loops: liveness
+                .guarded()
+                .iter()
+                .map(|&(name, deadline)| Loop {
+                    name,
+                    deadline,
+                    count: liveness.ticks(name),
+                    changed: now + grace,
+                    hung: false,
+                })
+                .collect(),
+        }
+    }
+
+    /// Reads the counters at `now`; the first loop that has not counted for longer than its
+    /// deadline, if any (logged once per hang, and once when it counts again).
+    pub fn check(&mut self, liveness: &Liveness, now: Instant) -> Option<&'static str> {
+        let mut first_hung = None;
+        for l in &mut self.loops {
+            let count = liveness.ticks(l.name);
+            if count != l.count {
+                l.count = count;
+                l.changed = now;
+                if l.hung {
+                    tracing::warn!(component = l.name, "loop counting again: petting resumes");
+                    l.hung = false;
+                }
+            }
+            let idle = now.saturating_duration_since(l.changed);
+            if idle > l.deadline {
+                if !l.hung {
+                    tracing::error!(
+                        component = l.name,
+                        idle_ms = idle.as_millis() as u64,
+                        deadline_ms = l.deadline.as_millis() as u64,
+                        "loop hung: no longer petting the systemd watchdog"
+                    );
+                    l.hung = true;
+                }
+                first_hung.get_or_insert(l.name);
+            }
+        }
+        first_hung
+    }
+}
+
+fn keep(liveness: Liveness, every: Duration, bus: BusOptions, quit: Arc<AtomicBool>) {
     let bus = Bus::open(&bus.named("sd-watchdog")).ok();
     let mut link = bus
         .as_ref()
@@ -57,30 +119,15 @@ fn keep(
         .as_ref()
         .and_then(|b| b.subscriber::<MissionStatus>(&topics::MISSION_STATUS).ok());
     let (mut l, mut s, mut m) = (None, None, None);
-    let mut last: Vec<Option<u64>> = guarded.iter().map(|n| liveness.ticks(n)).collect();
-    let mut stalled: Option<&'static str> = None;
+    let mut guard = Guard::new(&liveness, Instant::now(), every);
+    let mut next_pet = Instant::now();
     while !quit.load(Ordering::Relaxed) {
-        std::thread::sleep(every);
-        let now: Vec<Option<u64>> = guarded.iter().map(|n| liveness.ticks(n)).collect();
-        let hung = guarded
-            .iter()
-            .zip(now.iter().zip(&last))
-            .find(|(_, (a, b))| a == b)
-            .map(|(n, _)| *n);
-        last = now;
-        match hung {
-            Some(name) => {
-                if stalled != Some(name) {
-                    tracing::error!(
-                        component = name,
-                        "loop hung: no longer petting the systemd watchdog"
-                    );
-                    stalled = Some(name);
-                }
-                continue;
-            }
-            None => stalled = None,
+        std::thread::sleep(CHECK_EVERY.min(every));
+        let now = Instant::now();
+        if guard.check(&liveness, now).is_some() || now < next_pet {
+            continue;
         }
+        next_pet = now + every;
         if let Some(Ok(Some(x))) = link.as_mut().map(|x| x.latest()) {
             l = Some(x);
         }
@@ -91,8 +138,24 @@ fn keep(
             m = Some(x);
         }
         notify::watchdog();
-        notify::status(&status_line(l.as_ref(), s.as_ref(), m.as_ref()));
+        let mut line = status_line(l.as_ref(), s.as_ref(), m.as_ref());
+        line.push_str(&alarm_text(&liveness.alarms()));
+        notify::status(&line);
     }
+}
+
+/// The alarms of the non-critical components that are down, as appended to `STATUS=`
+/// (empty when none is).
+pub fn alarm_text(alarms: &[Alarm]) -> String {
+    alarms
+        .iter()
+        .map(|a| {
+            format!(
+                "; {} Failed ({} failures): {}",
+                a.component, a.failures, a.why
+            )
+        })
+        .collect()
 }
 
 /// The one-line `STATUS=` for `systemctl status`.

@@ -222,6 +222,17 @@ impl Devices {
     }
 }
 
+/// The disarmed safety state [`McuNode::hold_brake`] feeds the motor driver every step.
+fn held_brake(now_ns: u64) -> SafetyState {
+    let mut s = SafetyState {
+        armed: 0,
+        mode: pipebot_msgs::SafetyMode::SafeStop.into(),
+        ..Default::default()
+    };
+    s.header.stamp_ns = now_ns;
+    s
+}
+
 fn publish<T: pipebot_msgs::BusMessage>(
     p: &mut Publisher<T>,
     sample: T,
@@ -247,6 +258,8 @@ pub struct McuNode {
     last_imu_state: Option<Bmi160State>,
     last_motor_state: Option<MotorState>,
     probe: Option<Box<ChainProbe>>,
+    /// Set by [`McuNode::hold_brake`]: the motors stay braked whatever comes in.
+    brake_held: bool,
 }
 
 /// Why the driver thread could not start.
@@ -339,6 +352,7 @@ impl McuNode {
             last_imu_state: None,
             last_motor_state: None,
             probe: None,
+            brake_held: false,
         })
     }
 
@@ -369,6 +383,10 @@ impl McuNode {
         // The newest safety state first, so a disarm applies to this very command.
         if let Ok(Some(s)) = self.safety.latest() {
             self.devices.motor.on_safety(&s, now_ns);
+        }
+        if self.brake_held {
+            // The gate closes (not armed): the motor driver brakes now and repeats the brake.
+            self.devices.motor.on_safety(&held_brake(now_ns), now_ns);
         }
         // The controller of this thread hands its command over directly (it publishes it
         // after the motor frame is out); another one's comes over the bus.
@@ -445,6 +463,17 @@ impl McuNode {
             tracing::info!("motors: {motor:?}");
             self.last_motor_state = Some(motor);
         }
+    }
+
+    /// Brakes the motors from the next step on and keeps them braked whatever the commands
+    /// and the watchdog say, until the node is dropped: the supervisor's safe stop before the
+    /// process exits (a critical component was given up). The brake goes out as the motor
+    /// driver's gate brake (`MotorStats::brakes_sent` counts it).
+    pub fn hold_brake(&mut self) {
+        if !self.brake_held {
+            tracing::warn!("motors: braking and holding the brake (safe stop)");
+        }
+        self.brake_held = true;
     }
 
     /// The link's state.

@@ -191,8 +191,15 @@ pub struct SupervisorConfig {
     pub max_restarts: u32,
     /// Delay before the first restart, ms; doubles with every further restart.
     pub restart_backoff_ms: u64,
-    /// Upper bound of the restart delay, ms.
+    /// Upper bound of the restart delay of a critical component (mcu, controller, watchdog,
+    /// navigation), ms.
     pub restart_backoff_max_ms: u64,
+    /// Upper bound of the retry delay of a non-critical component (recorder, health,
+    /// console), ms: those are retried for as long as the daemon runs and never stop it.
+    pub retry_backoff_max_ms: u64,
+    /// Longest wait for the motors' brake to be confirmed when a critical component is
+    /// given up, before the process exits anyway, ms.
+    pub safe_stop_timeout_ms: u64,
     /// Time components get to stop after SIGINT/SIGTERM, ms.
     pub shutdown_timeout_ms: u64,
     /// Rate of each component's heartbeat on `pipebot/heartbeat`, Hz.
@@ -205,6 +212,8 @@ impl Default for SupervisorConfig {
             max_restarts: 3,
             restart_backoff_ms: 200,
             restart_backoff_max_ms: 5_000,
+            retry_backoff_max_ms: 30_000,
+            safe_stop_timeout_ms: 2_000,
             shutdown_timeout_ms: 1_000,
             heartbeat_hz: 10.0,
         }
@@ -515,6 +524,14 @@ pub struct SimConfig {
     /// Fault injection for the tests: the driver (control) thread hangs this long after it
     /// starts, s (0: never). A hung control loop must stop the systemd watchdog's pets.
     pub fault_hang_control_after_s: f64,
+    /// Fault injection for the tests: the component the two faults below hit (`""`: none).
+    pub fault_component: String,
+    /// Fault injection for the tests: `fault_component`'s loop hangs (stops ticking) this long
+    /// after the daemon starts, s (0: never).
+    pub fault_hang_after_s: f64,
+    /// Fault injection for the tests: `fault_component` fails this long after the daemon
+    /// starts, and again at every restart, s (0: never).
+    pub fault_fail_after_s: f64,
 }
 
 /// A step or debris in the simulated pipe.
@@ -543,6 +560,9 @@ impl Default for SimConfig {
             inertia_error_fraction: 0.15,
             actuation_delay_s: 0.002,
             fault_hang_control_after_s: 0.0,
+            fault_component: String::new(),
+            fault_hang_after_s: 0.0,
+            fault_fail_after_s: 0.0,
         }
     }
 }

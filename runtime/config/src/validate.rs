@@ -161,6 +161,29 @@ impl Config {
                 ),
             );
         }
+        if s.retry_backoff_max_ms < s.restart_backoff_ms {
+            return fail(
+                "supervisor.retry_backoff_max_ms",
+                format!(
+                    "{} ms is below supervisor.restart_backoff_ms ({} ms)",
+                    s.retry_backoff_max_ms, s.restart_backoff_ms
+                ),
+            );
+        }
+        range(
+            "supervisor.retry_backoff_max_ms",
+            s.retry_backoff_max_ms as f64,
+            1.0,
+            3_600_000.0,
+            "ms",
+        )?;
+        range(
+            "supervisor.safe_stop_timeout_ms",
+            s.safe_stop_timeout_ms as f64,
+            100.0,
+            30_000.0,
+            "ms",
+        )?;
         range(
             "supervisor.shutdown_timeout_ms",
             s.shutdown_timeout_ms as f64,
@@ -635,6 +658,20 @@ impl Config {
             0.0,
             0.3,
             "",
+        )?;
+        range(
+            "sim.fault_hang_after_s",
+            sim.fault_hang_after_s,
+            0.0,
+            86_400.0,
+            "s",
+        )?;
+        range(
+            "sim.fault_fail_after_s",
+            sim.fault_fail_after_s,
+            0.0,
+            86_400.0,
+            "s",
         )?;
         for (n, o) in sim.obstacles.iter().enumerate() {
             range(

@@ -494,7 +494,7 @@ impl Snapshot {
                                 String::new()
                             }
                         ),
-                        if silent {
+                        if silent || c.state == Some(ComponentState::Failed) {
                             Level::Alarm
                         } else if c.restarts > 0 || c.state != Some(ComponentState::Running) {
                             Level::Warn
@@ -562,6 +562,13 @@ impl Snapshot {
         for c in &self.components {
             if c.age_s > STALE_S {
                 out.push(format!("component {} silent for {:.1} s", c.name, c.age_s));
+            } else if c.state == Some(ComponentState::Failed) {
+                // Only non-critical components are beaten for as Failed (the supervisor
+                // retries them; a critical one given up stops its process).
+                out.push(format!(
+                    "component {} Failed ({} failures), retrying; the daemon's log has the error",
+                    c.name, c.restarts
+                ));
             }
         }
         out
@@ -592,6 +599,10 @@ pub fn safety_flag_names(flags: u32) -> Vec<String> {
         (SAFETY_FLAG_ENCODER_DROPOUT, "encoder-dropout"),
         (SAFETY_FLAG_ATTITUDE, "attitude"),
         (SAFETY_FLAG_BATTERY, "battery"),
+        (SAFETY_FLAG_RETURN, "return"),
+        (SAFETY_FLAG_NO_MISSION, "no-mission"),
+        (SAFETY_FLAG_MANUAL, "manual"),
+        (SAFETY_FLAG_FOREIGN_PUBLISHER, "foreign-publisher"),
     ];
     let mut out: Vec<String> = named
         .iter()
@@ -729,5 +740,51 @@ mod tests {
         };
         assert!(s.daemon_present());
         assert_eq!(s.alarms(), ["no safety state: is the watchdog running?"]);
+    }
+
+    /// A non-critical component the supervisor beats for as Failed is an alarm, with its
+    /// failure count, in the alarm list and in the components panel.
+    #[test]
+    fn a_failed_component_is_an_alarm() {
+        let s = Snapshot {
+            topics: vec![TopicRow {
+                presence: Presence::Present {
+                    publishers: 1,
+                    subscribers: 0,
+                },
+                ..TopicRow::absent("pipebot/heartbeat")
+            }],
+            components: vec![
+                ComponentRow {
+                    name: "recorder".into(),
+                    state: Some(ComponentState::Failed),
+                    restarts: 4,
+                    age_s: 0.1,
+                },
+                ComponentRow {
+                    name: "health".into(),
+                    state: Some(ComponentState::Running),
+                    restarts: 0,
+                    age_s: 0.1,
+                },
+            ],
+            ..Default::default()
+        };
+        let alarms = s.alarms();
+        assert!(
+            alarms
+                .iter()
+                .any(|a| a.starts_with("component recorder Failed (4 failures)")),
+            "{alarms:?}"
+        );
+        assert!(!alarms.iter().any(|a| a.contains("health")), "{alarms:?}");
+        let panel = s.components_panel();
+        assert_eq!(panel.lines[0].level, Level::Alarm);
+        assert!(
+            panel.lines[0].value.contains("Failed"),
+            "{:?}",
+            panel.lines[0]
+        );
+        assert_eq!(panel.lines[1].level, Level::Ok);
     }
 }

@@ -286,6 +286,9 @@ code_enum! {
         Degraded = 2,
         /// Shutting down.
         Stopping = 3,
+        /// Failed and waiting to be restarted (published by the supervisor for a
+        /// non-critical component in its restart backoff; `restarts` counts the failures).
+        Failed = 4,
     }
 }
 
