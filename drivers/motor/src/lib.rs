@@ -7,8 +7,16 @@
 //!
 //! # Safety gate (DESIGN.md "Safety gating")
 //! The driver sends non-zero outputs only while **all** of these hold, otherwise it brakes:
-//! * a motor command is *fresh*: `|now − cmd.header.stamp_ns| ≤ command_timeout_ms` (a command
-//!   stamped in the future beyond the timeout is as untrustworthy as an old one);
+//! * a motor command is *fresh*: `|now − cmd.header.stamp_ns| ≤ command_timeout_ms` plus the
+//!   commands' measured delivery latency (a command stamped in the future beyond that is as
+//!   untrustworthy as an old one). A controller in this thread hands its command over in the
+//!   same wake-up (latency ~0: the timeout is the configured one); one in another process
+//!   reaches the driver a scheduling delay later, and judging its commands by the configured
+//!   timeout alone braked and released the motors ~190 times in 20 s. The latency is each
+//!   command's age when it arrives, held at its peak over the last 10–20 s
+//!   ([`MotorDriver::command_timeout_ns`]), and may add at most
+//!   [`MotorDriverConfig::latency_allowance`] command timeouts, so a silent controller still
+//!   brakes the motors within `(1 + latency_allowance) · command_timeout_ms`;
 //! * the motors are *armed*: the latest `SafetyState` says `armed == 1` in mode `Normal` or
 //!   `Recovering` and is fresh within `safety_timeout_ms`. With `arm_without_watchdog` (bench
 //!   only) a missing or stale safety state does not gate, but a fresh one that says "disarmed"
@@ -24,6 +32,10 @@
 //! gone stale, and while gated it sends a full brake every
 //! [`MotorDriverConfig::brake_repeat_ms`] (100 ms), so the MCU stays actively braked and its own
 //! 250 ms timeout never has to act. Call `poll` right after `on_safety` for the lowest latency.
+//!
+//! A drive interrupted by the gate and resumed counts as a toggle
+//! ([`MotorStats::drive_interruptions`]); the gate's state changes are logged at most once per
+//! [`STATE_LOG_INTERVAL_NS`] for a repeated reason, with the count of those not logged.
 //!
 //! # Voltage to duty
 //! `duty = V / (V_battery − bridge_drop_v)`, clamped to `±max_duty`, times the motor's
@@ -49,6 +61,14 @@ use pipebot_wire::{
 
 /// Number of motors (one per arm).
 pub const MOTORS: usize = 3;
+
+/// A gate closing again for the reason last logged is logged at most this often, ns (10 s);
+/// the line says how many closings were not logged in between.
+pub const STATE_LOG_INTERVAL_NS: u64 = 10_000_000_000;
+
+/// Length of one window of the command latency's peak hold, ns (10 s): the peak is that of
+/// the current and the previous window.
+pub const LATENCY_WINDOW_NS: u64 = 10_000_000_000;
 
 /// A DC gear motor's steady-state electrical model (the paper's A.2 without the inductance):
 /// `I = (V − k_e·ω_motor) / R`, torque at the wheel `τ = η · G · k_t · I` with `k_t = k_e`
@@ -119,6 +139,9 @@ pub struct MotorDriverConfig {
     pub min_supply_v: f64,
     /// A wheel with no encoder edge for this long reads exactly 0 rad/s, ms. Default 500.
     pub stopped_after_ms: f64,
+    /// The commands' measured delivery latency extends the command timeout by at most this
+    /// many command timeouts. Default 2 (10 ms configured: at most 30 ms in all).
+    pub latency_allowance: f64,
 }
 
 impl Default for MotorDriverConfig {
@@ -128,6 +151,7 @@ impl Default for MotorDriverConfig {
             brake_repeat_ms: 100.0,
             min_supply_v: 1.0,
             stopped_after_ms: 500.0,
+            latency_allowance: 2.0,
         }
     }
 }
@@ -221,6 +245,14 @@ pub struct MotorStats {
     pub mcu_motor_timeouts: u64,
     /// Status reports without currents although `current_sense` is configured.
     pub current_sense_missing: u64,
+    /// Drives the gate interrupted (driving, then braked by the gate for any reason): a
+    /// steady loop has one per arming, and none in between.
+    pub drive_interruptions: u64,
+    /// Gate state changes not logged (the same reason again within
+    /// [`STATE_LOG_INTERVAL_NS`]).
+    pub state_logs_suppressed: u64,
+    /// Largest age of a command on arrival (`now − stamp`), ns: the delivery latency.
+    pub command_latency_max_ns: u64,
 }
 
 /// Wheel speed from encoder edge times, accurate at low tick rates; one per wheel.
@@ -329,6 +361,10 @@ pub struct MotorDriver {
     bridge_drop_v: f64,
     max_duty: f64,
     command_timeout_ns: u64,
+    latency_allowance_ns: u64,
+    /// Peak command latency of the current and of the previous window, ns.
+    latency_peak_ns: [u64; 2],
+    latency_window_start_ns: Option<u64>,
     safety_timeout_ns: u64,
     arm_without_watchdog: bool,
     current_sense: bool,
@@ -354,6 +390,11 @@ pub struct MotorDriver {
     /// A configuration message was nacked: re-send on the next poll.
     reconfigure: bool,
     state: MotorState,
+    /// The last gate reason logged and when, for the rate limit.
+    logged: Option<(GateReason, u64)>,
+    /// Whether the last transition to `Gated` was logged (so is the return to driving).
+    gated_logged: bool,
+    suppressed_since_log: u64,
 
     last_raw: [Option<i32>; MOTORS],
     counts: [i64; MOTORS],
@@ -395,6 +436,11 @@ impl MotorDriver {
             bridge_drop_v: motor.bridge_drop_v,
             max_duty: motor.max_duty.clamp(0.0, 1.0),
             command_timeout_ns: ms_to_ns(motor.command_timeout_ms),
+            latency_allowance_ns: ms_to_ns(
+                motor.command_timeout_ms * driver.latency_allowance.max(0.0),
+            ),
+            latency_peak_ns: [0; 2],
+            latency_window_start_ns: None,
             safety_timeout_ns: ms_to_ns(motor.safety_timeout_ms),
             arm_without_watchdog: motor.arm_without_watchdog,
             current_sense: motor.current_sense,
@@ -417,6 +463,9 @@ impl MotorDriver {
             modes: [BusMotorMode::Brake; MOTORS],
             reconfigure: false,
             state: MotorState::LinkDown,
+            logged: None,
+            gated_logged: true,
+            suppressed_since_log: 0,
             last_raw: [None; MOTORS],
             counts: [0; MOTORS],
             estimators: [EdgeSpeedEstimator::new(stopped_after_us as u32); MOTORS],
@@ -433,6 +482,27 @@ impl MotorDriver {
     /// The counters.
     pub fn stats(&self) -> &MotorStats {
         &self.stats
+    }
+
+    /// The command timeout in force, ns: `command_timeout_ms` plus the peak delivery latency
+    /// of the commands over the last 10–20 s, capped by the latency allowance.
+    pub fn command_timeout_ns(&self) -> u64 {
+        let peak = self.latency_peak_ns[0].max(self.latency_peak_ns[1]);
+        self.command_timeout_ns + peak.min(self.latency_allowance_ns)
+    }
+
+    /// Takes an accepted command's age on arrival into the latency's peak hold.
+    fn note_latency(&mut self, stamp_ns: u64, now_ns: u64) {
+        let start = *self.latency_window_start_ns.get_or_insert(now_ns);
+        if now_ns.saturating_sub(start) >= LATENCY_WINDOW_NS {
+            // A window passed (two or more: the older peak is as old as both).
+            let idle = now_ns.saturating_sub(start) >= 2 * LATENCY_WINDOW_NS;
+            self.latency_peak_ns = [0, if idle { 0 } else { self.latency_peak_ns[0] }];
+            self.latency_window_start_ns = Some(now_ns);
+        }
+        let age = now_ns.saturating_sub(stamp_ns);
+        self.latency_peak_ns[0] = self.latency_peak_ns[0].max(age);
+        self.stats.command_latency_max_ns = self.stats.command_latency_max_ns.max(age);
     }
 
     /// Latest battery voltage, V; `None` before the first `Status` since link up.
@@ -476,7 +546,7 @@ impl MotorDriver {
         self.supply_v()?;
         match self.command {
             None => Err(GateReason::NoCommand),
-            Some(c) if now_ns.abs_diff(c.header.stamp_ns) > self.command_timeout_ns => {
+            Some(c) if now_ns.abs_diff(c.header.stamp_ns) > self.command_timeout_ns() => {
                 Err(GateReason::StaleCommand)
             }
             Some(_) => Ok(()),
@@ -530,16 +600,44 @@ impl MotorDriver {
         }
     }
 
-    fn set_state(&mut self, state: MotorState) {
+    fn set_state(&mut self, state: MotorState, now_ns: u64) {
         if state == self.state {
             return;
         }
         match state {
-            MotorState::Driving => tracing::info!("motor: gate open, driving"),
-            MotorState::Gated(reason) => {
-                tracing::warn!(?reason, "motor: braking: {}", reason.describe())
+            MotorState::Driving if self.gated_logged => {
+                tracing::info!("motor: gate open, driving")
             }
-            MotorState::LinkDown => tracing::info!("motor: link down"),
+            MotorState::Driving => {}
+            MotorState::Gated(reason) => {
+                if self.state == MotorState::Driving {
+                    self.stats.drive_interruptions += 1;
+                }
+                // The same reason again soon after: counted, logged with the next line.
+                let repeat = self.logged.is_some_and(|(r, t)| {
+                    r == reason && now_ns.saturating_sub(t) < STATE_LOG_INTERVAL_NS
+                });
+                self.gated_logged = !repeat;
+                if repeat {
+                    self.stats.state_logs_suppressed += 1;
+                    self.suppressed_since_log += 1;
+                } else {
+                    tracing::warn!(
+                        ?reason,
+                        not_logged = self.suppressed_since_log,
+                        interruptions = self.stats.drive_interruptions,
+                        command_timeout_ms = self.command_timeout_ns() as f64 * 1e-6,
+                        "motor: braking: {}",
+                        reason.describe()
+                    );
+                    self.logged = Some((reason, now_ns));
+                    self.suppressed_since_log = 0;
+                }
+            }
+            MotorState::LinkDown => {
+                self.gated_logged = true;
+                tracing::info!("motor: link down")
+            }
         }
         self.state = state;
     }
@@ -560,7 +658,7 @@ impl MotorDriver {
         self.applied_v = [0.0; MOTORS];
         self.modes = [BusMotorMode::Brake; MOTORS];
         self.send(wire_brake_all(), Output::GateBrake, now_ns, out);
-        self.set_state(MotorState::Gated(reason));
+        self.set_state(MotorState::Gated(reason), now_ns);
     }
 
     fn send_configuration(&mut self, out: &mut Outbox) {
@@ -605,7 +703,7 @@ impl MotorDriver {
         self.measured_current_a = None;
         self.last_output = None;
         self.applied_v = [0.0; MOTORS];
-        self.set_state(MotorState::LinkDown);
+        self.set_state(MotorState::LinkDown, 0);
     }
 
     /// Timers: brakes at once when a drive's command or safety state went stale, and repeats
@@ -627,7 +725,7 @@ impl MotorDriver {
                 self.brake(reason, now_ns, out);
             }
             Some((Output::GateBrake, t)) if now_ns.saturating_sub(t) < self.brake_repeat_ns => {
-                self.set_state(MotorState::Gated(reason));
+                self.set_state(MotorState::Gated(reason), now_ns);
             }
             _ => self.brake(reason, now_ns, out),
         }
@@ -659,6 +757,11 @@ impl MotorDriver {
     /// converted and sent once; otherwise the driver brakes.
     pub fn on_command(&mut self, cmd: &BusMotorCommand, now_ns: u64, out: &mut Outbox) {
         self.stats.commands_received += 1;
+        // Only a command fresh by the timeout in force counts: one already stale does not
+        // stretch the timeout that refuses it (the peak grows by what was accepted).
+        if now_ns.abs_diff(cmd.header.stamp_ns) <= self.command_timeout_ns() {
+            self.note_latency(cmd.header.stamp_ns, now_ns);
+        }
         self.command = Some(*cmd);
         if !self.link_up {
             return;
@@ -680,7 +783,7 @@ impl MotorDriver {
         self.modes = modes;
         self.stats.commands_applied += 1;
         self.send(set, Output::Command, now_ns, out);
-        self.set_state(MotorState::Driving);
+        self.set_state(MotorState::Driving, now_ns);
     }
 
     /// Wire outputs, applied voltages (V, robot sense) and modes for a command; `None` if the
@@ -1087,6 +1190,144 @@ mod tests {
         assert!(is_brake(&s[0]));
         assert_eq!(d.stats().drive_cut_offs, 1);
         assert_eq!(d.stats().gated_not_armed, 1);
+    }
+
+    /// Commands every 5 ms computed in another process and handed to the driver `late` ms
+    /// after their stamp (the driver thread picks them up at its next wake-up), polled every
+    /// millisecond, from `from_ms` for `n` commands; returns the drive interruptions counted.
+    fn cross_process_stream(
+        d: &mut MotorDriver,
+        out: &mut Outbox,
+        from_ms: u64,
+        n: u64,
+        late: impl Fn(u64) -> u64,
+    ) -> u64 {
+        let before = d.stats().drive_interruptions;
+        let mut arrivals: Vec<(u64, u64)> = (0..n)
+            .map(|k| {
+                let stamp = from_ms + 5 * k;
+                (stamp + late(k), stamp)
+            })
+            .collect();
+        arrivals.sort_unstable();
+        let end = arrivals.last().map_or(from_ms, |a| a.0);
+        let mut next = 0;
+        for ms in from_ms..=end {
+            // The safety state stays fresh (the watchdog's own rate).
+            d.on_safety(&safety(true, SafetyMode::Normal, ms * MS), ms * MS);
+            while next < arrivals.len() && arrivals[next].0 == ms {
+                d.on_command(&cmd([6.0; 3], arrivals[next].1 * MS), ms * MS, out);
+                next += 1;
+            }
+            d.poll(ms * MS, out);
+            out.drain().count();
+        }
+        d.stats().drive_interruptions - before
+    }
+
+    #[test]
+    fn a_controller_in_another_process_late_by_its_scheduling_does_not_flap_the_gate() {
+        let (mut d, mut out) = ready(cfg());
+        // Picked up 5–7 ms after the stamp, now and then 9 ms: the command held between two
+        // arrivals is then up to 9 + 5 = 14 ms old, past the configured 10 ms. Judged by the
+        // configured timeout alone this braked and released the motors every few commands.
+        let late = |k: u64| if k.is_multiple_of(37) { 9 } else { 5 + k % 3 };
+        let mut fixed = MotorDriver::new(
+            &cfg(),
+            &RobotConfig::default(),
+            &MotorDriverConfig {
+                latency_allowance: 0.0,
+                ..MotorDriverConfig::default()
+            },
+        );
+        fixed.on_link_up(0, &mut out);
+        fixed.on_status(&status(14_000));
+        let flaps = cross_process_stream(&mut fixed, &mut out, 0, 4_000, late);
+        assert!(
+            flaps > 50,
+            "the configured timeout alone: {flaps} interruptions"
+        );
+        let toggles = cross_process_stream(&mut d, &mut out, 0, 4_000, late);
+        assert_eq!(toggles, 0, "drive interrupted {toggles} times");
+        assert_eq!(d.state(), MotorState::Driving);
+        assert_eq!(d.stats().command_latency_max_ns, 9 * MS);
+        // The timeout in force: the configured 10 ms plus the peak latency.
+        assert_eq!(d.command_timeout_ns(), 19 * MS);
+
+        // The controller falls silent: the drive is cut off within the timeout in force,
+        // and never later than (1 + allowance) command timeouts.
+        let last = 5 * 3_999;
+        let mut braked_at = None;
+        for ms in last + 7..last + 100 {
+            d.on_safety(&safety(true, SafetyMode::Normal, ms * MS), ms * MS);
+            d.poll(ms * MS, &mut out);
+            if braked_at.is_none() && motor_sets(&mut out).iter().any(is_brake) {
+                braked_at = Some(ms - last);
+            }
+        }
+        assert_eq!(braked_at, Some(20), "ms after the last command's stamp");
+        assert_eq!(d.stats().drive_interruptions, 1);
+    }
+
+    #[test]
+    fn the_latency_allowance_is_capped_and_a_stale_command_does_not_stretch_it() {
+        let (mut d, mut out) = ready(cfg());
+        // Commands always 9 ms late: accepted (≤ 10 ms), the timeout grows to 19 ms; then
+        // 18 ms late: accepted under 19 ms, it would grow to 28 ms but the cap is 2 × 10 ms.
+        cross_process_stream(&mut d, &mut out, 0, 100, |_| 9);
+        assert_eq!(d.command_timeout_ns(), 19 * MS);
+        cross_process_stream(&mut d, &mut out, 600, 100, |_| 18);
+        assert_eq!(d.command_timeout_ns(), 28 * MS);
+        cross_process_stream(&mut d, &mut out, 1_200, 100, |_| 25);
+        assert_eq!(d.command_timeout_ns(), 30 * MS, "capped at (1 + 2) × 10 ms");
+        // 35 ms late: stale by the 30 ms in force, refused, and the peak stays.
+        d.on_command(&cmd([6.0; 3], 2_000 * MS), 2_035 * MS, &mut out);
+        assert!(is_brake(&motor_sets(&mut out)[0]));
+        assert_eq!(d.stats().command_latency_max_ns, 25 * MS);
+
+        // The peak is held for 10–20 s, then the timeout returns to the configured one.
+        let mut fresh = ready(cfg()).0;
+        cross_process_stream(&mut fresh, &mut out, 0, 10, |_| 8);
+        assert_eq!(fresh.command_timeout_ns(), 18 * MS);
+        cross_process_stream(&mut fresh, &mut out, 12_000, 10, |_| 0);
+        assert_eq!(
+            fresh.command_timeout_ns(),
+            18 * MS,
+            "held over the previous window"
+        );
+        cross_process_stream(&mut fresh, &mut out, 24_000, 10, |_| 0);
+        assert_eq!(fresh.command_timeout_ns(), 10 * MS);
+    }
+
+    #[test]
+    fn a_flapping_gate_is_counted_and_logged_at_most_every_ten_seconds() {
+        let (mut d, mut out) = ready(cfg());
+        // A controller that is silent 30 ms after every command: each drive is cut off.
+        for k in 0..100u64 {
+            let t = k * 40;
+            d.on_safety(&safety(true, SafetyMode::Normal, t * MS), t * MS);
+            d.on_command(&cmd([6.0; 3], t * MS), t * MS, &mut out);
+            d.poll((t + 35) * MS, &mut out);
+        }
+        assert_eq!(d.stats().drive_interruptions, 100);
+        // 4 s: the first closing for a stale command is logged, the 99 after it within 10 s
+        // are not.
+        assert_eq!(d.stats().state_logs_suppressed, 99);
+        // Ten seconds later the same reason is logged again.
+        d.on_safety(&safety(true, SafetyMode::Normal, 14_000 * MS), 14_000 * MS);
+        d.on_command(&cmd([6.0; 3], 14_000 * MS), 14_000 * MS, &mut out);
+        d.poll(14_035 * MS, &mut out);
+        assert_eq!(d.stats().drive_interruptions, 101);
+        assert_eq!(d.stats().state_logs_suppressed, 99);
+        // A different reason is logged at once.
+        d.on_command(&cmd([6.0; 3], 14_040 * MS), 14_040 * MS, &mut out);
+        d.on_safety(
+            &safety(false, SafetyMode::SafeStop, 14_041 * MS),
+            14_041 * MS,
+        );
+        d.poll(14_041 * MS, &mut out);
+        assert_eq!(d.state(), MotorState::Gated(GateReason::NotArmed));
+        assert_eq!(d.stats().state_logs_suppressed, 99);
     }
 
     #[test]
