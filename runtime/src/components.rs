@@ -192,9 +192,19 @@ struct ControllerAlone {
 impl Component for ControllerAlone {
     fn run(&mut self, ctx: &mut Context) -> anyhow::Result<()> {
         let mut svc = ControllerService::new(ctx.bus(), ctx.config(), self.start)?;
-        let mut attitude = ctx.bus().subscriber_with_wakeup(&topics::ATTITUDE)?;
-        let mut imu = ctx.bus().subscriber(&topics::IMU)?;
-        let mut wheels = ctx.bus().subscriber(&topics::WHEELS)?;
+        // The controller acts on these: only the daemon's drivers count.
+        let mut attitude = ctx
+            .bus()
+            .subscriber_with_wakeup(&topics::ATTITUDE)?
+            .only_from_daemon(ctx.bus());
+        let mut imu = ctx
+            .bus()
+            .subscriber(&topics::IMU)?
+            .only_from_daemon(ctx.bus());
+        let mut wheels = ctx
+            .bus()
+            .subscriber(&topics::WHEELS)?
+            .only_from_daemon(ctx.bus());
         let period = Duration::from_secs_f64(1.0 / ctx.config().control.rate_hz);
         let (mut current, mut pending): (Option<ImuSample>, Option<ImuSample>) = (None, None);
         while !ctx.should_stop() {

@@ -85,8 +85,9 @@ impl Component for Navigation {
         let config = ctx.config().clone();
         let bus = ctx.bus();
         let mut svc = NavigatorService::new(bus, &config)?;
-        let mut wheels = bus.subscriber(&topics::WHEELS)?;
-        let mut range = bus.subscriber(&topics::RANGE)?;
+        // The localizer steers the mission: only the daemon's drivers count.
+        let mut wheels = bus.subscriber(&topics::WHEELS)?.only_from_daemon(bus);
+        let mut range = bus.subscriber(&topics::RANGE)?.only_from_daemon(bus);
         let mut pose_pub = bus.publisher(&topics::POSE, source::id(source::LOCALIZER, 0))?;
         let filter_for = |r: &RouteMap| {
             ParticleFilter::new(

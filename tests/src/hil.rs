@@ -39,6 +39,11 @@ pub struct RigOptions {
     pub controller: Option<StartPipe>,
     /// Name the port by a symlink, as a udev rule would.
     pub symlink: bool,
+    /// The test may publish `pipebot/motor/cmd` (rigs without the daemon's controller) and
+    /// `pipebot/safety`; off, it leaves those exclusive topics to another process.
+    pub publish_commands: bool,
+    /// The test may publish `pipebot/safety` (acting as the watchdog).
+    pub publish_safety: bool,
 }
 
 impl RigOptions {
@@ -53,6 +58,8 @@ impl RigOptions {
             physical: None,
             controller: None,
             symlink: false,
+            publish_commands: true,
+            publish_safety: true,
         }
     }
 }
@@ -85,7 +92,7 @@ pub struct Rig {
     status_sub: Subscriber<ControllerStatus>,
     cmd_pub: Option<Publisher<MotorCommand>>,
     nav_pub: Publisher<NavCommand>,
-    safety_pub: Publisher<SafetyState>,
+    safety_pub: Option<Publisher<SafetyState>>,
     /// Voltages the test publishes as the controller while `Some` (rigs without the
     /// daemon's controller).
     pub command: Option<[f32; 3]>,
@@ -139,7 +146,7 @@ impl Rig {
             None => McuNode::new(&b, &opts.config),
         }
         .expect("start the driver thread");
-        let cmd_pub = opts.controller.is_none().then(|| {
+        let cmd_pub = (opts.controller.is_none() && opts.publish_commands).then(|| {
             b.publisher(&topics::MOTOR_CMD, source::id(source::CONTROLLER, 0))
                 .unwrap()
         });
@@ -155,9 +162,10 @@ impl Rig {
             nav_pub: b
                 .publisher(&topics::NAV, source::id(source::NAVIGATOR, 0))
                 .unwrap(),
-            safety_pub: b
-                .publisher(&topics::SAFETY, source::id(source::WATCHDOG, 0))
-                .unwrap(),
+            safety_pub: opts.publish_safety.then(|| {
+                b.publisher(&topics::SAFETY, source::id(source::WATCHDOG, 0))
+                    .unwrap()
+            }),
             vmcu,
             node,
             imu: Vec::new(),
@@ -204,7 +212,10 @@ impl Rig {
             c.header.stamp_ns = now_ns;
             cmd_pub.publish(c).unwrap();
         }
-        if self.armed && now >= self.next_safety {
+        if let Some(safety_pub) = self.safety_pub.as_mut()
+            && self.armed
+            && now >= self.next_safety
+        {
             self.next_safety = now + SAFETY_PERIOD;
             let mut s = SafetyState {
                 armed: 1,
@@ -212,7 +223,7 @@ impl Rig {
                 ..Default::default()
             };
             s.header.stamp_ns = now_ns;
-            self.safety_pub.publish(s).unwrap();
+            safety_pub.publish(s).unwrap();
         }
         self.node.step();
         while let Some(s) = self.imu_sub.receive_copy().unwrap() {

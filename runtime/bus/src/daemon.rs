@@ -94,6 +94,17 @@ pub enum Verdict {
     Unknown,
 }
 
+impl std::fmt::Display for Verdict {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Verdict::ThisProcess => write!(f, "this process"),
+            Verdict::DaemonProcess(pid) => write!(f, "daemon process {pid}"),
+            Verdict::Foreign(pid) => write!(f, "process {pid}, not the daemon"),
+            Verdict::Unknown => write!(f, "a publisher of unknown origin"),
+        }
+    }
+}
+
 impl Verdict {
     /// Whether samples with this verdict may be acted on.
     pub fn trusted(self) -> bool {

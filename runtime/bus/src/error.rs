@@ -57,10 +57,12 @@ pub enum BusError {
     },
     /// The topic already has all the publishers its QoS allows (exclusive topics allow one).
     #[error(
-        "topic {topic} already has its {max} publisher(s); it is exclusive so that no second process \
-         can {what} (is another pipebot daemon running on this bus?)"
+        "topic {topic} already has its {max} publisher(s), held by {holders}; it is exclusive so \
+         that no second process can {what} (is another pipebot daemon running on this bus?)"
     )]
     PublisherLimit {
+        /// Who holds the publisher slots: the creators' pids and whether they are the daemon.
+        holders: String,
         /// Service name.
         topic: String,
         /// The limit.

@@ -30,7 +30,20 @@ impl<T: BusMessage> Publisher<T> {
         let port = match service.publisher_builder().create() {
             Ok(p) => p,
             Err(PublisherCreateError::ExceedsMaxSupportedPublishers) => {
+                let mut holders = Vec::new();
+                service.dynamic_config().list_publishers(|d| {
+                    holders.push(match crate::daemon::node_pid(&d.node_id) {
+                        Some(pid) => crate::daemon::judge_pid(bus.iceoryx2_config(), pid).to_string(),
+                        None => crate::daemon::Verdict::Unknown.to_string(),
+                    });
+                    CallbackProgression::Continue
+                });
                 return Err(BusError::PublisherLimit {
+                    holders: if holders.is_empty() {
+                        "a publisher that has just left".to_owned()
+                    } else {
+                        holders.join(", ")
+                    },
                     topic: topic.name.to_owned(),
                     max: service.static_config().max_publishers(),
                     what: exclusivity_reason(topic.name),

@@ -48,6 +48,8 @@ struct Trust {
     next_refused: usize,
     /// Samples dropped because their publisher was not the daemon's.
     refused_samples: u64,
+    /// The verdicts behind `refused`, slot for slot.
+    refused_why: [crate::daemon::Verdict; REMEMBERED_VERDICTS],
     /// Distinct publisher ports refused.
     refused_publishers: u64,
     /// The creator of the last refused publisher, if known.
@@ -55,6 +57,14 @@ struct Trust {
 }
 
 impl Trust {
+    /// Why the remembered refused port `id` was refused.
+    fn last_refused_of(&self, id: u128) -> crate::daemon::Verdict {
+        self.refused
+            .iter()
+            .position(|&r| r == id)
+            .map_or(crate::daemon::Verdict::Unknown, |i| self.refused_why[i])
+    }
+
     /// Whether publisher port `id` of `service` belongs to the daemon; judged once per port
     /// (that first judgement reads the bus's files and allocates), remembered after.
     fn admit<T: BusMessage>(&mut self, service: &TopicService<T>, id: u128) -> bool {
@@ -83,6 +93,7 @@ impl Trust {
             true
         } else {
             self.refused[self.next_refused] = id;
+            self.refused_why[self.next_refused] = verdict;
             self.next_refused = (self.next_refused + 1) % REMEMBERED_VERDICTS;
             self.refused_publishers += 1;
             self.last_refused = Some(verdict);
@@ -159,6 +170,7 @@ impl<T: BusMessage> Subscriber<T> {
             next_trusted: 0,
             next_refused: 0,
             refused_samples: 0,
+            refused_why: [crate::daemon::Verdict::Unknown; REMEMBERED_VERDICTS],
             refused_publishers: 0,
             last_refused: None,
         });
@@ -174,6 +186,29 @@ impl<T: BusMessage> Subscriber<T> {
     /// Distinct publisher ports whose samples were refused.
     pub fn refused_publishers(&self) -> u64 {
         self.trust.as_ref().map_or(0, |t| t.refused_publishers)
+    }
+
+    /// The first publisher on this topic that is not the daemon's (judged as
+    /// [`Subscriber::only_from_daemon`] judges samples, remembered per port), whether or not it
+    /// has sent anything; `None` when every publisher is the daemon's or the filter is off.
+    /// Reads the topic's publisher list: for a slow scan (the watchdog's), not a control loop.
+    pub fn foreign_publisher(&mut self) -> Option<crate::daemon::Verdict> {
+        let trust = self.trust.as_mut()?;
+        let mut ids = [0u128; 8];
+        let mut n = 0;
+        self.service.dynamic_config().list_publishers(|d| {
+            if n < ids.len() {
+                ids[n] = d.publisher_id.value();
+                n += 1;
+            }
+            CallbackProgression::Continue
+        });
+        for &id in &ids[..n] {
+            if !trust.admit(&self.service, id) {
+                return Some(trust.last_refused_of(id));
+            }
+        }
+        None
     }
 
     /// Who the last refused publisher was (its creator's pid when known).

@@ -806,6 +806,9 @@ pub struct WatchdogConfig {
     pub rate_hz: f64,
     /// Time after start-up before missing components and sensors count as faults, s.
     pub startup_grace_s: f64,
+    /// Bench work only: arm the motors with no mission active (the mode `pipebot/safety`
+    /// shows as `SAFETY_FLAG_MANUAL`). Off, the motors are armed only while a mission runs.
+    pub manual: bool,
     /// Components whose heartbeat must stay fresh (names as in `pipebot run --only`; a
     /// component not running in any process counts as dead once the grace has passed).
     pub components: Vec<String>,
@@ -898,6 +901,7 @@ impl Default for WatchdogConfig {
         Self {
             rate_hz: 50.0,
             startup_grace_s: 3.0,
+            manual: false,
             components: vec!["mcu".to_owned(), "navigation".to_owned()],
             heartbeat_timeout_s: 0.5,
             on_component_dead: FailsafeAction::Pause,

@@ -752,6 +752,15 @@ pub const SAFETY_FLAG_BATTERY: u32 = 1 << 10;
 /// [`SafetyState::flags`] bit: the watchdog asks the navigator to end the inspection and head
 /// for the nearer exit (`watchdog.on_battery = "return"`); latched until a new mission.
 pub const SAFETY_FLAG_RETURN: u32 = 1 << 11;
+/// [`SafetyState::flags`] bit: disarmed because no mission is active (the motors are armed
+/// only while a mission runs, or in the manual mode).
+pub const SAFETY_FLAG_NO_MISSION: u32 = 1 << 12;
+/// [`SafetyState::flags`] bit: armed by the bench's manual mode (`watchdog.manual`), with or
+/// without a mission.
+pub const SAFETY_FLAG_MANUAL: u32 = 1 << 13;
+/// [`SafetyState::flags`] bit: a process that is not the daemon publishes on a topic that can
+/// move a wheel (its samples are refused; `detail` names it while no other cause is shown).
+pub const SAFETY_FLAG_FOREIGN_PUBLISHER: u32 = 1 << 14;
 
 /// [`ControllerStatus::flags`] bit: the attitude estimate was invalid (motors braked).
 pub const CONTROL_FLAG_ATTITUDE_INVALID: u8 = 1 << 0;

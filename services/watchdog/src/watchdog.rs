@@ -10,8 +10,9 @@ use pipebot_msgs::{
     IMU_FLAG_GYRO_SATURATED, ImuSample, LinkState, LinkStats, MissionState, MissionStatus,
     MotorCommand, Phase, PoseEstimate, RangeSample, RangeStatus, RecoveryStep,
     SAFETY_FLAG_ATTITUDE, SAFETY_FLAG_BATTERY, SAFETY_FLAG_COMPONENT_DEAD,
-    SAFETY_FLAG_ENCODER_DROPOUT, SAFETY_FLAG_IMU_FAULT, SAFETY_FLAG_LINK_DOWN,
-    SAFETY_FLAG_MCU_RESET, SAFETY_FLAG_NO_PROGRESS, SAFETY_FLAG_RANGE_SILENT, SAFETY_FLAG_RETURN,
+    SAFETY_FLAG_ENCODER_DROPOUT, SAFETY_FLAG_FOREIGN_PUBLISHER, SAFETY_FLAG_IMU_FAULT,
+    SAFETY_FLAG_LINK_DOWN, SAFETY_FLAG_MANUAL, SAFETY_FLAG_MCU_RESET, SAFETY_FLAG_NO_MISSION,
+    SAFETY_FLAG_NO_PROGRESS, SAFETY_FLAG_RANGE_SILENT, SAFETY_FLAG_RETURN,
     SAFETY_FLAG_SLIP, SAFETY_FLAG_STALL, SafetyMode, SafetyReason, SafetyState, WheelState,
 };
 
@@ -123,6 +124,8 @@ pub struct Watchdog {
     dead_nodes: Vec<(String, String, u64)>,
     /// The mission the battery failsafe asked to return (`on_battery = "return"`), latched.
     returning: Option<u32>,
+    /// A foreign publisher on a motion topic, as the service's bus scan last found it.
+    foreign: Option<FixedStr<48>>,
     transition: Option<Transition>,
     messages: [Option<String>; 16],
     stats: WatchdogStats,
@@ -171,6 +174,7 @@ impl Watchdog {
             position_m: f64::NAN,
             flags: 0,
             latched_mission: None,
+            foreign: None,
             returning: None,
             dead_nodes: Vec::new(),
             transition: None,
@@ -369,6 +373,13 @@ impl Watchdog {
         }
         self.dead_nodes
             .push((id.to_owned(), name.to_owned(), now_ns));
+    }
+
+    /// What the service's scan of the motion topics found: a description of a publisher that
+    /// is not the daemon's (its samples are refused by the subscribers that act on them), or
+    /// `None` when there is none. Flagged on `pipebot/safety`; the robot carries on.
+    pub fn on_foreign_publisher(&mut self, found: Option<&str>) {
+        self.foreign = found.map(FixedStr::new);
     }
 
     /// Within the start-up grace: only before the first arming (a watchdog that has armed, or
@@ -739,6 +750,31 @@ impl Watchdog {
         link_up && beating
     }
 
+    /// A mission holds the motors: from its start to its end, paused included (holding
+    /// stabilised in the flow needs the stabiliser). Idle, completed, failed, aborted and
+    /// returned missions leave the motors disarmed.
+    fn mission_active(&self) -> bool {
+        self.mission.is_some_and(|m| {
+            matches!(
+                m.state.get(),
+                Some(
+                    MissionState::Starting
+                        | MissionState::Travelling
+                        | MissionState::Dwelling
+                        | MissionState::Steering
+                        | MissionState::Paused
+                )
+            )
+        })
+    }
+
+    /// Whether the motors may be driven: the watchdog nominal or recovering, and a mission
+    /// active or the bench's manual mode on.
+    fn may_arm(&self) -> bool {
+        matches!(self.mode, SafetyMode::Normal | SafetyMode::Recovering)
+            && (self.cfg.manual || self.mission_active())
+    }
+
     fn mission_under_way(&self) -> bool {
         self.mission.is_none_or(|m| {
             matches!(
@@ -754,11 +790,17 @@ impl Watchdog {
         } else {
             (RecoveryStep::None, 0.0, 0.0)
         };
+        let mut flags = self.flags;
+        if self.cfg.manual {
+            flags |= SAFETY_FLAG_MANUAL;
+        } else if self.mode == SafetyMode::Normal && !self.mission_active() {
+            flags |= SAFETY_FLAG_NO_MISSION;
+        }
+        if self.foreign.is_some() {
+            flags |= SAFETY_FLAG_FOREIGN_PUBLISHER;
+        }
         let mut s = SafetyState {
-            armed: u8::from(matches!(
-                self.mode,
-                SafetyMode::Normal | SafetyMode::Recovering
-            )),
+            armed: u8::from(self.may_arm()),
             mode: self.mode.into(),
             reason: self.reason as u16,
             recovery_attempt: if self.mode == SafetyMode::Recovering {
@@ -770,9 +812,12 @@ impl Watchdog {
             alarm: u8::from(self.mode == SafetyMode::SafeStop),
             speed_m_s: speed as f32,
             effort: effort as f32,
-            flags: self.flags,
+            flags,
             position_m: self.position_m as f32,
-            detail: self.detail,
+            detail: match &self.foreign {
+                Some(f) if self.mode == SafetyMode::Normal => *f,
+                _ => self.detail,
+            },
             ..SafetyState::default()
         };
         s.header.stamp_ns = now_ns;
@@ -800,14 +845,88 @@ mod tests {
 
     const MS: u64 = 1_000_000;
 
-    /// A watchdog past its grace with the link up and no components to watch.
+    /// A watchdog past its grace with the link up, no components to watch and mission 1
+    /// under way (the motors are armed only while a mission runs).
     fn armed() -> Watchdog {
+        let mut w = idle(false);
+        w.on_mission(&MissionStatus {
+            mission_id: 1,
+            state: MissionState::Travelling.into(),
+            ..MissionStatus::default()
+        });
+        w
+    }
+
+    /// A watchdog past its grace with the link up and no mission (manual mode as given).
+    fn idle(manual: bool) -> Watchdog {
         let mut c = Config::default();
         c.watchdog.components.clear();
+        c.watchdog.manual = manual;
         let mut w = Watchdog::new(&c);
         w.on_link(&link(LinkState::Up));
         w.skip_grace(0);
         w
+    }
+
+    #[test]
+    fn the_motors_are_armed_only_while_a_mission_runs_or_in_the_manual_mode() {
+        let mut w = idle(false);
+        alive(&mut w, 10 * MS);
+        let s = w.step(10 * MS);
+        assert_eq!(s.mode.get(), Some(SafetyMode::Normal));
+        assert_eq!(s.armed, 0, "no mission: disarmed");
+        assert_ne!(s.flags & SAFETY_FLAG_NO_MISSION, 0);
+        let mut t = 20 * MS;
+        for (state, armed) in [
+            (MissionState::Starting, 1),
+            (MissionState::Travelling, 1),
+            (MissionState::Dwelling, 1),
+            (MissionState::Steering, 1),
+            // Holding stabilised in the flow needs the stabiliser.
+            (MissionState::Paused, 1),
+            (MissionState::Completed, 0),
+            (MissionState::Idle, 0),
+            (MissionState::Travelling, 1),
+            (MissionState::Aborted, 0),
+            (MissionState::Failed, 0),
+            (MissionState::Returned, 0),
+        ] {
+            w.on_mission(&MissionStatus {
+                mission_id: 1,
+                state: state.into(),
+                ..MissionStatus::default()
+            });
+            alive(&mut w, t);
+            let s = w.step(t);
+            assert_eq!(s.armed, armed, "{state:?}");
+            assert_eq!(s.flags & SAFETY_FLAG_NO_MISSION != 0, armed == 0, "{state:?}");
+            t += 10 * MS;
+        }
+        let mut m = idle(true);
+        alive(&mut m, 10 * MS);
+        let s = m.step(10 * MS);
+        assert_eq!(s.armed, 1, "manual mode: armed without a mission");
+        assert_ne!(s.flags & SAFETY_FLAG_MANUAL, 0);
+        assert_eq!(s.flags & SAFETY_FLAG_NO_MISSION, 0);
+        // A fault disarms in the manual mode too.
+        m.on_link(&link(LinkState::Down));
+        let s = m.step(20 * MS);
+        assert_eq!(s.armed, 0);
+    }
+
+    #[test]
+    fn a_foreign_publisher_is_flagged_and_named_while_the_robot_carries_on() {
+        let mut w = armed();
+        alive(&mut w, 10 * MS);
+        w.on_foreign_publisher(Some("foreign publisher pipebot/nav pid 4242"));
+        let s = w.step(10 * MS);
+        assert_eq!(s.armed, 1);
+        assert_ne!(s.flags & SAFETY_FLAG_FOREIGN_PUBLISHER, 0);
+        assert_eq!(s.detail.as_str(), "foreign publisher pipebot/nav pid 4242");
+        w.on_foreign_publisher(None);
+        alive(&mut w, 20 * MS);
+        let s = w.step(20 * MS);
+        assert_eq!(s.flags & SAFETY_FLAG_FOREIGN_PUBLISHER, 0);
     }
 
     fn link(state: LinkState) -> LinkStats {

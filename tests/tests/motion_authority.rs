@@ -1,0 +1,307 @@
+//! Nothing but the daemon moves the robot: a process that is not the daemon publishing
+//! `pipebot/nav`, `pipebot/motor/cmd` or `pipebot/safety` moves no wheel, and its samples are
+//! counted as refused. Each case runs the daemon's real driver thread against the virtual MCU
+//! (the rig) with the foreign publisher in another process, then shows the same samples from
+//! the daemon's side do move the wheels, so a filter that let everything through, or nothing,
+//! fails. What reached the motors is read from the virtual MCU's own log of motor frames.
+
+use std::io::{BufRead, BufReader};
+use std::process::{Child, Stdio};
+use std::time::Duration;
+
+use pipebot_bus::Bus;
+use pipebot_config::Config;
+use pipebot_msgs::{
+    MotorCommand, MotorMode, NavCommand, Phase, SafetyMode, SafetyState, source, topics,
+};
+use pipebot_system_tests::hil::{Rig, RigOptions};
+use pipebot_system_tests::{TestBus, child_bus_options, child_role, reexec};
+use pipebot_vmcu::MotorSource;
+
+const IN: f64 = 0.0254;
+
+/// Child role: publish what the role names until stdin closes (a dozen lines of Python would
+/// do the same; a re-executed test binary is simpler to ship). With `PIPEBOT_TEST_MARK=1` the
+/// child first holds a daemon mark, as a `pipebot run --only …` process does.
+fn foreign_publisher(role: &str) {
+    let opts = child_bus_options("intruder").unwrap();
+    let _mark = (std::env::var("PIPEBOT_TEST_MARK").as_deref() == Ok("1"))
+        .then(|| pipebot_bus::daemon::DaemonMark::hold(&opts).unwrap());
+    let bus = Bus::open(&opts).unwrap();
+    let (tx, rx) = std::sync::mpsc::channel::<()>();
+    std::thread::spawn(move || {
+        let mut line = String::new();
+        let _ = std::io::stdin().read_line(&mut line);
+        let _ = tx.send(());
+    });
+    let mut nav = bus
+        .publisher(&topics::NAV, source::id(source::NAVIGATOR, 0))
+        .ok();
+    let mut cmd = (role == "motor-cmd").then(|| {
+        bus.publisher(&topics::MOTOR_CMD, source::id(source::CONTROLLER, 0))
+            .unwrap()
+    });
+    let mut safety = (role == "safety").then(|| {
+        bus.publisher(&topics::SAFETY, source::id(source::WATCHDOG, 0))
+            .unwrap()
+    });
+    if role != "nav" {
+        nav = None;
+    }
+    println!("READY");
+    loop {
+        let now = pipebot_bus::monotonic_ns();
+        if let Some(p) = nav.as_mut() {
+            let mut n = track(0.3);
+            n.header.stamp_ns = now;
+            p.publish(n).unwrap();
+        }
+        if let Some(p) = cmd.as_mut() {
+            p.publish(drive(now)).unwrap();
+        }
+        if let Some(p) = safety.as_mut() {
+            p.publish(armed(now)).unwrap();
+        }
+        if rx.recv_timeout(Duration::from_millis(5)).is_ok() {
+            return;
+        }
+    }
+}
+
+fn track(speed: f64) -> NavCommand {
+    let mut n = NavCommand {
+        speed_m_s: speed,
+        hold_arc_length_m: f64::NAN,
+        diameter_m: 14.0 * IN,
+        config_index: u32::MAX,
+        ..NavCommand::default()
+    };
+    n.phase = Phase::Track.into();
+    n
+}
+
+fn drive(now: u64) -> MotorCommand {
+    let mut c = MotorCommand {
+        volts: [6.0; 3],
+        modes: [MotorMode::Drive.into(); 3],
+        phase: Phase::Track.into(),
+        ..Default::default()
+    };
+    c.header.stamp_ns = now;
+    c
+}
+
+fn armed(now: u64) -> SafetyState {
+    let mut s = SafetyState {
+        armed: 1,
+        mode: SafetyMode::Normal.into(),
+        ..Default::default()
+    };
+    s.header.stamp_ns = now;
+    s
+}
+
+/// Starts the child of `test` in `role` and waits until it publishes.
+fn spawn_child(test: &str, role: &str, bus: &TestBus, mark: bool) -> Child {
+    let mut child = reexec(test, role, bus)
+        .env("PIPEBOT_TEST_MARK", if mark { "1" } else { "0" })
+        .stdin(Stdio::piped())
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut out = BufReader::new(child.stdout.take().unwrap());
+    let mut line = String::new();
+    loop {
+        line.clear();
+        assert!(
+            out.read_line(&mut line).unwrap() > 0,
+            "child ended before READY"
+        );
+        if line.trim_end().ends_with("READY") {
+            break;
+        }
+    }
+    // The child's test harness reports on stdout when it ends: keep the pipe open.
+    std::thread::spawn(move || std::io::copy(&mut out, &mut std::io::sink()));
+    child
+}
+
+fn stop_child(mut child: Child) {
+    drop(child.stdin.take());
+    assert!(child.wait().unwrap().success());
+}
+
+/// Motor frames the MCU received from the host that drive a wheel (not brake, not zero).
+fn drive_frames(rig: &Rig) -> usize {
+    rig.vmcu
+        .motor_log()
+        .iter()
+        .filter(|e| {
+            matches!(e.source, MotorSource::Host { .. })
+                && e.outputs
+                    .iter()
+                    .any(|o| o.mode == pipebot_wire::MotorMode::Drive && o.duty != 0)
+        })
+        .count()
+}
+
+/// The largest wheel speed the encoders reported while collected, rad/s.
+fn fastest_wheel(rig: &Rig) -> f32 {
+    rig.wheels
+        .iter()
+        .flat_map(|w| w.speed_rad_s)
+        .fold(0.0f32, |m, s| m.max(s.abs()))
+}
+
+fn rig_with_controller(bus: &TestBus) -> Rig {
+    use pipebot_plant::{PhysicalPlantParams, PlantNoise};
+    let mut opts = RigOptions::new(Config::default());
+    let mut plant = PhysicalPlantParams::straight(30.0, 14.0 * IN, 0.0, 0.0);
+    plant.noise = Some(PlantNoise::bmi160(3));
+    opts.physical = Some(plant);
+    opts.controller = Some(pipebot_controller::StartPipe {
+        diameter_m: 14.0 * IN,
+        inclination_rad: 0.0,
+    });
+    let mut rig = Rig::start(bus, opts);
+    rig.armed = true;
+    rig.wait_streaming();
+    rig.run_until("a valid attitude", Duration::from_secs(20), |r| {
+        r.attitude.last().is_some_and(|a| a.valid == 1)
+    });
+    rig
+}
+
+#[test]
+fn a_foreign_navigator_moves_no_wheel_and_is_counted() {
+    const NAME: &str = "a_foreign_navigator_moves_no_wheel_and_is_counted";
+    if let Some(role) = child_role() {
+        return foreign_publisher(&role);
+    }
+    let bus = TestBus::new();
+    let mut rig = rig_with_controller(&bus);
+    let child = spawn_child(NAME, "nav", &bus, false);
+    rig.run_for(Duration::from_millis(200));
+    rig.clear();
+    rig.vmcu.clear_logs();
+    // Armed by the test's watchdog, a foreign Track at 0.3 m/s for 1.5 s.
+    rig.run_for(Duration::from_millis(1500));
+    let refused = rig.node.refused_foreign();
+    stop_child(child);
+    assert_eq!(
+        drive_frames(&rig),
+        0,
+        "a foreign navigator drove the wheels"
+    );
+    assert!(
+        fastest_wheel(&rig) < 0.2,
+        "wheels turned: {} rad/s",
+        fastest_wheel(&rig)
+    );
+    assert!(
+        rig.status.iter().all(|s| s.phase != Phase::Track.into()),
+        "the controller took the foreign command"
+    );
+    assert!(refused >= 50, "{refused} refused navigator samples counted");
+
+    // The same command from the daemon's side moves the robot: the test has teeth.
+    rig.clear();
+    rig.nav = Some(track(0.3));
+    rig.run_until("the controller tracking", Duration::from_secs(10), |r| {
+        r.status
+            .last()
+            .is_some_and(|s| s.phase == Phase::Track.into())
+    });
+    rig.run_for(Duration::from_millis(800));
+    assert!(drive_frames(&rig) > 0);
+    assert!(fastest_wheel(&rig) > 2.0, "{} rad/s", fastest_wheel(&rig));
+}
+
+#[test]
+fn a_foreign_controller_moves_no_wheel_and_is_counted() {
+    const NAME: &str = "a_foreign_controller_moves_no_wheel_and_is_counted";
+    if let Some(role) = child_role() {
+        return foreign_publisher(&role);
+    }
+    let bus = TestBus::new();
+    // The foreign process holds pipebot/motor/cmd (exclusive) before the driver thread starts.
+    let child = spawn_child(NAME, "motor-cmd", &bus, false);
+    let mut opts = RigOptions::new(Config::default());
+    opts.publish_commands = false;
+    let mut rig = Rig::start(&bus, opts);
+    rig.armed = true;
+    rig.wait_streaming();
+    rig.clear();
+    rig.vmcu.clear_logs();
+    rig.run_for(Duration::from_millis(1000));
+    let refused = rig.node.refused_foreign();
+    assert_eq!(
+        drive_frames(&rig),
+        0,
+        "a foreign controller drove the wheels"
+    );
+    assert!(
+        fastest_wheel(&rig) < 0.2,
+        "wheels turned: {} rad/s",
+        fastest_wheel(&rig)
+    );
+    assert!(refused >= 50, "{refused} refused motor commands counted");
+    stop_child(child);
+
+    // The same commands from a daemon process (a `pipebot run --only controller` holds a
+    // daemon mark and runs the same program) are taken.
+    let child = spawn_child(NAME, "motor-cmd", &bus, true);
+    rig.clear();
+    rig.vmcu.clear_logs();
+    rig.run_for(Duration::from_millis(800));
+    stop_child(child);
+    assert!(
+        drive_frames(&rig) > 0,
+        "a daemon process's commands were refused"
+    );
+    assert!(fastest_wheel(&rig) > 2.0, "{} rad/s", fastest_wheel(&rig));
+}
+
+#[test]
+fn a_foreign_watchdog_arms_nothing_and_is_counted() {
+    const NAME: &str = "a_foreign_watchdog_arms_nothing_and_is_counted";
+    if let Some(role) = child_role() {
+        return foreign_publisher(&role);
+    }
+    let bus = TestBus::new();
+    // The foreign process holds pipebot/safety (exclusive) and says "armed" every 5 ms.
+    let child = spawn_child(NAME, "safety", &bus, false);
+    let mut opts = RigOptions::new(Config::default());
+    opts.publish_safety = false;
+    let mut rig = Rig::start(&bus, opts);
+    rig.wait_streaming();
+    rig.command = Some([6.0; 3]);
+    rig.clear();
+    rig.vmcu.clear_logs();
+    rig.run_for(Duration::from_millis(1000));
+    let refused = rig.node.refused_foreign();
+    stop_child(child);
+    assert_eq!(drive_frames(&rig), 0, "a foreign watchdog armed the motors");
+    assert!(
+        fastest_wheel(&rig) < 0.2,
+        "wheels turned: {} rad/s",
+        fastest_wheel(&rig)
+    );
+    assert!(refused >= 50, "{refused} refused safety samples counted");
+    assert!(
+        rig.wheels.iter().all(|w| w.gated == 1),
+        "the motor driver's gate opened"
+    );
+
+    // A daemon process's watchdog (holding a daemon mark, the same program) does arm them.
+    let child = spawn_child(NAME, "safety", &bus, true);
+    rig.clear();
+    rig.vmcu.clear_logs();
+    rig.run_for(Duration::from_millis(800));
+    stop_child(child);
+    assert!(
+        drive_frames(&rig) > 0,
+        "a daemon process's watchdog was refused"
+    );
+    assert!(fastest_wheel(&rig) > 2.0, "{} rad/s", fastest_wheel(&rig));
+}
