@@ -24,8 +24,14 @@ pub struct RecordArgs {
     /// Topics to record, e.g. `pipebot/imu pipebot/attitude` (default: every pipebot topic).
     pub topics: Vec<String>,
     /// The MCAP file; when it rotates, the next files are `<stem>_0002.mcap`, … next to it.
-    #[arg(long, short, value_name = "FILE")]
-    pub output: PathBuf,
+    /// An existing file is never overwritten: its name taken, the recording goes to
+    /// `<stem>-1.mcap` (`-2`, …), and the name used is printed.
+    #[arg(long, short, value_name = "FILE", required_unless_present = "repair")]
+    pub output: Option<PathBuf>,
+    /// Instead of recording: repair FILE, a recording cut short (SIGKILL, power loss) that
+    /// has no summary or footer, so that indexed readers open it; exit 2 if it is not MCAP.
+    #[arg(long, value_name = "FILE", conflicts_with = "output")]
+    pub repair: Option<PathBuf>,
     /// Start a new file after this many MB (10⁶ bytes) of messages.
     #[arg(long, value_name = "MB")]
     pub rotate_mb: Option<f64>,
@@ -52,9 +58,9 @@ fn positive_or_none(what: &str, v: Option<f64>, unit: &str) -> Result<Option<f64
     }
 }
 
-/// The recorder options `pipebot record` was given.
-fn options(args: &RecordArgs, config: &Config) -> Result<RecordOptions, String> {
-    let mut o = RecordOptions::new(&args.output);
+/// The recorder options `pipebot record -o FILE` was given.
+fn options(args: &RecordArgs, output: &Path, config: &Config) -> Result<RecordOptions, String> {
+    let mut o = RecordOptions::new(output);
     o.rotate_bytes =
         positive_or_none("--rotate-mb", args.rotate_mb, "MB")?.map(|mb| ((mb * 1e6) as u64).max(1));
     o.rotate_after =
@@ -74,9 +80,68 @@ fn options(args: &RecordArgs, config: &Config) -> Result<RecordOptions, String> 
     Ok(o)
 }
 
+/// `pipebot record --repair FILE`: one line saying what was done; exit 2 if the file is
+/// not one to repair (not MCAP, compressed), 1 if it cannot be (I/O, being written).
+fn repair_main(path: &Path) -> ExitCode {
+    let never = AtomicBool::new(false);
+    match pipebot_recorder::repair(path, &never) {
+        Ok(outcome) => {
+            println!("{}", describe_repair(path, &outcome));
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("pipebot: {e}");
+            ExitCode::from(if e.is_bad_file() {
+                EXIT_USAGE
+            } else {
+                EXIT_FAILURE
+            })
+        }
+    }
+}
+
+/// What a repair did, for a person.
+fn describe_repair(path: &Path, outcome: &pipebot_recorder::RepairOutcome) -> String {
+    let mib = |b: u64| b as f64 / (1 << 20) as f64;
+    match outcome {
+        pipebot_recorder::RepairOutcome::AlreadyComplete { freed_bytes: 0 } => {
+            format!("{}: already complete, nothing to repair", path.display())
+        }
+        pipebot_recorder::RepairOutcome::AlreadyComplete { freed_bytes } => format!(
+            "{}: already complete; gave back {:.1} MiB reserved past its end",
+            path.display(),
+            mib(*freed_bytes)
+        ),
+        pipebot_recorder::RepairOutcome::Repaired(r) => {
+            let dropped = match &r.dropped_why {
+                Some(why) => format!("dropped {} bytes: {why}", r.dropped_bytes),
+                None => "nothing dropped".to_owned(),
+            };
+            format!(
+                "{}: repaired: {} messages in {} chunks kept, {dropped}; {} message indexes \
+                 rebuilt; gave back {:.1} MiB reserved ahead; {} bytes now",
+                path.display(),
+                r.messages,
+                r.chunks,
+                r.indexes_rebuilt,
+                mib(r.freed_bytes),
+                r.length
+            )
+        }
+    }
+}
+
 /// Runs `pipebot record`.
 pub fn main(config: Option<&Path>, args: &RecordArgs) -> ExitCode {
     logging::init_tool();
+    let output = match (&args.repair, &args.output) {
+        (Some(file), _) => return repair_main(file),
+        (None, Some(output)) => output,
+        (None, None) => {
+            eprintln!("pipebot: record: give the file to write with -o FILE");
+            return ExitCode::from(EXIT_USAGE);
+        }
+    };
     let file = pipebot_config::find_config_file(config);
     let loaded = match Config::load(file.as_deref()) {
         Ok(l) => l,
@@ -97,7 +162,7 @@ pub fn main(config: Option<&Path>, args: &RecordArgs) -> ExitCode {
         eprintln!("pipebot: --duration {d}: expected a positive number of seconds");
         return ExitCode::from(EXIT_USAGE);
     }
-    let opts = match options(args, &loaded.config) {
+    let opts = match options(args, output, &loaded.config) {
         Ok(o) => o,
         Err(m) => {
             eprintln!("pipebot: {m}");
@@ -129,10 +194,15 @@ pub fn main(config: Option<&Path>, args: &RecordArgs) -> ExitCode {
             return ExitCode::from(EXIT_FAILURE);
         }
     };
+    let taken = if rec.path() == output {
+        String::new()
+    } else {
+        format!("{} exists; ", output.display())
+    };
     eprintln!(
-        "recording {} topics to {} (Ctrl-C to stop)",
+        "recording {} topics to {} ({taken}Ctrl-C to stop)",
         rec.topics().len(),
-        args.output.display()
+        rec.path().display()
     );
     let started = Instant::now();
     let mut failure = None;
@@ -241,13 +311,62 @@ impl RecorderComponent {
     }
 }
 
+/// Repairs, off the recording's thread, the daemon's own recordings in `dir` that were cut
+/// short (no footer: the daemon or the board died while writing them); the open one is
+/// locked and skipped. Logs one line per file; stops between files (the file at hand left
+/// unchanged) once `cancel` is set.
+fn spawn_repairs(dir: PathBuf, cancel: Arc<AtomicBool>) -> Option<std::thread::JoinHandle<()>> {
+    let run = move || match pipebot_recorder::repair_dir(&dir, "pipebot_", &cancel) {
+        Ok(done) => {
+            for d in done {
+                let file = d.path.display().to_string();
+                match d.result {
+                    Ok(pipebot_recorder::RepairOutcome::Repaired(r)) => tracing::warn!(
+                        file,
+                        messages = r.messages,
+                        chunks = r.chunks,
+                        dropped_bytes = r.dropped_bytes,
+                        dropped = r.dropped_why.as_deref().unwrap_or("nothing"),
+                        freed_bytes = r.freed_bytes,
+                        "recording cut short repaired"
+                    ),
+                    Ok(outcome) => tracing::info!("{}", describe_repair(&d.path, &outcome)),
+                    Err(pipebot_recorder::RepairError::InUse { .. }) => {}
+                    Err(pipebot_recorder::RepairError::Cancelled { .. }) => {
+                        tracing::info!(file, "repair left for the next start");
+                    }
+                    Err(e) => tracing::warn!("recording not repaired: {e}"),
+                }
+            }
+        }
+        Err(e) => tracing::warn!(dir = %dir.display(), "cannot look for recordings to repair: {e}"),
+    };
+    match std::thread::Builder::new()
+        .name("recorder-repair".into())
+        .spawn(run)
+    {
+        Ok(h) => Some(h),
+        Err(e) => {
+            tracing::warn!("cannot start the repair of cut recordings: {e}");
+            None
+        }
+    }
+}
+
 impl Component for RecorderComponent {
     fn run(&mut self, ctx: &mut Context) -> anyhow::Result<()> {
         let opts = self.options(ctx.config());
-        let path = opts.path.clone();
         let topics = ctx.config().recorder.topics.clone();
         let mut rec = Recorder::start(ctx.bus(), &topics, opts)?;
+        let path = rec.path().to_path_buf();
         tracing::info!(file = %path.display(), topics = rec.topics().len(), "recording");
+        // After the new file exists (and is locked): the scan never takes it for a dead one.
+        let cancel = Arc::new(AtomicBool::new(false));
+        let repairs = if self.file.is_none() {
+            spawn_repairs(ctx.config().recorder.dir.clone(), cancel.clone())
+        } else {
+            None
+        };
         let mut failure = None;
         while !ctx.should_stop() {
             if let Err(e) = rec.poll() {
@@ -263,6 +382,10 @@ impl Component for RecorderComponent {
             failure = Some(e);
         }
         let report = rec.finish();
+        cancel.store(true, Ordering::Relaxed);
+        if let Some(h) = repairs {
+            let _ = h.join();
+        }
         for t in &report.topics {
             tracing::info!(
                 topic = t.topic,

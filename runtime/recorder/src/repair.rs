@@ -245,9 +245,8 @@ fn is_complete(file: &File, len: u64) -> io::Result<bool> {
         return Ok(false);
     }
     let mut buf = [0u8; (FOOTER_RECORD + 8) as usize];
-    let mut f = file;
-    f.seek(SeekFrom::Start(len - tail))?;
-    f.read_exact(&mut buf)?;
+    // Positioned read: the scan's reader owns the file offset.
+    std::os::unix::fs::FileExt::read_exact_at(file, &mut buf, len - tail)?;
     Ok(buf[0] == op::FOOTER && buf[1..9] == 20u64.to_le_bytes() && buf[29..] == *mcap::MAGIC)
 }
 
@@ -1199,6 +1198,29 @@ mod tests {
                 Outcome::AlreadyComplete { freed_bytes: 0 }
             );
         }
+    }
+
+    #[test]
+    fn a_recording_larger_than_the_read_buffer_repairs_whole() {
+        let dir = tempfile::tempdir().unwrap();
+        let full = std::fs::read(recording(dir.path(), 40_000)).unwrap();
+        assert!(full.len() > 3 << 20, "{} bytes", full.len());
+        let recs = records(&full);
+        let last_index = recs.iter().rfind(|r| r.2 == op::MESSAGE_INDEX).unwrap();
+        let path = dir.path().join("cut.mcap");
+        std::fs::write(&path, &full[..last_index.1 - 5]).unwrap();
+        let Outcome::Repaired(r) = repair(&path, &no_cancel()).unwrap() else {
+            panic!("repaired expected")
+        };
+        let buf = std::fs::read(&path).unwrap();
+        let all = linear(&full);
+        assert_eq!(linear(&buf), all);
+        assert_eq!(indexed(&buf), all);
+        assert_eq!(r.messages, 40_000);
+        assert!(
+            r.indexes_rebuilt >= 1,
+            "the last index record was cut: {r:?}"
+        );
     }
 
     #[test]
