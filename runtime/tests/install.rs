@@ -61,14 +61,32 @@ fn install_service_lays_down_units_udev_rule_user_and_config() {
         "RuntimeDirectory=pipebot",
         "RuntimeDirectoryPreserve=yes",
         "DeviceAllow=char-ttyACM rw",
+        "DeviceAllow=char-ttyUSB rw",
+        "DevicePolicy=closed",
+        "UMask=0027",
+        "PrivateNetwork=yes",
+        "IPAddressDeny=any",
+        "RestrictAddressFamilies=AF_UNIX",
+        "ProtectProc=invisible",
+        "ProcSubset=pid",
+        "SystemCallFilter=@system-service",
+        "SystemCallFilter=~@privileged @resources",
+        "SystemCallFilter=sched_setscheduler sched_setaffinity",
     ] {
         assert!(
             has_line(&unit, line),
             "pipebot.service lacks {line:?}:\n{unit}"
         );
     }
-    // /dev/shm (iceoryx2's segments) must stay the host's, visible to the tools.
-    assert!(!unit.contains("PrivateDevices=yes") && !unit.contains("RestrictRealtime=yes"));
+    // /dev/shm (iceoryx2's segments) must stay the host's, visible to the tools, and outlive
+    // a stopped unit; the control thread must be allowed SCHED_FIFO.
+    for absent in [
+        "PrivateDevices=yes",
+        "RestrictRealtime=yes",
+        "RemoveIPC=yes",
+    ] {
+        assert!(!unit.contains(absent), "pipebot.service has {absent}");
+    }
 
     let template = read(root, "etc/systemd/system/pipebot@.service");
     assert!(
@@ -79,6 +97,18 @@ fn install_service_lays_down_units_udev_rule_user_and_config() {
         "{template}"
     );
     assert!(has_line(&template, "Type=notify") && has_line(&template, "RuntimeDirectory=pipebot"));
+    // The template is hardened as the unit is, line for line from User= on (only the
+    // comments differ).
+    let settings = |u: &str| -> Vec<String> {
+        let from = u.find("\nUser=").expect("User= line");
+        u[from..]
+            .lines()
+            .map(str::trim)
+            .filter(|l| !l.is_empty() && !l.starts_with('#'))
+            .map(str::to_owned)
+            .collect()
+    };
+    assert_eq!(settings(&template), settings(&unit));
 
     let rule = read(root, "etc/udev/rules.d/60-pipebot.rules");
     for id in [
@@ -338,4 +368,66 @@ fn a_given_config_is_checked_and_installed_instead_of_the_default() {
     let stdout = ok(&out);
     assert_eq!(read(&root, "etc/pipebot/pipebot.toml"), text);
     assert!(!stdout.contains("warning"), "{stdout}");
+}
+
+/// The overall exposure `systemd-analyze security --offline=yes` gives `unit`, with its
+/// summary line (`None`, printed, where systemd-analyze is absent).
+fn exposure(unit: &Path) -> Option<(f64, String)> {
+    let out = Command::new("systemd-analyze")
+        .args(["security", "--offline=yes", "--no-pager"])
+        .arg(unit)
+        .output()
+        .ok()?;
+    let text = String::from_utf8_lossy(&out.stdout).into_owned();
+    let line = text
+        .lines()
+        .find(|l| l.contains("Overall exposure level"))
+        .unwrap_or_else(|| {
+            panic!(
+                "no exposure level for {} ({:?}):\n{text}\n{}",
+                unit.display(),
+                out.status,
+                String::from_utf8_lossy(&out.stderr)
+            )
+        })
+        .to_owned();
+    let score = line
+        .split(':')
+        .nth(1)
+        .and_then(|r| r.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("unreadable exposure line {line:?}"));
+    Some((score, line))
+}
+
+/// Both units, as installed, are rated at most 2.0 by `systemd-analyze security` (issue 17:
+/// 3.2 before), with the real-time settings still in them.
+#[test]
+fn systemd_analyze_security_rates_both_units_at_most_2() {
+    if Command::new("systemd-analyze")
+        .arg("--version")
+        .output()
+        .is_err()
+    {
+        eprintln!(
+            "SKIPPED: systemd-analyze is not installed (apt-get install systemd); CI installs it"
+        );
+        return;
+    }
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    ok(&install(root, &["--bin", BIN]));
+    let units = root.join("etc/systemd/system");
+    // The template is rated as an instance (a copy named like one).
+    let instance = root.join("pipebot@navigation.service");
+    std::fs::copy(units.join("pipebot@.service"), &instance).unwrap();
+    for unit in [units.join("pipebot.service"), instance] {
+        let text = std::fs::read_to_string(&unit).unwrap();
+        for line in ["LimitRTPRIO=90", "LimitMEMLOCK=infinity"] {
+            assert!(has_line(&text, line), "{} lacks {line}", unit.display());
+        }
+        let (score, line) = exposure(&unit).expect("systemd-analyze ran for --version");
+        eprintln!("{line}");
+        assert!(score <= 2.0, "{}: {line}", unit.display());
+    }
 }
