@@ -675,12 +675,14 @@ fn the_daemon_component_records_into_its_directory_as_configured() {
     let bus = TestBus::new();
     let dir = tempfile::tempdir().unwrap();
     let rec_dir = dir.path().join("recordings");
-    // Earlier recordings (3 MB each, named as the recorder names them) and a file that is not
-    // the recorder's: a 4 MB budget deletes the oldest recording, and nothing else.
+    // Earlier recordings (8 MB each, named as the recorder names them) and a file that is not
+    // the recorder's: a 15 MB budget deletes the oldest recording, and nothing else. The open
+    // file counts with the 6.3 MB its writer allocates ahead (22.3 MB in all, 14.3 after one
+    // deletion; 16.1 and 8.1 where the filesystem cannot allocate ahead).
     std::fs::create_dir_all(&rec_dir).unwrap();
     let old = |name: &str| {
         let p = rec_dir.join(name);
-        std::fs::write(&p, vec![0u8; 3_000_000]).unwrap();
+        std::fs::write(&p, vec![0u8; 8_000_000]).unwrap();
         p
     };
     let oldest = old("pipebot_20200101T000000Z.mcap");
@@ -725,7 +727,7 @@ fn the_daemon_component_records_into_its_directory_as_configured() {
         v.sort();
         v
     };
-    record(&recorder("keep_mb = 4"));
+    record(&recorder("keep_mb = 15"));
     assert!(!oldest.exists(), "the oldest recording went for the budget");
     assert!(older.exists() && foreign.exists());
     let files = own();
