@@ -20,7 +20,10 @@
 //!    integration says the robot is at rest ([`Bmi160::set_at_rest`]; skipped after
 //!    [`Bmi160Options::foc_rest_timeout_ms`]): FOC_CONF (gyro, accel targets 0 g / 0 g / +1 g
 //!    for an upright robot, mapped through the mounting), CMD 0x03, poll STATUS.foc_rdy, set
-//!    the offset-enable bits of OFFSET_6 (0x77). Motion during the FOC discards its result;
+//!    the offset-enable bits of OFFSET_6 (0x77). Motion during the FOC discards its result.
+//!    A later initialisation (link up after an MCU reset or a replug) writes back the offsets
+//!    the last FOC found instead (OFFSET_0…OFFSET_6, a few ms instead of 250 ms and a robot at
+//!    rest), so the stream resumes within a second of the MCU's return;
 //! 7. read TEMPERATURE, then `ImuStreamStart { addr, start_reg: 0x0C, len: 16, period_us }`.
 //!
 //! Every request has a reply timeout (50 ms) and bounded retries (3), after which the driver
@@ -129,10 +132,15 @@ pub enum InitStep {
     StartFoc,
     /// Poll STATUS until foc_rdy.
     PollFocRdy,
-    /// Read OFFSET_6 (0x77).
+    /// Read OFFSET_0…OFFSET_6 (0x71–0x77): the FOC's offsets, kept for the next
+    /// initialisation, and OFFSET_6's gyro offset MSBs.
     ReadOffsetEnable,
     /// Write OFFSET_6 with the offset-enable bits set.
     WriteOffsetEnable,
+    /// Re-initialisation after a link up (an MCU reset, a replug): write back offset register
+    /// OFFSET_0 + n found by this driver's last FOC instead of running a new one (250 ms and a
+    /// robot at rest), OFFSET_6 with the enable bits last.
+    RestoreOffset(u8),
     /// Read TEMPERATURE.
     ReadTemperature,
     /// Send `ImuStreamStart`.
@@ -158,8 +166,9 @@ impl InitStep {
             Self::WriteFocConf => "write FOC_CONF",
             Self::StartFoc => "start offset compensation",
             Self::PollFocRdy => "read STATUS for foc_rdy",
-            Self::ReadOffsetEnable => "read OFFSET_6",
+            Self::ReadOffsetEnable => "read OFFSET_0…OFFSET_6",
             Self::WriteOffsetEnable => "enable offsets in OFFSET_6",
+            Self::RestoreOffset(_) => "write back the previous offsets",
             Self::ReadTemperature => "read TEMPERATURE",
             Self::StartStream => "start the burst stream",
         }
@@ -322,6 +331,8 @@ pub struct Bmi160Stats {
     pub foc_aborted: u64,
     /// FOCs that did not finish in time.
     pub foc_failed: u64,
+    /// Initialisations that wrote back the previous FOC's offsets instead of running one.
+    pub foc_restored: u64,
     /// Bursts received.
     pub bursts: u64,
     /// Bursts ignored because the driver was not streaming.
@@ -425,6 +436,11 @@ pub struct Bmi160 {
     at_rest: bool,
     power_attempts: u32,
     offset6: u8,
+    /// OFFSET_0…OFFSET_6 as the last FOC left them (enable bits set), written back by later
+    /// initialisations: the offsets belong to the sensor, not to the MCU's boot.
+    foc_offsets: Option<[u8; 7]>,
+    /// Offsets read by the FOC in progress, kept once enabled.
+    foc_read: [u8; 7],
     temperature_c: f32,
     next_temperature_ns: u64,
     reinit_requested: bool,
@@ -456,6 +472,8 @@ impl Bmi160 {
             at_rest: false,
             power_attempts: 0,
             offset6: 0,
+            foc_offsets: None,
+            foc_read: [0; 7],
             temperature_c: f32::NAN,
             next_temperature_ns: 0,
             reinit_requested: false,
@@ -710,8 +728,12 @@ impl Bmi160 {
                     count: 1,
                 },
                 ReadOffsetEnable => Request::Read {
-                    reg: regs::OFFSET_6,
-                    count: 1,
+                    reg: regs::OFFSET_0,
+                    count: 7,
+                },
+                RestoreOffset(i) => Request::Write {
+                    reg: regs::OFFSET_0 + i,
+                    value: self.foc_offsets.map_or(0, |o| o[usize::from(i).min(6)]),
                 },
                 WriteOffsetEnable => Request::Write {
                     reg: regs::OFFSET_6,
@@ -925,6 +947,15 @@ impl Bmi160 {
                 WriteOffsetEnable => {
                     tracing::info!("bmi160: fast offset compensation done, offsets enabled");
                     self.stats.foc_done += 1;
+                    let mut kept = self.foc_read;
+                    kept[6] = self.offset6 | regs::offset::GYR_OFF_EN | regs::offset::ACC_OFF_EN;
+                    self.foc_offsets = Some(kept);
+                    self.goto(ReadTemperature, now_ns, 0);
+                }
+                RestoreOffset(i) if i < 6 => self.goto(RestoreOffset(i + 1), now_ns, 0),
+                RestoreOffset(_) => {
+                    tracing::info!("bmi160: previous offsets written back and enabled");
+                    self.stats.foc_restored += 1;
                     self.goto(ReadTemperature, now_ns, 0);
                 }
                 _ => {}
@@ -1008,6 +1039,8 @@ impl Bmi160 {
                 let code = regs::err::code(first);
                 if first & (regs::err::FATAL | regs::err::DROP_CMD) != 0 || matches!(code, 1 | 2) {
                     self.fail(Bmi160Error::ErrReg { addr, value: first });
+                } else if self.cfg.fast_offset_compensation && self.foc_offsets.is_some() {
+                    self.goto(RestoreOffset(0), now_ns, 0);
                 } else if self.cfg.fast_offset_compensation {
                     self.goto(WaitForRest, now_ns, 0);
                 } else {
@@ -1036,7 +1069,10 @@ impl Bmi160 {
                 }
             }
             ReadOffsetEnable => {
-                self.offset6 = first;
+                let n = bytes.len().min(7);
+                self.foc_read = [0; 7];
+                self.foc_read[..n].copy_from_slice(&bytes[..n]);
+                self.offset6 = self.foc_read[6];
                 self.goto(WriteOffsetEnable, now_ns, 0);
             }
             ReadTemperature => {

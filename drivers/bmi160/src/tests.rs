@@ -587,7 +587,7 @@ fn foc_runs_when_at_rest() {
             write(regs::FOC_CONF, 0b0111_1101),
             write(regs::CMD, 0x03),
             read(regs::STATUS, 1),
-            read(regs::OFFSET_6, 1),
+            read(regs::OFFSET_0, 7),
             // Enable bits 7 and 6, the gyro offset MSBs kept.
             write(regs::OFFSET_6, 0xC0 | 0x15),
             read(regs::TEMPERATURE, 2),
@@ -611,6 +611,39 @@ fn foc_runs_when_at_rest() {
         .unwrap();
     assert!(last_status_poll - start >= 250 * MS);
     assert_eq!(rig.d.stats().foc_done, 1);
+}
+
+#[test]
+fn a_reinit_writes_back_the_previous_focs_offsets_instead_of_a_new_foc() {
+    let mut rig = Rig::new(ImuConfig::default());
+    rig.d.set_at_rest(true);
+    rig.run_to_streaming();
+    assert_eq!(rig.d.stats().foc_done, 1);
+    // An MCU reset (a replug): the chip comes back with its power-on registers.
+    rig.chip.power_on_defaults();
+    let before = rig.chip.log.len();
+    rig.d.set_at_rest(false); // no FOC could run now
+    rig.link_up();
+    rig.run_to_streaming_from_here();
+    let again: Vec<Op> = rig.chip.log[before..].iter().map(|&(_, op)| op).collect();
+    assert!(!again.contains(&write(regs::CMD, 0x03)), "a second FOC ran");
+    let err = again
+        .iter()
+        .position(|op| *op == read(regs::ERR_REG, 1))
+        .unwrap();
+    // The offsets the first FOC found, OFFSET_6 with the enable bits and MSBs last.
+    let offsets = [3, 0xFE, 7, 0x10, 0x20, 0x30, 0xC0 | 0x15];
+    let writes: Vec<Op> = (0..7u8)
+        .map(|i| write(regs::OFFSET_0 + i, offsets[usize::from(i)]))
+        .collect();
+    assert_eq!(&again[err + 1..err + 8], &writes[..]);
+    assert_eq!(
+        &rig.chip.regs[regs::OFFSET_0 as usize..=regs::OFFSET_6 as usize],
+        &offsets
+    );
+    let s = rig.d.stats();
+    assert_eq!((s.foc_done, s.foc_restored, s.foc_skipped), (1, 1, 0));
+    assert!(rig.chip.violations.is_empty(), "{:?}", rig.chip.violations);
 }
 
 #[test]
