@@ -305,3 +305,144 @@ fn a_foreign_watchdog_arms_nothing_and_is_counted() {
     );
     assert!(fastest_wheel(&rig) > 2.0, "{} rad/s", fastest_wheel(&rig));
 }
+
+/// The case through the whole daemon: `pipebot run --sim`, the mission paused by the
+/// operator, and a foreign process publishing Track at 0.3 m/s on `pipebot/nav` for 3 s. The
+/// robot holds (its wheels and its pose do not move off), the mission stays Paused, and the
+/// watchdog names the intruder on `pipebot/safety` while keeping the motors armed for the
+/// stabiliser.
+#[test]
+fn a_foreign_navigator_does_not_move_a_paused_mission_of_the_daemon() {
+    const NAME: &str = "a_foreign_navigator_does_not_move_a_paused_mission_of_the_daemon";
+    if let Some(role) = child_role() {
+        return foreign_publisher(&role);
+    }
+    use pipebot_msgs::{MissionState, MissionStatus, PoseEstimate, SAFETY_FLAG_FOREIGN_PUBLISHER};
+    use pipebot_system_tests::procs::{Daemon, pipebot_bin};
+    use std::process::Command;
+    use std::time::Instant;
+
+    let bus = TestBus::new();
+    let dir = tempfile::tempdir().unwrap();
+    let mut cmd = Command::new(pipebot_bin());
+    cmd.args(["run", "--sim", "--seed", "1"])
+        .env("PIPEBOT_CONFIG", "")
+        .env("NO_COLOR", "1")
+        .envs(bus.pipebot_env());
+    let mut daemon = Daemon::spawn("daemon", cmd, dir.path());
+    let me = bus.open("observer");
+    let mut status = me.subscriber(&topics::MISSION_STATUS).unwrap();
+    let mut safety = me.subscriber(&topics::SAFETY).unwrap();
+    let mut pose = me.subscriber(&topics::POSE).unwrap();
+    let mut wheels = me.subscriber(&topics::WHEELS).unwrap();
+    let mut last_status: Option<MissionStatus> = None;
+    let mut last_pose: Option<PoseEstimate> = None;
+    let mut drain = |status: &mut pipebot_bus::Subscriber<MissionStatus>,
+                     pose: &mut pipebot_bus::Subscriber<PoseEstimate>| {
+        while let Some(s) = status.receive_copy().unwrap() {
+            last_status = Some(s);
+        }
+        while let Some(p) = pose.receive_copy().unwrap() {
+            last_pose = Some(p);
+        }
+        (last_status, last_pose)
+    };
+    // Travelling along the first straight, past 0.3 m.
+    let limit = Instant::now() + Duration::from_secs(60);
+    loop {
+        assert!(
+            Instant::now() < limit,
+            "the mission never travelled:\n{}",
+            daemon.stderr()
+        );
+        assert!(daemon.unexpected_exit().is_none(), "{}", daemon.stderr());
+        let (s, p) = drain(&mut status, &mut pose);
+        if s.is_some_and(|s| s.state.get() == Some(MissionState::Travelling))
+            && p.is_some_and(|p| p.arc_length_m > 0.3)
+        {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let out = Command::new(pipebot_bin())
+        .args(["mission", "pause"])
+        .env("PIPEBOT_CONFIG", "")
+        .envs(bus.pipebot_env())
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // Held: Paused, and the hold settled (1 s).
+    let limit = Instant::now() + Duration::from_secs(20);
+    loop {
+        assert!(Instant::now() < limit, "never paused:\n{}", daemon.stderr());
+        let (s, _) = drain(&mut status, &mut pose);
+        if s.is_some_and(|s| s.state.get() == Some(MissionState::Paused)) {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    std::thread::sleep(Duration::from_secs(1));
+    let (_, before) = drain(&mut status, &mut pose);
+    let before = before.unwrap().arc_length_m;
+    while wheels.receive().unwrap().is_some() {}
+    while safety.receive().unwrap().is_some() {}
+
+    let child = spawn_child(NAME, "nav", &bus, false);
+    let child_pid = child.id();
+    let t0 = pipebot_bus::monotonic_ns();
+    let mut flagged: Option<SafetyState> = None;
+    let mut speeds = Vec::new();
+    while pipebot_bus::monotonic_ns() - t0 < 3_000_000_000 {
+        while let Some(w) = wheels.receive_copy().unwrap() {
+            speeds.push(w.speed_rad_s);
+        }
+        while let Some(s) = safety.receive_copy().unwrap() {
+            if s.flags & SAFETY_FLAG_FOREIGN_PUBLISHER != 0 && flagged.is_none() {
+                flagged = Some(s);
+            }
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    stop_child(child);
+    let (s, after) = drain(&mut status, &mut pose);
+    let after = after.unwrap().arc_length_m;
+    let stderr = daemon.stderr();
+    daemon.stop(Duration::from_secs(10));
+
+    assert_eq!(
+        s.unwrap().state.get(),
+        Some(MissionState::Paused),
+        "{stderr}"
+    );
+    assert!(
+        (after - before).abs() < 0.02,
+        "the paused robot moved {:.3} m while a foreign process published Track",
+        after - before
+    );
+    // Travel at 0.3 m/s turns the wheels at 6 rad/s together; holding stabilised, the
+    // stabiliser turns them against each other (up to about 1 rad/s each) but not together.
+    let fastest = speeds
+        .iter()
+        .map(|w| (w[0] + w[1] + w[2]) / 3.0)
+        .fold(0.0f32, |m, s| m.max(s.abs()));
+    assert!(speeds.len() > 100, "{} wheel reports", speeds.len());
+    assert!(
+        fastest < 1.0,
+        "the wheels turned together at {fastest} rad/s"
+    );
+    let flagged = flagged.expect("the watchdog never flagged the foreign publisher");
+    assert_eq!(flagged.armed, 1, "the hold needs the stabiliser");
+    assert!(
+        flagged.detail.as_str().contains(&child_pid.to_string()),
+        "detail {:?} does not name pid {child_pid}",
+        flagged.detail.as_str()
+    );
+    assert!(
+        stderr.contains("refused samples of a publisher that is not the daemon"),
+        "the refusals were not counted in the log:\n{stderr}"
+    );
+}
