@@ -192,3 +192,73 @@ fn ready_is_sent_without_the_mcu_and_the_daemon_keeps_running() {
         "no STOPPING=1:\n{stderr}"
     );
 }
+
+/// A process without the driver thread or the watchdog (`pipebot@navigation`): its systemd
+/// watchdog is guarded by the navigation loop, so a hung navigation (injected with
+/// `sim.fault_component = "navigation"`, `sim.fault_hang_after_s`) stops the pets and systemd
+/// would restart the process. Before the hang the pets come regularly.
+#[test]
+fn a_hung_navigation_process_stops_petting_the_systemd_watchdog() {
+    let bus = TestBus::new();
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("notify.sock");
+    let sock = UnixDatagram::bind(&path).unwrap();
+    const HANG_AFTER_S: f64 = 4.0;
+    let mut child = Command::new(env!("CARGO_BIN_EXE_pipebot"))
+        .env("PIPEBOT_CONFIG", "")
+        .env_remove("RUST_LOG")
+        .env_remove("WATCHDOG_PID")
+        .envs(bus.pipebot_env())
+        .env("NOTIFY_SOCKET", &path)
+        .env("WATCHDOG_USEC", "400000")
+        .env("PIPEBOT__SIM__FAULT_COMPONENT", "navigation")
+        .env("PIPEBOT__SIM__FAULT_HANG_AFTER_S", HANG_AFTER_S.to_string())
+        .args(["run", "--only", "navigation"])
+        .stdout(Stdio::null())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let t0 = Instant::now();
+    let mut notes = Vec::new();
+    let observed_until = t0 + Duration::from_secs_f64(HANG_AFTER_S + 4.0);
+    receive_until(&sock, observed_until, &mut notes);
+    let term = Command::new("kill")
+        .args(["-TERM", &child.id().to_string()])
+        .status()
+        .unwrap();
+    assert!(term.success());
+    receive_until(&sock, Instant::now() + Duration::from_secs(2), &mut notes);
+    let _ = child.kill();
+    let out = child.wait_with_output().unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+
+    let pets: Vec<&Note> = notes
+        .iter()
+        .filter(|n| n.text.contains("WATCHDOG=1"))
+        .collect();
+    // Up to the hang (4 s at one pet per 200 ms): about 20, however slow the start-up.
+    assert!(
+        pets.len() >= 5,
+        "{} pets before the hang:\n{stderr}",
+        pets.len()
+    );
+    assert!(
+        stderr.contains("guarded=\"navigation ("),
+        "the keeper does not say it guards navigation:\n{stderr}"
+    );
+    let hung_line = stderr
+        .lines()
+        .find(|l| l.contains("loop hung: no longer petting the systemd watchdog"))
+        .unwrap_or_else(|| panic!("no hang reported:\n{stderr}"));
+    assert!(hung_line.contains("navigation"), "{hung_line}");
+    let last_pet = pets.last().unwrap().at;
+    assert!(
+        observed_until.duration_since(last_pet) > Duration::from_secs(2),
+        "pets went on until {:?} after start:\n{stderr}",
+        last_pet.duration_since(t0)
+    );
+    assert!(
+        notes.iter().any(|n| n.text.contains("STOPPING=1")),
+        "no STOPPING=1:\n{stderr}"
+    );
+}
