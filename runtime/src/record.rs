@@ -357,6 +357,21 @@ impl Component for RecorderComponent {
     fn run(&mut self, ctx: &mut Context) -> anyhow::Result<()> {
         let opts = self.options(ctx.config());
         let topics = ctx.config().recorder.topics.clone();
+        if self.file.is_none() {
+            // Before the new file takes its reserve: a dead writer's may be what it needs.
+            let dir = &ctx.config().recorder.dir;
+            match pipebot_recorder::release_reserves(dir, "pipebot_") {
+                Ok(0) => {}
+                Ok(freed) => tracing::info!(
+                    freed_bytes = freed,
+                    "space reserved by recordings cut short given back"
+                ),
+                Err(e) if e.kind() == std::io::ErrorKind::NotFound => {}
+                Err(e) => {
+                    tracing::warn!(dir = %dir.display(), "cannot look for reserves to give back: {e}")
+                }
+            }
+        }
         let mut rec = Recorder::start(ctx.bus(), &topics, opts)?;
         let path = rec.path().to_path_buf();
         tracing::info!(file = %path.display(), topics = rec.topics().len(), "recording");

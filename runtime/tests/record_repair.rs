@@ -287,6 +287,7 @@ fn the_daemon_recorder_repairs_a_cut_recording_in_its_directory_at_start() {
     // A recording cut by a kill, named as the daemon names its own.
     let cut = rec_dir.join("pipebot_20200101T000000Z.mcap");
     let recovered = killed_recording(&bus, dir.path(), &cut, 2.0);
+    let reserved = allocated(&cut) > std::fs::metadata(&cut).unwrap().len() + (1 << 20);
     // A file that is not a recording, under the daemon's prefix: named in a warning, kept.
     let junk = rec_dir.join("pipebot_20200101T000001Z.mcap");
     std::fs::write(&junk, "not a recording").unwrap();
@@ -319,6 +320,15 @@ fn the_daemon_recorder_repairs_a_cut_recording_in_its_directory_at_start() {
         "{stderr}"
     );
     assert_eq!(std::fs::read(&junk).unwrap(), b"not a recording");
+    if reserved {
+        // Given back before the new file was created, then the file repaired.
+        assert!(
+            stderr.contains("space reserved by recordings cut short given back"),
+            "{stderr}"
+        );
+        let len = std::fs::metadata(&cut).unwrap().len();
+        assert!(allocated(&cut) <= len + 64 * 1024, "{}", allocated(&cut));
+    }
 
     let (n, complete) = rust_read(&cut);
     assert!(complete, "repaired at start");

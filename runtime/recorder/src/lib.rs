@@ -51,7 +51,9 @@ use pipebot_msgs::{BusMessage, Topic, topics};
 use serde::de::DeserializeOwned;
 
 pub use decode::decode;
-pub use repair::{Outcome as RepairOutcome, RepairError, Repaired, repair, repair_dir};
+pub use repair::{
+    Outcome as RepairOutcome, RepairError, Repaired, release_reserves, repair, repair_dir,
+};
 pub use retention::Retention;
 pub use schema::json_schema;
 pub use writer::{create_new, segment_path};

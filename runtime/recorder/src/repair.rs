@@ -238,6 +238,41 @@ pub fn repair_dir(dir: &Path, prefix: &str, cancel: &AtomicBool) -> io::Result<V
     Ok(done)
 }
 
+/// Gives back the space allocated past the end of every `<prefix>*.mcap` file in `dir` that
+/// no writer holds (reserves left by writers that died), without reading them: quick enough
+/// to run before a new recording is created, so that a dead writer's reserve does not keep
+/// the new one from starting on a nearly full disk. Returns the bytes freed.
+pub fn release_reserves(dir: &Path, prefix: &str) -> io::Result<u64> {
+    let mut freed = 0;
+    for entry in std::fs::read_dir(dir)? {
+        let entry = entry?;
+        let name = entry.file_name();
+        let name = name.to_string_lossy();
+        // Regular files only (opening a FIFO for writing would wait for a reader).
+        if !(name.starts_with(prefix)
+            && name.ends_with(".mcap")
+            && entry.file_type().is_ok_and(|t| t.is_file()))
+        {
+            continue;
+        }
+        let Ok(file) = OpenOptions::new().read(true).write(true).open(entry.path()) else {
+            continue;
+        };
+        if rustix::fs::flock(&file, rustix::fs::FlockOperation::NonBlockingLockExclusive)
+            == Err(rustix::io::Errno::WOULDBLOCK)
+        {
+            continue;
+        }
+        let Ok(meta) = file.metadata() else {
+            continue;
+        };
+        if meta.is_file() {
+            freed += trim(&file, meta.len(), crate::retention::disk_bytes(&meta))?;
+        }
+    }
+    Ok(freed)
+}
+
 /// Whether the file ends with a footer record and the magic.
 fn is_complete(file: &File, len: u64) -> io::Result<bool> {
     let tail = FOOTER_RECORD + 8;
@@ -1280,6 +1315,35 @@ mod tests {
             meta.len()
         );
         assert!(r.freed_bytes >= (8 << 20) - 64 * 1024, "{r:?}");
+    }
+
+    #[test]
+    fn reserves_of_dead_writers_are_released_and_those_of_live_ones_kept() {
+        let dir = tempfile::tempdir().unwrap();
+        let full = std::fs::read(recording(dir.path(), 50)).unwrap();
+        let reserve = |name: &str| {
+            let p = dir.path().join(name);
+            std::fs::write(&p, &full[..full.len() / 2]).unwrap();
+            let f = File::options().write(true).open(&p).unwrap();
+            let ok = rustix::fs::fallocate(&f, rustix::fs::FallocateFlags::KEEP_SIZE, 0, 4 << 20);
+            (p, f, ok.is_ok())
+        };
+        let (dead, f, ok) = reserve("pipebot_1.mcap");
+        drop(f);
+        let (live, writer, _) = reserve("pipebot_2.mcap");
+        writer::lock_for_writing(&writer);
+        let (other, _f, _) = reserve("survey.mcap");
+        if !ok {
+            eprintln!("skipped: this filesystem cannot allocate ahead");
+            return;
+        }
+        let freed = release_reserves(dir.path(), "pipebot_").unwrap();
+        assert!(freed >= (4 << 20) - 64 * 1024, "{freed}");
+        let disk = |p: &Path| crate::retention::disk_bytes(&std::fs::metadata(p).unwrap());
+        assert!(disk(&dead) <= (full.len() / 2 + 64 * 1024) as u64);
+        assert!(disk(&live) >= 4 << 20, "the open file keeps its reserve");
+        assert!(disk(&other) >= 4 << 20, "not the recorder's: untouched");
+        assert_eq!(std::fs::read(&dead).unwrap(), &full[..full.len() / 2]);
     }
 
     #[test]
