@@ -231,9 +231,11 @@ pub struct LinkConfig {
     /// Time to wait for the MCU's hello after opening the port, ms (the bootloader alone
     /// takes about 500 ms).
     pub hello_timeout_ms: u64,
-    /// First reconnect delay after the device went away, ms (doubles up to the maximum).
+    /// First retry delay after the port exists but fails to open, or was lost while its path
+    /// stayed, ms (doubles up to the maximum). An absent path (unplugged) is not backed off:
+    /// it is looked for every 50 ms and opened as soon as it is back.
     pub reconnect_backoff_ms: u64,
-    /// Longest reconnect delay, ms.
+    /// Longest retry delay for a port that exists but fails to open, ms.
     pub reconnect_backoff_max_ms: u64,
     /// Heartbeat (clock sync round trips) rate, Hz.
     pub heartbeat_hz: f64,
