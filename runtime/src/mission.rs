@@ -1,8 +1,12 @@
 //! `pipebot mission …`: start, pause, resume or abort the robot's mission, or show its status,
 //! by asking the navigator of a running daemon over the bus ([`pipebot_bus::MISSION_SERVICE`]).
 //!
-//! `start ROUTE` checks the route map here first (a file that does not parse is refused with
-//! its file:line error and nothing is sent); the daemon checks it again against the robot.
+//! `start ROUTE` checks the route map here first, within the route crate's limits (a regular
+//! file of at most 1 MiB and 2000 segments; a file that does not parse or breaks a limit is
+//! refused with its one-line error and nothing is sent); the daemon reads it again itself, off
+//! its navigation thread, and checks it against the robot. Its answer comes once the route is
+//! loaded and the localizer set up on it (milliseconds for a short route, seconds for one of
+//! a thousand segments), hence start's longer default timeout.
 //!
 //! Exit codes: 0 carried out, 1 refused by the daemon or no daemon answering, 2 usage or
 //! configuration error.
@@ -23,13 +27,19 @@ use crate::{EXIT_FAILURE, EXIT_USAGE, logging};
 const MAX_SPEED_M_S: f64 = 3.0;
 /// Longest wait for the daemon's answer that `--timeout` accepts, s.
 const MAX_TIMEOUT_S: f64 = 600.0;
+/// Default wait for the daemon's answer, s.
+const DEFAULT_TIMEOUT_S: f64 = 2.0;
+/// Default wait for the answer to `start`, s: the daemon answers once it has read the route
+/// and set the localizer up on it, 13 s for a map of 2000 segments on an x86 laptop core
+/// (a robot's ARM board is slower); a short route answers in milliseconds.
+const START_TIMEOUT_S: f64 = 60.0;
 
 /// `pipebot mission …`.
 #[derive(Debug, Args)]
 pub struct MissionArgs {
-    /// How long to wait for the daemon's answer, s.
-    #[arg(long, global = true, default_value_t = 2.0, value_name = "S")]
-    pub timeout: f64,
+    /// How long to wait for the daemon's answer, s [default: 2, for start 60].
+    #[arg(long, global = true, value_name = "S")]
+    pub timeout: Option<f64>,
     /// What to ask for.
     #[command(subcommand)]
     pub command: MissionCommand,
@@ -89,10 +99,13 @@ pub fn main(config: Option<&Path>, args: &MissionArgs) -> ExitCode {
         Ok(r) => r,
         Err(m) => return usage(&m),
     };
-    if !(args.timeout.is_finite() && args.timeout > 0.0 && args.timeout <= MAX_TIMEOUT_S) {
+    let timeout = args.timeout.unwrap_or(match args.command {
+        MissionCommand::Start { .. } => START_TIMEOUT_S,
+        _ => DEFAULT_TIMEOUT_S,
+    });
+    if !(timeout.is_finite() && timeout > 0.0 && timeout <= MAX_TIMEOUT_S) {
         return usage(&format!(
-            "--timeout {} is out of range, expected 0 < S <= {MAX_TIMEOUT_S}",
-            args.timeout
+            "--timeout {timeout} is out of range, expected 0 < S <= {MAX_TIMEOUT_S}"
         ));
     }
     let loaded =
@@ -105,7 +118,7 @@ pub fn main(config: Option<&Path>, args: &MissionArgs) -> ExitCode {
     opts.cleanup_dead_nodes = false;
     let reply = Bus::open(&opts).and_then(|bus| {
         bus.client::<MissionRequest, MissionReply>(MISSION_SERVICE)?
-            .call(request, Duration::from_secs_f64(args.timeout))
+            .call(request, Duration::from_secs_f64(timeout))
     });
     let reply = match reply {
         Ok(r) => r,
@@ -374,5 +387,44 @@ mod tests {
         })
         .unwrap_err();
         assert!(err.contains("--speed 9"), "{err}");
+    }
+
+    #[test]
+    fn start_checks_the_route_limits_before_sending() {
+        let dir = tempfile::tempdir().unwrap();
+        let fifo = dir.path().join("route.toml");
+        assert!(
+            std::process::Command::new("mkfifo")
+                .arg(&fifo)
+                .status()
+                .unwrap()
+                .success()
+        );
+        let start = |route: &Path| {
+            build_request(&MissionCommand::Start {
+                route: route.to_path_buf(),
+                speed: None,
+            })
+        };
+        assert_eq!(
+            start(&fifo).unwrap_err(),
+            format!(
+                "route map: {}: cannot read route map: it is a FIFO, not a regular file",
+                fifo.display()
+            )
+        );
+        let huge = dir.path().join("huge.toml");
+        std::fs::File::create(&huge)
+            .unwrap()
+            .set_len(pipebot_route::MAX_ROUTE_BYTES + 1)
+            .unwrap();
+        assert_eq!(
+            start(&huge).unwrap_err(),
+            format!(
+                "route map: {}: route map too large: 1048577 bytes; at most 1048576 bytes \
+                 (1 MiB) are accepted",
+                huge.display()
+            )
+        );
     }
 }

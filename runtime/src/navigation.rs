@@ -7,7 +7,9 @@
 //! on the IMU and the wheels in the driver thread, and the navigator's decisions move the
 //! robot by a millimetre in 20 ms at the approach speed. The lockstep simulation steps its
 //! navigation at the same rate. Both share the mission's route: a mission started over
-//! `pipebot/mission/control` with another route file re-creates the filter on it.
+//! `pipebot/mission/control` with another route file re-creates the filter on it, built with
+//! the route's reading and checks on the navigator's route-loader thread (see
+//! [`pipebot_navigator::service`]), so the steps go on meanwhile.
 
 use std::sync::Arc;
 use std::time::{Duration, Instant};
@@ -84,7 +86,21 @@ impl Component for Navigation {
     fn run(&mut self, ctx: &mut Context) -> anyhow::Result<()> {
         let config = ctx.config().clone();
         let bus = ctx.bus();
-        let mut svc = NavigatorService::new(bus, &config)?;
+        // The localizer on a started route is built on the route loader's thread with the
+        // route's check: seconds for a long route (its range table), which this thread must
+        // not spend between two steps.
+        let prepare = {
+            let (localizer, max_range_m) = (config.localizer.clone(), config.sonar.max_range_m);
+            move |r: &RouteMap| {
+                ParticleFilter::new(
+                    r.clone(),
+                    &localizer,
+                    SONAR_HALF_ANGLE_DEG.to_radians(),
+                    max_range_m,
+                )
+            }
+        };
+        let mut svc = NavigatorService::with_preparation(bus, &config, Box::new(prepare))?;
         // The localizer steers the mission: only the daemon's drivers count.
         let mut wheels = bus.subscriber(&topics::WHEELS)?.only_from_daemon(bus);
         let mut range = bus.subscriber(&topics::RANGE)?.only_from_daemon(bus);
@@ -99,12 +115,15 @@ impl Component for Navigation {
         };
         let mut filter: Option<ParticleFilter> = None;
         let mut odometry = WheelOdometry::from_robot(&config.robot);
-        let mut mission_id = 0;
         if config.mission.autostart
             && let Some(route) = &self.route
         {
+            // Before the first step: the configured route, checked by `check-config`.
             match svc.start((**route).clone(), pipebot_bus::monotonic_ns()) {
-                Ok(()) => tracing::info!(route = route.name(), "mission started (autostart)"),
+                Ok(()) => {
+                    filter = Some(filter_for(route));
+                    tracing::info!(route = route.name(), "mission started (autostart)");
+                }
                 Err(e) => tracing::error!("mission refused: {e}"),
             }
         }
@@ -119,15 +138,12 @@ impl Component for Navigation {
             next_step = (next_step + period).max(now);
             std::thread::sleep(next_step - now);
             let now = pipebot_bus::monotonic_ns();
-            svc.poll(now);
-            let status = svc.navigator().status();
-            if status.mission_id != mission_id {
-                mission_id = status.mission_id;
-                filter = svc.navigator().route().map(filter_for);
+            if let Some(new_filter) = svc.poll(now) {
+                filter = Some(new_filter);
                 odometry = WheelOdometry::from_robot(&config.robot);
                 last_pose = None;
                 tracing::info!(
-                    mission = mission_id,
+                    mission = svc.navigator().status().mission_id,
                     "localizer set up on the mission's route"
                 );
             }

@@ -237,6 +237,38 @@ impl<Req: BusMessage, Resp: BusMessage> Server<Req, Resp> {
         }
     }
 
+    /// Takes the next pending request without answering it, for an answer that needs work the
+    /// serving loop must not wait for (the navigator's route loading): answer it later with
+    /// [`Server::answer`]. Never blocks.
+    pub fn take(&mut self) -> Result<Option<Deferred<Req, Resp>>, BusError> {
+        match self.port.receive() {
+            Ok(r) => Ok(r.map(|active| Deferred { active })),
+            Err(e) => Err(BusError::iox(format!("receive on {}", self.name), e)),
+        }
+    }
+
+    /// Answers a request taken by [`Server::take`], with `header.seq` and `header.stamp_ns` as
+    /// [`Server::poll`] sets them; false if its client has gone (counted in
+    /// [`Server::send_failures`]).
+    pub fn answer(&mut self, request: Deferred<Req, Resp>, mut response: Resp) -> bool {
+        let h = response.header_mut();
+        h.seq = self.answered;
+        if h.stamp_ns == 0 {
+            h.stamp_ns = monotonic_ns();
+        }
+        match request.active.send_copy(response) {
+            Ok(()) => {
+                self.answered += 1;
+                true
+            }
+            Err(e) => {
+                self.send_failures += 1;
+                tracing::debug!(service = self.name, error = ?e, "response not delivered");
+                false
+            }
+        }
+    }
+
     /// Requests answered so far.
     pub fn answered(&self) -> u64 {
         self.answered
@@ -255,6 +287,32 @@ impl<Req: BusMessage, Resp: BusMessage> Server<Req, Resp> {
     /// The service name.
     pub fn service(&self) -> &'static str {
         self.name
+    }
+}
+
+/// A request taken by [`Server::take`] and not answered yet; dropped unanswered, its client
+/// hears that the server went away without answering.
+pub struct Deferred<Req: BusMessage, Resp: BusMessage> {
+    active: iceoryx2::active_request::ActiveRequest<Ipc, Req, (), Resp, ()>,
+}
+
+impl<Req: BusMessage, Resp: BusMessage> Deferred<Req, Resp> {
+    /// The request.
+    pub fn request(&self) -> &Req {
+        self.active.payload()
+    }
+
+    /// Whether its client still waits for the answer (false once it gave up or went away).
+    pub fn client_waiting(&self) -> bool {
+        self.active.is_connected()
+    }
+}
+
+impl<Req: BusMessage, Resp: BusMessage> std::fmt::Debug for Deferred<Req, Resp> {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("Deferred")
+            .field("client_waiting", &self.client_waiting())
+            .finish()
     }
 }
 

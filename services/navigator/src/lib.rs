@@ -78,16 +78,18 @@
 //!   the steering speed, plus the dwells left (the slower approach is not counted). Progress:
 //!   estimate / B's stop mark.
 
+pub mod loader;
 mod navigator;
 mod plan;
 pub mod service;
 mod text;
 
+pub use loader::RouteLoader;
 pub use navigator::{
     LOST_TIMEOUT_S, NavOutput, Navigator, NavigatorOptions, SAFETY_STALE_NS, StopRecord,
 };
 pub use plan::{check_route, check_segments, min_bend_radius_m};
-pub use service::NavigatorService;
+pub use service::{NavigatorService, ServiceError, StartCounts};
 
 use pipebot_msgs::MissionState;
 

@@ -324,11 +324,7 @@ impl Navigator {
         speed_m_s: f64,
         now_ns: u64,
     ) -> Result<(), MissionError> {
-        if self.mode.is_active() {
-            return Err(MissionError::Busy {
-                state: self.state(),
-            });
-        }
+        self.can_start()?;
         if let Err(e) = check_route(&self.robot, &route) {
             self.detail = FixedStr::new(&e.to_string());
             self.refresh_status(now_ns);
@@ -360,6 +356,17 @@ impl Navigator {
         self.mode = Mode::Starting;
         self.detail = FixedStr::new("starting: waiting for a converged pose");
         self.refresh_status(now_ns);
+        Ok(())
+    }
+
+    /// Whether a start would be taken now: refused while a mission is under way (abort it
+    /// first); a route is then still to be checked ([`check_route`]).
+    pub fn can_start(&self) -> Result<(), MissionError> {
+        if self.mode.is_active() {
+            return Err(MissionError::Busy {
+                state: self.state(),
+            });
+        }
         Ok(())
     }
 

@@ -4,9 +4,24 @@
 //!
 //! Sans-loop like the controller's service: the owner calls [`NavigatorService::on_pose`] per
 //! pose sample and [`NavigatorService::poll`] on its tick (requests, status when due).
+//!
+//! # Mission start
+//! A start names a route file, which may be large, a FIFO or on a slow disk: it is read,
+//! parsed and checked on the [`RouteLoader`]'s thread, never in `poll`, which only hands the
+//! file over and later takes the result without blocking. The request is answered when the
+//! verdict is known — the file refused (one line naming it and the limit), a mission under way
+//! ("a mission is already Travelling: abort it first", as before), the robot check failed,
+//! or started once the owner's per-route data is built (the daemon: the localizer on the new
+//! route) — so the reply still says whether the start was taken and why not; the client waits
+//! for it within its timeout. Meanwhile every other request is answered at once, a second
+//! start is refused ("a route map is being loaded already"), and the mission steps on. A
+//! route is taken only in a safe state: no mission under way when its check arrives, and
+//! the client still waiting when it is ready (a start whose client gave up is abandoned, not
+//! started behind its back).
 
-use std::path::Path;
+use std::time::Duration;
 
+use pipebot_bus::rpc::Deferred;
 use pipebot_bus::{Bus, BusError, Publisher, Server, Subscriber, rpc::MISSION_SERVICE};
 use pipebot_config::Config;
 use pipebot_msgs::{
@@ -15,14 +30,49 @@ use pipebot_msgs::{
 };
 use pipebot_route::RouteMap;
 
+use crate::loader::{Loaded, LoaderGone, Prepare, RouteLoader, SpawnError};
 use crate::{MissionError, NavOutput, Navigator, StopRecord};
 
 /// Period of `pipebot/mission/status` when nothing changes, ns.
 pub const STATUS_PERIOD_NS: u64 = 100_000_000;
 
-/// The navigator with its bus ports.
-pub struct NavigatorService {
+/// Why the navigator's ports could not be opened.
+#[derive(Debug, thiserror::Error)]
+pub enum ServiceError {
+    /// A bus port.
+    #[error(transparent)]
+    Bus(#[from] BusError),
+    /// The route loader's thread.
+    #[error(transparent)]
+    Loader(#[from] SpawnError),
+}
+
+/// A start whose route is on the loader's thread.
+struct PendingStart {
+    request: Deferred<MissionRequest, MissionReply>,
+    path: String,
+    speed_m_s: f64,
+    since_ns: u64,
+}
+
+/// Counts of the mission starts through the loader.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct StartCounts {
+    /// Started.
+    pub started: u64,
+    /// Refused: the file, the robot check, a mission under way, a load under way.
+    pub refused: u64,
+    /// Dropped because the client gave up waiting before the verdict.
+    pub abandoned: u64,
+}
+
+/// The navigator with its bus ports; `P` is what the owner builds per route off its thread
+/// (see [`NavigatorService::with_preparation`]).
+pub struct NavigatorService<P: Send + 'static = ()> {
     nav: Navigator,
+    loader: RouteLoader<P>,
+    pending: Option<PendingStart>,
+    starts: StartCounts,
     ctl_sub: Subscriber<ControllerStatus>,
     ctl: ControllerStatus,
     safety_sub: Subscriber<SafetyState>,
@@ -35,12 +85,28 @@ pub struct NavigatorService {
     publish_failures: u64,
 }
 
-impl NavigatorService {
+impl NavigatorService<()> {
     /// Opens the ports on `bus` (one mission server per bus: a second daemon is refused).
-    pub fn new(bus: &Bus, config: &Config) -> Result<Self, BusError> {
+    pub fn new(bus: &Bus, config: &Config) -> Result<Self, ServiceError> {
+        Self::with_preparation(bus, config, Box::new(|_: &RouteMap| ()))
+    }
+}
+
+impl<P: Send + 'static> NavigatorService<P> {
+    /// Opens the ports on `bus` (one mission server per bus: a second daemon is refused) and
+    /// starts the route loader, which runs `prepare` on each route about to be started; what
+    /// it builds is handed back by [`NavigatorService::poll`] with the start.
+    pub fn with_preparation(
+        bus: &Bus,
+        config: &Config,
+        prepare: Prepare<P>,
+    ) -> Result<Self, ServiceError> {
         let src = source::id(source::NAVIGATOR, 0);
         Ok(Self {
             nav: Navigator::new(&config.mission, &config.robot),
+            loader: RouteLoader::spawn(&config.robot, prepare)?,
+            pending: None,
+            starts: StartCounts::default(),
             ctl_sub: bus.subscriber(&topics::CONTROLLER_STATUS)?,
             ctl: ControllerStatus::default(),
             safety_sub: bus.subscriber(&topics::SAFETY)?,
@@ -67,6 +133,21 @@ impl NavigatorService {
     /// Samples that could not be published.
     pub fn publish_failures(&self) -> u64 {
         self.publish_failures
+    }
+
+    /// The mission starts through the loader so far.
+    pub fn start_counts(&self) -> StartCounts {
+        self.starts
+    }
+
+    /// Whether a start's route is being loaded (its request not answered yet).
+    pub fn loading(&self) -> bool {
+        self.pending.is_some()
+    }
+
+    /// Whether the loader's thread still works on a job (also one of an abandoned start).
+    pub fn loader_busy(&self) -> bool {
+        self.loader.busy()
     }
 
     /// Starts a mission on `route` (the daemon's autostart).
@@ -115,14 +196,161 @@ impl NavigatorService {
         out
     }
 
-    /// The owner's tick: answers mission requests and publishes the status when due.
-    pub fn poll(&mut self, now_ns: u64) {
-        let nav = &mut self.nav;
-        let _ = self.server.poll(|req| answer(nav, req, now_ns));
+    /// The owner's tick: answers mission requests, takes the route loader's result, and
+    /// publishes the status when due. Never blocks. Returns what `prepare` built for a mission
+    /// started in this call (the owner sets up on it: the route is
+    /// [`Navigator::route`]).
+    pub fn poll(&mut self, now_ns: u64) -> Option<P> {
+        loop {
+            let request = match self.server.take() {
+                Ok(Some(r)) => r,
+                Ok(None) => break,
+                Err(e) => {
+                    tracing::warn!("mission requests: {e}");
+                    break;
+                }
+            };
+            self.on_request(request, now_ns);
+        }
+        let started = self.on_loader(now_ns);
         if now_ns.saturating_sub(self.last_status_ns) >= STATUS_PERIOD_NS
             || self.last_state != Some(self.nav.status().state)
         {
             self.publish_status(now_ns);
+        }
+        started
+    }
+
+    fn on_request(&mut self, request: Deferred<MissionRequest, MissionReply>, now_ns: u64) {
+        let req = *request.request();
+        if req.action.get() != Some(MissionAction::Start) {
+            let reply = answer(&mut self.nav, &req, now_ns);
+            self.server.answer(request, reply);
+            return;
+        }
+        let path = req.route_path.as_str().to_owned();
+        if let Some(p) = &self.pending {
+            let why = format!(
+                "a route map is being loaded already ({}, for {:.1} s): wait for that start's \
+                 answer",
+                p.path,
+                Duration::from_nanos(now_ns.saturating_sub(p.since_ns)).as_secs_f64()
+            );
+            self.refuse(request, &why, now_ns);
+            return;
+        }
+        if self.loader.busy() || !self.loader.check(&path) {
+            // Still building for a start whose client gave up (or the thread is gone).
+            self.refuse(
+                request,
+                "the route loader is still busy with an abandoned start: retry shortly",
+                now_ns,
+            );
+            return;
+        }
+        tracing::info!(route = %path, "mission start: loading the route map");
+        self.pending = Some(PendingStart {
+            request,
+            path,
+            speed_m_s: req.speed_m_s,
+            since_ns: now_ns,
+        });
+    }
+
+    fn reply(&self, accepted: bool, message: &str, now_ns: u64) -> MissionReply {
+        let mut status = self.nav.status();
+        status.header.stamp_ns = now_ns;
+        MissionReply {
+            status,
+            accepted: u8::from(accepted),
+            message: FixedStr::new(message),
+            ..MissionReply::default()
+        }
+    }
+
+    fn refuse(&mut self, request: Deferred<MissionRequest, MissionReply>, why: &str, now_ns: u64) {
+        self.starts.refused += 1;
+        tracing::warn!("mission start refused: {why}");
+        let reply = self.reply(false, why, now_ns);
+        self.server.answer(request, reply);
+    }
+
+    /// Takes the loader's result, if any, and moves the pending start on.
+    fn on_loader(&mut self, now_ns: u64) -> Option<P> {
+        if let Some(p) = &self.pending
+            && !p.request.client_waiting()
+        {
+            // The client gave up: nothing is started that nobody was told about. A result
+            // still to come is dropped when it arrives.
+            let p = self.pending.take()?;
+            self.starts.abandoned += 1;
+            tracing::warn!(
+                route = %p.path,
+                "mission start abandoned: the client stopped waiting before the route was \
+                 loaded"
+            );
+        }
+        let loaded = match self.loader.try_take() {
+            Ok(Some(l)) => l,
+            Ok(None) => return None,
+            Err(LoaderGone) => {
+                let p = self.pending.take()?;
+                self.refuse(
+                    p.request,
+                    &format!("mission start failed: {LoaderGone}"),
+                    now_ns,
+                );
+                return None;
+            }
+        };
+        let Some(p) = self.pending.take() else {
+            return None; // the result of an abandoned start
+        };
+        match loaded {
+            Loaded::Checked { result, took, .. } => {
+                tracing::debug!(route = %p.path, took_ms = took.as_millis(), "route map checked");
+                let route = match result {
+                    Ok(r) => r,
+                    Err(why) => {
+                        self.refuse(p.request, &why, now_ns);
+                        return None;
+                    }
+                };
+                if let Err(e) = self.nav.can_start() {
+                    self.refuse(p.request, &e.to_string(), now_ns);
+                    return None;
+                }
+                match self.loader.prepare(route) {
+                    Ok(()) => self.pending = Some(p),
+                    Err(_) => self.refuse(
+                        p.request,
+                        "mission start failed: the route loader took no job",
+                        now_ns,
+                    ),
+                }
+                None
+            }
+            Loaded::Prepared {
+                route,
+                prepared,
+                took,
+            } => {
+                tracing::debug!(route = %p.path, took_ms = took.as_millis(), "route prepared");
+                let name = route.name().to_owned();
+                match self.nav.start_with_speed(*route, p.speed_m_s, now_ns) {
+                    Ok(()) => {
+                        self.starts.started += 1;
+                        tracing::info!(route = %p.path, name = %name, "mission started");
+                        let reply = self.reply(true, &format!("started \"{name}\""), now_ns);
+                        self.server.answer(p.request, reply);
+                        Some(prepared)
+                    }
+                    Err(e) => {
+                        self.refuse(p.request, &e.to_string(), now_ns);
+                        None
+                    }
+                }
+            }
         }
     }
 }
@@ -130,18 +358,7 @@ impl NavigatorService {
 fn answer(nav: &mut Navigator, req: &MissionRequest, now_ns: u64) -> MissionReply {
     let result: Result<String, String> = match req.action.get() {
         Some(MissionAction::Status) => Ok("status".to_owned()),
-        Some(MissionAction::Start) => {
-            let path = req.route_path.as_str();
-            match RouteMap::load(Path::new(path)) {
-                Err(e) => Err(format!("route map: {e}")),
-                Ok(route) => {
-                    let name = route.name().to_owned();
-                    nav.start_with_speed(route, req.speed_m_s, now_ns)
-                        .map(|()| format!("started \"{name}\""))
-                        .map_err(|e| e.to_string())
-                }
-            }
-        }
+        Some(MissionAction::Start) => Err("mission start is answered by the loader".to_owned()),
         Some(MissionAction::Pause) => nav
             .pause(now_ns)
             .map(|()| "paused".to_owned())

@@ -1,0 +1,290 @@
+//! `mission start` never holds up navigation (issue 17, item 5): a running daemon (`pipebot
+//! run --sim` on an isolated bus) is sent, mid-mission, a route map of 10⁶ segments (45 MB), a
+//! FIFO with no writer, /dev/zero and a valid map. Each is refused with its reason, the
+//! mission goes on to B, and the navigation step is never late by more than one period:
+//! judged from the `pipebot/pose` samples' own stamps (consecutive samples of the localizer's
+//! publisher at most two periods of `localizer.rate_hz` apart), not from the wall clock.
+
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use pipebot_bus::MISSION_SERVICE;
+use pipebot_config::Config;
+use pipebot_msgs::{
+    FixedStr, MissionAction, MissionReply, MissionRequest, MissionState, source, topics,
+};
+use pipebot_system_tests::TestBus;
+use pipebot_system_tests::procs::{Daemon, strip_ansi};
+
+const BIN: &str = env!("CARGO_BIN_EXE_pipebot");
+
+/// Pose samples of the localizer's publisher: (seq, stamp ns), in arrival order.
+struct PoseLog {
+    samples: Arc<Mutex<Vec<(u64, u64)>>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<JoinHandle<()>>,
+}
+
+impl PoseLog {
+    fn start(bus: &TestBus) -> Self {
+        let opts = bus.options("pose-log");
+        let samples = Arc::new(Mutex::new(Vec::new()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (log, flag) = (samples.clone(), stop.clone());
+        let thread = std::thread::spawn(move || {
+            let bus = pipebot_bus::Bus::open(&opts).unwrap();
+            let mut sub = bus.subscriber(&topics::POSE).unwrap();
+            let localizer = source::id(source::LOCALIZER, 0);
+            while !flag.load(Ordering::Relaxed) {
+                while let Some(p) = sub.receive_copy().unwrap() {
+                    if p.header.source == localizer {
+                        log.lock().unwrap().push((p.header.seq, p.header.stamp_ns));
+                    }
+                }
+                // The topic queues 16 samples (320 ms at 50 Hz): polling this often keeps up.
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        });
+        Self {
+            samples,
+            stop,
+            thread: Some(thread),
+        }
+    }
+
+    fn len(&self) -> usize {
+        self.samples.lock().unwrap().len()
+    }
+
+    fn stop(mut self) -> Vec<(u64, u64)> {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            t.join().unwrap();
+        }
+        std::mem::take(&mut *self.samples.lock().unwrap())
+    }
+}
+
+/// A mission request as `pipebot mission` sends it, without its local route check (a tool
+/// that skipped it, or a file swapped after it).
+fn request(action: MissionAction, route: &Path) -> MissionRequest {
+    let mut r = MissionRequest {
+        action: action.into(),
+        ..Default::default()
+    };
+    r.header.source = source::id(source::TOOL, 0);
+    r.route_path = FixedStr::new(route.to_str().unwrap());
+    r
+}
+
+/// A valid route map of `n` straights of 0.5 m, as text (about 45 bytes a segment).
+fn straights(n: usize) -> String {
+    let mut text = String::with_capacity(n * 46 + 64);
+    text.push_str("name = \"a million\"\ndiameter_in = 14\n");
+    for _ in 0..n {
+        text.push_str("[[segment]]\nkind = \"straight\"\nlength_m = 0.5\n");
+    }
+    text
+}
+
+fn wait_for_log(d: &mut Daemon, needle: &str, limit: Duration) {
+    let until = Instant::now() + limit;
+    loop {
+        let err = strip_ansi(&d.stderr());
+        if err.contains(needle) {
+            return;
+        }
+        if let Some(s) = d.exited() {
+            panic!("daemon exited ({s}) before {needle:?}:\n{err}");
+        }
+        assert!(Instant::now() < until, "no {needle:?}:\n{err}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn huge_routes_and_fifos_sent_mid_mission_are_refused_and_navigation_keeps_its_rate() {
+    let bus = TestBus::new();
+    let dir = tempfile::tempdir().unwrap();
+    let period_ns = (1e9 / Config::default().localizer.rate_hz) as u64;
+
+    // The files: 10⁶ segments (the issue's 43 MB map, here 45 MB), a FIFO nobody writes to.
+    let huge = dir.path().join("huge.toml");
+    std::fs::write(&huge, straights(1_000_000)).unwrap();
+    assert!(std::fs::metadata(&huge).unwrap().len() > 40_000_000);
+    let fifo = dir.path().join("fifo.toml");
+    assert!(
+        Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap()
+            .success()
+    );
+    let valid: PathBuf = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("../deploy/routes/default.toml")
+        .canonicalize()
+        .unwrap();
+
+    let poses = PoseLog::start(&bus);
+    let mut cmd = Command::new(BIN);
+    cmd.env("PIPEBOT_CONFIG", "")
+        .env_remove("RUST_LOG")
+        .env_remove("NOTIFY_SOCKET")
+        .env_remove("WATCHDOG_USEC")
+        .envs(bus.pipebot_env())
+        .args(["run", "--sim"]);
+    let mut d = Daemon::spawn("pipebot", cmd, dir.path());
+    wait_for_log(&mut d, "all components up", Duration::from_secs(60));
+
+    let tool = bus.open("mission-load-test");
+    let mut client = tool
+        .client::<MissionRequest, MissionReply>(MISSION_SERVICE)
+        .unwrap();
+    let call = |client: &mut pipebot_bus::Client<MissionRequest, MissionReply>,
+                r: MissionRequest| {
+        client
+            .call(r, Duration::from_secs(30))
+            .unwrap_or_else(|e| panic!("no answer: {e}"))
+    };
+    // Mid-mission: travelling, with poses flowing.
+    let until = Instant::now() + Duration::from_secs(60);
+    loop {
+        let st = call(&mut client, request(MissionAction::Status, Path::new("")));
+        if st.status.state.get() == Some(MissionState::Travelling) && poses.len() > 25 {
+            break;
+        }
+        assert!(Instant::now() < until, "the mission never travelled");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let (_, first_stamp) = *poses.samples.lock().unwrap().last().unwrap();
+
+    // The local check of `pipebot mission start` refuses the big map before sending anything
+    // (exit 2), naming the file and the limit.
+    let out = Command::new(BIN)
+        .env("PIPEBOT_CONFIG", "")
+        .env_remove("RUST_LOG")
+        .envs(bus.pipebot_env())
+        .args(["mission", "start"])
+        .arg(&huge)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.contains(&format!("{}: route map too large:", huge.display()))
+            && err.contains("at most 1048576 bytes (1 MiB) are accepted"),
+        "{err}"
+    );
+
+    // The daemon's own check, for a client that did not check: each refused with its reason.
+    let cases: [(&Path, String); 4] = [
+        (
+            &huge,
+            format!("route map: {}: route map too large: ", huge.display()),
+        ),
+        (
+            &fifo,
+            format!(
+                "route map: {}: cannot read route map: it is a FIFO, not a regular file",
+                fifo.display()
+            ),
+        ),
+        (
+            Path::new("/dev/zero"),
+            "route map: /dev/zero: cannot read route map: it is a character device, not a \
+             regular file"
+                .to_owned(),
+        ),
+        // The state by then may be Travelling, Dwelling or Steering.
+        (&valid, "a mission is already ".to_owned()),
+    ];
+    let mut mission_id = None;
+    for (path, reason) in &cases {
+        let reply = call(&mut client, request(MissionAction::Start, path));
+        let message = reply.message.as_str();
+        assert_eq!(reply.accepted, 0, "{}: accepted: {message}", path.display());
+        assert!(
+            message.starts_with(reason.as_str())
+                && (path != &valid.as_path() || message.ends_with(": abort it first")),
+            "{}: {message:?}, expected {reason:?}",
+            path.display()
+        );
+        // The mission is the same one, still under way.
+        let id = reply.status.mission_id;
+        assert_eq!(*mission_id.get_or_insert(id), id);
+        assert!(
+            matches!(
+                reply.status.state.get(),
+                Some(MissionState::Travelling | MissionState::Dwelling | MissionState::Steering)
+            ),
+            "{:?}",
+            reply.status.state
+        );
+    }
+    drop(client);
+    drop(tool);
+
+    // The mission reaches B; the daemon stops itself then.
+    let until = Instant::now() + Duration::from_secs(400);
+    let status = loop {
+        if let Some(s) = d.exited() {
+            break s;
+        }
+        assert!(
+            Instant::now() < until,
+            "the mission did not end:\n{}",
+            d.stderr()
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    };
+    let stderr = strip_ansi(&d.stderr());
+    let stdout = std::fs::read_to_string(dir.path().join("pipebot.stdout")).unwrap();
+    assert!(status.success(), "{status}:\n{stdout}\n{stderr}");
+    assert!(stdout.contains("mission reached B"), "{stdout}\n{stderr}");
+    assert_eq!(
+        stderr.matches("mission start refused").count(),
+        4,
+        "{stderr}"
+    );
+
+    // Every step on time, from the mission's travel to its end.
+    let samples = poses.stop();
+    let judged: Vec<(u64, u64)> = samples
+        .iter()
+        .copied()
+        .skip_while(|&(_, stamp)| stamp < first_stamp)
+        .collect();
+    let mut pairs = 0usize;
+    let mut gaps = 0usize;
+    let mut worst = 0u64;
+    for w in judged.windows(2) {
+        let ((seq0, t0), (seq1, t1)) = (w[0], w[1]);
+        if seq1 != seq0 + 1 {
+            gaps += 1; // samples this test missed: no pair to judge
+            continue;
+        }
+        pairs += 1;
+        assert!(t1 >= t0, "pose stamps went back: {t0} then {t1}");
+        worst = worst.max(t1 - t0);
+    }
+    eprintln!(
+        "{pairs} consecutive pose pairs judged ({gaps} gaps in this test's reception), \
+         worst {:.1} ms apart (period {:.1} ms)",
+        worst as f64 / 1e6,
+        period_ns as f64 / 1e6
+    );
+    // A mission of about 90 s at 50 Hz: thousands of steps, nearly all seen here.
+    assert!(pairs > 2000, "{pairs} pairs");
+    assert!(gaps * 50 < pairs, "{gaps} gaps in {pairs} pairs");
+    assert!(
+        worst <= 2 * period_ns,
+        "a navigation step was late: consecutive poses {:.1} ms apart, more than 2 periods \
+         ({:.1} ms)",
+        worst as f64 / 1e6,
+        2.0 * period_ns as f64 / 1e6
+    );
+}
