@@ -15,6 +15,7 @@
 //! `Send`): each component opens its own [`Bus`] on its own thread.
 #![warn(missing_docs)]
 
+pub mod cleanup;
 pub mod daemon;
 mod error;
 mod inventory;
@@ -31,6 +32,7 @@ use iceoryx2::config::Config as IoxConfig;
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
 
+pub use cleanup::Cleanup;
 pub use error::BusError;
 /// iceoryx2's configuration (where the bus lives), for callers that scan the bus themselves.
 pub use iceoryx2::config::Config as IceoryxConfig;
@@ -56,8 +58,9 @@ pub struct BusOptions {
     pub prefix: Option<String>,
     /// Name of this node as shown by `pipebot list` (component name or tool name).
     pub node_name: String,
-    /// Remove the files of nodes whose process died (SIGKILL, power loss) when this node is
-    /// created and dropped (iceoryx2's own cleanup, switched by this flag).
+    /// Remove what processes that died (SIGKILL, power loss) left on the bus when this node is
+    /// created ([`cleanup::remove_dead`]); tools that may run as another user leave that to
+    /// the daemon.
     pub cleanup_dead_nodes: bool,
 }
 
@@ -107,9 +110,6 @@ impl BusOptions {
                     reason: format!("{e:?} (letters, digits, '_', '-', '.')"),
                 })?;
         }
-        // iceoryx2 removes what processes killed by SIGKILL or power loss left behind when a
-        // node is created or dropped; tools that may run as another user leave that to the
-        // daemon.
         // Connections a port keeps to publishers (clients, servers) that left while their
         // samples were still queued: iceoryx2's default of 128 costs each subscriber 0.46 MB
         // of private memory (3.6 kB per slot), 8 MB for the daemon's 17 subscribers; a port
@@ -126,8 +126,12 @@ impl BusOptions {
             .defaults
             .request_response
             .server_expired_connection_buffer = EXPIRED_CONNECTIONS;
-        config.global.node.cleanup_dead_nodes_on_creation = self.cleanup_dead_nodes;
-        config.global.node.cleanup_dead_nodes_on_destruction = self.cleanup_dead_nodes;
+        // What processes killed by SIGKILL or power loss left is removed by [`Bus::open`]
+        // itself (`cleanup::remove_dead`: iceoryx2's dead-node cleanup and what it does not
+        // cover, counted), not by iceoryx2 on node creation and drop, where it is uncounted and
+        // a second cleaner in this process would make ours fail.
+        config.global.node.cleanup_dead_nodes_on_creation = false;
+        config.global.node.cleanup_dead_nodes_on_destruction = false;
         Ok(config)
     }
 }
@@ -142,6 +146,7 @@ pub struct Bus {
     node: Node<Ipc>,
     config: IoxConfig,
     options: BusOptions,
+    cleanup: Cleanup,
 }
 
 impl std::fmt::Debug for Bus {
@@ -153,8 +158,9 @@ impl std::fmt::Debug for Bus {
 }
 
 impl Bus {
-    /// Opens the bus: routes iceoryx2's logging into tracing and creates this participant's
-    /// node (removing dead nodes' leftovers if asked). Signal handling stays with the caller.
+    /// Opens the bus: routes iceoryx2's logging into tracing, creates this participant's node
+    /// and, if asked, removes what processes that died left on the bus, logging what it
+    /// removed. Signal handling stays with the caller.
     pub fn open(options: &BusOptions) -> Result<Self, BusError> {
         route_iceoryx2_logs_into_tracing();
         let config = options.iceoryx2_config()?;
@@ -165,11 +171,6 @@ impl Bus {
                 source: e,
             })?;
         }
-        let dead = if options.cleanup_dead_nodes {
-            dead_nodes(&config)
-        } else {
-            0
-        };
         let name = NodeName::new(&options.node_name).map_err(|e| BusError::BadOption {
             what: "node name",
             value: options.node_name.clone(),
@@ -181,15 +182,24 @@ impl Bus {
             .signal_handling_mode(SignalHandlingMode::Disabled)
             .create::<Ipc>()
             .map_err(|e| error::classify_access(&options.root, &config, format!("{e:?}")))?;
-        if dead > 0 {
-            // iceoryx2 removed them while creating our node.
-            tracing::info!(dead, "removed the bus files of processes that died");
-        }
+        let cleanup = if options.cleanup_dead_nodes {
+            let c = cleanup::remove_dead(&node);
+            c.log();
+            c
+        } else {
+            Cleanup::default()
+        };
         Ok(Self {
             node,
             config,
             options: options.clone(),
+            cleanup,
         })
+    }
+
+    /// What opening this bus removed of processes that died (empty unless it was asked to).
+    pub fn cleanup(&self) -> &Cleanup {
+        &self.cleanup
     }
 
     /// The options this bus was opened with.
