@@ -101,6 +101,19 @@ impl SafeStop {
     }
 }
 
+/// What the supervisor shares with a component's context: the shutdown flag, its loop
+/// counter, the safe-stop request and its injected test faults.
+pub(crate) struct Shared {
+    /// True once the daemon stops.
+    pub stop: Arc<AtomicBool>,
+    /// The component's loop counter ([`crate::supervisor::Liveness`]).
+    pub ticks: Arc<AtomicU64>,
+    /// The process's safe-stop request and confirmation.
+    pub safe_stop: Arc<SafeStop>,
+    /// Injected test faults.
+    pub faults: Faults,
+}
+
 /// The test faults (`sim.fault_component`, `sim.fault_hang_after_s`,
 /// `sim.fault_fail_after_s`) as host monotonic times, ns; both `None` outside the tests.
 #[derive(Debug, Clone, Copy, Default)]
@@ -157,12 +170,15 @@ impl Context {
         spec: &Spec,
         bus_options: &BusOptions,
         config: Arc<Config>,
-        stop: Arc<AtomicBool>,
-        ticks: Arc<AtomicU64>,
+        shared: Shared,
         restarts: u32,
-        safe_stop: Arc<SafeStop>,
-        faults: Faults,
     ) -> anyhow::Result<Self> {
+        let Shared {
+            stop,
+            ticks,
+            safe_stop,
+            faults,
+        } = shared;
         let bus = Bus::open(&bus_options.named(spec.name))?;
         let source = pipebot_msgs::source::id(spec.source, 0);
         let heartbeat = bus.publisher(&topics::HEARTBEAT, source)?;

@@ -21,7 +21,7 @@ use pipebot_bus::{Bus, BusOptions, Publisher};
 use pipebot_config::Config;
 use pipebot_msgs::{ComponentState, FixedStr, Heartbeat, SafetyState, topics};
 
-use crate::component::{Context, Faults, SafeStop, Spec};
+use crate::component::{Context, Faults, SafeStop, Shared, Spec};
 
 /// What the component threads and the signal thread tell the supervisor.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -313,12 +313,10 @@ impl Supervisor {
                     self.liveness.set_alarms(alarms(&down));
                     beats.publish(&down, &self.liveness);
                 }
-                Event::Started(name) => {
-                    if down.iter().any(|d| d.name == name) {
-                        down.retain(|d| d.name != name);
-                        self.liveness.set_alarms(alarms(&down));
-                        tracing::info!(component = name, "running again after its failures");
-                    }
+                Event::Started(name) if down.iter().any(|d| d.name == name) => {
+                    down.retain(|d| d.name != name);
+                    self.liveness.set_alarms(alarms(&down));
+                    tracing::info!(component = name, "running again after its failures");
                 }
                 Event::Exited(name) => {
                     down.retain(|d| d.name != name);
@@ -559,16 +557,13 @@ fn run_component(spec: Spec, env: Env) {
     loop {
         let result = std::panic::catch_unwind(AssertUnwindSafe(|| -> anyhow::Result<()> {
             let mut component = (spec.factory)(&config)?;
-            let mut ctx = Context::open(
-                &spec,
-                &bus,
-                config.clone(),
-                stop.clone(),
-                ticks.clone(),
-                restarts,
-                safe_stop.clone(),
+            let shared = Shared {
+                stop: stop.clone(),
+                ticks: ticks.clone(),
+                safe_stop: safe_stop.clone(),
                 faults,
-            )?;
+            };
+            let mut ctx = Context::open(&spec, &bus, config.clone(), shared, restarts)?;
             if ctx.should_stop() && !stop.load(Ordering::Relaxed) {
                 anyhow::bail!("test fault: fails at start (sim.fault_fail_after_s)");
             }
