@@ -311,35 +311,57 @@ impl RecorderComponent {
     }
 }
 
-/// Repairs, off the recording's thread, the daemon's own recordings in `dir` that were cut
-/// short (no footer: the daemon or the board died while writing them); the open one is
-/// locked and skipped. Logs one line per file; stops between files (the file at hand left
-/// unchanged) once `cancel` is set.
-fn spawn_repairs(dir: PathBuf, cancel: Arc<AtomicBool>) -> Option<std::thread::JoinHandle<()>> {
-    let run = move || match pipebot_recorder::repair_dir(&dir, "pipebot_", &cancel) {
-        Ok(done) => {
-            for d in done {
-                let file = d.path.display().to_string();
-                match d.result {
-                    Ok(pipebot_recorder::RepairOutcome::Repaired(r)) => tracing::warn!(
-                        file,
-                        messages = r.messages,
-                        chunks = r.chunks,
-                        dropped_bytes = r.dropped_bytes,
-                        dropped = r.dropped_why.as_deref().unwrap_or("nothing"),
-                        freed_bytes = r.freed_bytes,
-                        "recording cut short repaired"
-                    ),
-                    Ok(outcome) => tracing::info!("{}", describe_repair(&d.path, &outcome)),
-                    Err(pipebot_recorder::RepairError::InUse { .. }) => {}
-                    Err(pipebot_recorder::RepairError::Cancelled { .. }) => {
-                        tracing::info!(file, "repair left for the next start");
-                    }
-                    Err(e) => tracing::warn!("recording not repaired: {e}"),
+/// Which recordings a starting recorder repairs.
+enum RepairScope {
+    /// The daemon's own (`pipebot_*.mcap`) in `recorder.dir`.
+    Dir(PathBuf),
+    /// The file `--record FILE` named, when it existed (the recording went to `FILE-N`).
+    File(PathBuf),
+}
+
+/// Repairs, off the recording's thread, the recordings of `scope` that were cut short (no
+/// footer: the daemon or the board died while writing them); an open one is locked and
+/// skipped. Logs one line per file; stops between files (the file at hand left unchanged)
+/// once `cancel` is set.
+fn spawn_repairs(
+    scope: RepairScope,
+    cancel: Arc<AtomicBool>,
+) -> Option<std::thread::JoinHandle<()>> {
+    let run = move || {
+        let done = match &scope {
+            RepairScope::Dir(dir) => match pipebot_recorder::repair_dir(dir, "pipebot_", &cancel) {
+                Ok(done) => done,
+                Err(e) => {
+                    tracing::warn!(dir = %dir.display(), "cannot look for recordings to repair: {e}");
+                    return;
                 }
+            },
+            RepairScope::File(f) => vec![pipebot_recorder::repair::DirRepair {
+                path: f.clone(),
+                result: pipebot_recorder::repair(f, &cancel),
+            }],
+        };
+        for d in done {
+            let file = d.path.display().to_string();
+            match d.result {
+                Ok(pipebot_recorder::RepairOutcome::Repaired(r)) => tracing::warn!(
+                    file,
+                    messages = r.messages,
+                    chunks = r.chunks,
+                    dropped_bytes = r.dropped_bytes,
+                    dropped = r.dropped_why.as_deref().unwrap_or("nothing"),
+                    freed_bytes = r.freed_bytes,
+                    "recording cut short repaired"
+                ),
+                Ok(pipebot_recorder::RepairOutcome::AlreadyComplete { freed_bytes: 0 }) => {}
+                Ok(outcome) => tracing::info!("{}", describe_repair(&d.path, &outcome)),
+                Err(pipebot_recorder::RepairError::InUse { .. }) => {}
+                Err(pipebot_recorder::RepairError::Cancelled { .. }) => {
+                    tracing::info!(file, "repair left for the next start");
+                }
+                Err(e) => tracing::warn!("recording not repaired: {e}"),
             }
         }
-        Err(e) => tracing::warn!(dir = %dir.display(), "cannot look for recordings to repair: {e}"),
     };
     match std::thread::Builder::new()
         .name("recorder-repair".into())
@@ -356,6 +378,7 @@ fn spawn_repairs(dir: PathBuf, cancel: Arc<AtomicBool>) -> Option<std::thread::J
 impl Component for RecorderComponent {
     fn run(&mut self, ctx: &mut Context) -> anyhow::Result<()> {
         let opts = self.options(ctx.config());
+        let requested = opts.path.clone();
         let topics = ctx.config().recorder.topics.clone();
         if self.file.is_none() {
             // Before the new file takes its reserve: a dead writer's may be what it needs.
@@ -377,11 +400,12 @@ impl Component for RecorderComponent {
         tracing::info!(file = %path.display(), topics = rec.topics().len(), "recording");
         // After the new file exists (and is locked): the scan never takes it for a dead one.
         let cancel = Arc::new(AtomicBool::new(false));
-        let repairs = if self.file.is_none() {
-            spawn_repairs(ctx.config().recorder.dir.clone(), cancel.clone())
+        let scope = if self.file.is_none() {
+            Some(RepairScope::Dir(ctx.config().recorder.dir.clone()))
         } else {
-            None
+            (requested != path).then_some(RepairScope::File(requested))
         };
+        let repairs = scope.and_then(|scope| spawn_repairs(scope, cancel.clone()));
         let mut failure = None;
         while !ctx.should_stop() {
             if let Err(e) = rec.poll() {

@@ -512,3 +512,38 @@ fn a_name_taken_gets_a_new_file_and_nothing_is_overwritten() {
     let (n, complete) = rust_read(new);
     assert!(complete && n > 50, "{name}: {n} messages");
 }
+
+#[test]
+fn run_record_file_again_writes_file_1_and_repairs_the_cut_file() {
+    let bus = TestBus::new();
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("bench.mcap");
+    let recovered = killed_recording(&bus, dir.path(), &file, 1.5);
+    let stop = Arc::new(AtomicBool::new(false));
+    let publisher = publish_imu(&bus, stop.clone());
+    let mut cmd = pipebot(&bus);
+    cmd.args(["run", "--only", "recorder", "--record"])
+        .arg(&file);
+    let mut daemon = Daemon::spawn("recorder-again", cmd, dir.path());
+    let end = Instant::now() + Duration::from_secs(60);
+    while !daemon.stderr().contains("recording cut short repaired") {
+        assert!(
+            daemon.unexpected_exit().is_none() && Instant::now() < end,
+            "no repair: {}",
+            daemon.stderr()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_millis(700));
+    let status = daemon.stop(Duration::from_secs(10));
+    stop.store(true, Ordering::Relaxed);
+    publisher.join().unwrap();
+    assert!(status.is_some_and(|s| s.success()), "{}", daemon.stderr());
+    assert_eq!(
+        rust_read(&file),
+        (recovered, true),
+        "repaired, nothing lost"
+    );
+    let (n, complete) = rust_read(&dir.path().join("bench-1.mcap"));
+    assert!(complete && n > 50, "the new recording: {n} messages");
+}

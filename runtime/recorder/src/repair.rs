@@ -1541,7 +1541,12 @@ mod tests {
             x ^= x << 17;
             x
         };
-        for _ in 0..300 {
+        // PIPEBOT_REPAIR_FUZZ=N runs N rounds instead of 300 (a longer search by hand).
+        let rounds = std::env::var("PIPEBOT_REPAIR_FUZZ")
+            .ok()
+            .and_then(|v| v.parse().ok())
+            .unwrap_or(300);
+        for _ in 0..rounds {
             let mut b = open.to_vec();
             let cut = 40 + (rnd() as usize) % (b.len() - 40);
             b.truncate(cut);

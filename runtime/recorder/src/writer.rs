@@ -528,6 +528,40 @@ mod tests {
     }
 
     #[test]
+    fn a_name_taken_is_never_opened_and_the_next_free_one_is_used() {
+        let dir = tempfile::tempdir().unwrap();
+        let base = dir.path().join("run.mcap");
+        let (_a, first) = create_new(&base).unwrap();
+        let (_b, second) = create_new(&base).unwrap();
+        assert_eq!(first, base);
+        assert_eq!(second, dir.path().join("run-1.mcap"));
+        // A rotated file whose name an older recording holds (its first file deleted by
+        // retention, the clock back at the same second).
+        let old = dir.path().join("run_0002.mcap");
+        std::fs::write(&old, b"an older recording").unwrap();
+        let opts = RecordOptions {
+            sync: false,
+            ..RecordOptions::new(&base)
+        };
+        let channels = vec![ChannelSpec {
+            topic: "pipebot/imu",
+            type_name: "pipebot.ImuSample",
+            schema: b"{}".to_vec(),
+        }];
+        let counters: Arc<[TopicCounters]> = vec![TopicCounters::default()].into();
+        let seg = Segment::create(&opts, &channels, &counters, 2).unwrap();
+        assert_eq!(seg.path(), dir.path().join("run_0002-1.mcap"));
+        assert_eq!(std::fs::read(&old).unwrap(), b"an older recording");
+        // A dangling symlink is a name taken too: nothing is created through it.
+        let target = dir.path().join("elsewhere.mcap");
+        let link = dir.path().join("link.mcap");
+        std::os::unix::fs::symlink(&target, &link).unwrap();
+        let (_c, got) = create_new(&link).unwrap();
+        assert_eq!(got, dir.path().join("link-1.mcap"));
+        assert!(!target.exists());
+    }
+
+    #[test]
     fn a_full_disk_pauses_the_recording_and_the_file_still_closes_complete() {
         let Some(disk) = SmallDisk::mount(6) else {
             eprintln!("skipped: cannot mount a tmpfs here (needs CAP_SYS_ADMIN)");
