@@ -8,7 +8,10 @@
 //! time), never on the test's sleeps. While the port is gone the driver thread keeps ticking
 //! (the systemd watchdog guard relies on its ticks) and allocates nothing (a counting global
 //! allocator, on that thread only; iceoryx2's own allocation per loaned sample is told apart
-//! as in `no_alloc.rs`).
+//! as in `no_alloc.rs`). A second rig without the DTR reset has the MCU reboot at the replug,
+//! so the host opens the port while the bootloader still swallows bytes: nothing may be sent
+//! into it, and the firmware's hello at its end brings the link up. `REPLUG_TRACE=1` prints
+//! each replug's frames up to the first IMU burst and the link's open times.
 //!
 //! The latency distribution over 20 cycles: `cargo test -p pipebot-mcu --test replug --
 //! --ignored --nocapture replug_latency_distribution`.
@@ -18,7 +21,7 @@ use std::alloc::{GlobalAlloc, Layout, System};
 use std::backtrace::Backtrace;
 use std::cell::{Cell, RefCell};
 use std::path::Path;
-use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
@@ -128,18 +131,24 @@ impl Drop for Rig {
     }
 }
 
-fn bus(dir: &Path, name: &str) -> Bus {
+/// One bus per rig: the tests of this file run in parallel, and iceoryx2's shared memory is
+/// named by the prefix alone.
+fn bus(dir: &Path, rig_id: u32, name: &str) -> Bus {
     Bus::open(&BusOptions {
         root: Some(dir.join("bus")),
-        prefix: Some(format!("pbreplug{}_", std::process::id())),
+        prefix: Some(format!("pbreplug{}x{rig_id}_", std::process::id())),
         ..BusOptions::new(name)
     })
     .unwrap()
 }
 
 /// The virtual Mega behind `<tmp>/pipebot-mcu`, the driver thread on it, and a collector of
-/// the IMU samples' stamps.
-fn rig() -> Rig {
+/// the IMU samples' stamps. `dtr_reset`: the host's open resets the Mega into its 0.5 s
+/// bootloader (a stock board); without it the MCU reboots at the replug only, and the host
+/// opens the port while the bootloader still runs.
+fn rig(dtr_reset: bool) -> Rig {
+    static RIGS: AtomicU32 = AtomicU32::new(0);
+    let rig_id = RIGS.fetch_add(1, Ordering::Relaxed);
     let dir = tempfile::tempdir().unwrap();
     let link = dir.path().join("pipebot-mcu");
     let mut config = Config::default();
@@ -149,7 +158,7 @@ fn rig() -> Rig {
             VmcuConfig {
                 link_path: Some(link),
                 // A Mega: the host's open pulls DTR and resets it into its 0.5 s bootloader.
-                reset_on_open: true,
+                reset_on_open: dtr_reset,
                 boot_delay_ms: 500,
                 ..VmcuConfig::from_config(&config)
             },
@@ -163,7 +172,7 @@ fn rig() -> Rig {
     let root = dir.path().to_owned();
     let (stop1, view1, root1) = (stop.clone(), view.clone(), root.clone());
     let driver = std::thread::spawn(move || {
-        let bus = bus(&root1, "replug_mcu");
+        let bus = bus(&root1, rig_id, "replug_mcu");
         let mut node = McuNode::new(&bus, &config).unwrap();
         let mut last_absent_return: Option<Instant> = None;
         while !stop1.load(Ordering::SeqCst) {
@@ -191,7 +200,7 @@ fn rig() -> Rig {
     });
     let (stop2, stamps2) = (stop.clone(), stamps.clone());
     let collector = std::thread::spawn(move || {
-        let bus = bus(&root, "replug_test");
+        let bus = bus(&root, rig_id, "replug_test");
         let mut imu = bus.subscriber(&topics::IMU).unwrap();
         while !stop2.load(Ordering::SeqCst) {
             while let Ok(Some(s)) = imu.receive_copy() {
@@ -378,7 +387,7 @@ fn check(c: &Cycle) {
 
 #[test]
 fn replugs_answered_within_a_second_whatever_the_down_time() {
-    let rig = rig();
+    let rig = rig(true);
     up(&rig);
     let mut cycles = Vec::new();
     for down_s in [0.2, 2.0, 6.0] {
@@ -430,9 +439,37 @@ fn replugs_answered_within_a_second_whatever_the_down_time() {
 }
 
 #[test]
+fn a_port_back_while_the_bootloader_runs_is_answered_when_it_ends() {
+    let rig = rig(false);
+    up(&rig);
+    let mut cycles = Vec::new();
+    for down_s in [0.2, 2.0] {
+        let c = cycle(&rig, Duration::from_secs_f64(down_s));
+        check(&c);
+        // Opened inside the 0.5 s window in which the Mega swallows bytes: the link sends
+        // nothing before the hello (its first HelloRequest is due 600 ms after the open), and
+        // the hello the firmware sends at the window's end brings the link up.
+        assert!(
+            c.open_ns < 500_000_000,
+            "opened {} ns after the replug",
+            c.open_ns
+        );
+        cycles.push(c);
+        up(&rig);
+    }
+    report(&cycles);
+    let stats = rig.vmcu.stats();
+    assert_eq!(
+        stats.rx_ignored_booting, 0,
+        "bytes sent into the bootloader"
+    );
+    assert_eq!(stats.resets, 2);
+}
+
+#[test]
 #[ignore = "a measurement (about 40 s): run with --ignored --nocapture"]
 fn replug_latency_distribution() {
-    let rig = rig();
+    let rig = rig(true);
     up(&rig);
     let downs = [0.2, 0.5, 1.0, 2.0];
     let mut cycles = Vec::new();

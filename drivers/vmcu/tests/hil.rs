@@ -1177,6 +1177,20 @@ fn unplug_and_replug_repoint_the_symlink() {
     assert_eq!(h2.boot_count, h.boot_count + 1);
     assert_eq!(h2.reset_cause, ResetCause::EXTERNAL);
     assert!(f.time_us.wrapping_sub(START) < 2_000_000, "a fresh boot");
+    // The plug log: the pull, then the replug at the new boot's first µs.
+    let log = vmcu.plug_log();
+    assert_eq!(log.len(), 2, "{log:?}");
+    let (pull, plug) = (log[0], log[1]);
+    assert!(!pull.plugged && plug.plugged);
+    assert_eq!(
+        (pull.boot_count, plug.boot_count),
+        (h.boot_count, h2.boot_count)
+    );
+    assert_eq!(plug.mcu_time_us, START, "the clock restarts at the replug");
+    assert!(plug.sim_time_us > pull.sim_time_us && plug.host_ns > pull.host_ns);
+    // The hello comes no earlier than the boot window after the replug, on the MCU's clock
+    // (later only if this host opened the port after the window).
+    assert!(f.time_us.wrapping_sub(plug.mcu_time_us) >= 50_000);
     host.send(HelloRequest);
     host.hello();
     vmcu.stop();
