@@ -155,11 +155,14 @@ pub struct Supervisor {
     rx: Receiver<Event>,
 }
 
-/// A non-critical component in its retry backoff.
+/// A non-critical component that failed and has not counted a loop since.
 struct Down {
     name: &'static str,
     failures: u32,
     why: String,
+    /// Its loop counter when it failed: it runs again once the counter moves on (a start
+    /// alone is no recovery: a recorder fails after its start, when it creates its file).
+    ticks: u64,
 }
 
 impl Supervisor {
@@ -286,12 +289,14 @@ impl Supervisor {
             let ev = match self.rx.recv_timeout(beat_period) {
                 Ok(ev) => ev,
                 Err(RecvTimeoutError::Timeout) => {
+                    self.recovered(&mut down);
                     beats.publish(&down, &self.liveness);
                     continue;
                 }
                 Err(RecvTimeoutError::Disconnected) => break,
             };
             on_event(&ev);
+            self.recovered(&mut down);
             match ev {
                 Event::StopRequested => break,
                 Event::GaveUp(name, why) => {
@@ -309,14 +314,10 @@ impl Supervisor {
                         name,
                         failures,
                         why: why.clone(),
+                        ticks: self.liveness.ticks(name).unwrap_or(0),
                     });
                     self.liveness.set_alarms(alarms(&down));
                     beats.publish(&down, &self.liveness);
-                }
-                Event::Started(name) if down.iter().any(|d| d.name == name) => {
-                    down.retain(|d| d.name != name);
-                    self.liveness.set_alarms(alarms(&down));
-                    tracing::info!(component = name, "running again after its failures");
                 }
                 Event::Exited(name) => {
                     down.retain(|d| d.name != name);
@@ -362,6 +363,25 @@ impl Supervisor {
             Some((name, why)) => Outcome::Failed(name, why),
             None if running.is_empty() => Outcome::Stopped,
             None => Outcome::StopTimedOut(running),
+        }
+    }
+
+    /// Drops from `down` the components whose loops count again, saying so.
+    fn recovered(&self, down: &mut Vec<Down>) {
+        let before = down.len();
+        down.retain(|d| {
+            let again = self.liveness.ticks(d.name).unwrap_or(0) > d.ticks;
+            if again {
+                tracing::info!(
+                    component = d.name,
+                    failures = d.failures,
+                    "running again after its failures"
+                );
+            }
+            !again
+        });
+        if down.len() != before {
+            self.liveness.set_alarms(alarms(down));
         }
     }
 
@@ -846,7 +866,7 @@ mod tests {
             vec![
                 spec(
                     "recorder",
-                    Arc::new(|_| Err(anyhow::anyhow!("no space left on device"))),
+                    Arc::new(|_| Ok(Box::new(FailsInRun) as Box<dyn Component>)),
                 ),
                 spec(
                     "health",
@@ -863,7 +883,10 @@ mod tests {
         let mut failed_beats: Vec<Heartbeat> = Vec::new();
         let mut alarms_seen = Vec::new();
         let mut retries = 0;
+        let mut cleared_while_failing = false;
         let outcome = sup.run(|e| {
+            // It starts every time and fails before its first loop: never recovered.
+            cleared_while_failing |= retries > 0 && liveness.alarms().is_empty();
             while let Ok(Some(h)) = beats.receive_copy() {
                 if h.component.as_str() == "recorder" {
                     failed_beats.push(h);
@@ -887,6 +910,7 @@ mod tests {
         });
         assert_eq!(outcome, Outcome::Stopped);
         assert!(retries >= 6, "{retries} retries");
+        assert!(!cleared_while_failing, "the alarm was cleared at a start");
         let last = failed_beats
             .last()
             .expect("no Failed heartbeat for the recorder");
@@ -902,6 +926,56 @@ mod tests {
         assert_eq!(alarms_seen[0].component, "recorder");
         assert!(alarms_seen[0].failures >= 5, "{alarms_seen:?}");
         assert_eq!(alarms_seen[0].why, "no space left on device");
+    }
+
+    /// A non-critical component that fails twice and then runs: its alarm is raised, and
+    /// cleared once its loop counts again (not at its start: it may fail right after).
+    #[test]
+    fn a_recovered_component_clears_its_alarm() {
+        let bus = TestBus::new();
+        let runs = Arc::new(AtomicU32::new(0));
+        let r = runs.clone();
+        let sup = Supervisor::new(
+            config(0),
+            bus.options("sup"),
+            vec![spec(
+                "recorder",
+                Arc::new(move |_| {
+                    Ok(Box::new(Flaky {
+                        runs: r.clone(),
+                        panics_first: 2,
+                    }) as Box<dyn Component>)
+                }),
+            )],
+        );
+        let (handle, liveness) = (sup.handle(), sup.liveness());
+        let watcher = std::thread::spawn(move || {
+            let t0 = Instant::now();
+            let mut raised = false;
+            while t0.elapsed() < Duration::from_secs(20) {
+                let a = liveness.alarms();
+                raised |= !a.is_empty();
+                if raised && a.is_empty() && liveness.ticks("recorder").unwrap_or(0) > 0 {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(1));
+            }
+            handle.stop();
+            raised
+        });
+        let outcome = sup.run(|_| {});
+        assert_eq!(outcome, Outcome::Stopped);
+        assert!(watcher.join().unwrap(), "no alarm was raised");
+        assert_eq!(runs.load(Ordering::SeqCst), 3);
+    }
+
+    /// Starts, then fails before its first loop (as a recorder that cannot create its file).
+    struct FailsInRun;
+
+    impl Component for FailsInRun {
+        fn run(&mut self, _ctx: &mut Context) -> anyhow::Result<()> {
+            Err(anyhow::anyhow!("no space left on device"))
+        }
     }
 
     /// Stands in for the driver thread: brakes when the supervisor asks, and notes what it
