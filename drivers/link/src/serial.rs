@@ -33,10 +33,12 @@ pub const PORT_PROBE_PERIOD: Duration = Duration::from_millis(50);
 /// as soon as it is back, so a replug costs at most that plus the MCU's boot. The exponential
 /// backoff (`link.reconnect_backoff_ms` doubling up to `link.reconnect_backoff_max_ms`) is
 /// only for a path that exists but cannot be opened (no permission, busy, not a tty), and it
-/// starts over when the path comes back after an absence. Owned by the real-time thread, which calls [`poll`](Self::poll);
-/// that thread must not itself run inside a tokio runtime (the port is registered with one of
-/// the link's own, which tokio-serial needs to open it; the waiting is a plain `ppoll`). `Send`:
-/// it may be built elsewhere and moved to that thread.
+/// starts over when the path comes back after an absence.
+///
+/// Owned by the real-time thread, which calls [`poll`](Self::poll); that thread must not
+/// itself run inside a tokio runtime (the port is registered with one of the link's own, which
+/// tokio-serial needs to open it; the waiting is a plain `ppoll`). `Send`: it may be built
+/// elsewhere and moved to that thread.
 #[derive(Debug)]
 pub struct SerialLink {
     core: LinkCore,
