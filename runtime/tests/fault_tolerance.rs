@@ -31,9 +31,14 @@ struct SmallDisk(tempfile::TempDir);
 impl SmallDisk {
     /// `None` where this process may not mount (no CAP_SYS_ADMIN).
     fn mount(mib: u32) -> Option<Self> {
+        Self::mount_with(&format!("size={mib}m"))
+    }
+
+    /// A tmpfs mounted with `options`, e.g. `size=2m,ro`.
+    fn mount_with(options: &str) -> Option<Self> {
         let dir = tempfile::tempdir().unwrap();
         let ok = Command::new("mount")
-            .args(["-t", "tmpfs", "-o", &format!("size={mib}m"), "tmpfs"])
+            .args(["-t", "tmpfs", "-o", options, "tmpfs"])
             .arg(dir.path())
             .stderr(std::process::Stdio::null())
             .status()
@@ -131,6 +136,57 @@ fn a_recorder_that_cannot_write_is_an_alarm_and_the_mission_still_reaches_b() {
         "the recorder's failures are not logged as such:\n{stderr}"
     );
     assert!(!stderr.contains("given up"), "{stderr}");
+}
+
+/// `[recorder] enabled = true` (the daemon's own recorder, no `--record`), its directory on a
+/// read-only file system, and no MCU: the recorder is retried well beyond
+/// `supervisor.max_restarts`, beaten for as Failed, and the daemon keeps running.
+#[test]
+fn the_configured_recorder_failing_never_stops_the_daemon() {
+    let Some(disk) = SmallDisk::mount_with("size=2m,ro") else {
+        eprintln!("skipped: cannot mount a tmpfs here (needs CAP_SYS_ADMIN)");
+        return;
+    };
+    let bus = TestBus::new();
+    let logs = tempfile::tempdir().unwrap();
+    let mut cmd = pipebot(&bus);
+    cmd.env("PIPEBOT__RECORDER__ENABLED", "true")
+        .env("PIPEBOT__RECORDER__DIR", disk.path())
+        .env("PIPEBOT__LINK__PORT", logs.path().join("no-such-mcu"))
+        .env("PIPEBOT__SUPERVISOR__MAX_RESTARTS", "1")
+        .env("PIPEBOT__SUPERVISOR__RETRY_BACKOFF_MAX_MS", "400")
+        .arg("run");
+    let mut daemon = Daemon::spawn("run", cmd, logs.path());
+    let watcher = bus.open("watcher");
+    let mut beats = watcher.subscriber(&topics::HEARTBEAT).unwrap();
+    let t0 = Instant::now();
+    let mut most = 0;
+    while most < 5 {
+        while let Some(h) = beats.receive_copy().unwrap() {
+            if h.component.as_str() == "recorder" && h.state.get() == Some(ComponentState::Failed) {
+                most = most.max(h.restarts);
+            }
+        }
+        if let Some(s) = daemon.unexpected_exit() {
+            panic!(
+                "the daemon exited ({s}) while its recorder failed:\n{}",
+                daemon.stderr()
+            );
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(60),
+            "the recorder was not beaten for as Failed 5 times within 60 s (most {most}):\n{}",
+            daemon.stderr()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    assert!(daemon.unexpected_exit().is_none(), "{}", daemon.stderr());
+    let status = daemon.stop(Duration::from_secs(10));
+    assert!(
+        status.is_some_and(|s| s.success()),
+        "{status:?}\n{}",
+        daemon.stderr()
+    );
 }
 
 /// A critical component (navigation, failed by `sim.fault_fail_after_s` mid-mission and at
