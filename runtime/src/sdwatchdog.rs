@@ -190,3 +190,70 @@ pub fn status_line(
     );
     format!("link {link}; safety {safety}; mission {mission}")
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::component::Spec;
+    use crate::supervisor::Supervisor;
+    use pipebot_config::Config;
+    use pipebot_system_tests::TestBus;
+
+    fn spec(name: &'static str) -> Spec {
+        Spec {
+            name,
+            source: pipebot_msgs::source::TOOL,
+            about: "test",
+            factory: Arc::new(|_| anyhow::bail!("not run")),
+        }
+    }
+
+    /// Each critical loop is held to its own deadline (navigation at 50 Hz: 20 × 20 ms =
+    /// 400 ms; the watchdog at 10 Hz: 2 s; the supervisor's loop: 2 s); a non-critical
+    /// component is not guarded; a loop that counts again is no longer hung.
+    #[test]
+    fn every_critical_loop_is_held_to_its_own_deadline() {
+        let bus = TestBus::new();
+        let mut config = Config::default();
+        config.localizer.rate_hz = 50.0;
+        config.watchdog.rate_hz = 10.0;
+        let sup = Supervisor::new(
+            Arc::new(config),
+            bus.options("sup"),
+            vec![spec("navigation"), spec("watchdog"), spec("recorder")],
+        );
+        let l = sup.liveness();
+        let names: Vec<(&str, u128)> = l
+            .guarded()
+            .iter()
+            .map(|(n, d)| (*n, d.as_millis()))
+            .collect();
+        assert_eq!(
+            names,
+            [
+                ("navigation", 400),
+                ("watchdog", 2000),
+                ("supervisor", 2000)
+            ]
+        );
+        let t0 = Instant::now();
+        let ms = |n: u64| t0 + Duration::from_millis(n);
+        let mut g = Guard::new(&l, t0, Duration::from_millis(100));
+        // Within the start-up grace plus the deadline: nothing hung.
+        assert_eq!(g.check(&l, ms(450)), None);
+        // Navigation silent past 100 + 400 ms; the others still within theirs.
+        assert_eq!(g.check(&l, ms(550)), Some("navigation"));
+        l.count("navigation");
+        assert_eq!(g.check(&l, ms(600)), None);
+        l.count("navigation");
+        assert_eq!(g.check(&l, ms(900)), None);
+        // The watchdog's 2 s: silent since the start.
+        l.count("navigation");
+        l.count(crate::supervisor::SUPERVISOR_LOOP);
+        assert_eq!(g.check(&l, ms(1200)), None);
+        l.count("navigation");
+        assert_eq!(g.check(&l, ms(1500)), None);
+        l.count("navigation");
+        assert_eq!(g.check(&l, ms(2200)), Some("watchdog"));
+    }
+}

@@ -127,6 +127,12 @@ impl Liveness {
             .clone()
     }
 
+    /// Counts one loop of `name`, as its component does (the keeper's tests).
+    #[cfg(test)]
+    pub(crate) fn count(&self, name: &str) {
+        self.counter(name).fetch_add(1, Ordering::Relaxed);
+    }
+
     fn counter(&self, name: &str) -> Arc<AtomicU64> {
         self.ticks
             .iter()
