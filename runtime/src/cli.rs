@@ -596,7 +596,20 @@ fn calibrate(loaded: Loaded, sim: bool, output: Option<&std::path::Path>) -> Exi
     } else {
         None
     };
-    let bus = match pipebot_bus::Bus::open(&bus_options(&config, "pipebot-calibrate")) {
+    // It drives the motors and publishes the sensors: never beside a live daemon.
+    let opts = bus_options(&config, "pipebot-calibrate");
+    match pipebot_bus::live_daemon_refusal(&opts, "calibration") {
+        Ok(None) => {}
+        Ok(Some(m)) => {
+            eprintln!("pipebot: {m}; stop the daemon first");
+            return ExitCode::from(EXIT_USAGE);
+        }
+        Err(e) => {
+            eprintln!("pipebot: {e}");
+            return ExitCode::from(EXIT_USAGE);
+        }
+    }
+    let bus = match pipebot_bus::Bus::open(&opts) {
         Ok(b) => b,
         Err(e) => {
             eprintln!("pipebot: {e}");
@@ -698,6 +711,63 @@ struct SimRun {
     summary_json: Option<PathBuf>,
 }
 
+/// The components a `pipebot run` with `only` and these `specs` runs: the specs' names, and
+/// the controller where the driver thread hosts it (`mcu` and `controller` in one process).
+fn components_run(only: Option<&str>, specs: &[crate::component::Spec]) -> Vec<String> {
+    let mut names: Vec<String> = specs.iter().map(|s| s.name.to_owned()).collect();
+    let controller = only.is_none_or(|o| o.split(',').any(|n| n.trim() == "controller"));
+    if controller && !names.iter().any(|n| n == "controller") {
+        names.push("controller".to_owned());
+    }
+    names
+}
+
+/// Refuses a second daemon on a bus where a live one already runs any of the components
+/// this one would start (`ours`) (`--only` on disjoint components is a split deployment and runs).
+/// Called with this process's daemon mark held: of two daemons started at once, the one
+/// whose mark is younger refuses. What a live daemon runs: the components its command line
+/// asked for and the component nodes it holds (its recorder, its console).
+fn second_daemon_check(opts: &BusOptions, ours: &[String]) -> Result<(), String> {
+    let config = opts.iceoryx2_config().map_err(|e| e.to_string())?;
+    let daemons = pipebot_bus::live_daemons(&config);
+    let me = std::process::id();
+    let Some(mine) = daemons.iter().find(|d| d.pid == me) else {
+        return Ok(());
+    };
+    let known = |n: &str| ours.iter().any(|o| o == n);
+    let mut clashes = Vec::new();
+    for d in daemons.iter().filter(|d| d.pid != me && d.older_than(mine)) {
+        let mut theirs: Vec<String> = match pipebot_bus::started_with(d.pid) {
+            Some(pipebot_bus::StartedWith::Only(list)) => list,
+            Some(pipebot_bus::StartedWith::Default) => {
+                components_run(None, &crate::components::all())
+            }
+            None => Vec::new(),
+        };
+        theirs.extend(d.nodes.iter().cloned());
+        let mut both: Vec<&str> = theirs
+            .iter()
+            .map(String::as_str)
+            .filter(|n| known(n))
+            .collect();
+        both.sort_unstable();
+        both.dedup();
+        if !both.is_empty() {
+            clashes.push(format!("pid {} runs {}", d.pid, both.join(", ")));
+        }
+    }
+    if clashes.is_empty() {
+        return Ok(());
+    }
+    Err(format!(
+        "a pipebot daemon already runs components this one would start on this bus ({}, prefix \
+         {}): {}; stop it first, or start only other components here with --only",
+        config.global.root_path(),
+        config.global.prefix,
+        clashes.join("; "),
+    ))
+}
+
 fn run(
     loaded: Loaded,
     route: Option<pipebot_route::RouteMap>,
@@ -741,6 +811,27 @@ fn run(
         eprintln!("pipebot: {m}");
         return ExitCode::from(EXIT_USAGE);
     }
+    // Open the bus once up front as this process's daemon mark, held until the daemon stops:
+    // cleans up after a killed predecessor, fails early with one clear message if the bus is
+    // unusable, and tells the subscribers in other daemon processes (`--only`) that this
+    // process's publishers are the daemon's (pipebot_bus::daemon). Then, before anything
+    // else starts, a daemon already running these components on this bus is refused.
+    let _daemon_mark =
+        match pipebot_bus::daemon::DaemonMark::hold(&bus_options(&loaded.config, "pipebot")) {
+            Ok(m) => m,
+            Err(e) => {
+                eprintln!("pipebot: {e}");
+                return ExitCode::from(EXIT_FAILURE);
+            }
+        };
+    let mut starting = components_run(only, &specs);
+    if sim_route.is_some() {
+        starting.push("console".to_owned());
+    }
+    if let Err(m) = second_daemon_check(&bus_options(&loaded.config, "pipebot"), &starting) {
+        eprintln!("pipebot: {m}");
+        return ExitCode::from(EXIT_USAGE);
+    }
     // Kept alive until the daemon stops.
     let _vmcu = if let Some(route) = sim_route {
         tracing::info!(
@@ -761,17 +852,6 @@ fn run(
     };
     let config = Arc::new(loaded.config);
     let opts = bus_options(&config, "pipebot");
-    // Open the bus once up front as this process's daemon mark, held until the daemon stops:
-    // cleans up after a killed predecessor, fails early with one clear message if the bus is
-    // unusable, and tells the subscribers in other daemon processes (`--only`) that this
-    // process's publishers are the daemon's (pipebot_bus::daemon).
-    let _daemon_mark = match pipebot_bus::daemon::DaemonMark::hold(&opts) {
-        Ok(m) => m,
-        Err(e) => {
-            eprintln!("pipebot: {e}");
-            return ExitCode::from(EXIT_FAILURE);
-        }
-    };
     let names: Vec<&str> = specs.iter().map(|s| s.name).collect();
     tracing::info!(
         config = %loaded.file.as_ref().map_or("compiled-in defaults".into(), |f| f.display().to_string()),

@@ -2,7 +2,10 @@
 //!
 //! The replay bus is a bus of its own (an iceoryx2 prefix other than the live `bus.prefix`,
 //! `pipebot_replay_` by default), so services and tools run against a recorded run without
-//! seeing or disturbing a live robot. `pipebot/safety` and `pipebot/motor/cmd` are never
+//! seeing or disturbing a live robot. Whatever the replay's own configuration says, it looks at
+//! the bus it is aimed at (root and `--prefix`) and refuses (exit 2) when a live daemon holds
+//! its mark there; while it plays it looks again once a second and stops (exit 1) if a daemon
+//! has started there since. `pipebot/safety` and `pipebot/motor/cmd` are never
 //! published, even there: a replay can never arm or drive a robot. Tools attach to the replay
 //! bus through the usual configuration layer, e.g.
 //! `PIPEBOT__BUS__PREFIX=pipebot_replay_ pipebot echo pipebot/imu`.
@@ -24,6 +27,9 @@ use crate::{EXIT_FAILURE, EXIT_USAGE, logging};
 
 /// The topics a replay never publishes: they arm and drive the motors.
 pub const NEVER_REPLAYED: [&str; 2] = [topics::SAFETY.name, topics::MOTOR_CMD.name];
+
+/// How often a running replay looks whether a daemon has started on its bus.
+const DAEMON_LOOK_PERIOD: Duration = Duration::from_secs(1);
 
 /// Arguments of `pipebot replay`.
 #[derive(Debug, clap::Args)]
@@ -268,6 +274,12 @@ pub fn main(config: Option<&Path>, args: &ReplayArgs) -> ExitCode {
     }
     let mut opts = crate::cli::bus_options(&cfg, "pipebot-replay");
     opts.prefix = Some(args.prefix.clone());
+    // The bus itself, not the configuration, says whether a robot is live there.
+    match pipebot_bus::live_daemon_refusal(&opts, "a replay") {
+        Ok(None) => {}
+        Ok(Some(m)) => return usage(format!("{m}; pick another --prefix")),
+        Err(e) => return usage(e.to_string()),
+    }
     let bus = match Bus::open(&opts) {
         Ok(b) => b,
         Err(e) => {
@@ -320,9 +332,17 @@ pub fn main(config: Option<&Path>, args: &ReplayArgs) -> ExitCode {
     } else {
         Restamp::Keep
     };
+    let mut next_look = Instant::now() + DAEMON_LOOK_PERIOD;
     for m in &loaded.messages {
         if stop.load(Ordering::Relaxed) {
             break;
+        }
+        if Instant::now() >= next_look {
+            next_look += DAEMON_LOOK_PERIOD;
+            if let Ok(Some(m)) = pipebot_bus::live_daemon_refusal(&opts, "a replay") {
+                eprintln!("pipebot: {m}; stopped");
+                return ExitCode::from(EXIT_FAILURE);
+            }
         }
         let due = Duration::from_secs_f64((m.log_time - t0_log) as f64 * 1e-9 / args.speed);
         loop {

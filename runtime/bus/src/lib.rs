@@ -36,7 +36,10 @@ pub use cleanup::Cleanup;
 pub use error::BusError;
 /// iceoryx2's configuration (where the bus lives), for callers that scan the bus themselves.
 pub use iceoryx2::config::Config as IceoryxConfig;
-pub use inventory::{ServiceEntry, TopicStatus};
+pub use inventory::{
+    LiveDaemon, ServiceEntry, StartedWith, TopicStatus, live_daemon_refusal, live_daemons,
+    started_with,
+};
 pub use logging::route_iceoryx2_logs_into_tracing;
 pub use publisher::Publisher;
 pub use rpc::{Client, MISSION_SERVICE, Server};
