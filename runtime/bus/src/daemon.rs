@@ -13,7 +13,7 @@
 //! daemon's user rights and intent could still forge a mark by running a copy of pipebot; the
 //! bus is private to that user (0750), which is where that boundary lies.
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
@@ -68,17 +68,29 @@ pub fn node_pid(node: &iceoryx2::identifiers::UniqueNodeId) -> Option<u32> {
     node.pid::<Ipc>().ok().map(|p| p.value() as u32)
 }
 
-/// Whether process `pid` runs the same executable file as this process (compared by device
-/// and inode, so a rebuilt or moved binary is a different program). `false` when either
+/// Whether process `pid` runs the same program as this process: the executable at the same
+/// path. A binary replaced on disk since a process started (an upgrade while a split daemon
+/// runs, its units restarted one by one) still counts: the kernel then names the old file
+/// "<path> (deleted)", and the path is what an installation manages. `false` when either
 /// cannot be read (another user's process, a process that exited).
 pub fn same_executable(pid: u32) -> bool {
-    use std::os::unix::fs::MetadataExt;
-    let theirs = std::fs::metadata(PathBuf::from(format!("/proc/{pid}/exe")));
-    let ours = std::fs::metadata("/proc/self/exe");
-    match (theirs, ours) {
-        (Ok(t), Ok(o)) => t.dev() == o.dev() && t.ino() == o.ino(),
-        _ => false,
+    same_program(
+        Path::new(&format!("/proc/{pid}/exe")),
+        Path::new("/proc/self/exe"),
+    )
+}
+
+/// Whether the executable links `theirs` and `ours` (`/proc/<pid>/exe`) name the same path,
+/// a deleted (replaced) file counting as its path.
+fn same_program(theirs: &Path, ours: &Path) -> bool {
+    fn program(link: &Path) -> Option<PathBuf> {
+        let target = std::fs::read_link(link).ok()?;
+        let text = target.to_string_lossy();
+        Some(PathBuf::from(
+            text.strip_suffix(" (deleted)").unwrap_or(&text),
+        ))
     }
+    matches!((program(theirs), program(ours)), (Some(t), Some(o)) if t == o)
 }
 
 /// Why a publisher's samples are, or are not, taken as the daemon's.
@@ -129,10 +141,8 @@ mod tests {
     use super::*;
 
     fn options(tag: &str) -> BusOptions {
-        let dir = std::env::temp_dir().join(format!(
-            "pipebot-daemon-test-{tag}-{}",
-            std::process::id()
-        ));
+        let dir =
+            std::env::temp_dir().join(format!("pipebot-daemon-test-{tag}-{}", std::process::id()));
         BusOptions {
             root: Some(dir),
             prefix: Some(format!("pbdt{tag}{}_", std::process::id())),
@@ -152,13 +162,26 @@ mod tests {
     }
 
     #[test]
+    fn a_program_replaced_on_disk_is_still_the_same_program() {
+        let dir = tempfile::tempdir().unwrap();
+        let link = |name: &str, target: &str| {
+            let p = dir.path().join(name);
+            std::os::unix::fs::symlink(target, &p).unwrap();
+            p
+        };
+        let running = link("old", "/usr/bin/pipebot (deleted)");
+        let upgraded = link("new", "/usr/bin/pipebot");
+        let other = link("other", "/usr/bin/python3");
+        assert!(same_program(&running, &upgraded));
+        assert!(!same_program(&other, &upgraded));
+        assert!(!same_program(&dir.path().join("missing"), &upgraded));
+    }
+
+    #[test]
     fn this_process_is_trusted_and_an_unmarked_one_is_not() {
         let opts = options("judge");
         let config = opts.iceoryx2_config().unwrap();
-        assert_eq!(
-            judge_pid(&config, std::process::id()),
-            Verdict::ThisProcess
-        );
+        assert_eq!(judge_pid(&config, std::process::id()), Verdict::ThisProcess);
         // pid 1 runs another program and holds no mark on this bus.
         assert_eq!(judge_pid(&config, 1), Verdict::Foreign(1));
         assert!(!Verdict::Foreign(1).trusted());

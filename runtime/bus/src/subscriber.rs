@@ -33,6 +33,9 @@ struct Track {
 /// beyond that the oldest verdict is forgotten and judged again if that port sends again.
 const REMEMBERED_VERDICTS: usize = 8;
 
+/// How long a refused publisher port stays refused before it is judged again, ns.
+const REJUDGE_REFUSED_NS: u64 = 1_000_000_000;
+
 /// The publisher filter of a subscriber that acts only on the daemon's samples
 /// ([`Subscriber::only_from_daemon`]).
 struct Trust {
@@ -48,6 +51,8 @@ struct Trust {
     next_refused: usize,
     /// Samples dropped because their publisher was not the daemon's.
     refused_samples: u64,
+    /// When each of `refused` was last judged, host monotonic ns.
+    refused_at: [u64; REMEMBERED_VERDICTS],
     /// The verdicts behind `refused`, slot for slot.
     refused_why: [crate::daemon::Verdict; REMEMBERED_VERDICTS],
     /// Distinct publisher ports refused.
@@ -71,7 +76,14 @@ impl Trust {
         if self.trusted.contains(&id) {
             return true;
         }
-        if self.refused.contains(&id) {
+        let now = crate::monotonic_ns();
+        let known = self.refused.iter().position(|&r| r == id);
+        // A refusal is judged again once a second: a daemon process seen before its mark
+        // was readable must not stay refused for good (that would pause the mission until an
+        // operator restarted something). A foreign port costs one judgement a second.
+        if let Some(i) = known
+            && now.saturating_sub(self.refused_at[i]) < REJUDGE_REFUSED_NS
+        {
             return false;
         }
         let mut node = None;
@@ -88,14 +100,22 @@ impl Trust {
             None => crate::daemon::Verdict::Unknown,
         };
         if verdict.trusted() {
+            if let Some(i) = known {
+                self.refused[i] = 0;
+            }
             self.trusted[self.next_trusted] = id;
             self.next_trusted = (self.next_trusted + 1) % REMEMBERED_VERDICTS;
             true
         } else {
-            self.refused[self.next_refused] = id;
-            self.refused_why[self.next_refused] = verdict;
-            self.next_refused = (self.next_refused + 1) % REMEMBERED_VERDICTS;
-            self.refused_publishers += 1;
+            let i = known.unwrap_or_else(|| {
+                let i = self.next_refused;
+                self.next_refused = (i + 1) % REMEMBERED_VERDICTS;
+                self.refused_publishers += 1;
+                i
+            });
+            self.refused[i] = id;
+            self.refused_why[i] = verdict;
+            self.refused_at[i] = now;
             self.last_refused = Some(verdict);
             false
         }
@@ -171,6 +191,7 @@ impl<T: BusMessage> Subscriber<T> {
             next_refused: 0,
             refused_samples: 0,
             refused_why: [crate::daemon::Verdict::Unknown; REMEMBERED_VERDICTS],
+            refused_at: [0; REMEMBERED_VERDICTS],
             refused_publishers: 0,
             last_refused: None,
         });
