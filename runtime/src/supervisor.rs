@@ -282,7 +282,7 @@ impl Supervisor {
             }
         }
 
-        let mut beats = Beats::open(&self.bus);
+        let mut beats = Beats::new(&self.bus);
         let supervisor_ticks = self.liveness.counter(SUPERVISOR_LOOP);
         let beat_period = Duration::from_secs_f64(1.0 / self.config.supervisor.heartbeat_hz);
         let mut down: Vec<Down> = Vec::new();
@@ -492,40 +492,54 @@ fn alarms(down: &[Down]) -> Vec<Alarm> {
 }
 
 /// The heartbeats the supervisor publishes for the non-critical components that are down.
+/// Its bus node and publisher are opened at the first failure: a daemon whose components all
+/// run has one heartbeat publisher per component, as tools and tests count them.
 struct Beats {
+    bus: BusOptions,
     // Field order: the publisher goes before its node.
     publisher: Option<Publisher<Heartbeat>>,
-    _bus: Option<Bus>,
+    node: Option<Bus>,
+    tried: bool,
 }
 
 impl Beats {
-    fn open(bus: &BusOptions) -> Self {
-        let opened = Bus::open(&bus.named("supervisor")).and_then(|b| {
+    fn new(bus: &BusOptions) -> Self {
+        Self {
+            bus: bus.clone(),
+            publisher: None,
+            node: None,
+            tried: false,
+        }
+    }
+
+    fn open(&mut self) {
+        self.tried = true;
+        let opened = Bus::open(&self.bus.named("supervisor")).and_then(|b| {
             // Instance 1 of the supervisor's source: health beats as instance 0.
             let source = pipebot_msgs::source::id(pipebot_msgs::source::SUPERVISOR, 1);
             b.publisher(&topics::HEARTBEAT, source).map(|p| (b, p))
         });
         match opened {
-            Ok((b, p)) => Self {
-                publisher: Some(p),
-                _bus: Some(b),
-            },
-            Err(e) => {
-                tracing::warn!("the supervisor cannot beat for failed components: {e}");
-                Self {
-                    publisher: None,
-                    _bus: None,
-                }
+            Ok((b, p)) => {
+                self.publisher = Some(p);
+                self.node = Some(b);
             }
+            Err(e) => tracing::warn!("the supervisor cannot beat for failed components: {e}"),
         }
     }
 
     fn publish(&mut self, down: &[Down], liveness: &Liveness) {
+        if down.is_empty() {
+            return;
+        }
+        if !self.tried {
+            self.open();
+        }
         let Some(p) = self.publisher.as_mut() else {
             return;
         };
         for d in down {
-            let beat = Heartbeat {
+            let mut beat = Heartbeat {
                 tick: liveness.ticks(d.name).unwrap_or(0),
                 component: FixedStr::new(d.name),
                 pid: std::process::id(),
@@ -533,7 +547,6 @@ impl Beats {
                 state: ComponentState::Failed.into(),
                 ..Default::default()
             };
-            let mut beat = beat;
             beat.header.stamp_ns = pipebot_bus::monotonic_ns();
             if let Err(e) = p.publish(beat) {
                 tracing::debug!(component = d.name, "failed-state heartbeat not sent: {e}");
