@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 use crossbeam::channel::{self, Receiver, RecvTimeoutError, Sender};
 use pipebot_bus::{Bus, BusOptions, Publisher};
 use pipebot_config::Config;
-use pipebot_msgs::{ComponentState, FixedStr, Heartbeat, SafetyState, topics};
+use pipebot_msgs::{ComponentState, FixedStr, Heartbeat, MotorCommand, SafetyState, topics};
 
 use crate::component::{Context, Faults, SafeStop, Shared, Spec};
 
@@ -443,29 +443,47 @@ impl Supervisor {
             );
         }
         // Split processes: the driver thread is elsewhere and brakes when the watchdog
-        // disarms.
+        // disarms, or, for a controller given up, when its commands stop (the motor driver's
+        // stale-command gate; the watchdog does not watch the controller by default).
         let since = pipebot_bus::monotonic_ns();
-        let safety = Bus::open(&self.bus.named("supervisor-safestop"))
-            .and_then(|b| b.subscriber::<SafetyState>(&topics::SAFETY).map(|s| (b, s)));
-        let Ok((_bus, mut safety)) = safety else {
+        let Ok(bus) = Bus::open(&self.bus.named("supervisor-safestop")) else {
+            return (
+                false,
+                "cannot open the bus to watch pipebot/safety".to_owned(),
+            );
+        };
+        let Ok(mut safety) = bus.subscriber::<SafetyState>(&topics::SAFETY) else {
             return (false, "cannot subscribe to pipebot/safety".to_owned());
         };
-        let mut disarmed = || {
+        let mut commands = (failed == "controller")
+            .then(|| bus.subscriber::<MotorCommand>(&topics::MOTOR_CMD).ok())
+            .flatten();
+        // Three command timeouts without a command: the gate has closed and braked.
+        let quiet_ns = (3.0 * self.config.motor.command_timeout_ms * 1e6) as u64;
+        let mut last_command_ns = since;
+        let mut how = "";
+        let mut braked = || {
             while let Ok(Some(s)) = safety.receive_copy() {
                 if s.armed == 0 && s.header.stamp_ns >= since {
+                    how = "the watchdog disarmed the motors (pipebot/safety)";
+                    return true;
+                }
+            }
+            if let Some(c) = commands.as_mut() {
+                while let Ok(Some(cmd)) = c.receive_copy() {
+                    last_command_ns = last_command_ns.max(cmd.header.stamp_ns);
+                }
+                if pipebot_bus::monotonic_ns().saturating_sub(last_command_ns) > quiet_ns {
+                    how = "no motor command for three command timeouts: the driver thread's \
+                           stale-command gate braked";
                     return true;
                 }
             }
             false
         };
-        match wait(&mut disarmed) {
-            Some(d) => (
-                true,
-                format!(
-                    "the watchdog disarmed the motors (pipebot/safety, {} ms)",
-                    d.as_millis()
-                ),
-            ),
+        let done = wait(&mut braked);
+        match done {
+            Some(d) => (true, format!("{how} ({} ms)", d.as_millis())),
             None => (
                 false,
                 format!(
@@ -1071,6 +1089,31 @@ mod tests {
             .expect("mcu did not exit");
         assert!(gave_up < safe && safe < exited, "{events:?}");
         assert_eq!(*log.lock().unwrap(), ["brake requested", "stopped"]);
+    }
+
+    /// The controller given up in a process of its own: its commands stop, so the driver
+    /// thread elsewhere brakes at its stale-command gate; that confirms the safe stop.
+    #[test]
+    fn a_controller_given_up_alone_confirms_by_its_commands_stopping() {
+        let bus = TestBus::new();
+        let sup = Supervisor::new(
+            config(0),
+            bus.options("sup"),
+            vec![spec(
+                "controller",
+                Arc::new(|_| Err(anyhow::anyhow!("broken"))),
+            )],
+        );
+        let mut events = Vec::new();
+        let outcome = sup.run(|e| events.push(e.clone()));
+        assert_eq!(outcome, Outcome::Failed("controller", "broken".to_owned()));
+        assert!(
+            events.iter().any(|e| matches!(
+                e,
+                Event::SafeStop { confirmed: true, how } if how.contains("stale-command gate")
+            )),
+            "{events:?}"
+        );
     }
 
     /// Without a driver thread in the process and no watchdog to disarm, the safe stop is not
