@@ -845,6 +845,7 @@ fn run(
         };
         loaded.config.link.port = vmcu.port_path().display().to_string();
         tracing::info!(port = %loaded.config.link.port, "virtual MCU started");
+        crate::simrun::realtime_for_the_simulated_mcu(&vmcu, &loaded.config.realtime);
         specs.push(crate::components::console());
         Some(Arc::new(vmcu))
     } else {

@@ -7,8 +7,8 @@ use std::collections::BTreeMap;
 use std::sync::Arc;
 use std::time::Duration;
 
-use pipebot_controller::{ControllerService, StartPipe};
-use pipebot_msgs::{ComponentState, ImuSample, topics};
+use pipebot_controller::StartPipe;
+use pipebot_msgs::ComponentState;
 use pipebot_route::RouteMap;
 
 use crate::component::{Component, Context, Spec};
@@ -38,7 +38,9 @@ pub fn all_for(start: StartPipe, route: Option<Arc<RouteMap>>) -> Vec<Spec> {
             name: "controller",
             source: pipebot_msgs::source::CONTROLLER,
             about: "motion controller: stabiliser, speed tracking, steering (in the driver thread when run with mcu)",
-            factory: Arc::new(move |_| Ok(Box::new(ControllerAlone { start }))),
+            factory: Arc::new(move |_| {
+                Ok(Box::new(crate::controller_process::ControllerAlone { start }))
+            }),
         },
         Spec {
             name: "watchdog",
@@ -179,62 +181,6 @@ impl SafeStopProgress {
             }
             other => other,
         }
-    }
-}
-
-/// The controller in a process of its own (`pipebot run --only controller`): woken by the
-/// attitude samples of the driver thread in another process. It keeps its pipe frame to
-/// itself (the other process's attitude filter is not re-based after a bend).
-struct ControllerAlone {
-    start: StartPipe,
-}
-
-impl Component for ControllerAlone {
-    fn run(&mut self, ctx: &mut Context) -> anyhow::Result<()> {
-        let mut svc = ControllerService::new(ctx.bus(), ctx.config(), self.start)?;
-        // The controller acts on these: only the daemon's drivers count.
-        let mut attitude = ctx
-            .bus()
-            .subscriber_with_wakeup(&topics::ATTITUDE)?
-            .only_from_daemon(ctx.bus());
-        let mut imu = ctx
-            .bus()
-            .subscriber(&topics::IMU)?
-            .only_from_daemon(ctx.bus());
-        let mut wheels = ctx
-            .bus()
-            .subscriber(&topics::WHEELS)?
-            .only_from_daemon(ctx.bus());
-        let period = Duration::from_secs_f64(1.0 / ctx.config().control.rate_hz);
-        let (mut current, mut pending): (Option<ImuSample>, Option<ImuSample>) = (None, None);
-        while !ctx.should_stop() {
-            attitude.wait(period)?;
-            while let Some(w) = wheels.receive_copy()? {
-                svc.on_wheels(&w);
-            }
-            while let Some(a) = attitude.receive_copy()? {
-                // The IMU sample the estimate includes last: the newest not after it.
-                loop {
-                    match pending {
-                        Some(i) if i.header.stamp_ns <= a.header.stamp_ns => {
-                            current = Some(i);
-                            pending = None;
-                        }
-                        Some(_) => break,
-                        None => match imu.receive_copy()? {
-                            Some(i) => pending = Some(i),
-                            None => break,
-                        },
-                    }
-                }
-                if let Some(i) = current {
-                    let _ = svc.on_attitude(&i, &a, pipebot_bus::monotonic_ns());
-                }
-            }
-            svc.poll(pipebot_bus::monotonic_ns());
-            ctx.tick(ComponentState::Running);
-        }
-        Ok(())
     }
 }
 

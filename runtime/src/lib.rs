@@ -14,6 +14,7 @@ pub mod calibrate;
 pub mod cli;
 pub mod component;
 pub mod components;
+pub mod controller_process;
 pub mod console;
 pub mod install;
 pub mod logging;

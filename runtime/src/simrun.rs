@@ -14,6 +14,22 @@ use pipebot_vmcu::VirtualMcu;
 
 use crate::supervisor::Handle;
 
+/// Gives the simulated MCU's core thread the driver thread's real-time class when `[realtime]`
+/// is enabled: it stands for a microcontroller with a CPU of its own, whose IMU frames come on
+/// time whatever the host does. At normal priority a loaded host stalled it 15–25 ms at a
+/// time, and every stall braked the robot, in one process or split over several, as the
+/// commands stopped.
+pub fn realtime_for_the_simulated_mcu(vmcu: &VirtualMcu, rt: &pipebot_config::RealtimeConfig) {
+    if !rt.enabled {
+        return;
+    }
+    let rt = rt.clone();
+    // The closure runs on the core thread: the settings apply to it.
+    vmcu.with_plant(move |_| {
+        crate::rt::apply_to_this_thread(&rt, crate::rt::ThreadClass::Driver);
+    });
+}
+
 /// Runs the referee until the mission ends (or the daemon stops); returns the summary.
 pub fn referee(
     vmcu: Arc<VirtualMcu>,

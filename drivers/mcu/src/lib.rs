@@ -20,6 +20,7 @@
 
 use std::time::{Duration, Instant};
 
+use nalgebra::{Quaternion, UnitQuaternion};
 use pipebot_attitude::{MahonyConfig, MahonyFilter};
 use pipebot_bmi160::{Bmi160, Bmi160Options, Bmi160State};
 use pipebot_bus::{Bus, BusError, Publisher, Subscriber};
@@ -28,8 +29,8 @@ use pipebot_controller::{ControllerService, StartPipe};
 use pipebot_link::{LinkCtx, LinkEvent, SerialLink};
 use pipebot_motor::{MotorDriver, MotorDriverConfig, MotorState};
 use pipebot_msgs::{
-    Attitude, ImuSample, LinkState, LinkStats, MotorCommand, RangeSample, SafetyState, WheelState,
-    source, topics,
+    Attitude, ControllerStatus, ImuSample, LinkState, LinkStats, MotorCommand, RangeSample,
+    SafetyState, WheelState, source, topics,
 };
 use pipebot_range::{Hcsr04, RangeSensor};
 use pipebot_wire::{Message, MessageType, Nack, Outbox};
@@ -50,6 +51,13 @@ pub struct NodeCounters {
     pub unrouted_nacks: u64,
     /// Frames of a type no driver consumes.
     pub unrouted_frames: u64,
+    /// Pipe-frame turns the attitude filter was re-based by (bends passed).
+    pub frame_turns: u32,
+    /// Turns a controller in another process completed that the filter never saw (its status
+    /// jumped by more than one turn): the filter was re-based by the last only.
+    pub frame_turns_skipped: u64,
+    /// Controller statuses whose turn was not a unit rotation (not applied).
+    pub frame_turns_invalid: u64,
 }
 
 /// The device drivers and their publishers: everything the link's event handler touches.
@@ -144,7 +152,9 @@ impl Devices {
                 Message::ImuBurst(b) => {
                     self.imu_rx_ns = Some(ctx.now_ns);
                     if let Some(s) = self.imu.on_imu_burst(b, frame.time_us, ctx.clock) {
-                        let a = self.attitude.update(&s);
+                        let mut a = self.attitude.update(&s);
+                        // The count wraps like the message's 16 bits.
+                        a.frame_turns = self.counters.frame_turns as u16;
                         if self.control.is_some() {
                             // Held until the motor frame is out; an older one of the same
                             // wake-up (bursts read together) goes out now, in order.
@@ -161,9 +171,10 @@ impl Devices {
                         if let Some(c) = self.control.as_mut()
                             && let Some(turn) = c.on_attitude(&s, &a, ctx.now_ns)
                         {
-                            // A bend passed: the filter's pipe frame follows it.
+                            // A bend passed: the filter's pipe frame follows it (the next
+                            // estimate's turn count tells the controller).
                             self.attitude.turn_pipe_frame(&turn);
-                            c.attitude_rebased();
+                            self.counters.frame_turns = self.counters.frame_turns.wrapping_add(1);
                         }
                     }
                 }
@@ -208,6 +219,27 @@ impl Devices {
 }
 
 impl Devices {
+    /// A controller in another process published `status`: re-bases the attitude filter by
+    /// its last turn when that turn is new here (once per turn, whichever status carries it).
+    fn on_controller_status(&mut self, status: &ControllerStatus) {
+        let ahead = status.frame_turns.wrapping_sub(self.counters.frame_turns);
+        // Behind (a restarted controller counting afresh; it takes over the filter's count
+        // from the estimates) or the same: nothing to do.
+        if ahead == 0 || ahead >= 1 << 31 {
+            return;
+        }
+        let [w, x, y, z] = status.frame_turn_wxyz;
+        let q = Quaternion::new(w, x, y, z);
+        if !(q.coords.iter().all(|v| v.is_finite()) && (q.norm() - 1.0).abs() < 1e-6) {
+            self.counters.frame_turns_invalid += 1;
+            return;
+        }
+        self.counters.frame_turns_skipped += u64::from(ahead - 1);
+        self.attitude
+            .turn_pipe_frame(&UnitQuaternion::new_unchecked(q));
+        self.counters.frame_turns = status.frame_turns;
+    }
+
     /// Publishes what the wake-up held back for the motor frame's sake.
     fn publish_pending(&mut self) {
         if let Some(s) = self.pending_imu.take() {
@@ -249,6 +281,8 @@ pub struct McuNode {
     devices: Devices,
     /// Commands of a controller in another thread or process (`None`: it runs here).
     commands: Option<Subscriber<MotorCommand>>,
+    /// That controller's status, for the pipe-frame turns (`None`: it runs here).
+    controller_status: Option<Subscriber<ControllerStatus>>,
     safety: Subscriber<SafetyState>,
     link_pub: Publisher<LinkStats>,
     outbox: Outbox,
@@ -323,6 +357,14 @@ impl McuNode {
             Some(_) => None,
             None => Some(bus.subscriber(&topics::MOTOR_CMD)?),
         };
+        let controller_status = match control {
+            Some(_) => None,
+            // A foreign status would turn the filter's frame: only the daemon's controller.
+            None => Some(
+                bus.subscriber(&topics::CONTROLLER_STATUS)?
+                    .only_from_daemon(bus),
+            ),
+        };
         let devices = Devices {
             imu,
             attitude,
@@ -343,6 +385,7 @@ impl McuNode {
             link,
             devices,
             commands,
+            controller_status,
             safety: bus.subscriber(&topics::SAFETY)?,
             link_pub: bus.publisher(&topics::LINK, source::id(source::LINK, 0))?,
             outbox: Outbox::new(),
@@ -405,6 +448,9 @@ impl McuNode {
                 .motor
                 .on_command(&cmd, now_ns, &mut self.outbox);
         }
+        if let Some(Ok(Some(st))) = self.controller_status.as_mut().map(Subscriber::latest) {
+            self.devices.on_controller_status(&st);
+        }
         if now >= self.next_tick {
             self.next_tick = now + TICK;
         }
@@ -460,7 +506,9 @@ impl McuNode {
         }
         let motor = self.devices.motor.state();
         if self.last_motor_state != Some(motor) {
-            tracing::info!("motors: {motor:?}");
+            // The motor driver logs its gate's changes itself, rate-limited (a line per
+            // brake/drive toggle flooded the log of a flapping gate).
+            tracing::debug!("motors: {motor:?}");
             self.last_motor_state = Some(motor);
         }
     }

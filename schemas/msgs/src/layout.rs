@@ -286,7 +286,7 @@ describe! {
     }
     message Attitude {
         header, q_wxyz, phi_rad, psi_rad, roll_rad, phi_rate_rad_s, psi_rate_rad_s,
-        roll_rate_rad_s, gyro_bias_rad_s, valid, stationary, reserved
+        roll_rate_rad_s, gyro_bias_rad_s, valid, stationary, frame_turns
     }
     message PoseEstimate {
         header, arc_length_m, std_m, speed_m_s, distance_to_next_m, ess_fraction, segment,
@@ -311,7 +311,7 @@ describe! {
         header, steps, phi_err_rad, psi_err_rad, speed_m_s, speed_ref_m_s, position_error_m,
         turn_reached_rad, turn_target_rad, diff_torque_nm, common_v, dt_s, diameter_m,
         deadline_misses, invalid_inputs, saturated_steps, config_index, phase, turn_status,
-        flags, reserved
+        flags, reserved, frame_turns, reserved2, frame_turn_wxyz
     }
     message MissionStatus {
         header, arc_length_m, route_length_m, elapsed_s, eta_s, progress, mission_id,

@@ -429,8 +429,9 @@ bus_message! {
         pub valid: u8,
         /// 1 while the robot is detected at rest (bias estimation running).
         pub stationary: u8,
-        /// Reserved, zero.
-        pub reserved: [u8; 2],
+        /// Pipe-frame turns (bends passed) the filter has been re-based by, wrapping; 0 before
+        /// the first: tells the controller which pipe frame `q_wxyz` is in.
+        pub frame_turns: u16,
     }
 }
 
@@ -773,7 +774,7 @@ pub const CONTROL_FLAG_INPUT_STALE: u8 = 1 << 3;
 
 bus_message! {
     /// The motion controller's state (`pipebot/controller/status`, every control step).
-    ControllerStatus, type_name = "pipebot.ControllerStatus.v1", version = 1, size = 104,
+    ControllerStatus, type_name = "pipebot.ControllerStatus.v2", version = 2, size = 144,
     {
         /// Sample header; `stamp_ns` is that of the inputs the step ran on.
         pub header: Header,
@@ -818,6 +819,15 @@ bus_message! {
         pub flags: u8,
         /// Reserved, zero.
         pub reserved: u8,
+        /// Pipe-frame turns (phase-3 bends completed) of the mission so far; the driver thread
+        /// re-bases its attitude filter by `frame_turn_wxyz` once per new value (every status
+        /// repeats it, so a lost sample does not lose the re-base).
+        pub frame_turns: u32,
+        /// Reserved, zero.
+        pub reserved2: u32,
+        /// The last completed turn: rotation from the pipe frame before it to the one after,
+        /// in the frame before, unit quaternion (w, x, y, z); identity before the first turn.
+        pub frame_turn_wxyz: [f64; 4],
     }
 }
 

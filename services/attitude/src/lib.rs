@@ -451,7 +451,7 @@ impl MahonyFilter {
             gyro_bias_rad_s: [b.x as f32, b.y as f32, b.z as f32],
             valid: u8::from(self.valid),
             stationary: u8::from(self.stationary),
-            reserved: [0; 2],
+            frame_turns: 0,
         }
     }
 }

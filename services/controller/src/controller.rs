@@ -227,7 +227,10 @@ impl Controller {
             check,
             last_stamp_ns: None,
             last_common_v: 0.0,
-            status: ControllerStatus::default(),
+            status: ControllerStatus {
+                frame_turn_wxyz: [1.0, 0.0, 0.0, 0.0],
+                ..ControllerStatus::default()
+            },
         })
     }
 
@@ -273,6 +276,20 @@ impl Controller {
     /// The attitude estimate was re-based onto the current pipe frame: from now on its
     /// orientation is already relative to it.
     pub fn attitude_rebased(&mut self) {
+        self.frame = UnitQuaternion::identity();
+    }
+
+    /// Whether a completed turn is still waiting for the attitude estimate to be re-based by
+    /// it (the reference frame is not the estimate's own).
+    pub fn rebase_pending(&self) -> bool {
+        self.frame != UnitQuaternion::identity()
+    }
+
+    /// Takes `turns` as the count of pipe-frame turns so far, with the attitude estimate
+    /// already in the current pipe frame: a controller restarted mid-mission joins the attitude
+    /// filter that kept counting.
+    pub fn adopt_frame_turns(&mut self, turns: u32) {
+        self.status.frame_turns = turns;
         self.frame = UnitQuaternion::identity();
     }
 
@@ -512,6 +529,9 @@ impl Controller {
                 self.frame *= rot;
                 frame_turn = Some(rot);
                 self.last_turn_index = Some(t.config_index);
+                let q = rot.quaternion();
+                status.frame_turns = status.frame_turns.wrapping_add(1);
+                status.frame_turn_wxyz = [q.w, q.i, q.j, q.k];
             }
         }
         status.turn_status = self.check.status().code();

@@ -24,5 +24,5 @@ pub use controller::{ControlInputs, ControlOutput, Controller, ControllerParams,
 pub use motor::MotorInversion;
 pub use pid::{Pid, PidGains};
 pub use schedule::GainSchedule;
-pub use service::{ControllerService, ServiceError, StartPipe};
+pub use service::{ControllerService, ServiceCounters, ServiceError, StartPipe};
 pub use steering::{SteeringRule, Turn, TurnCheck, TurnStatus};

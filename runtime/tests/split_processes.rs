@@ -1,0 +1,321 @@
+//! Components in separate processes are as steady as in one (issue 17, item 11): a whole
+//! simulated mission with the controller in a process of its own (`pipebot run --only
+//! controller`) beside `pipebot run --sim --only mcu,watchdog,navigation,health` on one bus,
+//! both real-time scheduled as configured. Judged from the recorded samples:
+//! * the mission reaches B and its stops are on their marks;
+//! * the motor gate never closes on a controller that kept computing: every closing of the
+//!   gate (`pipebot/wheels` `gated` 0 → 1 mid-mission) falls where the controller's commands
+//!   themselves paused for longer than `motor.command_timeout_ms` (the simulator's own stalls
+//!   on a loaded machine, which brake one process alike); before the timeout followed the
+//!   commands' cross-process latency, the gate braked and released the motors between
+//!   commands computed on time;
+//! * the pipe frame follows the bends: the driver thread's attitude filter is re-based once
+//!   per turn the controller completes (`Attitude::frame_turns` counts them, shortly after the
+//!   controller's status announces each), and in the straight after each bend the estimate
+//!   reads the robot aligned with the pipe (ψ near 0, where the start frame reads 45°–90°);
+//! * no topic's stamps go backwards, per publisher.
+//!
+//! Wall-clock time is only waited on (the processes coming up), never asserted.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use pipebot_config::Config;
+use pipebot_lockstep::MissionSummary;
+use pipebot_msgs::{Attitude, ControllerStatus, Heartbeat, MotorCommand, WheelState, topics};
+use pipebot_system_tests::TestBus;
+use pipebot_system_tests::procs::{Daemon, strip_ansi};
+
+const SEED: u64 = 3;
+const MS: u64 = 1_000_000;
+
+/// Turns the default network's mission makes: the 90° bend, the 45° bend, the T-junction
+/// taken into its branch and the last 90° bend (the first T is passed straight on).
+const TURNS: u16 = 4;
+
+fn pipebot(bus: &TestBus) -> Command {
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_pipebot"));
+    cmd.env("PIPEBOT_CONFIG", "")
+        .env_remove("RUST_LOG")
+        .envs(bus.pipebot_env())
+        // As a split deployment runs: the driver thread and the controller SCHED_FIFO (where
+        // the system refuses it, one warning and normal scheduling: judged the same).
+        .env("PIPEBOT__REALTIME__ENABLED", "true");
+    cmd
+}
+
+/// One recorded sample: its topic's samples keep the recording's order.
+struct Recording {
+    samples: BTreeMap<String, Vec<serde_json::Value>>,
+}
+
+impl Recording {
+    fn read(path: &Path) -> Self {
+        let buf = std::fs::read(path).expect("the recording exists");
+        let mut samples: BTreeMap<String, Vec<serde_json::Value>> = BTreeMap::new();
+        for m in mcap::MessageStream::new(&buf).expect("MCAP magic") {
+            let m = m.expect("the recording reads to its end");
+            let v: serde_json::Value = serde_json::from_slice(&m.data).expect("JSON sample");
+            samples.entry(m.channel.topic.clone()).or_default().push(v);
+        }
+        Self { samples }
+    }
+
+    fn of<T: serde::de::DeserializeOwned>(&self, topic: &str) -> Vec<T> {
+        self.samples
+            .get(topic)
+            .unwrap_or_else(|| panic!("no {topic} samples recorded"))
+            .iter()
+            .map(|v| serde_json::from_value(v.clone()).expect("sample of the topic's type"))
+            .collect()
+    }
+}
+
+/// Waits until `daemon` logs `line` (or exits, or `limit` passes).
+fn wait_for_log(daemon: &mut Daemon, line: &str, limit: Duration) {
+    let end = Instant::now() + limit;
+    while !daemon.stderr().contains(line) {
+        assert!(
+            daemon.exited().is_none(),
+            "{} exited: {}",
+            daemon.name(),
+            daemon.stderr()
+        );
+        assert!(
+            Instant::now() < end,
+            "{} did not log {line:?}:\n{}",
+            daemon.name(),
+            daemon.stderr()
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn the_controller_in_its_own_process_drives_a_whole_mission_without_flapping() {
+    let bus = TestBus::new();
+    let dir = tempfile::tempdir().unwrap();
+    let json = dir.path().join("summary.json");
+    let record = dir.path().join("mission.mcap");
+
+    let mut cmd = pipebot(&bus);
+    cmd.args(["run", "--only", "controller"]);
+    let mut controller = Daemon::spawn("controller", cmd, dir.path());
+    wait_for_log(
+        &mut controller,
+        "all components up",
+        Duration::from_secs(60),
+    );
+
+    let out = pipebot(&bus)
+        .args([
+            "run",
+            "--sim",
+            "--seed",
+            &SEED.to_string(),
+            "--only",
+            "mcu,watchdog,navigation,health",
+            "--summary-json",
+        ])
+        .arg(&json)
+        .arg("--record")
+        .arg(&record)
+        .output()
+        .unwrap();
+    let sim_log = strip_ansi(&String::from_utf8_lossy(&out.stderr));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(controller.exited().is_none(), "{}", controller.stderr());
+    let controller_pid = controller.pid();
+    controller.stop(Duration::from_secs(5));
+    let controller_log = strip_ansi(&controller.stderr());
+    assert!(
+        out.status.success(),
+        "run --sim failed ({:?}):\n{stdout}\n{sim_log}\n--- controller:\n{controller_log}",
+        out.status
+    );
+    let components: Vec<&str> = sim_log
+        .lines()
+        .find(|l| l.contains("pipebot starting"))
+        .and_then(|l| l.split("components=").nth(1))
+        .expect("the start line names the components")
+        .split(',')
+        .collect();
+    assert!(
+        components.contains(&"mcu") && !components.contains(&"controller"),
+        "the simulator's process runs no controller of its own: {components:?}"
+    );
+
+    // The mission reached B, its stops on their marks: 2 cm where the rangefinder fixes the
+    // stop (the wall in view), else the estimate's 3σ (odometry over straights whose map
+    // lengths are off).
+    let summary: MissionSummary =
+        serde_json::from_str(&std::fs::read_to_string(&json).unwrap()).unwrap();
+    eprintln!("{summary:?}");
+    assert!(summary.reached_b, "{stdout}");
+    assert_eq!(summary.stops.len(), 6, "stops: {:?}", summary.stops);
+    for s in &summary.stops {
+        let bound = if s.wall_seen {
+            0.02
+        } else {
+            0.02f64.max(3.0 * s.std_m)
+        };
+        assert!(
+            s.position_error_m.abs() <= bound,
+            "stop {} is {:+.1} mm off its mark (bound {:.1} mm)",
+            s.configuration,
+            s.position_error_m * 1e3,
+            bound * 1e3
+        );
+    }
+
+    let rec = Recording::read(&record);
+
+    // The controller ran in the other process: its heartbeats carry that process's id.
+    let beats: Vec<Heartbeat> = rec.of(topics::HEARTBEAT.name);
+    let pids: Vec<u32> = beats
+        .iter()
+        .filter(|b| b.component.as_str() == "controller")
+        .map(|b| b.pid)
+        .collect();
+    assert!(!pids.is_empty(), "no heartbeat of the controller recorded");
+    assert!(pids.iter().all(|&p| p == controller_pid), "{pids:?}");
+
+    // No topic's stamps go backwards, per publisher.
+    for (topic, samples) in &rec.samples {
+        let mut last: BTreeMap<u64, u64> = BTreeMap::new();
+        for v in samples {
+            let h = &v["header"];
+            let (source, stamp) = (
+                h["source"].as_u64().unwrap(),
+                h["stamp_ns"].as_u64().unwrap(),
+            );
+            if let Some(&before) = last.get(&source) {
+                assert!(
+                    stamp >= before,
+                    "{topic} from source {source:#x} went back {:.3} ms",
+                    (before - stamp) as f64 * 1e-6
+                );
+            }
+            last.insert(source, stamp);
+        }
+    }
+
+    // The motor gate closes only where the commands paused.
+    let timeout_ns = (Config::default().motor.command_timeout_ms * 1e6) as u64;
+    let wheels: Vec<WheelState> = rec.of(topics::WHEELS.name);
+    let commands: Vec<MotorCommand> = rec.of(topics::MOTOR_CMD.name);
+    let first_open = wheels
+        .iter()
+        .position(|w| w.gated == 0)
+        .expect("the gate opened");
+    let last_open = wheels.iter().rposition(|w| w.gated == 0).unwrap();
+    let closings: Vec<u64> = wheels[first_open..=last_open]
+        .windows(2)
+        .filter(|p| p[0].gated == 0 && p[1].gated == 1)
+        .map(|p| p[1].header.stamp_ns)
+        .collect();
+    // Pauses of the command stream longer than the timeout, as (last before, first after).
+    let pauses: Vec<(u64, u64)> = commands
+        .windows(2)
+        .map(|p| (p[0].header.stamp_ns, p[1].header.stamp_ns))
+        .filter(|(a, b)| b - a > timeout_ns)
+        .collect();
+    // A wheel report is stamped when its counts were latched and tells the gate's state when
+    // it was read: the gate closed after the report before it was read (≥ its stamp − one
+    // 5 ms report period) and before this one was (its stamp plus the link's delay, which a
+    // stall of the simulator stretches).
+    let unexplained: Vec<u64> = closings
+        .iter()
+        .copied()
+        .filter(|&c| {
+            !pauses
+                .iter()
+                .any(|&(a, b)| b > c.saturating_sub(10 * MS) && a < c + 100 * MS)
+        })
+        .collect();
+    eprintln!(
+        "{} wheel reports, {} commands; gate closings mid-mission: {} ({} where the commands \
+         paused > {} ms: {} pauses, longest {:.1} ms)",
+        wheels.len(),
+        commands.len(),
+        closings.len(),
+        closings.len() - unexplained.len(),
+        timeout_ns / MS,
+        pauses.len(),
+        pauses.iter().map(|(a, b)| b - a).max().unwrap_or(0) as f64 * 1e-6
+    );
+    assert!(
+        unexplained.is_empty(),
+        "the gate braked and released the motors {} times while the controller computed its \
+         commands on time (at {:?} s)",
+        unexplained.len(),
+        unexplained
+            .iter()
+            .map(|&c| c as f64 * 1e-9)
+            .collect::<Vec<_>>()
+    );
+
+    // The pipe frame follows the bends.
+    let attitude: Vec<Attitude> = rec.of(topics::ATTITUDE.name);
+    let status: Vec<ControllerStatus> = rec.of(topics::CONTROLLER_STATUS.name);
+    let last_status = status.last().unwrap();
+    assert_eq!(last_status.frame_turns, u32::from(TURNS), "turns completed");
+    // Each turn re-bases the filter once, in order.
+    let mut changes = Vec::new();
+    for p in attitude.windows(2) {
+        if p[1].frame_turns != p[0].frame_turns {
+            assert_eq!(
+                p[1].frame_turns,
+                p[0].frame_turns + 1,
+                "re-based by more than one turn at once"
+            );
+            changes.push((p[1].header.stamp_ns, p[1].frame_turns));
+        }
+    }
+    assert_eq!(attitude[0].frame_turns, 0);
+    assert_eq!(changes.len(), usize::from(TURNS), "re-bases: {changes:?}");
+    for &(at, turns) in &changes {
+        // The status that announced the turn came first; the re-base follows within a few
+        // attitude samples (counted, not timed).
+        let announced = status
+            .iter()
+            .find(|s| s.frame_turns == u32::from(turns))
+            .expect("the controller announced the turn")
+            .header
+            .stamp_ns;
+        assert!(
+            announced <= at,
+            "turn {turns} re-based before it was announced"
+        );
+        let between = attitude
+            .iter()
+            .filter(|a| a.header.stamp_ns > announced && a.header.stamp_ns < at)
+            .count();
+        assert!(
+            between <= 40,
+            "turn {turns}: re-based {between} samples late"
+        );
+        // In the straight after the bend (1–3 s on) the estimate is in the new pipe frame.
+        let after: Vec<f64> = attitude
+            .iter()
+            .filter(|a| {
+                a.header.stamp_ns > at + 1_000 * MS
+                    && a.header.stamp_ns < at + 3_000 * MS
+                    && a.valid == 1
+            })
+            .map(|a| a.psi_rad.to_degrees().abs())
+            .collect();
+        assert!(after.len() > 100, "turn {turns}: {} estimates", after.len());
+        let worst = after.iter().copied().fold(0.0, f64::max);
+        assert!(
+            worst < 5.0,
+            "turn {turns}: ψ up to {worst:.1}° in the straight after the bend"
+        );
+    }
+    assert!(
+        !controller_log.contains("panicked"),
+        "controller:\n{controller_log}"
+    );
+}
