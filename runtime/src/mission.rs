@@ -127,7 +127,20 @@ pub fn main(config: Option<&Path>, args: &MissionArgs) -> ExitCode {
             return ExitCode::from(EXIT_FAILURE);
         }
     };
-    print_reply(&args.command, &reply)
+    print_reply(&args.command, request.route_path.as_str(), &reply)
+}
+
+/// A refusal as the operator reads it: the daemon names a route-map problem without the
+/// path (`route map:12:1: …`, `route map: cannot read …`: its reply carries 104 bytes, the
+/// path up to 240), and the path it was sent is put back in, giving the same line as the
+/// local check.
+pub fn refusal_text(message: &str, route_path: &str) -> String {
+    match message.strip_prefix("route map") {
+        Some(rest) if rest.starts_with(':') && !route_path.is_empty() => {
+            format!("route map: {route_path}{rest}")
+        }
+        _ => message.to_owned(),
+    }
 }
 
 fn usage(message: &str) -> ExitCode {
@@ -175,14 +188,14 @@ pub fn build_request(command: &MissionCommand) -> Result<MissionRequest, String>
     Ok(request)
 }
 
-fn print_reply(command: &MissionCommand, reply: &MissionReply) -> ExitCode {
+fn print_reply(command: &MissionCommand, route_path: &str, reply: &MissionReply) -> ExitCode {
     let verb = command.verb();
     let message = reply.message.as_str();
     if reply.accepted == 0 {
         let why = if message.is_empty() {
-            "no reason given"
+            "no reason given".to_owned()
         } else {
-            message
+            refusal_text(message, route_path)
         };
         eprintln!("pipebot: mission {verb} refused: {why}");
         return ExitCode::from(EXIT_FAILURE);
@@ -387,6 +400,26 @@ mod tests {
         })
         .unwrap_err();
         assert!(err.contains("--speed 9"), "{err}");
+    }
+
+    #[test]
+    fn a_route_refusal_gets_its_path_back() {
+        assert_eq!(
+            refusal_text(
+                "route map:6003:1: segment[2000]: too many segments",
+                "/srv/routes/main.toml"
+            ),
+            "route map: /srv/routes/main.toml:6003:1: segment[2000]: too many segments"
+        );
+        assert_eq!(
+            refusal_text(
+                "route map: cannot read route map: it is a FIFO, not a regular file",
+                "/r.toml"
+            ),
+            "route map: /r.toml: cannot read route map: it is a FIFO, not a regular file"
+        );
+        let busy = "a mission is already Travelling: abort it first";
+        assert_eq!(refusal_text(busy, "/r.toml"), busy);
     }
 
     #[test]

@@ -105,25 +105,18 @@ impl Component for Navigation {
         let mut wheels = bus.subscriber(&topics::WHEELS)?.only_from_daemon(bus);
         let mut range = bus.subscriber(&topics::RANGE)?.only_from_daemon(bus);
         let mut pose_pub = bus.publisher(&topics::POSE, source::id(source::LOCALIZER, 0))?;
-        let filter_for = |r: &RouteMap| {
-            ParticleFilter::new(
-                r.clone(),
-                &config.localizer,
-                SONAR_HALF_ANGLE_DEG.to_radians(),
-                config.sonar.max_range_m,
-            )
-        };
         let mut filter: Option<ParticleFilter> = None;
         let mut odometry = WheelOdometry::from_robot(&config.robot);
         if config.mission.autostart
             && let Some(route) = &self.route
         {
-            // Before the first step: the configured route, checked by `check-config`.
-            match svc.start((**route).clone(), pipebot_bus::monotonic_ns()) {
-                Ok(()) => {
-                    filter = Some(filter_for(route));
-                    tracing::info!(route = route.name(), "mission started (autostart)");
-                }
+            // Set up on the loader's thread like a requested start: the steps begin at once
+            // (a long route's localizer takes seconds, past the loop's watchdog deadline).
+            match svc.autostart((**route).clone(), pipebot_bus::monotonic_ns()) {
+                Ok(()) => tracing::info!(
+                    route = route.name(),
+                    "mission autostart: setting up the localizer on the route"
+                ),
                 Err(e) => tracing::error!("mission refused: {e}"),
             }
         }

@@ -1,9 +1,16 @@
 //! `mission start` never holds up navigation (issue 17, item 5): a running daemon (`pipebot
 //! run --sim` on an isolated bus) is sent, mid-mission, a route map of 10⁶ segments (45 MB), a
-//! FIFO with no writer, /dev/zero and a valid map. Each is refused with its reason, the
+//! FIFO with no writer, /dev/zero, 1 MiB of too many segments and two valid maps. Each is refused with its reason, the
 //! mission goes on to B, and the navigation step is never late by more than one period:
 //! judged from the `pipebot/pose` samples' own stamps (consecutive samples of the localizer's
 //! publisher at most two periods of `localizer.rate_hz` apart), not from the wall clock.
+//!
+//! Two of the maps cost the loader real work while the mission runs: a valid map of
+//! `MAX_SEGMENTS` (parsed and checked, then refused: a mission is under way) and 1 MiB of
+//! 23 000 segments (parsed, then refused for its segments). Where SCHED_FIFO is permitted the
+//! daemon runs with `[realtime]` enabled, as the robot's unit runs it: then the judgement
+//! holds with both cores busy with other work, and it is the route loading alone that is
+//! judged (the loader runs with normal scheduling, the navigation thread real-time).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -17,6 +24,7 @@ use pipebot_config::Config;
 use pipebot_msgs::{
     FixedStr, MissionAction, MissionReply, MissionRequest, MissionState, source, topics,
 };
+use pipebot_route::{MAX_ROUTE_BYTES, MAX_SEGMENTS};
 use pipebot_system_tests::TestBus;
 use pipebot_system_tests::procs::{Daemon, strip_ansi};
 
@@ -81,6 +89,30 @@ fn request(action: MissionAction, route: &Path) -> MissionRequest {
     r
 }
 
+/// `[realtime]` as the robot's unit runs the daemon, if this process may use SCHED_FIFO.
+fn realtime_config(dir: &Path) -> Option<PathBuf> {
+    let permitted = Command::new("chrt")
+        .args(["-f", "1", "true"])
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if !permitted {
+        eprintln!("SCHED_FIFO not permitted: the daemon runs with normal scheduling");
+        return None;
+    }
+    let cpu = std::thread::available_parallelism().map_or(1, usize::from) - 1;
+    let path = dir.join("realtime.toml");
+    std::fs::write(
+        &path,
+        format!(
+            "[realtime]\nenabled = true\ndriver_priority = 30\ncontroller_priority = 20\n\
+             other_priority = 10\ndriver_cpus = [{cpu}]\nlock_memory = true\n\
+             prefault_stack_kib = 128\n"
+        ),
+    )
+    .unwrap();
+    Some(path)
+}
+
 /// A valid route map of `n` straights of 0.5 m, as text (about 45 bytes a segment).
 fn straights(n: usize) -> String {
     let mut text = String::with_capacity(n * 46 + 64);
@@ -124,6 +156,13 @@ fn huge_routes_and_fifos_sent_mid_mission_are_refused_and_navigation_keeps_its_r
             .unwrap()
             .success()
     );
+    // Work for the loader: the most segments accepted (valid), and 1 MiB of too many.
+    let longest = dir.path().join("longest.toml");
+    std::fs::write(&longest, straights(MAX_SEGMENTS)).unwrap();
+    let too_many = dir.path().join("too-many.toml");
+    let text = straights(23_000);
+    assert!(text.len() as u64 <= MAX_ROUTE_BYTES, "{}", text.len());
+    std::fs::write(&too_many, &text).unwrap();
     let valid: PathBuf = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("../deploy/routes/default.toml")
         .canonicalize()
@@ -135,8 +174,11 @@ fn huge_routes_and_fifos_sent_mid_mission_are_refused_and_navigation_keeps_its_r
         .env_remove("RUST_LOG")
         .env_remove("NOTIFY_SOCKET")
         .env_remove("WATCHDOG_USEC")
-        .envs(bus.pipebot_env())
-        .args(["run", "--sim"]);
+        .envs(bus.pipebot_env());
+    if let Some(config) = realtime_config(dir.path()) {
+        cmd.arg("--config").arg(config);
+    }
+    cmd.args(["run", "--sim"]);
     let mut d = Daemon::spawn("pipebot", cmd, dir.path());
     wait_for_log(&mut d, "all components up", Duration::from_secs(60));
 
@@ -181,26 +223,22 @@ fn huge_routes_and_fifos_sent_mid_mission_are_refused_and_navigation_keeps_its_r
     );
 
     // The daemon's own check, for a client that did not check: each refused with its reason.
-    let cases: [(&Path, String); 4] = [
-        (
-            &huge,
-            format!("route map: {}: route map too large: ", huge.display()),
-        ),
+    // The reply names the problem without the path (its message holds 104 bytes); the CLI
+    // puts the path back in.
+    let cases: [(&Path, &str); 6] = [
+        (&huge, "route map: route map too large: "),
         (
             &fifo,
-            format!(
-                "route map: {}: cannot read route map: it is a FIFO, not a regular file",
-                fifo.display()
-            ),
+            "route map: cannot read route map: it is a FIFO, not a regular file",
         ),
         (
             Path::new("/dev/zero"),
-            "route map: /dev/zero: cannot read route map: it is a character device, not a \
-             regular file"
-                .to_owned(),
+            "route map: cannot read route map: it is a character device, not a regular file",
         ),
+        (&too_many, "route map:"),
         // The state by then may be Travelling, Dwelling or Steering.
-        (&valid, "a mission is already ".to_owned()),
+        (&longest, "a mission is already "),
+        (&valid, "a mission is already "),
     ];
     let mut mission_id = None;
     for (path, reason) in &cases {
@@ -208,8 +246,13 @@ fn huge_routes_and_fifos_sent_mid_mission_are_refused_and_navigation_keeps_its_r
         let message = reply.message.as_str();
         assert_eq!(reply.accepted, 0, "{}: accepted: {message}", path.display());
         assert!(
-            message.starts_with(reason.as_str())
-                && (path != &valid.as_path() || message.ends_with(": abort it first")),
+            message.starts_with(reason)
+                && (!reason.starts_with("a mission") || message.ends_with(": abort it first"))
+                && (path != &too_many.as_path()
+                    || message.ends_with(
+                        ": segment[2000]: too many segments: the route has 23000, at most 2000 \
+                         are accepted"
+                    )),
             "{}: {message:?}, expected {reason:?}",
             path.display()
         );
@@ -225,6 +268,36 @@ fn huge_routes_and_fifos_sent_mid_mission_are_refused_and_navigation_keeps_its_r
             reply.status.state
         );
     }
+    // The daemon's memory: the 45 MB map, parsed, took the old daemon to 1.98 GB; the most the
+    // loader may now hold is 1 MiB of text and its parse.
+    let hwm_kb: u64 = std::fs::read_to_string(format!("/proc/{}/status", d.pid()))
+        .unwrap()
+        .lines()
+        .find_map(|l| l.strip_prefix("VmHWM:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+        .unwrap();
+    eprintln!(
+        "daemon peak resident memory after the starts: {:.1} MB",
+        hwm_kb as f64 / 1024.0
+    );
+    assert!(hwm_kb < 300 * 1024, "daemon peak RSS {hwm_kb} kB");
+
+    // And through the CLI, which passes its own check and is refused by the daemon: exit 1.
+    let out = Command::new(BIN)
+        .env("PIPEBOT_CONFIG", "")
+        .env_remove("RUST_LOG")
+        .envs(bus.pipebot_env())
+        .args(["mission", "start"])
+        .arg(&valid)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.starts_with("pipebot: mission start refused: a mission is already ")
+            && err.trim_end().ends_with(": abort it first"),
+        "{err}"
+    );
     drop(client);
     drop(tool);
 
@@ -247,7 +320,7 @@ fn huge_routes_and_fifos_sent_mid_mission_are_refused_and_navigation_keeps_its_r
     assert!(stdout.contains("mission reached B"), "{stdout}\n{stderr}");
     assert_eq!(
         stderr.matches("mission start refused").count(),
-        4,
+        7,
         "{stderr}"
     );
 
@@ -286,5 +359,74 @@ fn huge_routes_and_fifos_sent_mid_mission_are_refused_and_navigation_keeps_its_r
          ({:.1} ms)",
         worst as f64 / 1e6,
         2.0 * period_ns as f64 / 1e6
+    );
+}
+
+/// `pipebot plan`, `check-config` and `mission start` apply the same limits through
+/// `RouteMap::load`: one line naming the file and the limit, exit 2, nothing sent.
+#[test]
+fn the_cli_refuses_routes_over_the_limits_with_exit_2() {
+    let bus = TestBus::new();
+    let dir = tempfile::tempdir().unwrap();
+    let run = |args: &[&std::ffi::OsStr]| {
+        let out = Command::new(BIN)
+            .env("PIPEBOT_CONFIG", "")
+            .env_remove("RUST_LOG")
+            .envs(bus.pipebot_env())
+            .args(args)
+            .output()
+            .unwrap();
+        (
+            out.status.code(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let fifo = dir.path().join("fifo.toml");
+    assert!(
+        Command::new("mkfifo")
+            .arg(&fifo)
+            .status()
+            .unwrap()
+            .success()
+    );
+    let (code, err) = run(&["plan".as_ref(), fifo.as_os_str()]);
+    assert_eq!(code, Some(2), "{err}");
+    assert_eq!(
+        err,
+        format!(
+            "pipebot: route map: {}: cannot read route map: it is a FIFO, not a regular file\n",
+            fifo.display()
+        )
+    );
+
+    let huge = dir.path().join("huge.toml");
+    std::fs::File::create(&huge)
+        .unwrap()
+        .set_len(2 << 20)
+        .unwrap();
+    let config = dir.path().join("pipebot.toml");
+    std::fs::write(&config, "[route]\nmap = \"huge.toml\"\n").unwrap();
+    let (code, err) = run(&["check-config".as_ref(), config.as_os_str()]);
+    assert_eq!(code, Some(2), "{err}");
+    assert_eq!(
+        err,
+        format!(
+            "pipebot: route map: {}: route map too large: 2097152 bytes (2 MiB); at most \
+             1048576 bytes (1 MiB) are accepted\n",
+            huge.display()
+        )
+    );
+
+    let many = dir.path().join("many.toml");
+    std::fs::write(&many, straights(MAX_SEGMENTS + 1)).unwrap();
+    let (code, err) = run(&["mission".as_ref(), "start".as_ref(), many.as_os_str()]);
+    assert_eq!(code, Some(2), "{err}");
+    assert_eq!(err.lines().count(), 1, "{err}");
+    assert!(
+        err.starts_with(&format!("pipebot: route map: {}:", many.display()))
+            && err.contains(
+                "segment[2000]: too many segments: the route has 2001, at most 2000 are accepted"
+            ),
+        "{err}"
     );
 }

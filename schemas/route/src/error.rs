@@ -140,6 +140,17 @@ impl RouteError {
         }
     }
 
+    /// The one line without the origin it starts with, e.g. `:12:13: segment[3].angle_deg: …`
+    /// or `: cannot read route map: …`, for a message whose reader knows the file (the
+    /// daemon's 104-byte mission reply, where a long path would crowd out the reason).
+    pub fn without_origin(&self) -> String {
+        let line = self.to_string();
+        match line.strip_prefix(self.origin()) {
+            Some(rest) => rest.to_owned(),
+            None => line,
+        }
+    }
+
     /// The origin (file name) the error refers to.
     pub fn origin(&self) -> &str {
         match self {

@@ -192,9 +192,12 @@ impl<P: Send + 'static> RouteLoader<P> {
 pub struct LoaderGone;
 
 /// The route map at `path`, read within the limits, parsed and checked against `robot`; or
-/// the refusal's one line.
+/// the refusal's one line: for the file, `route map` and the route crate's error without the
+/// path (`route map:12:1: segment[3]…`, `route map: route map too large: …`), which the
+/// client, knowing the path, puts back (a reply carries 104 bytes, a path up to 240).
 fn check_file(robot: &RobotConfig, path: &str) -> Result<Box<RouteMap>, String> {
-    let route = RouteMap::load(Path::new(path)).map_err(|e| format!("route map: {e}"))?;
+    let route =
+        RouteMap::load(Path::new(path)).map_err(|e| format!("route map{}", e.without_origin()))?;
     check_route(robot, &route).map_err(|e| e.to_string())?;
     Ok(Box::new(route))
 }
@@ -266,10 +269,7 @@ mod tests {
         assert_eq!(path, fifo.to_str().unwrap());
         assert_eq!(
             result.unwrap_err(),
-            format!(
-                "route map: {}: cannot read route map: it is a FIFO, not a regular file",
-                fifo.display()
-            )
+            "route map: cannot read route map: it is a FIFO, not a regular file"
         );
     }
 

@@ -436,6 +436,11 @@ impl Navigator {
         &self.records
     }
 
+    /// The robot a route must fit (`[robot]`).
+    pub fn robot(&self) -> &RobotConfig {
+        &self.robot
+    }
+
     /// The route of the current (or last) mission.
     pub fn route(&self) -> Option<&RouteMap> {
         self.route.as_ref()

@@ -49,7 +49,8 @@ pub enum ServiceError {
 
 /// A start whose route is on the loader's thread.
 struct PendingStart {
-    request: Deferred<MissionRequest, MissionReply>,
+    /// The request to answer; `None` for the daemon's autostart.
+    request: Option<Deferred<MissionRequest, MissionReply>>,
     path: String,
     speed_m_s: f64,
     since_ns: u64,
@@ -150,11 +151,34 @@ impl<P: Send + 'static> NavigatorService<P> {
         self.loader.busy()
     }
 
-    /// Starts a mission on `route` (the daemon's autostart).
+    /// Starts a mission on `route` now, on the calling thread (tests and tools; what `prepare`
+    /// would build for it is the caller's to build).
     pub fn start(&mut self, route: RouteMap, now_ns: u64) -> Result<(), MissionError> {
         let r = self.nav.start(route, now_ns);
         self.publish_status(now_ns);
         r
+    }
+
+    /// The daemon's autostart on the configured `route`: checked here against the robot, then
+    /// prepared on the loader's thread like a requested start; [`NavigatorService::poll`]
+    /// starts the mission and hands over what was built once it is ready (a long route's
+    /// localizer takes seconds, which the first steps must not wait for). Refused while a
+    /// mission is under way or a start loads.
+    pub fn autostart(&mut self, route: RouteMap, now_ns: u64) -> Result<(), MissionError> {
+        self.nav.can_start()?;
+        crate::check_route(self.nav.robot(), &route)?;
+        if self.pending.is_some() || self.loader.prepare(Box::new(route)).is_err() {
+            return Err(MissionError::Busy {
+                state: self.nav.state(),
+            });
+        }
+        self.pending = Some(PendingStart {
+            request: None,
+            path: "the configured route".to_owned(),
+            speed_m_s: 0.0,
+            since_ns: now_ns,
+        });
+        Ok(())
     }
 
     fn publish_status(&mut self, now_ns: u64) {
@@ -236,13 +260,14 @@ impl<P: Send + 'static> NavigatorService<P> {
                 p.path,
                 Duration::from_nanos(now_ns.saturating_sub(p.since_ns)).as_secs_f64()
             );
-            self.refuse(request, &why, now_ns);
+            self.refuse(Some(request), &path, &why, now_ns);
             return;
         }
         if self.loader.busy() || !self.loader.check(&path) {
             // Still building for a start whose client gave up (or the thread is gone).
             self.refuse(
-                request,
+                Some(request),
+                &path,
                 "the route loader is still busy with an abandoned start: retry shortly",
                 now_ns,
             );
@@ -250,7 +275,7 @@ impl<P: Send + 'static> NavigatorService<P> {
         }
         tracing::info!(route = %path, "mission start: loading the route map");
         self.pending = Some(PendingStart {
-            request,
+            request: Some(request),
             path,
             speed_m_s: req.speed_m_s,
             since_ns: now_ns,
@@ -268,17 +293,28 @@ impl<P: Send + 'static> NavigatorService<P> {
         }
     }
 
-    fn refuse(&mut self, request: Deferred<MissionRequest, MissionReply>, why: &str, now_ns: u64) {
+    fn refuse(
+        &mut self,
+        request: Option<Deferred<MissionRequest, MissionReply>>,
+        route: &str,
+        why: &str,
+        now_ns: u64,
+    ) {
         self.starts.refused += 1;
-        tracing::warn!("mission start refused: {why}");
-        let reply = self.reply(false, why, now_ns);
-        self.server.answer(request, reply);
+        match request {
+            Some(request) => {
+                tracing::warn!(route, "mission start refused: {why}");
+                let reply = self.reply(false, why, now_ns);
+                self.server.answer(request, reply);
+            }
+            None => tracing::error!(route, "mission autostart refused: {why}"),
+        }
     }
 
     /// Takes the loader's result, if any, and moves the pending start on.
     fn on_loader(&mut self, now_ns: u64) -> Option<P> {
         if let Some(p) = &self.pending
-            && !p.request.client_waiting()
+            && p.request.as_ref().is_some_and(|r| !r.client_waiting())
         {
             // The client gave up: nothing is started that nobody was told about. A result
             // still to come is dropped when it arrives.
@@ -297,6 +333,7 @@ impl<P: Send + 'static> NavigatorService<P> {
                 let p = self.pending.take()?;
                 self.refuse(
                     p.request,
+                    &p.path,
                     &format!("mission start failed: {LoaderGone}"),
                     now_ns,
                 );
@@ -312,18 +349,19 @@ impl<P: Send + 'static> NavigatorService<P> {
                 let route = match result {
                     Ok(r) => r,
                     Err(why) => {
-                        self.refuse(p.request, &why, now_ns);
+                        self.refuse(p.request, &p.path, &why, now_ns);
                         return None;
                     }
                 };
                 if let Err(e) = self.nav.can_start() {
-                    self.refuse(p.request, &e.to_string(), now_ns);
+                    self.refuse(p.request, &p.path, &e.to_string(), now_ns);
                     return None;
                 }
                 match self.loader.prepare(route) {
                     Ok(()) => self.pending = Some(p),
                     Err(_) => self.refuse(
                         p.request,
+                        &p.path,
                         "mission start failed: the route loader took no job",
                         now_ns,
                     ),
@@ -340,13 +378,19 @@ impl<P: Send + 'static> NavigatorService<P> {
                 match self.nav.start_with_speed(*route, p.speed_m_s, now_ns) {
                     Ok(()) => {
                         self.starts.started += 1;
-                        tracing::info!(route = %p.path, name = %name, "mission started");
-                        let reply = self.reply(true, &format!("started \"{name}\""), now_ns);
-                        self.server.answer(p.request, reply);
+                        if p.request.is_some() {
+                            tracing::info!(route = %p.path, name = %name, "mission started");
+                        } else {
+                            tracing::info!(route = %name, "mission started (autostart)");
+                        }
+                        if let Some(request) = p.request {
+                            let reply = self.reply(true, &format!("started \"{name}\""), now_ns);
+                            self.server.answer(request, reply);
+                        }
                         Some(prepared)
                     }
                     Err(e) => {
-                        self.refuse(p.request, &e.to_string(), now_ns);
+                        self.refuse(p.request, &p.path, &e.to_string(), now_ns);
                         None
                     }
                 }

@@ -225,10 +225,7 @@ fn a_fifo_start_is_refused_and_the_next_start_goes_through() {
     assert_eq!(reply.accepted, 0);
     assert_eq!(
         reply.message.as_str(),
-        format!(
-            "route map: {}: cannot read route map: it is a FIFO, not a regular file",
-            fifo.display()
-        )
+        "route map: cannot read route map: it is a FIFO, not a regular file"
     );
     let ok = call_in_thread(
         &bus,
@@ -277,4 +274,28 @@ fn a_start_whose_client_gave_up_is_not_started() {
     let built = poll_until(&mut svc, |_| next.is_finished());
     assert_eq!(built, vec![11]);
     assert_eq!(next.join().unwrap().unwrap().accepted, 1);
+}
+
+#[test]
+fn the_autostart_is_prepared_off_the_thread_too() {
+    let bus = TestBus::new("d");
+    let node = bus.open("navigation");
+    let (mut svc, began, go) = gated_service(&node);
+    let route = RouteMap::load(default_route()).unwrap();
+    svc.autostart(route.clone(), pipebot_bus::monotonic_ns())
+        .unwrap();
+    // Not started until prepared; the polls go on meanwhile.
+    poll_until(&mut svc, |_| began.try_recv().is_ok());
+    assert_eq!(svc.navigator().status().mission_id, 0);
+    assert!(
+        svc.autostart(route.clone(), 0).is_err(),
+        "a second autostart"
+    );
+    go.send(()).unwrap();
+    let built = poll_until(&mut svc, |s| s.navigator().status().mission_id == 1);
+    assert_eq!(built, vec![11]);
+    assert_eq!(
+        svc.autostart(route, 0).unwrap_err().to_string(),
+        "a mission is already Starting: abort it first"
+    );
 }

@@ -103,6 +103,13 @@ fn more_segments_than_the_limit_are_refused_naming_the_first_one_over() {
             path.display()
         )
     );
+    assert_eq!(
+        err.without_origin(),
+        format!(
+            ":{line}:1: segment[2000]: too many segments: the route has 2005, at most 2000 are \
+             accepted"
+        )
+    );
     // diagnose stops there too: one problem, not one per segment.
     let all = RouteMap::diagnose(&over, "many.toml");
     assert_eq!(all.len(), 1, "{all:?}");
@@ -136,6 +143,10 @@ fn dev_zero_is_refused_as_a_device() {
     assert_eq!(
         err.to_string(),
         "/dev/zero: cannot read route map: it is a character device, not a regular file"
+    );
+    assert_eq!(
+        err.without_origin(),
+        ": cannot read route map: it is a character device, not a regular file"
     );
 }
 
