@@ -117,8 +117,16 @@ pub fn main(config: Option<&Path>, args: &MissionArgs) -> ExitCode {
     // Tools may run as another user; cleaning up is the daemon's job.
     opts.cleanup_dead_nodes = false;
     let reply = Bus::open(&opts).and_then(|bus| {
-        bus.client::<MissionRequest, MissionReply>(MISSION_SERVICE)?
-            .call(request, Duration::from_secs_f64(timeout))
+        let mut client = bus.client::<MissionRequest, MissionReply>(MISSION_SERVICE)?;
+        // A start's long wait is for a daemon that is there; with none on the bus (yet) the
+        // call gives up as soon as for the other commands (it still reaches a daemon that
+        // comes up meanwhile).
+        let wait = if client.server_count() == 0 {
+            timeout.min(DEFAULT_TIMEOUT_S)
+        } else {
+            timeout
+        };
+        client.call(request, Duration::from_secs_f64(wait))
     });
     let reply = match reply {
         Ok(r) => r,

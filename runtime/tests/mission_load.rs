@@ -417,6 +417,19 @@ fn the_cli_refuses_routes_over_the_limits_with_exit_2() {
         )
     );
 
+    // With no daemon, start's 60 s wait for the verdict does not apply: the call gives up
+    // after the 2 s of the other commands (bounded loosely here: the machine may be busy).
+    let valid = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/routes/default.toml");
+    let t0 = Instant::now();
+    let (code, err) = run(&["mission".as_ref(), "start".as_ref(), valid.as_os_str()]);
+    assert_eq!(code, Some(1), "{err}");
+    assert!(
+        err.contains("no mission service on the bus: is the daemon running with the navigator?")
+            && err.contains("no answer within 2.0 s"),
+        "{err}"
+    );
+    assert!(t0.elapsed() < Duration::from_secs(30), "{:?}", t0.elapsed());
+
     let many = dir.path().join("many.toml");
     std::fs::write(&many, straights(MAX_SEGMENTS + 1)).unwrap();
     let (code, err) = run(&["mission".as_ref(), "start".as_ref(), many.as_os_str()]);
