@@ -559,3 +559,70 @@ impl McuNode {
         self.devices.counters
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use nalgebra::Vector3;
+    use pipebot_bus::BusOptions;
+
+    use super::*;
+
+    fn status(turns: u32, q: UnitQuaternion<f64>) -> ControllerStatus {
+        let c = q.quaternion();
+        ControllerStatus {
+            frame_turns: turns,
+            frame_turn_wxyz: [c.w, c.i, c.j, c.k],
+            ..ControllerStatus::default()
+        }
+    }
+
+    fn left(deg: f64) -> UnitQuaternion<f64> {
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), deg.to_radians())
+    }
+
+    /// The re-base by a controller in another process: once per new turn whichever status
+    /// carries it, a jump counted, a controller behind the filter (restarted) ignored, a turn
+    /// that is no rotation refused.
+    #[test]
+    fn a_controllers_turns_from_another_process_rebase_the_filter_once_each() {
+        let dir = tempfile::tempdir().unwrap();
+        let opts = BusOptions {
+            root: Some(dir.path().join("bus")),
+            prefix: Some(format!("pbmcuturn{}_", std::process::id())),
+            ..BusOptions::new("turns")
+        };
+        let bus = Bus::open(&opts).unwrap();
+        let mut node = McuNode::new(&bus, &Config::default()).unwrap();
+        assert!(node.controller_status.is_some());
+        let d = &mut node.devices;
+        let heading = |d: &Devices| d.attitude.pipe_heading_rad().to_degrees();
+
+        // Before the first turn every status says 0: nothing happens.
+        d.on_controller_status(&status(0, UnitQuaternion::identity()));
+        assert_eq!(d.counters.frame_turns, 0);
+        // The 90° bend: applied once, however many statuses repeat it.
+        for _ in 0..50 {
+            d.on_controller_status(&status(1, left(90.0)));
+        }
+        assert_eq!(d.counters.frame_turns, 1);
+        assert!((heading(d) - 90.0).abs() < 1e-9, "{}", heading(d));
+        // Turn 2's statuses were all lost; turn 3's arrives: re-based by the last, counted.
+        d.on_controller_status(&status(3, left(45.0)));
+        assert_eq!(d.counters.frame_turns, 3);
+        assert_eq!(d.counters.frame_turns_skipped, 1);
+        assert!((heading(d) - 135.0).abs() < 1e-9, "{}", heading(d));
+        // A restarted controller counts from 0 again until it takes over the filter's count.
+        d.on_controller_status(&status(0, UnitQuaternion::identity()));
+        assert_eq!(d.counters.frame_turns, 3);
+        assert!((heading(d) - 135.0).abs() < 1e-9);
+        // Not a unit quaternion: refused, counted, the next valid one applies.
+        let mut bad = status(4, left(90.0));
+        bad.frame_turn_wxyz = [2.0, 0.0, 0.0, 0.0];
+        d.on_controller_status(&bad);
+        assert_eq!(d.counters.frame_turns_invalid, 1);
+        assert_eq!(d.counters.frame_turns, 3);
+        d.on_controller_status(&status(4, left(-90.0)));
+        assert_eq!(d.counters.frame_turns, 4);
+        assert!((heading(d) - 45.0).abs() < 1e-9, "{}", heading(d));
+    }
+}
