@@ -42,7 +42,7 @@ impl Rng {
 
 /// The binary under test: this build's, or `$PIPEBOT_BIN` (e.g. an older build, to see the
 /// test fail on it).
-fn run_sim(bus: &TestBus) -> Command {
+fn run_sim(bus: &TestBus, root: &Path) -> Command {
     let bin = std::env::var_os("PIPEBOT_BIN")
         .filter(|p| !p.is_empty())
         .unwrap_or_else(|| env!("CARGO_BIN_EXE_pipebot").into());
@@ -50,6 +50,7 @@ fn run_sim(bus: &TestBus) -> Command {
     cmd.env("PIPEBOT_CONFIG", "")
         .env_remove("RUST_LOG")
         .envs(bus.pipebot_env())
+        .env("PIPEBOT__BUS__ROOT", root)
         .args(["run", "--sim"]);
     cmd
 }
@@ -139,6 +140,7 @@ fn starts_after_sigkills_during_start_up_publish_imu_within_2_s_and_leave_nothin
     // The observer leaves the cleaning to the daemon, and creates the IMU topic itself before
     // any daemon runs, so that what it reads through was not made by a killed process.
     let mut opts = bus.options("test-observer");
+    opts.root = Some(root.clone());
     opts.cleanup_dead_nodes = false;
     let observer = pipebot_bus::Bus::open(&opts).unwrap();
     let mut imu = observer.subscriber(&topics::IMU).unwrap();
@@ -147,7 +149,7 @@ fn starts_after_sigkills_during_start_up_publish_imu_within_2_s_and_leave_nothin
     let mut spawn_start = |name: &str| -> (Daemon, u64) {
         while imu.receive().unwrap().is_some() {}
         let t0 = pipebot_bus::monotonic_ns();
-        let mut d = Daemon::spawn(name, run_sim(&bus), logs.path());
+        let mut d = Daemon::spawn(name, run_sim(&bus, &root), logs.path());
         let end = Instant::now() + PATIENCE;
         let stamp = loop {
             if let Some(s) = imu.receive_copy().unwrap()
@@ -170,7 +172,7 @@ fn starts_after_sigkills_during_start_up_publish_imu_within_2_s_and_leave_nothin
 
     for i in 0..KILLS {
         let at = rng.below(KILL_WINDOW_MS + 1);
-        let mut killed = Daemon::spawn(&format!("killed-{i}"), run_sim(&bus), logs.path());
+        let mut killed = Daemon::spawn(&format!("killed-{i}"), run_sim(&bus, &root), logs.path());
         std::thread::sleep(Duration::from_millis(at));
         killed.kill();
 

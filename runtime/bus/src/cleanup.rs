@@ -34,6 +34,15 @@ use iceoryx2::prelude::*;
 
 use crate::Ipc;
 
+/// Where POSIX shared memory lives on Linux (iceoryx2's segments, named after the prefix).
+const SHM_DIR: &str = "/dev/shm";
+
+/// Whether `s` is an iceoryx2 service hash (40 hex digits): what follows the prefix in the
+/// file names of a service, and not the rest of a longer prefix sharing ours.
+fn is_hash(s: &str) -> bool {
+    s.len() == 40 && s.bytes().all(|b| b.is_ascii_hexdigit())
+}
+
 /// How long to wait for another process that is removing the same dead node.
 const OTHER_CLEANER_WAIT: Duration = Duration::from_millis(200);
 
@@ -56,6 +65,8 @@ pub struct Cleanup {
     pub orphaned_services: usize,
     /// Dead nodes that could not be removed, with why (named for the operator).
     pub failed: Vec<String>,
+    /// How long the pass took.
+    pub took: Duration,
 }
 
 impl Cleanup {
@@ -81,6 +92,7 @@ impl Cleanup {
                 half_created_nodes = self.half_created_nodes,
                 half_created_services = self.half_created_services,
                 orphaned_services = self.orphaned_services,
+                took_ms = self.took.as_millis() as u64,
                 "removed what processes that died left on the bus"
             );
         }
@@ -101,10 +113,11 @@ pub fn remove_dead(node: &Node<Ipc>) -> Cleanup {
         .lock()
         .unwrap_or_else(std::sync::PoisonError::into_inner);
     let config: &IoxConfig = node.config();
+    let started = std::time::Instant::now();
     let mut report = Cleanup::default();
     let layout = Layout::of(config);
 
-    // 1. iceoryx2's own cleanup of every node it reads as dead.
+    // What iceoryx2 reads of every node: alive, dead, or not its to judge.
     let mut alive = BTreeSet::new();
     let mut dead = Vec::new();
     let _ = Node::<Ipc>::list(config, |state| {
@@ -120,41 +133,20 @@ pub fn remove_dead(node: &Node<Ipc>) -> Cleanup {
         }
         CallbackProgression::Continue
     });
-    let mut unremovable = BTreeSet::new();
-    for view in dead {
-        let id = view.id().value();
-        let name = view
-            .details()
-            .as_ref()
-            .map(|d| d.name().as_str().to_owned());
-        let Some(name) = name else {
-            // Its details are gone: a cleaner died while removing it. iceoryx2 would clean it
-            // with its global default configuration (another bus); step 3 removes its files.
-            continue;
-        };
-        match view.blocking_remove_stale_resources(OTHER_CLEANER_WAIT) {
-            Ok(()) => report.dead_nodes.push(name),
-            // Step 3 removes what a cleaner killed while removing this node left.
-            Err(NodeCleanupFailure::AnotherInstanceIsCleaningUpTheNode)
-                if layout.monitor_state_file_gone(id) => {}
-            Err(e) => {
-                unremovable.insert(id);
-                report.failed.push(format!(
-                    "node {name:?} ({id}): iceoryx2 cleanup failed: {e:?}"
-                ));
-            }
-        }
-    }
+    let dead_ids: BTreeSet<u128> = dead.iter().map(|v| v.id().value()).collect();
 
-    // 2. Services nobody alive holds a tag for: half-created ones and orphans. The files are
-    //    listed before the tags: a live creator makes its tag before its file.
+    // 1. Services nobody alive holds a tag for: half-created ones and orphans. First, because
+    //    iceoryx2's cleanup of a dead node that used a service killed in creation (its dynamic
+    //    config made but not sized) fails, and a failed cleanup drops the node's monitor and
+    //    leaves the rest for good. The files are listed before the tags: a live creator makes
+    //    its tag before its file.
     let statics = layout.static_configs();
     let Some(tags) = layout.service_tags() else {
         // A node directory that cannot be read may hold tags of a live user: touch nothing.
         return report;
     };
     let holder_alive = |node: u128| -> bool {
-        alive.contains(&node) || (!unremovable.contains(&node) && creator_alive(node))
+        alive.contains(&node) || (!dead_ids.contains(&node) && creator_alive(node))
     };
     for (hash, path, meta) in statics {
         let used = tags
@@ -169,8 +161,14 @@ pub fn remove_dead(node: &Node<Ipc>) -> Cleanup {
             if still_same(&path, &meta) && std::fs::remove_file(&path).is_ok() {
                 report.half_created_services += 1;
             }
-        } else if let Some((name, pattern)) = static_config_identity(&path) {
-            let Ok(service) = ServiceName::new(&name) else {
+        } else {
+            let identity = static_config_identity(&path)
+                .and_then(|(n, p)| ServiceName::new(&n).ok().map(|s| (n, s, p)));
+            let Some((name, service, pattern)) = identity else {
+                report.failed.push(format!(
+                    "{} (nobody alive uses it): not a service config this build can read",
+                    path.display()
+                ));
                 continue;
             };
             // SAFETY: no live process uses the service: every live user holds a service tag
@@ -183,6 +181,52 @@ pub fn remove_dead(node: &Node<Ipc>) -> Cleanup {
                 Err(e) => report.failed.push(format!(
                     "service {name:?} (nobody alive uses it): removal failed: {e:?}"
                 )),
+            }
+        }
+    }
+
+    // 2. iceoryx2's own cleanup of every node it reads as dead: its ports, its place in the
+    //    services live nodes still use, its files.
+    let mut unremovable = BTreeSet::new();
+    for view in dead {
+        let id = view.id().value();
+        let name = view
+            .details()
+            .as_ref()
+            .map(|d| d.name().as_str().to_owned());
+        let Some(name) = name else {
+            // Its details are gone: a cleaner died while removing it. iceoryx2 would clean it
+            // with its global default configuration (another bus); step 3 removes its files.
+            continue;
+        };
+        // iceoryx2 would list every shared-memory file of the system twice for each of the
+        // node's ports (seconds with a thousand files in /dev/shm); most of its ports were in
+        // services removed above, whose files one scan removes.
+        let node_started = std::time::Instant::now();
+        if let Err(e) = layout.detach(view.id(), id, config) {
+            unremovable.insert(id);
+            report.failed.push(format!("node {name:?} ({id}): {e}"));
+            continue;
+        }
+        let detached = node_started.elapsed();
+        let result = view.blocking_remove_stale_resources(OTHER_CLEANER_WAIT);
+        tracing::debug!(
+            node = %name,
+            detach_ms = detached.as_secs_f64() * 1e3,
+            total_ms = node_started.elapsed().as_secs_f64() * 1e3,
+            ?result,
+            "dead node"
+        );
+        match result {
+            Ok(()) => report.dead_nodes.push(name),
+            // Step 3 removes what a cleaner killed while removing this node left.
+            Err(NodeCleanupFailure::AnotherInstanceIsCleaningUpTheNode)
+                if layout.monitor_state_file_gone(id) => {}
+            Err(e) => {
+                unremovable.insert(id);
+                report.failed.push(format!(
+                    "node {name:?} ({id}): iceoryx2 cleanup failed: {e:?}"
+                ));
             }
         }
     }
@@ -205,6 +249,7 @@ pub fn remove_dead(node: &Node<Ipc>) -> Cleanup {
             report.half_created_nodes += 1;
         }
     }
+    report.took = started.elapsed();
     report
 }
 
@@ -257,13 +302,18 @@ fn static_config_identity(path: &Path) -> Option<(String, MessagingPattern)> {
         if let Some(v) = line.strip_prefix("service_name") {
             let v = v.trim_start().strip_prefix('=')?.trim();
             name = Some(v.strip_prefix('"')?.strip_suffix('"')?.to_owned());
-        } else if let Some(p) = line.strip_prefix("[messaging_pattern.") {
-            pattern = match p.trim_end_matches(']') {
+        } else if let Some(p) = line.strip_prefix("[messaging_pattern.")
+            && pattern.is_none()
+        {
+            // `[messaging_pattern.PublishSubscribe]`, then its subtables
+            // (`[messaging_pattern.PublishSubscribe.message_type_details.header]`).
+            let kind = p.split(['.', ']']).next().unwrap_or_default();
+            pattern = match kind {
                 "PublishSubscribe" => Some(MessagingPattern::PublishSubscribe),
                 "Event" => Some(MessagingPattern::Event),
                 "RequestResponse" => Some(MessagingPattern::RequestResponse),
                 "Blackboard" => Some(MessagingPattern::Blackboard),
-                _ => None,
+                _ => return None,
             };
         }
     }
@@ -285,6 +335,7 @@ struct Layout {
     nodes: PathBuf,
     monitor_suffix: String,
     tag_suffix: String,
+    port_tag_suffix: String,
 }
 
 impl Layout {
@@ -297,6 +348,7 @@ impl Layout {
             nodes: PathBuf::from(g.node_dir().to_string()),
             monitor_suffix: g.node.monitor_suffix.to_string(),
             tag_suffix: g.node.service_tag_suffix.to_string(),
+            port_tag_suffix: g.node.port_tag_suffix.to_string(),
         }
     }
 
@@ -312,6 +364,7 @@ impl Layout {
                 .to_str()
                 .and_then(|n| n.strip_prefix(&self.prefix))
                 .and_then(|n| n.strip_suffix(&self.static_suffix))
+                .filter(|h| is_hash(h))
             else {
                 continue;
             };
@@ -351,6 +404,7 @@ impl Layout {
                     .to_str()
                     .and_then(|n| n.strip_prefix(&self.prefix))
                     .and_then(|n| n.strip_suffix(&self.tag_suffix))
+                    .filter(|h| is_hash(h))
                 {
                     tags.entry(hash.to_owned()).or_default().push(id);
                 }
@@ -390,7 +444,8 @@ impl Layout {
         out
     }
 
-    /// Whether a node directory belongs to this prefix: it holds a file of it, or nothing.
+    /// Whether a node directory belongs to this prefix: it holds a file of it (its details, a
+    /// service or port tag), or nothing.
     fn dir_is_ours(&self, dir: &Path) -> bool {
         let Ok(files) = std::fs::read_dir(dir) else {
             return false;
@@ -398,14 +453,102 @@ impl Layout {
         let mut empty = true;
         for f in files.flatten() {
             empty = false;
-            if f.file_name()
-                .to_str()
-                .is_some_and(|n| n.starts_with(&self.prefix))
-            {
+            let name = f.file_name();
+            let Some(rest) = name.to_str().and_then(|n| n.strip_prefix(&self.prefix)) else {
+                continue;
+            };
+            let tag = rest.strip_suffix(&self.tag_suffix).is_some_and(is_hash);
+            let port = rest
+                .strip_suffix(&self.port_tag_suffix)
+                .is_some_and(|p| p.parse::<u128>().is_ok());
+            if tag || port || rest.starts_with("node.") {
                 return true;
             }
         }
         empty
+    }
+
+    /// Takes dead node `id` out of the services still used by live nodes (iceoryx2 removes
+    /// its ports there, with their tags), then removes the files of its other ports (their
+    /// services are gone, so nobody alive maps them) and their tags, so that iceoryx2's
+    /// cleanup of the node has only the node itself left to remove.
+    fn detach(
+        &self,
+        node: &iceoryx2::identifiers::UniqueNodeId,
+        id: u128,
+        config: &IoxConfig,
+    ) -> Result<(), String> {
+        use iceoryx2::service::internal::ServiceInternal;
+        use iceoryx2::service::service_hash::ServiceHash;
+        let dir = self.nodes.join(id.to_string());
+        let Ok(entries) = std::fs::read_dir(&dir) else {
+            return Ok(());
+        };
+        for f in entries.flatten() {
+            let name = f.file_name();
+            let Some(hash) = name
+                .to_str()
+                .and_then(|n| n.strip_prefix(&self.prefix))
+                .and_then(|n| n.strip_suffix(&self.tag_suffix))
+                .filter(|h| is_hash(h))
+            else {
+                continue;
+            };
+            let static_config = self
+                .services
+                .join(format!("{}{hash}{}", self.prefix, self.static_suffix));
+            if !static_config.exists() {
+                // The service is gone; so is the node's place in it.
+                let _ = std::fs::remove_file(f.path());
+                continue;
+            }
+            let hash = ServiceHash::try_from(hash).map_err(|e| format!("service {hash}: {e:?}"))?;
+            <Ipc as ServiceInternal<Ipc>>::__internal_remove_node_from_service(node, &hash, config)
+                .map_err(|e| format!("taking it out of service {}: {e:?}", hash.as_str()))?;
+        }
+        // The ports left are those of services removed: their data segments and connections.
+        let mut ports = BTreeSet::new();
+        let mut tags = Vec::new();
+        for f in std::fs::read_dir(&dir).into_iter().flatten().flatten() {
+            if let Some(port) = f
+                .file_name()
+                .to_str()
+                .and_then(|n| n.strip_prefix(&self.prefix))
+                .and_then(|n| n.strip_suffix(&self.port_tag_suffix))
+                .and_then(|n| n.parse::<u128>().ok())
+            {
+                ports.insert(port);
+                tags.push(f.path());
+            }
+        }
+        if ports.is_empty() {
+            return Ok(());
+        }
+        for f in std::fs::read_dir(SHM_DIR).into_iter().flatten().flatten() {
+            let name = f.file_name();
+            let Some(rest) = name.to_str().and_then(|n| n.strip_prefix(&self.prefix)) else {
+                continue;
+            };
+            // `<hash>_<id>[_<id>].<suffix>`: a port's data segment or connection.
+            let Some((hash, ids)) = rest.split_once('_') else {
+                continue;
+            };
+            if !is_hash(hash) {
+                continue;
+            }
+            let ids = ids.split_once('.').map_or(ids, |(ids, _)| ids);
+            if ids
+                .split('_')
+                .filter_map(|t| t.parse::<u128>().ok())
+                .any(|p| ports.contains(&p))
+            {
+                let _ = std::fs::remove_file(f.path());
+            }
+        }
+        for t in tags {
+            let _ = std::fs::remove_file(t);
+        }
+        Ok(())
     }
 
     fn monitor_path(&self, id: u128) -> PathBuf {
@@ -433,6 +576,34 @@ mod tests {
             ),
             prefix: Some(format!("pbcl{tag}{}_", std::process::id())),
             ..crate::BusOptions::new("test")
+        }
+    }
+
+    #[test]
+    fn a_static_config_names_its_service_and_pattern() {
+        let dir = tempfile::tempdir().unwrap();
+        let cases = [
+            (
+                "service_name = \"pipebot/imu\"\n[messaging_pattern.PublishSubscribe]\n\
+                 max_subscribers = 8\n[messaging_pattern.PublishSubscribe.message_type_details.header]\n",
+                MessagingPattern::PublishSubscribe,
+            ),
+            (
+                "service_name = \"pipebot/imu\"\n[messaging_pattern.Event]\nmax_notifiers = 2\n",
+                MessagingPattern::Event,
+            ),
+            (
+                "service_name = \"pipebot/mission/control\"\n[messaging_pattern.RequestResponse]\n\
+                 [messaging_pattern.RequestResponse.request_message_type_details.header]\n",
+                MessagingPattern::RequestResponse,
+            ),
+        ];
+        for (text, pattern) in cases {
+            let p = dir.path().join("s.service");
+            std::fs::write(&p, text).unwrap();
+            let (name, got) = static_config_identity(&p).unwrap();
+            assert!(name.starts_with("pipebot/"), "{name}");
+            assert_eq!(got, pattern, "{text}");
         }
     }
 
