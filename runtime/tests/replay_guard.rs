@@ -318,3 +318,46 @@ fn a_replay_stops_when_a_daemon_starts_on_its_bus() {
     );
     late.stop(Duration::from_secs(10));
 }
+
+#[test]
+fn of_two_daemons_started_at_once_exactly_one_runs() {
+    let bus = TestBus::new();
+    let logs = tempfile::tempdir().unwrap();
+    for round in 0..3 {
+        let spawn = |n: &str| {
+            let mut c = pipebot(&bus);
+            c.args(["run", "--only", "navigation"]);
+            Daemon::spawn(&format!("{n}-{round}"), c, logs.path())
+        };
+        let mut a = spawn("a");
+        let mut b = spawn("b");
+        // The younger mark refuses within its start; give both time to decide.
+        let end = Instant::now() + Duration::from_secs(30);
+        let refused = loop {
+            match (a.exited(), b.exited()) {
+                (Some(s), None) => break (s, &mut b),
+                (None, Some(s)) => break (s, &mut a),
+                (Some(x), Some(y)) => panic!(
+                    "round {round}: both exited ({x}, {y}):\n{}\n{}",
+                    a.stderr(),
+                    b.stderr()
+                ),
+                (None, None) => {
+                    assert!(Instant::now() < end, "round {round}: neither refused");
+                    std::thread::sleep(Duration::from_millis(10));
+                }
+            }
+        };
+        let (status, survivor) = refused;
+        assert_eq!(status.code(), Some(2), "round {round}");
+        // The other keeps running.
+        std::thread::sleep(Duration::from_millis(500));
+        assert!(
+            survivor.exited().is_none(),
+            "round {round}: the older daemon stopped too:\n{}",
+            survivor.stderr()
+        );
+        a.stop(Duration::from_secs(10));
+        b.stop(Duration::from_secs(10));
+    }
+}
