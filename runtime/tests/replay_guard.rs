@@ -244,6 +244,19 @@ fn a_second_daemon_on_the_bus_is_refused_and_disjoint_only_runs_beside_it() {
             "run {args:?}: {stderr}"
         );
     }
+    // A tool that drives the motors and publishes the sensors is refused beside them too.
+    let out = pipebot(&bus)
+        .args(["calibrate", "--sim", "-o"])
+        .arg(logs.path().join("cal.toml"))
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "calibrate: {stderr}");
+    assert!(
+        stderr.contains("stop the daemon first") && stderr.contains(&first.pid().to_string()),
+        "calibrate: {stderr}"
+    );
+    assert!(!logs.path().join("cal.toml").exists());
     // Both first daemons still run, untouched.
     assert!(first.unexpected_exit().is_none(), "{}", first.stderr());
     assert!(second.unexpected_exit().is_none(), "{}", second.stderr());
