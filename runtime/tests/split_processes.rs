@@ -3,12 +3,12 @@
 //! controller`) beside `pipebot run --sim --only mcu,watchdog,navigation,health` on one bus,
 //! both real-time scheduled as configured. Judged from the recorded samples:
 //! * the mission reaches B and its stops are on their marks;
-//! * the motor gate never closes on a controller that kept computing: every closing of the
-//!   gate (`pipebot/wheels` `gated` 0 → 1 mid-mission) falls where the controller's commands
-//!   themselves paused for longer than `motor.command_timeout_ms` (the simulator's own stalls
-//!   on a loaded machine, which brake one process alike); before the timeout followed the
-//!   commands' cross-process latency, the gate braked and released the motors between
-//!   commands computed on time;
+//! * the motor gate never interrupts a controller that kept computing: every drive the gate
+//!   interrupted mid-mission (the motor driver's count in each `pipebot/wheels` report) falls
+//!   where the controller's commands themselves paused for longer than
+//!   `motor.command_timeout_ms` (the simulator's own stalls on a loaded machine, which brake
+//!   one process alike); before the timeout followed the commands' cross-process latency,
+//!   the gate braked and released the motors between commands computed on time;
 //! * the pipe frame follows the bends: the driver thread's attitude filter is re-based once
 //!   per turn the controller completes (`Attitude::frame_turns` counts them, shortly after the
 //!   controller's status announces each), and in the straight after each bend the estimate
@@ -68,8 +68,23 @@ impl Recording {
             .get(topic)
             .unwrap_or_else(|| panic!("no {topic} samples recorded"))
             .iter()
-            .map(|v| serde_json::from_value(v.clone()).expect("sample of the topic's type"))
+            .map(|v| {
+                let mut v = v.clone();
+                nan_as_huge(&mut v);
+                serde_json::from_value(v).expect("sample of the topic's type")
+            })
             .collect()
+    }
+}
+
+/// JSON has no NaN (a battery voltage not yet read is recorded as `null`): read as a huge
+/// number, so that any check on such a value fails rather than passes.
+fn nan_as_huge(v: &mut serde_json::Value) {
+    match v {
+        serde_json::Value::Null => *v = serde_json::json!(1e300),
+        serde_json::Value::Array(a) => a.iter_mut().for_each(nan_as_huge),
+        serde_json::Value::Object(o) => o.values_mut().for_each(nan_as_huge),
+        _ => {}
     }
 }
 
@@ -202,7 +217,9 @@ fn the_controller_in_its_own_process_drives_a_whole_mission_without_flapping() {
         }
     }
 
-    // The motor gate closes only where the commands paused.
+    // The motor gate closes only where the commands paused. Every wheel report carries the
+    // motor driver's count of interrupted drives, so a brake and the next drive that fall
+    // between two reports count too.
     let timeout_ns = (Config::default().motor.command_timeout_ms * 1e6) as u64;
     let wheels: Vec<WheelState> = rec.of(topics::WHEELS.name);
     let commands: Vec<MotorCommand> = rec.of(topics::MOTOR_CMD.name);
@@ -210,12 +227,16 @@ fn the_controller_in_its_own_process_drives_a_whole_mission_without_flapping() {
         .iter()
         .position(|w| w.gated == 0)
         .expect("the gate opened");
+    // The last report with the gate open: the disarm at B closes it for good after it.
     let last_open = wheels.iter().rposition(|w| w.gated == 0).unwrap();
-    let closings: Vec<u64> = wheels[first_open..=last_open]
-        .windows(2)
-        .filter(|p| p[0].gated == 0 && p[1].gated == 1)
-        .map(|p| p[1].header.stamp_ns)
-        .collect();
+    let mut interruptions: Vec<u64> = Vec::new();
+    for p in wheels[first_open..=last_open].windows(2) {
+        let n = p[1]
+            .gate_interruptions
+            .wrapping_sub(p[0].gate_interruptions);
+        assert!(n < 1_000, "the interruption count went back");
+        interruptions.extend(std::iter::repeat_n(p[1].header.stamp_ns, n as usize));
+    }
     // Pauses of the command stream longer than the timeout, as (last before, first after).
     let pauses: Vec<(u64, u64)> = commands
         .windows(2)
@@ -225,23 +246,26 @@ fn the_controller_in_its_own_process_drives_a_whole_mission_without_flapping() {
     // A wheel report is stamped when its counts were latched and tells the gate's state when
     // it was read: the gate closed after the report before it was read (≥ its stamp − one
     // 5 ms report period) and before this one was (its stamp plus the link's delay, which a
-    // stall of the simulator stretches).
-    let unexplained: Vec<u64> = closings
-        .iter()
-        .copied()
-        .filter(|&c| {
-            !pauses
-                .iter()
-                .any(|&(a, b)| b > c.saturating_sub(10 * MS) && a < c + 100 * MS)
-        })
-        .collect();
+    // stall of the simulator stretches). One pause closes the gate once.
+    let mut used = vec![false; pauses.len()];
+    let mut unexplained = Vec::new();
+    for &c in &interruptions {
+        let pause = pauses
+            .iter()
+            .enumerate()
+            .position(|(i, &(a, b))| !used[i] && b > c.saturating_sub(10 * MS) && a < c + 100 * MS);
+        match pause {
+            Some(i) => used[i] = true,
+            None => unexplained.push(c),
+        }
+    }
     eprintln!(
-        "{} wheel reports, {} commands; gate closings mid-mission: {} ({} where the commands \
-         paused > {} ms: {} pauses, longest {:.1} ms)",
+        "{} wheel reports, {} commands; drives interrupted mid-mission: {} ({} where the \
+         commands paused > {} ms: {} pauses, longest {:.1} ms)",
         wheels.len(),
         commands.len(),
-        closings.len(),
-        closings.len() - unexplained.len(),
+        interruptions.len(),
+        interruptions.len() - unexplained.len(),
         timeout_ns / MS,
         pauses.len(),
         pauses.iter().map(|(a, b)| b - a).max().unwrap_or(0) as f64 * 1e-6

@@ -906,6 +906,8 @@ impl MotorDriver {
             }
         }
         ws.gated = u8::from(matches!(self.last_output, Some((Output::GateBrake, _))));
+        // Wrapping like the message's counter.
+        ws.gate_interruptions = self.stats.drive_interruptions as u32;
         ws
     }
 
@@ -1310,6 +1312,10 @@ mod tests {
             d.poll((t + 35) * MS, &mut out);
         }
         assert_eq!(d.stats().drive_interruptions, 100);
+        // Every wheel report carries the count: a recording shows flaps that fall between two
+        // reports.
+        let ws = d.on_encoder_counts(&EncoderCounts::default_for_test(), 0, &TB);
+        assert_eq!(ws.gate_interruptions, 100);
         // 4 s: the first closing for a stale command is logged, the 99 after it within 10 s
         // are not.
         assert_eq!(d.stats().state_logs_suppressed, 99);

@@ -281,8 +281,8 @@ describe! {
         status, sensor, reserved
     }
     message WheelState {
-        header, counts, reserved0, last_edge_ns, angle_rad, speed_rad_s, applied_v, current_a,
-        battery_v, current_measured, modes, gated, reserved1
+        header, counts, gate_interruptions, last_edge_ns, angle_rad, speed_rad_s, applied_v,
+        current_a, battery_v, current_measured, modes, gated, reserved1
     }
     message Attitude {
         header, q_wxyz, phi_rad, psi_rad, roll_rad, phi_rate_rad_s, psi_rate_rad_s,

@@ -377,8 +377,10 @@ bus_message! {
         /// Cumulative x4 quadrature counts per wheel (wheel 1 on the top arm, then
         /// counter-clockwise seen from behind).
         pub counts: [i32; 3],
-        /// Reserved, zero.
-        pub reserved0: u32,
+        /// Drives the safety gate interrupted since the motor driver started (driving, then
+        /// braked by the gate), wrapping: a steady loop adds one per disarm, a flapping gate
+        /// one per flap (a brake and the next drive may fall between two reports).
+        pub gate_interruptions: u32,
         /// Host time of each wheel's last encoder edge, ns (speed at low tick rates).
         pub last_edge_ns: [u64; 3],
         /// Cumulative wheel angle, rad (counts through the encoder resolution and gear ratio).
