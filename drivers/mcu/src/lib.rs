@@ -58,6 +58,9 @@ pub struct NodeCounters {
     pub frame_turns_skipped: u64,
     /// Controller statuses whose turn was not a unit rotation (not applied).
     pub frame_turns_invalid: u64,
+    /// Motor commands, safety states and navigator commands refused because a process other
+    /// than the daemon published them (they never reach a motor frame).
+    pub refused_foreign: u64,
 }
 
 /// The device drivers and their publishers: everything the link's event handler touches.
@@ -355,7 +358,8 @@ impl McuNode {
         };
         let commands = match control {
             Some(_) => None,
-            None => Some(bus.subscriber(&topics::MOTOR_CMD)?),
+            // Only the daemon's controller moves the wheels.
+            None => Some(bus.subscriber(&topics::MOTOR_CMD)?.only_from_daemon(bus)),
         };
         let controller_status = match control {
             Some(_) => None,
@@ -386,7 +390,8 @@ impl McuNode {
             devices,
             commands,
             controller_status,
-            safety: bus.subscriber(&topics::SAFETY)?,
+            // Only the daemon's watchdog arms the motors.
+            safety: bus.subscriber(&topics::SAFETY)?.only_from_daemon(bus),
             link_pub: bus.publisher(&topics::LINK, source::id(source::LINK, 0))?,
             outbox: Outbox::new(),
             next_tick: now,
@@ -491,6 +496,32 @@ impl McuNode {
             let mut stats = self.link.stats();
             stats.header.stamp_ns = now_ns;
             publish(&mut self.link_pub, stats, &mut self.devices.counters);
+            self.log_refused();
+        }
+    }
+
+    /// Logs (at the link statistics' rate, not per sample) the samples refused since the last
+    /// time because a foreign process published them on a topic that moves the wheels.
+    fn log_refused(&mut self) {
+        let nav = self.devices.control.as_ref().map_or(0, |c| c.refused());
+        let (cmd, cmd_who) = self
+            .commands
+            .as_ref()
+            .map_or((0, None), |s| (s.refused(), s.last_refused()));
+        let (safety, safety_who) = (self.safety.refused(), self.safety.last_refused());
+        let total = self.refused_foreign();
+        if total != self.devices.counters.refused_foreign {
+            self.devices.counters.refused_foreign = total;
+            tracing::warn!(
+                refused = total,
+                motor_cmd = cmd,
+                safety,
+                nav,
+                "refused samples of a publisher that is not the daemon ({})",
+                safety_who
+                    .or(cmd_who)
+                    .map_or_else(|| "see pipebot/safety".to_owned(), |v| v.to_string())
+            );
         }
     }
 
@@ -557,6 +588,14 @@ impl McuNode {
     /// Hot-path failure counters.
     pub fn counters(&self) -> NodeCounters {
         self.devices.counters
+    }
+
+    /// Samples refused so far because a process other than the daemon published them on
+    /// `pipebot/nav`, `pipebot/motor/cmd` or `pipebot/safety`.
+    pub fn refused_foreign(&self) -> u64 {
+        self.devices.control.as_ref().map_or(0, |c| c.refused())
+            + self.commands.as_ref().map_or(0, |s| s.refused())
+            + self.safety.refused()
     }
 }
 

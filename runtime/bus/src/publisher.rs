@@ -33,7 +33,9 @@ impl<T: BusMessage> Publisher<T> {
                 let mut holders = Vec::new();
                 service.dynamic_config().list_publishers(|d| {
                     holders.push(match crate::daemon::node_pid(&d.node_id) {
-                        Some(pid) => crate::daemon::judge_pid(bus.iceoryx2_config(), pid).to_string(),
+                        Some(pid) => {
+                            crate::daemon::judge_pid(bus.iceoryx2_config(), pid).to_string()
+                        }
                         None => crate::daemon::Verdict::Unknown.to_string(),
                     });
                     CallbackProgression::Continue

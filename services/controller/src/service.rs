@@ -109,7 +109,7 @@ impl ControllerService {
         Ok(Self {
             controller,
             // Only the daemon's navigator commands motion.
-            nav_sub: bus.subscriber(&topics::NAV)?,
+            nav_sub: bus.subscriber(&topics::NAV)?.only_from_daemon(bus),
             nav,
             commands: bus.publisher(&topics::MOTOR_CMD, source::id(source::CONTROLLER, 0))?,
             status: bus.publisher(
@@ -161,6 +161,11 @@ impl ControllerService {
     /// The controller.
     pub fn controller(&self) -> &Controller {
         &self.controller
+    }
+
+    /// Navigator commands refused because a process other than the daemon published them.
+    pub fn refused(&self) -> u64 {
+        self.nav_sub.refused()
     }
 
     /// The bus-side counters.

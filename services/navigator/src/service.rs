@@ -108,9 +108,12 @@ impl<P: Send + 'static> NavigatorService<P> {
             loader: RouteLoader::spawn(&config.robot, prepare)?,
             pending: None,
             starts: StartCounts::default(),
-            ctl_sub: bus.subscriber(&topics::CONTROLLER_STATUS)?,
+            ctl_sub: bus
+                .subscriber(&topics::CONTROLLER_STATUS)?
+                .only_from_daemon(bus),
             ctl: ControllerStatus::default(),
-            safety_sub: bus.subscriber(&topics::SAFETY)?,
+            // The watchdog's recovery asks the navigator for motion: only the daemon's counts.
+            safety_sub: bus.subscriber(&topics::SAFETY)?.only_from_daemon(bus),
             nav_pub: bus.publisher(&topics::NAV, src)?,
             status_pub: bus.publisher(&topics::MISSION_STATUS, src)?,
             measure_pub: bus.publisher(&topics::MEASURE, src)?,
