@@ -39,7 +39,9 @@ pub fn all_for(start: StartPipe, route: Option<Arc<RouteMap>>) -> Vec<Spec> {
             source: pipebot_msgs::source::CONTROLLER,
             about: "motion controller: stabiliser, speed tracking, steering (in the driver thread when run with mcu)",
             factory: Arc::new(move |_| {
-                Ok(Box::new(crate::controller_process::ControllerAlone { start }))
+                Ok(Box::new(crate::controller_process::ControllerAlone {
+                    start,
+                }))
             }),
         },
         Spec {
