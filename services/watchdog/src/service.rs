@@ -8,8 +8,7 @@ use pipebot_bus::{Bus, BusError, Publisher, Subscriber};
 use pipebot_config::Config;
 use pipebot_msgs::{
     ControllerStatus, Heartbeat, ImuSample, LinkStats, MissionStatus, MotorCommand, NavCommand,
-    PoseEstimate,
-    RangeSample, SafetyMode, SafetyState, WheelState, source, topics,
+    PoseEstimate, RangeSample, SafetyMode, SafetyState, WheelState, source, topics,
 };
 
 use crate::watchdog::Watchdog;
@@ -104,13 +103,18 @@ impl WatchdogService {
         let found = [
             (topics::NAV.name, self.nav.foreign_publisher()),
             (topics::MOTOR_CMD.name, self.motor.foreign_publisher()),
-            (topics::MISSION_STATUS.name, self.mission.foreign_publisher()),
+            (
+                topics::MISSION_STATUS.name,
+                self.mission.foreign_publisher(),
+            ),
             (topics::HEARTBEAT.name, self.heartbeat.foreign_publisher()),
         ]
         .into_iter()
         .find_map(|(topic, v)| v.map(|v| (topic, v)));
         let text = found.map(|(topic, v)| match v {
-            pipebot_bus::daemon::Verdict::Foreign(pid) => format!("foreign publisher {topic} pid {pid}"),
+            pipebot_bus::daemon::Verdict::Foreign(pid) => {
+                format!("foreign publisher {topic} pid {pid}")
+            }
             other => format!("foreign publisher {topic}: {other}"),
         });
         if text != self.foreign_logged {

@@ -12,8 +12,8 @@ use pipebot_msgs::{
     SAFETY_FLAG_ATTITUDE, SAFETY_FLAG_BATTERY, SAFETY_FLAG_COMPONENT_DEAD,
     SAFETY_FLAG_ENCODER_DROPOUT, SAFETY_FLAG_FOREIGN_PUBLISHER, SAFETY_FLAG_IMU_FAULT,
     SAFETY_FLAG_LINK_DOWN, SAFETY_FLAG_MANUAL, SAFETY_FLAG_MCU_RESET, SAFETY_FLAG_NO_MISSION,
-    SAFETY_FLAG_NO_PROGRESS, SAFETY_FLAG_RANGE_SILENT, SAFETY_FLAG_RETURN,
-    SAFETY_FLAG_SLIP, SAFETY_FLAG_STALL, SafetyMode, SafetyReason, SafetyState, WheelState,
+    SAFETY_FLAG_NO_PROGRESS, SAFETY_FLAG_RANGE_SILENT, SAFETY_FLAG_RETURN, SAFETY_FLAG_SLIP,
+    SAFETY_FLAG_STALL, SafetyMode, SafetyReason, SafetyState, WheelState,
 };
 
 use crate::battery::BatteryMonitor;
@@ -899,7 +899,11 @@ mod tests {
             alive(&mut w, t);
             let s = w.step(t);
             assert_eq!(s.armed, armed, "{state:?}");
-            assert_eq!(s.flags & SAFETY_FLAG_NO_MISSION != 0, armed == 0, "{state:?}");
+            assert_eq!(
+                s.flags & SAFETY_FLAG_NO_MISSION != 0,
+                armed == 0,
+                "{state:?}"
+            );
             t += 10 * MS;
         }
         let mut m = idle(true);
