@@ -725,9 +725,23 @@ fn components_run(only: Option<&str>, specs: &[crate::component::Spec]) -> Vec<S
 /// Refuses a second daemon on a bus where a live one already runs any of the components
 /// this one would start (`ours`) (`--only` on disjoint components is a split deployment and runs).
 /// Called with this process's daemon mark held: of two daemons started at once, the one
-/// whose mark is younger refuses. What a live daemon runs: the components its command line
-/// asked for and the component nodes it holds (its recorder, its console).
+/// whose mark is younger refuses (it looks twice, [`MARK_SETTLE`] apart). What a live daemon
+/// runs: the components its command line asked for and the component nodes it holds (its
+/// recorder, its console).
 fn second_daemon_check(opts: &BusOptions, ours: &[String]) -> Result<(), String> {
+    clash_with_older_daemons(opts, ours)?;
+    // A daemon whose mark is older than ours may not have been visible yet: iceoryx2 stamps a
+    // node's id before it creates the node's files. Looked at again once any such mark is
+    // surely there, the younger of two daemons started at once always refuses.
+    std::thread::sleep(MARK_SETTLE);
+    clash_with_older_daemons(opts, ours)
+}
+
+/// Longer than a daemon mark takes from its id (which holds its age) to its files on the bus.
+const MARK_SETTLE: std::time::Duration = std::time::Duration::from_millis(200);
+
+/// [`second_daemon_check`]'s look at the bus: which older live daemon runs one of `ours`.
+fn clash_with_older_daemons(opts: &BusOptions, ours: &[String]) -> Result<(), String> {
     let config = opts.iceoryx2_config().map_err(|e| e.to_string())?;
     let daemons = pipebot_bus::live_daemons(&config);
     let me = std::process::id();

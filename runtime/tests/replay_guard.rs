@@ -336,7 +336,7 @@ fn a_replay_stops_when_a_daemon_starts_on_its_bus() {
 fn of_two_daemons_started_at_once_exactly_one_runs() {
     let bus = TestBus::new();
     let logs = tempfile::tempdir().unwrap();
-    for round in 0..3 {
+    for round in 0..10 {
         let spawn = |n: &str| {
             let mut c = pipebot(&bus);
             c.args(["run", "--only", "navigation"]);
@@ -348,8 +348,8 @@ fn of_two_daemons_started_at_once_exactly_one_runs() {
         let end = Instant::now() + Duration::from_secs(30);
         let refused = loop {
             match (a.exited(), b.exited()) {
-                (Some(s), None) => break (s, &mut b),
-                (None, Some(s)) => break (s, &mut a),
+                (Some(s), None) => break (s, a.stderr(), &mut b),
+                (None, Some(s)) => break (s, b.stderr(), &mut a),
                 (Some(x), Some(y)) => panic!(
                     "round {round}: both exited ({x}, {y}):\n{}\n{}",
                     a.stderr(),
@@ -361,8 +361,8 @@ fn of_two_daemons_started_at_once_exactly_one_runs() {
                 }
             }
         };
-        let (status, survivor) = refused;
-        assert_eq!(status.code(), Some(2), "round {round}");
+        let (status, stderr, survivor) = refused;
+        assert_eq!(status.code(), Some(2), "round {round}: {stderr}");
         // The other keeps running.
         std::thread::sleep(Duration::from_millis(500));
         assert!(

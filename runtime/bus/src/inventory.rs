@@ -119,6 +119,12 @@ pub(crate) fn topic_status(bus: &Bus) -> Result<Vec<TopicStatus>, BusError> {
     Ok(all.into_iter().flatten().collect())
 }
 
+/// Times the node list is read when iceoryx2 gives it up half-way.
+const LIST_ATTEMPTS: usize = 20;
+
+/// Pause between two readings of the node list.
+const LIST_RETRY: std::time::Duration = std::time::Duration::from_millis(5);
+
 /// A live `pipebot run` process on the bus: it holds a node named
 /// [`crate::daemon::DAEMON_NODE_NAME`] (its daemon mark) for as long as it runs.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -146,20 +152,29 @@ impl LiveDaemon {
 /// configuration says; this process is among them when it holds a mark. Reads the bus's
 /// files: for start-up checks.
 pub fn live_daemons(config: &IoxConfig) -> Vec<LiveDaemon> {
+    // iceoryx2 gives up the whole list when a node's files change under it (another process
+    // creating or removing a node at that moment): list again.
     let mut nodes: Vec<(u32, u128, String)> = Vec::new();
-    let _ = Node::<Ipc>::list(config, |state| {
-        if let NodeState::Alive(view) = state {
-            use iceoryx2::node::NodeView;
-            let id = view.id().value();
-            let name = view
-                .details()
-                .as_ref()
-                .map(|d| d.name().as_str().to_owned())
-                .unwrap_or_default();
-            nodes.push((crate::cleanup::creator_pid(id), id, name));
+    for _ in 0..LIST_ATTEMPTS {
+        nodes.clear();
+        let listed = Node::<Ipc>::list(config, |state| {
+            if let NodeState::Alive(view) = state {
+                use iceoryx2::node::NodeView;
+                let id = view.id().value();
+                let name = view
+                    .details()
+                    .as_ref()
+                    .map(|d| d.name().as_str().to_owned())
+                    .unwrap_or_default();
+                nodes.push((crate::cleanup::creator_pid(id), id, name));
+            }
+            CallbackProgression::Continue
+        });
+        if listed.is_ok() {
+            break;
         }
-        CallbackProgression::Continue
-    });
+        std::thread::sleep(LIST_RETRY);
+    }
     let mut daemons: Vec<LiveDaemon> = Vec::new();
     for (pid, id, name) in &nodes {
         if name != crate::daemon::DAEMON_NODE_NAME {
