@@ -301,30 +301,40 @@ fn huge_routes_and_fifos_sent_mid_mission_are_refused_and_navigation_keeps_its_r
     drop(client);
     drop(tool);
 
-    // The mission reaches B; the daemon stops itself then.
-    let until = Instant::now() + Duration::from_secs(400);
-    let status = loop {
-        if let Some(s) = d.exited() {
-            break s;
+    // The mission goes on: 8 s more of travel (a whole mission to B is sim_mission's job; the
+    // suite runs each test binary in turn, and 60 s more here is 60 s more of CI), then the
+    // daemon is stopped.
+    let observer = bus.open("mission-observer");
+    let mut status = observer
+        .subscriber(&pipebot_msgs::topics::MISSION_STATUS)
+        .unwrap();
+    let until = Instant::now() + Duration::from_secs(8);
+    let mut last = None;
+    while Instant::now() < until {
+        assert!(d.exited().is_none(), "the daemon stopped:\n{}", d.stderr());
+        while let Some(m) = status.receive_copy().unwrap() {
+            last = Some(m);
         }
-        assert!(
-            Instant::now() < until,
-            "the mission did not end:\n{}",
-            d.stderr()
-        );
-        std::thread::sleep(Duration::from_millis(200));
-    };
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    d.stop(Duration::from_secs(10));
     let stderr = strip_ansi(&d.stderr());
-    let stdout = std::fs::read_to_string(dir.path().join("pipebot.stdout")).unwrap();
-    assert!(status.success(), "{status}:\n{stdout}\n{stderr}");
-    assert!(stdout.contains("mission reached B"), "{stdout}\n{stderr}");
+    use pipebot_msgs::MissionState as S;
+    let state = last.and_then(|m| m.state.get());
+    assert!(
+        matches!(
+            state,
+            Some(S::Starting | S::Travelling | S::Dwelling | S::Steering | S::Completed)
+        ),
+        "the mission did not go on: {state:?}\n{stderr}"
+    );
     assert_eq!(
         stderr.matches("mission start refused").count(),
         7,
         "{stderr}"
     );
 
-    // Every step on time, from the mission's travel to its end.
+    // Every step on time, from the mission's travel to the stop.
     let samples = poses.stop();
     let judged: Vec<(u64, u64)> = samples
         .iter()
@@ -350,8 +360,8 @@ fn huge_routes_and_fifos_sent_mid_mission_are_refused_and_navigation_keeps_its_r
         worst as f64 / 1e6,
         period_ns as f64 / 1e6
     );
-    // A mission of about 90 s at 50 Hz: thousands of steps, nearly all seen here.
-    assert!(pairs > 2000, "{pairs} pairs");
+    // Many seconds at 50 Hz: hundreds of steps, nearly all seen here.
+    assert!(pairs > 300, "{pairs} pairs");
     assert!(gaps * 50 < pairs, "{gaps} gaps in {pairs} pairs");
     assert!(
         worst <= 2 * period_ns,
