@@ -725,20 +725,31 @@ fn components_run(only: Option<&str>, specs: &[crate::component::Spec]) -> Vec<S
 /// Refuses a second daemon on a bus where a live one already runs any of the components
 /// this one would start (`ours`) (`--only` on disjoint components is a split deployment and runs).
 /// Called with this process's daemon mark held: of two daemons started at once, the one
-/// whose mark is younger refuses (it looks twice, [`MARK_SETTLE`] apart). What a live daemon
+/// whose mark is younger refuses (it looks again once no node is half-way through its creation). What a live daemon
 /// runs: the components its command line asked for and the component nodes it holds (its
 /// recorder, its console).
 fn second_daemon_check(opts: &BusOptions, ours: &[String]) -> Result<(), String> {
     clash_with_older_daemons(opts, ours)?;
     // A daemon whose mark is older than ours may not have been visible yet: iceoryx2 stamps a
-    // node's id before it creates the node's files. Looked at again once any such mark is
-    // surely there, the younger of two daemons started at once always refuses.
-    std::thread::sleep(MARK_SETTLE);
+    // node's id before it creates the node's files, and lists it only once they are all
+    // there. Looked at again once no node of a live process is half-way there, the younger
+    // of two daemons started at once always refuses.
+    let config = opts.iceoryx2_config().map_err(|e| e.to_string())?;
+    std::thread::sleep(MARK_SETTLE_MIN);
+    let end = std::time::Instant::now() + MARK_SETTLE_MAX;
+    while !pipebot_bus::cleanup::nodes_being_created(&config).is_empty()
+        && std::time::Instant::now() < end
+    {
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
     clash_with_older_daemons(opts, ours)
 }
 
-/// Longer than a daemon mark takes from its id (which holds its age) to its files on the bus.
-const MARK_SETTLE: std::time::Duration = std::time::Duration::from_millis(200);
+/// Longer than a daemon's id takes to its first file on the bus (a few system calls).
+const MARK_SETTLE_MIN: std::time::Duration = std::time::Duration::from_millis(10);
+
+/// At most this long for the nodes of other processes half-way through their creation.
+const MARK_SETTLE_MAX: std::time::Duration = std::time::Duration::from_millis(500);
 
 /// [`second_daemon_check`]'s look at the bus: which older live daemon runs one of `ours`.
 fn clash_with_older_daemons(opts: &BusOptions, ours: &[String]) -> Result<(), String> {

@@ -253,6 +253,22 @@ pub fn remove_dead(node: &Node<Ipc>) -> Cleanup {
     report
 }
 
+/// Nodes of live processes that are being created right now on the bus `config` describes:
+/// their files are on disk (iceoryx2 writes a node's details before its monitor) but iceoryx2
+/// does not list them yet. Reads the bus's files: for start-up checks.
+pub fn nodes_being_created(config: &IoxConfig) -> Vec<u128> {
+    let mut listed = BTreeSet::new();
+    let _ = Node::<Ipc>::list(config, |state| {
+        listed.insert(state.node_id().value());
+        CallbackProgression::Continue
+    });
+    Layout::of(config)
+        .node_files()
+        .into_keys()
+        .filter(|id| !listed.contains(id) && creator_alive(*id))
+        .collect()
+}
+
 /// Whether the process that created the iceoryx2 object with unique id `id` still runs.
 /// iceoryx2 0.10's ids (`UniqueSystemId`) are `{seconds, nanoseconds, pid, counter}` as u32s
 /// read as one little-endian u128, so the pid is bits 64..96 (a unit test holds this against
