@@ -306,6 +306,10 @@ impl MissionSim {
         self.guard = opts.watchdog.then(|| {
             let mut g = Guard::new(&self.config);
             g.start((t0 * 1e9) as u64);
+            // The mission is under way from the first control step (the watchdog arms the
+            // motors only while one is): in the daemon its status is on the bus before the
+            // robot moves; here the first navigation step comes after the first control step.
+            g.on_mission(&self.nav.status());
             g
         });
         self.range_silent = false;
