@@ -153,6 +153,39 @@ fn fastest_wheel(rig: &Rig) -> f32 {
         .fold(0.0f32, |m, s| m.max(s.abs()))
 }
 
+/// Runs `rig` for `d` from a clean log and asserts that no wheel moved and that at least 50
+/// samples were refused meanwhile (`what`: the intruder).
+fn assert_still_while_refused(rig: &mut Rig, d: Duration, what: &str) {
+    let before = rig.node.refused_foreign();
+    rig.clear();
+    rig.vmcu.clear_logs();
+    rig.run_for(d);
+    let refused = rig.node.refused_foreign() - before;
+    assert_eq!(drive_frames(rig), 0, "a foreign {what} drove the wheels");
+    let fastest = fastest_wheel(rig);
+    assert!(fastest < 0.2, "wheels turned: {fastest} rad/s");
+    assert!(
+        refused >= 50,
+        "{refused} refused samples of the foreign {what}"
+    );
+}
+
+/// Runs `rig` for `d` beside a marked daemon child of `test` in `role`, and asserts that its
+/// samples drove the wheels (the filter takes the daemon's own processes).
+fn assert_a_daemon_process_moves_the_wheels(rig: &mut Rig, test: &str, role: &str, bus: &TestBus) {
+    let child = spawn_child(test, role, bus, true);
+    rig.clear();
+    rig.vmcu.clear_logs();
+    rig.run_for(Duration::from_millis(800));
+    stop_child(child);
+    assert!(
+        drive_frames(rig) > 0,
+        "a daemon process's {role} was refused"
+    );
+    let fastest = fastest_wheel(rig);
+    assert!(fastest > 2.0, "{fastest} rad/s");
+}
+
 fn rig_with_controller(bus: &TestBus) -> Rig {
     use pipebot_plant::{PhysicalPlantParams, PlantNoise};
     let mut opts = RigOptions::new(Config::default());
@@ -182,27 +215,13 @@ fn a_foreign_navigator_moves_no_wheel_and_is_counted() {
     let mut rig = rig_with_controller(&bus);
     let child = spawn_child(NAME, "nav", &bus, false);
     rig.run_for(Duration::from_millis(200));
-    rig.clear();
-    rig.vmcu.clear_logs();
     // Armed by the test's watchdog, a foreign Track at 0.3 m/s for 1.5 s.
-    rig.run_for(Duration::from_millis(1500));
-    let refused = rig.node.refused_foreign();
+    assert_still_while_refused(&mut rig, Duration::from_millis(1500), "navigator");
     stop_child(child);
-    assert_eq!(
-        drive_frames(&rig),
-        0,
-        "a foreign navigator drove the wheels"
-    );
-    assert!(
-        fastest_wheel(&rig) < 0.2,
-        "wheels turned: {} rad/s",
-        fastest_wheel(&rig)
-    );
     assert!(
         rig.status.iter().all(|s| s.phase != Phase::Track.into()),
         "the controller took the foreign command"
     );
-    assert!(refused >= 50, "{refused} refused navigator samples counted");
 
     // The same command from the daemon's side moves the robot: the test has teeth.
     rig.clear();
@@ -231,35 +250,11 @@ fn a_foreign_controller_moves_no_wheel_and_is_counted() {
     let mut rig = Rig::start(&bus, opts);
     rig.armed = true;
     rig.wait_streaming();
-    rig.clear();
-    rig.vmcu.clear_logs();
-    rig.run_for(Duration::from_millis(1000));
-    let refused = rig.node.refused_foreign();
-    assert_eq!(
-        drive_frames(&rig),
-        0,
-        "a foreign controller drove the wheels"
-    );
-    assert!(
-        fastest_wheel(&rig) < 0.2,
-        "wheels turned: {} rad/s",
-        fastest_wheel(&rig)
-    );
-    assert!(refused >= 50, "{refused} refused motor commands counted");
+    assert_still_while_refused(&mut rig, Duration::from_millis(1000), "controller");
     stop_child(child);
-
     // The same commands from a daemon process (a `pipebot run --only controller` holds a
     // daemon mark and runs the same program) are taken.
-    let child = spawn_child(NAME, "motor-cmd", &bus, true);
-    rig.clear();
-    rig.vmcu.clear_logs();
-    rig.run_for(Duration::from_millis(800));
-    stop_child(child);
-    assert!(
-        drive_frames(&rig) > 0,
-        "a daemon process's commands were refused"
-    );
-    assert!(fastest_wheel(&rig) > 2.0, "{} rad/s", fastest_wheel(&rig));
+    assert_a_daemon_process_moves_the_wheels(&mut rig, NAME, "motor-cmd", &bus);
 }
 
 #[test]
@@ -276,34 +271,14 @@ fn a_foreign_watchdog_arms_nothing_and_is_counted() {
     let mut rig = Rig::start(&bus, opts);
     rig.wait_streaming();
     rig.command = Some([6.0; 3]);
-    rig.clear();
-    rig.vmcu.clear_logs();
-    rig.run_for(Duration::from_millis(1000));
-    let refused = rig.node.refused_foreign();
+    assert_still_while_refused(&mut rig, Duration::from_millis(1000), "watchdog");
     stop_child(child);
-    assert_eq!(drive_frames(&rig), 0, "a foreign watchdog armed the motors");
-    assert!(
-        fastest_wheel(&rig) < 0.2,
-        "wheels turned: {} rad/s",
-        fastest_wheel(&rig)
-    );
-    assert!(refused >= 50, "{refused} refused safety samples counted");
     assert!(
         rig.wheels.iter().all(|w| w.gated == 1),
         "the motor driver's gate opened"
     );
-
     // A daemon process's watchdog (holding a daemon mark, the same program) does arm them.
-    let child = spawn_child(NAME, "safety", &bus, true);
-    rig.clear();
-    rig.vmcu.clear_logs();
-    rig.run_for(Duration::from_millis(800));
-    stop_child(child);
-    assert!(
-        drive_frames(&rig) > 0,
-        "a daemon process's watchdog was refused"
-    );
-    assert!(fastest_wheel(&rig) > 2.0, "{} rad/s", fastest_wheel(&rig));
+    assert_a_daemon_process_moves_the_wheels(&mut rig, NAME, "safety", &bus);
 }
 
 /// The case through the whole daemon: `pipebot run --sim`, the mission paused by the
