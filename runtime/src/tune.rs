@@ -1,5 +1,5 @@
 //! `pipebot tune gains` and `pipebot tune step`: the controller's gains as the daemon would
-//! use them, and a closed-loop step response in lockstep simulation (DESIGN.md, Control).
+//! use them, and a closed-loop step response in lockstep simulation (docs/architecture.md, Control).
 //!
 //! * [`gains`] / [`GainsReport`]: the discrete LQR gain the controller takes from its
 //!   schedule at a diameter, the loop rate, the torque limit, the common mode's PIDs, the

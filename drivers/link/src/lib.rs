@@ -10,7 +10,7 @@
 //!   [`TimeBase`](pipebot_wire::TimeBase) the device drivers stamp their samples with.
 //! * [`SerialLink`]: the I/O shell over a port opened with `tokio-serial`. The real-time
 //!   thread calls its blocking [`SerialLink::poll`], which sleeps in one `ppoll(2)` until bytes
-//!   come or a deadline, so the whole chain costs one wake-up per IMU frame (DESIGN.md, latency
+//!   come or a deadline, so the whole chain costs one wake-up per IMU frame (docs/architecture.md, latency
 //!   budget) and two system calls (the poll and the read) before the frame is decoded. It
 //!   reopens a lost port forever: an absent path (unplugged) is looked for every
 //!   [`PORT_PROBE_PERIOD`] (one `stat(2)`) and opened as soon as it is back; only a path that

@@ -5,7 +5,7 @@
 //! driver: it never allocates, locks or logs on the per-report path (it counts instead,
 //! [`MotorStats`]) and logs only when its state changes.
 //!
-//! # Safety gate (DESIGN.md "Safety gating")
+//! # Safety gate (docs/architecture.md, "Safety gating")
 //! The driver sends non-zero outputs only while **all** of these hold, otherwise it brakes:
 //! * a motor command is *fresh*: `|now − cmd.header.stamp_ns| ≤ command_timeout_ms` plus the
 //!   commands' measured delivery latency (a command stamped in the future beyond that is as

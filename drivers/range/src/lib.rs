@@ -371,7 +371,7 @@ mod tests {
     fn air_at_20c_uses_343_42() {
         let s = Hcsr04::new(&air());
         assert!((s.sound_speed_m_s() - 343.42).abs() < 1e-9);
-        // HARDWARE.md: cm = µs / 58 in air at 20 °C.
+        // docs/hardware.md: cm = µs / 58 in air at 20 °C.
         assert!((s.range_for_echo_us(5_800) - 0.9959).abs() < 1e-3);
     }
 

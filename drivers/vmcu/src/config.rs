@@ -65,7 +65,7 @@ pub struct VmcuConfig {
     pub log_capacity: usize,
 }
 
-/// The emulated BMI160 (HARDWARE.md) and its errors.
+/// The emulated BMI160 (docs/hardware.md) and its errors.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Bmi160Params {
     /// 7-bit I²C address (0x68, or 0x69 with SDO high); other addresses NACK.

@@ -59,7 +59,7 @@
 //! measures it with a host streaming everything.
 //!
 //! # BMI160
-//! Emulated (HARDWARE.md, Bosch BST-BMI160-DS000):
+//! Emulated (docs/hardware.md, Bosch BST-BMI160-DS000):
 //! * CHIP_ID 0x00 (0xD1, or a test value), ERR_REG 0x02 (`drop_cmd_err` bit 6, cleared when
 //!   read), PMU_STATUS 0x03 (acc bits 5:4, gyr bits 3:2).
 //! * Data 0x0C–0x17 (gyro xyz, accel xyz, i16 LE) from the plant's truth plus the configured
@@ -72,7 +72,7 @@
 //! * TEMPERATURE 0x20–0x21: (T − 23 °C) · 512, i16 LE; 0x8000 (invalid) while both sensors
 //!   are suspended, as the datasheet says.
 //! * ACC_CONF 0x40, ACC_RANGE 0x41, GYR_CONF 0x42, GYR_RANGE 0x43: stored as written; the range
-//!   codes of the HARDWARE.md table set the LSB scaling, other codes keep the previous scaling;
+//!   codes of the docs/hardware.md table set the LSB scaling, other codes keep the previous scaling;
 //!   ODR codes (accel 1–12, gyro 6–13) set the data-ready rate, others keep the previous rate.
 //! * FOC_CONF 0x69, OFFSET 0x71–0x77 (enable bits 6 = accel, 7 = gyro of 0x77).
 //! * CMD 0x7E: 0xB6 soft reset (registers to defaults, both sensors suspend; the device does not

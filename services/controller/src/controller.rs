@@ -1,4 +1,4 @@
-//! The multi-phase motion controller (paper section 4; DESIGN.md, Control): one `step` per
+//! The multi-phase motion controller (paper section 4; docs/architecture.md, Control): one `step` per
 //! fresh sensor sample, turning the navigator's command, the attitude and the wheels into three
 //! motor voltages.
 //!

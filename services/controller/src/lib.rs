@@ -1,4 +1,4 @@
-//! Motion controller of pipebot (paper section 4 and appendix B; DESIGN.md, Control).
+//! Motion controller of pipebot (paper section 4 and appendix B; docs/architecture.md, Control).
 //!
 //! * [`lqr`]: the phase-1 stabiliser design — appendix B's model from the configuration and the
 //!   pipe diameter, continuous and discrete Riccati solvers, `pipebot tune lqr`'s report.

@@ -4,7 +4,7 @@
 //! Sans-loop: the owner calls [`ControllerService::on_wheels`] and
 //! [`ControllerService::on_attitude`] as samples arrive and [`ControllerService::poll`] on its
 //! tick. In the daemon the driver thread (drivers/mcu) owns it, right behind the attitude
-//! filter, so an IMU frame in and the motor frame out cost one wake-up (DESIGN.md, latency
+//! filter, so an IMU frame in and the motor frame out cost one wake-up (docs/architecture.md, latency
 //! budget); `pipebot run --only controller` runs it alone in its own process, woken by the
 //! attitude samples. Neither path allocates or logs per sample.
 

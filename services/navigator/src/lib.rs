@@ -1,5 +1,5 @@
 //! Navigator of pipebot: the mission from insertion point A to extraction point B (paper
-//! section 5 and fig. 15; DESIGN.md, Localisation and navigation).
+//! section 5 and fig. 15; docs/architecture.md, Localisation and navigation).
 //!
 //! A sans-IO state machine: [`Navigator::step`] takes the localizer's
 //! [`PoseEstimate`](pipebot_msgs::PoseEstimate) and the controller's

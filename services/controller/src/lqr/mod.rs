@@ -1,4 +1,4 @@
-//! Phase-1 stabiliser: LQR on appendix B's model (DESIGN.md, Control).
+//! Phase-1 stabiliser: LQR on appendix B's model (docs/architecture.md, Control).
 //!
 //! * [`StabiliserModel`]: A (4×4) and B (4×3) of B.4/B.5 for `x = [φ, φ̇, ψ, ψ̇]` and
 //!   `u = [τ₁, τ₂, τ₃]` (wheel torques, N·m), from `[robot]` and the pipe diameter.
@@ -23,7 +23,7 @@ use nalgebra::{Complex, DMatrix, Matrix3x4, Matrix4, Matrix4x3, Vector3, Vector4
 use pipebot_config::RobotConfig;
 use serde::{Deserialize, Serialize};
 
-/// A wheel's torque at the paper's operating point, N·m (DESIGN.md, Control).
+/// A wheel's torque at the paper's operating point, N·m (docs/architecture.md, Control).
 pub const WHEEL_TORQUE_LIMIT_NM: f64 = 0.44;
 
 /// The paper's test pipe, 14 in, m.
