@@ -330,7 +330,7 @@ impl<T: BusMessage> Subscriber<T> {
     }
 
     fn account(&mut self, publisher: u128, source: u32, seq: u64) {
-        self.received += 1;
+        self.received = self.received.saturating_add(1);
         let heard = self.received;
         let tracks = &mut self.tracks[..self.tracked];
         if let Some(t) = tracks
@@ -338,8 +338,12 @@ impl<T: BusMessage> Subscriber<T> {
             .find(|t| t.publisher == publisher && t.source == source)
         {
             // A smaller number means the source started again (a replay looping), not a loss.
-            if seq > t.last + 1 {
-                self.missed += seq - t.last - 1;
+            // The numbers come from another process (or a recording): after u64::MAX only a
+            // restart can follow, and the loss count saturates rather than wrap.
+            if let Some(next) = t.last.checked_add(1)
+                && seq > next
+            {
+                self.missed = self.missed.saturating_add(seq - next);
             }
             t.last = seq;
             t.heard = heard;
