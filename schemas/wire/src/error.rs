@@ -56,6 +56,12 @@ pub enum DecodeError {
     TooShort {
         /// Decoded length in bytes.
         len: usize,
+        /// Decoded byte 1 (the type byte) as received, 0 if the frame has fewer than 2 bytes;
+        /// untrustworthy (no CRC covers it).
+        msg_type: u8,
+        /// Decoded bytes 2–3 (the sequence number) as received, 0 if the frame has fewer than
+        /// 4 bytes; untrustworthy.
+        seq: u16,
     },
     /// The CRC-32C does not match (`crc_errors`). Header fields are as received, untrustworthy.
     Crc {
@@ -105,15 +111,18 @@ pub enum DecodeError {
         seq: u16,
         /// Name of the field.
         field: &'static str,
+        /// Payload offset of the field (its first byte).
+        offset: u8,
     },
 }
 
 impl DecodeError {
-    /// The [`Nack`] a receiver (the MCU, or the virtual MCU) answers this error with.
+    /// The [`Nack`] a receiver (the MCU, or the virtual MCU) answers this error with
+    /// (PROTOCOL.md section 5: the reference is taken from the COBS-decoded frame).
     pub fn to_nack(&self) -> Nack {
         let (ref_type, ref_seq, code, detail) = match *self {
             Self::Cobs | Self::Oversize => (0, 0, NackCode::BadFraming, 0),
-            Self::TooShort { .. } => (0, 0, NackCode::BadLength, 0),
+            Self::TooShort { msg_type, seq, .. } => (msg_type, seq, NackCode::BadLength, 0),
             Self::Crc { msg_type, seq, .. } => (msg_type, seq, NackCode::BadCrc, 0),
             Self::BadVersion {
                 version,
@@ -122,9 +131,12 @@ impl DecodeError {
             } => (msg_type, seq, NackCode::BadVersion, version),
             Self::UnknownType { msg_type, seq } => (msg_type, seq, NackCode::UnknownType, 0),
             Self::BadLength { msg_type, seq, .. } => (msg_type.code(), seq, NackCode::BadLength, 0),
-            Self::InvalidField { msg_type, seq, .. } => {
-                (msg_type.code(), seq, NackCode::BadArgument, 0xFF)
-            }
+            Self::InvalidField {
+                msg_type,
+                seq,
+                offset,
+                ..
+            } => (msg_type.code(), seq, NackCode::InvalidField, offset),
         };
         Nack {
             ref_type,
@@ -140,7 +152,9 @@ impl fmt::Display for DecodeError {
         match self {
             Self::Cobs => write!(f, "malformed COBS"),
             Self::Oversize => write!(f, "oversize frame"),
-            Self::TooShort { len } => write!(f, "frame of {len} bytes is shorter than header+CRC"),
+            Self::TooShort { len, .. } => {
+                write!(f, "frame of {len} bytes is shorter than header+CRC")
+            }
             Self::Crc {
                 received, computed, ..
             } => write!(
@@ -169,9 +183,10 @@ impl fmt::Display for DecodeError {
                 msg_type,
                 seq,
                 field,
+                offset,
             } => write!(
                 f,
-                "{} (seq {seq}) field `{field}` holds an invalid value",
+                "{} (seq {seq}) field `{field}` (payload offset {offset}) holds an invalid value",
                 msg_type.name()
             ),
         }

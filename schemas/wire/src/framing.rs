@@ -123,7 +123,17 @@ pub fn encode_to_buf(frame: &Frame) -> Result<FrameBuf, EncodeError> {
 /// the type, field values.
 pub fn decode_raw(raw: &[u8]) -> Result<Frame, DecodeError> {
     if raw.len() < HEADER_LEN + CRC_LEN {
-        return Err(DecodeError::TooShort { len: raw.len() });
+        // The Nack reference of a short frame: the decoded bytes 1 and 2–3 where present.
+        let byte = |i: usize| raw.get(i).copied();
+        let seq = match (byte(2), byte(3)) {
+            (Some(lo), Some(hi)) => u16::from_le_bytes([lo, hi]),
+            _ => 0,
+        };
+        return Err(DecodeError::TooShort {
+            len: raw.len(),
+            msg_type: byte(1).unwrap_or(0),
+            seq,
+        });
     }
     let (body, crc_bytes) = raw.split_at(raw.len() - CRC_LEN);
     let mut header = Reader::new(body);
@@ -166,6 +176,8 @@ pub fn decode_raw(raw: &[u8]) -> Result<Frame, DecodeError> {
             msg_type,
             seq,
             field,
+            // Every name the payload readers report is in the table (a test checks each).
+            offset: msg_type.field_offset(field).unwrap_or(0),
         })?;
     Ok(Frame {
         version,

@@ -69,7 +69,7 @@ pub use message::{
 /// Version of the protocol described in `PROTOCOL.md`, sent in every frame header (byte 0).
 ///
 /// Receivers drop frames of any other version (counted as [`DecoderStats::bad_version`]).
-pub const PROTOCOL_VERSION: u8 = 1;
+pub const PROTOCOL_VERSION: u8 = 2;
 
 /// Default line rate in baud (8N1). Exact on the Mega's 16 MHz clock (UBRR = 1 with U2X), and
 /// about 100 bytes per millisecond; 115 200 baud could not carry the IMU at 200 Hz plus the

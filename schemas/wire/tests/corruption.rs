@@ -120,11 +120,49 @@ fn short_fragments_count_as_length_errors() {
     assert_eq!(
         results,
         vec![
-            Err(DecodeError::TooShort { len: 1 }),
-            Err(DecodeError::TooShort { len: 0 })
+            Err(DecodeError::TooShort {
+                len: 1,
+                msg_type: 0,
+                seq: 0
+            }),
+            Err(DecodeError::TooShort {
+                len: 0,
+                msg_type: 0,
+                seq: 0
+            })
         ]
     );
     assert_eq!(decoder.stats().length_errors, 2);
+}
+
+/// PROTOCOL.md section 5 (version 2): the Nack of a frame too short for its CRC refers to the
+/// COBS-decoded bytes 1 and 2–3, each where present, never to the encoded bytes.
+#[test]
+fn a_short_frames_nack_reference_comes_from_the_decoded_bytes() {
+    // Raw [01 84 00 12 55] is [03 01 84 03 12 55] encoded: its encoded bytes 1–3 (01 84 03)
+    // would give type 0x01 and seq 0x0384, the decoded ones give 0x84 and 0x1200.
+    let cases: [(&[u8], u8, u16); 6] = [
+        (&[0x01], 0, 0),
+        (&[0x01, 0x84], 0x84, 0),
+        (&[0x01, 0x84, 0x34], 0x84, 0),
+        (&[0x01, 0x84, 0x34, 0x12], 0x84, 0x1234),
+        (&[0x01, 0x84, 0x34, 0x12, 0x00], 0x84, 0x1234),
+        (&[0x01, 0x84, 0x00, 0x12, 0x55], 0x84, 0x1200),
+    ];
+    for (raw, ref_type, ref_seq) in cases {
+        let mut decoder = Decoder::new();
+        let results = decode_all(&mut decoder, &delimit(raw));
+        let [Err(e)] = results.as_slice() else {
+            panic!("{raw:02x?}: {results:?}");
+        };
+        assert!(matches!(e, DecodeError::TooShort { .. }), "{e:?}");
+        let n = e.to_nack();
+        assert_eq!(
+            (n.ref_type, n.ref_seq, n.code),
+            (ref_type, ref_seq, NackCode::BadLength),
+            "{raw:02x?}"
+        );
+    }
 }
 
 #[test]

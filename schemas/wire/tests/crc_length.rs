@@ -69,12 +69,23 @@ fn crc_is_little_endian_over_header_and_payload() {
     let n = encode_raw(&f, &mut raw).unwrap();
     assert_eq!(
         &raw[..10],
-        &[1, 0x89, 0x01, 0x02, 0x03, 0x04, 0x05, 0x06, 100, 0]
+        &[
+            PROTOCOL_VERSION,
+            0x89,
+            0x01,
+            0x02,
+            0x03,
+            0x04,
+            0x05,
+            0x06,
+            100,
+            0
+        ]
     );
     assert_eq!(&raw[10..n], &crc32c(&raw[..10]).to_le_bytes());
     assert_eq!(
         &raw[..n],
-        &raw_frame(1, 0x89, 0x0201, 0x0605_0403, &[100, 0])[..]
+        &raw_frame(PROTOCOL_VERSION, 0x89, 0x0201, 0x0605_0403, &[100, 0])[..]
     );
 }
 
@@ -174,40 +185,55 @@ fn bad_crc_is_a_crc_error() {
 }
 
 #[test]
-fn impossible_field_values_are_rejected() {
-    let cases: Vec<(u8, Vec<u8>, &str)> = vec![
+fn impossible_field_values_are_rejected_with_the_field_offset() {
+    // (type, payload, field, payload offset of the field)
+    let cases: Vec<(u8, Vec<u8>, &str, u8)> = vec![
         // I2cReadReply: undefined status, then len 17.
-        (0x05, [vec![1, 9, 0], vec![0; 16]].concat(), "status"),
-        (0x05, [vec![1, 0, 17], vec![0; 16]].concat(), "len"),
+        (0x05, [vec![1, 9, 0], vec![0; 16]].concat(), "status", 1),
+        (0x05, [vec![1, 0, 17], vec![0; 16]].concat(), "len", 2),
         // I2cWriteReply: undefined status.
-        (0x06, vec![1, 5], "status"),
-        // Nack: undefined code 0 and 8.
-        (0x04, vec![0x84, 0, 0, 0, 0], "code"),
-        (0x04, vec![0x84, 0, 0, 8, 0], "code"),
-        // Status: reserved flag bit; currents without the valid flag.
+        (0x06, vec![1, 5], "status", 1),
+        // Nack: undefined code 0 and 9.
+        (0x04, vec![0x84, 0, 0, 0, 0], "code", 3),
+        (0x04, vec![0x84, 0, 0, 9, 0], "code", 3),
+        // Status: reserved flag bit; currents without the valid flag (the first non-zero one).
         (
             0x03,
             [vec![0, 0, 0x02], vec![0; 12]].concat(),
             "status_flags",
+            2,
         ),
         (
             0x03,
             [vec![0, 0, 0x00, 1, 0], vec![0; 10]].concat(),
-            "motor_current_ma",
+            "motor_current_ma[0]",
+            3,
+        ),
+        (
+            0x03,
+            [vec![0, 0, 0x00, 0, 0, 0, 0, 0, 1], vec![0; 6]].concat(),
+            "motor_current_ma[2]",
+            7,
         ),
         // SonarEcho: undefined status.
-        (0x08, vec![0, 0, 0, 0, 0, 0, 0, 0, 3], "status"),
+        (0x08, vec![0, 0, 0, 0, 0, 0, 0, 0, 3], "status", 8),
         // I2cWrite len 17, I2cRead count 17, ImuStreamStart len 17.
-        (0x83, [vec![1, 0x68, 0x40, 17], vec![0; 16]].concat(), "len"),
-        (0x84, vec![1, 0x68, 0x00, 17], "count"),
-        (0x85, vec![0x68, 0x0C, 17, 0x88, 0x13, 0, 0], "len"),
+        (
+            0x83,
+            [vec![1, 0x68, 0x40, 17], vec![0; 16]].concat(),
+            "len",
+            3,
+        ),
+        (0x84, vec![1, 0x68, 0x00, 17], "count", 3),
+        (0x85, vec![0x68, 0x0C, 17, 0x88, 0x13, 0, 0], "len", 2),
         // SonarConfigure: enabled = 2.
-        (0x87, vec![2, 60, 0, 0x70, 0x94, 0, 0], "enabled"),
-        // MotorSet: undefined mode 3 for motor 1.
-        (0x8A, vec![1, 0, 0, 3, 0, 0, 0, 0, 0], "mode"),
+        (0x87, vec![2, 60, 0, 0x70, 0x94, 0, 0], "enabled", 0),
+        // MotorSet: undefined mode 3 for motor 1, and for motor 2.
+        (0x8A, vec![1, 0, 0, 3, 0, 0, 0, 0, 0], "motor[1].mode", 3),
+        (0x8A, vec![1, 0, 0, 1, 0, 0, 7, 0, 0], "motor[2].mode", 6),
     ];
     let after = Frame::new(1, 2, HelloRequest);
-    for (code, payload, field) in cases {
+    for (code, payload, field, offset) in cases {
         let ty = MessageType::from_code(code).unwrap();
         assert_eq!(payload.len(), ty.payload_len(), "{ty:?} test payload");
         let mut stream = delimit(&raw_frame(PROTOCOL_VERSION, code, 3, 0, &payload));
@@ -220,15 +246,69 @@ fn impossible_field_values_are_rejected() {
                 Err(DecodeError::InvalidField {
                     msg_type: ty,
                     seq: 3,
-                    field
+                    field,
+                    offset,
                 }),
                 Ok(after)
             ]
         );
         assert_eq!(decoder.stats().invalid_field, 1);
+        // PROTOCOL.md section 5, version 2: an invalid field has its own code and its offset.
+        let nack = results[0].unwrap_err().to_nack();
         assert_eq!(
-            results[0].unwrap_err().to_nack().code,
-            NackCode::BadArgument
+            (nack.ref_type, nack.ref_seq, nack.code, nack.detail),
+            (code, 3, NackCode::InvalidField, offset),
+            "{ty:?}"
         );
     }
+}
+
+/// Every single-byte value at every payload offset of every type: a rejection as an invalid
+/// field always names a field in the offset table, and that field covers the changed byte.
+#[test]
+fn every_invalid_field_rejection_names_the_changed_bytes_offset() {
+    let mut rejections = 0;
+    let mut types = Vec::new();
+    for frame in representative_frames() {
+        let ty = frame.msg_type();
+        if types.contains(&ty) {
+            continue;
+        }
+        types.push(ty);
+        // A valid payload of this type, changed one byte at a time.
+        let mut raw = [0u8; MAX_RAW_FRAME_LEN];
+        let n = encode_raw(&frame, &mut raw).unwrap();
+        let base = raw[HEADER_LEN..n - CRC_LEN].to_vec();
+        for at in 0..ty.payload_len() {
+            for v in 0..=255u8 {
+                let mut payload = base.clone();
+                payload[at] = v;
+                let raw = raw_frame(PROTOCOL_VERSION, ty.code(), 9, 0, &payload);
+                match decode_raw(&raw) {
+                    Err(DecodeError::InvalidField { field, offset, .. }) => {
+                        rejections += 1;
+                        assert_eq!(
+                            ty.field_offset(field),
+                            Some(offset),
+                            "{ty:?} `{field}` is not in the offset table"
+                        );
+                        // u8 fields are the byte itself; the Status currents are u16.
+                        // Clearing Status's CURRENT_VALID flag (offset 2) makes the currents
+                        // the offending fields.
+                        let current = field.starts_with("motor_current_ma");
+                        let width = if current { 2 } else { 1 };
+                        assert!(
+                            (usize::from(offset)..usize::from(offset) + width).contains(&at)
+                                || (current && at == 2),
+                            "{ty:?} byte {at} = {v} rejected as `{field}` at offset {offset}"
+                        );
+                    }
+                    Err(e) => panic!("{ty:?} byte {at} = {v}: {e}"),
+                    Ok(_) => {}
+                }
+            }
+        }
+    }
+    assert_eq!(types.len(), MessageType::ALL.len(), "every type tried");
+    assert!(rejections > 1000, "{rejections} rejections");
 }

@@ -347,10 +347,12 @@ impl Payload for MotorSet {
     }
 
     fn read(r: &mut Reader<'_>) -> Result<Self, &'static str> {
+        // One name per motor, so that a rejection names the offending byte.
+        const MODE: [&str; 3] = ["motor[0].mode", "motor[1].mode", "motor[2].mode"];
         let mut motors = [MotorCommand::COAST; 3];
-        for m in motors.iter_mut() {
+        for (m, name) in motors.iter_mut().zip(MODE) {
             *m = MotorCommand {
-                mode: MotorMode::from_code(r.u8()).ok_or("mode")?,
+                mode: MotorMode::from_code(r.u8()).ok_or(name)?,
                 duty: r.i16(),
             };
         }

@@ -145,10 +145,16 @@ impl Payload for Status {
         let currents = [r.u16(), r.u16(), r.u16()];
         let motor_current_ma = if flags & Self::FLAG_CURRENT_VALID != 0 {
             Some(currents)
-        } else if currents == [0; 3] {
-            None
         } else {
-            return Err("motor_current_ma");
+            const NAME: [&str; 3] = [
+                "motor_current_ma[0]",
+                "motor_current_ma[1]",
+                "motor_current_ma[2]",
+            ];
+            if let Some(i) = currents.iter().position(|&c| c != 0) {
+                return Err(NAME[i]);
+            }
+            None
         };
         Ok(Self {
             battery_mv,
@@ -176,6 +182,10 @@ wire_enum! {
         BadVersion = 6,
         /// 7: the COBS block structure is malformed, or the frame is oversize.
         BadFraming = 7,
+        /// 8: a field holds a value it can never take (an undefined enum code, a `len`/`count`
+        /// above 16, a 0/1 byte other than 0 or 1); `detail` = payload offset of the field
+        /// (protocol version 2).
+        InvalidField = 8,
     }
 }
 
@@ -193,7 +203,8 @@ pub struct Nack {
     /// Offset 3, u8: why it was rejected.
     pub code: NackCode,
     /// Offset 4, u8: code-specific detail: payload offset of the bad field for
-    /// [`NackCode::BadArgument`], the received version for [`NackCode::BadVersion`], else 0.
+    /// [`NackCode::BadArgument`] and [`NackCode::InvalidField`] (never unknown), the received
+    /// version for [`NackCode::BadVersion`], else 0.
     pub detail: u8,
 }
 

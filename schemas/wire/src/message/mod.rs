@@ -228,6 +228,35 @@ impl MessageType {
     }
 }
 
+impl MessageType {
+    /// Payload offset of the field a decoder names when it rejects a frame of this type as
+    /// holding an invalid value (the names [`DecodeError::InvalidField`](crate::DecodeError)
+    /// carries); `None` for a name this type never reports. The MCU sends it as the `detail` of
+    /// a `Nack` `InvalidField` (PROTOCOL.md section 5).
+    pub fn field_offset(self, field: &str) -> Option<u8> {
+        let offset = match (self, field) {
+            (Self::Status, "status_flags") => 2,
+            (Self::Status, "motor_current_ma[0]") => 3,
+            (Self::Status, "motor_current_ma[1]") => 5,
+            (Self::Status, "motor_current_ma[2]") => 7,
+            (Self::Nack, "code") => 3,
+            (Self::I2cReadReply, "status") => 1,
+            (Self::I2cReadReply, "len") => 2,
+            (Self::I2cWriteReply, "status") => 1,
+            (Self::SonarEcho, "status") => 8,
+            (Self::I2cWrite, "len") => 3,
+            (Self::I2cRead, "count") => 3,
+            (Self::ImuStreamStart, "len") => 2,
+            (Self::SonarConfigure, "enabled") => 0,
+            (Self::MotorSet, "motor[0].mode") => 0,
+            (Self::MotorSet, "motor[1].mode") => 3,
+            (Self::MotorSet, "motor[2].mode") => 6,
+            _ => return None,
+        };
+        Some(offset)
+    }
+}
+
 impl Message {
     /// Fixed payload length of this message in bytes.
     pub const fn payload_len(&self) -> usize {
