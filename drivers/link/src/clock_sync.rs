@@ -42,18 +42,35 @@ struct Bound {
 }
 
 /// host = host_ref + slope · (mcu − mcu_ref).
+///
+/// In i128: the MCU's stamps are outside values (firmware pushing its clock forward, a forged
+/// frame), and the extended MCU time spans the whole u64 ns range, so the offset from a host
+/// time to it does not fit an i64 (an i64 sum of a saturated cast overflowed, a panic in debug
+/// and a time in the past in release). Only what leaves the mapping is clamped.
 #[derive(Debug, Clone, Copy)]
 struct Mapping {
     mcu_ref_ns: u64,
-    host_ref_ns: i64,
+    host_ref_ns: i128,
     slope: f64,
 }
 
 impl Mapping {
-    fn host_ns(&self, mcu_ns: u64) -> i64 {
+    fn host_ns(&self, mcu_ns: u64) -> i128 {
         let d = i128::from(mcu_ns) - i128::from(self.mcu_ref_ns);
-        self.host_ref_ns + (d as f64 * self.slope).round() as i64
+        // |d| < 2⁶⁴ and the slope is within 2 % of 1: the cast is exact to the f64's
+        // precision, and the sum stays far inside i128.
+        self.host_ref_ns + (d as f64 * self.slope).round() as i128
     }
+
+    /// Moves the mapping earlier by `late` (> 0), ns.
+    fn lower(&mut self, late: i128) {
+        self.host_ref_ns -= late;
+    }
+}
+
+/// An i128 time clamped into i64, ns.
+fn clamp_i64(v: i128) -> i64 {
+    i64::try_from(v).unwrap_or(if v < 0 { i64::MIN } else { i64::MAX })
 }
 
 /// The result of one heartbeat round trip.
@@ -179,14 +196,14 @@ impl ClockSync {
             None => {
                 self.map = Some(Mapping {
                     mcu_ref_ns: mcu_ns,
-                    host_ref_ns: bound.host_ns,
+                    host_ref_ns: i128::from(bound.host_ns),
                     slope: 1.0,
                 });
             }
             Some(map) => {
-                let late = map.host_ns(mcu_ns) - bound.host_ns;
+                let late = map.host_ns(mcu_ns) - i128::from(bound.host_ns);
                 if late > 0 {
-                    map.host_ref_ns -= late;
+                    map.lower(late);
                 }
             }
         }
@@ -220,8 +237,12 @@ impl ClockSync {
         let turnaround = m3.checked_sub(m2)?;
         let ser_out = to_i64(self.line_time_ns(out_bytes));
         let ser_back = to_i64(self.line_time_ns(MessageType::HeartbeatReply.wire_len()));
-        let delay = to_i64(rtt) - to_i64(turnaround) - ser_out - ser_back;
-        let host_mid = (i128::from(t1) + i128::from(rx_ns) + i128::from(ser_out - ser_back)) / 2;
+        let delay = to_i64(rtt)
+            .saturating_sub(to_i64(turnaround))
+            .saturating_sub(ser_out)
+            .saturating_sub(ser_back);
+        let host_mid =
+            (i128::from(t1) + i128::from(rx_ns) + i128::from(ser_out) - i128::from(ser_back)) / 2;
         let sample = Sample {
             mcu_ns: m2 / 2 + m3 / 2,
             host_ns: i64::try_from(host_mid).ok()?,
@@ -284,7 +305,7 @@ impl ClockSync {
         match (self.map, self.clock.latest_us()) {
             (Some(map), Some(us)) => {
                 let mcu_ns = us.saturating_mul(1000);
-                map.host_ns(mcu_ns) - to_i64(mcu_ns)
+                clamp_i64(map.host_ns(mcu_ns) - i128::from(mcu_ns))
             }
             _ => 0,
         }
@@ -300,14 +321,17 @@ impl ClockSync {
     }
 
     fn map_ns(&self, mcu_ns: u64) -> u64 {
-        self.map
-            .map_or(0, |m| u64::try_from(m.host_ns(mcu_ns)).unwrap_or(0))
+        self.map.map_or(0, |m| {
+            u64::try_from(m.host_ns(mcu_ns).max(0)).unwrap_or(u64::MAX)
+        })
     }
 
     /// Keeps the tightest bound (least slack against the current mapping) per bucket.
     fn note_bound(&mut self, b: Bound) {
         let slack = |x: &Bound, map: &Option<Mapping>| {
-            map.map_or(x.host_ns, |m| x.host_ns - m.host_ns(x.mcu_ns))
+            map.map_or(i128::from(x.host_ns), |m| {
+                i128::from(x.host_ns) - m.host_ns(x.mcu_ns)
+            })
         };
         match self.bucket {
             Some(cur) if cur.mcu_ns / BOUND_BUCKET_NS == b.mcu_ns / BOUND_BUCKET_NS => {
@@ -331,7 +355,7 @@ impl ClockSync {
         let x0 = newest.mcu_ns;
         let y0 = newest.host_ns;
         let dx = |s: &Sample| (i128::from(s.mcu_ns) - i128::from(x0)) as f64;
-        let dy = |s: &Sample| (s.host_ns - y0) as f64;
+        let dy = |s: &Sample| (i128::from(s.host_ns) - i128::from(y0)) as f64;
         let (mut sw, mut sx, mut sy) = (0.0f64, 0.0f64, 0.0f64);
         for s in self.windowed(&newest) {
             let w = weight(s);
@@ -361,18 +385,18 @@ impl ClockSync {
         };
         let mut map = Mapping {
             mcu_ref_ns: x0,
-            host_ref_ns: y0 + (my - slope * mx).round() as i64,
+            host_ref_ns: i128::from(y0) + (my - slope * mx).round() as i128,
             slope,
         };
         // One-way bounds: no frame may map after its arrival.
         let late = self.bounds[..self.n_bounds]
             .iter()
             .chain(self.bucket.iter())
-            .map(|b| map.host_ns(b.mcu_ns) - b.host_ns)
+            .map(|b| map.host_ns(b.mcu_ns) - i128::from(b.host_ns))
             .max()
             .unwrap_or(0);
         if late > 0 {
-            map.host_ref_ns -= late;
+            map.lower(late);
         }
         self.map = Some(map);
     }
@@ -402,7 +426,7 @@ fn weight(s: &Sample) -> f64 {
 }
 
 fn in_window(s: &Sample, newest: &Sample) -> bool {
-    newest.host_ns - s.host_ns <= to_i64(MAX_SAMPLE_AGE_NS)
+    newest.host_ns.saturating_sub(s.host_ns) <= to_i64(MAX_SAMPLE_AGE_NS)
 }
 
 fn to_i64(v: u64) -> i64 {
@@ -750,6 +774,94 @@ pub(crate) mod tests {
         assert_eq!(rt.rtt_ns, 1_000_000);
         assert_eq!(rt.delay_ns, 1_000_000 - 100_000 - 270_000 - 350_000);
         assert!(cs.is_synced());
+    }
+
+    /// Largest forward step one stamp can make (the extension takes the nearest value mod
+    /// 2³², so a stamp half the wrap ahead is read as ahead), µs.
+    const MAX_FORWARD_US: u32 = (1 << 31) - 1;
+
+    #[test]
+    fn an_mcu_pushing_its_stamps_forward_saturates_at_the_u64_limit() {
+        // The MCU's stamps are outside values: firmware gone wrong (or a forged link) jumps
+        // them half a wrap (35 min) ahead on every frame until its extended clock, in ns,
+        // passes u64::MAX (1.8e19 ns: 8.6 million frames). The host's clock barely moves.
+        // Before: the mapping's i64 sum overflowed (a panic in debug, a wrap to a time in the
+        // past in release).
+        let mut cs = ClockSync::new(1_000_000);
+        let mut stamp = 0u32;
+        let mut rx = 1_000_000_000u64;
+        let mut last_host = 0u64;
+        let frames = (u64::MAX / 1000 / u64::from(MAX_FORWARD_US)) + 10;
+        for k in 0..frames {
+            stamp = stamp.wrapping_add(MAX_FORWARD_US);
+            rx += 1_000;
+            let host = cs.on_frame(stamp, rx);
+            // One-way bound: never mapped after its arrival; time never runs back.
+            assert!(host <= rx, "frame {k}: {host} after its arrival {rx}");
+            assert!(host >= last_host, "frame {k}: {host} before {last_host}");
+            last_host = host;
+            // Heartbeats keep coming: each refit maps the ring's older bounds, ever further
+            // behind the newest stamp.
+            if k % 50_000 == 0 {
+                let reply = HeartbeatReply {
+                    id: k as u32,
+                    host_time_us: (rx - 800_000) / 1000,
+                    mcu_rx_time_us: stamp,
+                    mcu_tx_time_us: stamp,
+                };
+                let _ = cs.on_heartbeat_reply(&reply, rx, 27);
+            }
+        }
+        assert_eq!(
+            cs.latest_mcu_us().map(|us| us.saturating_mul(1000)),
+            Some(u64::MAX)
+        );
+        // Every derived figure stays defined at the limit.
+        let _ = cs.offset_ns();
+        assert!(cs.drift_ppb().is_finite());
+        assert!(cs.host_ns(stamp) <= rx);
+        // A heartbeat reply stamped at the limit goes through the fit without overflow.
+        let t1_us = (rx + 1_000) / 1000;
+        let reply = HeartbeatReply {
+            id: 1,
+            host_time_us: t1_us,
+            mcu_rx_time_us: stamp,
+            mcu_tx_time_us: stamp,
+        };
+        cs.on_frame(stamp, t1_us * 1000 + 500_000);
+        let _ = cs.on_heartbeat_reply(&reply, t1_us * 1000 + 500_000, 27);
+        assert!(cs.host_ns(stamp) <= t1_us * 1000 + 500_000);
+    }
+
+    #[test]
+    fn host_times_at_the_i64_limit_do_not_overflow_the_mapping() {
+        // Host stamps are u64 ns, the mapping i64: a host time beyond i64::MAX saturates, and
+        // an MCU clock pushed forward from there must not take the sum past the limit.
+        let mut cs = ClockSync::new(1_000_000);
+        let mut rx = i64::MAX as u64 - 3_000_000_000_000;
+        let mut stamp = 5u32;
+        let mut last_host = 0u64;
+        for k in 0..20 {
+            stamp = stamp.wrapping_add(MAX_FORWARD_US);
+            rx = rx.saturating_add(1_000_000_000_000);
+            let host = cs.on_frame(stamp, rx);
+            assert!(host <= rx, "frame {k}: {host} after its arrival {rx}");
+            assert!(host >= last_host, "frame {k}: {host} before {last_host}");
+            last_host = host;
+            let _ = cs.offset_ns();
+        }
+        // And back down: an MCU stamp far behind the mapping's reference (a stamp from
+        // before a wrap the host never saw) maps to a finite, earlier time.
+        let before = cs.host_ns(stamp.wrapping_sub(MAX_FORWARD_US));
+        assert!(before <= last_host);
+        let reply = HeartbeatReply {
+            id: 2,
+            host_time_us: rx / 1000,
+            mcu_rx_time_us: stamp,
+            mcu_tx_time_us: stamp,
+        };
+        let _ = cs.on_heartbeat_reply(&reply, rx / 1000 * 1000 + 400_000, 27);
+        let _ = cs.offset_ns();
     }
 
     proptest::proptest! {
