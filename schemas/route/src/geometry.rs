@@ -156,7 +156,9 @@ impl RouteMap {
             };
             match &seg.kind {
                 SegmentKind::Straight(st) => {
-                    if let Some(&x) = st.obstacles_at_m.iter().find(|&&x| x >= local) {
+                    // Ascending: a binary search, the range table asks at every grid point.
+                    let k = st.obstacles_at_m.partition_point(|&x| x < local);
+                    if let Some(&x) = st.obstacles_at_m.get(k) {
                         return within(best.min(d + x - local));
                     }
                     d += st.length_m - local;

@@ -17,6 +17,31 @@ pub const MIN_DIAMETER_M: f64 = 0.2286;
 pub const MAX_DIAMETER_M: f64 = 0.508;
 /// Largest accepted flow speed, m/s (a sanity bound: water mains run below about 3 m/s).
 pub const MAX_FLOW_M_S: f64 = 5.0;
+/// Longest straight, m (10 km): no pipe runs farther between two fittings than a whole
+/// mission goes (see [`MAX_ROUTE_LENGTH_M`]).
+pub const MAX_STRAIGHT_LENGTH_M: f64 = 10_000.0;
+/// Longest route from A to B along the centreline, m (10 km): two to five times what one
+/// battery charge covers (2–4 km at 0.15–0.3 m/s; `pipebot plan`'s worst case 5.4 km), and the
+/// localizer's range table (at most 2²⁰ points) keeps a grid of 1 cm or finer over it.
+pub const MAX_ROUTE_LENGTH_M: f64 = 10_000.0;
+/// Largest bend centreline radius, m: elbows are 1–1.5 D, pulled bends up to about 40 D
+/// (20 m in a 20 in main); a main laid in a curve by deflecting its joints (3–5° per 6 m pipe)
+/// bends at 70–120 m; 1000 m leaves room for drilled curves.
+pub const MAX_BEND_RADIUS_M: f64 = 1000.0;
+/// Farthest stop before a configuration or B, m: the robot creeps from the mark to the
+/// configuration at the steering speed (0.25 m/s: 10 m is 40 s); the default is 14 in.
+pub const MAX_STOP_DISTANCE_M: f64 = 10.0;
+/// Farthest end cap mapped beyond B, m: the rangefinder sees it only within 4 m; beyond 100 m
+/// it is a note, not geometry.
+pub const MAX_CAP_AFTER_M: f64 = 100.0;
+/// Smallest branch of a tee the robot only passes, m (½ in, a service connection's bore).
+pub const MIN_BRANCH_DIAMETER_M: f64 = 0.0127;
+/// Largest branch of a tee the robot only passes, m (144 in, the largest water mains laid);
+/// a branch the robot travels through is in [`MIN_DIAMETER_M`]…[`MAX_DIAMETER_M`].
+pub const MAX_BRANCH_DIAMETER_M: f64 = 3.6576;
+/// Most obstacles (`obstacles_at_m`) in one straight: one every 10 m along the longest
+/// straight; the localizer's range table looks them up per grid point.
+pub const MAX_OBSTACLES_PER_STRAIGHT: usize = 1000;
 /// Range of the HC-SR04 forward rangefinder, m (data sheet), used by
 /// [`RouteMap::wall_ahead`].
 pub const RANGEFINDER_MAX_RANGE_M: f64 = 4.0;
@@ -68,14 +93,15 @@ pub enum SegmentKind {
 /// A straight length of pipe.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Straight {
-    /// Length along the axis, m (> 0).
+    /// Length along the axis, m (0 < length ≤ [`MAX_STRAIGHT_LENGTH_M`]).
     pub length_m: f64,
     /// Inclination, degrees, positive uphill along the direction of travel (−90…90).
     pub inclination_deg: f64,
     /// Flow speed, m/s, positive along the direction of travel.
     pub flow_m_s: f64,
     /// Known reflectors the forward rangefinder sees (valve bodies, deposits, joint offsets) that
-    /// the robot passes, m from the start of the straight, ascending.
+    /// the robot passes, m from the start of the straight, ascending (at most
+    /// [`MAX_OBSTACLES_PER_STRAIGHT`]).
     pub obstacles_at_m: Vec<f64>,
 }
 
@@ -168,7 +194,7 @@ impl Turn {
 pub struct Bend {
     /// Angle the centreline turns through, degrees, 0 < angle ≤ 180.
     pub angle_deg: f64,
-    /// Centreline radius, m (≥ D/2).
+    /// Centreline radius, m (D/2 ≤ radius ≤ [`MAX_BEND_RADIUS_M`]).
     pub radius_m: f64,
     /// Which way it turns.
     pub turn: Turn,
@@ -255,7 +281,9 @@ pub struct Tee {
     pub entry: TeeEntry,
     /// The way out it takes.
     pub exit: TeeExit,
-    /// Inner diameter of the branch, m (the run's is the segment's `diameter_m`).
+    /// Inner diameter of the branch, m (the run's is the segment's `diameter_m`):
+    /// [`MIN_DIAMETER_M`]…[`MAX_DIAMETER_M`] when the robot travels through it,
+    /// [`MIN_BRANCH_DIAMETER_M`]…[`MAX_BRANCH_DIAMETER_M`] when it only passes it.
     pub branch_diameter_m: f64,
     /// What the robot does there.
     pub action: Action,
@@ -284,7 +312,8 @@ pub struct Action {
     pub dwell_s: f64,
     /// Name of the measurement to take during the dwell (`"water-quality"`, …), if any.
     pub measure: Option<String>,
-    /// Distance before the configuration's start (or before B) at which the robot stops, m.
+    /// Distance before the configuration's start (or before B) at which the robot stops, m
+    /// (0…[`MAX_STOP_DISTANCE_M`]).
     pub stop_distance_m: f64,
 }
 
@@ -301,8 +330,8 @@ impl Default for Action {
 /// The extraction point B, at the end of the last segment.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct End {
-    /// An end cap (closed pipe end the rangefinder sees) this far beyond B, m; `None` when the pipe
-    /// is open beyond B (or unmapped).
+    /// An end cap (closed pipe end the rangefinder sees) this far beyond B, m
+    /// (0…[`MAX_CAP_AFTER_M`]); `None` when the pipe is open beyond B (or unmapped).
     pub cap_after_m: Option<f64>,
     /// Free text from the map.
     pub note: Option<String>,

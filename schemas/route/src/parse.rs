@@ -9,7 +9,9 @@ use crate::error::{Diagnostic, ErrorKind, line_col};
 use crate::load::MAX_SEGMENTS;
 use crate::model::{
     Action, Bend, DEFAULT_MEASURE_DWELL_S, DEFAULT_STOP_DISTANCE_M, End, FORMAT_VERSION, INCH_M,
-    MAX_DIAMETER_M, MAX_DWELL_S, MAX_FLOW_M_S, MIN_DIAMETER_M, RouteMap, Segment, SegmentKind,
+    MAX_BEND_RADIUS_M, MAX_BRANCH_DIAMETER_M, MAX_CAP_AFTER_M, MAX_DIAMETER_M, MAX_DWELL_S,
+    MAX_FLOW_M_S, MAX_OBSTACLES_PER_STRAIGHT, MAX_ROUTE_LENGTH_M, MAX_STOP_DISTANCE_M,
+    MAX_STRAIGHT_LENGTH_M, MIN_BRANCH_DIAMETER_M, MIN_DIAMETER_M, RouteMap, Segment, SegmentKind,
     Side, Straight, Tee, TeeEntry, TeeExit, Turn,
 };
 
@@ -201,7 +203,19 @@ fn levenshtein(a: &str, b: &str) -> usize {
 fn n(x: f64) -> String {
     let a = x.abs();
     if a != 0.0 && !(1e-4..1e7).contains(&a) {
-        return format!("{x:e}");
+        let shortest = format!("{x:e}");
+        if shortest.len() <= 12 {
+            return shortest;
+        }
+        // A computed value (1e308 D × 0.3556 m): 6 significant digits.
+        let rounded = format!("{x:.5e}");
+        return match rounded.split_once('e') {
+            Some((mantissa, exp)) if mantissa.contains('.') => {
+                let mantissa = mantissa.trim_end_matches('0').trim_end_matches('.');
+                format!("{mantissa}e{exp}")
+            }
+            _ => rounded,
+        };
     }
     let plain = format!("{x}");
     if plain.len() <= 10 {
@@ -441,8 +455,12 @@ impl<'t> Parser<'t> {
         } else {
             format!("{} m ({:.1} in)", n(d), d / INCH_M)
         };
+        // Comparisons are written so that a NaN fails them (it cannot reach here: `number`
+        // refuses it, and a finite inch value times INCH_M stays finite).
         if traversed {
-            if d < MIN_DIAMETER_M - DIAMETER_TOLERANCE_M {
+            let above_min = d >= MIN_DIAMETER_M - DIAMETER_TOLERANCE_M;
+            let below_max = d <= MAX_DIAMETER_M + DIAMETER_TOLERANCE_M;
+            if !above_min {
                 self.push(
                     &span,
                     &t.key(key),
@@ -454,7 +472,7 @@ impl<'t> Parser<'t> {
                 );
                 return Field::Bad;
             }
-            if d > MAX_DIAMETER_M + DIAMETER_TOLERANCE_M {
+            if !below_max {
                 self.push(
                     &span,
                     &t.key(key),
@@ -466,13 +484,38 @@ impl<'t> Parser<'t> {
                 );
                 return Field::Bad;
             }
-        } else if !self.ensure(
-            d > 0.0,
-            &span,
-            t.key(key),
-            format!("diameter {given} must be positive"),
-        ) {
-            return Field::Bad;
+        } else {
+            // A branch the robot only passes: any real pipe size, its width being the tee's
+            // length straight on.
+            let ok = (MIN_BRANCH_DIAMETER_M - DIAMETER_TOLERANCE_M
+                ..=MAX_BRANCH_DIAMETER_M + DIAMETER_TOLERANCE_M)
+                .contains(&d);
+            let given = if key == key_in {
+                format!("{} in", n(d / INCH_M))
+            } else {
+                format!("{} m", n(d))
+            };
+            let range = if key == key_in {
+                format!(
+                    "{} <= {key} <= {}",
+                    n(MIN_BRANCH_DIAMETER_M / INCH_M),
+                    n(MAX_BRANCH_DIAMETER_M / INCH_M)
+                )
+            } else {
+                format!(
+                    "{MIN_BRANCH_DIAMETER_M} <= {key} <= {MAX_BRANCH_DIAMETER_M} ({}–{} in)",
+                    n(MIN_BRANCH_DIAMETER_M / INCH_M),
+                    n(MAX_BRANCH_DIAMETER_M / INCH_M)
+                )
+            };
+            if !self.ensure(
+                ok,
+                &span,
+                t.key(key),
+                format!("branch diameter {given} out of range, expected {range}"),
+            ) {
+                return Field::Bad;
+            }
         }
         Field::Got(d, span)
     }
@@ -623,6 +666,11 @@ impl<'t> Parser<'t> {
         }
         let parsed: Vec<Parsed> = parsed.into_iter().collect::<Option<_>>()?;
         let map = build(name?, note, diameter?, parsed.iter(), end?);
+        // Every arc length within the route's limit (and so finite) before anything is
+        // computed from them.
+        if !self.check_length(&map, &parsed) {
+            return None;
+        }
         self.check_stops(&map, &parsed, end_span);
         Some(map)
     }
@@ -683,11 +731,12 @@ impl<'t> Parser<'t> {
         let length = self.required_number(t, "length_m", "the straight's length in metres");
         let length = length.and_then(|(l, span)| {
             self.ensure(
-                l > 0.0,
+                l > 0.0 && l <= MAX_STRAIGHT_LENGTH_M,
                 &span,
                 t.key("length_m"),
                 format!(
-                    "straight length {} m out of range, expected length_m > 0",
+                    "straight length {} m out of range, expected 0 < length_m <= \
+                     {MAX_STRAIGHT_LENGTH_M}",
                     n(l)
                 ),
             )
@@ -749,6 +798,19 @@ impl<'t> Parser<'t> {
             );
             return None;
         };
+        if items.len() > MAX_OBSTACLES_PER_STRAIGHT {
+            // Before any is looked at, like the segments.
+            self.push(
+                &v.span(),
+                &t.key(key),
+                ErrorKind::OutOfRange,
+                format!(
+                    "{} obstacles, at most {MAX_OBSTACLES_PER_STRAIGHT} are accepted per straight",
+                    items.len()
+                ),
+            );
+            return None;
+        }
         let mut out = Vec::with_capacity(items.len());
         let mut ok = true;
         for (j, item) in items.iter().enumerate() {
@@ -844,19 +906,47 @@ impl<'t> Parser<'t> {
             (Field::Absent, Field::Got(r, span)) => diameter.map(|d| (r * d, span, "radius_d", r)),
         };
         let radius = radius.and_then(|(r, span, key, given)| {
-            let unit = if key == "radius_d" { "D" } else { "m" };
+            let in_d = key == "radius_d";
+            let ok = if in_d {
+                given > 0.0
+            } else {
+                given > 0.0 && given <= MAX_BEND_RADIUS_M
+            };
+            let range = if in_d {
+                "radius_d > 0".to_owned()
+            } else {
+                format!("0 < radius_m <= {MAX_BEND_RADIUS_M}")
+            };
+            let unit = if in_d { "D" } else { "m" };
             if !self.ensure(
-                given > 0.0,
+                ok,
                 &span,
                 t.key(key),
                 format!(
-                    "bend radius {} {unit} out of range, expected {key} > 0",
+                    "bend radius {} {unit} out of range, expected {range}",
                     n(given)
                 ),
             ) {
                 return None;
             }
             let d = diameter?;
+            if in_d
+                && !self.ensure(
+                    r <= MAX_BEND_RADIUS_M,
+                    &span,
+                    t.key(key),
+                    format!(
+                        "bend radius {} D ({} m) out of range, expected radius_d × diameter <= \
+                         {MAX_BEND_RADIUS_M} m ({:.1} D in this {} m pipe)",
+                        n(given),
+                        n(r),
+                        MAX_BEND_RADIUS_M / d,
+                        n(d)
+                    ),
+                )
+            {
+                return None;
+            }
             self.ensure(
                 r >= d / 2.0 - LENGTH_TOLERANCE_M,
                 &span,
@@ -1101,11 +1191,12 @@ impl<'t> Parser<'t> {
             )
             .and_then(|(x, span)| {
                 self.ensure(
-                    x >= 0.0,
+                    (0.0..=MAX_STOP_DISTANCE_M).contains(&x),
                     &span,
                     t.key("stop_distance_m"),
                     format!(
-                        "stop distance {} m out of range, expected stop_distance_m >= 0",
+                        "stop distance {} m out of range, expected 0 <= stop_distance_m <= \
+                         {MAX_STOP_DISTANCE_M}",
                         n(x)
                     ),
                 )
@@ -1126,11 +1217,12 @@ impl<'t> Parser<'t> {
             Field::Bad => None,
             Field::Got(x, span) => self
                 .ensure(
-                    x >= 0.0,
+                    (0.0..=MAX_CAP_AFTER_M).contains(&x),
                     &span,
                     t.key("cap_after_m"),
                     format!(
-                        "end cap distance {} m out of range, expected cap_after_m >= 0",
+                        "end cap distance {} m out of range, expected 0 <= cap_after_m <= \
+                         {MAX_CAP_AFTER_M}",
                         n(x)
                     ),
                 )
@@ -1142,6 +1234,28 @@ impl<'t> Parser<'t> {
             note,
             action: action?,
         })
+    }
+
+    /// The route's length along the centreline within [`MAX_ROUTE_LENGTH_M`]: refused at the
+    /// first segment whose end lies beyond it; false then.
+    fn check_length(&mut self, map: &RouteMap, parsed: &[Parsed]) -> bool {
+        let Some(i) = map.segments().iter().position(|s| {
+            !(s.start_m >= 0.0 && s.end_m >= s.start_m && s.end_m <= MAX_ROUTE_LENGTH_M)
+        }) else {
+            return true;
+        };
+        let span = parsed.get(i).map_or(0..0, |p| p.span.clone());
+        let reach = map.segments()[i].end_m;
+        self.push(
+            &span,
+            &format!("segment[{i}]"),
+            ErrorKind::OutOfRange,
+            format!(
+                "the route reaches {reach:.2} m at the end of this segment, more than the \
+                 {MAX_ROUTE_LENGTH_M} m a route may have"
+            ),
+        );
+        false
     }
 
     /// Every configuration, and B, must leave room to stop before it: its stop point must not
@@ -1156,7 +1270,9 @@ impl<'t> Parser<'t> {
         for c in map.configurations() {
             let gap = c.start_m() - prev_end;
             let stop = c.action().stop_distance_m;
-            if gap < stop - LENGTH_TOLERANCE_M {
+            // Written so that a NaN gap fails (it once passed as inf − inf).
+            let room = gap >= stop - LENGTH_TOLERANCE_M;
+            if !room {
                 let span = parsed.get(c.segment_index).map_or(0..0, |p| p.span.clone());
                 let after = describe(&prev);
                 let fix = if prev.is_some() {
@@ -1183,7 +1299,8 @@ impl<'t> Parser<'t> {
         }
         let gap = map.total_length_m() - prev_end;
         let stop = map.end().action.stop_distance_m;
-        if gap < stop - LENGTH_TOLERANCE_M {
+        let room = gap >= stop - LENGTH_TOLERANCE_M;
+        if !room {
             let span = end_span
                 .or_else(|| parsed.last().map(|p| p.span.clone()))
                 .unwrap_or(0..0);

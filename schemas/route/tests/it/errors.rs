@@ -384,7 +384,7 @@ fn lengths_must_be_positive() {
             "segment[4].length_m",
             line_of(&text, bad),
         );
-        assert!(msg.contains("expected length_m > 0"), "{msg}");
+        assert!(msg.contains("expected 0 < length_m <= 10000"), "{msg}");
     }
     let text = edit("length_m = 1.0", "length_m = nan");
     expect(

@@ -1,7 +1,11 @@
 //! Never panic: mutated versions of the shipped maps and of hand-written fragments go through
 //! the parser, the writer and the geometry helpers.
 
-use pipebot_route::{RANGEFINDER_MAX_RANGE_M, RouteMap};
+use pipebot_route::{
+    MAX_BEND_RADIUS_M, MAX_BRANCH_DIAMETER_M, MAX_CAP_AFTER_M, MAX_DIAMETER_M, MAX_DWELL_S,
+    MAX_OBSTACLES_PER_STRAIGHT, MAX_ROUTE_LENGTH_M, MAX_STOP_DISTANCE_M, MAX_STRAIGHT_LENGTH_M,
+    MIN_BRANCH_DIAMETER_M, MIN_DIAMETER_M, RANGEFINDER_MAX_RANGE_M, RouteMap, SegmentKind,
+};
 
 /// xorshift64*: deterministic, no dependency.
 struct Rng(u64);
@@ -58,6 +62,16 @@ const SNIPPETS: &[&str] = &[
     "exit = \"straight\"",
     "length_m = 1e-9",
     "length_m = 1e300",
+    "length_m = 1e308",
+    "length_m = 9999",
+    "radius_m = 1e308",
+    "radius_d = 1e308",
+    "radius_m = 1000",
+    "stop_distance_m = 1e308",
+    "stop_distance_m = 10",
+    "branch_diameter_m = 1e308",
+    "branch_diameter_m = 3.6",
+    "cap_after_m = 100",
     "stop_distance_m = 0",
     "dwell_s = 3600",
     "cap_after_m = 1e308",
@@ -75,11 +89,68 @@ const SNIPPETS: &[&str] = &[
     "\"\"\"",
 ];
 
+/// Values a number in a map is swapped for: huge and tiny finite ones, and each bound and
+/// just beyond it.
+const EXTREMES: &[&str] = &[
+    "1e308",
+    "-1e308",
+    "1.7976931348623157e308",
+    "1e-308",
+    "5e-324",
+    "1e300",
+    "1e20",
+    "0",
+    "-0.0",
+    "180",
+    "180.0001",
+    "1000",
+    "1000.001",
+    "10000",
+    "10000.5",
+    "9999",
+    "3600",
+    "3601",
+    "10",
+    "10.001",
+    "100",
+    "100.5",
+    "3.6576",
+    "3.7",
+    "0.0127",
+    "0.012",
+];
+
+/// Replaces the number after the `n`-th `= ` (counted from a random start) with an extreme.
+fn swap_number(rng: &mut Rng, chars: &mut Vec<char>) {
+    let text: String = chars.iter().collect();
+    let starts: Vec<usize> = text
+        .match_indices("= ")
+        .map(|(i, _)| i + 2)
+        .filter(|&i| {
+            text[i..]
+                .chars()
+                .next()
+                .is_some_and(|c| c.is_ascii_digit() || c == '-')
+        })
+        .collect();
+    if starts.is_empty() {
+        return;
+    }
+    let at = starts[rng.below(starts.len())];
+    let len = text[at..]
+        .find(|c: char| !(c.is_ascii_alphanumeric() || matches!(c, '.' | '-' | '+' | '_')))
+        .unwrap_or(text.len() - at);
+    let value = EXTREMES[rng.below(EXTREMES.len())];
+    let out = format!("{}{value}{}", &text[..at], &text[at + len..]);
+    *chars = out.chars().collect();
+}
+
 fn mutate(rng: &mut Rng, text: &str) -> String {
     let mut chars: Vec<char> = text.chars().collect();
     for _ in 0..=rng.below(4) {
         let at = rng.below(chars.len() + 1);
-        match rng.below(6) {
+        match rng.below(8) {
+            6 | 7 => swap_number(rng, &mut chars),
             0 => {
                 let end = (at + rng.below(12)).min(chars.len());
                 chars.drain(at..end);
@@ -112,9 +183,63 @@ fn mutate(rng: &mut Rng, text: &str) -> String {
     chars.into_iter().collect()
 }
 
+/// What the parser promises of every map it accepts: each value within its documented range,
+/// every derived arc length finite and within the route limit, and room to stop before each
+/// configuration and B (the check a NaN gap once passed).
+fn assert_within_bounds(map: &RouteMap) {
+    let total = map.total_length_m();
+    assert!(total > 0.0 && total <= MAX_ROUTE_LENGTH_M, "total {total}");
+    let mut prev_end = 0.0;
+    for (i, seg) in map.segments().iter().enumerate() {
+        assert!(
+            seg.start_m >= prev_end && seg.end_m >= seg.start_m && seg.end_m <= total,
+            "segment {i}: {seg:?}"
+        );
+        prev_end = seg.end_m;
+        assert!((MIN_DIAMETER_M - 1e-9..=MAX_DIAMETER_M + 1e-9).contains(&seg.diameter_m));
+        match &seg.kind {
+            SegmentKind::Straight(st) => {
+                assert!(
+                    st.length_m > 0.0 && st.length_m <= MAX_STRAIGHT_LENGTH_M,
+                    "{st:?}"
+                );
+                assert!(st.obstacles_at_m.len() <= MAX_OBSTACLES_PER_STRAIGHT);
+            }
+            SegmentKind::Bend(b) => {
+                assert!(b.radius_m > 0.0 && b.radius_m <= MAX_BEND_RADIUS_M, "{b:?}");
+                assert!(b.angle_deg > 0.0 && b.angle_deg <= 180.0, "{b:?}");
+            }
+            SegmentKind::Tee(t) => assert!(
+                (MIN_BRANCH_DIAMETER_M - 1e-9..=MAX_BRANCH_DIAMETER_M + 1e-9)
+                    .contains(&t.branch_diameter_m),
+                "{t:?}"
+            ),
+        }
+        if let Some(a) = seg.action() {
+            assert!(
+                (0.0..=MAX_STOP_DISTANCE_M).contains(&a.stop_distance_m),
+                "{a:?}"
+            );
+            assert!((0.0..=MAX_DWELL_S).contains(&a.dwell_s), "{a:?}");
+        }
+    }
+    let mut prev_end = 0.0;
+    for c in map.configurations() {
+        assert!(c.stop_at_m() >= prev_end - 1e-6, "{c:?}");
+        prev_end = c.end_m();
+    }
+    assert!(map.end_stop_at_m() >= prev_end - 1e-6);
+    let end = map.end();
+    assert!((0.0..=MAX_STOP_DISTANCE_M).contains(&end.action.stop_distance_m));
+    if let Some(cap) = end.cap_after_m {
+        assert!((0.0..=MAX_CAP_AFTER_M).contains(&cap), "cap {cap}");
+    }
+}
+
 fn exercise(map: &RouteMap, rng: &mut Rng) {
     let total = map.total_length_m();
     assert!(total.is_finite() && total > 0.0);
+    assert_within_bounds(map);
     // Round trip holds for every valid map, not only the shipped ones.
     let written = map.to_toml_string();
     let again = RouteMap::from_toml_str(&written, "rewritten")

@@ -1,5 +1,6 @@
 //! Integration tests of the route-map format: examples, errors, geometry, robustness.
 
+mod bounds;
 mod errors;
 mod examples;
 mod fuzz;
