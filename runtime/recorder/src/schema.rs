@@ -1,21 +1,37 @@
-//! The JSON Schema of a topic's messages, derived from the message type itself.
+//! The JSON Schema of a topic's messages, generated from the message type's layout
+//! description (`pipebot_msgs::layout`).
 //!
-//! The schema is generated from serde's JSON of the type's default sample rather than
-//! written by hand or derived with another macro crate: it then describes exactly what the
-//! recorder writes (the same `serde_json` output `pipebot echo --json` prints), it cannot
-//! drift from the layout, and the message crate needs no extra dependency. The default
-//! sample tells integers (`0`) from floats (`0.0`) and gives every array its length. Only
-//! single `type` keywords are used (no `["number", "null"]` unions), which every JSON-schema
-//! consumer, Foxglove included, understands; a non-finite float (a rangefinder's NaN without
-//! an echo) is written by serde_json as `null`, which the field descriptions say.
+//! That description is built by the compiler from the Rust struct (each field's kind comes
+//! from its type) and checked by pipebot-msgs' tests against serde's field list, so the
+//! schema names every field serde writes, with the kind serde writes it as, and a new field
+//! or message cannot be left out. The mapping, from what `serde_json` does with each kind:
+//!
+//! * every `f32`/`f64` is `"type": ["number", "null"]`: serde_json writes NaN and ±infinity
+//!   as `null`, and any float on the bus can be one (NaN by design: a rangefinder's `range_m`
+//!   without an echo, a `hold_arc_length_m` that means "where phase 1 began"; or a value not
+//!   yet known, or written by another process on the topic). Whether `null` was NaN or which
+//!   infinity is not recorded;
+//! * integers are `"integer"` within their Rust type's range, never `null`;
+//! * an enumeration code is its variant's name, or the bare number for a code this build does
+//!   not know (as `pipebot echo --json` prints it);
+//! * a fixed string is a string of at most its capacity;
+//! * arrays have their exact length; objects list every field as required and no others.
 
 use pipebot_msgs::BusMessage;
+use pipebot_msgs::layout::{self, CodeLayout, Kind, Prim, StructLayout};
 use serde_json::{Map, Value, json};
 
 /// The JSON Schema (draft 2020-12) of `T`'s JSON encoding, titled with its type name.
 pub fn json_schema<T: BusMessage>() -> Value {
-    let sample = serde_json::to_value(T::default()).unwrap_or(Value::Null);
-    let mut schema = of_value(&sample);
+    let described = layout::structs()
+        .into_iter()
+        .find(|s| s.type_name == Some(T::TYPE_NAME));
+    let mut schema = match &described {
+        Some(s) => of_struct(s),
+        // Not reached for a topic (pipebot-msgs' tests describe every topic's payload): a
+        // schema that accepts any object rather than one that rejects what is written.
+        None => json!({ "type": "object" }),
+    };
     if let Value::Object(m) = &mut schema {
         m.insert(
             "$schema".into(),
@@ -26,7 +42,7 @@ pub fn json_schema<T: BusMessage>() -> Value {
             "description".into(),
             json!(format!(
                 "{} as JSON (serde_json); header.stamp_ns is host CLOCK_MONOTONIC ns; \
-                 non-finite floats are written as null",
+                 a float that is not finite (NaN, ±infinity) is written as null",
                 T::TYPE_NAME
             )),
         );
@@ -34,68 +50,189 @@ pub fn json_schema<T: BusMessage>() -> Value {
     schema
 }
 
-/// The schema of one value of the default sample.
-fn of_value(v: &Value) -> Value {
-    match v {
-        Value::Null => json!({}),
-        Value::Bool(_) => json!({ "type": "boolean" }),
-        Value::Number(n) if n.is_f64() => json!({ "type": "number" }),
-        Value::Number(_) => json!({ "type": "integer" }),
-        Value::String(_) => json!({ "type": "string" }),
-        Value::Array(items) => {
-            let item = items.first().map_or_else(|| json!({}), of_value);
-            json!({
-                "type": "array",
-                "items": item,
-                "minItems": items.len(),
-                "maxItems": items.len(),
-            })
-        }
-        Value::Object(fields) => {
-            let mut props = Map::new();
-            for (k, v) in fields {
-                props.insert(k.clone(), of_value(v));
-            }
-            let required: Vec<&String> = fields.keys().collect();
-            json!({ "type": "object", "properties": props, "required": required })
-        }
+/// The schema of a struct: every field required, no others.
+fn of_struct(s: &StructLayout) -> Value {
+    let mut props = Map::new();
+    for f in &s.fields {
+        props.insert(f.name.to_owned(), of_kind(&f.kind));
     }
+    let required: Vec<&str> = s.fields.iter().map(|f| f.name).collect();
+    json!({
+        "type": "object",
+        "properties": props,
+        "required": required,
+        "additionalProperties": false,
+    })
+}
+
+/// The schema of one field kind, as serde_json writes it.
+fn of_kind(kind: &Kind) -> Value {
+    match kind {
+        Kind::Prim(p) => of_prim(*p),
+        Kind::Array(k, n) => json!({
+            "type": "array",
+            "items": of_kind(k),
+            "minItems": n,
+            "maxItems": n,
+        }),
+        // At most N bytes of UTF-8, so at most N characters.
+        Kind::Str(n) => json!({ "type": "string", "maxLength": n }),
+        Kind::Code(c) => of_code(c),
+        Kind::Struct(s) => of_struct(s),
+    }
+}
+
+/// A scalar: integers within their type's range; floats may be `null` (not finite).
+fn of_prim(p: Prim) -> Value {
+    let (min, max): (i128, i128) = match p {
+        Prim::F32 | Prim::F64 => {
+            return json!({
+                "type": ["number", "null"],
+                "description": format!("{}; null: not finite (NaN or ±infinity)", p.rust_name()),
+            });
+        }
+        Prim::U8 => (0, u8::MAX.into()),
+        Prim::U16 => (0, u16::MAX.into()),
+        Prim::U32 => (0, u32::MAX.into()),
+        Prim::U64 => (0, u64::MAX.into()),
+        Prim::I8 => (i8::MIN.into(), i8::MAX.into()),
+        Prim::I16 => (i16::MIN.into(), i16::MAX.into()),
+        Prim::I32 => (i32::MIN.into(), i32::MAX.into()),
+        Prim::I64 => (i64::MIN.into(), i64::MAX.into()),
+    };
+    json!({ "type": "integer", "minimum": bound(min), "maximum": bound(max) })
+}
+
+/// An integer bound as a JSON number (every bound fits an `i64` or a `u64`).
+fn bound(v: i128) -> Value {
+    match (i64::try_from(v), u64::try_from(v)) {
+        (Ok(i), _) => json!(i),
+        (_, Ok(u)) => json!(u),
+        _ => Value::Null,
+    }
+}
+
+/// An enumeration code: a known variant's name, or the number of one this build does not know.
+fn of_code(c: &CodeLayout) -> Value {
+    let names: Vec<&str> = c.variants.iter().map(|(n, _)| *n).collect();
+    let known: Vec<u8> = c.variants.iter().map(|(_, v)| *v).collect();
+    json!({
+        "description": format!("{} code: its name, or the number of an unknown code", c.name),
+        "anyOf": [
+            { "type": "string", "enum": names },
+            { "type": "integer", "minimum": 0, "maximum": 255, "not": { "enum": known } },
+        ],
+    })
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-    use pipebot_msgs::{ImuSample, RangeSample, SafetyState};
+    use pipebot_msgs::{
+        Header, ImuSample, NavCommand, Phase, PhaseCode, RangeSample, SafetyState, topics,
+    };
 
     #[test]
     fn imu_schema_describes_its_json() {
         let s = json_schema::<ImuSample>();
         assert_eq!(s["title"], "pipebot.ImuSample.v1");
         assert_eq!(s["type"], "object");
+        assert_eq!(s["additionalProperties"], false);
         let h = &s["properties"]["header"];
         assert_eq!(h["properties"]["stamp_ns"]["type"], "integer");
+        assert_eq!(h["properties"]["stamp_ns"]["maximum"], u64::MAX);
         assert_eq!(h["properties"]["seq"]["type"], "integer");
         let a = &s["properties"]["accel_m_s2"];
         assert_eq!(a["type"], "array");
-        assert_eq!(a["items"]["type"], "number");
+        assert_eq!(a["items"]["type"], json!(["number", "null"]));
         assert_eq!(a["maxItems"], 3);
         assert_eq!(s["properties"]["sensor_time"]["type"], "integer");
+        assert_eq!(s["properties"]["sensor_time"]["maximum"], u32::MAX);
+        let required = s["required"].as_array().unwrap();
+        assert!(required.iter().any(|r| r == "gyro_rad_s"));
+        assert_eq!(required.len(), s["properties"].as_object().unwrap().len());
+    }
+
+    #[test]
+    fn codes_and_strings_are_strings_floats_nullable() {
+        let s = json_schema::<RangeSample>();
+        let status = &s["properties"]["status"]["anyOf"];
+        assert_eq!(status[0]["enum"][1], "NoEcho");
+        assert_eq!(status[1]["type"], "integer");
+        assert_eq!(
+            s["properties"]["range_m"]["type"],
+            json!(["number", "null"])
+        );
+        let s = json_schema::<NavCommand>();
+        assert_eq!(
+            s["properties"]["hold_arc_length_m"]["type"],
+            json!(["number", "null"])
+        );
+        assert_eq!(s["properties"]["config_index"]["type"], "integer");
+        let s = json_schema::<SafetyState>();
+        assert_eq!(s["properties"]["detail"]["type"], "string");
+        assert_eq!(s["properties"]["detail"]["maxLength"], 48);
+        assert_eq!(s["properties"]["reason"]["maximum"], u16::MAX);
+    }
+
+    /// What serde_json writes for non-finite floats and an unknown code is what the schema
+    /// allows there, and the schema names exactly the keys serde writes.
+    #[test]
+    fn what_serde_writes_matches_the_schema_types() {
+        let mut nav = NavCommand::hold_here(7, 0.3556);
+        nav.speed_m_s = f64::INFINITY;
+        nav.phase = PhaseCode(200);
+        let v = serde_json::to_value(nav).unwrap();
+        assert_eq!(v["hold_arc_length_m"], Value::Null);
+        assert_eq!(v["speed_m_s"], Value::Null);
+        assert_eq!(v["phase"], 200);
+        assert_eq!(
+            serde_json::to_value(PhaseCode::from(Phase::Steer)).unwrap(),
+            "Steer"
+        );
+        let s = json_schema::<NavCommand>();
+        let keys = |o: &Value| {
+            let mut k: Vec<String> = o.as_object().unwrap().keys().cloned().collect();
+            k.sort();
+            k
+        };
+        assert_eq!(keys(&v), keys(&s["properties"]));
+        assert_eq!(
+            keys(&serde_json::to_value(Header::default()).unwrap()),
+            keys(&s["properties"]["header"]["properties"])
+        );
+        let phase = &s["properties"]["phase"]["anyOf"];
         assert!(
-            s["required"]
+            phase[0]["enum"]
                 .as_array()
                 .unwrap()
-                .iter()
-                .any(|r| r == "gyro_rad_s")
+                .contains(&json!("Steer"))
+        );
+        assert!(
+            phase[1]["not"]["enum"]
+                .as_array()
+                .unwrap()
+                .contains(&json!(3))
         );
     }
 
     #[test]
-    fn codes_and_strings_are_strings() {
-        let s = json_schema::<RangeSample>();
-        assert_eq!(s["properties"]["status"]["type"], "string");
-        assert_eq!(s["properties"]["range_m"]["type"], "number");
-        let s = json_schema::<SafetyState>();
-        assert_eq!(s["properties"]["detail"]["type"], "string");
-        assert_eq!(s["properties"]["mode"]["type"], "string");
+    fn every_topic_has_a_described_schema() {
+        for t in topics::ALL {
+            let s = crate::with_topic(t.name, SchemaOf).expect("a topic");
+            assert_eq!(s["title"], t.type_name);
+            assert!(s.get("properties").is_some(), "{}: no layout", t.name);
+        }
+    }
+
+    struct SchemaOf;
+    impl crate::TopicVisitor for SchemaOf {
+        type Output = Value;
+        fn visit<T: BusMessage + serde::de::DeserializeOwned>(
+            self,
+            _topic: pipebot_msgs::Topic<T>,
+        ) -> Value {
+            json_schema::<T>()
+        }
     }
 }

@@ -1,0 +1,214 @@
+//! The recordings' JSON schemas say what is written (issue 18): every message of a recorded
+//! simulated mission validates against its channel's schema under a real JSON-Schema
+//! validator (the Python `jsonschema` package, through tests/schema_valid.py, reading the
+//! file with the `mcap` package), including the fields written as `null` (non-finite floats).
+//!
+//! The mission is the whole daemon against the virtual MCU (`pipebot run --sim --record`) on
+//! a short network: a straight, a 90° bend with a dwell, a straight, a dwell at B (about 20 s
+//! of mission), so the recording holds start-up, travel, steering, dwells and completion.
+//!
+//! Needs `python3` (`$PIPEBOT_PYTHON` names another interpreter) with `pip install jsonschema
+//! mcap`. Without them the test says SKIPPED, except when `$PIPEBOT_PYTHON` is set (CI sets
+//! it and installs both): then it fails.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+use pipebot_msgs::topics;
+use pipebot_system_tests::TestBus;
+use pipebot_system_tests::procs::Daemon;
+use serde_json::Value;
+
+/// The simulated network: travel, a steered bend with a dwell, travel, a dwell at B.
+const NETWORK: &str = r#"
+version = 1
+name = "schema check"
+diameter_m = 0.3556
+
+[[segment]]
+kind = "straight"
+length_m = 1.2
+inclination_deg = 0.0
+flow_m_s = -0.2
+
+[[segment]]
+kind = "bend"
+angle_deg = 90
+radius_d = 1.5
+turn = "left"
+dwell_s = 2
+
+[[segment]]
+kind = "straight"
+length_m = 1.0
+inclination_deg = 0.0
+flow_m_s = -0.1
+
+[end]
+cap_after_m = 0.0
+dwell_s = 1
+"#;
+
+/// The recorder's table on the daemon's stdout: topic → messages written to the file (the
+/// drops are counted apart).
+fn written_per_topic(stdout: &str) -> BTreeMap<String, u64> {
+    stdout
+        .lines()
+        .filter_map(|l| {
+            let f: Vec<&str> = l.split_whitespace().collect();
+            if f.len() == 5 && f[0].starts_with("pipebot/") {
+                Some((f[0].to_owned(), f[1].parse().ok()?))
+            } else {
+                None
+            }
+        })
+        .collect()
+}
+
+/// The validator's report on `file`, or `None` (SKIPPED said) when Python or its packages
+/// are missing outside CI.
+fn validate(file: &Path) -> Option<Value> {
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/schema_valid.py");
+    let ci = std::env::var("PIPEBOT_PYTHON").ok();
+    let python = ci.clone().unwrap_or_else(|| "python3".into());
+    let out = match Command::new(&python).arg(&script).arg(file).output() {
+        Ok(o) => o,
+        Err(e) => {
+            assert!(ci.is_none(), "$PIPEBOT_PYTHON={python} cannot run: {e}");
+            eprintln!(
+                "SKIPPED: {python} not available ({e}); install python3 and \
+                 `pip install jsonschema mcap`"
+            );
+            return None;
+        }
+    };
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    if out.status.code() == Some(3) {
+        assert!(
+            ci.is_none(),
+            "$PIPEBOT_PYTHON={python}: {}; `pip install jsonschema mcap`",
+            stderr.trim()
+        );
+        eprintln!("SKIPPED: {}; `pip install jsonschema mcap`", stderr.trim());
+        return None;
+    }
+    assert!(out.status.success(), "schema_valid.py failed: {stderr}");
+    let v: Value = serde_json::from_slice(&out.stdout).expect("the report is JSON");
+    Some(v["files"][0].clone())
+}
+
+#[test]
+fn every_message_of_a_recorded_mission_matches_its_schema() {
+    let bus = TestBus::new();
+    let dir = tempfile::tempdir().unwrap();
+    let network = dir.path().join("network.toml");
+    std::fs::write(&network, NETWORK).unwrap();
+    let recording = dir.path().join("mission.mcap");
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_pipebot"));
+    cmd.env("PIPEBOT_CONFIG", "")
+        .env_remove("RUST_LOG")
+        .envs(bus.pipebot_env())
+        .args(["run", "--sim", "--network"])
+        .arg(&network)
+        .arg("--record")
+        .arg(&recording);
+    let mut daemon = Daemon::spawn("run-sim", cmd, dir.path());
+    // The mission ends by itself at B; the limit only turns a hang into a failure.
+    let end = Instant::now() + Duration::from_secs(300);
+    let status = loop {
+        if let Some(s) = daemon.exited() {
+            break s;
+        }
+        assert!(
+            Instant::now() < end,
+            "the mission did not end: {}",
+            daemon.stderr()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let stdout = std::fs::read_to_string(dir.path().join("run-sim.stdout")).unwrap();
+    assert!(
+        status.success() && stdout.contains("mission reached B"),
+        "run --sim failed ({status:?}):\n{stdout}\n{}",
+        daemon.stderr()
+    );
+    let written = written_per_topic(&stdout);
+
+    let Some(report) = validate(&recording) else {
+        return;
+    };
+    let channels = report["channels"].as_object().expect("channels");
+    // Every topic is a channel, every channel carries messages (every schema is exercised).
+    let names: Vec<&str> = channels.keys().map(String::as_str).collect();
+    let mut all: Vec<&str> = topics::ALL.iter().map(|t| t.name).collect();
+    all.sort_unstable();
+    assert_eq!(names, all, "one channel per topic");
+    let mut total = 0;
+    // Every channel is judged before the test fails, so a failure lists them all.
+    let mut problems = Vec::new();
+    for (topic, c) in channels {
+        assert_eq!(
+            c["schema_ok"], true,
+            "{topic}: the schema is not JSON Schema"
+        );
+        assert_eq!(
+            c["schema_name"],
+            topics::by_name(topic).unwrap().type_name,
+            "{topic}"
+        );
+        let messages = c["messages"].as_u64().unwrap();
+        assert!(messages > 0, "{topic}: no messages recorded");
+        // Every message read was validated: as many as the file's own statistics and the
+        // recorder's count say it holds.
+        assert_eq!(c["summary_count"].as_u64(), Some(messages), "{topic}");
+        assert_eq!(written.get(topic).copied(), Some(messages), "{topic}");
+        if c["validated"].as_u64() != Some(messages) {
+            problems.push(format!(
+                "{topic}: {} of {messages} messages rejected by their schema, e.g. {}",
+                c["invalid"], c["errors"]
+            ));
+        }
+        // The schema is not vacuous: altered messages are rejected.
+        assert!(c["mutants"].as_u64().unwrap() >= 4, "{topic}");
+        if c["mutants_rejected"] != c["mutants"] {
+            problems.push(format!(
+                "{topic}: the schema accepts {} of {} altered messages",
+                c["mutants"].as_u64().unwrap() - c["mutants_rejected"].as_u64().unwrap(),
+                c["mutants"]
+            ));
+        }
+        total += messages;
+    }
+    assert!(problems.is_empty(), "{}", problems.join("\n"));
+    eprintln!("validated {total} messages on {} channels", channels.len());
+
+    // The mission covered what it is meant to: travel, a dwell, the end at B.
+    let states = &channels["pipebot/mission/status"]["strings"]["state"];
+    for s in ["Travelling", "Dwelling", "Steering", "Completed"] {
+        assert!(
+            states.get(s).is_some(),
+            "the mission was never {s}: {states}"
+        );
+    }
+    // Null was written and validated: phase 1's "hold where it began" at the start and at
+    // every dwell, which a `"type": "number"` schema rejected.
+    let nulls = |topic: &str, field: &str| channels[topic]["nulls"][field].as_u64().unwrap_or(0);
+    assert!(
+        nulls("pipebot/nav", "hold_arc_length_m") > 0,
+        "no null hold_arc_length_m: {}",
+        channels["pipebot/nav"]["nulls"]
+    );
+    let all_nulls: u64 = channels
+        .values()
+        .flat_map(|c| c["nulls"].as_object().unwrap().values())
+        .map(|n| n.as_u64().unwrap())
+        .sum();
+    let where_: BTreeMap<&str, &Value> = channels
+        .iter()
+        .filter(|(_, c)| !c["nulls"].as_object().unwrap().is_empty())
+        .map(|(t, c)| (t.as_str(), &c["nulls"]))
+        .collect();
+    eprintln!("null values validated: {all_nulls} ({where_:?})");
+}
