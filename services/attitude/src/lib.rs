@@ -44,6 +44,14 @@ use pipebot_msgs::{Attitude, Header, ImuSample};
 /// Standard gravity, m/s².
 pub const STANDARD_GRAVITY: f64 = 9.806_65;
 
+/// Largest |specific force| on an axis a sample may carry, m/s² (about 100 g; the BMI160's
+/// widest range is ±16 g = 157 m/s²): beyond it the sample is refused as impossible.
+pub const MAX_ACCEL_M_S2: f64 = 1000.0;
+
+/// Largest |angular rate| on an axis a sample may carry, rad/s (the BMI160's widest range is
+/// ±2000 °/s = 34.9 rad/s): beyond it the sample is refused as impossible.
+pub const MAX_GYRO_RAD_S: f64 = 100.0;
+
 /// Tuning of the [`MahonyFilter`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MahonyConfig {
@@ -143,6 +151,17 @@ pub struct MahonyStats {
     pub non_finite: u64,
     /// Steps whose accelerometer correction was skipped (‖a‖ far from g).
     pub accel_rejected: u64,
+    /// Samples refused for a finite value beyond any IMU ([`MAX_ACCEL_M_S2`],
+    /// [`MAX_GYRO_RAD_S`]).
+    pub out_of_range: u64,
+    /// Steps whose state (orientation, bias, integral, error) came out non-finite (a gain or
+    /// tolerance far out of range): each re-initialises the filter.
+    pub non_finite_state: u64,
+    /// Re-initialisations after a non-finite state: orientation, integral and (when it was
+    /// the non-finite part) bias forgotten, the alignment started again from the next sample.
+    pub reinitialisations: u64,
+    /// Pipe frames, turns and odometry hints refused for non-finite values.
+    pub refused_settings: u64,
 }
 
 /// The Mahony attitude filter (sans-IO: feed it [`ImuSample`]s, get [`Attitude`]s).
@@ -249,7 +268,12 @@ impl MahonyFilter {
 
     /// Sets the local pipe frame: the segment's inclination (rad, + uphill: from the map) and
     /// its heading in the navigation frame (rad, about z).
+    /// Non-finite angles are refused (counted in [`MahonyStats::refused_settings`]).
     pub fn set_pipe_frame(&mut self, inclination_rad: f64, heading_rad: f64) {
+        if !(inclination_rad.is_finite() && heading_rad.is_finite()) {
+            self.stats.refused_settings += 1;
+            return;
+        }
         self.pipe_inclination_rad = inclination_rad;
         self.pipe_heading_rad = heading_rad;
         self.q_pipe = UnitQuaternion::from_axis_angle(&Vector3::z_axis(), heading_rad)
@@ -260,7 +284,12 @@ impl MahonyFilter {
     /// the new segment's frame is the old one turned by the bend (exact for any bend plane,
     /// where a heading and an inclination would meet the z-y-x singularity of a vertical
     /// pipe). The kept inclination and heading are re-derived from the new frame.
+    /// A rotation with a non-finite component is refused (counted).
     pub fn turn_pipe_frame(&mut self, rotation: &UnitQuaternion<f64>) {
+        if !rotation.coords.iter().all(|v| v.is_finite()) {
+            self.stats.refused_settings += 1;
+            return;
+        }
         self.q_pipe *= rotation;
         let (_, pitch, yaw) = euler_zyx(&self.q_pipe);
         self.pipe_inclination_rad = -pitch;
@@ -280,7 +309,12 @@ impl MahonyFilter {
     /// force before the gravity correction, so that speeding up is not read as a pitch
     /// (0.3 m/s² forward would otherwise tilt the estimate toward 1.75°). Kept until changed;
     /// zero by default. The rest detector and the alignment use the raw accelerometer.
+    /// A non-finite hint is refused (counted; an infinite one made the correction NaN).
     pub fn set_linear_accel_hint(&mut self, accel_robot_m_s2: [f64; 3]) {
+        if !accel_robot_m_s2.iter().all(|v| v.is_finite()) {
+            self.stats.refused_settings += 1;
+            return;
+        }
         self.accel_hint = Vector3::from(accel_robot_m_s2);
     }
 
@@ -297,8 +331,12 @@ impl MahonyFilter {
 
     /// Processes one IMU sample and returns the estimate (also kept as [`Self::last`]).
     ///
-    /// Samples with a non-positive dt or non-finite values are refused: the previous estimate
-    /// is returned unchanged (with its old stamp) and the refusal counted.
+    /// Samples with a non-positive dt are refused: the previous estimate is returned unchanged
+    /// (with its old stamp) and the refusal counted. Samples with a non-finite value or one
+    /// beyond any IMU ([`MAX_ACCEL_M_S2`], [`MAX_GYRO_RAD_S`]) are refused and counted too,
+    /// and answered with the previous estimate stamped as the sample and marked invalid. A
+    /// state gone non-finite is counted and re-initialised (invalid until re-aligned): no
+    /// estimate with a non-finite number is ever returned.
     pub fn update(&mut self, s: &ImuSample) -> Attitude {
         self.stats.samples += 1;
         let a = Vector3::new(
@@ -313,7 +351,11 @@ impl MahonyFilter {
         );
         if !a.iter().chain(w.iter()).all(|x| x.is_finite()) {
             self.stats.non_finite += 1;
-            return self.last;
+            return self.refuse(s.header);
+        }
+        if a.amax() > MAX_ACCEL_M_S2 || w.amax() > MAX_GYRO_RAD_S {
+            self.stats.out_of_range += 1;
+            return self.refuse(s.header);
         }
         let stamp = s.header.stamp_ns;
         let dt = match self.last_stamp_ns {
@@ -349,8 +391,56 @@ impl MahonyFilter {
             self.step(&ac, ac.norm(), g_dev, &w, dt);
         }
 
-        self.last = self.output(s.header, &w);
+        // A gain or tolerance far out of range (kp = 1e308 overflows the correction's
+        // rotation vector) can make the state non-finite from finite samples: carried on, it
+        // would stay NaN for ever. Start again from the next sample instead.
+        if !self.state_is_finite() {
+            self.stats.non_finite_state += 1;
+            self.reinitialise();
+        }
+        let mut out = self.output(s.header, &w);
+        if !attitude_is_finite(&out) {
+            // Not reachable from a finite state and sample; kept so that nothing non-finite
+            // ever leaves the filter.
+            self.stats.non_finite_state += 1;
+            self.reinitialise();
+            out = self.output(s.header, &Vector3::zeros());
+        }
+        self.last = out;
         self.last
+    }
+
+    /// A refused sample: the previous estimate, stamped as the sample and marked invalid (the
+    /// attitude at this instant is not known); the state is untouched.
+    fn refuse(&mut self, header: Header) -> Attitude {
+        self.last = Attitude {
+            header,
+            valid: 0,
+            ..self.last
+        };
+        self.last
+    }
+
+    fn state_is_finite(&self) -> bool {
+        self.q.coords.iter().all(|v| v.is_finite())
+            && self.bias.iter().all(|v| v.is_finite())
+            && self.integral.iter().all(|v| v.is_finite())
+            && self.err_lp.is_finite()
+    }
+
+    /// After a non-finite state: the orientation, the integral term and the convergence
+    /// error are forgotten (the bias too when it is the non-finite part), and the alignment
+    /// starts again from the next sample; the estimate is invalid until it is done.
+    fn reinitialise(&mut self) {
+        self.stats.reinitialisations += 1;
+        self.realign();
+        self.q = UnitQuaternion::identity();
+        if !self.bias.iter().all(|v| v.is_finite()) {
+            self.bias = Vector3::zeros();
+        }
+        self.err_lp = 0.0;
+        self.still_count = 0;
+        self.stationary = false;
     }
 
     fn detect_rest(&mut self, g_dev: f64, w: &Vector3<f64>, dt: Option<f64>) {
@@ -454,6 +544,23 @@ impl MahonyFilter {
             frame_turns: 0,
         }
     }
+}
+
+/// Whether every number of an estimate is finite (quaternion, angles, rates, bias): the
+/// filter never produces one that is not, and a consumer treats such an estimate as invalid.
+pub fn attitude_is_finite(a: &Attitude) -> bool {
+    a.q_wxyz.iter().all(|v| v.is_finite())
+        && [
+            a.phi_rad,
+            a.psi_rad,
+            a.roll_rad,
+            a.phi_rate_rad_s,
+            a.psi_rate_rad_s,
+            a.roll_rate_rad_s,
+        ]
+        .iter()
+        .all(|v| v.is_finite())
+        && a.gyro_bias_rad_s.iter().all(|v| v.is_finite())
 }
 
 /// z-y-x decomposition `q = Rz(yaw) ⊗ Ry(pitch) ⊗ Rx(roll)`: returns (roll, pitch, yaw), rad.
