@@ -3,8 +3,8 @@
 use pipebot_config::LinkConfig;
 use pipebot_msgs::{Header, LinkState, LinkStats};
 use pipebot_wire::{
-    Capabilities, DecodeError, Decoder, DecoderStats, Direction, Frame, Heartbeat, Hello,
-    HelloRequest, Message, MessageType, Outbox, PROTOCOL_VERSION, StatusConfigure, encode,
+    DecodeError, Decoder, DecoderStats, Direction, Frame, Heartbeat, Hello, HelloRequest, Message,
+    MessageType, Outbox, PROTOCOL_VERSION, StatusConfigure, encode,
 };
 
 use crate::clock_sync::ClockSync;
@@ -25,8 +25,9 @@ pub const HEARTBEAT_BURST_PERIOD_NS: u64 = 50_000_000;
 const MIN_HEARTBEAT_PERIOD_NS: u64 = 10_000_000;
 /// Heartbeats whose queued byte count is remembered for the line-time correction.
 const HEARTBEAT_TRACK: usize = 8;
-/// A Hello stamped this much before the latest MCU time means the MCU clock restarted, µs.
-const CLOCK_RESTART_TOLERANCE_US: u64 = 1_000;
+/// Sequence numbers behind the highest received within which a late (reordered) frame still
+/// cancels its counted loss (PROTOCOL.md section 4.2, `SEQ_WINDOW`).
+pub const SEQ_WINDOW: u16 = 64;
 
 /// What the link hands to its owner.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -81,8 +82,19 @@ pub struct LinkCounters {
     /// Garbage runs the decoder dropped before resynchronising at a delimiter (malformed COBS,
     /// oversize, too short, CRC mismatch).
     pub resyncs: u64,
-    /// MCU resets seen (new boot counter, or the MCU clock restarted without a persistent one).
+    /// MCU resets seen (a Hello with a new boot counter).
     pub mcu_resets: u64,
+    /// MCU frames lost: sequence numbers the MCU used and the host never accepted, whether the
+    /// MCU dropped the frame for a full transmit buffer, the line corrupted it or the decoder
+    /// rejected it (PROTOCOL.md section 4.2; late frames within [`SEQ_WINDOW`] are not lost).
+    pub seq_lost: u64,
+    /// MCU frames that arrived after a frame numbered later (replies overtake stream frames).
+    pub seq_late: u64,
+    /// MCU frames that repeated a sequence number received just before (within the window).
+    pub seq_duplicates: u64,
+    /// Jumps of more than [`SEQ_WINDOW`] numbers backwards without a reset Hello: the count
+    /// restarted there (not counted as losses).
+    pub seq_discontinuities: u64,
     /// Successful opens of the port after the first.
     pub reconnects: u64,
     /// Frames queued for sending (encoded into the transmit buffer).
@@ -120,6 +132,52 @@ pub struct LinkCounters {
     pub port_returned_ns: u64,
     /// Host time of the latest successful open of the port, ns (0: never).
     pub opened_ns: u64,
+}
+
+/// The receive side's sequence-gap count (PROTOCOL.md section 4.2).
+#[derive(Debug, Clone, Copy, Default)]
+struct SeqTrack {
+    /// One past the highest number received (`None`: nothing since the restart).
+    next: Option<u16>,
+    /// Bit k: number `next − 1 − k` was received.
+    seen: u64,
+}
+
+impl SeqTrack {
+    fn restart(&mut self) {
+        self.next = None;
+        self.seen = 0;
+    }
+
+    fn on_seq(&mut self, seq: u16, c: &mut LinkCounters) {
+        let Some(next) = self.next else {
+            self.next = Some(seq.wrapping_add(1));
+            self.seen = 1;
+            return;
+        };
+        // Deliberately wrapping: sequence numbers are modulo 65536, the sign tells ahead/behind.
+        let d = seq.wrapping_sub(next) as i16;
+        if d >= 0 {
+            let skipped = d as u16;
+            c.seq_lost += u64::from(skipped);
+            let shift = u32::from(skipped) + 1;
+            self.seen = self.seen.checked_shl(shift).unwrap_or(0) | 1;
+            self.next = Some(seq.wrapping_add(1));
+        } else if d.unsigned_abs() <= SEQ_WINDOW {
+            let bit = 1u64 << (d.unsigned_abs() - 1);
+            if self.seen & bit == 0 {
+                self.seen |= bit;
+                c.seq_lost = c.seq_lost.saturating_sub(1);
+                c.seq_late += 1;
+            } else {
+                c.seq_duplicates += 1;
+            }
+        } else {
+            c.seq_discontinuities += 1;
+            self.next = Some(seq.wrapping_add(1));
+            self.seen = 1;
+        }
+    }
 }
 
 /// Fixed transmit buffer with the host's sequence counter.
@@ -215,7 +273,7 @@ struct Inner {
     heartbeat_bytes: [(u32, usize); HEARTBEAT_TRACK],
     heartbeat_slot: usize,
     hello: Option<Hello>,
-    last_stamp: Option<u32>,
+    rx_seq: SeqTrack,
     rtt_ns: u64,
 }
 
@@ -281,7 +339,7 @@ impl LinkCore {
                 heartbeat_bytes: [(u32::MAX, 0); HEARTBEAT_TRACK],
                 heartbeat_slot: 0,
                 hello: None,
-                last_stamp: None,
+                rx_seq: SeqTrack::default(),
                 rtt_ns: 0,
             },
         }
@@ -301,6 +359,7 @@ impl LinkCore {
         s.tx.seq = 0;
         s.outbox.drain().for_each(drop);
         s.clock.reset();
+        s.rx_seq.restart();
         s.next_hello_request_ns = now_ns.saturating_add(HELLO_REQUEST_DELAY_NS);
         s.hello_deadline_ns = now_ns.saturating_add(s.cfg.hello_timeout_ns);
         s.no_hello_reported = false;
@@ -552,12 +611,18 @@ impl Inner {
                 return;
             }
         };
+        // A Hello of a new boot restarts the numbering (seq 0): no gap across a reset.
+        if let Message::Hello(h) = frame.msg
+            && self.is_reset(&h)
+        {
+            self.rx_seq.restart();
+        }
+        self.rx_seq.on_seq(frame.seq, &mut self.counters);
         match frame.msg {
             Message::Hello(hello) => self.on_hello(&frame, hello, now_ns, on_event),
             _ if !self.is_up() => self.counters.frames_ignored += 1,
             Message::HeartbeatReply(reply) => {
                 self.clock.on_frame(frame.time_us, now_ns);
-                self.note_stamp();
                 let out_bytes = self
                     .heartbeat_bytes
                     .iter()
@@ -574,7 +639,6 @@ impl Inner {
                     tracing::debug!(?nack, "the MCU rejected a frame");
                 }
                 let host_ns = self.clock.on_frame(frame.time_us, now_ns);
-                self.note_stamp();
                 self.emit(
                     LinkEvent::Frame {
                         frame: &frame,
@@ -587,14 +651,15 @@ impl Inner {
         }
     }
 
-    fn note_stamp(&mut self) {
-        self.last_stamp = self.clock.latest_mcu_us().map(|us| us as u32);
-    }
-
-    /// Whether the MCU clock restarted: the stamp lies well before the latest one seen.
-    fn clock_restarted(&self, stamp: u32) -> bool {
-        self.last_stamp
-            .is_some_and(|last| u64::from(stamp) + CLOCK_RESTART_TOLERANCE_US < u64::from(last))
+    /// Whether `hello` means the MCU reset (PROTOCOL.md section 8.1 step 4): its boot counter
+    /// differs from the last one seen. The boot counter alone decides, whatever the capabilities,
+    /// the time stamp or whether the hello was asked for: a hello with the same boot counter is
+    /// a repeat of the same boot (e.g. the MCU's own repeat crossing our first frame).
+    fn is_reset(&self, hello: &Hello) -> bool {
+        hello.protocol_version == PROTOCOL_VERSION
+            && self
+                .hello
+                .is_some_and(|prev| prev.boot_count != hello.boot_count)
     }
 
     fn on_hello(
@@ -612,19 +677,11 @@ impl Inner {
             });
             return;
         }
-        let persistent = hello
-            .capabilities
-            .contains(Capabilities::PERSISTENT_BOOT_COUNT);
-        let reset = match self.hello {
-            None => false,
-            Some(prev) if persistent => prev.boot_count != hello.boot_count,
-            Some(_) => self.clock_restarted(frame.time_us),
-        };
+        let reset = self.is_reset(&hello);
         if self.is_up() && !reset {
             // A repeated hello of the same boot (the answer to a late HelloRequest, or the
             // MCU's own repeat before it saw our first frame): nothing changed.
             self.clock.on_frame(frame.time_us, now_ns);
-            self.note_stamp();
             self.hello = Some(hello);
             return;
         }
@@ -639,7 +696,6 @@ impl Inner {
             self.clock.reset();
         }
         self.clock.on_frame(frame.time_us, now_ns);
-        self.note_stamp();
         self.hello = Some(hello);
         self.state = LinkState::Configuring;
         self.last_error = None;

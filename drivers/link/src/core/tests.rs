@@ -256,14 +256,15 @@ fn hello_brings_the_link_up_and_starts_clock_sync() {
 
 #[test]
 fn version_mismatch_names_both_versions_and_does_not_configure() {
-    // Header version 2: the decoder drops it (CRC valid), the link explains why.
+    // Header version 1 (the firmware before the host's update): the decoder drops it (CRC
+    // valid), the link explains why.
     let mut h = H::new().open(T0);
     let mut frame = Frame::new(0, 1_000_000, hello(1));
-    frame.version = 2;
+    frame.version = 1;
     h.feed(&encode_to_buf(&frame).unwrap(), T0 + 700 * MS);
     let err = h.core.last_error().unwrap().to_string();
     assert!(
-        err.contains("protocol version 2") && err.contains("this host speaks 1"),
+        err.contains("protocol version 1") && err.contains("this host speaks 2"),
         "{err}"
     );
     assert!(h.events.is_empty());
@@ -273,7 +274,7 @@ fn version_mismatch_names_both_versions_and_does_not_configure() {
     h.core.poll(T0 + 2500 * MS);
     assert!(matches!(
         h.core.last_error(),
-        Some(LinkError::VersionMismatch { mcu: 2, host: 1 })
+        Some(LinkError::VersionMismatch { mcu: 1, host: 2 })
     ));
     assert!(
         types(&h.sent())
@@ -281,14 +282,14 @@ fn version_mismatch_names_both_versions_and_does_not_configure() {
             .all(|t| *t == MessageType::HelloRequest)
     );
 
-    // Payload version 3 inside a version-1 frame.
+    // Payload version 3 inside a version-2 frame.
     let mut h = H::new().open(T0);
     let mut v3 = hello(1);
     v3.protocol_version = 3;
     h.feed_msg(0, 1_000_000, v3, T0 + 700 * MS);
     assert_eq!(
         h.core.last_error(),
-        Some(&LinkError::VersionMismatch { mcu: 3, host: 1 })
+        Some(&LinkError::VersionMismatch { mcu: 3, host: 2 })
     );
     assert!(h.events.is_empty());
     assert_eq!(h.core.state(), LinkState::Handshake);
@@ -337,12 +338,17 @@ fn new_boot_counter_is_a_reset_same_counter_is_not() {
     );
 }
 
+/// PROTOCOL.md 8.1 step 4 (version 2): the boot counter alone tells a reset from a repeat,
+/// with or without `PERSISTENT_BOOT_COUNT`; neither the stamp nor being unsolicited does.
 #[test]
-fn without_persistent_boot_counter_a_restarted_clock_is_a_reset() {
+fn without_persistent_boot_counter_the_boot_id_alone_decides() {
     let mut h = H::new().open(T0);
-    let mut hello0 = hello(0);
-    hello0.capabilities = Capabilities::empty();
-    h.feed_msg(0, 1_500_000, hello0, T0 + 700 * MS);
+    let random_boot = |id| {
+        let mut h = hello(id);
+        h.capabilities = Capabilities::empty();
+        h
+    };
+    h.feed_msg(0, 1_500_000, random_boot(0x5EED_0001), T0 + 700 * MS);
     h.feed_msg(
         1,
         30_000_000,
@@ -354,19 +360,110 @@ fn without_persistent_boot_counter_a_restarted_clock_is_a_reset() {
         },
         T0 + 29_000 * MS,
     );
-    // Repeated hello later in the same boot: not a reset.
-    h.feed_msg(2, 30_100_000, hello0, T0 + 29_100 * MS);
+    // An unsolicited hello of the same boot stamped before the latest frame (it was queued
+    // before the Nack's frame was): a repeat, not a reset.
+    h.feed_msg(2, 29_990_000, random_boot(0x5EED_0001), T0 + 29_100 * MS);
     assert_eq!(h.core.counters().mcu_resets, 0);
-    // Clock went back to 1.5 s: reset.
-    h.feed_msg(0, 1_500_000, hello0, T0 + 40_000 * MS);
+    assert_eq!(h.events.len(), 2, "{:?}", h.events);
+    // Another boot id, though the stamp moved forward: a reset.
+    h.feed_msg(0, 40_000_000, random_boot(0x5EED_0002), T0 + 40_000 * MS);
     assert_eq!(h.core.counters().mcu_resets, 1);
     assert_eq!(
         h.events.last(),
         Some(&Rec::Up {
-            boot: 0,
+            boot: 0x5EED_0002,
             reset: true
         })
     );
+}
+
+/// PROTOCOL.md 8.1 steps 2 and 4: the MCU's own Hello repeat that crossed the host's first
+/// frames on the line does not restart the configuration.
+#[test]
+fn a_repeated_hello_crossing_the_first_frame_does_not_reconfigure() {
+    for caps in [Capabilities::PERSISTENT_BOOT_COUNT, Capabilities::empty()] {
+        let mut h = H::new().open(T0);
+        h.configure_on_up = false;
+        let mut first = hello(9);
+        first.capabilities = caps;
+        h.feed_msg(0, 1_000_000, first, T0 + 700 * MS);
+        assert_eq!(h.core.state(), LinkState::Configuring);
+        // Our StatusConfigure and first heartbeat are on their way; the MCU has not seen them
+        // yet and repeats its hello 1 s after the first.
+        let configured = h.sent();
+        assert_eq!(
+            types(&configured),
+            [MessageType::StatusConfigure, MessageType::Heartbeat]
+        );
+        h.feed_msg(1, 2_000_000, first, T0 + 1_700 * MS);
+        assert_eq!(h.events.len(), 1, "{caps:?}: {:?}", h.events);
+        assert_eq!(h.core.state(), LinkState::Configuring, "{caps:?}");
+        assert_eq!(h.core.counters().mcu_resets, 0);
+        assert!(h.sent().is_empty(), "{caps:?}: nothing sent again");
+        assert_eq!(h.core.counters().seq_lost, 0);
+    }
+}
+
+fn burst(index: u16) -> ImuBurst {
+    ImuBurst {
+        index,
+        missed: 0,
+        data: [0; 16],
+    }
+}
+
+/// PROTOCOL.md 4.2 (version 2): every sequence number the MCU used and the host did not accept
+/// is counted once; late frames within the window cancel their loss; a reset restarts.
+#[test]
+fn sequence_gaps_count_lost_frames_exactly_with_reordering() {
+    let mut h = H::new().open(T0);
+    let t = |ms: u64| T0 + 700 * MS + ms * MS;
+    h.feed_msg(0, 1_000_000, hello(3), t(0));
+    // 1, 2 arrive; 3 and 4 were dropped by the MCU (buffer full); 5 arrives.
+    for (i, seq) in [1u16, 2, 5].into_iter().enumerate() {
+        h.feed_msg(seq, 1_000_100 + i as u32, burst(seq), t(1));
+    }
+    assert_eq!(h.core.counters().seq_lost, 2);
+    // A reply overtook stream frames 6..=8 numbered before it: 9 first, then 6, 7, 8.
+    for seq in [9u16, 6, 7, 8] {
+        h.feed_msg(seq, 1_000_200, burst(seq), t(2));
+    }
+    assert_eq!(h.core.counters().seq_lost, 2, "late frames are not lost");
+    assert_eq!(h.core.counters().seq_late, 3);
+    // A duplicate changes nothing but its own counter.
+    h.feed_msg(7, 1_000_200, burst(7), t(2));
+    assert_eq!(h.core.counters().seq_duplicates, 1);
+    assert_eq!(h.core.counters().seq_lost, 2);
+    // A corrupted frame (seq 10) never reaches the count but leaves its gap.
+    let mut bad = encode_to_buf(&Frame::new(10, 1_000_300, burst(10)))
+        .unwrap()
+        .to_vec();
+    bad[12] ^= 0x40;
+    h.feed(&bad, t(3));
+    h.feed_msg(11, 1_000_400, burst(11), t(3));
+    assert_eq!(h.core.counters().seq_lost, 3);
+    // Across the wrap: 65534, 65535, 0 and 1 arrive after a jump, 65533 late.
+    let mut h2 = H::new().open(T0);
+    h2.feed_msg(65_530, 1_000_000, hello(4), t(0));
+    for seq in [65_532u16, 65_534, 65_535, 0, 1, 65_533] {
+        h2.feed_msg(seq, 1_000_100, burst(seq), t(1));
+    }
+    assert_eq!(h2.core.counters().seq_lost, 1, "only 65531 is missing");
+    // 25 538 behind (40 000 after 1, modulo 65 536) without a hello: a discontinuity, not
+    // 39 998 lost frames.
+    h2.feed_msg(40_000, 1_000_200, burst(0), t(2));
+    assert_eq!(h2.core.counters().seq_discontinuities, 1);
+    assert_eq!(h2.core.counters().seq_lost, 1);
+    // A reset hello (seq 0, new boot) restarts the count: no gap from 11 to 0.
+    h.feed_msg(0, 500_000, hello(4), t(10));
+    assert_eq!(h.core.counters().mcu_resets, 1);
+    h.feed_msg(1, 500_100, burst(0), t(11));
+    assert_eq!(h.core.counters().seq_lost, 3);
+    // So does the port's reopening.
+    h.close(t(20));
+    h.core.port_opened(t(30));
+    h.feed_msg(700, 600_000, hello(4), t(800));
+    assert_eq!(h.core.counters().seq_lost, 3);
 }
 
 #[test]
