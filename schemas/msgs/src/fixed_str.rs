@@ -42,6 +42,18 @@ impl<const N: usize> FixedStr<N> {
         }
     }
 
+    /// The raw bytes as stored, NUL padding and anything a foreign writer put there included
+    /// (for checking a received string before trusting [`FixedStr::as_str`]).
+    pub fn as_bytes(&self) -> &[u8; N] {
+        &self.bytes
+    }
+
+    /// A string holding exactly these bytes, valid UTF-8 or not: what a foreign process may
+    /// write into shared memory (for tests and fuzzing of the checks that read it).
+    pub fn from_bytes(bytes: [u8; N]) -> Self {
+        Self { bytes }
+    }
+
     /// True when the string holds no characters.
     pub fn is_empty(&self) -> bool {
         self.bytes[0] == 0

@@ -923,7 +923,7 @@ code_enum! {
     MissionAction / MissionActionCode {
         /// Report the status only.
         Status = 0,
-        /// Start a mission on the route file `route_path` (empty: the configured route).
+        /// Start a mission on the route file `route_path` (absolute; required).
         Start = 1,
         /// Stop stabilised where the robot is, keeping the mission.
         Pause = 2,

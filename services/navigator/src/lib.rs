@@ -81,6 +81,7 @@
 pub mod loader;
 mod navigator;
 mod plan;
+mod request;
 pub mod service;
 mod text;
 
@@ -89,7 +90,8 @@ pub use navigator::{
     LOST_TIMEOUT_S, NavOutput, Navigator, NavigatorOptions, SAFETY_STALE_NS, StopRecord,
 };
 pub use plan::{check_route, check_segments, min_bend_radius_m};
-pub use service::{NavigatorService, ServiceError, StartCounts};
+pub use request::{CheckedRequest, MAX_REQUEST_SPEED_M_S, RequestError, check_request};
+pub use service::{NavigatorService, RequestCounts, ServiceError, StartCounts};
 
 use pipebot_msgs::MissionState;
 
@@ -139,6 +141,15 @@ pub enum MissionError {
         min_radius_m: f64,
         /// The pipe's diameter, m.
         diameter_m: f64,
+    },
+    /// A mission speed that is not finite, negative or above [`MAX_REQUEST_SPEED_M_S`].
+    #[error(
+        "mission speed {speed_m_s} m/s out of range, expected 0 (the configured speed) or 0 < speed <= {max}",
+        max = MAX_REQUEST_SPEED_M_S
+    )]
+    SpeedOutOfRange {
+        /// The speed asked for, m/s.
+        speed_m_s: f64,
     },
     /// A mission is under way; abort it first.
     #[error("a mission is already {}: abort it first", .state.name())]

@@ -314,10 +314,11 @@ impl Navigator {
         self.start_with_speed(route, 0.0, now_ns)
     }
 
-    /// Starts a mission on `route` along straights at `speed_m_s` (0 or not finite: the
-    /// configured `mission.speed_m_s`). Refused while a mission is under way (abort it first)
-    /// and for a route that does not fit the robot ([`check_route`]); a refusal leaves the
-    /// current state and puts the reason in the status's detail.
+    /// Starts a mission on `route` along straights at `speed_m_s`, m/s (0: the configured
+    /// `mission.speed_m_s`). Refused while a mission is under way (abort it first), for a
+    /// speed that is not 0 or within 0 < speed ≤ [`MAX_REQUEST_SPEED_M_S`](crate::MAX_REQUEST_SPEED_M_S)
+    /// (NaN included) and for a route that does not fit the robot ([`check_route`]); a
+    /// refusal leaves the current state and puts the reason in the status's detail.
     pub fn start_with_speed(
         &mut self,
         route: RouteMap,
@@ -325,12 +326,20 @@ impl Navigator {
         now_ns: u64,
     ) -> Result<(), MissionError> {
         self.can_start()?;
+        let speed_ok =
+            speed_m_s == 0.0 || (speed_m_s > 0.0 && speed_m_s <= crate::MAX_REQUEST_SPEED_M_S);
+        if !speed_ok {
+            let e = MissionError::SpeedOutOfRange { speed_m_s };
+            self.detail = FixedStr::new(&e.to_string());
+            self.refresh_status(now_ns);
+            return Err(e);
+        }
         if let Err(e) = check_route(&self.robot, &route) {
             self.detail = FixedStr::new(&e.to_string());
             self.refresh_status(now_ns);
             return Err(e);
         }
-        self.speed_m_s = if speed_m_s.is_finite() && speed_m_s > 0.0 {
+        self.speed_m_s = if speed_m_s > 0.0 {
             speed_m_s
         } else {
             self.cfg.speed_m_s

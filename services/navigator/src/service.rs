@@ -5,6 +5,13 @@
 //! Sans-loop like the controller's service: the owner calls [`NavigatorService::on_pose`] per
 //! pose sample and [`NavigatorService::poll`] on its tick (requests, status when due).
 //!
+//! # Requests
+//! Every request is checked field by field ([`check_request`](crate::check_request)) before
+//! anything is done with it: one out of bounds (an unknown action, a speed that is NaN or
+//! above 3 m/s, a route path that is relative, not UTF-8 or has a NUL inside, a non-zero
+//! reserved byte) is answered `accepted = 0` with `field: cause`, and counted
+//! ([`NavigatorService::request_counts`]).
+//!
 //! # Mission start
 //! A start names a route file, which may be large, a FIFO or on a slow disk: it is read,
 //! parsed and checked on the [`RouteLoader`]'s thread, never in `poll`, which only hands the
@@ -25,13 +32,13 @@ use pipebot_bus::rpc::Deferred;
 use pipebot_bus::{Bus, BusError, Publisher, Server, Subscriber, rpc::MISSION_SERVICE};
 use pipebot_config::Config;
 use pipebot_msgs::{
-    ControllerStatus, FixedStr, MeasureEvent, MissionAction, MissionReply, MissionRequest,
-    MissionStatus, NavCommand, PoseEstimate, SafetyState, source, topics,
+    ControllerStatus, FixedStr, MeasureEvent, MissionReply, MissionRequest, MissionStatus,
+    NavCommand, PoseEstimate, SafetyState, source, topics,
 };
 use pipebot_route::RouteMap;
 
 use crate::loader::{Loaded, LoaderGone, Prepare, RouteLoader, SpawnError};
-use crate::{MissionError, NavOutput, Navigator, StopRecord};
+use crate::{CheckedRequest, MissionError, NavOutput, Navigator, StopRecord, check_request};
 
 /// Period of `pipebot/mission/status` when nothing changes, ns.
 pub const STATUS_PERIOD_NS: u64 = 100_000_000;
@@ -67,6 +74,20 @@ pub struct StartCounts {
     pub abandoned: u64,
 }
 
+/// Counts of the mission requests taken from the bus.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct RequestCounts {
+    /// Requests taken.
+    pub received: u64,
+    /// Refused by [`check_request`] (a field out of its bounds): answered with the field and
+    /// the cause, nothing done.
+    pub invalid: u64,
+    /// Failed receives on the service port (a request that may have been lost there).
+    pub receive_errors: u64,
+    /// Answers that could not be delivered (the client left before the answer).
+    pub undelivered: u64,
+}
+
 /// The navigator with its bus ports; `P` is what the owner builds per route off its thread
 /// (see [`NavigatorService::with_preparation`]).
 pub struct NavigatorService<P: Send + 'static = ()> {
@@ -84,6 +105,7 @@ pub struct NavigatorService<P: Send + 'static = ()> {
     last_status_ns: u64,
     last_state: Option<pipebot_msgs::MissionStateCode>,
     publish_failures: u64,
+    requests: RequestCounts,
 }
 
 impl NavigatorService<()> {
@@ -121,6 +143,7 @@ impl<P: Send + 'static> NavigatorService<P> {
             last_status_ns: 0,
             last_state: None,
             publish_failures: 0,
+            requests: RequestCounts::default(),
         })
     }
 
@@ -142,6 +165,14 @@ impl<P: Send + 'static> NavigatorService<P> {
     /// The mission starts through the loader so far.
     pub fn start_counts(&self) -> StartCounts {
         self.starts
+    }
+
+    /// The mission requests taken from the bus so far.
+    pub fn request_counts(&self) -> RequestCounts {
+        RequestCounts {
+            undelivered: self.server.send_failures(),
+            ..self.requests
+        }
     }
 
     /// Whether a start's route is being loaded (its request not answered yet).
@@ -233,6 +264,7 @@ impl<P: Send + 'static> NavigatorService<P> {
                 Ok(Some(r)) => r,
                 Ok(None) => break,
                 Err(e) => {
+                    self.requests.receive_errors += 1;
                     tracing::warn!("mission requests: {e}");
                     break;
                 }
@@ -249,13 +281,27 @@ impl<P: Send + 'static> NavigatorService<P> {
     }
 
     fn on_request(&mut self, request: Deferred<MissionRequest, MissionReply>, now_ns: u64) {
+        self.requests.received += 1;
         let req = *request.request();
-        if req.action.get() != Some(MissionAction::Start) {
-            let reply = answer(&mut self.nav, &req, now_ns);
-            self.server.answer(request, reply);
-            return;
-        }
-        let path = req.route_path.as_str().to_owned();
+        let (path, speed_m_s) = match check_request(&req) {
+            Err(e) => {
+                // Before anything is done with it: no file is opened for a bad path.
+                self.requests.invalid += 1;
+                tracing::warn!(field = e.field(), "mission request refused: {e}");
+                let reply = self.reply(false, &e.to_string(), now_ns);
+                self.server.answer(request, reply);
+                return;
+            }
+            Ok(CheckedRequest::Start {
+                route_path,
+                speed_m_s,
+            }) => (route_path.to_owned(), speed_m_s),
+            Ok(other) => {
+                let reply = answer(&mut self.nav, other, now_ns);
+                self.server.answer(request, reply);
+                return;
+            }
+        };
         if let Some(p) = &self.pending {
             let why = format!(
                 "a route map is being loaded already ({}, for {:.1} s): wait for that start's \
@@ -280,7 +326,7 @@ impl<P: Send + 'static> NavigatorService<P> {
         self.pending = Some(PendingStart {
             request: Some(request),
             path,
-            speed_m_s: req.speed_m_s,
+            speed_m_s,
             since_ns: now_ns,
         });
     }
@@ -402,23 +448,23 @@ impl<P: Send + 'static> NavigatorService<P> {
     }
 }
 
-fn answer(nav: &mut Navigator, req: &MissionRequest, now_ns: u64) -> MissionReply {
-    let result: Result<String, String> = match req.action.get() {
-        Some(MissionAction::Status) => Ok("status".to_owned()),
-        Some(MissionAction::Start) => Err("mission start is answered by the loader".to_owned()),
-        Some(MissionAction::Pause) => nav
+/// The answer to a checked request other than a start (which the loader answers).
+fn answer(nav: &mut Navigator, req: CheckedRequest<'_>, now_ns: u64) -> MissionReply {
+    let result: Result<String, String> = match req {
+        CheckedRequest::Status => Ok("status".to_owned()),
+        CheckedRequest::Start { .. } => Err("mission start is answered by the loader".to_owned()),
+        CheckedRequest::Pause => nav
             .pause(now_ns)
             .map(|()| "paused".to_owned())
             .map_err(|e| e.to_string()),
-        Some(MissionAction::Resume) => nav
+        CheckedRequest::Resume => nav
             .resume(now_ns)
             .map(|()| "resumed".to_owned())
             .map_err(|e| e.to_string()),
-        Some(MissionAction::Abort) => nav
+        CheckedRequest::Abort => nav
             .abort(now_ns)
             .map(|()| "aborted".to_owned())
             .map_err(|e| e.to_string()),
-        None => Err(format!("unknown mission action {}", req.action.0)),
     };
     let mut status = nav.status();
     status.header.stamp_ns = now_ns;

@@ -702,3 +702,32 @@ fn an_uncertain_estimate_creeps_to_the_mark_itself() {
     assert!(at >= mark && at < mark + 0.0006, "{at} {mark}");
     assert!(commanded.iter().rev().take(100).all(|(_, v)| *v == 0.05));
 }
+
+#[test]
+fn a_start_at_a_speed_out_of_range_is_refused_and_nothing_starts() {
+    // NaN and negative speeds used to fall back to the configured one silently, 1e308 was
+    // taken as the mission speed.
+    for speed in [f64::NAN, f64::INFINITY, -0.2, 1e308, 3.01] {
+        let mut nav = navigator();
+        let err = nav.start_with_speed(default_route(), speed, 0).unwrap_err();
+        assert!(
+            matches!(err, MissionError::SpeedOutOfRange { speed_m_s } if speed_m_s.to_bits() == speed.to_bits()),
+            "{err:?}"
+        );
+        assert!(
+            err.to_string()
+                .ends_with("m/s out of range, expected 0 (the configured speed) or 0 < speed <= 3"),
+            "{err}"
+        );
+        assert_eq!(nav.status().state.get(), Some(MissionState::Idle));
+        assert!(nav.route().is_none());
+        assert!(
+            nav.status().detail.as_str().starts_with("mission speed"),
+            "{:?}",
+            nav.status().detail
+        );
+    }
+    let mut nav = navigator();
+    nav.start_with_speed(default_route(), 3.0, 0).unwrap();
+    assert_eq!(nav.speed_m_s(), 3.0);
+}

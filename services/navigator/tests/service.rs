@@ -299,3 +299,80 @@ fn the_autostart_is_prepared_off_the_thread_too() {
         "a mission is already Starting: abort it first"
     );
 }
+
+#[test]
+fn malformed_requests_are_refused_naming_the_field_and_counted() {
+    let bus = TestBus::new("e");
+    let node = bus.open("navigation");
+    let mut svc =
+        NavigatorService::with_preparation(&node, &Config::default(), Box::new(|_| 0usize))
+            .unwrap();
+    let route = default_route();
+    let mut unknown = request(MissionAction::Status, "");
+    unknown.action = pipebot_msgs::MissionActionCode(9);
+    let relative = request(MissionAction::Start, "deploy/routes/default.toml");
+    // A speed no robot reaches used to start the mission at that speed.
+    let mut fast = request(MissionAction::Start, route.to_str().unwrap());
+    fast.speed_m_s = 1e308;
+    let mut nan = request(MissionAction::Start, route.to_str().unwrap());
+    nan.speed_m_s = f64::NAN;
+    // A NUL inside the path used to cut it silently (here to the shipped route).
+    let mut raw = [0u8; 240];
+    let cut = format!("{}\0.bak", route.display());
+    raw[..cut.len()].copy_from_slice(cut.as_bytes());
+    let mut nul = request(MissionAction::Start, "");
+    nul.route_path = FixedStr::from_bytes(raw);
+    let cases = [
+        (
+            unknown,
+            "action: unknown code 9, expected 0 status, 1 start, 2 pause, 3 resume or 4 abort"
+                .to_owned(),
+        ),
+        (
+            relative,
+            "route_path: \"deploy/routes/default.toml\" is not absolute, expected a path from /"
+                .to_owned(),
+        ),
+        (
+            fast,
+            "speed_m_s: 1e308 m/s out of range, expected 0 (the configured speed) or 0 < \
+             speed_m_s <= 3"
+                .to_owned(),
+        ),
+        (
+            nan,
+            "speed_m_s: NaN m/s out of range, expected 0 (the configured speed) or 0 < \
+             speed_m_s <= 3"
+                .to_owned(),
+        ),
+        (
+            nul,
+            format!(
+                "route_path: NUL at offset {} inside the path (text follows it)",
+                route.display().to_string().len()
+            ),
+        ),
+    ];
+    for (i, (req, expected)) in cases.iter().enumerate() {
+        let call = call_in_thread(&bus, &format!("tool-{i}"), *req, Duration::from_secs(30));
+        poll_until(&mut svc, |_| call.is_finished());
+        let reply = call.join().unwrap().unwrap();
+        assert_eq!(reply.accepted, 0, "{expected}");
+        assert_eq!(reply.message.as_str(), expected);
+    }
+    assert_eq!(svc.navigator().status().mission_id, 0, "a mission started");
+    assert!(!svc.loading() && !svc.loader_busy());
+    let counts = svc.request_counts();
+    assert_eq!((counts.received, counts.invalid), (5, 5), "{counts:?}");
+    assert_eq!(counts.receive_errors, 0);
+    // The service still starts a well-formed request.
+    let ok = call_in_thread(
+        &bus,
+        "tool-ok",
+        request(MissionAction::Start, route.to_str().unwrap()),
+        Duration::from_secs(30),
+    );
+    poll_until(&mut svc, |_| ok.is_finished());
+    assert_eq!(ok.join().unwrap().unwrap().accepted, 1);
+    assert_eq!(svc.request_counts().received, 6);
+}
