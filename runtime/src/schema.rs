@@ -1,4 +1,5 @@
-//! `pipebot schema`: message layouts for other languages (issue 8).
+//! `pipebot schema`: message layouts for other languages (issue 8) and the JSON Schemas of
+//! the messages as recorded (issue 18).
 //!
 //! `--python` writes a Python module of ctypes structures for iceoryx2's Python binding
 //! (PyPI package `iceoryx2`, the same 0.10 release as the daemon's), generated from the
@@ -7,12 +8,18 @@
 //! alignment equal the service's, so each structure carries its Rust type's iceoryx2 type name
 //! (`type_name()`, which the binding asks for) and the module verifies every size, alignment
 //! and field offset when it is imported.
+//!
+//! `--json` writes the JSON Schema of every topic's messages, the same that each channel of a
+//! recording carries (`pipebot_recorder::json_schema`, from the same layouts), for a consumer
+//! of `pipebot echo --json` or of a recording that validates before it reads.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
+use pipebot_msgs::BusMessage;
 use pipebot_msgs::layout::{self, CodeLayout, Kind, Prim, StructLayout};
+use pipebot_recorder::TopicVisitor;
 
 use crate::{EXIT_FAILURE, EXIT_USAGE};
 
@@ -23,6 +30,10 @@ pub struct SchemaArgs {
     /// topic names (for the `iceoryx2` Python package).
     #[arg(long)]
     pub python: bool,
+    /// Write the JSON Schemas (draft 2020-12) of the messages as recorded and as `echo
+    /// --json` prints them: one JSON object, topic name -> schema.
+    #[arg(long, conflicts_with = "python")]
+    pub json: bool,
     /// Where to write it (default: standard output).
     #[arg(long, short, value_name = "FILE")]
     pub output: Option<PathBuf>,
@@ -30,22 +41,28 @@ pub struct SchemaArgs {
 
 /// Runs `pipebot schema`.
 pub fn main(config: Option<&Path>, args: &SchemaArgs) -> ExitCode {
-    if !args.python {
-        eprintln!("pipebot: schema: choose the language to write: --python");
+    let text = if args.json {
+        json_schemas()
+    } else if args.python {
+        // The module's default bus is the effective configuration's, so a script on the
+        // robot finds the daemon without being told where its bus lives.
+        let file = pipebot_config::find_config_file(config);
+        let loaded = match pipebot_config::Config::load(file.as_deref()) {
+            Ok(l) => l,
+            Err(e) => {
+                eprintln!("pipebot: {e}");
+                return ExitCode::from(EXIT_USAGE);
+            }
+        };
+        let bus = &loaded.config.bus;
+        python_module(&bus.root.to_string_lossy(), &bus.prefix)
+    } else {
+        eprintln!(
+            "pipebot: schema: choose what to write: --python (a Python module) or --json \
+             (JSON Schemas)"
+        );
         return ExitCode::from(EXIT_USAGE);
-    }
-    // The module's default bus is the effective configuration's, so a script on the robot
-    // finds the daemon without being told where its bus lives.
-    let file = pipebot_config::find_config_file(config);
-    let loaded = match pipebot_config::Config::load(file.as_deref()) {
-        Ok(l) => l,
-        Err(e) => {
-            eprintln!("pipebot: {e}");
-            return ExitCode::from(EXIT_USAGE);
-        }
     };
-    let bus = &loaded.config.bus;
-    let text = python_module(&bus.root.to_string_lossy(), &bus.prefix);
     match &args.output {
         None => {
             print!("{text}");
@@ -62,6 +79,29 @@ pub fn main(config: Option<&Path>, args: &SchemaArgs) -> ExitCode {
             }
         },
     }
+}
+
+/// Every topic's JSON Schema, as one pretty-printed JSON object: topic name -> schema.
+pub fn json_schemas() -> String {
+    struct SchemaOf;
+    impl TopicVisitor for SchemaOf {
+        type Output = serde_json::Value;
+        fn visit<T: BusMessage + serde::de::DeserializeOwned>(
+            self,
+            _topic: pipebot_msgs::Topic<T>,
+        ) -> serde_json::Value {
+            pipebot_recorder::json_schema::<T>()
+        }
+    }
+    let mut all = serde_json::Map::new();
+    for t in pipebot_msgs::topics::ALL {
+        if let Some(schema) = pipebot_recorder::with_topic(t.name, SchemaOf) {
+            all.insert(t.name.to_owned(), schema);
+        }
+    }
+    let mut text = serde_json::to_string_pretty(&all).unwrap_or_default();
+    text.push('\n');
+    text
 }
 
 /// The ctypes type of a primitive.
@@ -368,5 +408,21 @@ mod tests {
         assert!(py.contains("CONTROLLER_STATUS = \"pipebot/controller/status\""));
         assert!(py.contains("BUS_ROOT = \"/tmp/pipebot/bus\"\n"));
         assert_eq!(upper_snake("RecoveryFailed"), "RECOVERY_FAILED");
+    }
+
+    #[test]
+    fn json_schemas_name_every_topic_with_its_type() {
+        let v: serde_json::Value = serde_json::from_str(&json_schemas()).unwrap();
+        assert_eq!(
+            v.as_object().unwrap().len(),
+            pipebot_msgs::topics::ALL.len()
+        );
+        for t in pipebot_msgs::topics::ALL {
+            assert_eq!(v[t.name]["title"], t.type_name, "{}", t.name);
+        }
+        assert_eq!(
+            v["pipebot/nav"]["properties"]["hold_arc_length_m"]["type"],
+            serde_json::json!(["number", "null"])
+        );
     }
 }

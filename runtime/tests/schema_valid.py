@@ -5,7 +5,7 @@ runtime/tests/schema_valid.rs: the `jsonschema` package (a real JSON-Schema vali
 
 Usage: schema_valid.py FILE...  -> one JSON object on stdout:
   {"files": [{"path",
-    "channels": {topic: {"schema_name", "schema_ok": true | "error text",
+    "channels": {topic: {"schema_name", "schema": the schema, "schema_ok": true | "error text",
       "summary_count": n (the file's Statistics record), "messages": n (read),
       "validated": n, "invalid": n, "errors": ["first few errors"],
       "nulls": {"field.path": n}, "strings": {"field.path": {"value": n}},
@@ -78,6 +78,7 @@ def check(path):
             schema = summary.schemas[ch.schema_id]
             entry = {
                 "schema_name": schema.name,
+                "schema": None,
                 "schema_ok": True,
                 "summary_count": counts.get(cid, 0),
                 "messages": 0,
@@ -91,6 +92,7 @@ def check(path):
             }
             try:
                 data = json.loads(schema.data)
+                entry["schema"] = data
                 cls = jsonschema.validators.validator_for(data)
                 cls.check_schema(data)
                 validators[cid] = cls(data)

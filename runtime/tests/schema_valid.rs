@@ -182,6 +182,25 @@ fn every_message_of_a_recorded_mission_matches_its_schema() {
         total += messages;
     }
     assert!(problems.is_empty(), "{}", problems.join("\n"));
+
+    // `pipebot schema --json` gives a consumer the same schemas without a recording.
+    let out = Command::new(env!("CARGO_BIN_EXE_pipebot"))
+        .env("PIPEBOT_CONFIG", "")
+        .args(["schema", "--json"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let printed: Value = serde_json::from_slice(&out.stdout).expect("schema --json is JSON");
+    for (topic, c) in channels {
+        assert_eq!(
+            printed[topic], c["schema"],
+            "{topic}: schema --json differs"
+        );
+    }
     eprintln!("validated {total} messages on {} channels", channels.len());
 
     // The mission covered what it is meant to: travel, a dwell, the end at B.
