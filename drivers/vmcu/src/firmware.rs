@@ -348,11 +348,16 @@ impl Firmware {
     }
 
     /// Queues a frame at `t`, stamped with the MCU time at `t`; false if the buffer was full.
+    ///
+    /// A dropped frame uses up a sequence number (PROTOCOL.md 4.2): frames are numbered when
+    /// they start on the line, so the counter skips one here and the host sees the drop as a
+    /// gap exactly where the firmware (which numbers at queueing) would put it.
     fn send(&mut self, t: u64, prio: Priority, msg: impl Into<Message>) -> bool {
         let msg = msg.into();
         let ok = self.uart.enqueue(t, prio, msg, self.mcu_time(t));
         if !ok {
             self.events |= Faults::TX_OVERFLOW;
+            self.seq = self.seq.wrapping_add(1);
             lock(&self.shared).stats.tx_overflows += 1;
         }
         ok

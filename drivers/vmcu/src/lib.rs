@@ -17,7 +17,8 @@
 //! # What is emulated
 //! * **Line**: a raw pty; bytes to the host paced at the configured baud (10 bit times per
 //!   byte, per frame: a frame never starts before the previous one's wire time has elapsed), a
-//!   256-byte transmit buffer (a frame that does not fit is dropped whole, `TX_OVERFLOW`),
+//!   256-byte transmit buffer (a frame that does not fit is dropped whole, `TX_OVERFLOW`, and
+//!   uses up its sequence number, so the host counts it as a gap: PROTOCOL.md 4.2),
 //!   replies (heartbeat, I²C, Nack, Hello) sent before pending stream frames. The timing is
 //!   computed in MCU time, so a late OS wake-up delays the write but changes nothing the host
 //!   can see in the time stamps. Bytes from the host are read unpaced. While no host has the
@@ -28,10 +29,11 @@
 //!   `boot_delay_ms` in which received frames are swallowed, then `Hello` (seq 0), repeated every
 //!   `hello_repeat_ms` until a valid frame arrives; also on `HelloRequest`, and right after a
 //!   host opens the port while the MCU still waits for its first frame.
-//! * **Messages**: every host message of PROTOCOL.md with its argument checks (`Nack`
-//!   `BadArgument` with the field's offset), `Nack`s for rejected frames (framing, length and
-//!   CRC failures at most one per 10 ms), `Status` with battery, currents (when current sense
-//!   is configured), faults and the receive-error count.
+//! * **Messages**: every host message of PROTOCOL.md (version 2) with its argument checks
+//!   (`Nack` `BadArgument` with the field's offset), `Nack`s for rejected frames (framing,
+//!   length and CRC failures at most one per 10 ms, referring to the COBS-decoded bytes;
+//!   invalid fields as `InvalidField` with the field's offset), `Status` with battery, currents
+//!   (when current sense is configured), faults and the receive-error count.
 //! * **BMI160** register file behind `I2cRead`/`I2cWrite` at the configured address (other
 //!   addresses: `AddressNack`), see below; streamed bursts on a fixed MCU-time grid
 //!   `t0 + k·period` (t0 = receipt of `ImuStreamStart`) with `index` = k and `missed` counting

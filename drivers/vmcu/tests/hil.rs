@@ -23,7 +23,8 @@ use pipebot_wire::{
     Capabilities, Decoder, DecoderStats, Direction, EncoderConfigure, Faults, Frame, Heartbeat,
     Hello, HelloRequest, I2cRead, I2cReadReply, I2cStatus, I2cWrite, I2cWriteReply, ImuStreamStart,
     ImuStreamStop, McuClock, Message, MessageType, MotorCommand, MotorMode, MotorSet, NackCode,
-    ResetCause, SonarConfigure, SonarStatus, Status, StatusConfigure, encode_raw, encode_to_buf,
+    PROTOCOL_VERSION, ResetCause, SonarConfigure, SonarStatus, Status, StatusConfigure, encode_raw,
+    encode_to_buf,
 };
 
 const START: u32 = 4_000_000_000;
@@ -354,7 +355,7 @@ fn hello_on_start_and_on_request() {
         ..cfg()
     });
     let (f, h) = host.hello();
-    assert_eq!(h.protocol_version, 1);
+    assert_eq!(h.protocol_version, PROTOCOL_VERSION);
     assert_eq!(&h.firmware_id, b"vmcu-1\0\0");
     assert_eq!(h.boot_count, 41);
     assert_eq!(h.capabilities, Capabilities::PERSISTENT_BOOT_COUNT);
@@ -1081,10 +1082,10 @@ fn rejected_frames_are_nacked_and_counted() {
         (n.ref_type, n.ref_seq, n.code),
         (0x03, 77, NackCode::UnknownType)
     );
-    // Protocol version 2 with a valid CRC.
+    // Protocol version 1 (an old host) with a valid CRC.
     let mut raw = [0u8; 64];
     let len = encode_raw(&Frame::new(5, 0, HelloRequest), &mut raw).unwrap();
-    raw[0] = 2;
+    raw[0] = 1;
     let crc = pipebot_wire::crc32c(&raw[..len - 4]);
     raw[len - 4..len].copy_from_slice(&crc.to_le_bytes());
     host.write_raw(&cobs_frame(&raw[..len]));
@@ -1096,7 +1097,7 @@ fn rejected_frames_are_nacked_and_counted() {
     };
     assert_eq!(
         (n.ref_type, n.ref_seq, n.code, n.detail),
-        (0x81, 5, NackCode::BadVersion, 2)
+        (0x81, 5, NackCode::BadVersion, 1)
     );
     // Five bad CRCs in one burst: all counted, one Nack (at most one per 10 ms).
     let mut burst = Vec::new();
@@ -1270,4 +1271,129 @@ fn the_hosts_serial_library_accepts_the_pty() {
 fn the_handle_is_send_and_sync() {
     fn check<T: Send + Sync>() {}
     check::<VirtualMcu>();
+}
+
+/// PROTOCOL.md section 5 (version 2): the Nack of a frame too short for its CRC refers to the
+/// COBS-decoded bytes; an invalid field gets `InvalidField` with the field's payload offset.
+#[test]
+fn nack_references_the_decoded_frame_and_names_invalid_fields() {
+    let (_vmcu, host) = spawn(cfg());
+    host.hello();
+    // 6 encoded bytes 03 02 84 03 12 55 decode to 02 84 00 12 55: type 0x84, seq 0x1200.
+    host.write_raw(&[0, 0x03, 0x02, 0x84, 0x03, 0x12, 0x55, 0]);
+    let f = host
+        .wait_type(Duration::from_secs(1), MessageType::Nack)
+        .unwrap();
+    let Message::Nack(n) = f.msg else {
+        unreachable!()
+    };
+    assert_eq!(
+        (n.ref_type, n.ref_seq, n.code, n.detail),
+        (0x84, 0x1200, NackCode::BadLength, 0)
+    );
+    // Undefined motor modes of motor 1 and of motor 2: the offset of each mode byte.
+    for (payload, offset) in [
+        ([1u8, 0, 0, 3, 0, 0, 1, 0, 0], 3u8),
+        ([1, 0, 0, 1, 0, 0, 9, 0, 0], 6),
+    ] {
+        let mut raw = vec![PROTOCOL_VERSION, 0x8A, 0x21, 0x00, 0, 0, 0, 0];
+        raw.extend_from_slice(&payload);
+        let crc = pipebot_wire::crc32c(&raw);
+        raw.extend_from_slice(&crc.to_le_bytes());
+        host.write_raw(&cobs_frame(&raw));
+        let f = host
+            .wait_type(Duration::from_secs(1), MessageType::Nack)
+            .unwrap();
+        let Message::Nack(n) = f.msg else {
+            unreachable!()
+        };
+        assert_eq!(
+            (n.ref_type, n.ref_seq, n.code, n.detail),
+            (0x8A, 0x21, NackCode::InvalidField, offset)
+        );
+    }
+    // An I2cRead with count 17: invalid field at offset 3 (count 0 is BadArgument at 3).
+    let mut raw = vec![
+        PROTOCOL_VERSION,
+        0x84,
+        0x22,
+        0x00,
+        0,
+        0,
+        0,
+        0,
+        1,
+        0x68,
+        0,
+        17,
+    ];
+    let crc = pipebot_wire::crc32c(&raw);
+    raw.extend_from_slice(&crc.to_le_bytes());
+    host.write_raw(&cobs_frame(&raw));
+    let f = host
+        .wait_type(Duration::from_secs(1), MessageType::Nack)
+        .unwrap();
+    let Message::Nack(n) = f.msg else {
+        unreachable!()
+    };
+    assert_eq!(
+        (n.ref_type, n.ref_seq, n.code, n.detail),
+        (0x84, 0x22, NackCode::InvalidField, 3)
+    );
+}
+
+/// PROTOCOL.md 4.2, 8.2, 8.4 (version 2): 12 I2cReads back to back overflow the 256-byte
+/// transmit buffer; every reply dropped uses up its sequence number, so the gaps in the
+/// sequence numbers received are exactly the drops, and TX_OVERFLOW is reported.
+#[test]
+fn a_frame_dropped_for_a_full_buffer_consumes_its_sequence_number() {
+    let (vmcu, mut host) = spawn(cfg());
+    host.hello();
+    // Only replies from here on: no periodic Status.
+    host.send(StatusConfigure { period_ms: 0 });
+    std::thread::sleep(Duration::from_millis(50));
+    host.drain();
+    let before = vmcu.stats().tx_overflows;
+    let reads: Vec<Message> = (0..12)
+        .map(|i| {
+            Message::I2cRead(I2cRead {
+                tag: 100 + i,
+                addr: 0x68,
+                reg: 0x0C,
+                count: 16,
+            })
+        })
+        .collect();
+    host.send_batch(&reads);
+    let got: Vec<Frame> = host
+        .collect(Duration::from_millis(300))
+        .into_iter()
+        .map(|r| r.frame)
+        .collect();
+    let replies = got
+        .iter()
+        .filter(|f| matches!(f.msg, Message::I2cReadReply(r) if r.tag >= 100))
+        .count();
+    assert_eq!(replies, got.len(), "only the replies: {got:?}");
+    let dropped = vmcu.stats().tx_overflows - before;
+    assert!(dropped >= 1, "{replies} replies, nothing dropped");
+    assert_eq!(
+        replies as u64 + dropped,
+        12,
+        "one reply or one drop per read"
+    );
+    // The gaps: numbers from the first to the last reply, minus the replies received. A drop
+    // after the last reply shows with the next frame: the Status asked for below.
+    host.send(StatusConfigure { period_ms: 20 });
+    let st = host
+        .wait_type(Duration::from_secs(1), MessageType::Status)
+        .unwrap();
+    assert!(status_of(&st).faults.contains(Faults::TX_OVERFLOW));
+    let first = got[0].seq;
+    let span = st.seq.wrapping_sub(first);
+    let gaps = u64::from(span) - replies as u64;
+    assert_eq!(
+        gaps, dropped,
+        "sequence gaps {gaps}, frames dropped {dropped}"
+    );
 }
