@@ -164,6 +164,17 @@ pub struct ControlOutput {
     pub frame_turn: Option<UnitQuaternion<f64>>,
 }
 
+/// Steps braked for a non-finite number (also counted in the status's `invalid_inputs`).
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct NonFinite {
+    /// Steps whose inputs held a non-finite number: attitude, body rate, wheel speeds or
+    /// angles, or the navigator's speed in phases 2 and 3.
+    pub inputs: u64,
+    /// Steps whose own arithmetic came out non-finite from finite inputs (a gain far out of
+    /// range): the command would have carried NaN or infinite volts.
+    pub outputs: u64,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq)]
 struct ActiveTurn {
     turn: Turn,
@@ -196,6 +207,7 @@ pub struct Controller {
     last_stamp_ns: Option<u64>,
     last_common_v: f64,
     status: ControllerStatus,
+    non_finite: NonFinite,
 }
 
 impl Controller {
@@ -231,6 +243,7 @@ impl Controller {
                 frame_turn_wxyz: [1.0, 0.0, 0.0, 0.0],
                 ..ControllerStatus::default()
             },
+            non_finite: NonFinite::default(),
         })
     }
 
@@ -266,6 +279,11 @@ impl Controller {
     /// The last status.
     pub fn status(&self) -> &ControllerStatus {
         &self.status
+    }
+
+    /// Steps braked for a non-finite input or output.
+    pub fn non_finite(&self) -> NonFinite {
+        self.non_finite
     }
 
     /// The current pipe frame in the attitude estimate's frame (turned by each completed turn).
@@ -339,13 +357,13 @@ impl Controller {
     /// The deadline passed without fresh inputs: counts the miss and brakes (the driver's own
     /// command timeout would brake a moment later anyway; this keeps the status honest).
     pub fn deadline_missed(&mut self, now_ns: u64) -> ControlOutput {
-        self.status.deadline_misses += 1;
+        self.status.deadline_misses = self.status.deadline_misses.saturating_add(1);
         self.brake(now_ns, CONTROL_FLAG_INPUT_STALE)
     }
 
     /// The wheel (or other) inputs are stale: counts an invalid input and brakes.
     pub fn inputs_stale(&mut self, now_ns: u64) -> ControlOutput {
-        self.status.invalid_inputs += 1;
+        self.status.invalid_inputs = self.status.invalid_inputs.saturating_add(1);
         self.brake(now_ns, CONTROL_FLAG_INPUT_STALE)
     }
 
@@ -457,8 +475,19 @@ impl Controller {
             .all(|v| v.is_finite())
             && inp.attitude.coords.iter().all(|v| v.is_finite());
         if !inp.attitude_valid || !finite {
-            self.status.invalid_inputs += 1;
+            if !finite {
+                self.non_finite.inputs += 1;
+            }
+            self.status.invalid_inputs = self.status.invalid_inputs.saturating_add(1);
             return self.brake(inp.stamp_ns, CONTROL_FLAG_ATTITUDE_INVALID);
+        }
+        // The speed to track (phases 2 and 3; phase 1 ignores it). NaN elsewhere in the
+        // command means "not given" (hold where phase 1 begins, all the supply, the diameter
+        // kept) and is handled where it is read.
+        if matches!(requested, Phase::Track | Phase::Steer) && !nav.speed_m_s.is_finite() {
+            self.non_finite.inputs += 1;
+            self.status.invalid_inputs = self.status.invalid_inputs.saturating_add(1);
+            return self.brake(inp.stamp_ns, 0);
         }
 
         // Gains for the pipe the robot is in.
@@ -501,7 +530,7 @@ impl Controller {
             let len = turn.length_m();
             let in_bend = d >= 0.0 && d < len;
             let past = d >= len;
-            let theta = sign * turn.curvature() * d.clamp(0.0, len);
+            let theta = sign * turn.curvature() * clamp_or_nan(d, 0.0, len);
             q_ref = UnitQuaternion::from_scaled_axis(turn.axis() * theta);
             if in_bend {
                 w_ref = turn.axis() * (turn.curvature() * v);
@@ -593,7 +622,7 @@ impl Controller {
             nav.speed_m_s
         };
         let step = p.max_accel_m_s2 * dt;
-        self.v_ref += (target - self.v_ref).clamp(-step, step);
+        self.v_ref += clamp_or_nan(target - self.v_ref, -step, step);
         let mut volts = [0.0; 3];
         let common;
         match p.mix {
@@ -619,7 +648,7 @@ impl Controller {
                     ff + t.output
                 };
                 for k in 0..3 {
-                    volts[k] = (common + delta[k]).clamp(-v_lim, v_lim);
+                    volts[k] = clamp_or_nan(common + delta[k], -v_lim, v_lim);
                 }
             }
             MixMode::PerWheel => {
@@ -641,10 +670,30 @@ impl Controller {
                             .update(self.v_ref - vk, vk, dt, lo_k - ff, hi_k - ff)
                             .output
                     };
-                    volts[k] = (out + diff).clamp(-v_lim, v_lim);
+                    volts[k] = clamp_or_nan(out + diff, -v_lim, v_lim);
                 }
                 common = (volts[0] + volts[1] + volts[2]) / 3.0;
             }
+        }
+        let sane = volts.iter().all(|v| v.is_finite())
+            && common.is_finite()
+            && self.v_ref.is_finite()
+            && tau.iter().all(|t| t.is_finite())
+            && phi.is_finite()
+            && psi.is_finite();
+        if !sane {
+            // Finite inputs, non-finite arithmetic: a gain far out of range (an infinite one
+            // makes the torques inf − inf = NaN, or inf scaled to the limit inf × 0). Brake, which
+            // also resets the loops, rather than send NaN volts; keep a turn completed this
+            // step (the controller's frame has turned already).
+            self.non_finite.outputs += 1;
+            self.status.invalid_inputs = self.status.invalid_inputs.saturating_add(1);
+            self.status.frame_turns = status.frame_turns;
+            self.status.frame_turn_wxyz = status.frame_turn_wxyz;
+            self.status.turn_status = status.turn_status;
+            let mut out = self.brake(inp.stamp_ns, 0);
+            out.frame_turn = frame_turn;
+            return out;
         }
         self.last_common_v = common;
 
@@ -667,7 +716,7 @@ impl Controller {
         status.config_index = nav.config_index;
         status.flags = flags;
         if flags & (CONTROL_FLAG_TORQUE_LIMITED | CONTROL_FLAG_VOLTAGE_LIMITED) != 0 {
-            status.saturated_steps += 1;
+            status.saturated_steps = status.saturated_steps.saturating_add(1);
         }
         self.status = status;
 
@@ -684,4 +733,11 @@ impl Controller {
             frame_turn,
         }
     }
+}
+
+/// `x` limited to `[lo, hi]`, NaN when a limit is NaN (where `f64::clamp` panics): a limit
+/// from a configuration far out of range becomes a NaN output, which the step's check turns
+/// into a brake.
+fn clamp_or_nan(x: f64, lo: f64, hi: f64) -> f64 {
+    if lo <= hi { x.clamp(lo, hi) } else { f64::NAN }
 }

@@ -20,7 +20,9 @@ pub mod schedule;
 pub mod service;
 pub mod steering;
 
-pub use controller::{ControlInputs, ControlOutput, Controller, ControllerParams, MixMode};
+pub use controller::{
+    ControlInputs, ControlOutput, Controller, ControllerParams, MixMode, NonFinite,
+};
 pub use motor::MotorInversion;
 pub use pid::{Pid, PidGains};
 pub use schedule::GainSchedule;

@@ -76,9 +76,18 @@ impl Pid {
     /// One step: `error = setpoint − measurement` (passed both so the derivative acts on the
     /// measurement alone), period `dt` (s), output limited to `[lo, hi]`. The integral only
     /// grows while the output is not limited in the direction it would push (conditional
-    /// integration), and is clamped so it alone never exceeds the limits.
+    /// integration), and is clamped so it alone never exceeds the limits. A NaN limit gives a
+    /// NaN output and leaves the state alone.
     pub fn update(&mut self, error: f64, measurement: f64, dt: f64, lo: f64, hi: f64) -> PidTerms {
         let g = self.gains;
+        if lo.is_nan() || hi.is_nan() {
+            // `clamp` would panic; a NaN output is the caller's to refuse (the controller
+            // brakes on it). The state is left as it was.
+            return PidTerms {
+                output: f64::NAN,
+                ..PidTerms::default()
+            };
+        }
         let (lo, hi) = if lo <= hi { (lo, hi) } else { (hi, lo) };
         let rate = match self.last_measurement {
             Some(m) if dt > 0.0 => (measurement - m) / dt,
