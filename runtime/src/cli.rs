@@ -394,6 +394,10 @@ pub fn main() -> ExitCode {
                 },
                 None => pipebot_plant::plan_uniform(None, &params),
             };
+            if let Some(why) = plan_not_finite(&report) {
+                eprintln!("pipebot: plan: not finite: {why}");
+                return ExitCode::from(EXIT_USAGE);
+            }
             if json {
                 println!("{}", report.to_json());
             } else {
@@ -435,6 +439,46 @@ pub fn main() -> ExitCode {
 }
 
 /// Loads the configuration; on failure prints the one-line error and gives exit code 2.
+/// The first value of a plan that is not finite, by key path (`segments[0].drag_n is not
+/// finite`), with the cause where it is known; `None` when every number is finite. Nothing
+/// that is not finite is printed: serde_json writes NaN and ±inf as null, and a plan has no
+/// optional field, so each null is one.
+fn plan_not_finite(report: &pipebot_plant::PlanReport) -> Option<String> {
+    fn first_null(v: &serde_json::Value, path: &str) -> Option<String> {
+        let key = |k: &str| {
+            if path.is_empty() {
+                k.to_owned()
+            } else {
+                format!("{path}.{k}")
+            }
+        };
+        match v {
+            serde_json::Value::Null => Some(path.to_owned()),
+            serde_json::Value::Array(a) => a
+                .iter()
+                .enumerate()
+                .find_map(|(i, v)| first_null(v, &format!("{path}[{i}]"))),
+            serde_json::Value::Object(m) => m.iter().find_map(|(k, v)| first_null(v, &key(k))),
+            _ => None,
+        }
+    }
+    let Ok(value) = serde_json::to_value(report) else {
+        return Some("the plan cannot be checked".to_owned());
+    };
+    let path = first_null(&value, "")?;
+    // One charge divided by no current: the only infinity the planner makes on purpose.
+    let no_draw = path.ends_with("endurance_s") || path.ends_with("inspection_distance_m");
+    let idle =
+        report.charge_ah <= 0.0 || report.segments.iter().any(|s| s.battery_current_a <= 0.0);
+    if no_draw && idle {
+        return Some(format!(
+            "{path} is inf (no current is drawn on this route, e.g. downhill with \
+             --electronics-w 0: one charge has no finite range)"
+        ));
+    }
+    Some(format!("{path} is not finite for these inputs"))
+}
+
 fn load_config(explicit: Option<&std::path::Path>) -> Result<Loaded, ExitCode> {
     let file = pipebot_config::find_config_file(explicit);
     Config::load(file.as_deref()).map_err(|e| {
