@@ -1,5 +1,5 @@
 //! Records pipebot topics to MCAP files that Foxglove, the `mcap` tools and `pipebot plot`
-//! read (the convention is in the README's recording section).
+//! read (the convention is in docs/recording.md).
 //!
 //! * One channel per topic, named as the iceoryx2 service (`pipebot/imu`); messages are
 //!   `serde_json` of the `pipebot_msgs` type (what `pipebot echo --json` prints), each
