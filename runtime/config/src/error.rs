@@ -43,12 +43,15 @@ pub enum ConfigError {
         /// The path given.
         path: PathBuf,
     },
-    /// The configuration file could not be read.
-    #[error("{}: cannot read config file: {reason}", path.display())]
+    /// The configuration or calibration file could not be read, or is not one: not a
+    /// regular file, larger than [`crate::MAX_CONFIG_FILE_BYTES`], not UTF-8.
+    #[error("{}: cannot read {kind}: {reason}", path.display())]
     Read {
         /// The path given.
         path: PathBuf,
-        /// The OS error.
+        /// "config file" or "calibration file".
+        kind: &'static str,
+        /// The OS error, or what the file is instead of what is expected.
         reason: String,
     },
     /// The file is not valid TOML.

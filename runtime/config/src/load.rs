@@ -2,14 +2,17 @@
 //! check and error locations added here.
 
 use std::collections::BTreeMap;
+use std::io::Read;
 use std::path::{Path, PathBuf};
 
 use toml::Spanned;
 use toml::de::{DeTable, DeValue};
 
+use crate::bench::{BENCH_ONLY, CALIBRATION_KEYS};
+use crate::bounds::bounds_of;
 use crate::error::{ConfigError, Origin};
 use crate::model::{
-    Config, FailsafeAction, LocalizerInit, LogSink, Medium, RangeSensorKind, Steering,
+    Config, FailsafeAction, LocalizerInit, LogSink, Medium, RangeSensorKind, SimObstacle, Steering,
 };
 
 /// Prefix of the environment overrides: `PIPEBOT__SECTION__KEY`.
@@ -18,6 +21,9 @@ pub const ENV_PREFIX: &str = "PIPEBOT";
 pub const ENV_CONFIG_PATH: &str = "PIPEBOT_CONFIG";
 /// The installed configuration, used when neither `--config` nor `PIPEBOT_CONFIG` is given.
 pub const DEFAULT_SYSTEM_CONFIG: &str = "/etc/pipebot/pipebot.toml";
+/// Largest config or calibration file read, bytes (1 MiB; deploy/pipebot.toml is about
+/// 10 kB): checked from the file's metadata before reading, and the read itself stops there.
+pub const MAX_CONFIG_FILE_BYTES: u64 = 1 << 20;
 
 /// A loaded, validated configuration and where it came from.
 #[derive(Debug, Clone, PartialEq)]
@@ -28,6 +34,8 @@ pub struct Loaded {
     pub file: Option<PathBuf>,
     /// The calibration file layered over it, if one was named and exists.
     pub calibration: Option<PathBuf>,
+    /// Where each bench-only key was last set ([`Loaded::bench_only_keys`]).
+    pub(crate) bench_origins: Vec<(&'static str, Origin)>,
 }
 
 impl Loaded {
@@ -64,6 +72,23 @@ pub fn find_config_file(explicit: Option<&Path>) -> Option<PathBuf> {
     system.exists().then(|| system.to_path_buf())
 }
 
+/// The compiled-in defaults with one element in every list that is empty by default
+/// (`sim.obstacles`, `realtime.*_cpus`, `recorder.topics`): the type of every key and of every
+/// list's elements, for the type checks of the file and the environment, and for tests that
+/// walk every key of the model.
+pub fn schema_sample() -> Config {
+    let mut c = Config::default();
+    c.sim.obstacles = vec![SimObstacle {
+        at_m: 1.0,
+        height_m: 0.01,
+    }];
+    c.realtime.driver_cpus = vec![0];
+    c.realtime.controller_cpus = vec![0];
+    c.realtime.other_cpus = vec![0];
+    c.recorder.topics = vec!["pipebot/imu".to_owned()];
+    c
+}
+
 /// Key paths ("link.baud") and their positions in a parsed file.
 struct FileKeys {
     path: PathBuf,
@@ -96,11 +121,11 @@ impl Config {
         file: Option<&Path>,
         env: impl IntoIterator<Item = (String, String)>,
     ) -> Result<Loaded, ConfigError> {
-        let defaults = toml::Table::try_from(Config::default())
+        let defaults = toml::Table::try_from(schema_sample())
             .expect("the default configuration serializes to a TOML table");
 
         let file_keys = match file {
-            Some(path) => Some(read_file(path, &defaults)?),
+            Some(path) => Some(read_file(path, &defaults, FileKind::Config)?),
             None => None,
         };
 
@@ -112,11 +137,19 @@ impl Config {
                 continue;
             };
             let key = rest.to_ascii_lowercase().replace("__", ".");
-            check_known(&key, &defaults).map_err(|expected| ConfigError::UnknownKey {
-                origin: Origin::Env { var: var.clone() },
-                key: key.clone(),
-                expected,
-            })?;
+            let shape =
+                check_known(&key, &defaults).map_err(|expected| ConfigError::UnknownKey {
+                    origin: Origin::Env { var: var.clone() },
+                    key: key.clone(),
+                    expected,
+                })?;
+            if let Some(expected) = env_type_error(&value, shape) {
+                return Err(ConfigError::Invalid {
+                    origin: Origin::Env { var: var.clone() },
+                    message: format!("wrong type: expected {expected}, found {value:?}"),
+                    key,
+                });
+            }
             env_vars.insert(key, var.clone());
             env_values.insert(var, value);
         }
@@ -133,7 +166,7 @@ impl Config {
                     let base = file.and_then(Path::parent).unwrap_or(Path::new(""));
                     let path = if f.is_absolute() { f } else { base.join(f) };
                     if path.exists() {
-                        Some(read_file(&path, &defaults)?)
+                        Some(read_file(&path, &defaults, FileKind::Calibration)?)
                     } else {
                         None
                     }
@@ -181,10 +214,12 @@ impl Config {
                 key,
                 message,
             })?;
+        let bench_origins = BENCH_ONLY.iter().map(|b| (b.key, locate(b.key))).collect();
         Ok(Loaded {
             config,
             file: file.map(Path::to_path_buf),
             calibration: calibration.map(|c| c.path),
+            bench_origins,
         })
     }
 
@@ -218,16 +253,90 @@ fn build(
         .build()
 }
 
-fn read_file(path: &Path, defaults: &toml::Table) -> Result<FileKeys, ConfigError> {
-    let text = std::fs::read_to_string(path).map_err(|e| match e.kind() {
-        std::io::ErrorKind::NotFound => ConfigError::NotFound {
+/// Which layer a file is: what its errors call it and which keys it may set.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum FileKind {
+    /// The configuration file: any key.
+    Config,
+    /// The calibration file: the keys `pipebot calibrate` writes ([`CALIBRATION_KEYS`]).
+    Calibration,
+}
+
+impl FileKind {
+    fn noun(self) -> &'static str {
+        match self {
+            FileKind::Config => "config file",
+            FileKind::Calibration => "calibration file",
+        }
+    }
+}
+
+/// The file's text: a regular file (not a FIFO, device or directory, which could block or
+/// never end) of at most [`MAX_CONFIG_FILE_BYTES`], checked before reading and bounded while
+/// reading (a file that grows in between is refused too).
+fn read_bounded(path: &Path, kind: FileKind) -> Result<String, ConfigError> {
+    let refused = |reason: String| ConfigError::Read {
+        path: path.to_path_buf(),
+        kind: kind.noun(),
+        reason,
+    };
+    let io_error = |e: std::io::Error| match e.kind() {
+        std::io::ErrorKind::NotFound if kind == FileKind::Config => ConfigError::NotFound {
             path: path.to_path_buf(),
         },
-        _ => ConfigError::Read {
-            path: path.to_path_buf(),
-            reason: e.to_string(),
-        },
-    })?;
+        _ => refused(e.to_string()),
+    };
+    let too_big = |len: u64| {
+        refused(format!(
+            "{len} bytes is larger than the {MAX_CONFIG_FILE_BYTES} bytes (1 MiB) a {} may have",
+            kind.noun()
+        ))
+    };
+    let meta = std::fs::metadata(path).map_err(io_error)?;
+    if !meta.is_file() {
+        return Err(refused(format!(
+            "not a regular file ({}); expected a TOML file",
+            file_type_name(&meta.file_type())
+        )));
+    }
+    if meta.len() > MAX_CONFIG_FILE_BYTES {
+        return Err(too_big(meta.len()));
+    }
+    let file = std::fs::File::open(path).map_err(io_error)?;
+    let mut bytes = Vec::with_capacity(meta.len() as usize);
+    file.take(MAX_CONFIG_FILE_BYTES + 1)
+        .read_to_end(&mut bytes)
+        .map_err(io_error)?;
+    if bytes.len() as u64 > MAX_CONFIG_FILE_BYTES {
+        return Err(too_big(bytes.len() as u64));
+    }
+    String::from_utf8(bytes).map_err(|e| {
+        refused(format!(
+            "not UTF-8 text (invalid byte at offset {}); expected a TOML file",
+            e.utf8_error().valid_up_to()
+        ))
+    })
+}
+
+fn file_type_name(t: &std::fs::FileType) -> &'static str {
+    use std::os::unix::fs::FileTypeExt;
+    if t.is_dir() {
+        "a directory"
+    } else if t.is_fifo() {
+        "a FIFO"
+    } else if t.is_char_device() {
+        "a character device"
+    } else if t.is_block_device() {
+        "a block device"
+    } else if t.is_socket() {
+        "a socket"
+    } else {
+        "not a plain file"
+    }
+}
+
+fn read_file(path: &Path, defaults: &toml::Table, kind: FileKind) -> Result<FileKeys, ConfigError> {
+    let text = read_bounded(path, kind)?;
     let mut fk = FileKeys {
         path: path.to_path_buf(),
         text,
@@ -248,8 +357,48 @@ fn read_file(path: &Path, defaults: &toml::Table) -> Result<FileKeys, ConfigErro
     };
     let mut spans = BTreeMap::new();
     walk(table.get_ref(), "", Some(defaults), &mut spans, &fk)?;
+    if kind == FileKind::Calibration {
+        only_calibration_keys(table.get_ref(), "", &fk)?;
+    }
     fk.spans = spans;
     Ok(fk)
+}
+
+/// Refuses any key of the calibration file that `pipebot calibrate` does not write: the
+/// calibration layer overrides the config file, so it must not be a way around it (for
+/// example to `motor.arm_without_watchdog`).
+fn only_calibration_keys(
+    table: &DeTable<'_>,
+    prefix: &str,
+    fk: &FileKeys,
+) -> Result<(), ConfigError> {
+    for (key, value) in table.iter() {
+        let path = if prefix.is_empty() {
+            key.get_ref().to_string()
+        } else {
+            format!("{prefix}.{}", key.get_ref())
+        };
+        if CALIBRATION_KEYS.contains(&path.as_str()) {
+            continue;
+        }
+        let section = format!("{path}.");
+        if let DeValue::Table(inner) = value.get_ref()
+            && CALIBRATION_KEYS.iter().any(|k| k.starts_with(&section))
+        {
+            only_calibration_keys(inner, &path, fk)?;
+            continue;
+        }
+        return Err(ConfigError::Invalid {
+            origin: fk.origin_at(Spanned::span(key).start),
+            key: path,
+            message: format!(
+                "not a calibration key: the calibration file may set only {} (the rest \
+                 belongs in the config file)",
+                CALIBRATION_KEYS.join(", ")
+            ),
+        });
+    }
+    Ok(())
 }
 
 /// Records every key's position and refuses keys the defaults do not have.
@@ -282,6 +431,9 @@ fn walk(
             None => None,
         };
         spans.insert(path.clone(), start);
+        if let Some(shape) = known_value {
+            check_type(value, shape, &path, start, fk)?;
+        }
         if let DeValue::Table(inner) = value.get_ref() {
             match known_value {
                 Some(toml::Value::Table(t)) => walk(inner, &path, Some(t), spans, fk)?,
@@ -294,19 +446,106 @@ fn walk(
     Ok(())
 }
 
-/// Ok if `key` (dotted) names a value of the model; otherwise the keys valid at the level
-/// where it went wrong.
-fn check_known(key: &str, defaults: &toml::Table) -> Result<(), Vec<String>> {
+/// The model's value of `key` (dotted) if it names one; otherwise the keys valid at the
+/// level where it went wrong.
+fn check_known<'a>(key: &str, defaults: &'a toml::Table) -> Result<&'a toml::Value, Vec<String>> {
     let mut table = defaults;
     let mut parts = key.split('.').peekable();
     while let Some(part) = parts.next() {
         match table.get(part) {
             Some(toml::Value::Table(t)) if parts.peek().is_some() => table = t,
-            Some(_) if parts.peek().is_none() => return Ok(()),
+            Some(v) if parts.peek().is_none() => return Ok(v),
             _ => return Err(table.keys().cloned().collect()),
         }
     }
     Err(table.keys().cloned().collect())
+}
+
+/// What a value of the model's shape must be written as, in words.
+fn expected_type(shape: &toml::Value) -> &'static str {
+    match shape {
+        toml::Value::Integer(_) => "an integer",
+        toml::Value::Float(_) => "a number",
+        toml::Value::Boolean(_) => "true or false",
+        toml::Value::String(_) => "a string",
+        toml::Value::Array(_) => "an array",
+        toml::Value::Table(_) => "a table",
+        toml::Value::Datetime(_) => "a date",
+    }
+}
+
+/// Refuses a file value whose TOML type is not the model's: the `config` crate would
+/// otherwise convert it (2.7 and nan to an integer key as 3 and 0, 1e308 as u64::MAX,
+/// `true` as 1, "yes" as true). An integer is a number too (`kp = 1`).
+/// `at` is the offset an error points at: the key, or the element of a list.
+fn check_type(
+    value: &Spanned<DeValue<'_>>,
+    shape: &toml::Value,
+    key: &str,
+    at: usize,
+    fk: &FileKeys,
+) -> Result<(), ConfigError> {
+    let ok = match (value.get_ref(), shape) {
+        (DeValue::Integer(_), toml::Value::Integer(_)) => true,
+        (DeValue::Integer(_) | DeValue::Float(_), toml::Value::Float(_)) => true,
+        (DeValue::Boolean(_), toml::Value::Boolean(_)) => true,
+        (DeValue::String(_), toml::Value::String(_)) => true,
+        (DeValue::Table(_), toml::Value::Table(_)) => true,
+        (DeValue::Array(items), toml::Value::Array(model)) => {
+            if let Some(element) = model.first() {
+                for (n, item) in items.iter().enumerate() {
+                    let item_key = format!("{key}[{n}]");
+                    match (item.get_ref(), element) {
+                        // Tables in a list (sim.obstacles): their keys' types; unknown keys
+                        // are left to the model's own check.
+                        (DeValue::Table(t), toml::Value::Table(shape)) => {
+                            for (k, v) in t.iter() {
+                                if let Some(s) = shape.get(k.get_ref().as_ref()) {
+                                    let k_key = format!("{item_key}.{}", k.get_ref());
+                                    check_type(v, s, &k_key, Spanned::span(k).start, fk)?;
+                                }
+                            }
+                        }
+                        _ => check_type(item, element, &item_key, item.span().start, fk)?,
+                    }
+                }
+            }
+            true
+        }
+        _ => false,
+    };
+    if ok {
+        return Ok(());
+    }
+    let span = value.span();
+    let raw = fk.text.get(span.start..span.end).unwrap_or("");
+    let mut found: String = raw.lines().next().unwrap_or("").chars().take(40).collect();
+    if found.len() < raw.len() {
+        found.push('…');
+    }
+    Err(ConfigError::Invalid {
+        origin: fk.origin_at(at),
+        key: key.to_owned(),
+        message: format!(
+            "wrong type: expected {}, found {found}",
+            expected_type(shape)
+        ),
+    })
+}
+
+/// `Some(expected)` if the environment value cannot be the model's type exactly: an integer
+/// key takes only an integer (the `config` crate would round "2.7", take "nan" as 0 and
+/// "1e308" as u64::MAX), a number key any number (its range is checked later), a flag only
+/// `true` or `false`.
+fn env_type_error(value: &str, shape: &toml::Value) -> Option<&'static str> {
+    let ok = match shape {
+        // As the `config` crate parses: i64 first, then f64, then bool.
+        toml::Value::Integer(_) => value.parse::<i64>().is_ok(),
+        toml::Value::Float(_) => value.parse::<f64>().is_ok(),
+        toml::Value::Boolean(_) => value.to_lowercase().parse::<bool>().is_ok(),
+        _ => true,
+    };
+    (!ok).then(|| expected_type(shape))
 }
 
 fn from_config_error(e: config::ConfigError, locate: &dyn Fn(&str) -> Origin) -> ConfigError {
@@ -316,11 +555,27 @@ fn from_config_error(e: config::ConfigError, locate: &dyn Fn(&str) -> Origin) ->
             expected,
             key: Some(key),
             ..
-        } => ConfigError::Invalid {
-            origin: locate(&key),
-            message: format!("wrong type: expected {expected}, found {unexpected}"),
-            key,
-        },
+        } => {
+            // An integer that does not fit the key's Rust type (300 for a u8, -1 for a u64)
+            // is out of the key's documented range, which says more than the type does.
+            // (`config` does not export its `Unexpected`: read the number from its text,
+            // "64-bit unsigned integer `300`".)
+            let shown = unexpected.to_string();
+            let int = shown
+                .contains("integer")
+                .then(|| shown.split('`').nth(1))
+                .flatten()
+                .and_then(|v| v.parse::<i128>().ok());
+            let ranged = int.and_then(|v| {
+                bounds_of(&key).and_then(|b| b.check(crate::leaves::Number::Int(v)).err())
+            });
+            ConfigError::Invalid {
+                origin: locate(&key),
+                message: ranged
+                    .unwrap_or_else(|| format!("wrong type: expected {expected}, found {shown}")),
+                key,
+            }
+        }
         config::ConfigError::At {
             error,
             key: Some(key),

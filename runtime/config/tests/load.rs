@@ -449,47 +449,47 @@ fn new_keys_are_range_checked() {
     let cases = [
         (
             "[control]\nlqr_q = [1.0, 0.0, 1.0, 0.005]\n",
-            "2:1: control.lqr_q[1]: 0 is out of range, expected more than 0",
+            "2:1: control.lqr_q[1]: 0 is out of range, expected more than 0 and at most 1000000",
         ),
         (
             "[control]\nlqr_r = [1.0, 1.0, -1.0]\n",
-            "2:1: control.lqr_r[2]: -1 is out of range, expected more than 0",
+            "2:1: control.lqr_r[2]: -1 is out of range, expected more than 0 and at most 1000000",
         ),
         (
             "[control]\nspeed_kp = -0.1\n",
-            "2:1: control.speed_kp: -0.1 V·s/m is out of range, expected at least 0 V·s/m",
+            "2:1: control.speed_kp: -0.1 V·s/m is out of range, expected 0 to 1000 V·s/m",
         ),
         (
             "[control]\nspeed_ki = -1.0\n",
-            "2:1: control.speed_ki: -1 V/m is out of range, expected at least 0 V/m",
+            "2:1: control.speed_ki: -1 V/m is out of range, expected 0 to 10000 V/m",
         ),
         (
             "[control]\nspeed_kd = -1.0\n",
-            "2:1: control.speed_kd: -1 V·s²/m is out of range, expected at least 0 V·s²/m",
+            "2:1: control.speed_kd: -1 V·s²/m is out of range, expected 0 to 100 V·s²/m",
         ),
         (
             "[control]\nspeed_derivative_tau_s = -0.01\n",
-            "2:1: control.speed_derivative_tau_s: -0.01 s is out of range, expected at least 0 s",
+            "2:1: control.speed_derivative_tau_s: -0.01 s is out of range, expected 0 to 10 s",
         ),
         (
             "[control]\nmax_accel_m_s2 = 0.0\n",
-            "2:1: control.max_accel_m_s2: 0 m/s² is out of range, expected more than 0 m/s²",
+            "2:1: control.max_accel_m_s2: 0 m/s² is out of range, expected more than 0 and at most 10 m/s²",
         ),
         (
             "[control]\nhold_kp = -1.0\n",
-            "2:1: control.hold_kp: -1 V/m is out of range, expected at least 0 V/m",
+            "2:1: control.hold_kp: -1 V/m is out of range, expected 0 to 10000 V/m",
         ),
         (
             "[control]\nhold_ki = -1.0\n",
-            "2:1: control.hold_ki: -1 V/(m·s) is out of range, expected at least 0 V/(m·s)",
+            "2:1: control.hold_ki: -1 V/(m·s) is out of range, expected 0 to 100000 V/(m·s)",
         ),
         (
             "[control]\nhold_kd = -1.0\n",
-            "2:1: control.hold_kd: -1 V·s/m is out of range, expected at least 0 V·s/m",
+            "2:1: control.hold_kd: -1 V·s/m is out of range, expected 0 to 1000 V·s/m",
         ),
         (
             "[control]\nsteer_speed_gain_nm_s = -0.02\n",
-            "2:1: control.steer_speed_gain_nm_s: -0.02 N·m·s/rad is out of range, expected at least 0 N·m·s/rad",
+            "2:1: control.steer_speed_gain_nm_s: -0.02 N·m·s/rad is out of range, expected 0 to 10 N·m·s/rad",
         ),
         (
             "[control]\nsteer_tolerance_deg = 45.0\n",
@@ -501,43 +501,43 @@ fn new_keys_are_range_checked() {
         ),
         (
             "[control]\nsteer_no_progress_s = 0.0\n",
-            "2:1: control.steer_no_progress_s: 0 s is out of range, expected more than 0 s",
+            "2:1: control.steer_no_progress_s: 0 s is out of range, expected more than 0 and at most 600 s",
         ),
         (
             "[control]\nlqr_torque_limit_nm = nan\n",
-            "2:1: control.lqr_torque_limit_nm: NaN N·m is out of range, expected more than 0 N·m",
+            "2:1: control.lqr_torque_limit_nm: NaN N·m is out of range, expected more than 0 and at most 10 N·m",
         ),
         (
             "[attitude]\nkp = -1.0\n",
-            "2:1: attitude.kp: -1 rad/s is out of range, expected at least 0 rad/s",
+            "2:1: attitude.kp: -1 rad/s is out of range, expected 0 to 50 rad/s",
         ),
         (
             "[attitude]\nki = -0.01\n",
-            "2:1: attitude.ki: -0.01 1/s² is out of range, expected at least 0 1/s²",
+            "2:1: attitude.ki: -0.01 1/s² is out of range, expected 0 to 10 1/s²",
         ),
         (
             "[attitude]\nbias_tau_s = 0.0\n",
-            "2:1: attitude.bias_tau_s: 0 s is out of range, expected more than 0 s",
+            "2:1: attitude.bias_tau_s: 0 s is out of range, expected 0.01 to 3600 s",
         ),
         (
             "[attitude]\naccel_reject_m_s2 = 0.0\n",
-            "2:1: attitude.accel_reject_m_s2: 0 m/s² is out of range, expected more than 0 m/s²",
+            "2:1: attitude.accel_reject_m_s2: 0 m/s² is out of range, expected 0.01 to 20 m/s²",
         ),
         (
             "[attitude]\nstationary_gyro_tol_rad_s = inf\n",
-            "2:1: attitude.stationary_gyro_tol_rad_s: inf rad/s is out of range, expected more than 0 rad/s",
+            "2:1: attitude.stationary_gyro_tol_rad_s: inf rad/s is out of range, expected 0.001 to 1 rad/s",
         ),
         (
             "[attitude]\nstationary_accel_tol_m_s2 = -0.3\n",
-            "2:1: attitude.stationary_accel_tol_m_s2: -0.3 m/s² is out of range, expected more than 0 m/s²",
+            "2:1: attitude.stationary_accel_tol_m_s2: -0.3 m/s² is out of range, expected 0.01 to 5 m/s²",
         ),
         (
             "[motor]\ntorque_constant_nm_per_a = 0.0\n",
-            "2:1: motor.torque_constant_nm_per_a: 0 N·m/A is out of range, expected more than 0 N·m/A",
+            "2:1: motor.torque_constant_nm_per_a: 0 N·m/A is out of range, expected 0.0001 to 1 N·m/A",
         ),
         (
             "[motor]\nwinding_resistance_ohm = 0.0\n",
-            "2:1: motor.winding_resistance_ohm: 0 Ω is out of range, expected more than 0 Ω",
+            "2:1: motor.winding_resistance_ohm: 0 Ω is out of range, expected 0.01 to 1000 Ω",
         ),
         (
             "[motor]\ngear_efficiency = 1.2\n",
