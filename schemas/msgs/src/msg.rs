@@ -256,6 +256,9 @@ code_enum! {
         Battery = 15,
         /// An operator asked for the stop.
         Operator = 16,
+        /// The attitude or pose estimate is non-finite, or the attitude stays invalid while
+        /// the IMU streams (a failed estimator, treated as a failed sensor).
+        EstimateInvalid = 17,
     }
 }
 
@@ -764,6 +767,9 @@ pub const SAFETY_FLAG_MANUAL: u32 = 1 << 13;
 /// [`SafetyState::flags`] bit: a process that is not the daemon publishes on a topic that can
 /// move a wheel (its samples are refused; `detail` names it while no other cause is shown).
 pub const SAFETY_FLAG_FOREIGN_PUBLISHER: u32 = 1 << 14;
+/// [`SafetyState::flags`] bit: the attitude or pose estimate is non-finite, or the attitude
+/// stays invalid while the IMU streams (the IMU fault's action applies).
+pub const SAFETY_FLAG_ESTIMATE_INVALID: u32 = 1 << 15;
 
 /// [`ControllerStatus::flags`] bit: the attitude estimate was invalid (motors braked).
 pub const CONTROL_FLAG_ATTITUDE_INVALID: u8 = 1 << 0;

@@ -7,8 +7,8 @@
 use pipebot_bus::{Bus, BusError, Publisher, Subscriber};
 use pipebot_config::Config;
 use pipebot_msgs::{
-    ControllerStatus, Heartbeat, ImuSample, LinkStats, MissionStatus, MotorCommand, NavCommand,
-    PoseEstimate, RangeSample, SafetyMode, SafetyState, WheelState, source, topics,
+    Attitude, ControllerStatus, Heartbeat, ImuSample, LinkStats, MissionStatus, MotorCommand,
+    NavCommand, PoseEstimate, RangeSample, SafetyMode, SafetyState, WheelState, source, topics,
 };
 
 use crate::watchdog::Watchdog;
@@ -22,6 +22,7 @@ pub struct WatchdogService {
     wheels: Subscriber<WheelState>,
     motor: Subscriber<MotorCommand>,
     imu: Subscriber<ImuSample>,
+    attitude: Subscriber<Attitude>,
     controller: Subscriber<ControllerStatus>,
     range: Subscriber<RangeSample>,
     pose: Subscriber<PoseEstimate>,
@@ -48,6 +49,7 @@ impl WatchdogService {
             wheels: bus.subscriber(&topics::WHEELS)?.only_from_daemon(bus),
             motor: bus.subscriber(&topics::MOTOR_CMD)?.only_from_daemon(bus),
             imu: bus.subscriber(&topics::IMU)?.only_from_daemon(bus),
+            attitude: bus.subscriber(&topics::ATTITUDE)?.only_from_daemon(bus),
             controller: bus
                 .subscriber(&topics::CONTROLLER_STATUS)?
                 .only_from_daemon(bus),
@@ -88,6 +90,7 @@ impl WatchdogService {
         self.wheels.refused()
             + self.motor.refused()
             + self.imu.refused()
+            + self.attitude.refused()
             + self.controller.refused()
             + self.range.refused()
             + self.pose.refused()
@@ -151,6 +154,9 @@ impl WatchdogService {
         }
         while let Some(i) = self.imu.receive_copy()? {
             self.wd.on_imu(&i);
+        }
+        while let Some(a) = self.attitude.receive_copy()? {
+            self.wd.on_attitude(&a);
         }
         while let Some(c) = self.controller.receive_copy()? {
             self.wd.on_controller_status(&c);

@@ -4,16 +4,17 @@
 //! Pure logic on the samples' own stamps and a caller-given `now`: the daemon feeds it host
 //! monotonic time, the lockstep simulator simulated time.
 
+use pipebot_attitude::{MahonyConfig, attitude_is_finite};
 use pipebot_config::{Config, FailsafeAction, WatchdogConfig};
 use pipebot_msgs::{
-    ConfigKind, ControllerStatus, FixedStr, Heartbeat, IMU_FLAG_ACCEL_SATURATED, IMU_FLAG_FROZEN,
-    IMU_FLAG_GYRO_SATURATED, ImuSample, LinkState, LinkStats, MissionState, MissionStatus,
-    MotorCommand, Phase, PoseEstimate, RangeSample, RangeStatus, RecoveryStep,
+    Attitude, ConfigKind, ControllerStatus, FixedStr, Heartbeat, IMU_FLAG_ACCEL_SATURATED,
+    IMU_FLAG_FROZEN, IMU_FLAG_GYRO_SATURATED, ImuSample, LinkState, LinkStats, MissionState,
+    MissionStatus, MotorCommand, Phase, PoseEstimate, RangeSample, RangeStatus, RecoveryStep,
     SAFETY_FLAG_ATTITUDE, SAFETY_FLAG_BATTERY, SAFETY_FLAG_COMPONENT_DEAD,
-    SAFETY_FLAG_ENCODER_DROPOUT, SAFETY_FLAG_FOREIGN_PUBLISHER, SAFETY_FLAG_IMU_FAULT,
-    SAFETY_FLAG_LINK_DOWN, SAFETY_FLAG_MANUAL, SAFETY_FLAG_MCU_RESET, SAFETY_FLAG_NO_MISSION,
-    SAFETY_FLAG_NO_PROGRESS, SAFETY_FLAG_RANGE_SILENT, SAFETY_FLAG_RETURN, SAFETY_FLAG_SLIP,
-    SAFETY_FLAG_STALL, SafetyMode, SafetyReason, SafetyState, WheelState,
+    SAFETY_FLAG_ENCODER_DROPOUT, SAFETY_FLAG_ESTIMATE_INVALID, SAFETY_FLAG_FOREIGN_PUBLISHER,
+    SAFETY_FLAG_IMU_FAULT, SAFETY_FLAG_LINK_DOWN, SAFETY_FLAG_MANUAL, SAFETY_FLAG_MCU_RESET,
+    SAFETY_FLAG_NO_MISSION, SAFETY_FLAG_NO_PROGRESS, SAFETY_FLAG_RANGE_SILENT, SAFETY_FLAG_RETURN,
+    SAFETY_FLAG_SLIP, SAFETY_FLAG_STALL, SafetyMode, SafetyReason, SafetyState, WheelState,
 };
 
 use crate::battery::BatteryMonitor;
@@ -60,6 +61,11 @@ pub struct WatchdogStats {
     pub faults: u64,
     /// Returns asked of the navigator (battery).
     pub returns: u64,
+    /// Attitude samples with a non-finite number (quaternion, angles, rates, bias).
+    pub non_finite_attitudes: u64,
+    /// Pose estimates with a non-finite arc length, σ, speed or distance to the next
+    /// configuration (not used: the last finite one is kept).
+    pub non_finite_poses: u64,
 }
 
 /// Dead nodes remembered (their ids, so a node listed dead on every scan counts once).
@@ -107,6 +113,14 @@ pub struct Watchdog {
     enc_from: [Option<(f64, f64)>; 3],
     enc_angles: [f64; 3],
     attitude_bad: Persist,
+    /// Attitude samples non-finite without a break, and invalid (or non-finite) without one.
+    attitude_non_finite: Persist,
+    attitude_invalid: Persist,
+    /// Pose estimates non-finite without a break.
+    pose_non_finite: Persist,
+    /// How long the attitude may stay invalid with the link up before it counts as a failed
+    /// estimator, s (see [`Watchdog::attitude_invalid_limit_s`]).
+    attitude_invalid_limit_s: f64,
     controller: Option<ControllerStatus>,
     heartbeats: Vec<(FixedStr<24>, u64)>,
     pose: Option<PoseEstimate>,
@@ -162,6 +176,14 @@ impl Watchdog {
             enc_from: [None; 3],
             enc_angles: [0.0; 3],
             attitude_bad: Persist::default(),
+            attitude_non_finite: Persist::default(),
+            attitude_invalid: Persist::default(),
+            pose_non_finite: Persist::default(),
+            attitude_invalid_limit_s: {
+                let m = MahonyConfig::from_config(config);
+                let align_s = f64::from(m.align_samples) / f64::from(config.imu.odr_hz.max(1));
+                2.0 * align_s + cfg.imu_fault_s
+            },
             controller: None,
             heartbeats: Vec::new(),
             pose: None,
@@ -182,6 +204,15 @@ impl Watchdog {
             stats: WatchdogStats::default(),
             cfg,
         }
+    }
+
+    /// How long the attitude may stay invalid with the link up before the watchdog treats
+    /// the estimator as a failed sensor, s: two alignments (the filter aligns on
+    /// `align_samples` at rest, and a robot settling after the brake may restart it once) plus
+    /// `imu_fault_s`; 1.2 s by default. A non-finite attitude or pose counts after
+    /// `imu_fault_s`, as a frozen IMU does.
+    pub fn attitude_invalid_limit_s(&self) -> f64 {
+        self.attitude_invalid_limit_s
     }
 
     /// The current mode.
@@ -253,6 +284,18 @@ impl Watchdog {
         self.imu_bad.update(bad != 0, t);
     }
 
+    /// An attitude estimate (`pipebot/attitude`): non-finite or invalid for too long is a
+    /// failed estimator, flagged and acted on as a failed IMU (`on_imu_fault`).
+    pub fn on_attitude(&mut self, a: &Attitude) {
+        let t = a.header.stamp_ns;
+        let finite = attitude_is_finite(a);
+        if !finite {
+            self.stats.non_finite_attitudes += 1;
+        }
+        self.attitude_non_finite.update(!finite, t);
+        self.attitude_invalid.update(!finite || a.valid == 0, t);
+    }
+
     /// The controller's status (`pipebot/controller/status`): the stabiliser's errors.
     pub fn on_controller_status(&mut self, s: &ControllerStatus) {
         let limit = self.cfg.attitude_limit_deg.to_radians();
@@ -262,9 +305,13 @@ impl Watchdog {
             .phase
             .get()
             .is_some_and(|p| matches!(p, Phase::Stabilise | Phase::Track));
-        let off = f64::from(s.phi_err_rad)
-            .abs()
-            .max(f64::from(s.psi_err_rad).abs());
+        let (phi, psi) = (f64::from(s.phi_err_rad), f64::from(s.psi_err_rad));
+        // A non-finite error is not within the limit (NaN compares false with everything).
+        let off = if phi.is_finite() && psi.is_finite() {
+            phi.abs().max(psi.abs())
+        } else {
+            f64::INFINITY
+        };
         self.attitude_bad
             .update(active && off > limit, s.header.stamp_ns);
         self.controller = Some(*s);
@@ -304,7 +351,17 @@ impl Watchdog {
     }
 
     /// A pose estimate (`pipebot/pose`).
+    /// A non-finite one is counted and flagged (after `imu_fault_s` without a finite one, the
+    /// IMU fault's action) and not used: the last finite pose stays.
     pub fn on_pose(&mut self, p: &PoseEstimate) {
+        let finite = [p.arc_length_m, p.std_m, p.speed_m_s, p.distance_to_next_m]
+            .iter()
+            .all(|v| v.is_finite());
+        self.pose_non_finite.update(!finite, p.header.stamp_ns);
+        if !finite {
+            self.stats.non_finite_poses += 1;
+            return;
+        }
         self.pose = Some(*p);
         let travelling = self.mode == SafetyMode::Normal
             && self
@@ -392,7 +449,7 @@ impl Watchdog {
     }
 
     /// Failsafe conditions at `now_ns`, with a message for each that holds.
-    fn failsafes(&mut self, now_ns: u64) -> [(Failsafe, bool); 8] {
+    fn failsafes(&mut self, now_ns: u64) -> [(Failsafe, bool); 9] {
         let c = &self.cfg;
         let grace = self.in_grace(now_ns);
         let link_state = self.link.and_then(|l| l.state.get());
@@ -429,6 +486,15 @@ impl Watchdog {
             turned && self.enc_silent[k].held_s(now_ns) >= c.encoder_dropout_s
         });
         let attitude = self.attitude_bad.held_s(now_ns) >= c.attitude_time_s;
+        // A failed estimator, judged as a failed IMU: only while the MCU talks (a silent or
+        // reset one is its own fault), non-finite samples after `imu_fault_s`, an attitude
+        // that stays invalid once the link has been up long enough to align.
+        let limit = self.attitude_invalid_limit_s;
+        let att_non_finite = self.attitude_non_finite.held_s(now_ns) >= c.imu_fault_s;
+        let att_invalid = up_for >= limit && self.attitude_invalid.held_s(now_ns) >= limit;
+        let pose_non_finite = self.pose_non_finite.held_s(now_ns) >= c.imu_fault_s;
+        let estimate =
+            link_up && !mcu_silent && !grace && (att_non_finite || att_invalid || pose_non_finite);
         let way_out = self.pose.map(|p| {
             let back = p.arc_length_m;
             let on = self
@@ -494,6 +560,15 @@ impl Watchdog {
             )
         });
         msg[7] = dead;
+        msg[8] = estimate.then(|| {
+            if att_non_finite {
+                "attitude non-finite".to_owned()
+            } else if pose_non_finite {
+                "pose non-finite".to_owned()
+            } else {
+                format!("attitude invalid for {limit:.1} s")
+            }
+        });
         let f = |flag, reason, action| Failsafe {
             flag,
             reason,
@@ -555,6 +630,14 @@ impl Watchdog {
                     c.on_component_dead,
                 ),
                 self.messages[7].is_some(),
+            ),
+            (
+                f(
+                    SAFETY_FLAG_ESTIMATE_INVALID,
+                    SafetyReason::EstimateInvalid,
+                    c.on_imu_fault,
+                ),
+                estimate,
             ),
         ]
     }
