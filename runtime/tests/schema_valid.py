@@ -9,12 +9,14 @@ Usage: schema_valid.py FILE...  -> one JSON object on stdout:
       "summary_count": n (the file's Statistics record), "messages": n (read),
       "validated": n, "invalid": n, "errors": ["first few errors"],
       "nulls": {"field.path": n}, "strings": {"field.path": {"value": n}},
-      "mutants_rejected": n, "mutants": n}}}]}
+      "mutants_rejected": n, "mutants": n, "variants_accepted": n, "variants": n}}}]}
 "strings" counts the values of every top-level string field (a mission's states, phases);
 "nulls" counts where null occurred (array indices as "[]"). "mutants": altered copies of the
-first message of each channel (a float set to a string, an unknown key added, a required key
-removed, an integer set to null) that the validator must reject: a validator that accepts
-everything fails the test.
+first message of each channel (an unknown key added, a required key removed, an integer set
+to null or below its range, a float set to a string, a code to a name it does not have) that
+the validator must reject: a validator that accepts everything fails the test. "variants":
+copies as serde_json writes other values (each float field null in turn, each code an
+unknown number) that it must accept, on every channel, whatever the mission wrote.
 Exit 3 if a package is missing (the test then skips, or fails under CI, and says so).
 """
 import copy
@@ -43,7 +45,11 @@ def null_paths(value, prefix, out):
             null_paths(v, prefix + "[]", out)
 
 
-def mutants(msg):
+def is_code(prop):
+    return "anyOf" in prop
+
+
+def mutants(msg, schema):
     """Altered copies of `msg` that no correct schema of it accepts."""
     out = []
     m = copy.deepcopy(msg)
@@ -64,12 +70,41 @@ def mutants(msg):
             m[k] = "1.0"
             out.append(m)
             break
+    for k, prop in schema.get("properties", {}).items():
+        if is_code(prop) and isinstance(msg.get(k), str):
+            m = copy.deepcopy(msg)
+            m[k] = "NotAVariant"
+            out.append(m)
+            break
+    return out
+
+
+def variants(msg, schema):
+    """Copies of `msg` as serde_json would write them with other values: a float not finite
+    (null), in turn in every float field, and an unknown enumeration code (its number)."""
+    out = []
+    for k, v in msg.items():
+        if isinstance(v, float):
+            m = copy.deepcopy(msg)
+            m[k] = None
+            out.append(m)
+        elif isinstance(v, list) and v and isinstance(v[0], float):
+            m = copy.deepcopy(msg)
+            m[k][0] = None
+            out.append(m)
+    for k, prop in schema.get("properties", {}).items():
+        if is_code(prop) and k in msg:
+            known = prop["anyOf"][1]["not"]["enum"]
+            m = copy.deepcopy(msg)
+            m[k] = next(c for c in range(255, -1, -1) if c not in known)
+            out.append(m)
     return out
 
 
 def check(path):
     channels = {}
     validators = {}
+    schemas = {}
     with open(path, "rb") as f:
         reader = make_reader(f)
         summary = reader.get_summary()
@@ -89,10 +124,13 @@ def check(path):
                 "strings": {},
                 "mutants": 0,
                 "mutants_rejected": 0,
+                "variants": 0,
+                "variants_accepted": 0,
             }
             try:
                 data = json.loads(schema.data)
                 entry["schema"] = data
+                schemas[cid] = data
                 cls = jsonschema.validators.validator_for(data)
                 cls.check_schema(data)
                 validators[cid] = cls(data)
@@ -122,10 +160,14 @@ def check(path):
                     seen = entry["strings"].setdefault(k, {})
                     seen[v] = seen.get(v, 0) + 1
             if entry["mutants"] == 0:
-                for m in mutants(msg):
+                for m in mutants(msg, schemas[ch.id]):
                     entry["mutants"] += 1
                     if not validator.is_valid(m):
                         entry["mutants_rejected"] += 1
+                for m in variants(msg, schemas[ch.id]):
+                    entry["variants"] += 1
+                    if validator.is_valid(m):
+                        entry["variants_accepted"] += 1
     return {"path": path, "channels": channels}
 
 

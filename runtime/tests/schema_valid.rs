@@ -179,6 +179,17 @@ fn every_message_of_a_recorded_mission_matches_its_schema() {
                 c["mutants"]
             ));
         }
+        // What serde writes for other values (a null float in each float field, an unknown
+        // code) is accepted on every channel, whatever this mission happened to write.
+        assert!(c["variants"].as_u64().unwrap() >= 1, "{topic}");
+        if c["variants_accepted"] != c["variants"] {
+            problems.push(format!(
+                "{topic}: the schema rejects {} of {} messages with a null float or an \
+                 unknown code",
+                c["variants"].as_u64().unwrap() - c["variants_accepted"].as_u64().unwrap(),
+                c["variants"]
+            ));
+        }
         total += messages;
     }
     assert!(problems.is_empty(), "{}", problems.join("\n"));

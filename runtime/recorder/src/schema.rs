@@ -113,10 +113,14 @@ fn bound(v: i128) -> Value {
 }
 
 /// An enumeration code: a known variant's name, or the number of one this build does not know.
+/// The `type` is given besides the `anyOf`: viewers that map a schema to field types
+/// (Foxglove, Lichtblick) read only `type`, and refuse a whole channel with a property that
+/// has none.
 fn of_code(c: &CodeLayout) -> Value {
     let names: Vec<&str> = c.variants.iter().map(|(n, _)| *n).collect();
     let known: Vec<u8> = c.variants.iter().map(|(_, v)| *v).collect();
     json!({
+        "type": ["string", "integer"],
         "description": format!("{} code: its name, or the number of an unknown code", c.name),
         "anyOf": [
             { "type": "string", "enum": names },
@@ -214,6 +218,36 @@ mod tests {
                 .unwrap()
                 .contains(&json!(3))
         );
+    }
+
+    /// Every property, however deep, has a `type` that is one JSON type, that type or null
+    /// (a float), or a code's string-or-integer: what schema-to-datatype readers handle.
+    #[test]
+    fn every_property_has_a_type() {
+        fn walk(path: &str, s: &Value) {
+            let types: Vec<&str> = match &s["type"] {
+                Value::String(t) => vec![t.as_str()],
+                Value::Array(ts) => ts.iter().filter_map(Value::as_str).collect(),
+                other => panic!("{path}: no type ({other})"),
+            };
+            let simple = ["boolean", "string", "number", "integer", "object", "array"];
+            match types.as_slice() {
+                [t] | [t, "null"] if simple.contains(t) => {}
+                ["string", "integer"] => assert!(s.get("anyOf").is_some(), "{path}"),
+                other => panic!("{path}: type {other:?}"),
+            }
+            if let Some(props) = s["properties"].as_object() {
+                for (k, v) in props {
+                    walk(&format!("{path}.{k}"), v);
+                }
+            }
+            if let Some(items) = s.get("items") {
+                walk(&format!("{path}[]"), items);
+            }
+        }
+        for t in topics::ALL {
+            walk(t.name, &crate::with_topic(t.name, SchemaOf).unwrap());
+        }
     }
 
     #[test]
