@@ -29,9 +29,10 @@ fn route(n: usize, rich: bool) -> String {
         match (i % 2 == 0, rich) {
             (true, true) => s.push_str(&format!(
                 "\n[[segment]]\nkind = \"straight\"\nlength_m = {:.3}\ninclination_deg = 1.5\n\
-                 flow_m_s = -0.2\nobstacles_at_m = [3.0, 6.0]\nnote = \"between hydrant {i} and \
+                 flow_m_s = -0.2\nobstacles_at_m = [1.0, 3.0]\nnote = \"between hydrant {i} and \
                  valve\"\n",
-                8.0 + (i % 7) as f64
+                // 4–10 m: 1999 segments stay within MAX_ROUTE_LENGTH_M (7.4 km).
+                4.0 + (i % 7) as f64
             )),
             (true, false) => s.push_str("\n[[segment]]\nkind = \"straight\"\nlength_m = 2.0\n"),
             (false, true) => s.push_str(&format!(
