@@ -846,6 +846,15 @@ fn run(
 ) -> ExitCode {
     let mut loaded = loaded;
     logging::init(&loaded.config.log);
+    // Bench-only keys (motor.arm_without_watchdog, watchdog.manual): refused under systemd
+    // (INVOCATION_ID or NOTIFY_SOCKET set), a WARN line per key and layer otherwise.
+    match loaded.bench_only_check(std::env::vars_os()) {
+        Ok(warnings) => warnings.iter().for_each(|w| tracing::warn!("{w}")),
+        Err(line) => {
+            eprintln!("pipebot: {line}");
+            return ExitCode::from(EXIT_USAGE);
+        }
+    }
     // The simulated robot is given the map of the network it is in, and runs its mission.
     let sim_route = if let Some(s) = &sim {
         match sim_network(s.network.as_deref(), &loaded) {
