@@ -42,6 +42,9 @@ pub const MAX_BRANCH_DIAMETER_M: f64 = 3.6576;
 /// Most obstacles (`obstacles_at_m`) in one straight: one every 10 m along the longest
 /// straight; the localizer's range table looks them up per grid point.
 pub const MAX_OBSTACLES_PER_STRAIGHT: usize = 1000;
+/// Longest `measure` name, bytes: what `pipebot/mission/measure` (`MeasureEvent.measure`)
+/// carries, so that a name reaches the probes whole.
+pub const MAX_MEASURE_BYTES: usize = 32;
 /// Range of the HC-SR04 forward rangefinder, m (data sheet), used by
 /// [`RouteMap::wall_ahead`].
 pub const RANGEFINDER_MAX_RANGE_M: f64 = 4.0;
@@ -310,7 +313,8 @@ impl Tee {
 pub struct Action {
     /// Time to stay stopped for measurements, s (0…3600).
     pub dwell_s: f64,
-    /// Name of the measurement to take during the dwell (`"water-quality"`, …), if any.
+    /// Name of the measurement to take during the dwell (`"water-quality"`, …), if any; at
+    /// most [`MAX_MEASURE_BYTES`].
     pub measure: Option<String>,
     /// Distance before the configuration's start (or before B) at which the robot stops, m
     /// (0…[`MAX_STOP_DISTANCE_M`]).

@@ -10,9 +10,9 @@ use crate::load::MAX_SEGMENTS;
 use crate::model::{
     Action, Bend, DEFAULT_MEASURE_DWELL_S, DEFAULT_STOP_DISTANCE_M, End, FORMAT_VERSION, INCH_M,
     MAX_BEND_RADIUS_M, MAX_BRANCH_DIAMETER_M, MAX_CAP_AFTER_M, MAX_DIAMETER_M, MAX_DWELL_S,
-    MAX_FLOW_M_S, MAX_OBSTACLES_PER_STRAIGHT, MAX_ROUTE_LENGTH_M, MAX_STOP_DISTANCE_M,
-    MAX_STRAIGHT_LENGTH_M, MIN_BRANCH_DIAMETER_M, MIN_DIAMETER_M, RouteMap, Segment, SegmentKind,
-    Side, Straight, Tee, TeeEntry, TeeExit, Turn,
+    MAX_FLOW_M_S, MAX_MEASURE_BYTES, MAX_OBSTACLES_PER_STRAIGHT, MAX_ROUTE_LENGTH_M,
+    MAX_STOP_DISTANCE_M, MAX_STRAIGHT_LENGTH_M, MIN_BRANCH_DIAMETER_M, MIN_DIAMETER_M, RouteMap,
+    Segment, SegmentKind, Side, Straight, Tee, TeeEntry, TeeExit, Turn,
 };
 
 /// Slack for comparisons of lengths computed from sums of decimal inputs, m.
@@ -1157,6 +1157,18 @@ impl<'t> Parser<'t> {
                         &t.key("measure"),
                         ErrorKind::InvalidValue,
                         "measure must name the measurement, e.g. \"water-quality\" (or leave it out)",
+                    );
+                    None
+                } else if m.len() > MAX_MEASURE_BYTES {
+                    self.push(
+                        &span,
+                        &t.key("measure"),
+                        ErrorKind::OutOfRange,
+                        format!(
+                            "measure name is {} bytes, at most {MAX_MEASURE_BYTES} are accepted \
+                             (what pipebot/mission/measure carries)",
+                            m.len()
+                        ),
                     );
                     None
                 } else {

@@ -731,3 +731,9 @@ fn a_start_at_a_speed_out_of_range_is_refused_and_nothing_starts() {
     nav.start_with_speed(default_route(), 3.0, 0).unwrap();
     assert_eq!(nav.speed_m_s(), 3.0);
 }
+
+#[test]
+fn the_route_formats_measure_limit_is_what_the_measure_event_carries() {
+    let field = core::mem::size_of_val(&MeasureEvent::default().measure);
+    assert_eq!(field, pipebot_route::MAX_MEASURE_BYTES);
+}

@@ -297,3 +297,32 @@ fn every_accepted_map_has_finite_arc_lengths_within_the_route_limit() {
     assert!(map.end_cap_at_m().is_some_and(f64::is_finite));
     assert!(map.end_stop_at_m().is_finite());
 }
+
+#[test]
+fn a_measure_name_longer_than_the_measure_event_carries_is_refused() {
+    // pipebot/mission/measure carries 32 bytes of it: a longer name was cut silently.
+    let fits = "m".repeat(32);
+    let text = edit(
+        "turn = \"left\"",
+        &format!("turn = \"left\"\nmeasure = \"{fits}\""),
+    );
+    assert!(RouteMap::from_toml_str(&text, "bounds.toml").is_ok());
+    let long = "water-quality-and-turbidity-probe";
+    assert_eq!(long.len(), 33);
+    let text = edit(
+        "turn = \"left\"",
+        &format!("turn = \"left\"\nmeasure = \"{long}\""),
+    );
+    let (kind, key, _, shown) = only_error(&text);
+    assert_eq!(
+        (kind, key.as_str()),
+        (ErrorKind::OutOfRange, "segment[1].measure")
+    );
+    assert!(
+        shown.ends_with(
+            "segment[1].measure: measure name is 33 bytes, at most 32 are accepted (what \
+             pipebot/mission/measure carries)"
+        ),
+        "{shown}"
+    );
+}
