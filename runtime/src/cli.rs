@@ -184,10 +184,7 @@ pub enum TuneCommand {
 
 fn tune(loaded: &Loaded, cmd: &TuneCommand) -> ExitCode {
     let report = |r: Result<String, crate::tune::TuneError>| match r {
-        Ok(text) => {
-            print!("{text}");
-            ExitCode::SUCCESS
-        }
+        Ok(text) => crate::output::exit_code(crate::output::text(&text), ExitCode::SUCCESS),
         Err(crate::tune::TuneError::Usage(m)) => {
             eprintln!("pipebot: {m}");
             ExitCode::from(EXIT_USAGE)
@@ -260,16 +257,17 @@ fn tune(loaded: &Loaded, cmd: &TuneCommand) -> ExitCode {
                     return ExitCode::from(EXIT_USAGE);
                 }
             };
+            if let Err(m) = check_lqr_args(&loaded.config, *diameter, &q, &r) {
+                eprintln!("pipebot: {m}");
+                return ExitCode::from(EXIT_USAGE);
+            }
             let dt = 1.0 / loaded.config.control.rate_hz;
             match pipebot_controller::lqr::tune_lqr(&loaded.config.robot, *diameter, q, r, dt) {
-                Ok(report) if *json => {
-                    println!("{}", report.to_json());
-                    ExitCode::SUCCESS
-                }
-                Ok(report) => {
-                    print!("{report}");
-                    ExitCode::SUCCESS
-                }
+                Ok(report) if *json => crate::output::exit_code(
+                    crate::outln!("{}", report.to_json()),
+                    ExitCode::SUCCESS,
+                ),
+                Ok(report) => crate::output::exit_code(crate::out!("{report}"), ExitCode::SUCCESS),
                 Err(e) => {
                     eprintln!("pipebot: tune lqr: {e}");
                     ExitCode::from(EXIT_USAGE)
@@ -279,9 +277,89 @@ fn tune(loaded: &Loaded, cmd: &TuneCommand) -> ExitCode {
     }
 }
 
+/// The largest LQR weight `tune lqr` takes (Q and R alike): ten thousand times the paper's
+/// largest (200); the design is in ratios, and beyond this the Riccati solution loses its
+/// digits.
+pub const MAX_LQR_WEIGHT: f64 = 1e6;
+
+/// Checks `tune lqr`'s numbers: the diameter within the robot's pipe range, every weight
+/// finite, positive and at most [`MAX_LQR_WEIGHT`].
+fn check_lqr_args(
+    config: &Config,
+    diameter: f64,
+    q: &[f64; 4],
+    r: &[f64; 3],
+) -> Result<(), String> {
+    let (lo, hi) = (
+        config.robot.min_pipe_diameter_m,
+        config.robot.max_pipe_diameter_m,
+    );
+    if !(diameter.is_finite() && (lo..=hi).contains(&diameter)) {
+        return Err(format!(
+            "--diameter {diameter:?} is out of range, expected {lo} to {hi} m \
+             (robot.min_pipe_diameter_m to robot.max_pipe_diameter_m)"
+        ));
+    }
+    for (flag, weights) in [("--q", &q[..]), ("--r", &r[..])] {
+        for (i, &w) in weights.iter().enumerate() {
+            if !(w.is_finite() && w > 0.0 && w <= MAX_LQR_WEIGHT) {
+                return Err(format!(
+                    "{flag}: weight {} = {w:?} is out of range: must be positive and at most \
+                     {MAX_LQR_WEIGHT}",
+                    i + 1
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The ranges of `echo`'s and `hz`'s numbers.
+fn check_tool_args(cmd: &Command) -> Result<(), String> {
+    match *cmd {
+        Command::Echo { count, poll_ms, .. } => {
+            if count == Some(0) {
+                return Err("--count 0: expected at least 1 sample".into());
+            }
+            if !(1..=tools::MAX_POLL_MS).contains(&poll_ms) {
+                return Err(format!(
+                    "--poll-ms {poll_ms}: expected 1 to {} ms",
+                    tools::MAX_POLL_MS
+                ));
+            }
+        }
+        Command::Hz {
+            window, duration, ..
+        } => {
+            if !(2..=tools::MAX_HZ_WINDOW).contains(&window) {
+                return Err(format!(
+                    "--window {window}: expected 2 to {} samples",
+                    tools::MAX_HZ_WINDOW
+                ));
+            }
+            if let Some(d) = duration
+                && !(d.is_finite()
+                    && (tools::MIN_HZ_DURATION_S..=tools::MAX_HZ_DURATION_S).contains(&d))
+            {
+                return Err(format!(
+                    "--duration {d:?}: expected {} to {} s",
+                    tools::MIN_HZ_DURATION_S,
+                    tools::MAX_HZ_DURATION_S
+                ));
+            }
+        }
+        _ => {}
+    }
+    Ok(())
+}
+
 /// Entry point of the executable.
 pub fn main() -> ExitCode {
     let cli = Cli::parse();
+    if let Err(m) = check_tool_args(&cli.command) {
+        eprintln!("pipebot: {m}");
+        return ExitCode::from(EXIT_USAGE);
+    }
     match cli.command {
         Command::CheckConfig { ref file } => {
             let file = file.clone().or(cli.config.clone());
@@ -293,21 +371,23 @@ pub fn main() -> ExitCode {
                 Ok(r) => r,
                 Err(code) => return code,
             };
-            match &l.file {
-                Some(f) => println!("# effective configuration from {}", f.display()),
-                None => println!("# effective configuration: compiled-in defaults"),
-            }
-            if let (Some(path), Some(r)) = (l.route_map_path(), &route) {
-                println!(
-                    "# route map {}: \"{}\", {} configurations, {:.2} m",
-                    path.display(),
-                    r.name(),
-                    r.configuration_count(),
-                    r.total_length_m()
-                );
-            }
-            print!("{}", l.config.to_toml());
-            ExitCode::SUCCESS
+            let printed = (|| {
+                match &l.file {
+                    Some(f) => crate::outln!("# effective configuration from {}", f.display())?,
+                    None => crate::outln!("# effective configuration: compiled-in defaults")?,
+                }
+                if let (Some(path), Some(r)) = (l.route_map_path(), &route) {
+                    crate::outln!(
+                        "# route map {}: \"{}\", {} configurations, {:.2} m",
+                        path.display(),
+                        r.name(),
+                        r.configuration_count(),
+                        r.total_length_m()
+                    )?;
+                }
+                crate::output::text(&l.config.to_toml())
+            })();
+            crate::output::exit_code(printed, ExitCode::SUCCESS)
         }
         Command::Run {
             ref only,
@@ -398,12 +478,12 @@ pub fn main() -> ExitCode {
                 eprintln!("pipebot: plan: not finite: {why}");
                 return ExitCode::from(EXIT_USAGE);
             }
-            if json {
-                println!("{}", report.to_json());
+            let printed = if json {
+                crate::outln!("{}", report.to_json())
             } else {
-                print!("{report}");
-            }
-            ExitCode::SUCCESS
+                crate::out!("{report}")
+            };
+            crate::output::exit_code(printed, ExitCode::SUCCESS)
         }
         Command::Tune(ref cmd) => {
             let loaded = match load_config(cli.config.as_deref()) {
@@ -413,12 +493,23 @@ pub fn main() -> ExitCode {
             tune(&loaded, cmd)
         }
         Command::Mission(ref args) => crate::mission::main(cli.config.as_deref(), args),
-        Command::Record(ref args) => crate::record::main(cli.config.as_deref(), args),
+        Command::Record(ref args) => {
+            crate::output::sigpipe_default();
+            crate::record::main(cli.config.as_deref(), args)
+        }
         Command::Replay(ref args) => crate::replay::main(cli.config.as_deref(), args),
         Command::Top(ref args) => crate::top::main(cli.config.as_deref(), args),
         Command::Plot(ref args) => crate::plot::main(cli.config.as_deref(), args),
-        Command::Schema(ref args) => crate::schema::main(cli.config.as_deref(), args),
-        Command::InstallService(ref args) => crate::install::main(cli.config.as_deref(), args),
+        // These print with println! in files not on crate::output yet: SIGPIPE's default
+        // action ends them quietly on a closed pipe instead of a panic.
+        Command::Schema(ref args) => {
+            crate::output::sigpipe_default();
+            crate::schema::main(cli.config.as_deref(), args)
+        }
+        Command::InstallService(ref args) => {
+            crate::output::sigpipe_default();
+            crate::install::main(cli.config.as_deref(), args)
+        }
         Command::List => with_tool_bus(cli.config.as_deref(), "pipebot-list", tools::list),
         Command::Echo {
             ref topic,
@@ -539,6 +630,7 @@ fn with_tool_bus(
             eprintln!("pipebot: {e}");
             ExitCode::from(EXIT_FAILURE)
         }
+        Err(tools::ToolError::Stdout(e)) => crate::output::exit_code(Err(e), ExitCode::SUCCESS),
     }
 }
 
@@ -667,7 +759,10 @@ fn calibrate(loaded: Loaded, sim: bool, output: Option<&std::path::Path>) -> Exi
             return ExitCode::from(EXIT_FAILURE);
         }
     };
-    println!(
+    // The products are the calibration file and the exit code: what is printed is for a
+    // person watching, and a closed stdout (or a full disk behind it) must not stop the
+    // measurement or the motors' test half-way.
+    let _ = crate::outln!(
         "calibrating on {} (keep the robot upright and at rest; its wheels will turn briefly)",
         config.link.port
     );
@@ -690,7 +785,7 @@ fn calibrate(loaded: Loaded, sim: bool, output: Option<&std::path::Path>) -> Exi
         eprintln!("pipebot: cannot write {}: {e}", out.display());
         return ExitCode::from(EXIT_FAILURE);
     }
-    println!(
+    let _ = crate::outln!(
         "motor polarity {:?}; IMU mounting roll {:.2}°, pitch {:.2}°; gyro bias [{:.4}, {:.4}, {:.4}] rad/s",
         cal.polarity,
         cal.mounting_rpy_deg[0],
@@ -701,10 +796,10 @@ fn calibrate(loaded: Loaded, sim: bool, output: Option<&std::path::Path>) -> Exi
     );
     for (i, f) in cal.faults.iter().enumerate() {
         if let Some(f) = f {
-            println!("WIRING FAULT motor {}: {f}", i + 1);
+            let _ = crate::outln!("WIRING FAULT motor {}: {f}", i + 1);
         }
     }
-    println!("written to {}", out.display());
+    let _ = crate::outln!("written to {}", out.display());
     if cal.ok() {
         ExitCode::SUCCESS
     } else {
@@ -730,14 +825,15 @@ fn sim(
         Ok(v) => v,
         Err(code) => return code,
     };
-    println!(
+    // The virtual MCU is the product and runs until Ctrl-C whoever reads these lines.
+    let _ = crate::outln!(
         "virtual MCU on {} (network \"{name}\")",
         vmcu.port_path().display()
     );
     if let Some(l) = vmcu.link_path() {
-        println!("  (symlink {})", l.display());
+        let _ = crate::outln!("  (symlink {})", l.display());
     }
-    println!(
+    let _ = crate::outln!(
         "attach with: PIPEBOT__LINK__PORT={} pipebot run",
         vmcu.link_path().unwrap_or(&vmcu.port_path()).display()
     );

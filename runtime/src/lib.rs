@@ -8,6 +8,8 @@
 //!   heartbeat, the shutdown flag).
 //! * [`logging`]: tracing to stderr, or to journald under systemd.
 //! * [`notify`]: the `sd_notify` plumbing.
+//! * [`output`]: standard output of the tools (a closed pipe ends a tool quietly).
+//! * [`mcap_in`]: the one reader of recordings (plot, replay), bounded on any input.
 #![warn(missing_docs)]
 
 pub mod calibrate;
@@ -18,9 +20,11 @@ pub mod console;
 pub mod controller_process;
 pub mod install;
 pub mod logging;
+pub mod mcap_in;
 pub mod mission;
 pub mod navigation;
 pub mod notify;
+pub mod output;
 pub mod plot;
 pub mod record;
 pub mod replay;

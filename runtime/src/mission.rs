@@ -209,31 +209,32 @@ fn print_reply(command: &MissionCommand, route_path: &str, reply: &MissionReply)
         return ExitCode::from(EXIT_FAILURE);
     }
     match command {
-        MissionCommand::Status { json: true } => {
-            match serde_json::to_string(&reply.status) {
-                Ok(line) => println!("{line}"),
-                Err(e) => {
-                    eprintln!("pipebot: mission status: cannot write JSON: {e}");
-                    return ExitCode::from(EXIT_FAILURE);
-                }
+        MissionCommand::Status { json: true } => match serde_json::to_string(&reply.status) {
+            Ok(line) => crate::output::exit_code(crate::outln!("{line}"), ExitCode::SUCCESS),
+            Err(e) => {
+                eprintln!("pipebot: mission status: cannot write JSON: {e}");
+                ExitCode::from(EXIT_FAILURE)
             }
-            ExitCode::SUCCESS
-        }
+        },
         MissionCommand::Status { json: false } => {
-            if !message.is_empty() {
-                println!("{message}");
-            }
-            print!("{}", status_text(&reply.status));
-            ExitCode::SUCCESS
+            let printed = (|| {
+                if !message.is_empty() {
+                    crate::outln!("{message}")?;
+                }
+                crate::output::text(&status_text(&reply.status))
+            })();
+            crate::output::exit_code(printed, ExitCode::SUCCESS)
         }
         _ => {
-            if message.is_empty() {
-                println!("mission {verb}: accepted");
-            } else {
-                println!("mission {verb}: accepted: {message}");
-            }
-            println!("{}", status_line(&reply.status));
-            ExitCode::SUCCESS
+            let printed = (|| {
+                if message.is_empty() {
+                    crate::outln!("mission {verb}: accepted")?;
+                } else {
+                    crate::outln!("mission {verb}: accepted: {message}")?;
+                }
+                crate::outln!("{}", status_line(&reply.status))
+            })();
+            crate::output::exit_code(printed, ExitCode::SUCCESS)
         }
     }
 }

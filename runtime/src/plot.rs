@@ -2,14 +2,15 @@
 //! show a run: attitude φ/ψ, wheel speeds, linear speed, range, pose along the route and the
 //! controller's phase, one panel each, against time in seconds from the first plotted sample.
 //!
-//! The recording is read with the `mcap` crate: one channel per topic named as the iceoryx2
-//! service, JSON messages as `pipebot echo --json` prints them, log time = the sample's
+//! The recording is MCAP as the recorder writes it: one channel per topic named as the
+//! iceoryx2 service, JSON messages as `pipebot echo --json` prints them, log time = the sample's
 //! `header.stamp_ns` (what the recorder writes). A recording cut short (killed recorder, power
-//! loss) is plotted up to its last complete chunk. Text is drawn with a font compiled into the
+//! loss) is plotted up to its last complete record, one damaged up to the damage; the file is
+//! read by [`crate::mcap_in`], bounded on any input. Text is drawn with a font compiled into the
 //! binary, so plotting works on a machine without any fonts installed.
 
 mod draw;
-mod read;
+pub mod read;
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -18,6 +19,10 @@ pub use draw::{PANEL_HEIGHT_MIN, TITLE_HEIGHT};
 pub use read::{Recording, SeriesData};
 
 use crate::{EXIT_FAILURE, EXIT_USAGE};
+
+/// The largest image drawn, pixels (50 Mpx: 150 MB of RGB while drawing; the default
+/// figure is 1.6 Mpx).
+pub const MAX_PIXELS: u64 = 50_000_000;
 
 /// Arguments of `pipebot plot`.
 #[derive(Debug, clap::Args)]
@@ -187,6 +192,18 @@ pub fn plot(args: &PlotArgs) -> Result<PlotReport, PlotError> {
         )));
     }
     let wanted = select_panels(args.topics.as_deref())?;
+    // Judged with every panel asked for, before the file is read.
+    let height = u64::from(TITLE_HEIGHT) + u64::from(args.panel_height) * wanted.len() as u64;
+    if u64::from(args.width) * height > MAX_PIXELS {
+        return Err(PlotError::Usage(format!(
+            "--width {} × --panel-height {}: an image of {} × {height} px for {} panels, more \
+             than the {MAX_PIXELS} px a plot may have",
+            args.width,
+            args.panel_height,
+            args.width,
+            wanted.len()
+        )));
+    }
     let rec = Recording::read(&args.file)?;
     for w in rec.warnings() {
         eprintln!("pipebot: warning: {}: {w}", args.file.display());
@@ -253,8 +270,8 @@ pub fn plot(args: &PlotArgs) -> Result<PlotReport, PlotError> {
 /// Runs `pipebot plot`.
 pub fn main(_config: Option<&Path>, args: &PlotArgs) -> ExitCode {
     match plot(args) {
-        Ok(r) => {
-            println!(
+        Ok(r) => crate::output::exit_code(
+            crate::outln!(
                 "{}: {} ({}×{} px, {:.1} s, {} samples)",
                 r.output.display(),
                 r.panels.join(", "),
@@ -262,9 +279,9 @@ pub fn main(_config: Option<&Path>, args: &PlotArgs) -> ExitCode {
                 r.size.1,
                 r.duration_s,
                 r.samples
-            );
-            ExitCode::SUCCESS
-        }
+            ),
+            ExitCode::SUCCESS,
+        ),
         Err(PlotError::Usage(m)) => {
             eprintln!("pipebot: plot: {m}");
             ExitCode::from(EXIT_USAGE)

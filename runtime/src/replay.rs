@@ -10,7 +10,7 @@
 //! bus through the usual configuration layer, e.g.
 //! `PIPEBOT__BUS__PREFIX=pipebot_replay_ pipebot echo pipebot/imu`.
 
-use std::collections::BTreeMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -23,10 +23,20 @@ use pipebot_msgs::{BusMessage, Topic, topics};
 use pipebot_recorder::{TopicVisitor, decode, with_topic};
 use serde::de::DeserializeOwned;
 
+use crate::mcap_in::{End, Item};
+use crate::outln;
 use crate::{EXIT_FAILURE, EXIT_USAGE, logging};
 
 /// The topics a replay never publishes: they arm and drive the motors.
 pub const NEVER_REPLAYED: [&str; 2] = [topics::SAFETY.name, topics::MOTOR_CMD.name];
+
+/// The slowest `--speed`: a thousandth of the recorded pace (an hour's recording in 41 days;
+/// slower is no replay). Any faster bound than 0 keeps the waits finite.
+pub const MIN_SPEED: f64 = 0.001;
+/// The fastest `--speed`: a thousand times the recorded pace.
+pub const MAX_SPEED: f64 = 1000.0;
+/// The longest `--start-delay`, s.
+pub const MAX_START_DELAY_S: f64 = 3600.0;
 
 /// How often a running replay looks whether a daemon has started on its bus.
 const DAEMON_LOOK_PERIOD: Duration = Duration::from_secs(1);
@@ -80,63 +90,155 @@ fn skip(l: &mut Loaded, topic: &str, why: &'static str) {
 }
 
 /// Reads the messages of `files`, keeping those `wanted` (all when empty); a file cut short
-/// (SIGKILL, power loss) is read up to its last complete record, with a warning.
-fn load(files: &[PathBuf], wanted: &[String]) -> Result<Loaded, String> {
-    let mut l = Loaded::default();
+/// (SIGKILL, power loss) is read up to its last complete record, one damaged up to the
+/// damage, with a warning. A file that is not a recording, or a set of files without a
+/// sample to replay, is refused. The files' bytes, held in memory to publish them in time
+/// order, are at most [`MAX_RECORDING_BYTES`](crate::mcap_in::MAX_RECORDING_BYTES) in all.
+fn load(files: &[PathBuf], wanted: &[String]) -> Result<Loaded, LoadError> {
+    let mut sizes = 0u64;
     for path in files {
-        let buf =
-            std::fs::read(path).map_err(|e| format!("cannot read {}: {e}", path.display()))?;
-        let stream = mcap::MessageStream::new(&buf)
-            .map_err(|e| format!("{}: not an MCAP file ({e})", path.display()))?;
-        for (n, m) in stream.enumerate() {
-            let m = match m {
-                Ok(m) => m,
-                Err(e) => {
-                    eprintln!(
-                        "pipebot: {} ends after {n} messages ({e}): replaying what it holds",
-                        path.display()
-                    );
-                    break;
-                }
-            };
-            let name = m.channel.topic.as_str();
-            if NEVER_REPLAYED.contains(&name) {
-                skip(
-                    &mut l,
-                    name,
-                    "never replayed (it arms or drives the motors)",
-                );
-                continue;
-            }
-            if !wanted.is_empty() && !wanted.iter().any(|w| w == name) {
-                continue;
-            }
-            let Some(info) = topics::by_name(name) else {
-                skip(&mut l, name, "not a pipebot topic of this build");
-                continue;
-            };
-            if m.channel.message_encoding != "json" {
-                skip(&mut l, name, "not JSON-encoded");
-                continue;
-            }
-            let topic = match l.topics.iter().position(|t| *t == info.name) {
-                Some(i) => i,
-                None => {
-                    l.topics.push(info.name);
-                    l.topics.len() - 1
-                }
-            };
-            l.messages.push(Recorded {
-                log_time: m.log_time,
+        let (_, len) = crate::mcap_in::open(path).map_err(LoadError::from)?;
+        sizes = sizes.saturating_add(len);
+    }
+    if files.len() > 1 && sizes > crate::mcap_in::MAX_RECORDING_BYTES {
+        return Err(LoadError::Usage(format!(
+            "the {} files hold {sizes} bytes in all, more than the {} bytes (16 GiB) a replay \
+             holds in memory",
+            files.len(),
+            crate::mcap_in::MAX_RECORDING_BYTES
+        )));
+    }
+    let mut l = Loaded::default();
+    let mut messages = 0u64;
+    for path in files {
+        let mut channels: HashMap<u16, (String, bool)> = HashMap::new();
+        let scan = crate::mcap_in::read_file(path, |item| match item {
+            Item::Channel {
+                id,
                 topic,
-                data: m.data.into_owned(),
-            });
+                message_encoding,
+            } => {
+                channels.insert(id, (topic.to_owned(), message_encoding == "json"));
+            }
+            Item::Message {
+                channel_id,
+                log_time,
+                data,
+            } => {
+                let Some((name, json)) = channels.get(&channel_id) else {
+                    skip(
+                        &mut l,
+                        "(no channel record)",
+                        "its channel was never declared",
+                    );
+                    return;
+                };
+                l.keep(name, *json, wanted, log_time, data);
+            }
+            Item::Metadata { .. } => {}
+        })
+        .map_err(LoadError::from)?;
+        messages += scan.messages;
+        match &scan.end {
+            End::Complete => {}
+            End::Truncated { .. } => eprintln!(
+                "pipebot: {}: cut short after {} messages (no MCAP data end: recorder killed \
+                 or power lost?); replaying what it holds",
+                path.display(),
+                scan.messages
+            ),
+            End::Damaged { .. } => {
+                eprintln!(
+                    "pipebot: {}: {}; read up to there",
+                    path.display(),
+                    scan.end
+                )
+            }
         }
+        if scan.compressed_chunks > 0 {
+            eprintln!(
+                "pipebot: {}: {} chunks compressed with {} skipped (this build reads \
+                 uncompressed chunks only)",
+                path.display(),
+                scan.compressed_chunks,
+                scan.compression.as_deref().unwrap_or("?")
+            );
+        }
+    }
+    if l.messages.is_empty() {
+        let names: Vec<String> = files.iter().map(|f| f.display().to_string()).collect();
+        let what = if messages == 0 {
+            "the recording holds no messages".to_owned()
+        } else if !wanted.is_empty() {
+            format!(
+                "none of its {messages} messages is on --topics {}",
+                wanted.join(",")
+            )
+        } else {
+            format!(
+                "none of its {messages} messages is a JSON sample of a pipebot topic this build replays"
+            )
+        };
+        return Err(LoadError::Usage(format!(
+            "{}: no pipebot samples to replay ({what})",
+            names.join(", ")
+        )));
     }
     // Files hold the topics in poll batches: publish in the samples' own time order (stable,
     // so one topic's samples keep their recorded order).
     l.messages.sort_by_key(|m| m.log_time);
     Ok(l)
+}
+
+/// Why the recording was not loaded.
+enum LoadError {
+    /// A file that is no recording, or no sample to replay (exit code 2).
+    Usage(String),
+    /// Reading failed (exit code 1).
+    Failure(String),
+}
+
+impl From<crate::mcap_in::InputError> for LoadError {
+    fn from(e: crate::mcap_in::InputError) -> Self {
+        if e.is_bad_input() {
+            LoadError::Usage(e.to_string())
+        } else {
+            LoadError::Failure(e.to_string())
+        }
+    }
+}
+
+impl Loaded {
+    /// Keeps one message on topic `name` if it is replayed and `wanted`.
+    fn keep(&mut self, name: &str, json: bool, wanted: &[String], log_time: u64, data: &[u8]) {
+        if NEVER_REPLAYED.contains(&name) {
+            skip(self, name, "never replayed (it arms or drives the motors)");
+            return;
+        }
+        if !wanted.is_empty() && !wanted.iter().any(|w| w == name) {
+            return;
+        }
+        let Some(info) = topics::by_name(name) else {
+            skip(self, name, "not a pipebot topic of this build");
+            return;
+        };
+        if !json {
+            skip(self, name, "not JSON-encoded");
+            return;
+        }
+        let topic = match self.topics.iter().position(|t| *t == info.name) {
+            Some(i) => i,
+            None => {
+                self.topics.push(info.name);
+                self.topics.len() - 1
+            }
+        };
+        self.messages.push(Recorded {
+            log_time,
+            topic,
+            data: data.to_vec(),
+        });
+    }
 }
 
 /// A typed publisher behind a topic-independent face.
@@ -165,7 +267,7 @@ impl Restamp {
                 start_ns,
                 first_ns,
                 speed,
-            } => start_ns + (stamp_ns.saturating_sub(first_ns) as f64 / speed) as u64,
+            } => start_ns.saturating_add((stamp_ns.saturating_sub(first_ns) as f64 / speed) as u64),
         }
     }
 }
@@ -211,15 +313,15 @@ fn usage(m: String) -> ExitCode {
 
 /// Checks the arguments against the live configuration.
 fn check(args: &ReplayArgs, config: &Config) -> Result<(), String> {
-    if !(args.speed.is_finite() && args.speed > 0.0 && args.speed <= 1000.0) {
+    if !(args.speed.is_finite() && (MIN_SPEED..=MAX_SPEED).contains(&args.speed)) {
         return Err(format!(
-            "--speed {}: expected a factor above 0 and at most 1000",
+            "--speed {:?}: expected a factor from {MIN_SPEED} to {MAX_SPEED} (as recorded: 1)",
             args.speed
         ));
     }
-    if !(args.start_delay.is_finite() && (0.0..=3600.0).contains(&args.start_delay)) {
+    if !(args.start_delay.is_finite() && (0.0..=MAX_START_DELAY_S).contains(&args.start_delay)) {
         return Err(format!(
-            "--start-delay {}: expected 0 to 3600 s",
+            "--start-delay {:?}: expected 0 to {MAX_START_DELAY_S} s",
             args.start_delay
         ));
     }
@@ -267,7 +369,11 @@ pub fn main(config: Option<&Path>, args: &ReplayArgs) -> ExitCode {
     }
     let loaded = match load(&args.files, &args.topics) {
         Ok(l) => l,
-        Err(m) => return usage(m),
+        Err(LoadError::Usage(m)) => return usage(m),
+        Err(LoadError::Failure(m)) => {
+            eprintln!("pipebot: {m}");
+            return ExitCode::from(EXIT_FAILURE);
+        }
     };
     for (topic, (n, why)) in &loaded.skipped {
         eprintln!("pipebot: {n} samples of {topic} left out: {why}");
@@ -344,7 +450,10 @@ pub fn main(config: Option<&Path>, args: &ReplayArgs) -> ExitCode {
                 return ExitCode::from(EXIT_FAILURE);
             }
         }
-        let due = Duration::from_secs_f64((m.log_time - t0_log) as f64 * 1e-9 / args.speed);
+        // A crafted recording may span 584 years: a wait beyond what Duration holds is
+        // the longest one (Ctrl-C still ends it).
+        let due = Duration::try_from_secs_f64((m.log_time - t0_log) as f64 * 1e-9 / args.speed)
+            .unwrap_or(Duration::MAX);
         loop {
             let elapsed = t0.elapsed();
             if elapsed >= due || stop.load(Ordering::Relaxed) {
@@ -363,13 +472,17 @@ pub fn main(config: Option<&Path>, args: &ReplayArgs) -> ExitCode {
             }
         }
     }
-    println!("{:<28} {:>9} {:>7}", "TOPIC", "PUBLISHED", "FAILED");
-    for (i, t) in loaded.topics.iter().enumerate() {
-        println!("{t:<28} {:>9} {:>7}", published[i], failed[i]);
-    }
-    if failed.iter().any(|&f| f > 0) {
+    let printed = (|| {
+        outln!("{:<28} {:>9} {:>7}", "TOPIC", "PUBLISHED", "FAILED")?;
+        for (i, t) in loaded.topics.iter().enumerate() {
+            outln!("{t:<28} {:>9} {:>7}", published[i], failed[i])?;
+        }
+        Ok(())
+    })();
+    let code = if failed.iter().any(|&f| f > 0) {
         ExitCode::from(EXIT_FAILURE)
     } else {
         ExitCode::SUCCESS
-    }
+    };
+    crate::output::exit_code(printed, code)
 }

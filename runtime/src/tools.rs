@@ -8,13 +8,34 @@ use std::time::{Duration, Instant};
 use pipebot_bus::{Bus, BusError};
 use pipebot_msgs::{BusMessage, Topic, topics};
 
-/// A tool failure: bad usage (exit 2) or the bus (exit 1).
+use crate::outln;
+use crate::output::StdoutError;
+
+/// The longest `echo --poll-ms`, ms: a slower poll loses samples of every fast topic.
+pub const MAX_POLL_MS: u64 = 10_000;
+/// The largest `hz --window`, samples (500 s of the IMU at 200 Hz).
+pub const MAX_HZ_WINDOW: usize = 100_000;
+/// The shortest `hz --duration`, s.
+pub const MIN_HZ_DURATION_S: f64 = 0.1;
+/// The longest `hz --duration`, s (a day; without --duration it runs until Ctrl-C).
+pub const MAX_HZ_DURATION_S: f64 = 86_400.0;
+
+/// A tool failure: bad usage (exit 2), the bus (exit 1), or standard output (closed: done,
+/// quietly; otherwise exit 1).
 #[derive(Debug)]
 pub enum ToolError {
     /// The command line named something that does not exist.
     Usage(String),
     /// The bus refused or failed.
     Bus(BusError),
+    /// Standard output closed or failed.
+    Stdout(StdoutError),
+}
+
+impl From<StdoutError> for ToolError {
+    fn from(e: StdoutError) -> Self {
+        ToolError::Stdout(e)
+    }
 }
 
 impl From<BusError> for ToolError {
@@ -93,18 +114,25 @@ fn interrupted() -> Arc<AtomicBool> {
 /// publish-subscribe services on the bus.
 pub fn list(bus: &Bus) -> Result<(), ToolError> {
     let status = bus.topic_status()?;
-    println!("{:<20} {:<26} {:>4} {:>4}", "TOPIC", "TYPE", "PUB", "SUB");
+    outln!("{:<20} {:<26} {:>4} {:>4}", "TOPIC", "TYPE", "PUB", "SUB")?;
     for t in &topics::ALL {
         match status.iter().find(|s| s.name == t.name) {
-            Some(s) if s.compatible => println!(
+            Some(s) if s.compatible => outln!(
                 "{:<20} {:<26} {:>4} {:>4}",
-                s.name, s.type_name, s.publishers, s.subscribers
-            ),
-            Some(s) => println!(
+                s.name,
+                s.type_name,
+                s.publishers,
+                s.subscribers
+            )?,
+            Some(s) => outln!(
                 "{:<20} {:<26} {:>4} {:>4}  (layout differs from this build: {})",
-                s.name, s.type_name, "?", "?", t.type_name
-            ),
-            None => println!("{:<20} {:<26} {:>4} {:>4}", t.name, "-", "-", "-"),
+                s.name,
+                s.type_name,
+                "?",
+                "?",
+                t.type_name
+            )?,
+            None => outln!("{:<20} {:<26} {:>4} {:>4}", t.name, "-", "-", "-")?,
         }
     }
     let others: Vec<_> = bus
@@ -113,9 +141,9 @@ pub fn list(bus: &Bus) -> Result<(), ToolError> {
         .filter(|s| topics::by_name(&s.name).is_none())
         .collect();
     if !others.is_empty() {
-        println!("\nother services:");
+        outln!("\nother services:")?;
         for s in others {
-            println!("{:<20} {:<26} nodes {}", s.name, s.type_name, s.nodes);
+            outln!("{:<20} {:<26} nodes {}", s.name, s.type_name, s.nodes)?;
         }
     }
     Ok(())
@@ -139,10 +167,8 @@ fn echo_typed<T: BusMessage>(
     count: Option<u64>,
     poll_ms: u64,
 ) -> Result<(), ToolError> {
-    use std::io::Write;
     let stop = interrupted();
     let mut sub = bus.subscriber(topic)?;
-    let mut out = std::io::stdout().lock();
     let mut n = 0u64;
     let poll = Duration::from_millis(poll_ms.max(1));
     while !stop.load(Ordering::Relaxed) {
@@ -153,9 +179,7 @@ fn echo_typed<T: BusMessage>(
             } else {
                 format!("{:?}", sample.payload())
             };
-            if writeln!(out, "{line}").and_then(|_| out.flush()).is_err() {
-                return Ok(()); // stdout closed (piped into head): done
-            }
+            outln!("{line}")?;
             n += 1;
             if count.is_some_and(|c| n >= c) {
                 return Ok(());
@@ -175,10 +199,10 @@ fn echo_typed<T: BusMessage>(
 
 /// `pipebot hz TOPIC`: rate and jitter from the samples' own time stamps, once a second.
 pub fn hz(bus: &Bus, topic: &str, window: usize, duration: Option<f64>) -> Result<(), ToolError> {
-    if window < 2 {
-        return Err(ToolError::Usage(
-            "--window: needs at least 2 samples".into(),
-        ));
+    if !(2..=MAX_HZ_WINDOW).contains(&window) {
+        return Err(ToolError::Usage(format!(
+            "--window {window}: expected 2 to {MAX_HZ_WINDOW} samples"
+        )));
     }
     with_topic!(topic, |t| hz_typed(bus, &t, window, duration))
 }
@@ -252,7 +276,7 @@ fn hz_typed<T: BusMessage>(
             last_print = Instant::now();
             let v: Vec<u64> = stamps.iter().copied().collect();
             match rate_stats(&v) {
-                Some(r) => println!(
+                Some(r) => outln!(
                     "{}: rate {:.3} Hz  mean {:.3} ms  jitter(std) {:.3} ms  min {:.3} ms  max {:.3} ms  window {}  lost {}",
                     topic.name,
                     r.rate_hz,
@@ -262,8 +286,8 @@ fn hz_typed<T: BusMessage>(
                     r.max_s * 1e3,
                     v.len(),
                     sub.missed()
-                ),
-                None => println!("{}: no new samples", topic.name),
+                )?,
+                None => outln!("{}: no new samples", topic.name)?,
             }
         }
         if done {

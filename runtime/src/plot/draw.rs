@@ -6,7 +6,7 @@ use plotters::prelude::*;
 use plotters::style::{FontStyle, register_font};
 
 use super::Panel;
-use super::read::{Recording, series_spec};
+use super::read::{MAX_PLOTTED, Recording, series_spec};
 
 /// Height of the title strip above the panels, pixels.
 pub const TITLE_HEIGHT: u32 = 40;
@@ -212,10 +212,12 @@ impl Figure<'_> {
     }
 }
 
-/// The y range covering every finite value with a 5 % margin (±1 around a constant).
+/// The y range covering every finite value within ±[`MAX_PLOTTED`] with a 5 % margin (±1
+/// around a constant). Its width is always finite: plotters' search for tick marks never
+/// ends on an infinite one.
 fn y_range(values: impl Iterator<Item = f64>) -> (f64, f64) {
     let (lo, hi) = values
-        .filter(|v| v.is_finite())
+        .filter(|v| v.is_finite() && v.abs() <= MAX_PLOTTED)
         .fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), v| {
             (a.min(v), b.max(v))
         });
@@ -310,6 +312,21 @@ mod tests {
         assert!(t.iter().any(|p| p.1.is_nan()));
         let r = runs(&t, false);
         assert_eq!(r.len(), 2, "the gap splits the line");
+    }
+
+    #[test]
+    fn the_y_range_is_finite_whatever_the_values() {
+        for values in [
+            vec![0.0, 1.7e308],
+            vec![-1.7e308, 1.7e308],
+            vec![f64::MAX, f64::MIN, f64::NAN, f64::INFINITY],
+            vec![-MAX_PLOTTED, MAX_PLOTTED],
+            vec![],
+        ] {
+            let (a, b) = y_range(values.iter().copied());
+            assert!((b - a).is_finite() && b > a, "{values:?}: {a} {b}");
+        }
+        assert_eq!(y_range([0.0, 1.7e308, 1.0].into_iter()), (-0.05, 1.05));
     }
 
     #[test]

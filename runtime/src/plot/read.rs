@@ -3,8 +3,6 @@
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 
-use mcap::read::{ChunkFlattener, Options};
-use mcap::records::Record;
 use pipebot_msgs::topics;
 use serde_json::Value;
 
@@ -180,105 +178,161 @@ struct Skipped {
     bad_json: BTreeMap<String, u64>,
     unknown_channel: u64,
     missing_field: BTreeMap<(&'static str, &'static str), u64>,
+    /// Finite values too large to draw, by series: the axis width would overflow.
+    beyond: BTreeMap<(&'static str, &'static str), u64>,
 }
 
-impl Recording {
-    /// Reads the MCAP file at `path`; a truncated or damaged file gives what precedes the
-    /// damage (everything up to the last complete chunk) and a warning.
-    pub fn read(path: &Path) -> Result<Self, PlotError> {
-        let buf = std::fs::read(path)
-            .map_err(|e| PlotError::Usage(format!("cannot read {}: {e}", path.display())))?;
-        Self::from_bytes(&buf).map_err(|e| PlotError::Usage(format!("{}: {e}", path.display())))
+/// Values beyond ±this are not drawn (a gap, counted): two of them of opposite sign, or one
+/// and 0, would make the axis width overflow to infinity. Far beyond any physical value.
+pub const MAX_PLOTTED: f64 = 1e300;
+
+/// A [`Recording`] being built from the items of a recording.
+#[derive(Default)]
+struct Builder {
+    rec: Recording,
+    skipped: Skipped,
+    channels: HashMap<u16, (String, bool)>,
+    total: u64,
+}
+
+impl Builder {
+    fn item(&mut self, item: crate::mcap_in::Item<'_>) {
+        use crate::mcap_in::Item;
+        match item {
+            Item::Channel {
+                id,
+                topic,
+                message_encoding,
+            } => {
+                self.channels
+                    .insert(id, (topic.to_owned(), message_encoding == "json"));
+            }
+            Item::Metadata {
+                name: "pipebot",
+                entries,
+            } => {
+                self.rec.metadata = entries
+                    .into_iter()
+                    .map(|(k, v)| (k.to_owned(), v.to_owned()))
+                    .collect();
+            }
+            Item::Metadata { .. } => {}
+            Item::Message {
+                channel_id,
+                log_time,
+                data,
+            } => self.message(channel_id, log_time, data),
+        }
     }
 
-    /// Reads a recording held in memory.
-    pub fn from_bytes(buf: &[u8]) -> Result<Self, String> {
-        if !buf.starts_with(mcap::MAGIC) {
-            return Err("not an MCAP file (no MCAP magic at its start)".into());
-        }
-        // A recorder killed by SIGKILL or a power loss leaves no footer and no end magic: read
-        // linearly up to where the file stops.
-        let complete = buf.len() >= 2 * mcap::MAGIC.len() && buf.ends_with(mcap::MAGIC);
-        let mut options = Options::ValidateChunkCrcs.into();
-        if !complete {
-            options |= Options::IgnoreEndMagic;
-        }
-        let reader = ChunkFlattener::new_with_options(buf, options)
-            .map_err(|e| format!("not a readable MCAP file: {e}"))?;
-        let mut rec = Recording::default();
-        let mut skipped = Skipped::default();
-        let mut channels: HashMap<u16, (String, bool)> = HashMap::new();
-        let mut total = 0u64;
-        let mut damage = None;
-        for record in reader {
-            match record {
-                Err(e) => {
-                    damage = Some(e.to_string());
-                    break;
-                }
-                Ok(Record::Channel(c)) => {
-                    let json = c.message_encoding == "json";
-                    channels.insert(c.id, (c.topic, json));
-                }
-                Ok(Record::Metadata(m)) if m.name == "pipebot" => rec.metadata = m.metadata,
-                Ok(Record::Message { header, data }) => {
-                    total += 1;
-                    let Some((topic, json)) = channels.get(&header.channel_id) else {
-                        skipped.unknown_channel += 1;
-                        continue;
-                    };
-                    *rec.messages.entry(topic.clone()).or_default() += 1;
-                    if !json {
-                        *skipped.not_json.entry(topic.clone()).or_default() += 1;
-                        continue;
-                    }
-                    let specs = SERIES.iter().filter(|s| s.topic == topic);
-                    if specs.clone().next().is_none() {
-                        continue; // a topic no panel draws
-                    }
-                    let value: Value = match serde_json::from_slice(&data) {
-                        Ok(v) => v,
-                        Err(_) => {
-                            *skipped.bad_json.entry(topic.clone()).or_default() += 1;
-                            continue;
-                        }
-                    };
-                    for spec in specs {
-                        match (spec.extract)(&value) {
-                            Some(y) => rec
-                                .series
-                                .entry(spec.id)
-                                .or_default()
-                                .points
-                                .push((header.log_time, y)),
-                            None => {
-                                *skipped
-                                    .missing_field
-                                    .entry((spec.topic, spec.field))
-                                    .or_default() += 1
-                            }
-                        }
-                    }
-                }
-                Ok(_) => {}
+    fn message(&mut self, channel_id: u16, log_time: u64, data: &[u8]) {
+        let skipped = &mut self.skipped;
+        self.total += 1;
+        let Some((topic, json)) = self.channels.get(&channel_id) else {
+            skipped.unknown_channel += 1;
+            return;
+        };
+        match self.rec.messages.get_mut(topic.as_str()) {
+            Some(n) => *n += 1,
+            None => {
+                self.rec.messages.insert(topic.clone(), 1);
             }
         }
-        match (damage, complete) {
-            (Some(e), true) => rec.warnings.push(format!(
-                "damaged ({e}); plotting the {total} messages before the damage"
-            )),
-            (Some(_), false) | (None, false) => rec.warnings.push(format!(
-                "truncated (no MCAP footer: recorder killed or power lost?); plotting the \
-                 {total} messages up to its last complete chunk"
-            )),
-            (None, true) => {}
+        if !json {
+            *skipped.not_json.entry(topic.clone()).or_default() += 1;
+            return;
         }
-        rec.report_skipped(&skipped);
+        let specs = SERIES.iter().filter(|s| s.topic == topic);
+        if specs.clone().next().is_none() {
+            return; // a topic no panel draws
+        }
+        let value: Value = match serde_json::from_slice(data) {
+            Ok(v) => v,
+            Err(_) => {
+                *skipped.bad_json.entry(topic.clone()).or_default() += 1;
+                return;
+            }
+        };
+        for spec in specs {
+            match (spec.extract)(&value) {
+                Some(y) => {
+                    let y = if y.abs() > MAX_PLOTTED {
+                        *skipped.beyond.entry((spec.topic, spec.field)).or_default() += 1;
+                        f64::NAN
+                    } else {
+                        y
+                    };
+                    self.rec
+                        .series
+                        .entry(spec.id)
+                        .or_default()
+                        .points
+                        .push((log_time, y));
+                }
+                None => {
+                    *skipped
+                        .missing_field
+                        .entry((spec.topic, spec.field))
+                        .or_default() += 1
+                }
+            }
+        }
+    }
+
+    fn finish(mut self, scan: &crate::mcap_in::Scan) -> Recording {
+        use crate::mcap_in::End;
+        let total = self.total;
+        let rec = &mut self.rec;
+        match &scan.end {
+            End::Complete => {}
+            End::Damaged { .. } => rec.warnings.push(format!(
+                "{}; plotting the {total} messages before the damage",
+                scan.end
+            )),
+            End::Truncated { .. } => rec.warnings.push(format!(
+                "truncated (no MCAP data end: recorder killed or power lost?); plotting the \
+                 {total} messages up to its last complete record"
+            )),
+        }
+        if scan.compressed_chunks > 0 {
+            rec.warnings.push(format!(
+                "{} chunks compressed with {} skipped (this build reads uncompressed chunks only)",
+                scan.compressed_chunks,
+                scan.compression.as_deref().unwrap_or("?")
+            ));
+        }
+        rec.report_skipped(&self.skipped);
         for s in rec.series.values_mut() {
             // Chunks hold messages in arrival order; stamps of different sources interleave.
             s.points.sort_by_key(|p| p.0);
         }
-        Ok(rec)
+        self.rec
+    }
+}
+
+impl Recording {
+    /// Reads the MCAP file at `path` (a regular file of at most
+    /// [`MAX_RECORDING_BYTES`](crate::mcap_in::MAX_RECORDING_BYTES), streamed); a truncated
+    /// or damaged file gives what precedes the damage and a warning.
+    pub fn read(path: &Path) -> Result<Self, PlotError> {
+        let mut b = Builder::default();
+        let scan = crate::mcap_in::read_file(path, |item| b.item(item)).map_err(|e| {
+            if e.is_bad_input() {
+                PlotError::Usage(e.to_string())
+            } else {
+                PlotError::Failure(e.to_string())
+            }
+        })?;
+        Ok(b.finish(&scan))
+    }
+
+    /// Reads a recording held in memory (what [`Recording::read`] does with a file's bytes):
+    /// never panics, whatever `buf` holds.
+    pub fn from_bytes(buf: &[u8]) -> Result<Self, String> {
+        let mut b = Builder::default();
+        let scan =
+            crate::mcap_in::read_bytes(buf, |item| b.item(item)).map_err(|e| e.to_string())?;
+        Ok(b.finish(&scan))
     }
 
     fn report_skipped(&mut self, s: &Skipped) {
@@ -301,6 +355,11 @@ impl Recording {
         for ((topic, field), n) in &s.missing_field {
             self.warnings.push(format!(
                 "{n} messages on {topic} lack the field {field}; not plotted"
+            ));
+        }
+        for ((topic, field), n) in &s.beyond {
+            self.warnings.push(format!(
+                "{n} values of {topic} {field} beyond ±{MAX_PLOTTED:e}; not plotted"
             ));
         }
     }

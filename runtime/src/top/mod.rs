@@ -155,12 +155,11 @@ fn once(bus: &Bus, mut g: Gatherer, window_s: f64) -> Result<ExitCode, String> {
         eprintln!("pipebot: {}", no_daemon(&snap.bus));
         return Ok(ExitCode::from(EXIT_FAILURE));
     }
-    use std::io::Write;
-    let mut out = std::io::stdout().lock();
-    // A closed pipe (`| head`) is not an error worth reporting.
-    let _ = out.write_all(text::render(&snap).as_bytes());
-    let _ = out.flush();
-    Ok(ExitCode::SUCCESS)
+    // A closed pipe (`| head`) ends it quietly; another write error is reported.
+    Ok(crate::output::exit_code(
+        crate::output::text(&text::render(&snap)),
+        ExitCode::SUCCESS,
+    ))
 }
 
 /// Leaves raw mode and the alternate screen however the UI ends (return, error, panic: the
