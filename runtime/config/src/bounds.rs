@@ -223,6 +223,37 @@ pub static BOUNDS: &[KeyBounds] = &[
     k("recorder.min_free_mb", I(0.0), I(1e9), "MB", "0: no floor; at most 1 PB"),
 ];
 
+/// Longest string (a path, a filter, a port) any key may hold, bytes: PATH_MAX.
+pub const MAX_STRING_BYTES: usize = 4096;
+
+/// The longest a list of the model may be, and why.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ListBounds {
+    /// Dotted key of the list.
+    pub key: &'static str,
+    /// Most entries.
+    pub max: usize,
+    /// Why, for the documentation.
+    pub why: &'static str,
+}
+
+/// Every list (variable length) of the model and its longest length.
+#[rustfmt::skip]
+pub static LIST_BOUNDS: &[ListBounds] = &[
+    ListBounds { key: "watchdog.components", max: 16, why: "names of `pipebot run --only` components; there are 8" },
+    ListBounds { key: "sim.obstacles", max: 10_000, why: "one every 10 m of a 100 km route" },
+    ListBounds { key: "realtime.driver_cpus", max: 1024, why: "a CPU set holds 1024 CPUs, each listed once" },
+    ListBounds { key: "realtime.controller_cpus", max: 1024, why: "a CPU set holds 1024 CPUs, each listed once" },
+    ListBounds { key: "realtime.other_cpus", max: 1024, why: "a CPU set holds 1024 CPUs, each listed once" },
+    ListBounds { key: "recorder.topics", max: 64, why: "pipebot has fewer than 64 topics" },
+];
+
+/// The longest length of list `key`.
+pub fn list_bounds_of(key: &str) -> Option<&'static ListBounds> {
+    let generic = generic_key(key);
+    LIST_BOUNDS.iter().find(|b| b.key == generic)
+}
+
 /// The range of `key` (`control.lqr_q[1]` finds `control.lqr_q[]`).
 pub fn bounds_of(key: &str) -> Option<&'static KeyBounds> {
     let generic = generic_key(key);

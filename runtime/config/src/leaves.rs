@@ -1,6 +1,6 @@
-//! The numeric values of a serializable configuration, each with its dotted key
+//! The numbers, strings and lists of a serializable configuration, each with its dotted key
 //! (`control.lqr_q[1]`, `sim.obstacles[0].at_m`): what the range check walks, so that no
-//! numeric key of the model can escape it. A serializer rather than a TOML table because a
+//! key of the model can escape it. A serializer rather than a TOML table because a
 //! `u64` above `i64::MAX` (a seed given on the command line) is not representable in TOML.
 
 use serde::Serialize;
@@ -15,8 +15,20 @@ pub(crate) enum Number {
     Float(f64),
 }
 
-/// Every numeric value of `value` with its dotted key, in declaration order.
-pub(crate) fn numeric_leaves<T: Serialize>(value: &T) -> Result<Vec<(String, Number)>, String> {
+/// One value of the configuration the bounds check looks at.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub(crate) enum Leaf {
+    /// A number.
+    Num(Number),
+    /// A string (or path) of this many bytes.
+    Str(usize),
+    /// A list of variable length (a `Vec`) with this many entries; fixed-size arrays are
+    /// not lists.
+    List(usize),
+}
+
+/// Every number, string and list of `value` with its dotted key, in declaration order.
+pub(crate) fn leaves<T: Serialize>(value: &T) -> Result<Vec<(String, Leaf)>, String> {
     let mut leaves = Leaves::default();
     value.serialize(&mut leaves).map_err(|e| e.0)?;
     Ok(leaves.out)
@@ -25,7 +37,7 @@ pub(crate) fn numeric_leaves<T: Serialize>(value: &T) -> Result<Vec<(String, Num
 #[derive(Default)]
 struct Leaves {
     path: String,
-    out: Vec<(String, Number)>,
+    out: Vec<(String, Leaf)>,
 }
 
 #[derive(Debug)]
@@ -46,14 +58,17 @@ impl ser::Error for Error {
 }
 
 impl Leaves {
-    fn int(&mut self, v: i128) -> Result<(), Error> {
-        self.out.push((self.path.clone(), Number::Int(v)));
+    fn push(&mut self, leaf: Leaf) -> Result<(), Error> {
+        self.out.push((self.path.clone(), leaf));
         Ok(())
     }
 
+    fn int(&mut self, v: i128) -> Result<(), Error> {
+        self.push(Leaf::Num(Number::Int(v)))
+    }
+
     fn float(&mut self, v: f64) -> Result<(), Error> {
-        self.out.push((self.path.clone(), Number::Float(v)));
-        Ok(())
+        self.push(Leaf::Num(Number::Float(v)))
     }
 
     /// Serializes `value` under `path`, restoring the current path afterwards.
@@ -142,8 +157,8 @@ impl<'a> ser::Serializer for &'a mut Leaves {
     fn serialize_char(self, _: char) -> Result<(), Error> {
         Ok(())
     }
-    fn serialize_str(self, _: &str) -> Result<(), Error> {
-        Ok(())
+    fn serialize_str(self, v: &str) -> Result<(), Error> {
+        self.push(Leaf::Str(v.len()))
     }
     fn serialize_bytes(self, _: &[u8]) -> Result<(), Error> {
         Ok(())
@@ -179,7 +194,8 @@ impl<'a> ser::Serializer for &'a mut Leaves {
     ) -> Result<(), Error> {
         value.serialize(self)
     }
-    fn serialize_seq(self, _: Option<usize>) -> Result<Compound<'a>, Error> {
+    fn serialize_seq(self, len: Option<usize>) -> Result<Compound<'a>, Error> {
+        self.push(Leaf::List(len.unwrap_or(0)))?;
         Ok(self.compound())
     }
     fn serialize_tuple(self, _: usize) -> Result<Compound<'a>, Error> {

@@ -22,7 +22,9 @@ mod model;
 mod validate;
 
 pub use bench::{BenchOnlyKey, BenchOnlyKind, CALIBRATION_KEYS, SYSTEMD_VARS, systemd_variable};
-pub use bounds::{BOUNDS, KeyBounds, Limit, bounds_of};
+pub use bounds::{
+    BOUNDS, KeyBounds, LIST_BOUNDS, Limit, ListBounds, MAX_STRING_BYTES, bounds_of, list_bounds_of,
+};
 pub use error::{ConfigError, Origin};
 pub use load::{
     DEFAULT_SYSTEM_CONFIG, ENV_CONFIG_PATH, ENV_PREFIX, Loaded, MAX_CONFIG_FILE_BYTES,

@@ -1,7 +1,7 @@
 //! Range, unit and cross-field checks of a parsed configuration.
 
-use crate::bounds::bounds_of;
-use crate::leaves::numeric_leaves;
+use crate::bounds::{MAX_STRING_BYTES, bounds_of, list_bounds_of};
+use crate::leaves::{Leaf, leaves};
 use crate::model::{Config, FailsafeAction};
 
 /// BMI160 output data rates (ODR code n gives 100·2^(n−8) Hz) usable by both accel and gyro
@@ -51,20 +51,46 @@ impl Config {
         self.realtime.validate()
     }
 
-    /// Every numeric value of the model within its documented range; a numeric key without
-    /// an entry in [`crate::BOUNDS`] is refused (a model key added without its range).
+    /// Every numeric value of the model within its documented range, every list within its
+    /// longest length, every string within [`crate::MAX_STRING_BYTES`]; a numeric key or a
+    /// list without an entry in [`crate::BOUNDS`] or [`crate::LIST_BOUNDS`] is refused (a key
+    /// of the model added without its bound).
     fn validate_ranges(&self) -> Check {
-        let leaves = numeric_leaves(self).map_err(|e| ("(config)".to_owned(), e))?;
-        for (key, value) in leaves {
-            let Some(b) = bounds_of(&key) else {
-                return fail(
-                    &key,
-                    "has no documented range (runtime/config/src/bounds.rs): a key of the \
-                     model added without one"
-                        .to_owned(),
-                );
-            };
-            b.check(value).or_else(|message| fail(&key, message))?;
+        let leaves = leaves(self).map_err(|e| ("(config)".to_owned(), e))?;
+        for (key, leaf) in leaves {
+            match leaf {
+                Leaf::Num(value) => {
+                    let Some(b) = bounds_of(&key) else {
+                        return fail(
+                            &key,
+                            "has no documented range (runtime/config/src/bounds.rs): a key of \
+                             the model added without one"
+                                .to_owned(),
+                        );
+                    };
+                    b.check(value).or_else(|message| fail(&key, message))?;
+                }
+                Leaf::List(n) => {
+                    let Some(b) = list_bounds_of(&key) else {
+                        return fail(
+                            &key,
+                            "has no documented length (runtime/config/src/bounds.rs): a list \
+                             of the model added without one"
+                                .to_owned(),
+                        );
+                    };
+                    if n > b.max {
+                        return fail(&key, format!("{n} entries, expected at most {}", b.max));
+                    }
+                }
+                Leaf::Str(len) if len > MAX_STRING_BYTES => {
+                    return fail(
+                        &key,
+                        format!("{len} bytes long, expected at most {MAX_STRING_BYTES}"),
+                    );
+                }
+                Leaf::Str(_) => {}
+            }
         }
         Ok(())
     }

@@ -301,6 +301,13 @@ fn print_bounds_table() {
 #[test]
 fn the_bounds_document_lists_every_range() {
     let doc = std::fs::read_to_string(repo().join("docs/configuration-bounds.md")).unwrap();
+    for b in pipebot_config::LIST_BOUNDS {
+        let row = format!("| `{}` | {} entries | {} |", b.key, b.max, b.why);
+        assert!(
+            doc.contains(&row),
+            "docs/configuration-bounds.md lacks the row {row:?}"
+        );
+    }
     for b in BOUNDS {
         let row = format!("| `{}` | {} |", b.key, b.expected());
         assert!(
@@ -642,5 +649,71 @@ fn bench_only_keys_are_reported_with_their_layer() {
     assert!(
         l.bench_only_check(vec![("INVOCATION_ID".to_owned(), String::new())])
             .is_ok()
+    );
+}
+
+#[test]
+fn every_list_has_a_longest_length() {
+    let sample = toml::Value::try_from(schema_sample()).unwrap();
+    for b in pipebot_config::LIST_BOUNDS {
+        let (section, key) = b.key.split_once('.').unwrap();
+        let element = sample[section][key][0].clone();
+        let list = |n: usize| -> toml::Value {
+            let items = (0..n)
+                .map(|i| match &element {
+                    // CPU numbers must differ, and stay below 1024.
+                    toml::Value::Integer(_) => toml::Value::Integer((i % 1024) as i64),
+                    e => e.clone(),
+                })
+                .collect();
+            let mut t = sample.clone();
+            t[section][key] = toml::Value::Array(items);
+            t
+        };
+        let (r, _) = load_text(&toml::to_string(&list(b.max)).unwrap());
+        r.unwrap_or_else(|e| panic!("{}: {} entries: {e}", b.key, b.max));
+        let (r, path) = load_text(&toml::to_string(&list(b.max + 1)).unwrap());
+        let msg = r.unwrap_err().to_string();
+        assert!(
+            msg.starts_with(&path)
+                && msg.ends_with(&format!(
+                    ": {}: {} entries, expected at most {}",
+                    b.key,
+                    b.max + 1,
+                    b.max
+                )),
+            "{msg}"
+        );
+    }
+}
+
+#[test]
+fn every_string_is_at_most_4096_bytes() {
+    let sample = toml::Value::try_from(schema_sample()).unwrap();
+    let long = format!("/{}", "x".repeat(pipebot_config::MAX_STRING_BYTES));
+    let mut keys = Vec::new();
+    for (section, table) in sample.as_table().unwrap() {
+        for (key, v) in table.as_table().unwrap() {
+            if v.is_str() {
+                keys.push((section.clone(), key.clone()));
+            }
+        }
+    }
+    assert!(keys.len() >= 10, "{keys:?}");
+    for (section, key) in keys {
+        let mut t = sample.clone();
+        t[section.as_str()][key.as_str()] = toml::Value::String(long.clone());
+        let (r, path) = load_text(&toml::to_string(&t).unwrap());
+        let msg = r.unwrap_err().to_string();
+        assert!(
+            msg.starts_with(&path) && msg.contains(&format!(": {section}.{key}: ")),
+            "{section}.{key}: {msg}"
+        );
+        assert_eq!(msg.lines().count(), 1, "{msg}");
+    }
+    let (r, path) = load_text(&format!("[link]\nport = {long:?}\n"));
+    assert_eq!(
+        r.unwrap_err().to_string(),
+        format!("{path}:2:1: link.port: 4097 bytes long, expected at most 4096")
     );
 }
