@@ -941,5 +941,16 @@ mod tests {
         for n in 0..buf.len() {
             let _ = scan_bytes(&buf[..n]);
         }
+        // Every byte overwritten with each of these values reads without a panic, and never
+        // yields more messages than were written (a length can only cut, not invent).
+        for i in 0..buf.len() {
+            for v in [0x00, 0x01, 0x7f, 0x80, 0xfe, 0xff] {
+                let mut m = buf.clone();
+                m[i] = v;
+                if let Ok(scan) = scan_bytes(&m) {
+                    assert!(scan.messages <= 50, "byte {i} = {v:#x}: {scan:?}");
+                }
+            }
+        }
     }
 }
