@@ -49,6 +49,7 @@ fn install_service_lays_down_units_udev_rule_user_and_config() {
         &format!("ExecStart={BIN} --config /etc/pipebot/pipebot.toml run"),
         "WatchdogSec=5s",
         "Restart=on-failure",
+        "RestartPreventExitStatus=2",
         "StartLimitBurst=5",
         "User=pipebot",
         "SupplementaryGroups=dialout",
