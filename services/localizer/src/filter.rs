@@ -39,7 +39,8 @@ const RESPREAD_SEGMENTS: usize = 2;
 pub struct FilterStats {
     /// Odometry steps applied.
     pub predicts: u64,
-    /// Odometry steps refused (a non-finite distance).
+    /// Odometry steps refused (a non-finite distance, or one longer than the whole route:
+    /// a corrupted count, not travel).
     pub rejected_odometry: u64,
     /// Range samples used (valid echoes, no-echoes and out-of-range echoes).
     pub range_updates: u64,
@@ -54,6 +55,9 @@ pub struct FilterStats {
     pub lost_events: u64,
     /// Updates whose every likelihood vanished (weights reset to uniform).
     pub degenerate_updates: u64,
+    /// Times the state (particles, weights, speed) came out non-finite (noise settings far
+    /// out of range): each re-initialises the filter, spread over the route as lost.
+    pub non_finite_resets: u64,
 }
 
 /// Per-segment constants of the route, for the particles' segment bookkeeping.
@@ -410,13 +414,20 @@ impl ParticleFilter {
     /// mean wheel angle × wheel radius) up to `stamp_ns` (host time, ns). Each particle moves
     /// by delta (1 + η) / (1 + e) in a straight (e its length error for the straight, η its
     /// slip scale there), delta (1 + η) in a configuration, plus white noise of
-    /// `slip_noise_fraction` √|delta| (m, √m); see the crate docs. A non-finite delta is
-    /// counted and ignored.
+    /// `slip_noise_fraction` √|delta| (m, √m); see the crate docs. A non-finite delta, or one
+    /// longer than the route (its end cap included; at least 1 m), is counted and ignored:
+    /// no wheel report covers more than the whole map, and 1e308 made the speed's low-pass
+    /// +inf, then inf − inf = NaN in every later estimate.
     pub fn predict(&mut self, delta_odometry_m: f64, stamp_ns: u64) {
-        if !delta_odometry_m.is_finite() {
+        if !delta_odometry_m.is_finite() || delta_odometry_m.abs() > self.s_max.max(1.0) {
             self.stats.rejected_odometry += 1;
             return;
         }
+        self.predict_finite(delta_odometry_m, stamp_ns);
+        self.guard_state();
+    }
+
+    fn predict_finite(&mut self, delta_odometry_m: f64, stamp_ns: u64) {
         self.stats.predicts += 1;
         if let Some(t0) = self.last_odometry_ns
             && stamp_ns > t0
@@ -520,6 +531,38 @@ impl ParticleFilter {
     /// sample size, systematic resampling below `resample_ess_fraction`, the kidnap detector.
     /// `Invalid` samples are counted and skipped.
     pub fn update_range(&mut self, sample: &RangeSample) {
+        self.update_range_inner(sample);
+        self.guard_state();
+    }
+
+    /// Keeps NaN and infinity out of the state: when the particles, their weights or the speed
+    /// are not all finite (nothing in the inputs can do it, they are checked; settings far out
+    /// of range or a defect could), the filter is counted and re-initialised: the particles
+    /// spread uniformly over the whole route with fresh errors, uniform weights, the speed
+    /// and the kidnap count cleared, the state `Lost` (the navigator stops the mission; the
+    /// filter converges again from the next readings). One pass over the particles, as the
+    /// estimate costs.
+    fn guard_state(&mut self) {
+        let (mean, std) = self.mean_std();
+        let weights = self.w.iter().sum::<f64>();
+        if mean.is_finite() && std.is_finite() && weights.is_finite() && self.speed_m_s.is_finite()
+        {
+            return;
+        }
+        self.stats.non_finite_resets += 1;
+        for i in 0..self.n {
+            let s = self.rng.unit() * self.s_max;
+            let p = self.fresh(s);
+            self.cloud.set(i, p);
+        }
+        self.w.fill(1.0 / self.n as f64);
+        self.speed_m_s = 0.0;
+        self.ess = self.n as f64;
+        self.low_count = 0;
+        self.state = LocalizerState::Lost;
+    }
+
+    fn update_range_inner(&mut self, sample: &RangeSample) {
         let z = match sample.status.get() {
             Some(RangeStatus::Valid) => {
                 let z = f64::from(sample.range_m);
@@ -683,6 +726,26 @@ impl ParticleFilter {
             }
         }
         simd
+    }
+
+    /// For the tests: overwrites a particle's arc length, the speed or a weight, as a defect
+    /// could leave them.
+    #[cfg(test)]
+    pub(crate) fn spoil(
+        &mut self,
+        particle_s: Option<(usize, f64)>,
+        speed: Option<f64>,
+        weight: Option<(usize, f64)>,
+    ) {
+        if let Some((i, v)) = particle_s {
+            self.cloud.s[i] = v;
+        }
+        if let Some(v) = speed {
+            self.speed_m_s = v;
+        }
+        if let Some((i, v)) = weight {
+            self.w[i] = v;
+        }
     }
 
     /// Low-variance (systematic) resampling; the weights become uniform. Unseen length errors

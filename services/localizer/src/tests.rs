@@ -487,3 +487,72 @@ fn index_rounding() {
         );
     }
 }
+
+/// A state gone non-finite (here the speed set to infinity or a weight to NaN, as a defect
+/// or a setting far out of range could leave them) is counted and re-initialised at the next
+/// input — spread over the route, lost — instead of carrying NaN into every later estimate;
+/// readings then bring it back onto the robot's position.
+#[test]
+fn a_non_finite_state_is_re_initialised_from_the_next_input() {
+    let mut f = ParticleFilter::new(straight(6.0, true), &cfg(500, 7), HALF, 4.0);
+    let mut t = 1_000_000_000;
+    f.predict(0.0, t);
+    let finite = |e: &PoseEstimate| {
+        [e.arc_length_m, e.std_m, e.speed_m_s, e.distance_to_next_m]
+            .iter()
+            .all(|v| v.is_finite())
+    };
+    // (A NaN arc length is clamped onto the route by the next move or resampled away by the
+    // next reading, and NaN weights a reading meets are reset as a degenerate update: those
+    // heal without the guard. A non-finite speed never did, and NaN weights carried NaN into
+    // every estimate until the next reading.)
+    for (what, spoil, range) in [
+        (
+            "infinite speed",
+            (|f: &mut ParticleFilter| f.spoil(None, Some(f64::INFINITY), None)) as fn(&mut _),
+            false,
+        ),
+        (
+            "NaN weight",
+            |f| f.spoil(None, None, Some((3, f64::NAN))),
+            false,
+        ),
+        (
+            "infinite speed",
+            |f| f.spoil(None, Some(f64::INFINITY), None),
+            true,
+        ),
+    ] {
+        let resets = f.stats().non_finite_resets;
+        spoil(&mut f);
+        t += DT_NS;
+        if range {
+            f.update_range(&sample(t, Some(3.0)));
+        } else {
+            f.predict(0.001, t);
+        }
+        let e = f.estimate();
+        assert!(finite(&e), "{what}: {e:?}");
+        assert_eq!(
+            f.stats().non_finite_resets,
+            resets + 1,
+            "{what}, range {range}"
+        );
+        assert_eq!(f.state(), LocalizerState::Lost, "{what}");
+        assert_eq!(e.converged, 0, "{what}");
+    }
+    // The robot stands 3 m before the end cap: the readings fix it again.
+    for k in 0..1000 {
+        t += DT_NS;
+        f.predict(0.0, t);
+        if k % 12 == 0 {
+            f.update_range(&sample(t, Some(3.0)));
+        }
+        assert!(finite(&f.estimate()));
+    }
+    // Re-localised from the whole route onto the mark, as uncertain as a reading 3 m from
+    // a wall leaves it (the straight's length error over those 3 m: about 0.1 m).
+    let e = f.estimate();
+    assert!((e.arc_length_m - 3.0).abs() < 0.05, "{e:?}");
+    assert!(e.std_m < 0.15, "{e:?}");
+}
