@@ -64,10 +64,8 @@ pub fn main(config: Option<&Path>, args: &SchemaArgs) -> ExitCode {
         return ExitCode::from(EXIT_USAGE);
     };
     match &args.output {
-        None => {
-            print!("{text}");
-            ExitCode::SUCCESS
-        }
+        // A closed reader (`| head`) ends it quietly, a failed write is one line and exit 1.
+        None => crate::output::exit_code(crate::output::text(&text), ExitCode::SUCCESS),
         Some(path) => match std::fs::write(path, text) {
             Ok(()) => {
                 eprintln!("pipebot: schema: wrote {}", path.display());

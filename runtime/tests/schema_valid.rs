@@ -242,3 +242,36 @@ fn every_message_of_a_recorded_mission_matches_its_schema() {
         .collect();
     eprintln!("null values validated: {all_nulls} ({where_:?})");
 }
+
+/// `pipebot schema --json` prints one JSON object naming every topic; a stdout that cannot be
+/// written (a full disk: /dev/full) is one line and exit 1, not a panic.
+#[test]
+fn schema_json_prints_every_topic_and_reports_a_failed_write() {
+    let out = Command::new(env!("CARGO_BIN_EXE_pipebot"))
+        .env("PIPEBOT_CONFIG", "")
+        .args(["schema", "--json"])
+        .output()
+        .unwrap();
+    assert!(out.status.success());
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    for t in topics::ALL {
+        assert_eq!(v[t.name]["title"], t.type_name, "{}", t.name);
+    }
+    let Ok(full) = std::fs::OpenOptions::new().write(true).open("/dev/full") else {
+        eprintln!("SKIPPED the full-disk half: no /dev/full");
+        return;
+    };
+    let out = Command::new(env!("CARGO_BIN_EXE_pipebot"))
+        .env("PIPEBOT_CONFIG", "")
+        .args(["schema", "--json"])
+        .stdout(full)
+        .output()
+        .unwrap();
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{stderr}");
+    assert_eq!(stderr.lines().count(), 1, "{stderr}");
+    assert!(
+        stderr.contains("cannot write to standard output"),
+        "{stderr}"
+    );
+}
