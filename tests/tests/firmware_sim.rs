@@ -87,6 +87,37 @@ fn built() -> Option<&'static (PathBuf, PathBuf)> {
         .as_ref()
 }
 
+/// The firmware built for 250 000 baud (a quarter of the default line rate, still exact on
+/// the Mega's clock), for the test that overflows the transmit buffers: at 1 Mbaud the AVR
+/// runs out of CPU time before its transmit rings fill. `None` when the toolchain is missing.
+fn built_250k() -> Option<&'static PathBuf> {
+    static BUILT: OnceLock<Option<PathBuf>> = OnceLock::new();
+    BUILT
+        .get_or_init(|| {
+            built()?;
+            let root = Path::new(env!("CARGO_MANIFEST_DIR")).parent().unwrap();
+            let target = std::env::var_os("CARGO_TARGET_DIR")
+                .map(PathBuf::from)
+                .unwrap_or_else(|| root.join("target"));
+            let out = target.join("firmware").join("mega2560-250k");
+            let o = Command::new("make")
+                .arg("-C")
+                .arg(root.join("drivers/firmware/mega2560"))
+                .arg(format!("OUT={}", out.display()))
+                .arg("BAUD=250000UL")
+                .output()
+                .expect("run make");
+            assert!(
+                o.status.success(),
+                "make BAUD=250000UL failed:\n{}{}",
+                String::from_utf8_lossy(&o.stdout),
+                String::from_utf8_lossy(&o.stderr)
+            );
+            Some(out.join("pipebot-mega2560.elf"))
+        })
+        .as_ref()
+}
+
 /// L298N pins of one channel as the bench read them back.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct Pins {
@@ -462,7 +493,7 @@ fn firmware_in_simavr_handshakes_streams_ranges_counts_and_drives() {
 
     // Handshake: what the firmware says about itself.
     let hello = *rig.node.link().core().hello().expect("a hello");
-    assert_eq!(hello.protocol_version, 1);
+    assert_eq!(hello.protocol_version, pipebot_wire::PROTOCOL_VERSION);
     assert_eq!(hello.firmware_id_bytes(), b"pbm-1.0");
     assert_eq!(hello.boot_count, 1, "first boot on an erased EEPROM");
     assert!(
@@ -869,23 +900,32 @@ fn firmware_in_simavr_answers_every_frame_as_protocol_md_section_5_says() {
     });
     expect.push((0x85, s, NackCode::BadArgument, 3));
     // Decoder failures 4–7: always nacked, with the frame's own type and sequence number.
-    p.send_raw(&header(2, 0x81, 100), None);
-    expect.push((0x81, 100, NackCode::BadVersion, 2));
-    p.send_raw(&header(1, 0x90, 101), None);
+    // Version 1 is the protocol before this firmware's (PROTOCOL.md section 11).
+    let v = pipebot_wire::PROTOCOL_VERSION;
+    p.send_raw(&header(1, 0x81, 100), None);
+    expect.push((0x81, 100, NackCode::BadVersion, 1));
+    p.send_raw(&header(v, 0x90, 101), None);
     expect.push((0x90, 101, NackCode::UnknownType, 0));
-    let mut short_motor = header(1, 0x8A, 102);
+    let mut short_motor = header(v, 0x8A, 102);
     short_motor.extend_from_slice(&[1, 0, 0, 1, 0, 0, 1, 0]);
     p.send_raw(&short_motor, None);
     expect.push((0x8A, 102, NackCode::BadLength, 0));
-    let mut bad_mode = header(1, 0x8A, 103);
-    bad_mode.extend_from_slice(&[3, 0, 0, 1, 0, 0, 1, 0, 0]);
+    // Invalid fields: their own code and the field's payload offset (version 2).
+    let mut bad_mode = header(v, 0x8A, 103);
+    bad_mode.extend_from_slice(&[1, 0, 0, 3, 0, 0, 1, 0, 0]);
     p.send_raw(&bad_mode, None);
-    expect.push((0x8A, 103, NackCode::BadArgument, 0xFF));
+    expect.push((0x8A, 103, NackCode::InvalidField, 3));
+    let mut bad_count = header(v, 0x84, 105);
+    bad_count.extend_from_slice(&[1, 0x68, 0, 17]);
+    p.send_raw(&bad_count, None);
+    expect.push((0x84, 105, NackCode::InvalidField, 3));
     // Failures 1–3 (rate-limited; the sends are 25 ms apart).
-    p.send_raw(&header(1, 0x81, 104), Some(0x1234_5678));
+    p.send_raw(&header(v, 0x81, 104), Some(0x1234_5678));
     expect.push((0x81, 104, NackCode::BadCrc, 0));
-    p.send_bytes(&cobs(&[1, 0x81, 0, 0, 0]));
-    expect.push((0, 0, NackCode::BadLength, 0));
+    // Too short: the reference comes from the decoded bytes (raw 02 84 00 12 55 is encoded
+    // 03 02 84 03 12 55, whose bytes 1–3 would say type 0x02, seq 0x0384).
+    p.send_bytes(&cobs(&[2, 0x84, 0x00, 0x12, 0x55]));
+    expect.push((0x84, 0x1200, NackCode::BadLength, 0));
     p.send_bytes(&[5, 1, 2]); // a block running past the end
     expect.push((0, 0, NackCode::BadFraming, 0));
     p.send_bytes(&[7u8; 40]); // oversize
@@ -1077,4 +1117,232 @@ fn firmware_in_simavr_answers_every_frame_as_protocol_md_section_5_says() {
             .any(|l| l.pins.iter().all(|p| p.in1 && !p.in2 && p.pwm == 128)),
         "drive at half duty: IN1 high, IN2 low, EN 16384 >> 7 = 128: {m:?}"
     );
+}
+
+/// A host made of the daemon's own link core (`pipebot_link::LinkCore`, which counts the
+/// sequence gaps) on a raw pty, stepped by the test; a second, plain decoder on the same bytes
+/// keeps every accepted frame for the test's independent count.
+struct LinkHost {
+    core: pipebot_mcu::pipebot_link::LinkCore,
+    port: std::fs::File,
+    rx: std::sync::mpsc::Receiver<Vec<u8>>,
+    tap: pipebot_wire::Decoder,
+    frames: Vec<pipebot_wire::Frame>,
+    up: usize,
+}
+
+impl LinkHost {
+    /// Opens `path` with no heartbeats and no periodic Status, so that the MCU sends only
+    /// what the test asks for.
+    fn open(path: &str) -> Self {
+        use std::io::Read;
+        let cfg = pipebot_config::LinkConfig {
+            port: path.to_owned(),
+            heartbeat_hz: 0.0,
+            status_hz: 0.0,
+            ..pipebot_config::LinkConfig::default()
+        };
+        let port = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(path)
+            .expect("open the MCU's pty");
+        let mut reader = port.try_clone().unwrap();
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let mut buf = [0u8; 4096];
+            while let Ok(n) = reader.read(&mut buf) {
+                if n == 0 || tx.send(buf[..n].to_vec()).is_err() {
+                    break;
+                }
+            }
+        });
+        let mut core = pipebot_mcu::pipebot_link::LinkCore::new(&cfg);
+        core.port_opened(pipebot_bus::monotonic_ns());
+        Self {
+            core,
+            port,
+            rx,
+            tap: pipebot_wire::Decoder::accepting(pipebot_wire::Direction::McuToHost),
+            frames: Vec::new(),
+            up: 0,
+        }
+    }
+
+    /// Feeds what arrives within `d` to the core and writes what it queues.
+    fn run_for(&mut self, d: Duration) {
+        use pipebot_mcu::pipebot_link::LinkEvent;
+        let end = Instant::now() + d;
+        loop {
+            let now_ns = pipebot_bus::monotonic_ns();
+            self.core.poll(now_ns);
+            let pending = self.core.tx_pending().to_vec();
+            if !pending.is_empty() {
+                self.port.write_all(&pending).expect("write to the MCU");
+                self.core.tx_consume(pending.len());
+            }
+            let left = end.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return;
+            }
+            let Ok(bytes) = self.rx.recv_timeout(left.min(Duration::from_millis(5))) else {
+                continue;
+            };
+            let frames = &mut self.frames;
+            self.tap.push(&bytes, |r| frames.extend(r.ok()));
+            let up = &mut self.up;
+            self.core
+                .receive(&bytes, pipebot_bus::monotonic_ns(), &mut |ev, ctx| {
+                    if let LinkEvent::Up { .. } = ev {
+                        *up += 1;
+                        ctx.set_configured();
+                    }
+                });
+        }
+    }
+
+    fn wait_up(&mut self) {
+        let end = Instant::now() + Duration::from_secs(10);
+        while self.up == 0 {
+            assert!(Instant::now() < end, "no hello from the MCU");
+            self.run_for(Duration::from_millis(10));
+        }
+        // The link's StatusConfigure (period 0) is answered by nothing: let it arrive.
+        self.run_for(Duration::from_millis(100));
+    }
+
+    /// Queues all of `msgs` and writes them in one go (back to back on the line).
+    fn send_all(&mut self, msgs: &[pipebot_wire::Message]) {
+        let now_ns = pipebot_bus::monotonic_ns();
+        for &m in msgs {
+            self.core.send(m, now_ns).expect("queue a request");
+        }
+        let pending = self.core.tx_pending().to_vec();
+        self.port.write_all(&pending).expect("write to the MCU");
+        self.core.tx_consume(pending.len());
+    }
+
+    /// Frames received since index `from` that answer a request: replies and Nacks.
+    fn answers_since(&self, from: usize) -> usize {
+        use pipebot_wire::MessageType as T;
+        self.frames[from..]
+            .iter()
+            .filter(|f| {
+                matches!(
+                    f.msg_type(),
+                    T::HeartbeatReply | T::I2cReadReply | T::I2cWriteReply | T::Nack
+                )
+            })
+            .count()
+    }
+
+    /// Asks for one Status at once (closing any gap at the tail) and returns it.
+    fn status_now(&mut self) -> pipebot_wire::Status {
+        let from = self.frames.len();
+        self.send_all(&[pipebot_wire::StatusConfigure { period_ms: 20 }.into()]);
+        let end = Instant::now() + Duration::from_secs(2);
+        loop {
+            if let Some(s) = self.frames[from..].iter().find_map(|f| match f.msg {
+                pipebot_wire::Message::Status(s) => Some(s),
+                _ => None,
+            }) {
+                self.send_all(&[pipebot_wire::StatusConfigure { period_ms: 0 }.into()]);
+                self.run_for(Duration::from_millis(50));
+                return s;
+            }
+            assert!(Instant::now() < end, "no Status");
+            self.run_for(Duration::from_millis(5));
+        }
+    }
+}
+
+/// PROTOCOL.md 4.2, 8.2 and 8.4 (version 2): a frame the firmware drops because its transmit
+/// buffer is full uses up its sequence number, so the host's gap count
+/// (`LinkCounters::seq_lost`) counts exactly the frames the firmware dropped, which it counts
+/// itself in `Status.tx_frames_dropped`. At 250 000 baud (25 000 bytes/s): first 12 I2cReads
+/// back to back, each answered by exactly one reply or `Busy` Nack, sent or dropped (the
+/// 34-byte replies outgrow the 128-byte reply ring); then encoder reports (39 bytes) and
+/// Status (34) every millisecond, three times what the line carries. (At 1 Mbaud the AVR's CPU
+/// is the bottleneck: its receive ring overflows before its transmit rings fill.)
+#[test]
+fn firmware_in_simavr_counts_a_frame_dropped_for_a_full_buffer_as_a_sequence_gap() {
+    use pipebot_wire::{EncoderConfigure, Faults, I2cRead, Message, StatusConfigure};
+    let Some((_, bench)) = built() else {
+        return;
+    };
+    let elf = built_250k().expect("built with the default rate");
+    let _turn = ONE_AT_A_TIME
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let b = Bench::start(elf, bench, &[]);
+    let mut h = LinkHost::open(&b.port);
+    h.wait_up();
+    assert_eq!(h.core.counters().seq_lost, 0, "nothing lost at the start");
+
+    // 12 I2cReads back to back, nothing else on the line.
+    let from = h.frames.len();
+    let reads: Vec<Message> = (0..12)
+        .map(|tag| {
+            Message::from(I2cRead {
+                tag,
+                addr: 0x68,
+                reg: 0x00,
+                count: 16,
+            })
+        })
+        .collect();
+    h.send_all(&reads);
+    h.run_for(Duration::from_millis(300));
+    let answers = h.answers_since(from) as u64;
+    let st = h.status_now();
+    let dropped = u64::from(st.tx_frames_dropped);
+    println!(
+        "12 reads: {answers} answers, {dropped} dropped by the firmware, {} counted lost by \
+         the host",
+        h.core.counters().seq_lost
+    );
+    assert!(dropped > 0, "{answers} answers: nothing dropped");
+    assert_eq!(
+        answers + dropped,
+        12,
+        "one answer, sent or dropped, per read"
+    );
+    assert!(st.faults.contains(Faults::TX_OVERFLOW), "{st:?}");
+    assert_eq!(
+        h.core.counters().seq_lost,
+        dropped,
+        "the host's gap count sees every drop"
+    );
+
+    // Streams at three times the line's capacity.
+    h.send_all(&[
+        EncoderConfigure { period_ms: 1 }.into(),
+        StatusConfigure { period_ms: 1 }.into(),
+    ]);
+    h.run_for(Duration::from_millis(300));
+    h.send_all(&[
+        EncoderConfigure { period_ms: 0 }.into(),
+        StatusConfigure { period_ms: 0 }.into(),
+    ]);
+    h.run_for(Duration::from_millis(200));
+    let st = h.status_now();
+    assert!(
+        !st.faults.contains(Faults::RX_OVERFLOW),
+        "the firmware lost received bytes"
+    );
+    assert_eq!(h.core.decoder_stats().rejected(), 0, "a clean line");
+    let total = u64::from(st.tx_frames_dropped);
+    let lost = h.core.counters().seq_lost;
+    println!(
+        "streams: {} dropped by the firmware in all, {lost} counted lost by the host ({} late)",
+        total,
+        h.core.counters().seq_late
+    );
+    assert!(
+        total > dropped + 100,
+        "the streams overflowed the stream ring"
+    );
+    assert_eq!(lost, total, "the host's gap count sees every drop");
+    assert_eq!(h.core.counters().mcu_tx_dropped, st.tx_frames_dropped);
+    assert_eq!(st.rx_frame_errors, 0);
 }

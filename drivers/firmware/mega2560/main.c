@@ -1,10 +1,11 @@
 /* pipebot MCU firmware for the Arduino Mega 2560: a thin, timed bridge between the host daemon
- * and the robot's devices, speaking the wire protocol of schemas/PROTOCOL.md (version 1).
+ * and the robot's devices, speaking the wire protocol of schemas/PROTOCOL.md (version 2).
  *
  * Interrupts do the timing-critical parts (UART rings, TWI bytes, encoder edges, echo edges,
  * the IMU slot grid); the main loop parses frames, runs the schedules (sonar, encoder reports,
  * Status, Hello repeat, motor timeout) and queues frames. It never blocks on the UART: a frame
- * that does not fit is dropped whole and TX_OVERFLOW set. */
+ * that does not fit is dropped whole, TX_OVERFLOW set, and its sequence number consumed (the
+ * host counts it as a gap, PROTOCOL.md 4.2). */
 #include <avr/io.h>
 #include <avr/interrupt.h>
 #include <avr/eeprom.h>
@@ -78,6 +79,7 @@ static uint16_t enc_period_ms;
 static uint32_t enc_next;
 static uint16_t events; /* event fault bits since the last Status */
 static uint32_t rx_errors;
+static uint32_t tx_dropped; /* frames dropped for a full transmit ring (Status offset 15) */
 static uint8_t nack_limited_valid;
 static uint32_t nack_limited_last;
 
@@ -127,13 +129,16 @@ static uint32_t twi_started;
 
 /* ------------------------------------------------------------------ sending */
 
-/* Builds, encodes and queues one frame; 0 (and TX_OVERFLOW) if it does not fit. */
+/* Builds, encodes and queues one frame; 0 (and TX_OVERFLOW) if it does not fit. A dropped frame
+ * uses up its sequence number all the same (PROTOCOL.md 4.2), so the host's gap count sees it. */
 static uint8_t send(uint8_t prio, uint8_t type, uint32_t time_us, const uint8_t *payload, uint8_t n) {
     uint8_t raw[MAX_RAW_FRAME_LEN];
     uint8_t out[MAX_ENCODED_LEN + 2];
     uint8_t wire_len = HEADER_LEN + n + CRC_LEN + 3;
     if (!uart_fits(prio, wire_len)) {
         events |= F_TX_OVERFLOW;
+        tx_dropped++;
+        tx_seq++;
         return 0;
     }
     raw[0] = PROTOCOL_VERSION;
@@ -166,7 +171,7 @@ static void send_hello(void) {
 }
 
 static void send_status(void) {
-    uint8_t p[15];
+    uint8_t p[19];
     if (uart_take_rx_overflow()) events |= F_RX_OVERFLOW;
     uint16_t faults = events;
     if (motor_timeout) faults |= F_MOTOR_TIMEOUT;
@@ -177,6 +182,7 @@ static void send_status(void) {
     /* p[2] status_flags 0 and the three currents 0: the sense pins are not wired. */
     put16(p + 9, faults);
     put32(p + 11, rx_errors);
+    put32(p + 15, tx_dropped);
     if (send(PRIO_STREAM, T_STATUS, battery_time, p, sizeof p)) events = 0;
 }
 
@@ -562,15 +568,20 @@ static void i2c_enqueue(uint8_t read, uint8_t type, uint16_t seq, const uint8_t 
 
 static const uint8_t payload_len[10] = {0, 12, 20, 4, 7, 0, 7, 2, 2, 9}; /* 0x81 .. 0x8A */
 
-/* Checks 7 of PROTOCOL.md section 5: values a field cannot take. */
-static uint8_t fields_valid(uint8_t type, const uint8_t *p) {
+#define FIELDS_VALID 0xFF
+/* Check 7 of PROTOCOL.md section 5: the payload offset of the first field holding a value it can
+ * never take (the Nack InvalidField detail), or FIELDS_VALID. */
+static uint8_t invalid_field(uint8_t type, const uint8_t *p) {
     switch (type) {
-    case T_I2C_WRITE: return p[3] <= I2C_MAX_LEN;
-    case T_I2C_READ: return p[3] <= I2C_MAX_LEN;
-    case T_IMU_STREAM_START: return p[2] <= I2C_MAX_LEN;
-    case T_SONAR_CONFIGURE: return p[0] <= 1;
-    case T_MOTOR_SET: return p[0] <= MODE_BRAKE && p[3] <= MODE_BRAKE && p[6] <= MODE_BRAKE;
-    default: return 1;
+    case T_I2C_WRITE: return p[3] <= I2C_MAX_LEN ? FIELDS_VALID : 3;
+    case T_I2C_READ: return p[3] <= I2C_MAX_LEN ? FIELDS_VALID : 3;
+    case T_IMU_STREAM_START: return p[2] <= I2C_MAX_LEN ? FIELDS_VALID : 2;
+    case T_SONAR_CONFIGURE: return p[0] <= 1 ? FIELDS_VALID : 0;
+    case T_MOTOR_SET:
+        for (uint8_t i = 0; i < 9; i += 3)
+            if (p[i] > MODE_BRAKE) return i;
+        return FIELDS_VALID;
+    default: return FIELDS_VALID;
     }
 }
 
@@ -647,7 +658,12 @@ static void on_encoded(uint32_t rx) {
     uint8_t raw[MAX_RAW_FRAME_LEN];
     int16_t n = cobs_decode(rx_enc, rx_len, raw, sizeof raw);
     if (n < 0) { limited_nack(rx, 0, 0, NACK_BAD_FRAMING); return; }
-    if (n < HEADER_LEN + CRC_LEN) { limited_nack(rx, 0, 0, NACK_BAD_LENGTH); return; }
+    if (n < HEADER_LEN + CRC_LEN) {
+        /* The reference comes from the decoded bytes 1 and 2-3, each where present (PROTOCOL.md
+         * section 5). */
+        limited_nack(rx, n >= 2 ? raw[1] : 0, n >= 4 ? get16(raw + 2) : 0, NACK_BAD_LENGTH);
+        return;
+    }
     uint8_t len = (uint8_t)n;
     uint8_t type = raw[1];
     uint16_t seq = get16(raw + 2);
@@ -662,7 +678,8 @@ static void on_encoded(uint32_t rx) {
         return;
     }
     const uint8_t *p = raw + HEADER_LEN;
-    if (!fields_valid(type, p)) { reject(type, seq, NACK_BAD_ARGUMENT, 0xFF); return; }
+    uint8_t bad = invalid_field(type, p);
+    if (bad != FIELDS_VALID) { reject(type, seq, NACK_INVALID_FIELD, bad); return; }
     host_seen = 1; /* a valid frame: stop repeating Hello */
     on_frame(type, seq, p, rx);
 }

@@ -1,8 +1,8 @@
-/* Constants of the host <-> MCU wire protocol, version 1 (schemas/PROTOCOL.md). */
+/* Constants of the host <-> MCU wire protocol, version 2 (schemas/PROTOCOL.md). */
 #ifndef PIPEBOT_PROTOCOL_H
 #define PIPEBOT_PROTOCOL_H
 
-#define PROTOCOL_VERSION 1
+#define PROTOCOL_VERSION 2
 #define HEADER_LEN 8
 #define CRC_LEN 4
 #define MAX_PAYLOAD_LEN 24
@@ -47,6 +47,7 @@
 #define NACK_BUSY 5
 #define NACK_BAD_VERSION 6
 #define NACK_BAD_FRAMING 7
+#define NACK_INVALID_FIELD 8
 
 /* I2C status */
 #define I2C_OK 0

@@ -13,7 +13,8 @@
  *   PTY <path>                       the serial port to open (printed once, first)
  *   MOTOR <us> <in1><in2>:<pwm> x3   motor outputs changed (MCU us since the last reset)
  *   RX <us> <type> <seq>             a host frame's closing delimiter reached the UART
- *   STATUS <us> <time_us> <faults> <rx_frame_errors> <battery_mv>   a Status the MCU sent
+ *   STATUS <us> <time_us> <faults> <rx_frame_errors> <battery_mv> <tx_frames_dropped>
+ *                                    a Status the MCU sent
  *   BOOT <n>                         the MCU (re)started, n-th time in this bench
  *   STAT <sim_s> <max_lag_ms> <lag_ms> <tx_flips> <rx_flips> <cpu_s>   every simulated second
  * stdin commands (one per line): accel X Y Z (m/s2) | gyro X Y Z (rad/s) | sonar D (m, <0 =
@@ -121,11 +122,12 @@ static size_t cobs_decode(const uint8_t *in, size_t n, uint8_t *raw) {
 static void log_tx_frame(void) {
     uint8_t raw[64];
     size_t n = cobs_decode(tx_frame, tx_frame_len, raw);
-    if (n == 12 + 15 && raw[1] == 0x03) {
+    if (n == 12 + 19 && raw[1] == 0x03) { /* protocol 2: Status is 19 bytes */
         const uint8_t *p = raw + 8;
         uint32_t time_us = raw[4] | raw[5] << 8 | raw[6] << 16 | (uint32_t)raw[7] << 24;
-        printf("STATUS %.0f %u %u %u %u\n", us_now(), time_us, p[9] | p[10] << 8,
-               p[11] | p[12] << 8 | p[13] << 16 | (uint32_t)p[14] << 24, p[0] | p[1] << 8);
+        printf("STATUS %.0f %u %u %u %u %u\n", us_now(), time_us, p[9] | p[10] << 8,
+               p[11] | p[12] << 8 | p[13] << 16 | (uint32_t)p[14] << 24, p[0] | p[1] << 8,
+               p[15] | p[16] << 8 | p[17] << 16 | (uint32_t)p[18] << 24);
     }
 }
 

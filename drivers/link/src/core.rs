@@ -95,6 +95,11 @@ pub struct LinkCounters {
     /// Jumps of more than [`SEQ_WINDOW`] numbers backwards without a reset Hello: the count
     /// restarted there (not counted as losses).
     pub seq_discontinuities: u64,
+    /// Frames the MCU itself dropped for a full transmit buffer, since its boot, as its latest
+    /// `Status` said (`tx_frames_dropped`; 0 after a reset until the next Status). Its growth
+    /// is the part of [`seq_lost`](Self::seq_lost) the MCU caused; the rest was lost on the
+    /// line or rejected by the host's decoder.
+    pub mcu_tx_dropped: u32,
     /// Successful opens of the port after the first.
     pub reconnects: u64,
     /// Frames queued for sending (encoded into the transmit buffer).
@@ -634,6 +639,9 @@ impl Inner {
                 }
             }
             msg => {
+                if let Message::Status(st) = msg {
+                    self.counters.mcu_tx_dropped = st.tx_frames_dropped;
+                }
                 if let Message::Nack(nack) = msg {
                     self.counters.nacks += 1;
                     tracing::debug!(?nack, "the MCU rejected a frame");
@@ -694,6 +702,7 @@ impl Inner {
                 "the MCU reset; reconfiguring"
             );
             self.clock.reset();
+            self.counters.mcu_tx_dropped = 0;
         }
         self.clock.on_frame(frame.time_us, now_ns);
         self.hello = Some(hello);

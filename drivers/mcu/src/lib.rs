@@ -35,6 +35,10 @@ use pipebot_msgs::{
 use pipebot_range::{Hcsr04, RangeSensor};
 use pipebot_wire::{Message, MessageType, Nack, Outbox};
 
+/// The serial link crate this driver thread runs on (its sans-IO core, counters and
+/// sequence-gap count), for tests and tools that drive an MCU without the whole node.
+pub use pipebot_link;
+
 /// Longest the thread sleeps without a frame, so timers, the safety gate and the heartbeat run.
 pub const TICK: Duration = Duration::from_millis(5);
 /// Period of `pipebot/link` samples (also sent on every link state change).

@@ -976,6 +976,7 @@ mod tests {
             motor_current_ma: None,
             faults: Faults::empty(),
             rx_frame_errors: 0,
+            tx_frames_dropped: 0,
         }
     }
 
@@ -1482,6 +1483,7 @@ mod tests {
             motor_current_ma: Some([470, 0, 1_200]),
             faults: Faults::MOTOR_TIMEOUT,
             rx_frame_errors: 0,
+            tx_frames_dropped: 0,
         });
         assert_eq!(d.battery_v(), Some(11.87));
         assert_eq!(d.stats().mcu_motor_timeouts, 1);

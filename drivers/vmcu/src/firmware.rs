@@ -111,6 +111,8 @@ pub(crate) struct Firmware {
     enc_edge: [Option<u64>; 3],
     events: Faults,
     rx_errors: u32,
+    /// Frames dropped for a full transmit buffer since this boot (`Status.tx_frames_dropped`).
+    tx_dropped: u32,
     last_limited_nack: Option<u64>,
     sonar_stuck: bool,
     imu_present: bool,
@@ -172,6 +174,7 @@ impl Firmware {
             enc_edge: [None; 3],
             events: Faults::empty(),
             rx_errors: 0,
+            tx_dropped: 0,
             last_limited_nack: None,
             sonar_stuck: false,
             imu_present: true,
@@ -358,6 +361,7 @@ impl Firmware {
         if !ok {
             self.events |= Faults::TX_OVERFLOW;
             self.seq = self.seq.wrapping_add(1);
+            self.tx_dropped = self.tx_dropped.wrapping_add(1);
             lock(&self.shared).stats.tx_overflows += 1;
         }
         ok
@@ -431,6 +435,7 @@ impl Firmware {
         self.enc_edge = [None; 3];
         self.events = Faults::empty();
         self.rx_errors = 0;
+        self.tx_dropped = 0;
         self.last_limited_nack = None;
         tracing::debug!(
             boot_count = self.boot_count,
@@ -489,6 +494,7 @@ impl Firmware {
             motor_current_ma,
             faults,
             rx_frame_errors: self.rx_errors,
+            tx_frames_dropped: self.tx_dropped,
         };
         if self.send(t, Priority::Stream, status) {
             self.events = Faults::empty();

@@ -1069,6 +1069,7 @@ fn rejected_frames_are_nacked_and_counted() {
             motor_current_ma: None,
             faults: Faults::empty(),
             rx_frame_errors: 0,
+            tx_frames_dropped: 0,
         },
     );
     host.write_raw(&encode_to_buf(&status).unwrap());
@@ -1389,6 +1390,11 @@ fn a_frame_dropped_for_a_full_buffer_consumes_its_sequence_number() {
         .wait_type(Duration::from_secs(1), MessageType::Status)
         .unwrap();
     assert!(status_of(&st).faults.contains(Faults::TX_OVERFLOW));
+    // The MCU's own count since boot (nothing was dropped before the burst).
+    assert_eq!(
+        u64::from(status_of(&st).tx_frames_dropped),
+        vmcu.stats().tx_overflows
+    );
     let first = got[0].seq;
     let span = st.seq.wrapping_sub(first);
     let gaps = u64::from(span) - replies as u64;

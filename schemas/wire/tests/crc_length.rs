@@ -199,19 +199,19 @@ fn impossible_field_values_are_rejected_with_the_field_offset() {
         // Status: reserved flag bit; currents without the valid flag (the first non-zero one).
         (
             0x03,
-            [vec![0, 0, 0x02], vec![0; 12]].concat(),
+            [vec![0, 0, 0x02], vec![0; 16]].concat(),
             "status_flags",
             2,
         ),
         (
             0x03,
-            [vec![0, 0, 0x00, 1, 0], vec![0; 10]].concat(),
+            [vec![0, 0, 0x00, 1, 0], vec![0; 14]].concat(),
             "motor_current_ma[0]",
             3,
         ),
         (
             0x03,
-            [vec![0, 0, 0x00, 0, 0, 0, 0, 0, 1], vec![0; 6]].concat(),
+            [vec![0, 0, 0x00, 0, 0, 0, 0, 0, 1], vec![0; 10]].concat(),
             "motor_current_ma[2]",
             7,
         ),

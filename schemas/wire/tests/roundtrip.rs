@@ -131,7 +131,7 @@ fn frame_sizes() {
         vec![
             (MessageType::Hello, 16),
             (MessageType::HeartbeatReply, 20),
-            (MessageType::Status, 15),
+            (MessageType::Status, 19),
             (MessageType::Nack, 5),
             (MessageType::I2cReadReply, 19),
             (MessageType::I2cWriteReply, 2),

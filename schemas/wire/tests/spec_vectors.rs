@@ -91,6 +91,7 @@ fn vectors() -> Vec<(&'static str, Frame)> {
                     motor_current_ma: None,
                     faults: Faults::MOTOR_TIMEOUT,
                     rx_frame_errors: 2,
+                    tx_frames_dropped: 5,
                 },
             ),
         ),
@@ -143,6 +144,7 @@ fn fields(f: &Frame) -> String {
             }
             line("faults", format!("0x{:04x}", m.faults.0));
             line("rx_frame_errors", m.rx_frame_errors.to_string());
+            line("tx_frames_dropped", m.tx_frames_dropped.to_string());
         }
         Message::ImuBurst(m) => {
             line("index", m.index.to_string());

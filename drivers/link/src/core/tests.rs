@@ -442,6 +442,21 @@ fn sequence_gaps_count_lost_frames_exactly_with_reordering() {
     h.feed(&bad, t(3));
     h.feed_msg(11, 1_000_400, burst(11), t(3));
     assert_eq!(h.core.counters().seq_lost, 3);
+    // The MCU's own count: 3 and 4 were its drops; 10 was lost on the line.
+    h.feed_msg(
+        12,
+        1_000_500,
+        pipebot_wire::Status {
+            battery_mv: 12_000,
+            motor_current_ma: None,
+            faults: pipebot_wire::Faults::TX_OVERFLOW,
+            rx_frame_errors: 0,
+            tx_frames_dropped: 2,
+        },
+        t(4),
+    );
+    assert_eq!(h.core.counters().mcu_tx_dropped, 2);
+    assert_eq!(h.core.counters().seq_lost, 3);
     // Across the wrap: 65534, 65535, 0 and 1 arrive after a jump, 65533 late.
     let mut h2 = H::new().open(T0);
     h2.feed_msg(65_530, 1_000_000, hello(4), t(0));
@@ -457,6 +472,11 @@ fn sequence_gaps_count_lost_frames_exactly_with_reordering() {
     // A reset hello (seq 0, new boot) restarts the count: no gap from 11 to 0.
     h.feed_msg(0, 500_000, hello(4), t(10));
     assert_eq!(h.core.counters().mcu_resets, 1);
+    assert_eq!(
+        h.core.counters().mcu_tx_dropped,
+        0,
+        "a new boot counts from 0"
+    );
     h.feed_msg(1, 500_100, burst(0), t(11));
     assert_eq!(h.core.counters().seq_lost, 3);
     // So does the port's reopening.

@@ -95,7 +95,7 @@ impl Payload for HeartbeatReply {
     }
 }
 
-/// Status (0x03, 15 bytes): periodic health report, every
+/// Status (0x03, 19 bytes): periodic health report, every
 /// [`StatusConfigure::period_ms`](crate::StatusConfigure) (default 100 ms).
 ///
 /// Header `time_us`: MCU time when the battery voltage was sampled.
@@ -112,6 +112,9 @@ pub struct Status {
     /// Offset 11, u32: frames the MCU received and rejected since boot (bad COBS, oversize,
     /// length, CRC, version, type or argument), wrapping.
     pub rx_frame_errors: u32,
+    /// Offset 15, u32: frames the MCU dropped since boot because its transmit buffer was full
+    /// (each also a sequence gap on the host), wrapping (protocol version 2).
+    pub tx_frames_dropped: u32,
 }
 
 impl Status {
@@ -120,7 +123,7 @@ impl Status {
 }
 
 impl Payload for Status {
-    const LEN: usize = 15;
+    const LEN: usize = 19;
 
     fn write(&self, w: &mut Writer<'_>) {
         w.u16(self.battery_mv);
@@ -134,6 +137,7 @@ impl Payload for Status {
         }
         w.u16(self.faults.0);
         w.u32(self.rx_frame_errors);
+        w.u32(self.tx_frames_dropped);
     }
 
     fn read(r: &mut Reader<'_>) -> Result<Self, &'static str> {
@@ -161,6 +165,7 @@ impl Payload for Status {
             motor_current_ma,
             faults: Faults(r.u16()),
             rx_frame_errors: r.u32(),
+            tx_frames_dropped: r.u32(),
         })
     }
 }

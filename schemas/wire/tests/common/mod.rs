@@ -44,12 +44,14 @@ pub fn arb_status() -> impl Strategy<Value = Status> {
         proptest::option::of(any::<[u16; 3]>()),
         any::<u16>(),
         any::<u32>(),
+        any::<u32>(),
     )
-        .prop_map(|(mv, cur, faults, errs)| Status {
+        .prop_map(|(mv, cur, faults, errs, dropped)| Status {
             battery_mv: mv,
             motor_current_ma: cur,
             faults: Faults(faults),
             rx_frame_errors: errs,
+            tx_frames_dropped: dropped,
         })
 }
 
@@ -277,6 +279,7 @@ pub fn representative_frames() -> Vec<Frame> {
             motor_current_ma: Some([350, 0, 1200]),
             faults: Faults::MOTOR_TIMEOUT | Faults::BROWNOUT_RESET,
             rx_frame_errors: 3,
+            tx_frames_dropped: 70_000,
         }
         .into(),
         Status {
@@ -284,6 +287,7 @@ pub fn representative_frames() -> Vec<Frame> {
             motor_current_ma: None,
             faults: Faults::empty(),
             rx_frame_errors: 0,
+            tx_frames_dropped: 0,
         }
         .into(),
         Nack {
