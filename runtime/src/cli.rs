@@ -529,13 +529,14 @@ pub fn main() -> ExitCode {
     }
 }
 
-/// Loads the configuration; on failure prints the one-line error and gives exit code 2.
 /// The first value of a plan that is not finite, by key path (`segments[0].drag_n is not
-/// finite`), with the cause where it is known; `None` when every number is finite. Nothing
-/// that is not finite is printed: serde_json writes NaN and ±inf as null, and a plan has no
-/// optional field, so each null is one.
+/// finite`); `None` when every number is finite or unbounded on purpose. serde_json writes
+/// NaN and ±inf as null, and a plan has no optional field, so each null is one. The one
+/// infinity the planner makes on purpose is one charge divided by no current (a segment, or
+/// the whole route, that draws nothing from the battery: downhill with `--electronics-w 0`):
+/// its range and endurance are unbounded, printed as such, and null in `--json`.
 fn plan_not_finite(report: &pipebot_plant::PlanReport) -> Option<String> {
-    fn first_null(v: &serde_json::Value, path: &str) -> Option<String> {
+    fn nulls(v: &serde_json::Value, path: &str, out: &mut Vec<String>) {
         let key = |k: &str| {
             if path.is_empty() {
                 k.to_owned()
@@ -544,32 +545,49 @@ fn plan_not_finite(report: &pipebot_plant::PlanReport) -> Option<String> {
             }
         };
         match v {
-            serde_json::Value::Null => Some(path.to_owned()),
-            serde_json::Value::Array(a) => a
-                .iter()
-                .enumerate()
-                .find_map(|(i, v)| first_null(v, &format!("{path}[{i}]"))),
-            serde_json::Value::Object(m) => m.iter().find_map(|(k, v)| first_null(v, &key(k))),
-            _ => None,
+            serde_json::Value::Null => out.push(path.to_owned()),
+            serde_json::Value::Array(a) => {
+                for (i, v) in a.iter().enumerate() {
+                    nulls(v, &format!("{path}[{i}]"), out);
+                }
+            }
+            serde_json::Value::Object(m) => {
+                for (k, v) in m {
+                    nulls(v, &key(k), out);
+                }
+            }
+            _ => {}
         }
     }
     let Ok(value) = serde_json::to_value(report) else {
         return Some("the plan cannot be checked".to_owned());
     };
-    let path = first_null(&value, "")?;
-    // One charge divided by no current: the only infinity the planner makes on purpose.
-    let no_draw = path.ends_with("endurance_s") || path.ends_with("inspection_distance_m");
-    let idle =
-        report.charge_ah <= 0.0 || report.segments.iter().any(|s| s.battery_current_a <= 0.0);
-    if no_draw && idle {
-        return Some(format!(
-            "{path} is inf (no current is drawn on this route, e.g. downhill with \
-             --electronics-w 0: one charge has no finite range)"
-        ));
-    }
+    let mut found = Vec::new();
+    nulls(&value, "", &mut found);
+    let unbounded = |path: &str| -> bool {
+        let infinite = |x: f64| x == f64::INFINITY;
+        if let Some(rest) = path.strip_prefix("segments[") {
+            let Some((i, field)) = rest.split_once("].") else {
+                return false;
+            };
+            let Some(s) = i.parse::<usize>().ok().and_then(|i| report.segments.get(i)) else {
+                return false;
+            };
+            field == "inspection_distance_m"
+                && s.battery_current_a <= 0.0
+                && infinite(s.inspection_distance_m)
+        } else {
+            (path == "endurance_s" && infinite(report.endurance_s))
+                || (path == "inspection_distance_m"
+                    && report.charge_ah <= 0.0
+                    && infinite(report.inspection_distance_m))
+        }
+    };
+    let path = found.into_iter().find(|p| !unbounded(p))?;
     Some(format!("{path} is not finite for these inputs"))
 }
 
+/// Loads the configuration; on failure prints the one-line error and gives exit code 2.
 fn load_config(explicit: Option<&std::path::Path>) -> Result<Loaded, ExitCode> {
     let file = pipebot_config::find_config_file(explicit);
     Config::load(file.as_deref()).map_err(|e| {

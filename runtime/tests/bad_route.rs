@@ -72,9 +72,10 @@ fn a_bend_of_radius_1e308_is_refused_at_its_radius() {
 }
 
 #[test]
-fn a_plan_that_is_not_finite_is_an_error_not_inf_h() {
+fn a_plan_that_draws_nothing_prints_unbounded_never_inf() {
     // Within every bound: a vertical drop with no electronics load draws no current, so one
-    // charge would last "inf h" for "inf m" (printed so, exit 0, before).
+    // charge would last "inf h" for "inf m" (printed so before). A range with nothing drawn
+    // is unbounded, not an error: it is printed as such, and null in JSON.
     let dir = tempfile::tempdir().unwrap();
     let route = write(
         dir.path(),
@@ -82,11 +83,39 @@ fn a_plan_that_is_not_finite_is_an_error_not_inf_h() {
         "name = \"drop\"\ndiameter_m = 0.3556\n[[segment]]\nkind = \"straight\"\nlength_m = 100\n\
          inclination_deg = -90\n",
     );
-    let line = "pipebot: plan: not finite: endurance_s is inf (no current is drawn on this \
-                route, e.g. downhill with --electronics-w 0: one charge has no finite range)";
-    assert_refused(&plan(&[&route, "--electronics-w", "0"]), line);
-    assert_refused(&plan(&[&route, "--electronics-w", "0", "--json"]), line);
-    // With the electronics' draw the same route plans, and nothing printed is inf or NaN.
+    let no_inf = |text: &str| {
+        for word in text.split(|c: char| c.is_whitespace() || c == ',') {
+            let w = word.to_ascii_lowercase();
+            assert!(!(w == "inf" || w == "nan" || w == "-inf"), "{text}");
+        }
+    };
+    let out = plan(&[&route, "--electronics-w", "0"]);
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        text.contains("one charge: unbounded h, unbounded m of inspection"),
+        "{text}"
+    );
+    no_inf(&text);
+    let out = plan(&[&route, "--electronics-w", "0", "--json"]);
+    assert_eq!(
+        out.status.code(),
+        Some(0),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let json: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    assert!(
+        json["endurance_s"].is_null() && json["inspection_distance_m"].is_null(),
+        "{json}"
+    );
+    assert!(json["segments"][0]["drag_n"].is_number(), "{json}");
+    // With the electronics' draw the same route has a finite range.
     let out = plan(&[&route]);
     let text = String::from_utf8_lossy(&out.stdout);
     assert_eq!(
@@ -95,9 +124,9 @@ fn a_plan_that_is_not_finite_is_an_error_not_inf_h() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
-    assert!(text.contains("one charge"), "{text}");
-    for word in text.split(|c: char| c.is_whitespace() || c == ',') {
-        let w = word.to_ascii_lowercase();
-        assert!(!(w == "inf" || w == "nan" || w == "-inf"), "{text}");
-    }
+    assert!(
+        text.contains("one charge") && !text.contains("unbounded"),
+        "{text}"
+    );
+    no_inf(&text);
 }

@@ -477,6 +477,20 @@ pub fn plan_uniform(length_m: Option<f64>, params: &PlanParams) -> PlanReport {
     report
 }
 
+/// A range or an endurance as printed: `unbounded` where the battery is not drawn from (one
+/// charge divided by no current), else the number with the given decimals.
+struct Unbounded(f64, usize);
+
+impl std::fmt::Display for Unbounded {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        if self.0 == f64::INFINITY {
+            f.pad("unbounded")
+        } else {
+            f.pad(&format!("{:.*}", self.1, self.0))
+        }
+    }
+}
+
 impl fmt::Display for PlanReport {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         writeln!(
@@ -510,7 +524,7 @@ impl fmt::Display for PlanReport {
         for s in &self.segments {
             writeln!(
                 f,
-                "{:>3} {:<8} {:>7.2} {:>6.1} {:>6.1} {:>6.2} {:>6.2} {:>7.2} {:>7.2} {:>6.3} {:>6.2} {:>7.2} {:>8.1} {:>8.0}{}",
+                "{:>3} {:<8} {:>7.2} {:>6.1} {:>6.1} {:>6.2} {:>6.2} {:>7.2} {:>7.2} {:>6.3} {:>6.2} {:>7.2} {:>8.1} {:>8}{}",
                 s.index,
                 s.kind,
                 s.length_m,
@@ -524,7 +538,7 @@ impl fmt::Display for PlanReport {
                 s.motor_voltage_v,
                 s.power_w,
                 s.duration_s,
-                s.inspection_distance_m,
+                Unbounded(s.inspection_distance_m, 0),
                 if s.speed_reachable { "" } else { "  !" }
             )?;
         }
@@ -543,9 +557,9 @@ impl fmt::Display for PlanReport {
         )?;
         writeln!(
             f,
-            "one charge: {:.2} h, {:.0} m of inspection; margin {:.0} %: {}",
-            self.endurance_s / 3600.0,
-            self.inspection_distance_m,
+            "one charge: {} h, {} m of inspection; margin {:.0} %: {}",
+            Unbounded(self.endurance_s / 3600.0, 2),
+            Unbounded(self.inspection_distance_m, 0),
             self.margin_fraction * 100.0,
             if self.feasible {
                 "feasible"
