@@ -603,3 +603,78 @@ fn a_panel_holding_0_and_1_7e308_is_drawn_not_hung() {
     );
     assert!(std::fs::metadata(&png).unwrap().len() > 1000);
 }
+
+/// Runs `serve` on `bus` from a thread (ports are bound to their thread) until the returned
+/// flag is set; returns once the ports exist.
+fn on_bus_thread(
+    bus: &TestBus,
+    node: &str,
+    serve: impl FnOnce(pipebot_bus::Bus, &std::sync::atomic::AtomicBool, std::sync::mpsc::Sender<()>)
+    + Send
+    + 'static,
+) -> (
+    std::sync::Arc<std::sync::atomic::AtomicBool>,
+    std::thread::JoinHandle<()>,
+) {
+    let opts = bus.options(node);
+    let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let flag = stop.clone();
+    let (ready_tx, ready_rx) = std::sync::mpsc::channel();
+    let thread = std::thread::spawn(move || {
+        let bus = pipebot_bus::Bus::open(&opts).unwrap();
+        serve(bus, &flag, ready_tx);
+    });
+    ready_rx.recv().unwrap();
+    (stop, thread)
+}
+
+#[test]
+fn a_closed_stdout_ends_the_bus_tools_quietly_with_exit_0() {
+    use pipebot_msgs::{ImuSample, MissionAction, MissionReply, MissionRequest, source};
+    use std::sync::atomic::Ordering;
+    let bus = TestBus::new();
+    // A mission server answering Status, and an IMU publisher: `mission status` and `echo`
+    // have something to print.
+    let server = on_bus_thread(&bus, "fake-navigator", |bus, stop, ready| {
+        let mut server = bus
+            .server::<MissionRequest, MissionReply>(pipebot_bus::MISSION_SERVICE)
+            .unwrap();
+        ready.send(()).unwrap();
+        while !stop.load(Ordering::Relaxed) {
+            server
+                .poll(|req| MissionReply {
+                    accepted: u8::from(req.action.get() == Some(MissionAction::Status)),
+                    ..Default::default()
+                })
+                .unwrap();
+            std::thread::sleep(Duration::from_millis(2));
+        }
+    });
+    let imu = on_bus_thread(&bus, "test-imu", |bus, stop, ready| {
+        let mut p = bus
+            .publisher(&topics::IMU, source::id(source::BMI160, 0))
+            .unwrap();
+        ready.send(()).unwrap();
+        let mut i = 0u64;
+        while !stop.load(Ordering::Relaxed) {
+            let mut s = ImuSample::default();
+            s.header.stamp_ns = 1_000_000_000 + i * 5_000_000;
+            p.publish(s).unwrap();
+            i += 1;
+            std::thread::sleep(Duration::from_millis(1));
+        }
+    });
+    for args in [
+        &["mission", "status"][..],
+        &["mission", "status", "--json"],
+        &["echo", "pipebot/imu"],
+        &["echo", "pipebot/imu", "--json"],
+    ] {
+        let r = run_into_closed_pipe(pipebot(&bus).args(args));
+        assert_refused(&r, 0, &[]);
+    }
+    for (stop, thread) in [server, imu] {
+        stop.store(true, Ordering::Relaxed);
+        thread.join().unwrap();
+    }
+}
