@@ -1276,7 +1276,8 @@ impl Bmi160 {
             flags,
             ..ImuSample::default()
         };
-        sample.header.stamp_ns = time.host_ns(wire_us) + frac_ns;
+        // Saturating: the host time is any `TimeBase`'s, up to u64::MAX.
+        sample.header.stamp_ns = time.host_ns(wire_us).saturating_add(frac_ns);
         self.stats.samples += 1;
         Some(sample)
     }

@@ -1077,6 +1077,36 @@ fn stamps_are_the_sample_times() {
     }
 }
 
+/// A host time at the end of the u64 range (any `TimeBase` may return one): the sample's
+/// stamp saturates. Its sub-µs part added to it overflowed (a panic in debug builds, a stamp
+/// near 0 in release).
+#[test]
+fn a_stamp_at_the_host_clocks_limit_saturates() {
+    struct AtLimit;
+    impl TimeBase for AtLimit {
+        fn host_ns(&self, _mcu_time_us: u32) -> u64 {
+            u64::MAX
+        }
+    }
+    let mut rig = streaming(no_foc());
+    let mut feed = Feed::new(&rig);
+    for k in 0..50 {
+        let st = feed.clock.ticks_at(feed.t_us as f64 + 70.0);
+        let b = burst(
+            feed.index,
+            0,
+            [1, 2, 3],
+            [4, 5, 6],
+            (st % u64::from(regs::SENSORTIME_MODULUS)) as u32,
+            0xC0,
+        );
+        let s = rig.d.on_imu_burst(&b, feed.t_us as u32, &AtLimit).unwrap();
+        assert_eq!(s.header.stamp_ns, u64::MAX, "burst {k}");
+        feed.t_us += BURST_PERIOD_US;
+        feed.index = feed.index.wrapping_add(1);
+    }
+}
+
 #[test]
 fn sensortime_wrap_is_unwrapped() {
     let mut rig = streaming(no_foc());

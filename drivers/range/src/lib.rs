@@ -310,7 +310,9 @@ impl RangeSensor for Hcsr04 {
             SonarStatus::Ok => {
                 sample.echo_us = echo.echo_width_us;
                 // The wall reflects the sound half-way through its flight.
-                sample.header.stamp_ns = trigger_ns + u64::from(echo.echo_width_us) * 500;
+                // Saturating: the width is the MCU's and the host time any `TimeBase`'s.
+                sample.header.stamp_ns =
+                    trigger_ns.saturating_add(u64::from(echo.echo_width_us) * 500);
                 let range = self.range_for_echo_us(echo.echo_width_us);
                 if (self.min_range_m..=self.max_range_m).contains(&range) {
                     self.stats.valid += 1;
@@ -457,6 +459,25 @@ mod tests {
             (st.valid, st.no_echo, st.out_of_range, st.stuck),
             (0, 1, 2, 1)
         );
+    }
+
+    /// A host time at the end of the u64 range (any `TimeBase` may return one): the stamp
+    /// saturates. Half the flight added to it overflowed (a panic in debug builds, a stamp
+    /// near 0 in release).
+    #[test]
+    fn a_trigger_at_the_host_clocks_limit_saturates_the_stamp() {
+        struct AtLimit;
+        impl TimeBase for AtLimit {
+            fn host_ns(&self, _mcu_time_us: u32) -> u64 {
+                u64::MAX - 1_000
+            }
+        }
+        let mut s = Hcsr04::new(&air());
+        // The widest pulse the wire can carry, and an ordinary one.
+        for width in [u32::MAX, 5_824] {
+            let r = s.on_echo(&echo(1, width, SonarStatus::Ok), &AtLimit);
+            assert_eq!(r.header.stamp_ns, u64::MAX, "width {width} µs");
+        }
     }
 
     #[test]
