@@ -307,7 +307,10 @@ impl EdgeSpeedEstimator {
             self.rate_cps = 0.0;
             return 0.0;
         };
-        let dc = counts - c0;
+        // Saturating: cumulative counts come from the MCU's (a hostile or broken one can push
+        // them to the i64 limits); the rate from a saturated difference is nonsense either way
+        // but does not overflow.
+        let dc = counts.saturating_sub(c0);
         if dc != 0 {
             let dt = edge_us.wrapping_sub(e0);
             if dt == 0 || dt > i32::MAX as u32 {
@@ -872,7 +875,8 @@ impl MotorDriver {
             let raw = report.counts[i];
             let p = i64::from(self.encoder_polarity[i]);
             if let Some(last) = self.last_raw[i] {
-                self.counts[i] += i64::from(raw.wrapping_sub(last)) * p;
+                self.counts[i] =
+                    self.counts[i].saturating_add(i64::from(raw.wrapping_sub(last)) * p);
             }
             self.last_raw[i] = Some(raw);
             let edge = report.last_edge_us[i];
@@ -1734,5 +1738,17 @@ mod tests {
             proptest::prop_assert!(i32::from(m.duty).abs() <= (0.9f64 * 32767.0).round() as i32);
             proptest::prop_assert!(f32::from(m.duty) * v >= 0.0);
         }
+    }
+
+    /// Cumulative counts at the ends of the i64 range (an MCU pushing its counters, 2³² reports
+    /// of ±2³¹ counts): the difference saturates instead of overflowing.
+    #[test]
+    fn the_edge_speed_of_counts_at_the_i64_limits_does_not_overflow() {
+        let mut e = EdgeSpeedEstimator::new(500_000);
+        e.update(i64::MIN, 1_000, 1_000);
+        let r = e.update(i64::MAX, 2_000, 2_000);
+        assert!(r.is_finite() && r > 0.0, "{r}");
+        let r = e.update(i64::MIN, 3_000, 3_000);
+        assert!(r.is_finite() && r < 0.0, "{r}");
     }
 }
