@@ -5,7 +5,8 @@
 //! With `PIPEBOT_HIL_PORT=/dev/ttyACM0` the `real_mcu_*` test runs against a real MCU instead;
 //! without it, it prints that it was skipped.
 
-use std::time::Duration;
+use std::io::Write;
+use std::time::{Duration, Instant};
 
 use pipebot_config::{Config, Medium};
 use pipebot_msgs::{IMU_FLAG_ACCEL_SATURATED, LinkState, RangeStatus};
@@ -619,4 +620,192 @@ fn the_daemons_controller_holds_0_2_m_s_and_the_attitude_on_a_straight() {
         s.invalid_inputs,
         s.saturated_steps
     );
+}
+
+/// A host made of the daemon's own link core (`pipebot_link::LinkCore`, which counts the
+/// sequence gaps) on a raw pty, stepped by the test; a second, plain decoder on the same bytes
+/// keeps every accepted frame for the test's independent count.
+struct LinkHost {
+    core: pipebot_mcu::pipebot_link::LinkCore,
+    port: std::fs::File,
+    rx: std::sync::mpsc::Receiver<Vec<u8>>,
+    tap: pipebot_wire::Decoder,
+    frames: Vec<pipebot_wire::Frame>,
+    up: usize,
+}
+
+impl LinkHost {
+    /// Opens `path` with no heartbeats and no periodic Status, so that the MCU sends only
+    /// what the test asks for.
+    fn open(path: &str) -> Self {
+        use std::io::Read;
+        let cfg = pipebot_config::LinkConfig {
+            port: path.to_owned(),
+            heartbeat_hz: 0.0,
+            status_hz: 0.0,
+            ..pipebot_config::LinkConfig::default()
+        };
+        let port = std::fs::OpenOptions::new()
+            .read(true)
+            .write(true)
+            .open(path)
+            .expect("open the MCU's pty");
+        let mut reader = port.try_clone().unwrap();
+        let (tx, rx) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let mut buf = [0u8; 4096];
+            while let Ok(n) = reader.read(&mut buf) {
+                if n == 0 || tx.send(buf[..n].to_vec()).is_err() {
+                    break;
+                }
+            }
+        });
+        let mut core = pipebot_mcu::pipebot_link::LinkCore::new(&cfg);
+        core.port_opened(pipebot_bus::monotonic_ns());
+        Self {
+            core,
+            port,
+            rx,
+            tap: pipebot_wire::Decoder::accepting(pipebot_wire::Direction::McuToHost),
+            frames: Vec::new(),
+            up: 0,
+        }
+    }
+
+    /// Feeds what arrives within `d` to the core and writes what it queues.
+    fn run_for(&mut self, d: Duration) {
+        use pipebot_mcu::pipebot_link::LinkEvent;
+        let end = Instant::now() + d;
+        loop {
+            let now_ns = pipebot_bus::monotonic_ns();
+            self.core.poll(now_ns);
+            let pending = self.core.tx_pending().to_vec();
+            if !pending.is_empty() {
+                self.port.write_all(&pending).expect("write to the MCU");
+                self.core.tx_consume(pending.len());
+            }
+            let left = end.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return;
+            }
+            let Ok(bytes) = self.rx.recv_timeout(left.min(Duration::from_millis(5))) else {
+                continue;
+            };
+            let frames = &mut self.frames;
+            self.tap.push(&bytes, |r| frames.extend(r.ok()));
+            let up = &mut self.up;
+            self.core
+                .receive(&bytes, pipebot_bus::monotonic_ns(), &mut |ev, ctx| {
+                    if let LinkEvent::Up { .. } = ev {
+                        *up += 1;
+                        ctx.set_configured();
+                    }
+                });
+        }
+    }
+
+    fn wait_up(&mut self) {
+        let end = Instant::now() + Duration::from_secs(10);
+        while self.up == 0 {
+            assert!(Instant::now() < end, "no hello from the MCU");
+            self.run_for(Duration::from_millis(10));
+        }
+        // The link's StatusConfigure (period 0) is answered by nothing: let it arrive.
+        self.run_for(Duration::from_millis(100));
+    }
+
+    /// Queues all of `msgs` and writes them in one go (back to back on the line).
+    fn send_all(&mut self, msgs: &[pipebot_wire::Message]) {
+        let now_ns = pipebot_bus::monotonic_ns();
+        for &m in msgs {
+            self.core.send(m, now_ns).expect("queue a request");
+        }
+        let pending = self.core.tx_pending().to_vec();
+        self.port.write_all(&pending).expect("write to the MCU");
+        self.core.tx_consume(pending.len());
+    }
+
+    /// Frames received since index `from` that answer a request: replies and Nacks.
+    fn answers_since(&self, from: usize) -> usize {
+        use pipebot_wire::MessageType as T;
+        self.frames[from..]
+            .iter()
+            .filter(|f| {
+                matches!(
+                    f.msg_type(),
+                    T::HeartbeatReply | T::I2cReadReply | T::I2cWriteReply | T::Nack
+                )
+            })
+            .count()
+    }
+
+    /// Asks for one Status at once (closing any gap at the tail) and returns it.
+    fn status_now(&mut self) -> pipebot_wire::Status {
+        let from = self.frames.len();
+        self.send_all(&[pipebot_wire::StatusConfigure { period_ms: 20 }.into()]);
+        let end = Instant::now() + Duration::from_secs(2);
+        loop {
+            if let Some(s) = self.frames[from..].iter().find_map(|f| match f.msg {
+                pipebot_wire::Message::Status(s) => Some(s),
+                _ => None,
+            }) {
+                self.send_all(&[pipebot_wire::StatusConfigure { period_ms: 0 }.into()]);
+                self.run_for(Duration::from_millis(50));
+                return s;
+            }
+            assert!(Instant::now() < end, "no Status");
+            self.run_for(Duration::from_millis(5));
+        }
+    }
+}
+
+/// PROTOCOL.md 4.2, 8.2 and 8.4 (version 2), against the virtual MCU: 12 I2cReads back to back
+/// get 7 replies into its 256-byte transmit buffer and the rest dropped; each dropped reply
+/// uses up its sequence number, so the daemon's link core counts exactly the drops as lost
+/// (version 1: 5 silent drops, a gap count of 0).
+#[test]
+fn a_reply_dropped_for_a_full_buffer_is_a_sequence_gap_the_host_counts() {
+    use pipebot_wire::{Faults, I2cRead, Message};
+    let config = config();
+    let vmcu = pipebot_vmcu::VirtualMcu::spawn(
+        pipebot_vmcu::VmcuConfig::from_config(&config),
+        pipebot_vmcu::SimplePlant::boxed_from_config(&config),
+    )
+    .expect("spawn the virtual MCU");
+    let mut h = LinkHost::open(&vmcu.port_path().to_string_lossy());
+    h.wait_up();
+    let lost_before = h.core.counters().seq_lost;
+    let overflows_before = vmcu.stats().tx_overflows;
+    let from = h.frames.len();
+    let reads: Vec<Message> = (0..12)
+        .map(|tag| {
+            Message::from(I2cRead {
+                tag,
+                addr: 0x68,
+                reg: 0x0C,
+                count: 16,
+            })
+        })
+        .collect();
+    h.send_all(&reads);
+    h.run_for(Duration::from_millis(300));
+    let answers = h.answers_since(from);
+    let st = h.status_now();
+    let dropped = vmcu.stats().tx_overflows - overflows_before;
+    assert!(dropped > 0, "{answers} answers: nothing dropped");
+    assert_eq!(
+        answers as u64 + dropped,
+        12,
+        "one reply or one drop per read"
+    );
+    assert!(st.faults.contains(Faults::TX_OVERFLOW), "{st:?}");
+    let lost = h.core.counters().seq_lost - lost_before;
+    println!("12 reads, {answers} replies, {dropped} dropped; host counted {lost} lost");
+    assert_eq!(lost, dropped, "the host's gap count sees every drop");
+    assert_eq!(
+        u64::from(st.tx_frames_dropped),
+        vmcu.stats().tx_overflows,
+        "the MCU's own count, since its boot"
+    );
+    assert_eq!(h.core.counters().mcu_tx_dropped, st.tx_frames_dropped);
 }
