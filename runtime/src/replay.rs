@@ -111,33 +111,9 @@ fn load(files: &[PathBuf], wanted: &[String]) -> Result<Loaded, LoadError> {
     let mut l = Loaded::default();
     let mut messages = 0u64;
     for path in files {
-        let mut channels: HashMap<u16, (String, bool)> = HashMap::new();
-        let scan = crate::mcap_in::read_file(path, |item| match item {
-            Item::Channel {
-                id,
-                topic,
-                message_encoding,
-            } => {
-                channels.insert(id, (topic.to_owned(), message_encoding == "json"));
-            }
-            Item::Message {
-                channel_id,
-                log_time,
-                data,
-            } => {
-                let Some((name, json)) = channels.get(&channel_id) else {
-                    skip(
-                        &mut l,
-                        "(no channel record)",
-                        "its channel was never declared",
-                    );
-                    return;
-                };
-                l.keep(name, *json, wanted, log_time, data);
-            }
-            Item::Metadata { .. } => {}
-        })
-        .map_err(LoadError::from)?;
+        let mut channels = HashMap::new();
+        let scan = crate::mcap_in::read_file(path, |item| l.item(&mut channels, wanted, item))
+            .map_err(LoadError::from)?;
         messages += scan.messages;
         match &scan.end {
             End::Complete => {}
@@ -208,7 +184,55 @@ impl From<crate::mcap_in::InputError> for LoadError {
     }
 }
 
+/// How many samples `pipebot replay` would publish from the recording held in `bytes` (all
+/// topics), the same reading as for a file: never panics, whatever `bytes` holds. An error
+/// is the line replay would refuse the file with.
+pub fn replayable_samples(bytes: &[u8]) -> Result<usize, String> {
+    let mut l = Loaded::default();
+    let mut channels = HashMap::new();
+    let scan = crate::mcap_in::read_bytes(bytes, |item| l.item(&mut channels, &[], item))
+        .map_err(|e| e.to_string())?;
+    if l.messages.is_empty() {
+        return Err(format!(
+            "no pipebot samples to replay ({} messages read)",
+            scan.messages
+        ));
+    }
+    Ok(l.messages.len())
+}
+
 impl Loaded {
+    /// Takes one item of a recording: its channels in `channels` (id → topic, JSON?).
+    fn item(
+        &mut self,
+        channels: &mut HashMap<u16, (String, bool)>,
+        wanted: &[String],
+        item: Item<'_>,
+    ) {
+        match item {
+            Item::Channel {
+                id,
+                topic,
+                message_encoding,
+            } => {
+                channels.insert(id, (topic.to_owned(), message_encoding == "json"));
+            }
+            Item::Message {
+                channel_id,
+                log_time,
+                data,
+            } => match channels.get(&channel_id) {
+                Some((name, json)) => self.keep(name, *json, wanted, log_time, data),
+                None => skip(
+                    self,
+                    "(no channel record)",
+                    "its channel was never declared",
+                ),
+            },
+            Item::Metadata { .. } => {}
+        }
+    }
+
     /// Keeps one message on topic `name` if it is replayed and `wanted`.
     fn keep(&mut self, name: &str, json: bool, wanted: &[String], log_time: u64, data: &[u8]) {
         if NEVER_REPLAYED.contains(&name) {
@@ -485,4 +509,63 @@ pub fn main(config: Option<&Path>, args: &ReplayArgs) -> ExitCode {
         ExitCode::SUCCESS
     };
     crate::output::exit_code(printed, code)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn recording(topic: &str, n: u64) -> Vec<u8> {
+        let mut buf = Vec::new();
+        {
+            let mut w = mcap::WriteOptions::new()
+                .compression(None)
+                .create(std::io::Cursor::new(&mut buf))
+                .unwrap();
+            let ch = w
+                .add_channel(0, topic, "json", &Default::default())
+                .unwrap();
+            for i in 0..n {
+                w.write_to_known_channel(
+                    &mcap::records::MessageHeader {
+                        channel_id: ch,
+                        sequence: i as u32,
+                        log_time: i,
+                        publish_time: i,
+                    },
+                    b"{}",
+                )
+                .unwrap();
+            }
+            w.finish().unwrap();
+        }
+        buf
+    }
+
+    #[test]
+    fn replayable_samples_are_counted_and_nothing_to_replay_is_refused() {
+        assert_eq!(replayable_samples(&recording(topics::RANGE.name, 7)), Ok(7));
+        assert_eq!(
+            replayable_samples(&recording(topics::SAFETY.name, 7)),
+            Err("no pipebot samples to replay (7 messages read)".into())
+        );
+        assert_eq!(
+            replayable_samples(&recording(topics::RANGE.name, 0)),
+            Err("no pipebot samples to replay (0 messages read)".into())
+        );
+        assert_eq!(
+            replayable_samples(b"random bytes"),
+            Err("not an MCAP file (no MCAP magic at its start)".into())
+        );
+    }
+
+    #[test]
+    fn restamping_saturates_instead_of_overflowing() {
+        let r = Restamp::Now {
+            start_ns: u64::MAX - 5,
+            first_ns: 0,
+            speed: MIN_SPEED,
+        };
+        assert_eq!(r.apply(u64::MAX), u64::MAX);
+    }
 }
