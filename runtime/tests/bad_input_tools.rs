@@ -439,6 +439,25 @@ fn recordings_must_be_regular_files_of_at_most_16_gib() {
         let r = run(pipebot_limited(&bus).arg("plot").arg(file));
         assert_refused(&r, 2, &[&format!("pipebot: plot: {why}")]);
     }
+    // Two files within the bound each, beyond it together: a replay holds them in memory.
+    let halves: Vec<PathBuf> = (1..=2)
+        .map(|i| {
+            let p = dir.path().join(format!("part{i}.mcap"));
+            let f = std::fs::File::create(&p).unwrap();
+            std::io::Write::write_all(&mut &f, &mcap_start()).unwrap();
+            f.set_len(9u64 << 30).unwrap();
+            p
+        })
+        .collect();
+    let r = run(pipebot_limited(&bus).arg("replay").args(&halves));
+    assert_refused(
+        &r,
+        2,
+        &[
+            "pipebot: the 2 files hold 19327352832 bytes in all, more than the 17179869184 bytes \
+           (16 GiB) a replay holds in memory",
+        ],
+    );
 }
 #[test]
 fn a_sparse_gigabyte_after_a_valid_header_is_refused_without_reading_it_into_memory() {
