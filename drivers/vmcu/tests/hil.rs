@@ -1403,3 +1403,41 @@ fn a_frame_dropped_for_a_full_buffer_consumes_its_sequence_number() {
         "sequence gaps {gaps}, frames dropped {dropped}"
     );
 }
+
+/// PROTOCOL.md section 5 (version 2): a period of 0 in EncoderConfigure and StatusConfigure is
+/// legal ("no reports"), not an operational-limit violation; the IMU and sonar periods keep
+/// their lower bounds (`BadArgument` with the field's offset).
+#[test]
+fn a_stream_period_of_0_stops_reports_and_is_not_rejected() {
+    let (_vmcu, mut host) = spawn(cfg());
+    host.hello();
+    host.send(EncoderConfigure { period_ms: 5 });
+    host.wait_type(Duration::from_secs(1), MessageType::EncoderCounts)
+        .expect("encoder reports at 5 ms");
+    host.send(EncoderConfigure { period_ms: 0 });
+    host.send(StatusConfigure { period_ms: 0 });
+    std::thread::sleep(Duration::from_millis(20));
+    host.drain();
+    let after: Vec<Frame> = host
+        .collect(Duration::from_millis(300))
+        .into_iter()
+        .map(|r| r.frame)
+        .collect();
+    assert!(after.is_empty(), "no reports, no Nack: {after:?}");
+    host.send(ImuStreamStart {
+        addr: 0x68,
+        start_reg: 0x0C,
+        len: 16,
+        period_us: 0,
+    });
+    let f = host
+        .wait_type(Duration::from_secs(1), MessageType::Nack)
+        .unwrap();
+    let Message::Nack(n) = f.msg else {
+        unreachable!()
+    };
+    assert_eq!(
+        (n.ref_type, n.code, n.detail),
+        (0x85, NackCode::BadArgument, 3)
+    );
+}
