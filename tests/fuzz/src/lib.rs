@@ -1,0 +1,72 @@
+//! `pipebot-fuzz`: mutation-guided fuzzing of every parser of pipebot on the stable toolchain
+//! (issue 18). See docs/fuzzing.md for the design, the bounds and the commands.
+//!
+//! Each parser is a [`Target`](engine::Target): real seed inputs of the project (the shipped
+//! configuration and route maps, the protocol's test vectors, recordings written like the
+//! recorder's), mutated byte-wise and format-aware; an input that shows new behaviour (a new
+//! error shape, message type, warning) joins the corpus. Every input runs with its panic
+//! caught, its time and its peak heap measured by the counting allocator of [`alloc`].
+
+pub mod alloc;
+pub mod engine;
+pub mod mutate;
+pub mod targets;
+
+#[global_allocator]
+static ALLOCATOR: alloc::Counting = alloc::Counting;
+
+/// Inputs per parser in CI (`cargo test -p pipebot-fuzz`), unless `PIPEBOT_FUZZ_INPUTS` says.
+pub const CI_INPUTS: u64 = 100_000;
+
+/// Inputs of the configuration target in CI, and of the calibration target. Every
+/// `Config::load_with_env` serialises the compiled-in defaults into a `config::Config` twice,
+/// 2.8 ms each in a test build (the `config` crate sets each of the ~400 keys on its own), so a
+/// load takes 1.2 ms (config-env, most inputs refused early) to 6.3 ms (calibration, two valid
+/// layers), measured on 2 busy cores: 10⁵ of them would take 2 and 10 minutes of one core.
+/// Both become [`CI_INPUTS`] once the loader builds its defaults layer once (measured: 0.16 ms
+/// for the defaults as one TOML source instead of 2.8 ms).
+pub const CI_CONFIG_INPUTS: [u64; 2] = [20_000, 5_000];
+
+/// The CI input count of the target `name`.
+pub fn ci_inputs(name: &str) -> u64 {
+    match name {
+        "config-env" => CI_CONFIG_INPUTS[0],
+        "calibration" => CI_CONFIG_INPUTS[1],
+        _ => CI_INPUTS,
+    }
+}
+
+/// Every target's name, in the order the binary runs them.
+pub const TARGETS: [&str; 7] = [
+    "wire",
+    "config-env",
+    "calibration",
+    "route",
+    "mcap-plot",
+    "mcap-replay",
+    "mission",
+];
+
+/// The target named `name`.
+pub fn target(name: &str) -> Option<Box<dyn engine::Target>> {
+    use targets::*;
+    Some(match name {
+        "wire" => Box::new(wire::Wire),
+        "config-env" => Box::new(config::ConfigEnv::new()),
+        "calibration" => Box::new(config::Calibration::new()),
+        "route" => Box::new(route::Route::new()),
+        "mcap-plot" => Box::new(mcap::Plot),
+        "mcap-replay" => Box::new(mcap::Replay),
+        "mission" => Box::new(mission::Mission::new()),
+        _ => return None,
+    })
+}
+
+/// Inputs per parser: `PIPEBOT_FUZZ_INPUTS` (e.g. `1e7` or `10000000`), else `default`.
+pub fn inputs_from_env(default: u64) -> u64 {
+    std::env::var("PIPEBOT_FUZZ_INPUTS")
+        .ok()
+        .and_then(|v| v.parse::<f64>().ok())
+        .filter(|v| v.is_finite() && *v >= 1.0)
+        .map_or(default, |v| v as u64)
+}
