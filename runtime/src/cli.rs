@@ -493,23 +493,12 @@ pub fn main() -> ExitCode {
             tune(&loaded, cmd)
         }
         Command::Mission(ref args) => crate::mission::main(cli.config.as_deref(), args),
-        Command::Record(ref args) => {
-            crate::output::sigpipe_default();
-            crate::record::main(cli.config.as_deref(), args)
-        }
+        Command::Record(ref args) => crate::record::main(cli.config.as_deref(), args),
         Command::Replay(ref args) => crate::replay::main(cli.config.as_deref(), args),
         Command::Top(ref args) => crate::top::main(cli.config.as_deref(), args),
         Command::Plot(ref args) => crate::plot::main(cli.config.as_deref(), args),
-        // These print with println! in files not on crate::output yet: SIGPIPE's default
-        // action ends them quietly on a closed pipe instead of a panic.
-        Command::Schema(ref args) => {
-            crate::output::sigpipe_default();
-            crate::schema::main(cli.config.as_deref(), args)
-        }
-        Command::InstallService(ref args) => {
-            crate::output::sigpipe_default();
-            crate::install::main(cli.config.as_deref(), args)
-        }
+        Command::Schema(ref args) => crate::schema::main(cli.config.as_deref(), args),
+        Command::InstallService(ref args) => crate::install::main(cli.config.as_deref(), args),
         Command::List => with_tool_bus(cli.config.as_deref(), "pipebot-list", tools::list),
         Command::Echo {
             ref topic,

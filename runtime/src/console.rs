@@ -99,7 +99,8 @@ impl Component for Console {
                 let phase_s = last_control
                     .and_then(|c| c.phase.get())
                     .map_or("-", |p| p.name());
-                println!(
+                // The console is for a person watching: a closed or full stdout ends nothing.
+                let _ = crate::outln!(
                     "t={:6.1}s  link {link_s:<11}  imu {imu_s}  {att_s}  phase {phase_s}  range {range_s}  wheels {wheel_s}",
                     start.elapsed().as_secs_f64()
                 );

@@ -188,10 +188,7 @@ pub fn unit_value<'a>(unit: &'a str, key: &str) -> Option<&'a str> {
 /// Runs `pipebot install-service`.
 pub fn main(config: Option<&Path>, args: &InstallArgs) -> ExitCode {
     match install(config, args) {
-        Ok(text) => {
-            print!("{text}");
-            ExitCode::SUCCESS
-        }
+        Ok(text) => crate::output::exit_code(crate::output::text(&text), ExitCode::SUCCESS),
         Err(Failure::Usage(m)) => {
             eprintln!("pipebot: install-service: {m}");
             ExitCode::from(EXIT_USAGE)

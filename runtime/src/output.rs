@@ -9,10 +9,8 @@
 //! other write error (a full disk behind `> file`) is one line on stderr and exit code 1.
 //!
 //! The process keeps SIGPIPE ignored (Rust's default), so a closed pipe is an error to handle,
-//! never a signal that kills: the daemon (`pipebot run`) never dies of one. Only the
-//! subcommands whose printing lives in files that do not print through this module yet get
-//! SIGPIPE's default action back ([`sigpipe_default`]), so they too end quietly (killed by
-//! the signal, status 141 in a shell) rather than panic.
+//! never a signal that kills: the daemon (`pipebot run`) never dies of one; its console and
+//! the simulated mission's summary stop printing and the mission goes on.
 
 use std::fmt;
 use std::io::{self, Write};
@@ -74,18 +72,6 @@ pub fn exit_code(result: Result<(), StdoutError>, code: ExitCode) -> ExitCode {
             eprintln!("pipebot: {e}");
             ExitCode::from(EXIT_FAILURE)
         }
-    }
-}
-
-/// Gives SIGPIPE its default action (end the process) for a subcommand that prints with
-/// `println!` from a file not yet on this module: a closed pipe then ends it quietly instead
-/// of a panic. Never called for `pipebot run`.
-#[allow(unsafe_code)] // FFI: neither std nor signal-hook restores a default disposition.
-pub fn sigpipe_default() {
-    // SAFETY: called on the main thread before the subcommand starts any thread; SIG_DFL is
-    // a valid disposition for SIGPIPE and no handler of ours is replaced.
-    unsafe {
-        libc::signal(libc::SIGPIPE, libc::SIG_DFL);
     }
 }
 

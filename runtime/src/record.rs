@@ -85,10 +85,10 @@ fn options(args: &RecordArgs, output: &Path, config: &Config) -> Result<RecordOp
 fn repair_main(path: &Path) -> ExitCode {
     let never = AtomicBool::new(false);
     match pipebot_recorder::repair(path, &never) {
-        Ok(outcome) => {
-            println!("{}", describe_repair(path, &outcome));
-            ExitCode::SUCCESS
-        }
+        Ok(outcome) => crate::output::exit_code(
+            crate::outln!("{}", describe_repair(path, &outcome)),
+            ExitCode::SUCCESS,
+        ),
         Err(e) => {
             eprintln!("pipebot: {e}");
             ExitCode::from(if e.is_bad_file() {
@@ -224,28 +224,31 @@ pub fn main(config: Option<&Path>, args: &RecordArgs) -> ExitCode {
         failure = Some(e);
     }
     let report = rec.finish();
-    print_report(&report);
+    let printed = print_report(&report);
+    // A closed stdout is quiet; a failed one is one line and exit 1 (after the recording's
+    // own failure, which matters more).
+    let printed = crate::output::exit_code(printed, ExitCode::SUCCESS);
     match report.error.or(failure) {
         Some(e) => {
             eprintln!("pipebot: recording ended early: {e}");
             ExitCode::from(EXIT_FAILURE)
         }
-        None => ExitCode::SUCCESS,
+        None => printed,
     }
 }
 
 /// Prints the files and the per-topic counts.
-fn print_report(report: &Report) {
-    println!(
+fn print_report(report: &Report) -> Result<(), crate::output::StdoutError> {
+    crate::outln!(
         "recorded {} samples ({} dropped) in {} file(s):",
         report.written(),
         report.dropped(),
         report.files.len()
-    );
+    )?;
     for f in &report.files {
-        println!("  {}", f.display());
+        crate::outln!("  {}", f.display())?;
     }
-    print!("{}", report.table());
+    crate::output::text(&report.table())
 }
 
 /// Checks `[recorder]` against pipebot's topics (the config crate does not know them); the
@@ -436,8 +439,9 @@ impl Component for RecorderComponent {
             );
         }
         if self.file.is_some() {
-            // `run --sim --record FILE`: the counts next to the mission summary.
-            print_report(&report);
+            // `run --sim --record FILE`: the counts next to the mission summary; a closed
+            // stdout ends the printing, not the daemon.
+            let _ = print_report(&report);
         }
         match report.error.or(failure) {
             Some(e) => Err(anyhow::anyhow!("recorder: {e}")),

@@ -120,9 +120,14 @@ fn label(index: u32, _: u32) -> String {
     format!("CT{}", index + 1)
 }
 
-/// Prints the summary for a person.
+/// Prints the summary for a person; a closed stdout (`run --sim | head`) ends the printing,
+/// not the run, whose exit code is the mission's.
 pub fn print(summary: &MissionSummary) {
-    println!(
+    let _ = print_to_stdout(summary);
+}
+
+fn print_to_stdout(summary: &MissionSummary) -> Result<(), crate::output::StdoutError> {
+    crate::outln!(
         "mission {}: {:.1} s, {:.2} m, {:.3} Wh",
         if summary.reached_b {
             "reached B"
@@ -132,18 +137,18 @@ pub fn print(summary: &MissionSummary) {
         summary.duration_s,
         summary.distance_m,
         summary.energy_wh
-    );
+    )?;
     for s in &summary.stops {
-        println!(
+        crate::outln!(
             "  stop {:>2}: {:+7.1} mm from the mark, estimate {:+6.1} mm off, σ {:5.1} mm{}",
             s.configuration,
             s.position_error_m * 1e3,
             s.estimate_error_m * 1e3,
             s.std_m * 1e3,
             if s.wall_seen { ", wall in view" } else { "" }
-        );
+        )?;
     }
-    println!("  final: {}", summary.final_state);
+    crate::outln!("  final: {}", summary.final_state)
 }
 
 /// Writes the summary as JSON.

@@ -267,15 +267,61 @@ fn a_closed_stdout_ends_every_printing_tool_quietly_with_exit_0() {
             assert_eq!(expected.len(), 1, "{}", r.stderr);
         }
     }
-    // Its printing lives in a file not on the output module yet: SIGPIPE's default action
-    // ends it, quietly too.
-    let r = run_into_closed_pipe(pipebot(&bus).args(["schema", "--python"]));
-    assert_eq!(
-        (r.status.signal(), r.stderr.as_str()),
-        (Some(libc::SIGPIPE), ""),
-        "{:?}",
-        r.status
-    );
+    // The other printing commands: the schemas, an install into a directory, a repair.
+    let root = dir.path().join("root");
+    let root_s = root.to_str().unwrap();
+    let cut = dir.path().join("cut.mcap");
+    let whole = std::fs::read(&rec).unwrap();
+    std::fs::write(&cut, &whole[..whole.len() * 2 / 3]).unwrap();
+    let cut_s = cut.to_str().unwrap();
+    let others: &[&[&str]] = &[
+        &["schema", "--python"],
+        &["schema", "--json"],
+        &["install-service", "--root", root_s, "--dry-run"],
+        &["record", "--repair", cut_s],
+    ];
+    for args in others {
+        let r = run_into_closed_pipe(pipebot(&bus).args(*args));
+        assert_eq!(
+            (r.status.code(), r.status.signal(), r.stderr.as_str()),
+            (Some(0), None, ""),
+            "{args:?}: {:?}",
+            r.status
+        );
+    }
+}
+
+/// The simulated mission's console and summary go to stdout: with nobody reading it the
+/// mission still runs to B, and the exit code is the mission's.
+#[test]
+fn a_closed_stdout_does_not_end_a_simulated_mission() {
+    let bus = TestBus::new();
+    let dir = tempfile::tempdir().unwrap();
+    let network = dir.path().join("network.toml");
+    std::fs::write(
+        &network,
+        "version = 1\nname = \"short\"\ndiameter_m = 0.3556\n\
+         [[segment]]\nkind = \"straight\"\nlength_m = 1.5\n[end]\ncap_after_m = 0.0\n",
+    )
+    .unwrap();
+    let summary = dir.path().join("summary.json");
+    let (reader, writer) = std::io::pipe().unwrap();
+    drop(reader);
+    let out = pipebot(&bus)
+        .args(["run", "--sim", "--network"])
+        .arg(&network)
+        .arg("--summary-json")
+        .arg(&summary)
+        .stdout(writer)
+        .stderr(Stdio::piped())
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{:?}\n{err}", out.status);
+    assert!(!err.contains("panicked"), "{err}");
+    let json: serde_json::Value =
+        serde_json::from_slice(&std::fs::read(&summary).unwrap()).unwrap();
+    assert_eq!(json["reached_b"], serde_json::Value::Bool(true), "{json}");
 }
 
 #[test]
