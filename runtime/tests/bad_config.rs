@@ -78,7 +78,8 @@ fn integer_keys_refuse_floats_from_the_file_and_the_environment() {
     assert_refused(
         &check_config(&bus, &f),
         &format!(
-            "pipebot: {}:2:1: watchdog.max_attempts: wrong type: expected an integer, found 2.7",
+            "pipebot: {}:2:1: watchdog.max_attempts: wrong type: expected an integer (0 to 100), found \
+             2.7",
             f.display()
         ),
     );
@@ -88,7 +89,7 @@ fn integer_keys_refuse_floats_from_the_file_and_the_environment() {
         assert_refused(
             &output_within(cmd),
             "pipebot: environment variable PIPEBOT__WATCHDOG__MAX_ATTEMPTS: \
-             watchdog.max_attempts: wrong type: expected an integer, found \"nan\"",
+             watchdog.max_attempts: wrong type: expected an integer (0 to 100), found \"nan\"",
         );
     }
     let mut cmd = pipebot(&bus);
@@ -97,7 +98,7 @@ fn integer_keys_refuse_floats_from_the_file_and_the_environment() {
     assert_refused(
         &output_within(cmd),
         "pipebot: environment variable PIPEBOT__SIM__SEED: sim.seed: wrong type: expected an \
-         integer, found \"18446744073709551615\"",
+         integer (0 to 9223372036854775807), found \"18446744073709551615\"",
     );
 }
 

@@ -143,10 +143,13 @@ impl Config {
                     key: key.clone(),
                     expected,
                 })?;
-            if let Some(expected) = env_type_error(&value, shape) {
+            if env_type_error(&value, shape) {
                 return Err(ConfigError::Invalid {
                     origin: Origin::Env { var: var.clone() },
-                    message: format!("wrong type: expected {expected}, found {value:?}"),
+                    message: format!(
+                        "wrong type: expected {}, found {value:?}",
+                        expected_of(&key, shape)
+                    ),
                     key,
                 });
             }
@@ -528,16 +531,25 @@ fn check_type(
         key: key.to_owned(),
         message: format!(
             "wrong type: expected {}, found {found}",
-            expected_type(shape)
+            expected_of(key, shape)
         ),
     })
 }
 
-/// `Some(expected)` if the environment value cannot be the model's type exactly: an integer
-/// key takes only an integer (the `config` crate would round "2.7", take "nan" as 0 and
-/// "1e308" as u64::MAX), a number key any number (its range is checked later), a flag only
-/// `true` or `false`.
-fn env_type_error(value: &str, shape: &toml::Value) -> Option<&'static str> {
+/// What `key` of the model's shape takes, with its range when it has one: "an integer
+/// (0 to 100)".
+fn expected_of(key: &str, shape: &toml::Value) -> String {
+    match bounds_of(key) {
+        Some(b) => format!("{} ({})", expected_type(shape), b.expected()),
+        None => expected_type(shape).to_owned(),
+    }
+}
+
+/// True if the environment value cannot be the model's type exactly: an integer key takes
+/// only an integer (the `config` crate would round "2.7", take "nan" as 0 and "1e308" as
+/// u64::MAX), a number key any number (its range is checked later), a flag only `true` or
+/// `false`.
+fn env_type_error(value: &str, shape: &toml::Value) -> bool {
     let ok = match shape {
         // As the `config` crate parses: i64 first, then f64, then bool.
         toml::Value::Integer(_) => value.parse::<i64>().is_ok(),
@@ -545,7 +557,7 @@ fn env_type_error(value: &str, shape: &toml::Value) -> Option<&'static str> {
         toml::Value::Boolean(_) => value.to_lowercase().parse::<bool>().is_ok(),
         _ => true,
     };
-    (!ok).then(|| expected_type(shape))
+    !ok
 }
 
 fn from_config_error(e: config::ConfigError, locate: &dyn Fn(&str) -> Origin) -> ConfigError {

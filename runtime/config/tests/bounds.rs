@@ -176,10 +176,11 @@ fn integer_keys_take_only_integers_from_the_file_and_the_environment() {
                 .map(|_| ())
                 .expect_err(&format!("{} = {bad} accepted", leaf.key))
                 .to_string();
+            let range = pipebot_config::bounds_of(&leaf.key).unwrap().expected();
             assert!(
                 msg.starts_with(&path)
                     && msg.contains(&format!(
-                        ": {}: wrong type: expected an integer, found ",
+                        ": {}: wrong type: expected an integer ({range}), found ",
                         leaf.key
                     )),
                 "{} = {bad}: {msg}",
@@ -189,10 +190,12 @@ fn integer_keys_take_only_integers_from_the_file_and_the_environment() {
         if let Some(var) = env_var(leaf) {
             for bad in ["nan", "2.7", "1e308", "3.0", "true", "", "0x10"] {
                 let msg = env_err(&var, bad);
+                let range = pipebot_config::bounds_of(&leaf.key).unwrap().expected();
                 assert_eq!(
                     msg,
                     format!(
-                        "environment variable {var}: {}: wrong type: expected an integer, found {bad:?}",
+                        "environment variable {var}: {}: wrong type: expected an integer \
+                         ({range}), found {bad:?}",
                         leaf.key
                     )
                 );
@@ -204,17 +207,21 @@ fn integer_keys_take_only_integers_from_the_file_and_the_environment() {
     assert_eq!(
         msg,
         "environment variable PIPEBOT__WATCHDOG__MAX_ATTEMPTS: watchdog.max_attempts: wrong type: \
-         expected an integer, found \"nan\""
+         expected an integer (0 to 100), found \"nan\""
     );
     let (r, path) = load_text("[watchdog]\n\nmax_attempts = 2.7\n");
     assert_eq!(
         r.unwrap_err().to_string(),
-        format!("{path}:3:1: watchdog.max_attempts: wrong type: expected an integer, found 2.7")
+        format!(
+            "{path}:3:1: watchdog.max_attempts: wrong type: expected an integer (0 to 100), found 2.7"
+        )
     );
     let (r, path) = load_text("[motor]\npolarity = [1, -1.0, 1]\n");
     assert_eq!(
         r.unwrap_err().to_string(),
-        format!("{path}:2:16: motor.polarity[1]: wrong type: expected an integer, found -1.0")
+        format!(
+            "{path}:2:16: motor.polarity[1]: wrong type: expected an integer (-1 to 1), found -1.0"
+        )
     );
 }
 
