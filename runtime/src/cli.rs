@@ -38,8 +38,10 @@ pub enum Command {
         /// second and a summary at the end; exits 0 when the robot reached B.
         #[arg(long)]
         sim: bool,
-        /// With --sim: the simulated world's seed (noise, map error; `sim.seed`).
-        #[arg(long, value_name = "N", requires = "sim")]
+        /// With --sim: the simulated world's seed (noise, map error; `sim.seed`), 0 to
+        /// 2⁶³−1: what a TOML integer holds, so a recording's configuration stays readable.
+        #[arg(long, value_name = "N", requires = "sim",
+              value_parser = clap::value_parser!(u64).range(..=i64::MAX as u64))]
         seed: Option<u64>,
         /// With --sim: the route map of the simulated network (and the mission's).
         #[arg(long, value_name = "FILE", requires = "sim")]

@@ -391,6 +391,18 @@ fn numeric_flags_out_of_their_range_are_one_line_and_exit_2() {
         let r = run(pipebot(&bus).args(&args));
         assert_refused(&r, 2, &[line.as_str()]);
     }
+    // A seed beyond what a TOML integer holds would make a recording's configuration
+    // unreadable: refused by the argument parser (its usage error, exit 2).
+    let r = run(pipebot(&bus).args(["run", "--sim", "--seed", "9223372036854775808"]));
+    assert_eq!(r.status.code(), Some(2), "{}", r.stderr);
+    assert!(
+        r.stderr.starts_with(
+            "error: invalid value '9223372036854775808' for '--seed <N>': \
+             9223372036854775808 is not in 0..=9223372036854775807"
+        ),
+        "{}",
+        r.stderr
+    );
 }
 
 #[test]
