@@ -373,6 +373,10 @@ pub fn main() -> ExitCode {
                 Ok(r) => r,
                 Err(code) => return code,
             };
+            // What `run` would warn about (or refuse under systemd), said before it runs.
+            for key in l.bench_only_keys() {
+                eprintln!("pipebot: warning: {}", key.warning());
+            }
             let printed = (|| {
                 match &l.file {
                     Some(f) => crate::outln!("# effective configuration from {}", f.display())?,

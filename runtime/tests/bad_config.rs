@@ -319,3 +319,34 @@ fn bench_only_keys_are_warned_about_at_start_outside_systemd() {
         .unwrap();
     assert!(warn < up, "the warning comes at start:\n{all}");
 }
+
+/// `check-config` says which bench-only keys are on, from which layer, before `run` would
+/// warn about (or refuse) them; the configuration is still printed, exit 0.
+#[test]
+fn check_config_names_the_bench_only_keys_that_are_on() {
+    let bus = TestBus::new();
+    let dir = tempfile::tempdir().unwrap();
+    let f = dir.path().join("bench.toml");
+    std::fs::write(&f, "[watchdog]\nmanual = true\n").unwrap();
+    let out = check_config(&bus, &f);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(0), "{err}");
+    let lines: Vec<&str> = err.lines().collect();
+    assert_eq!(lines.len(), 1, "{err}");
+    assert!(
+        lines[0].starts_with(&format!(
+            "pipebot: warning: BENCH-ONLY KEY {}:2:1: watchdog.manual = true: ",
+            f.display()
+        )),
+        "{err}"
+    );
+    // Without it, nothing is said.
+    std::fs::write(&f, "[watchdog]\nmanual = false\n").unwrap();
+    let out = check_config(&bus, &f);
+    assert_eq!(out.status.code(), Some(0));
+    assert!(
+        out.stderr.is_empty(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
