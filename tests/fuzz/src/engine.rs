@@ -14,6 +14,9 @@ use crate::mutate::{Rng, byte_level};
 /// The most behaviour features one input may report (more are dropped).
 pub const MAX_FEATURES: usize = 64;
 
+/// One mutated input in this many is grown to the target's [`Target::grow_to`].
+pub const GROW_ONE_IN: usize = 1000;
+
 /// An input slower than this is a failure (issue 18: "0 inputs that take over 1 s").
 pub const SLOW_INPUT: Duration = Duration::from_secs(1);
 
@@ -118,6 +121,13 @@ pub trait Target {
     /// Longest input the mutators produce, bytes.
     fn max_len(&self) -> usize {
         64 * 1024
+    }
+
+    /// The largest input the parser may be handed (its file's size limit, say): one input in
+    /// [`GROW_ONE_IN`] is grown to it by repeating a line (with its key numbered, so that
+    /// the keys differ) or a range. 0: never. Grown inputs do not join the corpus.
+    fn grow_to(&self) -> usize {
+        0
     }
 
     /// A format-aware mutation of `data`; false when it did nothing (a byte-level one is
@@ -300,6 +310,54 @@ struct Current {
     input: Mutex<Vec<u8>>,
 }
 
+/// Grows `input` to about `to` bytes: a line repeated with the key before its `=` numbered
+/// (`k = 1` becomes `k0 = 1`, `k1 = 1`, …), or a range of bytes repeated.
+fn grow(rng: &mut Rng, input: &mut Vec<u8>, to: usize) {
+    if input.is_empty() {
+        input.push(b'\n');
+    }
+    let start = rng.below(input.len());
+    let line_start = input[..start]
+        .iter()
+        .rposition(|&b| b == b'\n')
+        .map_or(0, |i| i + 1);
+    let line_end = input[start..]
+        .iter()
+        .position(|&b| b == b'\n')
+        .map_or(input.len(), |i| start + i + 1);
+    let line = input[line_start..line_end].to_vec();
+    let eq = line.iter().position(|&b| b == b'=');
+    let mut extra = Vec::with_capacity(to.saturating_sub(input.len()));
+    let numbered = eq.filter(|_| !rng.one_in(4));
+    let mut i = 0u64;
+    while input.len() + extra.len() < to {
+        match numbered {
+            Some(eq) => {
+                let key = line[..eq].trim_ascii_end();
+                extra.extend_from_slice(key);
+                extra.extend_from_slice(i.to_string().as_bytes());
+                extra.extend_from_slice(&line[key.len()..]);
+                if !line.ends_with(b"\n") {
+                    extra.push(b'\n');
+                }
+            }
+            None => extra.extend_from_slice(&line),
+        }
+        i += 1;
+    }
+    // Whole lines only: a line cut in the middle would end most texts in a syntax error.
+    let room = to.saturating_sub(input.len());
+    let keep = match extra[..room.min(extra.len())]
+        .iter()
+        .rposition(|&b| b == b'\n')
+    {
+        Some(i) if numbered.is_some() => i + 1,
+        _ => room.min(extra.len()),
+    };
+    extra.truncate(keep);
+    input.splice(line_end..line_end, extra);
+}
+
 fn save(out_dir: &Path, target: &str, kind: &str, input: &[u8]) -> PathBuf {
     let dir = out_dir.join(target);
     let _ = std::fs::create_dir_all(&dir);
@@ -394,6 +452,10 @@ pub fn run(target: &mut dyn Target, settings: &Settings) -> Report {
                     byte_level(&mut rng, &mut input, &other, &dict, max_len);
                 }
             }
+            let grow_to = target.grow_to();
+            if grow_to > 0 && rng.one_in(GROW_ONE_IN) {
+                grow(&mut rng, &mut input, grow_to);
+            }
         }
         if let Ok(mut c) = current.input.lock() {
             c.clear();
@@ -478,7 +540,7 @@ pub fn run(target: &mut dyn Target, settings: &Settings) -> Report {
         for &f in features.as_slice() {
             new |= seen.insert(f);
         }
-        if new && (n as usize) >= seeds {
+        if new && (n as usize) >= seeds && input.len() <= max_len {
             if corpus.len() < settings.max_corpus {
                 corpus.push(input.clone());
             } else {

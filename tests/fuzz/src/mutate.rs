@@ -332,7 +332,36 @@ fn is_number_byte(b: u8) -> bool {
 /// deleted, duplicated or moved, a key renamed or added from `keys`, a section header added.
 pub fn toml_aware(rng: &mut Rng, data: &mut Vec<u8>, keys: &[Vec<u8>], max_len: usize) {
     let lines = line_spans(data);
-    match rng.below(9) {
+    match rng.below(11) {
+        9 => {
+            // A string value stretched past its limit (4-5 kB of one character, or 10-20 kB).
+            let Some(q) = data.iter().position(|&b| b == b'"') else {
+                return;
+            };
+            let n = if rng.one_in(4) {
+                10_000 + rng.below(10_000)
+            } else {
+                4000 + rng.below(1200)
+            };
+            data.splice(q + 1..q + 1, std::iter::repeat_n(b'x', n));
+        }
+        10 => {
+            // An array stretched to a thousand-odd elements.
+            let opens: Vec<usize> = (0..data.len())
+                .filter(|&i| {
+                    data[i] == b'[' && data[..i].iter().rev().find(|&&b| b != b' ') == Some(&b'=')
+                })
+                .collect();
+            if opens.is_empty() {
+                return;
+            }
+            let at = *rng.pick(&opens) + 1;
+            let n = 1000 + rng.below(200);
+            let items: [&[u8]; 3] = [b"1, ", b"0.5, ", b"\"x\", "];
+            let item = *rng.pick(&items);
+            let items: Vec<u8> = item.iter().copied().cycle().take(item.len() * n).collect();
+            data.splice(at..at, items);
+        }
         0 | 1 => {
             // A number token replaced by an interesting value.
             let starts: Vec<usize> = (0..data.len())

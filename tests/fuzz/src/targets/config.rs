@@ -3,7 +3,7 @@
 
 use std::path::PathBuf;
 
-use pipebot_config::Config;
+use pipebot_config::{CALIBRATION_KEYS, Config, MAX_CONFIG_FILE_BYTES};
 
 use crate::engine::{Features, Target};
 use crate::mutate::{INTERESTING_TEXT, Rng, toml_aware, toml_keys};
@@ -44,13 +44,27 @@ pub fn config_keys() -> Vec<String> {
     dotted_keys(&Config::default().to_toml())
 }
 
-/// A configuration problem an operator is shown: one non-empty line.
+/// Longest error line an operator may be shown, bytes: the longest list of a section's keys
+/// (an unknown key's "expected one of") and a string value of the longest accepted length
+/// (4096 bytes) fit; a quoted value of any length does not (a 1 MB value echoed whole is one
+/// line, but not one an operator or journald's 48 KiB line limit can take).
+pub const MAX_ERROR_BYTES: usize = 8192;
+
+/// A configuration problem an operator is shown: one non-empty line of at most
+/// [`MAX_ERROR_BYTES`].
 fn check_error(text: &str) -> Result<(), String> {
     if text.trim().is_empty() {
         return Err("an empty configuration error".to_owned());
     }
     if text.contains('\n') {
         return Err(format!("a configuration error of several lines: {text:?}"));
+    }
+    if text.len() > MAX_ERROR_BYTES {
+        return Err(format!(
+            "a configuration error of {} bytes: {}…",
+            text.len(),
+            text.chars().take(160).collect::<String>()
+        ));
     }
     Ok(())
 }
@@ -79,16 +93,18 @@ fn check_finite(config: &Config) -> Result<(), String> {
     walk(&value, &mut String::new())
 }
 
-/// Loads `dir/pipebot.toml` with `env`; the outcome's shape becomes a feature.
+/// Loads `file` with `env`; the outcome's shape becomes a feature. The configuration when
+/// it loads.
 fn load(
     file: &std::path::Path,
     env: Vec<(String, String)>,
     features: &mut Features,
-) -> Result<(), String> {
+) -> Result<Option<Config>, String> {
     match Config::load_with_env(Some(file), env) {
         Ok(loaded) => {
             features.add("ok", u64::from(loaded.calibration.is_some()));
-            check_finite(&loaded.config)
+            check_finite(&loaded.config)?;
+            Ok(Some(loaded.config))
         }
         Err(e) => {
             let text = e.to_string();
@@ -97,8 +113,39 @@ fn load(
                 .split_once(": ")
                 .map_or(text.as_str(), |(_, rest)| rest);
             features.add_text("err", shape);
-            check_error(&text)
+            check_error(&text)?;
+            Ok(None)
         }
+    }
+}
+
+/// Dotted paths (array elements as `key[i]`) where `a` and `b` differ.
+fn differing(a: &toml::Value, b: &toml::Value, path: &mut String, out: &mut Vec<String>) {
+    match (a, b) {
+        (toml::Value::Table(x), toml::Value::Table(y)) => {
+            for (k, vb) in y {
+                let len = path.len();
+                if !path.is_empty() {
+                    path.push('.');
+                }
+                path.push_str(k);
+                match x.get(k) {
+                    Some(va) => differing(va, vb, path, out),
+                    None => out.push(path.clone()),
+                }
+                path.truncate(len);
+            }
+        }
+        (toml::Value::Array(x), toml::Value::Array(y)) if x.len() == y.len() => {
+            for (i, (va, vb)) in x.iter().zip(y).enumerate() {
+                let len = path.len();
+                path.push_str(&format!("[{i}]"));
+                differing(va, vb, path, out);
+                path.truncate(len);
+            }
+        }
+        _ if a != b => out.push(path.clone()),
+        _ => {}
     }
 }
 
@@ -184,7 +231,13 @@ impl Target for ConfigEnv {
             }
             s.into_bytes()
         };
+        // A file just over the loader's 1 MiB limit: refused before it is parsed.
+        let mut big = DEPLOY_CONFIG.to_owned();
+        while big.len() <= 1 << 20 {
+            big.push_str("# padding to one byte over the limit\n");
+        }
         vec![
+            big.into_bytes(),
             DEPLOY_CONFIG.as_bytes().to_vec(),
             Config::default().to_toml().into_bytes(),
             Vec::new(),
@@ -252,14 +305,20 @@ impl Target for ConfigEnv {
         true
     }
 
+    /// The loader reads files of up to [`MAX_CONFIG_FILE_BYTES`].
+    fn grow_to(&self) -> usize {
+        MAX_CONFIG_FILE_BYTES as usize
+    }
+
     fn run(&mut self, input: &[u8], features: &mut Features) -> Result<(), String> {
         let (text, env) = split_env(input);
         std::fs::write(&self.file, text).map_err(|e| format!("scratch file: {e}"))?;
-        load(&self.file, env, features)
+        load(&self.file, env, features).map(|_| ())
     }
 
     /// The `config` crate holds the defaults, the file and every layer as trees of owned
-    /// strings: a constant for the defaults plus a multiple of the text.
+    /// values: about 330 kB for the defaults plus up to 112 bytes per byte of text measured
+    /// (an array of 1 MiB of `1,`: 117 MB, before its length is refused).
     fn alloc_bound(&self, len: usize) -> usize {
         CONFIG_ALLOC_BASE + CONFIG_ALLOC_PER_BYTE * len
     }
@@ -268,7 +327,7 @@ impl Target for ConfigEnv {
 /// Constant part of the configuration's allocation bound, bytes.
 pub const CONFIG_ALLOC_BASE: usize = 1 << 20;
 /// Bytes allocated at most per byte of configuration text.
-pub const CONFIG_ALLOC_PER_BYTE: usize = 64;
+pub const CONFIG_ALLOC_PER_BYTE: usize = 128;
 
 /// The calibration file (`calibration.file`, written by `pipebot calibrate`), layered over the
 /// shipped configuration.
@@ -277,6 +336,8 @@ pub struct Calibration {
     config: PathBuf,
     calibration: PathBuf,
     keys: Vec<Vec<u8>>,
+    /// The shipped configuration without a calibration file, as TOML values.
+    base: toml::Value,
 }
 
 impl Calibration {
@@ -286,12 +347,17 @@ impl Calibration {
         let config = dir.join("pipebot.toml");
         std::fs::write(&config, DEPLOY_CONFIG).expect("the scratch config can be written");
         let calibration = dir.join("calibration.toml");
+        let _ = std::fs::remove_file(&calibration);
+        let base = Config::load_with_env(Some(&config), Vec::new())
+            .map(|l| toml::Value::try_from(&l.config).expect("the configuration serializes"))
+            .expect("the shipped configuration loads");
         let mut keys = toml_keys(&[DEPLOY_CONFIG]);
         keys.extend(config_keys().into_iter().map(String::into_bytes));
         Self {
             config,
             calibration,
             keys,
+            base,
         }
     }
 }
@@ -351,9 +417,30 @@ impl Target for Calibration {
         true
     }
 
+    /// The loader reads files of up to [`MAX_CONFIG_FILE_BYTES`].
+    fn grow_to(&self) -> usize {
+        MAX_CONFIG_FILE_BYTES as usize
+    }
+
     fn run(&mut self, input: &[u8], features: &mut Features) -> Result<(), String> {
         std::fs::write(&self.calibration, input).map_err(|e| format!("scratch file: {e}"))?;
-        load(&self.config, Vec::new(), features)
+        let Some(config) = load(&self.config, Vec::new(), features)? else {
+            return Ok(());
+        };
+        // Issue 18: the calibration file may set calibration keys only.
+        let value = toml::Value::try_from(&config).map_err(|e| format!("no TOML: {e}"))?;
+        let mut changed = Vec::new();
+        differing(&self.base, &value, &mut String::new(), &mut changed);
+        match changed.iter().find(|k| {
+            !CALIBRATION_KEYS
+                .iter()
+                .any(|c| k.as_str() == *c || k.starts_with(&format!("{c}[")))
+        }) {
+            Some(k) => Err(format!(
+                "the calibration file changed {k}, not a calibration key"
+            )),
+            None => Ok(()),
+        }
     }
 
     /// As the configuration's: the calibration file is one more layer of the same kind.

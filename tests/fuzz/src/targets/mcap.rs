@@ -15,6 +15,7 @@ use pipebot_msgs::{BusMessage, Topic, topics};
 
 use crate::engine::{Features, Target};
 use crate::mutate::{INTERESTING_INTS, Rng, interesting_float};
+use crate::targets::config::MAX_ERROR_BYTES;
 
 fn channel<T: BusMessage>(w: &mut mcap::Writer<Cursor<Vec<u8>>>, topic: Topic<T>) -> u16 {
     let schema = serde_json::to_vec(&pipebot_recorder::json_schema::<T>()).unwrap_or_default();
@@ -248,11 +249,30 @@ pub fn mutate_mcap(rng: &mut Rng, data: &mut Vec<u8>) -> bool {
     true
 }
 
+/// `file` with `record` (opcode, then body) inserted after its header record.
+fn with_record_after_header(file: &[u8], opcode: u8, len: u64, body: &[u8]) -> Vec<u8> {
+    let header_len = file.get(9..17).map_or(0, |b| {
+        u64::from_le_bytes(b.try_into().unwrap_or([0; 8])) as usize
+    });
+    let at = (8 + 9 + header_len).min(file.len());
+    let mut out = file[..at].to_vec();
+    out.push(opcode);
+    out.extend_from_slice(&len.to_le_bytes());
+    out.extend_from_slice(body);
+    out.extend_from_slice(&file[at..]);
+    out
+}
+
 fn mcap_seeds() -> Vec<Vec<u8>> {
     let full = sample_recording(true, true);
     let mut cut = full.clone();
     cut.truncate(full.len() * 2 / 3);
+    let plain = sample_recording(false, false);
     vec![
+        // Issue 18's crafted files: an attachment (0x09) shorter than its CRC, and a record
+        // length of 2^64 - 8 (which overflowed mcap 0.26's linear reader).
+        with_record_after_header(&plain, 0x09, 2, &[0, 0]),
+        with_record_after_header(&plain, 0x05, u64::MAX - 7, &[0; 16]),
         full,
         sample_recording(false, true),
         sample_recording(true, false),
@@ -265,6 +285,9 @@ fn mcap_seeds() -> Vec<Vec<u8>> {
 fn check_line(what: &str, text: &str) -> Result<(), String> {
     if text.trim().is_empty() || text.contains('\n') {
         return Err(format!("{what} that is not one line: {text:?}"));
+    }
+    if text.len() > MAX_ERROR_BYTES {
+        return Err(format!("{what} of {} bytes", text.len()));
     }
     Ok(())
 }
@@ -288,6 +311,11 @@ impl Target for Plot {
 
     fn mutate(&self, rng: &mut Rng, data: &mut Vec<u8>, _dict: &[Vec<u8>]) -> bool {
         mutate_mcap(rng, data)
+    }
+
+    /// Recordings are large: 1 MiB (records repeated).
+    fn grow_to(&self) -> usize {
+        1 << 20
     }
 
     fn run(&mut self, input: &[u8], features: &mut Features) -> Result<(), String> {
@@ -342,6 +370,11 @@ impl Target for Replay {
 
     fn mutate(&self, rng: &mut Rng, data: &mut Vec<u8>, _dict: &[Vec<u8>]) -> bool {
         mutate_mcap(rng, data)
+    }
+
+    /// Recordings are large: 1 MiB (records repeated).
+    fn grow_to(&self) -> usize {
+        1 << 20
     }
 
     fn run(&mut self, input: &[u8], features: &mut Features) -> Result<(), String> {

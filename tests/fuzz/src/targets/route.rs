@@ -2,10 +2,11 @@
 //! once the file is read within its limits), then the writer and the geometry helpers on
 //! every map it accepts.
 
-use pipebot_route::{RANGEFINDER_MAX_RANGE_M, RouteMap};
+use pipebot_route::{MAX_ROUTE_BYTES, MAX_SEGMENTS, RANGEFINDER_MAX_RANGE_M, RouteMap};
 
 use crate::engine::{Features, Target};
 use crate::mutate::{Rng, toml_aware, toml_keys};
+use crate::targets::config::MAX_ERROR_BYTES;
 
 /// The shipped route maps.
 pub const DEPLOY_ROUTES: [&str; 3] = [
@@ -112,6 +113,13 @@ impl Target for Route {
             seeds.push(format!("{}{f}", DEPLOY_ROUTES[2]).into_bytes());
         }
         seeds.push(Vec::new());
+        // One segment over the limit, counted before any segment is validated.
+        let mut many = String::from("version = 1\nname = \"many\"\ndiameter_m = 0.3\n");
+        for _ in 0..=MAX_SEGMENTS {
+            many.push_str("[[segment]]\nkind = \"straight\"\nlength_m = 1\n");
+        }
+        many.push_str("[end]\n");
+        seeds.push(many.into_bytes());
         seeds
     }
 
@@ -126,6 +134,11 @@ impl Target for Route {
         true
     }
 
+    /// `RouteMap::load` hands the parser files of up to [`MAX_ROUTE_BYTES`].
+    fn grow_to(&self) -> usize {
+        MAX_ROUTE_BYTES as usize
+    }
+
     fn run(&mut self, input: &[u8], features: &mut Features) -> Result<(), String> {
         let text = String::from_utf8_lossy(input);
         match RouteMap::from_toml_str(&text, "fuzz.toml") {
@@ -138,13 +151,20 @@ impl Target for Route {
                 if line.contains('\n') || line.trim().is_empty() {
                     return Err(format!("a route error that is not one line: {line:?}"));
                 }
+                if line.len() > MAX_ERROR_BYTES {
+                    return Err(format!(
+                        "a route error of {} bytes: {}…",
+                        line.len(),
+                        line.chars().take(160).collect::<String>()
+                    ));
+                }
                 Ok(())
             }
         }
     }
 
-    /// The TOML document tree and the segments, each a small multiple of the text, plus the
-    /// parser's fixed tables.
+    /// The TOML document tree and the segments: up to 93 bytes per byte of text measured
+    /// (`x = [1, 1, …]` of 1 MiB: 98 MB; a map of 1 MiB: 75 MB), plus the fixed tables.
     fn alloc_bound(&self, len: usize) -> usize {
         ROUTE_ALLOC_BASE + ROUTE_ALLOC_PER_BYTE * len
     }
@@ -153,4 +173,4 @@ impl Target for Route {
 /// Constant part of the route map's allocation bound, bytes.
 pub const ROUTE_ALLOC_BASE: usize = 1 << 20;
 /// Bytes allocated at most per byte of route-map text.
-pub const ROUTE_ALLOC_PER_BYTE: usize = 64;
+pub const ROUTE_ALLOC_PER_BYTE: usize = 128;

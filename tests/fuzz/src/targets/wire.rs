@@ -209,6 +209,11 @@ impl Target for Wire {
         4096
     }
 
+    /// A stream has no end: 64 KiB in one push (a frame is at most 39 bytes).
+    fn grow_to(&self) -> usize {
+        64 << 10
+    }
+
     fn mutate(&self, rng: &mut Rng, data: &mut Vec<u8>, _dict: &[Vec<u8>]) -> bool {
         // Frames are the runs between delimiters.
         let mut frames: Vec<(usize, usize)> = Vec::new();
