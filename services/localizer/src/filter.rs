@@ -424,7 +424,11 @@ impl ParticleFilter {
             return;
         }
         self.predict_finite(delta_odometry_m, stamp_ns);
-        self.guard_state();
+        // The move clamps every particle onto the route and leaves the weights alone: only
+        // the speed can come out non-finite here (the full check is the range update's).
+        if !self.speed_m_s.is_finite() {
+            self.reinitialise();
+        }
     }
 
     fn predict_finite(&mut self, delta_odometry_m: f64, stamp_ns: u64) {
@@ -535,20 +539,27 @@ impl ParticleFilter {
         self.guard_state();
     }
 
-    /// Keeps NaN and infinity out of the state: when the particles, their weights or the speed
-    /// are not all finite (nothing in the inputs can do it, they are checked; settings far out
-    /// of range or a defect could), the filter is counted and re-initialised: the particles
-    /// spread uniformly over the whole route with fresh errors, uniform weights, the speed
-    /// and the kidnap count cleared, the state `Lost` (the navigator stops the mission; the
-    /// filter converges again from the next readings). One pass over the particles, as the
-    /// estimate costs.
+    /// Keeps NaN and infinity out of the state after a range update: when the particles, their
+    /// weights or the speed are not all finite (nothing in the inputs can do it, they are
+    /// checked; settings far out of range or a defect could), the filter is re-initialised
+    /// ([`Self::reinitialise`]). One pass over the particles, as the estimate costs, at the
+    /// range rate (16 Hz), beside the update's own passes.
     fn guard_state(&mut self) {
         let (mean, std) = self.mean_std();
         let weights = self.w.iter().sum::<f64>();
-        if mean.is_finite() && std.is_finite() && weights.is_finite() && self.speed_m_s.is_finite()
+        if !(mean.is_finite()
+            && std.is_finite()
+            && weights.is_finite()
+            && self.speed_m_s.is_finite())
         {
-            return;
+            self.reinitialise();
         }
+    }
+
+    /// Counted; the particles spread uniformly over the whole route with fresh errors, uniform
+    /// weights, the speed and the kidnap count cleared, the state `Lost` (the navigator stops
+    /// the mission; the filter converges again from the next readings).
+    fn reinitialise(&mut self) {
         self.stats.non_finite_resets += 1;
         for i in 0..self.n {
             let s = self.rng.unit() * self.s_max;

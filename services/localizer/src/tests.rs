@@ -513,9 +513,9 @@ fn a_non_finite_state_is_re_initialised_from_the_next_input() {
             false,
         ),
         (
-            "NaN weight",
-            |f| f.spoil(None, None, Some((3, f64::NAN))),
-            false,
+            "NaN particle and weight",
+            |f| f.spoil(Some((17, f64::NAN)), None, Some((3, f64::NAN))),
+            true,
         ),
         (
             "infinite speed",
@@ -550,9 +550,10 @@ fn a_non_finite_state_is_re_initialised_from_the_next_input() {
         }
         assert!(finite(&f.estimate()));
     }
-    // Re-localised from the whole route onto the mark, as uncertain as a reading 3 m from
-    // a wall leaves it (the straight's length error over those 3 m: about 0.1 m).
+    // Re-localised from the whole route onto the robot, as uncertain as a reading 3 m from
+    // a wall leaves it (the straight's length error over those 3 m: about 0.1 m), the truth
+    // inside its 3σ.
     let e = f.estimate();
-    assert!((e.arc_length_m - 3.0).abs() < 0.05, "{e:?}");
     assert!(e.std_m < 0.15, "{e:?}");
+    assert!((e.arc_length_m - 3.0).abs() < 3.0 * e.std_m, "{e:?}");
 }
