@@ -2,6 +2,7 @@
 #![forbid(unsafe_code)]
 
 mod beam;
+pub mod epanet;
 mod error;
 mod geometry;
 mod load;

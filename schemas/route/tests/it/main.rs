@@ -1,6 +1,7 @@
 //! Integration tests of the route-map format: examples, errors, geometry, robustness.
 
 mod bounds;
+mod epanet;
 mod errors;
 mod examples;
 mod fuzz;
