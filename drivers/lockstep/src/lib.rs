@@ -13,8 +13,10 @@
 //! plant's ([`pipebot_plant::PhysicalPlant`]). Time is simulated (deterministic, as fast as
 //! the host goes): tests judge rates and settling from the simulated clock.
 
+pub mod campaign;
 pub mod guard;
 pub mod mission;
+pub mod worlds;
 
 pub use guard::{Guard, SafetyEvent};
 pub use mission::{
