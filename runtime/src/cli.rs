@@ -106,6 +106,9 @@ pub enum Command {
     /// Print the controller's gains and how they were designed, or simulate its step response.
     #[command(subcommand)]
     Tune(TuneCommand),
+    /// Make route maps from other sources: `route import-epanet NET.inp --from A --to B`.
+    #[command(subcommand)]
+    Route(crate::route_cmd::RouteCommand),
     /// Load and validate a configuration and print the effective result.
     CheckConfig {
         /// The file to check (default: as for --config).
@@ -498,6 +501,7 @@ pub fn main() -> ExitCode {
             };
             tune(&loaded, cmd)
         }
+        Command::Route(ref cmd) => crate::route_cmd::main(cli.config.as_deref(), cmd),
         Command::Mission(ref args) => crate::mission::main(cli.config.as_deref(), args),
         Command::Record(ref args) => crate::record::main(cli.config.as_deref(), args),
         Command::Replay(ref args) => crate::replay::main(cli.config.as_deref(), args),

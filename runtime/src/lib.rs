@@ -28,6 +28,7 @@ pub mod output;
 pub mod plot;
 pub mod record;
 pub mod replay;
+pub mod route_cmd;
 pub mod rt;
 pub mod schema;
 pub mod sdwatchdog;

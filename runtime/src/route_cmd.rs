@@ -1,0 +1,135 @@
+//! `pipebot route …`: route maps from other sources (today: a utility's EPANET model).
+
+use std::path::PathBuf;
+use std::process::ExitCode;
+
+use clap::{Args, Subcommand};
+use pipebot_route::epanet::{self, ImportOptions};
+
+use crate::{EXIT_FAILURE, EXIT_USAGE};
+
+/// `pipebot route …`.
+#[derive(Debug, Subcommand)]
+pub enum RouteCommand {
+    /// Write the route map from node A to node B of an EPANET network model (.inp): the
+    /// shortest path by length through pipes the robot fits, with straights, bends and tees
+    /// from the model's lengths, elevations and plan geometry.
+    ImportEpanet(ImportEpanetArgs),
+}
+
+/// `pipebot route import-epanet NET.inp --from NODE --to NODE`.
+#[derive(Debug, Args)]
+pub struct ImportEpanetArgs {
+    /// The EPANET input file (at most 16 MiB).
+    pub inp: PathBuf,
+    /// Node ID of the insertion point A.
+    #[arg(long, value_name = "NODE")]
+    pub from: String,
+    /// Node ID of the extraction point B.
+    #[arg(long, value_name = "NODE")]
+    pub to: String,
+    /// Where to write the route map (default: standard output).
+    #[arg(long, short, value_name = "ROUTE.toml")]
+    pub output: Option<PathBuf>,
+    /// Flows per pipe, CSV `pipe_id,flow` in the model's flow units (+ from node 1 to node 2,
+    /// as EPANET reports them); pipes not listed get 0 m/s.
+    #[arg(long, value_name = "FILE")]
+    pub flows: Option<PathBuf>,
+    /// Bend centreline radius, pipe diameters (the model has none); never below what the
+    /// robot passes.
+    #[arg(long, default_value_t = epanet::DEFAULT_BEND_RADIUS_D, value_name = "D")]
+    pub bend_radius_d: f64,
+    /// Deflections (plan and slope) smaller than this are pipe joints, not bends, degrees.
+    #[arg(long, default_value_t = epanet::DEFAULT_MIN_BEND_DEG, value_name = "DEG")]
+    pub min_bend_deg: f64,
+    /// The route's name (default: the model's title and the two nodes).
+    #[arg(long, value_name = "TEXT")]
+    pub name: Option<String>,
+    /// An end cap this far beyond B, m (default: the pipe goes on beyond B).
+    #[arg(long, value_name = "M")]
+    pub end_cap_m: Option<f64>,
+}
+
+/// Runs `pipebot route …`: 0 when written, 2 for bad input or a path the robot cannot travel.
+pub fn main(config: Option<&std::path::Path>, cmd: &RouteCommand) -> ExitCode {
+    match cmd {
+        RouteCommand::ImportEpanet(args) => import(config, args),
+    }
+}
+
+fn import(config: Option<&std::path::Path>, args: &ImportEpanetArgs) -> ExitCode {
+    let file = pipebot_config::find_config_file(config);
+    let loaded = match pipebot_config::Config::load(file.as_deref()) {
+        Ok(l) => l,
+        Err(e) => {
+            eprintln!("pipebot: {e}");
+            return ExitCode::from(EXIT_USAGE);
+        }
+    };
+    if let Some(c) = args.end_cap_m
+        && !(0.0..=pipebot_route::MAX_CAP_AFTER_M).contains(&c)
+    {
+        eprintln!(
+            "pipebot: --end-cap-m {c}: expected 0 to {} m",
+            pipebot_route::MAX_CAP_AFTER_M
+        );
+        return ExitCode::from(EXIT_USAGE);
+    }
+    let robot = &loaded.config.robot;
+    let min_radius = |d: f64| pipebot_navigator::min_bend_radius_m(robot, d);
+    let mut opts = ImportOptions::new(&args.from, &args.to);
+    opts.min_diameter_m = robot.min_pipe_diameter_m;
+    opts.max_diameter_m = robot.max_pipe_diameter_m;
+    opts.bend_radius_d = args.bend_radius_d;
+    opts.min_bend_radius_m = Some(&min_radius);
+    opts.min_bend_deg = args.min_bend_deg;
+    opts.name = args.name.clone();
+    opts.end_cap_m = args.end_cap_m;
+    if let Some(path) = &args.flows {
+        match epanet::read_bounded(path) {
+            Ok(text) => opts.flows = Some((path.display().to_string(), text)),
+            Err(e) => {
+                eprintln!("pipebot: --flows: {e}");
+                return ExitCode::from(EXIT_USAGE);
+            }
+        }
+    }
+    let imported = match epanet::import_epanet_file(&args.inp, &opts) {
+        Ok(i) => i,
+        Err(e) => {
+            eprintln!("pipebot: route import-epanet: {e}");
+            return ExitCode::from(EXIT_USAGE);
+        }
+    };
+    // The navigator's own check, as `mission start` will make it.
+    if let Err(e) = pipebot_navigator::check_route(robot, &imported.map) {
+        eprintln!("pipebot: route import-epanet: the robot cannot travel this route: {e}");
+        return ExitCode::from(EXIT_USAGE);
+    }
+    for w in &imported.warnings {
+        eprintln!("pipebot: warning: {w}");
+    }
+    eprintln!(
+        "pipebot: route from node {} to node {}: {} links, {:.2} m of pipe, {} configurations, \
+         {:.2} m along the centreline",
+        args.from,
+        args.to,
+        imported.pipes.len(),
+        imported.pipe_length_m,
+        imported.map.configuration_count(),
+        imported.map.total_length_m()
+    );
+    match &args.output {
+        Some(path) => match std::fs::write(path, &imported.toml) {
+            Ok(()) => ExitCode::SUCCESS,
+            Err(e) => {
+                eprintln!("pipebot: cannot write {}: {e}", path.display());
+                ExitCode::from(EXIT_FAILURE)
+            }
+        },
+        None => {
+            let printed = crate::output::text(&imported.toml);
+            crate::output::exit_code(printed, ExitCode::SUCCESS)
+        }
+    }
+}
