@@ -16,7 +16,8 @@
 //!   (warn, pause, safe stop): dead component (heartbeats), serial link down or the MCU silent,
 //!   MCU reset, frozen/saturated/silent IMU, rangefinder silent where the map expects an echo,
 //!   encoder dropout, attitude beyond limits, battery range below the way out plus margin
-//!   ([`battery`]).
+//!   ([`battery`]), a failed estimator (an attitude or pose with a non-finite number, or an
+//!   attitude that stays invalid while the IMU streams: acted on as a failed IMU).
 //!
 //! [`Watchdog`] is pure logic over the samples' own stamps (lockstep-testable);
 //! [`WatchdogService`] is its bus side.
