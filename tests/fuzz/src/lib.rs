@@ -27,17 +27,22 @@ pub const CI_INPUTS: u64 = 100_000;
 /// for the defaults as one TOML source instead of 2.8 ms).
 pub const CI_CONFIG_INPUTS: [u64; 2] = [20_000, 5_000];
 
+/// Inputs of the EPANET import in CI: a network of 30 kB is parsed, searched and written as
+/// a route map in 0.6 ms (test build), 10⁵ of them would take a minute of one core.
+pub const CI_EPANET_INPUTS: u64 = 20_000;
+
 /// The CI input count of the target `name`.
 pub fn ci_inputs(name: &str) -> u64 {
     match name {
         "config-env" => CI_CONFIG_INPUTS[0],
         "calibration" => CI_CONFIG_INPUTS[1],
+        "epanet" => CI_EPANET_INPUTS,
         _ => CI_INPUTS,
     }
 }
 
 /// Every target's name, in the order the binary runs them.
-pub const TARGETS: [&str; 7] = [
+pub const TARGETS: [&str; 8] = [
     "wire",
     "config-env",
     "calibration",
@@ -45,6 +50,7 @@ pub const TARGETS: [&str; 7] = [
     "mcap-plot",
     "mcap-replay",
     "mission",
+    "epanet",
 ];
 
 /// The target named `name`.
@@ -58,6 +64,7 @@ pub fn target(name: &str) -> Option<Box<dyn engine::Target>> {
         "mcap-plot" => Box::new(mcap::Plot),
         "mcap-replay" => Box::new(mcap::Replay),
         "mission" => Box::new(mission::Mission::new()),
+        "epanet" => Box::new(epanet::Epanet),
         _ => return None,
     })
 }

@@ -1,7 +1,8 @@
 //! The CI fuzz run: 10⁵ mutated inputs per parser (2·10⁴ and 5·10³ for the configuration
-//! and calibration targets, see `CI_CONFIG_INPUTS`; `PIPEBOT_FUZZ_INPUTS` sets every count),
-//! with 0 panics, 0 inputs over 1 s, 0 allocations over the parser's bound and 0 broken
-//! invariants; the corpus must grow (the guidance finds behaviour the seeds do not show).
+//! and calibration targets, 2·10⁴ for the EPANET import, see `ci_inputs`;
+//! `PIPEBOT_FUZZ_INPUTS` sets every count), with 0 panics, 0 inputs over 1 s, 0 allocations
+//! over the parser's bound and 0 broken invariants; the corpus must grow (the guidance finds
+//! behaviour the seeds do not show).
 
 use pipebot_fuzz::engine::{Settings, run};
 use pipebot_fuzz::{ci_inputs, inputs_from_env, target};
@@ -52,4 +53,9 @@ fn mcap_replay() {
 #[test]
 fn mission() {
     fuzz("mission");
+}
+
+#[test]
+fn epanet() {
+    fuzz("epanet");
 }

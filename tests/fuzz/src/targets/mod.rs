@@ -1,6 +1,7 @@
 //! The parsers under test, one [`Target`](crate::engine::Target) each.
 
 pub mod config;
+pub mod epanet;
 pub mod mcap;
 pub mod mission;
 pub mod route;
