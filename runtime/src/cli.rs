@@ -103,6 +103,10 @@ pub enum Command {
         #[arg(long)]
         json: bool,
     },
+    /// Run many lockstep missions over generated networks and seeds, in parallel, and print
+    /// the share reaching B, every failure with its seed, the stop errors and the filter's
+    /// consistency (docs/campaigns.md); exits 0 when every mission reached B.
+    Campaign(crate::campaign::CampaignArgs),
     /// Print the controller's gains and how they were designed, or simulate its step response.
     #[command(subcommand)]
     Tune(TuneCommand),
@@ -501,6 +505,7 @@ pub fn main() -> ExitCode {
             };
             tune(&loaded, cmd)
         }
+        Command::Campaign(ref args) => crate::campaign::main(cli.config.as_deref(), args),
         Command::Route(ref cmd) => crate::route_cmd::main(cli.config.as_deref(), cmd),
         Command::Mission(ref args) => crate::mission::main(cli.config.as_deref(), args),
         Command::Record(ref args) => crate::record::main(cli.config.as_deref(), args),

@@ -13,6 +13,7 @@
 #![warn(missing_docs)]
 
 pub mod calibrate;
+pub mod campaign;
 pub mod cli;
 pub mod component;
 pub mod components;
