@@ -386,6 +386,7 @@ impl Rig {
         let s = self.node.link().stats();
         s.crc_errors
             + s.length_errors
+            + s.invalid_fields
             + s.cobs_errors
             + s.oversize_errors
             + s.version_errors

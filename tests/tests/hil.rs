@@ -403,6 +403,7 @@ fn injected_corruption_is_never_accepted_and_costs_no_intact_frame() {
 fn errors(s: &pipebot_msgs::LinkStats) -> u64 {
     s.crc_errors
         + s.length_errors
+        + s.invalid_fields
         + s.cobs_errors
         + s.oversize_errors
         + s.version_errors

@@ -504,9 +504,7 @@ impl LinkCore {
 
     /// The statistics sample for the bus, stamped `now_ns`.
     ///
-    /// `length_errors` also counts the decoder's `invalid_field` rejections (a valid CRC but an
-    /// impossible field value), which `LinkStats` has no field for; `frames_tx` counts frames
-    /// queued, `bytes_tx` bytes written.
+    /// `frames_tx` counts frames queued, `bytes_tx` bytes written.
     pub fn stats(&self, now_ns: u64) -> LinkStats {
         let d = self.decoder.stats();
         let s = &self.s;
@@ -518,7 +516,7 @@ impl LinkCore {
             },
             frames_ok: d.frames,
             crc_errors: d.crc_errors,
-            length_errors: d.length_errors + d.invalid_field,
+            length_errors: d.length_errors,
             cobs_errors: d.cobs_errors,
             oversize_errors: d.oversize_errors,
             version_errors: d.bad_version,
@@ -536,6 +534,12 @@ impl LinkCore {
             boot_counter: s.hello.map_or(0, |h| h.boot_count),
             state: s.state.into(),
             reserved: [0; 3],
+            invalid_fields: d.invalid_field,
+            seq_lost: c.seq_lost,
+            seq_late: c.seq_late,
+            seq_duplicates: c.seq_duplicates,
+            seq_discontinuities: c.seq_discontinuities,
+            mcu_tx_dropped: u64::from(c.mcu_tx_dropped),
         }
     }
 }

@@ -399,8 +399,12 @@ impl Snapshot {
         let Some(l) = &self.link else {
             return Panel::missing("link", "pipebot/link");
         };
-        let errors =
-            l.crc_errors + l.length_errors + l.cobs_errors + l.oversize_errors + l.version_errors;
+        let errors = l.crc_errors
+            + l.length_errors
+            + l.invalid_fields
+            + l.cobs_errors
+            + l.oversize_errors
+            + l.version_errors;
         Panel {
             title: "link",
             lines: vec![
@@ -428,9 +432,10 @@ impl Snapshot {
                 flagged(
                     "errors",
                     format!(
-                        "crc {}  len {}  cobs {}  size {}  ver {}",
+                        "crc {}  len {}  field {}  cobs {}  size {}  ver {}",
                         l.crc_errors,
                         l.length_errors,
+                        l.invalid_fields,
                         l.cobs_errors,
                         l.oversize_errors,
                         l.version_errors,
@@ -447,6 +452,22 @@ impl Snapshot {
                         "unknown {}  nack {}  resync {}",
                         l.unknown_types, l.nacks, l.resyncs
                     ),
+                ),
+                flagged(
+                    "lost",
+                    format!(
+                        "seq {} (MCU dropped {})  late {}  dup {}  jumps {}",
+                        l.seq_lost,
+                        l.mcu_tx_dropped,
+                        l.seq_late,
+                        l.seq_duplicates,
+                        l.seq_discontinuities
+                    ),
+                    if l.seq_lost > 0 || l.seq_discontinuities > 0 {
+                        Level::Warn
+                    } else {
+                        Level::Ok
+                    },
                 ),
                 line(
                     "clock",

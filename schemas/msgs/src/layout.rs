@@ -305,7 +305,8 @@ describe! {
     message LinkStats {
         header, frames_ok, crc_errors, length_errors, cobs_errors, oversize_errors,
         version_errors, unknown_types, resyncs, mcu_resets, reconnects, bytes_rx, bytes_tx,
-        frames_tx, nacks, clock_offset_ns, clock_drift_ppb, rtt_ns, boot_counter, state, reserved
+        frames_tx, nacks, clock_offset_ns, clock_drift_ppb, rtt_ns, boot_counter, state, reserved,
+        invalid_fields, seq_lost, seq_late, seq_duplicates, seq_discontinuities, mcu_tx_dropped
     }
     message ControllerStatus {
         header, steps, phi_err_rad, psi_err_rad, speed_m_s, speed_ref_m_s, position_error_m,

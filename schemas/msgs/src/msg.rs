@@ -620,7 +620,7 @@ bus_message! {
 
 bus_message! {
     /// Serial-link statistics and clock sync (`pipebot/link`, about 1 Hz and on state changes).
-    LinkStats, type_name = "pipebot.LinkStats.v1", version = 1, size = 168,
+    LinkStats, type_name = "pipebot.LinkStats.v2", version = 2, size = 216,
     {
         /// Sample header.
         pub header: Header,
@@ -664,6 +664,20 @@ bus_message! {
         pub state: LinkStateCode,
         /// Reserved, zero.
         pub reserved: [u8; 3],
+        /// Frames dropped for an impossible field value behind a valid CRC.
+        pub invalid_fields: u64,
+        /// MCU frames lost: sequence numbers never received (reordering within 64 allowed),
+        /// since the port opened or the MCU last reset; a frame the MCU dropped for a full
+        /// transmit buffer included.
+        pub seq_lost: u64,
+        /// Frames that arrived after a later-numbered one (within the reordering window).
+        pub seq_late: u64,
+        /// Frames received twice.
+        pub seq_duplicates: u64,
+        /// Sequence jumps too far to be losses (counted apart, not as lost frames).
+        pub seq_discontinuities: u64,
+        /// Frames the MCU itself dropped for a full transmit buffer (its `Status` count).
+        pub mcu_tx_dropped: u64,
     }
 }
 

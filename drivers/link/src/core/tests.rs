@@ -457,6 +457,18 @@ fn sequence_gaps_count_lost_frames_exactly_with_reordering() {
     );
     assert_eq!(h.core.counters().mcu_tx_dropped, 2);
     assert_eq!(h.core.counters().seq_lost, 3);
+    // The bus sample carries the same counts (`pipebot/link`, `top`'s link panel).
+    let st = h.core.stats(t(4));
+    assert_eq!(
+        (
+            st.seq_lost,
+            st.seq_late,
+            st.seq_duplicates,
+            st.seq_discontinuities,
+            st.mcu_tx_dropped
+        ),
+        (3, 3, 1, 0, 2)
+    );
     // Across the wrap: 65534, 65535, 0 and 1 arrive after a jump, 65533 late.
     let mut h2 = H::new().open(T0);
     h2.feed_msg(65_530, 1_000_000, hello(4), t(0));
