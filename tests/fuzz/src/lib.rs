@@ -42,16 +42,21 @@ pub fn ci_inputs(name: &str) -> u64 {
 }
 
 /// Every target's name, in the order the binary runs them.
-pub const TARGETS: [&str; 8] = [
+pub const TARGETS: [&str; 9] = [
     "wire",
     "config-env",
     "calibration",
     "route",
     "mcap-plot",
     "mcap-replay",
+    "plot-draw",
     "mission",
     "epanet",
 ];
+
+/// Targets run only when named (not in CI, not by default): `pipebot plot` end to end draws
+/// and encodes a PNG per input, 94 ms in a test build.
+pub const OFFLINE_ONLY: [&str; 1] = ["plot-draw"];
 
 /// The target named `name`.
 pub fn target(name: &str) -> Option<Box<dyn engine::Target>> {
@@ -63,6 +68,7 @@ pub fn target(name: &str) -> Option<Box<dyn engine::Target>> {
         "route" => Box::new(route::Route::new()),
         "mcap-plot" => Box::new(mcap::Plot),
         "mcap-replay" => Box::new(mcap::Replay),
+        "plot-draw" => Box::new(plot::PlotDraw::new()),
         "mission" => Box::new(mission::Mission::new()),
         "epanet" => Box::new(epanet::Epanet),
         _ => return None,

@@ -1,12 +1,13 @@
 //! `pipebot-fuzz [--inputs N] [--seed S] [--jobs J] [--out DIR] [TARGET…]`: the offline
-//! fuzzing run, the targets on J threads at once (default: every core). Exit 0 when no input panicked, took over 1 s, allocated over its bound or broke an
-//! invariant; 1 otherwise; 2 for a usage error.
+//! fuzzing run, the targets on J threads at once (default: every core). Exit 0 when no input
+//! panicked, took over 1 s, allocated over its bound or broke an invariant; 1 otherwise; 2 for
+//! a usage error.
 
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicU64, AtomicUsize, Ordering};
 
 use pipebot_fuzz::engine::{Settings, run};
-use pipebot_fuzz::{TARGETS, inputs_from_env, target};
+use pipebot_fuzz::{OFFLINE_ONLY, TARGETS, inputs_from_env, target};
 
 fn main() -> ExitCode {
     let mut settings = Settings::ci(inputs_from_env(10_000_000));
@@ -49,8 +50,10 @@ fn main() -> ExitCode {
             "-h" | "--help" => {
                 println!(
                     "usage: pipebot-fuzz [--inputs N] [--seed S] [--jobs J] [--out DIR] [TARGET...]\n\
-                     targets: {}\ndefault: every target, 1e7 inputs each (or $PIPEBOT_FUZZ_INPUTS)",
-                    TARGETS.join(", ")
+                     targets: {}\ndefault: every target but {}, 1e7 inputs each (or \
+                     $PIPEBOT_FUZZ_INPUTS)",
+                    TARGETS.join(", "),
+                    OFFLINE_ONLY.join(", ")
                 );
                 return ExitCode::SUCCESS;
             }
@@ -69,7 +72,11 @@ fn main() -> ExitCode {
         }
     }
     if names.is_empty() {
-        names = TARGETS.iter().map(|s| s.to_string()).collect();
+        names = TARGETS
+            .iter()
+            .filter(|t| !OFFLINE_ONLY.contains(t))
+            .map(|s| s.to_string())
+            .collect();
     }
     println!(
         "pipebot-fuzz: seed {}, {} inputs per target, {} at once",

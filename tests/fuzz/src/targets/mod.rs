@@ -4,5 +4,6 @@ pub mod config;
 pub mod epanet;
 pub mod mcap;
 pub mod mission;
+pub mod plot;
 pub mod route;
 pub mod wire;
