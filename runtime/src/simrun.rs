@@ -63,13 +63,7 @@ pub fn referee(
                 let s = vmcu.with_plant(move |p| {
                     mission::stop_summary(physical(p), m.config_index, &pose, max_range_m, t)
                 });
-                eprintln!(
-                    "stop at {}: {:+.1} mm from the mark (estimate {:+.1} mm off, σ {:.1} mm)",
-                    label(m.config_index, s.configuration),
-                    s.position_error_m * 1e3,
-                    s.estimate_error_m * 1e3,
-                    s.std_m * 1e3
-                );
+                eprintln!("{}", live_stop_line(&s));
                 stops.push(s);
             }
         }
@@ -116,8 +110,27 @@ fn physical(p: &mut dyn pipebot_vmcu::Plant) -> &mut PhysicalPlant {
         .expect("run --sim drives the physical plant")
 }
 
-fn label(index: u32, _: u32) -> String {
-    format!("CT{}", index + 1)
+/// The live line of a stop, named as the navigator names it (B at the end).
+fn live_stop_line(s: &StopSummary) -> String {
+    format!(
+        "stop at {}: {:+.1} mm from the mark (estimate {:+.1} mm off, σ {:.1} mm)",
+        s.label(),
+        s.position_error_m * 1e3,
+        s.estimate_error_m * 1e3,
+        s.std_m * 1e3
+    )
+}
+
+/// A stop's line in the summary.
+fn summary_stop_line(s: &StopSummary) -> String {
+    format!(
+        "  stop {:>3}: {:+7.1} mm from the mark, estimate {:+6.1} mm off, σ {:5.1} mm{}",
+        s.label(),
+        s.position_error_m * 1e3,
+        s.estimate_error_m * 1e3,
+        s.std_m * 1e3,
+        if s.wall_seen { ", wall in view" } else { "" }
+    )
 }
 
 /// Prints the summary for a person; a closed stdout (`run --sim | head`) ends the printing,
@@ -139,14 +152,7 @@ fn print_to_stdout(summary: &MissionSummary) -> Result<(), crate::output::Stdout
         summary.energy_wh
     )?;
     for s in &summary.stops {
-        crate::outln!(
-            "  stop {:>2}: {:+7.1} mm from the mark, estimate {:+6.1} mm off, σ {:5.1} mm{}",
-            s.configuration,
-            s.position_error_m * 1e3,
-            s.estimate_error_m * 1e3,
-            s.std_m * 1e3,
-            if s.wall_seen { ", wall in view" } else { "" }
-        )?;
+        crate::outln!("{}", summary_stop_line(s))?;
     }
     crate::outln!("  final: {}", summary.final_state)
 }
@@ -155,4 +161,44 @@ fn print_to_stdout(summary: &MissionSummary) -> Result<(), crate::output::Stdout
 pub fn write_json(summary: &MissionSummary, path: &PathBuf) -> std::io::Result<()> {
     let text = serde_json::to_string_pretty(summary).map_err(std::io::Error::other)?;
     std::fs::write(path, text + "\n")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn stop(configuration: u32, at_b: bool) -> StopSummary {
+        StopSummary {
+            configuration,
+            position_error_m: 0.0012,
+            std_m: 0.003,
+            estimate_error_m: -0.0004,
+            wall_seen: true,
+            t_s: 10.0,
+            at_b,
+        }
+    }
+
+    /// The stop at B is called B, live and in the summary; a configuration's stop CT and its
+    /// number (the route of `run --sim` has 6 configurations: B's index is 6, once "CT7").
+    #[test]
+    fn the_stop_at_b_is_called_b() {
+        let b = stop(6, true);
+        assert!(
+            live_stop_line(&b).starts_with("stop at B: +1.2 mm"),
+            "{}",
+            live_stop_line(&b)
+        );
+        assert!(
+            summary_stop_line(&b).starts_with("  stop   B: "),
+            "{}",
+            summary_stop_line(&b)
+        );
+        let ct = stop(2, false);
+        assert!(live_stop_line(&ct).starts_with("stop at CT3: "));
+        assert!(summary_stop_line(&ct).starts_with("  stop CT3: "));
+        for line in [live_stop_line(&b), summary_stop_line(&b)] {
+            assert!(!line.contains("CT7"), "{line}");
+        }
+    }
 }

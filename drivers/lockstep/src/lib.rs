@@ -101,6 +101,9 @@ pub struct ClosedLoop {
     dead_counts: [i64; 3],
     motor_model: pipebot_motor::MotorModel,
     gear_ratio: f64,
+    /// Counts the encoders had before the last [`ClosedLoop::restart_mcu`]: the motor driver
+    /// keeps its counts going across an MCU reset, so the reported counts do not jump.
+    count_offset: [i64; 3],
 }
 
 impl ClosedLoop {
@@ -172,7 +175,29 @@ impl ClosedLoop {
             dead_counts: [0; 3],
             motor_model: pipebot_motor::MotorModel::from_config(&config.motor),
             gear_ratio: config.robot.gear_ratio,
+            count_offset: [0; 3],
         }
+    }
+
+    /// The virtual MCU restarted with the robot put back at its insertion point: `plant` (a
+    /// fresh one at A) replaces the plant, as a new `pipebot sim` does for a daemon that runs
+    /// on. What the daemon's side sees of it is reproduced: the encoder counts go on from
+    /// where they were (the motor driver adds its counts across an MCU reset) with their edge
+    /// history forgotten, and the attitude filter re-aligns (the IMU stream stopped for
+    /// longer than `realign_gap_s`), its yaw starting again from 0. Everything else — the
+    /// controller, the filter's pipe frame and bias — is kept, as the daemon keeps it.
+    pub fn restart_mcu(&mut self, plant: PhysicalPlant) {
+        *self.ls.plant_mut() = plant;
+        let a = self.ls.plant().wheel_angles_rad();
+        for k in 0..3 {
+            self.count_offset[k] = self.counts[k] - (a[k] / self.rad_per_count).floor() as i64;
+            self.estimators[k].reset();
+            self.last_edge_us[k] = 0;
+        }
+        self.drive = [brake(); 3];
+        self.last_raw = None;
+        self.same_imu = 0;
+        self.filter.realign();
     }
 
     /// The plant.
@@ -399,12 +424,12 @@ impl ClosedLoop {
             self.ls.step(&self.drive);
             let a = self.ls.plant().wheel_angles_rad();
             for k in 0..3 {
-                let c = (a[k] / self.rad_per_count).floor() as i64;
+                let c = (a[k] / self.rad_per_count).floor() as i64 + self.count_offset[k];
                 if c != self.counts[k] {
                     // The last edge crossed inside this step, interpolated like a capture
                     // timer would time it.
                     let edge = if c > self.counts[k] { c } else { c + 1 };
-                    let at = edge as f64 * self.rad_per_count;
+                    let at = (edge - self.count_offset[k]) as f64 * self.rad_per_count;
                     let span = a[k] - before[k];
                     let f = if span.abs() > 1e-15 {
                         ((at - before[k]) / span).clamp(0.0, 1.0)

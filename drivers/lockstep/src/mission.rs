@@ -7,12 +7,14 @@
 //! stop distance is what the robot is asked to keep).
 
 use pipebot_config::Config;
+use pipebot_controller::{MissionStart, StartPipe};
 use pipebot_localizer::{ParticleFilter, WheelOdometry};
 use pipebot_msgs::{
     ControllerStatus, MissionState, PoseEstimate, RangeSample, RangeSensor, RangeStatus,
 };
 use pipebot_navigator::Navigator;
 use pipebot_plant::{PhysicalPlant, PhysicalPlantParams};
+use pipebot_route::RouteMap;
 use pipebot_vmcu::Plant;
 use serde::{Deserialize, Serialize};
 
@@ -33,6 +35,9 @@ pub struct MissionOptions {
     pub watchdog: bool,
     /// Faults injected during the mission (the watchdog's fault-injection tests).
     pub faults: Vec<Fault>,
+    /// An operator's abort once the controller has completed this many turns in the mission
+    /// (the robot past that many bends), as `pipebot mission abort` gives it.
+    pub abort_after_turns: Option<u32>,
 }
 
 /// A fault injected during a mission.
@@ -86,6 +91,7 @@ impl Default for MissionOptions {
             kidnap: None,
             watchdog: true,
             faults: Vec::new(),
+            abort_after_turns: None,
         }
     }
 }
@@ -130,6 +136,26 @@ pub struct StopSummary {
     pub wall_seen: bool,
     /// Simulated time of the stop, s.
     pub t_s: f64,
+    /// The stop at B (the route's end), not at a configuration.
+    #[serde(default)]
+    pub at_b: bool,
+}
+
+impl StopSummary {
+    /// The stop's name as the navigator gives it: `B` at the end, `CT3` for configuration
+    /// index 2.
+    pub fn label(&self) -> String {
+        stop_label(self.configuration, self.at_b)
+    }
+}
+
+/// A stop's name: `B` at the end, else `CT` and the configuration's number from 1.
+pub fn stop_label(config_index: u32, at_b: bool) -> String {
+    if at_b {
+        "B".to_owned()
+    } else {
+        format!("CT{}", config_index.saturating_add(1))
+    }
 }
 
 /// What a mission did.
@@ -170,19 +196,29 @@ pub struct MissionSim {
     guard: Option<Guard>,
     range_silent: bool,
     nav_steps: u64,
+    /// The world, for [`MissionSim::restart_mcu_at_a`].
+    params: PhysicalPlantParams,
+    /// What the controller and the attitude frame are re-based by, as in the daemon.
+    mission_start: MissionStart,
+    missions: u32,
+}
+
+/// The localizer the daemon builds for a mission on `route` (its route loader's `prepare`).
+fn localizer_for(route: RouteMap, config: &Config) -> ParticleFilter {
+    ParticleFilter::new(
+        route,
+        &config.localizer,
+        pipebot_plant::sensors::HCSR04_HALF_ANGLE_DEG.to_radians(),
+        config.sonar.max_range_m,
+    )
 }
 
 impl MissionSim {
     /// A mission on `params.route` (the robot's map; the plant drives `params`' true network).
     pub fn new(config: &Config, params: PhysicalPlantParams) -> Self {
         let route = params.route.clone();
-        let cl = ClosedLoop::new(config, params);
-        let localizer = ParticleFilter::new(
-            route,
-            &config.localizer,
-            pipebot_plant::sensors::HCSR04_HALF_ANGLE_DEG.to_radians(),
-            config.sonar.max_range_m,
-        );
+        let cl = ClosedLoop::new(config, params.clone());
+        let localizer = localizer_for(route, config);
         Self {
             cl,
             localizer,
@@ -198,7 +234,27 @@ impl MissionSim {
             guard: None,
             range_silent: false,
             nav_steps: 0,
+            params,
+            mission_start: MissionStart::default(),
+            missions: 0,
         }
+    }
+
+    /// The virtual MCU restarted with the robot back at A, between two missions of one
+    /// daemon ([`ClosedLoop::restart_mcu`]): the plant is a fresh one of the same world; the
+    /// robot's code — controller, attitude filter, navigator, watchdog — runs on.
+    pub fn restart_mcu_at_a(&mut self) {
+        self.cl.restart_mcu(PhysicalPlant::new(self.params.clone()));
+    }
+
+    /// Missions run so far on this simulation.
+    pub fn missions(&self) -> u32 {
+        self.missions
+    }
+
+    /// New missions the controller and the attitude frame were re-based for.
+    pub fn mission_starts(&self) -> u64 {
+        self.mission_start.starts
     }
 
     /// Navigation steps (estimate + navigator, at `localizer.rate_hz`) so far: what the
@@ -270,27 +326,32 @@ impl MissionSim {
             self.cl.align_held(3.0, 0.0, 0.0),
             "attitude filter did not align"
         );
-        let (_, _, yaw) = pipebot_attitude::euler_zyx(&self.cl.filter.orientation());
-        let incl = self
-            .cl
-            .plant()
-            .map_route()
-            .inclination_at(0.0)
-            .unwrap_or(0.0)
-            .to_radians();
-        self.cl.filter.set_pipe_frame(incl, yaw);
         let route = self.cl.plant().map_route().clone();
-        let mut cfg = self.config.mission.clone();
-        if opts.max_dwell_s > 0.0 {
-            cfg.max_dwell_s = opts.max_dwell_s;
-        }
-        self.nav = Navigator::new(&cfg, &self.config.robot);
+        let start = StartPipe::of(Some(&route));
+        // One navigator for every mission of this simulation, as the daemon has one: each
+        // start is a new mission id.
+        self.nav.set_max_dwell_s(if opts.max_dwell_s > 0.0 {
+            opts.max_dwell_s
+        } else {
+            self.config.mission.max_dwell_s
+        });
         let t0 = self.cl.time_s();
         self.mission_t0_s = t0;
         self.kidnapped = None;
+        // The daemon's route loader builds a localizer on the started route, and the
+        // navigation thread takes fresh odometry with it.
+        self.localizer = localizer_for(route.clone(), &self.config);
+        self.odometry = WheelOdometry::from_robot(&self.config.robot);
         self.nav
             .start(route, (t0 * 1e9) as u64)
             .expect("the navigator accepts the map");
+        self.missions += 1;
+        // The mission's status reaches the controller and the driver thread: a new mission
+        // re-bases both, by the code the daemon runs (the estimate is valid: aligned above).
+        if self.mission_start.on_status(&self.nav.status()) {
+            self.cl.controller.new_mission();
+            start.rebase(&mut self.cl.filter);
+        }
         self.odometry
             .delta_from_angles(self.cl.encoder_angles_rad());
         self.next_range_s = t0;
@@ -303,17 +364,24 @@ impl MissionSim {
         let dt = 1.0 / self.config.control.rate_hz;
         let nav_period_s = 1.0 / self.config.localizer.rate_hz;
         let mut next_nav_s = t0;
-        self.guard = opts.watchdog.then(|| {
+        // One watchdog for every mission, as the daemon has one (a new mission id clears what
+        // the last mission left in it).
+        if !opts.watchdog {
+            self.guard = None;
+        } else if self.guard.is_none() {
             let mut g = Guard::new(&self.config);
             g.start((t0 * 1e9) as u64);
+            self.guard = Some(g);
+        }
+        if let Some(g) = &mut self.guard {
             // The mission is under way from the first control step (the watchdog arms the
             // motors only while one is): in the daemon its status is on the bus before the
             // robot moves; here the first navigation step comes after the first control step.
             g.on_mission(&self.nav.status());
-            g
-        });
+        }
         self.range_silent = false;
         let mut faults = FaultState::new(&opts.faults);
+        let turns0 = self.cl.controller.status().frame_turns;
         for f in &opts.faults {
             if let Fault::Slick { from_m, to_m, mu } = *f {
                 self.cl.plant_mut().add_slick_patch(from_m, to_m, mu);
@@ -324,6 +392,12 @@ impl MissionSim {
             self.last_status = rec.output.status;
             let t = self.cl.time_s();
             faults.apply(self, t - t0);
+            if let Some(n) = opts.abort_after_turns
+                && self.cl.controller.status().frame_turns.wrapping_sub(turns0) >= n
+                && self.nav.abort((t * 1e9).round() as u64).is_ok()
+            {
+                // The navigator's next step holds the robot where it is and the run ends.
+            }
             if let Some(g) = &mut self.guard {
                 g.on_control(&self.cl, &rec.output.command, &rec.output.status);
             }
@@ -459,6 +533,7 @@ pub fn stop_summary(
     let s = plant.state().s_m;
     let starts = plant.true_configuration_starts_m();
     let route = plant.map_route();
+    let at_b = k >= route.configuration_count();
     let (mark_true, stop_d) = match (starts.get(k), route.configurations().nth(k)) {
         (Some(&ts), Some(c)) => {
             let d = c.action().stop_distance_m;
@@ -477,6 +552,7 @@ pub fn stop_summary(
         estimate_error_m: pose.arc_length_m - map_truth_m(plant),
         wall_seen: range.is_some_and(|r| r <= max_range_m && r < stop_d + 1.0),
         t_s,
+        at_b,
     }
 }
 

@@ -25,12 +25,12 @@ use pipebot_attitude::{MahonyConfig, MahonyFilter};
 use pipebot_bmi160::{Bmi160, Bmi160Options, Bmi160State};
 use pipebot_bus::{Bus, BusError, Publisher, Subscriber};
 use pipebot_config::Config;
-use pipebot_controller::{ControllerService, StartPipe};
+use pipebot_controller::{ControllerService, MissionStart, StartPipe};
 use pipebot_link::{LinkCtx, LinkEvent, SerialLink};
 use pipebot_motor::{MotorDriver, MotorDriverConfig, MotorState};
 use pipebot_msgs::{
-    Attitude, ControllerStatus, ImuSample, LinkState, LinkStats, MotorCommand, RangeSample,
-    SafetyState, WheelState, source, topics,
+    Attitude, ControllerStatus, ImuSample, LinkState, LinkStats, MissionStatus, MotorCommand,
+    RangeSample, SafetyState, WheelState, source, topics,
 };
 use pipebot_range::{Hcsr04, RangeSensor};
 use pipebot_wire::{Message, MessageType, Nack, Outbox};
@@ -65,6 +65,8 @@ pub struct NodeCounters {
     /// Motor commands, safety states and navigator commands refused because a process other
     /// than the daemon published them (they never reach a motor frame).
     pub refused_foreign: u64,
+    /// New missions the attitude filter's pipe frame was re-based on the start pipe for.
+    pub mission_rebases: u64,
 }
 
 /// The device drivers and their publishers: everything the link's event handler touches.
@@ -85,6 +87,12 @@ struct Devices {
     /// published once the motor frame is written (see [`McuNode::step`]).
     pending_imu: Option<ImuSample>,
     pending_attitude: Option<Attitude>,
+    /// The pipe the robot starts each mission in (the frame every mission is re-based on).
+    start: StartPipe,
+    /// A new mission started: the pipe frame is re-based on `start` at the next valid
+    /// estimate (after an MCU restart the filter re-aligns first, its yaw reset).
+    rebase_pending: bool,
+    mission: MissionStart,
 }
 
 /// Where the driver thread's time goes, for the latency benchmark
@@ -159,6 +167,9 @@ impl Devices {
                 Message::ImuBurst(b) => {
                     self.imu_rx_ns = Some(ctx.now_ns);
                     if let Some(s) = self.imu.on_imu_burst(b, frame.time_us, ctx.clock) {
+                        // Before this sample's estimate, so that it is already relative to the
+                        // start pipe.
+                        self.rebase_if_pending();
                         let mut a = self.attitude.update(&s);
                         // The count wraps like the message's 16 bits.
                         a.frame_turns = self.counters.frame_turns as u16;
@@ -247,6 +258,23 @@ impl Devices {
         self.counters.frame_turns = status.frame_turns;
     }
 
+    /// The navigator's status: a new mission's start makes the pipe frame re-based on the
+    /// start pipe at the next valid estimate.
+    fn on_mission_status(&mut self, status: &MissionStatus) {
+        if self.mission.on_status(status) {
+            self.rebase_pending = true;
+        }
+    }
+
+    /// Re-bases the pipe frame for a new mission once the estimate is valid.
+    fn rebase_if_pending(&mut self) {
+        if self.rebase_pending && self.attitude.is_valid() {
+            self.start.rebase(&mut self.attitude);
+            self.rebase_pending = false;
+            self.counters.mission_rebases += 1;
+        }
+    }
+
     /// Publishes what the wake-up held back for the motor frame's sake.
     fn publish_pending(&mut self) {
         if let Some(s) = self.pending_imu.take() {
@@ -291,6 +319,8 @@ pub struct McuNode {
     /// That controller's status, for the pipe-frame turns (`None`: it runs here).
     controller_status: Option<Subscriber<ControllerStatus>>,
     safety: Subscriber<SafetyState>,
+    /// The navigator's status: a new mission re-bases the pipe frame.
+    mission_sub: Subscriber<MissionStatus>,
     link_pub: Publisher<LinkStats>,
     outbox: Outbox,
     next_tick: Instant,
@@ -387,6 +417,13 @@ impl McuNode {
             imu_rx_ns: None,
             pending_imu: None,
             pending_attitude: None,
+            // Without a route the filter's frame is level (no inclination set).
+            start: start.unwrap_or(StartPipe {
+                diameter_m: 0.0,
+                inclination_rad: 0.0,
+            }),
+            rebase_pending: false,
+            mission: MissionStart::default(),
         };
         let now = Instant::now();
         Ok(Self {
@@ -396,6 +433,10 @@ impl McuNode {
             controller_status,
             // Only the daemon's watchdog arms the motors.
             safety: bus.subscriber(&topics::SAFETY)?.only_from_daemon(bus),
+            // Only the daemon's navigator starts a mission.
+            mission_sub: bus
+                .subscriber(&topics::MISSION_STATUS)?
+                .only_from_daemon(bus),
             link_pub: bus.publisher(&topics::LINK, source::id(source::LINK, 0))?,
             outbox: Outbox::new(),
             next_tick: now,
@@ -459,6 +500,9 @@ impl McuNode {
         }
         if let Some(Ok(Some(st))) = self.controller_status.as_mut().map(Subscriber::latest) {
             self.devices.on_controller_status(&st);
+        }
+        while let Ok(Some(st)) = self.mission_sub.receive_copy() {
+            self.devices.on_mission_status(&st);
         }
         if now >= self.next_tick {
             self.next_tick = now + TICK;
@@ -621,6 +665,67 @@ mod tests {
 
     fn left(deg: f64) -> UnitQuaternion<f64> {
         UnitQuaternion::from_axis_angle(&Vector3::z_axis(), deg.to_radians())
+    }
+
+    /// A new mission re-bases the pipe frame the last one's bends turned: on the start pipe's
+    /// inclination and the robot's own heading, once the estimate is valid (after an MCU
+    /// restart the filter re-aligns first); a mission first heard of under way is not.
+    #[test]
+    fn a_new_mission_rebases_the_pipe_frame_on_the_start_pipe() {
+        use pipebot_msgs::{MissionState, MissionStatus};
+        let dir = tempfile::tempdir().unwrap();
+        let opts = BusOptions {
+            root: Some(dir.path().join("bus")),
+            prefix: Some(format!("pbmcumission{}_", std::process::id())),
+            ..BusOptions::new("mission")
+        };
+        let bus = Bus::open(&opts).unwrap();
+        let mut node = McuNode::new(&bus, &Config::default()).unwrap();
+        let d = &mut node.devices;
+        let mission = |id: u32, state: MissionState| MissionStatus {
+            mission_id: id,
+            state: state.into(),
+            ..MissionStatus::default()
+        };
+        let mut t_ns = 0u64;
+        let mut at_rest = |d: &mut Devices, n: u32| {
+            for _ in 0..n {
+                t_ns += 5_000_000;
+                let mut s = ImuSample::default();
+                s.header.stamp_ns = t_ns;
+                s.accel_m_s2 = [0.0, 0.0, 9.806_65];
+                d.attitude.update(&s);
+                d.rebase_if_pending();
+            }
+        };
+        // Mission 1 under way when first heard of: no re-base.
+        d.on_mission_status(&mission(1, MissionState::Travelling));
+        at_rest(d, 400);
+        assert!(d.attitude.is_valid());
+        assert_eq!(d.counters.mission_rebases, 0);
+        // Its 90° bend turned the frame.
+        d.on_controller_status(&status(1, left(90.0)));
+        assert!((d.attitude.pipe_heading_rad().to_degrees() - 90.0).abs() < 1e-6);
+        // The MCU restarts (the filter re-aligns) and mission 2 starts meanwhile: the re-base
+        // waits for the estimate.
+        d.attitude.realign();
+        d.on_mission_status(&mission(2, MissionState::Starting));
+        d.rebase_if_pending();
+        assert_eq!(d.counters.mission_rebases, 0, "not on an invalid estimate");
+        at_rest(d, 400);
+        assert_eq!(d.counters.mission_rebases, 1);
+        let (_, _, yaw) = pipebot_attitude::euler_zyx(&d.attitude.orientation());
+        assert!(
+            (d.attitude.pipe_heading_rad() - yaw).abs() < 1e-9,
+            "the frame's heading is the robot's"
+        );
+        assert!(d.attitude.pipe_heading_rad().to_degrees().abs() < 1.0);
+        assert_eq!(d.attitude.pipe_inclination_rad(), 0.0);
+        // Its later statuses do not re-base again.
+        d.on_mission_status(&mission(2, MissionState::Travelling));
+        d.on_mission_status(&mission(2, MissionState::Starting));
+        at_rest(d, 10);
+        assert_eq!(d.counters.mission_rebases, 1);
     }
 
     /// The re-base by a controller in another process: once per new turn whichever status

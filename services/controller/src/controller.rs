@@ -303,6 +303,20 @@ impl Controller {
         self.frame != UnitQuaternion::identity()
     }
 
+    /// A new mission starts (the robot at rest at its insertion point A): what the last one
+    /// left is forgotten — the turn under way or half done when it ended or was aborted, the
+    /// index of the last configuration turned (the next mission's first bend may carry the
+    /// same index, and would not be turned), the turn check — and the reference frame is the
+    /// attitude estimate's own, which the owner re-bases on the start pipe
+    /// ([`StartPipe::rebase`](crate::StartPipe::rebase)). The turn count goes on: it only
+    /// pairs turns with re-bases. Allocates nothing.
+    pub fn new_mission(&mut self) {
+        self.turn = None;
+        self.last_turn_index = None;
+        self.check.stop();
+        self.frame = UnitQuaternion::identity();
+    }
+
     /// Takes `turns` as the count of pipe-frame turns so far, with the attitude estimate
     /// already in the current pipe frame: a controller restarted mid-mission joins the attitude
     /// filter that kept counting.

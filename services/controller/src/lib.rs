@@ -26,5 +26,5 @@ pub use controller::{
 pub use motor::MotorInversion;
 pub use pid::{Pid, PidGains};
 pub use schedule::GainSchedule;
-pub use service::{ControllerService, ServiceCounters, ServiceError, StartPipe};
+pub use service::{ControllerService, MissionStart, ServiceCounters, ServiceError, StartPipe};
 pub use steering::{SteeringRule, Turn, TurnCheck, TurnStatus};

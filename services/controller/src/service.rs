@@ -12,8 +12,8 @@ use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use pipebot_bus::{Bus, BusError, Publisher, Subscriber};
 use pipebot_config::Config;
 use pipebot_msgs::{
-    Attitude, ControllerStatus, ImuSample, MotorCommand, NavCommand, Phase, PhaseCode, WheelState,
-    source, topics,
+    Attitude, ControllerStatus, ImuSample, MissionState, MissionStatus, MotorCommand, NavCommand,
+    Phase, PhaseCode, WheelState, source, topics,
 };
 use pipebot_route::RouteMap;
 
@@ -62,11 +62,54 @@ impl StartPipe {
     }
 }
 
+impl StartPipe {
+    /// Re-bases the attitude filter's pipe frame on this start pipe at a mission's start: the
+    /// pipe's inclination from the map, its heading the robot's own (at A the robot stands
+    /// aligned with its pipe), so φ and ψ read the robot against the pipe it is in, whatever
+    /// the bends of an earlier mission turned the frame by and wherever a re-alignment (an
+    /// MCU restart) put the estimate's yaw. Call with the estimate valid: an alignment still
+    /// to come would reset the yaw under the new frame.
+    pub fn rebase(&self, attitude: &mut pipebot_attitude::MahonyFilter) {
+        let (_, _, yaw) = pipebot_attitude::euler_zyx(&attitude.orientation());
+        attitude.set_pipe_frame(self.inclination_rad, yaw);
+    }
+}
+
+/// Tells a new mission's start in `pipebot/mission/status`: a mission id not seen before
+/// whose state is Starting (the robot at A, not moving yet). A component that first hears of
+/// a mission already under way (restarted mid-mission) takes its id without a start: a
+/// re-base then would take the robot's heading in a bend for its pipe's.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct MissionStart {
+    last_id: Option<u32>,
+    /// New missions seen starting.
+    pub starts: u64,
+}
+
+impl MissionStart {
+    /// Takes a status; true when it starts a new mission.
+    pub fn on_status(&mut self, status: &MissionStatus) -> bool {
+        let state = status.state.get();
+        if matches!(state, Some(MissionState::Idle) | None) {
+            return false;
+        }
+        let new = self.last_id != Some(status.mission_id);
+        self.last_id = Some(status.mission_id);
+        let start = new && state == Some(MissionState::Starting);
+        if start {
+            self.starts += 1;
+        }
+        start
+    }
+}
+
 /// The controller with its bus ports.
 pub struct ControllerService {
     controller: Controller,
     nav_sub: Subscriber<NavCommand>,
     nav: NavCommand,
+    mission_sub: Subscriber<MissionStatus>,
+    mission: MissionStart,
     commands: Publisher<MotorCommand>,
     status: Publisher<ControllerStatus>,
     wheels: Option<WheelState>,
@@ -111,6 +154,11 @@ impl ControllerService {
             // Only the daemon's navigator commands motion.
             nav_sub: bus.subscriber(&topics::NAV)?.only_from_daemon(bus),
             nav,
+            // A new mission re-bases the controller: only the daemon's navigator starts one.
+            mission_sub: bus
+                .subscriber(&topics::MISSION_STATUS)?
+                .only_from_daemon(bus),
+            mission: MissionStart::default(),
             commands: bus.publisher(&topics::MOTOR_CMD, source::id(source::CONTROLLER, 0))?,
             status: bus.publisher(
                 &topics::CONTROLLER_STATUS,
@@ -156,6 +204,11 @@ impl ControllerService {
         if self.status.publish(status).is_err() {
             self.counters.publish_failures += 1;
         }
+    }
+
+    /// The new missions this controller was re-based for.
+    pub fn mission_starts(&self) -> u64 {
+        self.mission.starts
     }
 
     /// The controller.
@@ -311,6 +364,12 @@ impl ControllerService {
     pub fn poll(&mut self, now_ns: u64) {
         if let Ok(Some(nav)) = self.nav_sub.latest() {
             self.nav = nav;
+        }
+        // Every status in order: a start published between two polls is not skipped over.
+        while let Ok(Some(st)) = self.mission_sub.receive_copy() {
+            if self.mission.on_status(&st) {
+                self.controller.new_mission();
+            }
         }
         let late = self
             .last_step_ns

@@ -368,6 +368,13 @@ impl Navigator {
         Ok(())
     }
 
+    /// Caps each dwell of the missions started from now on at `max_dwell_s`, s (0: as the map
+    /// says; `[mission] max_dwell_s`): a simulation that runs several missions on one
+    /// navigator, as the daemon does, sets its cap without a new navigator.
+    pub fn set_max_dwell_s(&mut self, max_dwell_s: f64) {
+        self.cfg.max_dwell_s = max_dwell_s;
+    }
+
     /// Whether a start would be taken now: refused while a mission is under way (abort it
     /// first); a route is then still to be checked ([`check_route`]).
     pub fn can_start(&self) -> Result<(), MissionError> {

@@ -66,6 +66,8 @@ pub struct WatchdogStats {
     /// Pose estimates with a non-finite arc length, σ, speed or distance to the next
     /// configuration (not used: the last finite one is kept).
     pub non_finite_poses: u64,
+    /// New missions the per-mission state was cleared for (see [`Watchdog::on_mission`]).
+    pub new_missions: u64,
 }
 
 /// Dead nodes remembered (their ids, so a node listed dead on every scan counts once).
@@ -390,6 +392,29 @@ impl Watchdog {
         }
         if self.returning.is_some_and(|id| id != m.mission_id) {
             self.returning = None;
+        }
+        // A new mission starts at A: what the last one left behind is not this one's. The
+        // last pose is the old route's (its arc length and next fitting would judge the echo
+        // expected and the progress), a recovery under way or a freed spot belong to a place
+        // the robot no longer is, and the stuck detectors' onsets to the last motion. The
+        // sensor-health persistences and the battery stay: they are the robot's, not the
+        // mission's.
+        if m.state.get() == Some(MissionState::Starting)
+            && self
+                .mission
+                .is_none_or(|old| old.mission_id != m.mission_id)
+        {
+            self.stats.new_missions += 1;
+            self.pose = None;
+            self.recovery.cancel();
+            self.stuck_cause = None;
+            self.last_freed = None;
+            self.last_step = RecoveryStep::None;
+            self.enc_from = [None; 3];
+            self.reset_detectors();
+            if self.mode == SafetyMode::Recovering {
+                self.set(SafetyMode::Normal, SafetyReason::Operator, "new mission", 0);
+            }
         }
         self.mission = Some(*m);
     }
@@ -1117,6 +1142,76 @@ mod tests {
         t += 20 * MS;
         alive(&mut w, t);
         assert_eq!(w.step(t).mode.get(), Some(SafetyMode::Normal));
+    }
+
+    /// A new mission forgets the last one's pose: at the end of mission 1 the end cap was
+    /// 0.2 m ahead and no echo came (the rangefinder counted as silent); mission 2 starts at
+    /// A, and the same silence is not judged on mission 1's fitting.
+    #[test]
+    fn a_new_mission_does_not_judge_the_rangefinder_on_the_last_missions_pose() {
+        let mut w = armed();
+        let silent_s = w.cfg.range_silent_s;
+        let mut pose = PoseEstimate {
+            arc_length_m: 12.0,
+            distance_to_next_m: 0.2,
+            converged: 1,
+            next_kind: ConfigKind::Extraction.into(),
+            ..PoseEstimate::default()
+        };
+        pose.header.stamp_ns = MS;
+        w.on_pose(&pose);
+        let run = |w: &mut Watchdog, from: u64| -> SafetyState {
+            let mut last = None;
+            let end = from + ((silent_s + 0.5) * 1e9) as u64;
+            let mut t = from;
+            while t <= end {
+                // As `alive`, but every range report a missing echo.
+                let mut i = ImuSample::default();
+                i.header.stamp_ns = t;
+                i.accel_m_s2 = [0.0, 0.0, 9.81 + (t % 7) as f32 * 1e-3];
+                w.on_imu(&i);
+                let mut ws = WheelState::default();
+                ws.header.stamp_ns = t;
+                w.on_wheels(&ws);
+                let mut r = RangeSample {
+                    max_range_m: 4.0,
+                    status: RangeStatus::NoEcho.into(),
+                    ..RangeSample::default()
+                };
+                r.header.stamp_ns = t;
+                w.on_range(&r);
+                last = Some(w.step(t));
+                t += 50 * MS;
+            }
+            last.unwrap()
+        };
+        let s = run(&mut w, 2 * MS);
+        assert_ne!(
+            s.flags & SAFETY_FLAG_RANGE_SILENT,
+            0,
+            "mission 1: the end cap unheard"
+        );
+        let t2 = 2 * MS + ((silent_s + 1.0) * 1e9) as u64;
+        w.on_mission(&MissionStatus {
+            mission_id: 2,
+            state: MissionState::Starting.into(),
+            ..MissionStatus::default()
+        });
+        // Mission 1 was first heard of under way: mission 2 is the first start seen.
+        assert_eq!(w.stats().new_missions, 1);
+        let s = run(&mut w, t2);
+        assert_eq!(
+            s.flags & SAFETY_FLAG_RANGE_SILENT,
+            0,
+            "mission 2 at A: nothing expected"
+        );
+        // Its later statuses are the same mission.
+        w.on_mission(&MissionStatus {
+            mission_id: 2,
+            state: MissionState::Travelling.into(),
+            ..MissionStatus::default()
+        });
+        assert_eq!(w.stats().new_missions, 1);
     }
 
     #[test]
