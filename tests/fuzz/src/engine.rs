@@ -164,14 +164,14 @@ pub struct Settings {
 
 impl Settings {
     /// The CI run: `inputs` inputs, a fixed seed (reproducible), failures under
-    /// `target/fuzz-failures`, the crate's committed corpus.
+    /// `target/fuzz-failures`, the crate's committed regression inputs (`tests/fuzz/regressions`).
     pub fn ci(inputs: u64) -> Self {
         let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
         Self {
             inputs,
             seed: 18,
             out_dir: manifest.join("../../target/fuzz-failures"),
-            corpus_dir: Some(manifest.join("corpus")),
+            corpus_dir: Some(manifest.join("regressions")),
             max_corpus: 4096,
         }
     }
