@@ -112,9 +112,10 @@ fn longer_imported_routes_reach_b() {
     assert!(failed.is_empty(), "did not reach B: {failed:?}");
 }
 
-/// Net3 241 -> 249: 35 ft of pipe to a tee at node 239 whose branch the robot takes, then
-/// 430 ft. Fails today ("safe stop at 135.64 m: attitude φ -0° ψ 37°", no stop at the tee):
-/// the invisible first fitting of issue 19. Kept so that its fix shows here.
+/// Net3 241 -> 249: 445 ft of 10-in pipe to a tee at node 247 whose branch the robot takes,
+/// then 10 ft. Fails today ("safe stop at 135.64 m: attitude φ -0° ψ 37°", no stop at the
+/// tee, which is at 135.5 m): a long first straight ending in a tee whose branch is taken, the
+/// invisible first fitting of issue 19. Kept so that its fix shows here.
 #[test]
 #[ignore = "fails until issue 19's invisible first fitting is fixed"]
 fn net3_241_to_249_a_branch_as_first_fitting_reaches_b() {

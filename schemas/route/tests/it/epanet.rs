@@ -113,8 +113,9 @@ fn net3_181_to_183_names_the_tee_and_slopes_from_the_elevations() {
 
 #[test]
 fn a_branch_taken_is_left_or_right_from_the_plan() {
-    // Net3 241 -> 249: pipe 283 ... at node 239 the robot leaves the run of pipes 275/273
-    // into the branch 283; coming back it enters from that branch and turns into the run.
+    // Net3 241 -> 249: pipe 281 (10 in, 445 ft) to node 247, where the robot leaves the run
+    // (281 / 287) into the branch 285 (10 ft) to 249; coming back it enters from that branch
+    // and turns into the run.
     let tee = |a: &str, b: &str| {
         import("Net3.inp", a, b)
             .map
@@ -379,4 +380,43 @@ fn only_a_regular_file_within_the_limit_is_read() {
     f.set_len(MAX_INP_BYTES + 1).unwrap();
     let e = import_epanet_file(&big, &ImportOptions::new("A", "B")).unwrap_err();
     assert!(e.message.contains("too large"), "{e}");
+}
+
+#[test]
+fn flows_from_an_epanet_hydraulic_run_are_signed_along_the_travel() {
+    // Net3 at t = 0 from EPANET 2.2 (tests/data/epanet/Net3-flows-t0.csv, GPM): pipe 285
+    // (247 -> 249, 12 in) carries 2.6218 GPM from 247 to 249; pipe 281 (241 -> 247, 10 in)
+    // -28.5975 GPM, i.e. from 247 to 241.
+    let csv = std::fs::read_to_string(data("Net3-flows-t0.csv")).unwrap();
+    let gpm = 3.785_411_784e-3 / 60.0;
+    let area = |d_in: f64| std::f64::consts::PI * (d_in * 0.0254).powi(2) / 4.0;
+    let v285 = 2.6218 * gpm / area(12.0);
+    let v281 = -28.5975 * gpm / area(10.0);
+    for (a, b, expected) in [("249", "241", [-v285, -v281]), ("241", "249", [v281, v285])] {
+        let mut opts = ImportOptions::new(a, b);
+        opts.flows = Some(("Net3-flows-t0.csv".into(), csv.clone()));
+        let i = import_epanet_file(&data("Net3.inp"), &opts).expect("imports");
+        let flows: Vec<f64> = i
+            .map
+            .segments()
+            .iter()
+            .filter_map(|s| match &s.kind {
+                SegmentKind::Straight(st) => Some(st.flow_m_s),
+                _ => None,
+            })
+            .collect();
+        assert_eq!(flows.len(), 2);
+        // The written figure has 4 decimals.
+        for (got, want) in flows.iter().zip(expected) {
+            assert!(
+                (got - want).abs() < 1e-4,
+                "{a}->{b}: {flows:?} vs {expected:?}"
+            );
+        }
+        assert!(
+            i.warnings.is_empty(),
+            "every pipe has a flow: {:?}",
+            i.warnings
+        );
+    }
 }
