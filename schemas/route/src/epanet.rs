@@ -666,6 +666,7 @@ fn dijkstra(
     net: &Net,
     a: usize,
     b: usize,
+    through_junctions_only: bool,
     usable: impl Fn(&Link) -> bool,
 ) -> Option<(Vec<usize>, Vec<usize>)> {
     #[derive(PartialEq)]
@@ -693,6 +694,10 @@ fn dijkstra(
         }
         if u == b {
             break;
+        }
+        // The robot cannot travel through a tank or a reservoir: only start there.
+        if u != a && net.nodes[u].kind != NodeKind::Junction && through_junctions_only {
+            continue;
         }
         for &k in &net.nodes[u].links {
             let link = &net.links[k];
@@ -829,13 +834,13 @@ pub fn import_epanet_str(
 ) -> Result<Imported, EpanetError> {
     if !(opts.bend_radius_d.is_finite() && opts.bend_radius_d >= 0.5) {
         return Err(err(format!(
-            "bend radius {} D: expected at least 0.5 D",
+            "bend radius (--bend-radius-d) {} D: expected at least 0.5 D",
             opts.bend_radius_d
         )));
     }
     if !(opts.min_bend_deg.is_finite() && (0.0..=90.0).contains(&opts.min_bend_deg)) {
         return Err(err(format!(
-            "smallest bend {}°: expected 0 to 90°",
+            "smallest bend (--min-bend-deg) {}°: expected 0 to 90°",
             opts.min_bend_deg
         )));
     }
@@ -859,13 +864,27 @@ pub fn import_epanet_str(
             opts.from
         )));
     }
-    let Some((path, path_nodes)) = dijkstra(&net, a, b, |l| blocked(l, opts).is_none()) else {
+    let Some((path, path_nodes)) = dijkstra(&net, a, b, true, |l| blocked(l, opts).is_none())
+    else {
         // Say why: the first link the robot cannot pass on the shortest path over every link.
-        return Err(match dijkstra(&net, a, b, |_| true) {
-            Some((links, _)) => {
+        return Err(match dijkstra(&net, a, b, false, |_| true) {
+            Some((links, nodes)) => {
                 let why: Vec<String> = links
                     .iter()
                     .filter_map(|&k| blocked(&net.links[k], opts))
+                    .chain(nodes[1..nodes.len() - 1].iter().filter_map(|&n| {
+                        let node = &net.nodes[n];
+                        match node.kind {
+                            NodeKind::Junction => None,
+                            NodeKind::Tank => {
+                                Some(format!("tank {}: the robot cannot pass a tank", node.id))
+                            }
+                            NodeKind::Reservoir => Some(format!(
+                                "reservoir {}: the robot cannot pass a reservoir",
+                                node.id
+                            )),
+                        }
+                    }))
                     .collect();
                 let more = match why.len() {
                     0 | 1 => String::new(),

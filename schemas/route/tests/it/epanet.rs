@@ -420,3 +420,59 @@ fn flows_from_an_epanet_hydraulic_run_are_signed_along_the_travel() {
         );
     }
 }
+
+#[test]
+fn a_tank_on_the_way_is_named_and_a_tank_may_be_an_end() {
+    let net = SMALL
+        .replace(" B  100\n", "")
+        .replace("[PIPES]", "[TANKS]\n B  100  10  0  20  50  0\n[PIPES]");
+    let e = import_epanet_str(&net, "small.inp", &ImportOptions::new("A", "C"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("tank B: the robot cannot pass a tank"), "{e}");
+    import_epanet_str(&net, "small.inp", &ImportOptions::new("A", "B")).expect("to the tank");
+}
+
+#[test]
+fn mutated_networks_are_refused_or_imported_never_a_panic() {
+    // Byte edits of Net3 (digits, signs, separators, huge exponents) at seeded places: every
+    // outcome is a valid map or a one-line error.
+    let base = text("Net3.inp").into_bytes();
+    let mut x: u64 = 0x9e37_79b9_7f4a_7c15;
+    let mut next = move || {
+        x ^= x << 13;
+        x ^= x >> 7;
+        x ^= x << 17;
+        x
+    };
+    let alphabet = b"0123456789-.e;[] \t\nXE308";
+    let (mut imported, mut refused) = (0, 0);
+    for _ in 0..300 {
+        let mut t = base.clone();
+        for _ in 0..1 + next() % 4 {
+            let at = (next() as usize) % t.len();
+            match next() % 3 {
+                0 => t[at] = alphabet[(next() as usize) % alphabet.len()],
+                1 => {
+                    t.remove(at);
+                }
+                _ => t.splice(at..at, b"e308".iter().copied()).for_each(drop),
+            }
+        }
+        let t = String::from_utf8_lossy(&t);
+        match import_epanet_str(&t, "m.inp", &ImportOptions::new("163", "166")) {
+            Ok(i) => {
+                RouteMap::from_toml_str(&i.toml, "m").expect("valid");
+                imported += 1;
+            }
+            Err(e) => {
+                assert!(!e.message.contains('\n'), "{e}");
+                refused += 1;
+            }
+        }
+    }
+    assert!(
+        imported > 0 && refused > 0,
+        "{imported} imported, {refused} refused"
+    );
+}
