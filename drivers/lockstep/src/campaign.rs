@@ -146,6 +146,8 @@ pub struct MissionOutcome {
     pub length_m: f64,
     /// Configurations (bends and tees) on the route.
     pub fittings: usize,
+    /// The world's kind, for the report's breakdown ([`WorldKind`]).
+    pub kind: WorldKind,
     /// The robot stopped at B.
     pub reached_b: bool,
     /// Why not.
@@ -166,6 +168,45 @@ pub struct MissionOutcome {
     pub sum_std2_m2: f64,
 }
 
+/// What kind of world a mission ran in: the features the issue names as failing, first match
+/// wins.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum WorldKind {
+    /// A straight from A to B: no fitting at all.
+    NoFitting,
+    /// The first fitting is a tee the rangefinder cannot see, after a straight over 1 m.
+    InvisibleFirstTee,
+    /// A tee turning up or down onto a vertical riser.
+    Riser,
+    /// None of the above.
+    Other,
+}
+
+impl WorldKind {
+    fn of(f: &crate::worlds::WorldFeatures, fittings: usize) -> Self {
+        if fittings == 0 {
+            Self::NoFitting
+        } else if f.invisible_first_fitting {
+            Self::InvisibleFirstTee
+        } else if f.risers > 0 {
+            Self::Riser
+        } else {
+            Self::Other
+        }
+    }
+
+    /// Short name, as printed.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::NoFitting => "no fitting",
+            Self::InvisibleFirstTee => "invisible first tee",
+            Self::Riser => "with a riser",
+            Self::Other => "other",
+        }
+    }
+}
+
 /// The simulated-time limit of a mission on `length_m` of route with `fittings`
 /// configurations at `speed` m/s, s: three times the driving time, a minute per stop and two
 /// minutes to start (a global start's convergence, the alignment).
@@ -184,6 +225,7 @@ pub fn run_mission(seed: u64, opts: &CampaignOptions) -> MissionOutcome {
         world: world.features.summary(),
         length_m: world.route.total_length_m(),
         fittings,
+        kind: WorldKind::of(&world.features, fittings),
         reached_b: false,
         failure: Some(FailureClass::Panic),
         final_state: String::new(),
@@ -366,6 +408,8 @@ pub struct CampaignReport {
     pub reached_b: usize,
     /// Failures per class.
     pub failures_by_class: BTreeMap<FailureClass, usize>,
+    /// Missions and those reaching B, per kind of world.
+    pub by_world: BTreeMap<WorldKind, (usize, usize)>,
     /// Stop-error distributions, by speed and wall in view.
     pub stops: Vec<StopStats>,
     /// Published poses over all missions.
@@ -386,6 +430,12 @@ impl CampaignReport {
         let mut failures_by_class = BTreeMap::new();
         for f in outcomes.iter().filter_map(|o| o.failure) {
             *failures_by_class.entry(f).or_insert(0) += 1;
+        }
+        let mut by_world = BTreeMap::new();
+        for o in &outcomes {
+            let e: &mut (usize, usize) = by_world.entry(o.kind).or_default();
+            e.0 += 1;
+            e.1 += usize::from(o.reached_b);
         }
         // Speeds keyed in mm/s, so 0.1 and 0.1000001 are one bucket.
         let mut groups: BTreeMap<(i64, bool), Vec<StopSummary>> = BTreeMap::new();
@@ -409,6 +459,7 @@ impl CampaignReport {
             missions: outcomes.len(),
             reached_b: outcomes.iter().filter(|o| o.reached_b).count(),
             failures_by_class,
+            by_world,
             stops,
             poses,
             outside_3sigma: outcomes.iter().map(|o| o.outside_3sigma).sum(),
@@ -449,7 +500,10 @@ impl fmt::Display for CampaignReport {
             100.0 * self.reached_share()
         )?;
         for (class, n) in &self.failures_by_class {
-            writeln!(f, "  {:<22} {n}", class.name())?;
+            writeln!(f, "  failed: {:<27} {n}", class.name())?;
+        }
+        for (kind, (n, at_b)) in &self.by_world {
+            writeln!(f, "  world {:<29} {at_b} of {n} reached B", kind.name())?;
         }
         if self.reached_b < self.missions {
             writeln!(f, "failures (re-run one: pipebot campaign --seed N):")?;

@@ -243,6 +243,12 @@ fn check_report(r: &CampaignReport, missions: usize) {
             assert_eq!(last.configuration as usize, o.fittings, "seed {}", o.seed);
         }
     }
+    assert_eq!(
+        r.by_world.values().map(|v| v.0).sum::<usize>(),
+        missions,
+        "every mission in one kind of world"
+    );
+    assert_eq!(r.by_world.values().map(|v| v.1).sum::<usize>(), r.reached_b);
     let stops: usize = r.outcomes.iter().map(|o| o.stops.len()).sum();
     assert_eq!(r.stops.iter().map(|s| s.count).sum::<usize>(), stops);
     assert_eq!(
@@ -270,6 +276,11 @@ fn a_ci_sized_campaign_runs_classifies_and_reruns_a_seed_alone() {
     });
     eprintln!("{report}");
     check_report(&report, 6);
+    // The JSON report (`pipebot campaign --json`) carries the same figures.
+    let json = serde_json::to_value(&report).expect("the report serialises");
+    assert_eq!(json["missions"], 6);
+    assert_eq!(json["reached_b"], report.reached_b);
+    assert_eq!(json["outcomes"].as_array().map(Vec::len), Some(6));
     // Both speeds, alternating by seed.
     let speeds: BTreeSet<u64> = report
         .outcomes
