@@ -164,7 +164,7 @@ pub struct Settings {
 
 impl Settings {
     /// The CI run: `inputs` inputs, a fixed seed (reproducible), failures under
-    /// `target/fuzz-failures`, the crate's committed regression inputs (`tests/fuzz/regressions`).
+    /// `target/fuzz-failures`, the committed regression inputs of `tests/fuzz/regressions`.
     pub fn ci(inputs: u64) -> Self {
         let manifest = Path::new(env!("CARGO_MANIFEST_DIR"));
         Self {
