@@ -624,6 +624,7 @@ pub fn safety_flag_names(flags: u32) -> Vec<String> {
         (SAFETY_FLAG_NO_MISSION, "no-mission"),
         (SAFETY_FLAG_MANUAL, "manual"),
         (SAFETY_FLAG_FOREIGN_PUBLISHER, "foreign-publisher"),
+        (SAFETY_FLAG_ESTIMATE_INVALID, "estimate-invalid"),
     ];
     let mut out: Vec<String> = named
         .iter()
@@ -739,6 +740,16 @@ mod tests {
                 pipebot_msgs::SAFETY_FLAG_STALL | pipebot_msgs::SAFETY_FLAG_BATTERY | 1 << 30
             ),
             ["stall", "battery", "0x40000000"]
+        );
+        // Every bit the watchdog defines today (0 to 15) has a name: a new flag without one
+        // shows as a mask here first.
+        let all = (0..16).fold(0u32, |m, b| m | 1 << b);
+        let names = safety_flag_names(all);
+        assert_eq!(names.len(), 16, "{names:?}");
+        assert!(names.iter().all(|n| !n.starts_with("0x")), "{names:?}");
+        assert_eq!(
+            safety_flag_names(pipebot_msgs::SAFETY_FLAG_ESTIMATE_INVALID),
+            ["estimate-invalid"]
         );
     }
 
