@@ -151,3 +151,29 @@ fn check(file: &str, a: &str, b: &str, seeds: &[u64]) {
         }
     }
 }
+
+/// Any imported route to B in lockstep: `EPANET_INP=net.inp EPANET_FROM=A EPANET_TO=B cargo
+/// test -p pipebot-lockstep --test epanet -- --ignored --nocapture any_imported_route`
+/// (optional `EPANET_SEEDS=1,2,3`).
+#[test]
+#[ignore = "needs EPANET_INP, EPANET_FROM and EPANET_TO"]
+fn any_imported_route_reaches_b() {
+    let var = |k: &str| std::env::var(k).unwrap_or_else(|_| panic!("set {k}"));
+    let inp = var("EPANET_INP");
+    let seeds: Vec<u64> = std::env::var("EPANET_SEEDS")
+        .unwrap_or_else(|_| "1".into())
+        .split(',')
+        .map(|s| {
+            s.trim()
+                .parse()
+                .expect("EPANET_SEEDS: comma-separated integers")
+        })
+        .collect();
+    let inp = std::fs::canonicalize(&inp).unwrap_or_else(|e| panic!("{inp}: {e}"));
+    check(
+        inp.to_str().expect("a UTF-8 path"),
+        &var("EPANET_FROM"),
+        &var("EPANET_TO"),
+        &seeds,
+    );
+}
