@@ -63,10 +63,16 @@ impl Features {
     pub fn add_text(&mut self, tag: &str, text: &str) {
         let mut h = fnv(FNV_OFFSET, tag.as_bytes());
         let mut in_quote: Option<u8> = None;
+        let mut escaped = false;
         let mut last_digit = false;
         for &b in text.as_bytes().iter().take(96) {
             if let Some(q) = in_quote {
-                if b == q {
+                // `{:?}`-quoted text escapes its quotes: `"a\"b"` is one quoted value.
+                if escaped {
+                    escaped = false;
+                } else if b == b'\\' {
+                    escaped = true;
+                } else if b == q {
                     in_quote = None;
                     h = fnv(h, &[q]);
                 }

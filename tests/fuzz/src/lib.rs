@@ -28,8 +28,8 @@ pub const CI_INPUTS: u64 = 100_000;
 pub const CI_CONFIG_INPUTS: [u64; 2] = [20_000, 5_000];
 
 /// Inputs of the EPANET import in CI: a network of 30 kB is parsed, searched and written as
-/// a route map in 0.6 ms (test build), 10⁵ of them would take a minute of one core.
-pub const CI_EPANET_INPUTS: u64 = 20_000;
+/// a route map in 0.25 to 1.1 ms (test build): 10⁵ of them would take up to 2 minutes.
+pub const CI_EPANET_INPUTS: u64 = 10_000;
 
 /// The CI input count of the target `name`.
 pub fn ci_inputs(name: &str) -> u64 {
