@@ -375,6 +375,15 @@ fn only_a_regular_file_within_the_limit_is_read() {
     let dir = tempfile::tempdir().unwrap();
     let e = import_epanet_file(dir.path(), &ImportOptions::new("A", "B")).unwrap_err();
     assert!(e.message.contains("not a regular file"), "{e}");
+    // A FIFO with no writer: refused from its metadata, never opened (that would block).
+    let fifo = dir.path().join("net.inp");
+    let made = std::process::Command::new("mkfifo")
+        .arg(&fifo)
+        .status()
+        .unwrap();
+    assert!(made.success());
+    let e = import_epanet_file(&fifo, &ImportOptions::new("A", "B")).unwrap_err();
+    assert!(e.message.contains("not a regular file"), "{e}");
     let big = dir.path().join("big.inp");
     let f = std::fs::File::create(&big).unwrap();
     f.set_len(MAX_INP_BYTES + 1).unwrap();
