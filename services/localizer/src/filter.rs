@@ -898,10 +898,11 @@ impl ParticleFilter {
     /// the mean and the distance to its start (after the last one: the extraction point B,
     /// `next_config` = `u32::MAX`, `next_kind` = `Extraction`; at or past B: `None`, distance
     /// 0), the last update's effective sample size (before resampling) and mean likelihood
-    /// (NaN before the first range update), the converged flag (std below `converged_std_m`,
-    /// never while lost) and the state. `header.stamp_ns` is the stamp of the last input.
+    /// (NaN before the first range update), the converged flag (the particles' spread along
+    /// the map below `converged_std_m`, never while lost) and the state. `header.stamp_ns` is the stamp of the last input.
     pub fn estimate(&self) -> PoseEstimate {
-        self.estimate_with(self.mean_std())
+        let m = self.mean_std();
+        self.estimate_with(m, m.1)
     }
 
     /// The estimate as the navigator needs it: each particle's position measured back from
@@ -910,10 +911,12 @@ impl ParticleFilter {
     /// over a straight is the straight's whole length uncertainty (honest about the distance
     /// to the next configuration); at a wall in view both estimates agree with the reading.
     pub fn estimate_wall_relative(&self) -> PoseEstimate {
-        self.estimate_with(self.mean_std_wall_relative())
+        self.estimate_with(self.mean_std_wall_relative(), self.mean_std().1)
     }
 
-    fn estimate_with(&self, (mean, std): (f64, f64)) -> PoseEstimate {
+    /// The estimate of `mean` and `std`, m, from a filter whose particles spread `spread_m`
+    /// (m) along the map.
+    fn estimate_with(&self, (mean, std): (f64, f64), spread_m: f64) -> PoseEstimate {
         let total = self.route.total_length_m();
         let segment = self
             .route
@@ -931,7 +934,12 @@ impl ParticleFilter {
             None if mean < total => (u32::MAX, ConfigKind::Extraction, total - mean),
             None => (u32::MAX, ConfigKind::None, 0.0),
         };
-        let converged = std < self.cfg.converged_std_m && self.state != LocalizerState::Lost;
+        // Converged is the filter's own spread along the map (from A), not the σ reported: a
+        // wall-relative σ carries the whole straight's length error, which a robot inserted
+        // at A (a known position) has from the start without being any less sure where it is
+        // on the map. Taken from it, a normal start at A counted as unconverged and waited at
+        // the first mark for a fix that a fitting the rangefinder cannot see never gives.
+        let converged = spread_m < self.cfg.converged_std_m && self.state != LocalizerState::Lost;
         PoseEstimate {
             header: Header {
                 stamp_ns: self.last_stamp_ns,

@@ -557,3 +557,39 @@ fn a_non_finite_state_is_re_initialised_from_the_next_input() {
     assert!(e.std_m < 0.15, "{e:?}");
     assert!((e.arc_length_m - 3.0).abs() < 3.0 * e.std_m, "{e:?}");
 }
+
+/// A robot inserted at A knows where it is on the map: converged from the start, although the
+/// wall-relative σ it reports carries the first straight's whole length error (7 m × the map
+/// error), which is what the navigator needs for a stop at a fitting it cannot see. A global
+/// start (the position unknown along the straight) is not converged.
+#[test]
+fn an_insertion_start_is_converged_with_the_straights_length_error_in_its_sigma() {
+    let map = straight(7.0, false);
+    let mut f = ParticleFilter::new(map.clone(), &cfg(1000, 1), HALF, 4.0);
+    f.predict(0.0, DT_NS);
+    let c = LocalizerConfig::default().converged_std_m;
+    let e = f.estimate_wall_relative();
+    assert!(
+        e.std_m > c,
+        "the wall-relative σ {} m holds the straight's error",
+        e.std_m
+    );
+    assert_eq!(e.converged, 1, "{e:?}");
+    assert_eq!(f.estimate().converged, 1);
+    // Moving off on odometry alone it stays so: its spread grows with the distance from A
+    // (the map's length error over the travel, the slip), not by the straight's whole length.
+    for k in 1..=20u64 {
+        f.predict(0.01, DT_NS * (k + 1));
+    }
+    let e = f.estimate_wall_relative();
+    assert_eq!(e.converged, 1, "after 0.2 m of odometry: {e:?}");
+    assert!(f.estimate().std_m < 0.2 * e.std_m, "{:?}", f.estimate());
+
+    let global = LocalizerConfig {
+        init: LocalizerInit::Global,
+        ..cfg(1000, 1)
+    };
+    let mut g = ParticleFilter::new(map, &global, HALF, 4.0);
+    g.predict(0.0, DT_NS);
+    assert_eq!(g.estimate_wall_relative().converged, 0);
+}
