@@ -50,6 +50,16 @@ impl fmt::Display for EpanetError {
 
 impl std::error::Error for EpanetError {}
 
+/// `token` quoted for a message: at most 40 characters, control characters escaped, so that an
+/// error stays one short line whatever the file holds.
+fn quote(token: &str) -> String {
+    const MAX: usize = 40;
+    match token.char_indices().nth(MAX) {
+        Some((cut, _)) => format!("{:?}…", &token[..cut]),
+        None => format!("{token:?}"),
+    }
+}
+
 fn err(message: impl Into<String>) -> EpanetError {
     EpanetError {
         message: message.into(),
@@ -251,7 +261,7 @@ struct Line<'t> {
 fn parse_net(text: &str, origin: &str) -> Result<Net, EpanetError> {
     let mut sections: HashMap<String, Vec<Line<'_>>> = HashMap::new();
     let mut section = String::new();
-    let mut title = None;
+    let mut title: Option<String> = None;
     for (i, raw) in text.lines().enumerate() {
         let no = i + 1;
         let line = raw.split(';').next().unwrap_or("").trim();
@@ -261,14 +271,17 @@ fn parse_net(text: &str, origin: &str) -> Result<Net, EpanetError> {
         if line.starts_with('[') {
             let Some(name) = line.strip_prefix('[').and_then(|l| l.strip_suffix(']')) else {
                 return Err(err(format!(
-                    "{origin}:{no}: malformed section header {line:?}, expected [NAME]"
+                    "{origin}:{no}: malformed section header {}, expected [NAME]",
+                    quote(line)
                 )));
             };
             section = name.trim().to_ascii_uppercase();
             continue;
         }
         if section == "TITLE" {
-            title.get_or_insert_with(|| line.to_owned());
+            // The route's name: the title's first 80 characters, printable ones only.
+            title
+                .get_or_insert_with(|| line.chars().filter(|c| !c.is_control()).take(80).collect());
             continue;
         }
         if matches!(
@@ -308,9 +321,10 @@ fn parse_net(text: &str, origin: &str) -> Result<Net, EpanetError> {
             };
             if units(u).is_none() {
                 return Err(err(format!(
-                    "{origin}:{}: [OPTIONS]: unknown Units {u:?}, expected CFS, GPM, MGD, IMGD, \
+                    "{origin}:{}: [OPTIONS]: unknown Units {}, expected CFS, GPM, MGD, IMGD, \
                      AFD, LPS, LPM, MLD, CMH, CMD or CMS",
-                    l.no
+                    l.no,
+                    quote(u)
                 )));
             }
             unit_name = u.to_ascii_uppercase();
@@ -329,8 +343,9 @@ fn parse_net(text: &str, origin: &str) -> Result<Net, EpanetError> {
         match f.parse::<f64>() {
             Ok(v) if v.is_finite() => Ok(v),
             _ => Err(err(format!(
-                "{origin}:{}: [{sec}]: {what} {f:?} is not a finite number",
-                l.no
+                "{origin}:{}: [{sec}]: {what} {} is not a finite number",
+                l.no,
+                quote(f)
             ))),
         }
     };
@@ -344,8 +359,17 @@ fn parse_net(text: &str, origin: &str) -> Result<Net, EpanetError> {
         };
         if f.len() > MAX_ID_BYTES {
             return Err(err(format!(
-                "{origin}:{}: [{sec}]: {what} {f:?} is longer than {MAX_ID_BYTES} bytes",
-                l.no
+                "{origin}:{}: [{sec}]: {what} {} is longer than {MAX_ID_BYTES} bytes",
+                l.no,
+                quote(f)
+            )));
+        }
+        // IDs are printed in messages and route comments: no control characters.
+        if f.chars().any(char::is_control) {
+            return Err(err(format!(
+                "{origin}:{}: [{sec}]: {what} {} holds a control character",
+                l.no,
+                quote(f)
             )));
         }
         Ok((*f).to_owned())
@@ -441,9 +465,10 @@ fn parse_net(text: &str, origin: &str) -> Result<Net, EpanetError> {
                             "CV" => Status::CheckValve,
                             _ => {
                                 return Err(err(format!(
-                                    "{origin}:{}: [PIPES]: pipe {id}: status {s:?}, expected \
+                                    "{origin}:{}: [PIPES]: pipe {id}: status {}, expected \
                                      Open, Closed or CV",
-                                    l.no
+                                    l.no,
+                                    quote(s)
                                 )));
                             }
                         };
@@ -586,18 +611,21 @@ fn apply_flows(net: &mut Net, origin: &str, text: &str) -> Result<(), EpanetErro
                 continue; // a header line such as `pipe_id,flow`
             }
             return Err(err(format!(
-                "{origin}:{no}: flow {:?} is not a number",
-                fields[1]
+                "{origin}:{no}: flow {} is not a number",
+                quote(fields[1])
             )));
         };
         if !q.is_finite() {
             return Err(err(format!(
-                "{origin}:{no}: flow {:?} is not finite",
-                fields[1]
+                "{origin}:{no}: flow {} is not finite",
+                quote(fields[1])
             )));
         }
         let Some(&k) = net.link_ix.get(fields[0]) else {
-            return Err(err(format!("{origin}:{no}: unknown pipe {}", fields[0])));
+            return Err(err(format!(
+                "{origin}:{no}: unknown pipe {}",
+                quote(fields[0])
+            )));
         };
         if net.links[k]
             .flow_m3_s
@@ -851,8 +879,9 @@ pub fn import_epanet_str(
     let node = |id: &str, which: &str| {
         net.node_ix.get(id).copied().ok_or_else(|| {
             err(format!(
-                "{origin}: {which} node {id:?} is not in the network (not a junction, \
-                 reservoir or tank)"
+                "{origin}: {which} node {} is not in the network (not a junction, reservoir \
+                 or tank)",
+                quote(id)
             ))
         })
     };

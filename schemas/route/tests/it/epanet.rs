@@ -325,7 +325,29 @@ fn malformed_lines_are_named_with_file_and_line() {
     let e = import_epanet_str(SMALL, "small.inp", &opts)
         .unwrap_err()
         .to_string();
-    assert_eq!(e, "flows.csv:2: unknown pipe P9");
+    assert_eq!(e, "flows.csv:2: unknown pipe \"P9\"");
+    // A token of 10 kB is quoted by its first 40 characters, a control character escaped.
+    let bad = SMALL.replace(
+        "12  100  0  CV",
+        &format!("12  100  0  \u{1b}{}", "x".repeat(10_000)),
+    );
+    let e = import_epanet_str(&bad, "small.inp", &ImportOptions::new("A", "C"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.len() < 200 && e.contains("status \"\\u{1b}xxx"), "{e}");
+    let e = import_epanet_str(
+        SMALL,
+        "small.inp",
+        &ImportOptions::new("A", &"y".repeat(10_000)),
+    )
+    .unwrap_err()
+    .to_string();
+    assert!(e.len() < 200, "{e}");
+    let bad = SMALL.replace(" D  0    100", " D\u{7}  0    100");
+    let e = import_epanet_str(&bad, "small.inp", &ImportOptions::new("A", "C"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("holds a control character"), "{e}");
 }
 
 #[test]
