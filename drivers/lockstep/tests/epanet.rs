@@ -92,6 +92,13 @@ fn net3_163_to_166_reaches_b() {
     check("Net3.inp", "163", "166", &[1, 2, 3]);
 }
 
+/// The project's `vertical.inp`: 10 m level, 30 m at +10°, 10 m level, the slope changes
+/// imported as a bend up and a bend down (50 m): reaches B, the bends' stops within 3σ.
+#[test]
+fn vertical_bends_from_the_elevations_reach_b() {
+    check("vertical.inp", "A", "D", &[1, 2]);
+}
+
 /// Longer imported routes (140-350 m, 8-21 simulated minutes each, about 1 min of test time
 /// in all): Net3 249 -> 241 (entering a tee from its branch), Net3 207 -> 208 (a bend after
 /// 90 m), Net2 15 -> 25 (two bends, 350 m). Run with

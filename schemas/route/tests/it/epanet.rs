@@ -507,3 +507,32 @@ fn mutated_networks_are_refused_or_imported_never_a_panic() {
         "{imported} imported, {refused} refused"
     );
 }
+
+#[test]
+fn slope_changes_are_vertical_bends() {
+    // Level, then up 17.1 ft over 98.4 ft of pipe (the slope is asin(Δz / L) = 10.0°, the plan
+    // one straight line), then level: a bend up and a bend down of that angle.
+    let i = import("vertical.inp", "A", "D");
+    let segs = i.map.segments();
+    let rise = (17.1f64 / 98.4).asin().to_degrees();
+    let bends: Vec<(f64, f64)> = segs
+        .iter()
+        .filter_map(|s| match &s.kind {
+            SegmentKind::Bend(b) => Some((b.angle_deg, b.turn.roll_deg())),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(bends.len(), 2, "{}", i.toml);
+    assert!(
+        (bends[0].0 - rise).abs() < 1e-3 && bends[0].1 == 90.0,
+        "{bends:?}"
+    );
+    assert!(
+        (bends[1].0 - rise).abs() < 1e-3 && bends[1].1 == -90.0,
+        "{bends:?}"
+    );
+    let SegmentKind::Straight(mid) = &segs[2].kind else {
+        panic!("{:?}", segs[2])
+    };
+    assert!((mid.inclination_deg - rise).abs() < 1e-3);
+}
