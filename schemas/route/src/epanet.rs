@@ -32,6 +32,9 @@ pub const MAX_ID_BYTES: usize = 31;
 pub const DEFAULT_MIN_BEND_DEG: f64 = 5.0;
 /// Default bend centreline radius, pipe diameters (a long-radius elbow): the model has none.
 pub const DEFAULT_BEND_RADIUS_D: f64 = 1.5;
+/// Most links meeting at a fitting on the path: a tee has 3, a cross 4; more is no fitting
+/// (and bounds the work of finding its run).
+pub const MAX_FITTING_LINKS: usize = 16;
 /// Largest bend the importer writes, degrees: beyond it the path doubles back on itself.
 pub const MAX_IMPORTED_BEND_DEG: f64 = 170.0;
 
@@ -801,12 +804,13 @@ fn outward(net: &Net, k: usize, n: usize) -> Option<V3> {
     let link = &net.links[k];
     let here = net.nodes[n].xy?;
     let other = if link.n1 == n { link.n2 } else { link.n1 };
-    let mut pts: Vec<(f64, f64)> = link.vertices.clone();
-    if link.n1 != n {
-        pts.reverse();
-    }
-    pts.extend(net.nodes[other].xy);
-    pts.into_iter().find_map(|p| {
+    // The first point away from the node: vertices from this end, then the far node.
+    let vertices: Box<dyn Iterator<Item = &(f64, f64)>> = if link.n1 == n {
+        Box::new(link.vertices.iter())
+    } else {
+        Box::new(link.vertices.iter().rev())
+    };
+    vertices.copied().chain(net.nodes[other].xy).find_map(|p| {
         let v = [p.0 - here.0, p.1 - here.1, 0.0];
         (dot(v, v) > 0.0).then(|| unit(v))
     })
@@ -1078,6 +1082,13 @@ pub fn import_epanet_str(
         };
         let joint = p.end_node;
         let degree = joint.map_or(2, |n| net.nodes[n].links.len());
+        if let Some(n) = joint.filter(|_| degree > MAX_FITTING_LINKS) {
+            return Err(err(format!(
+                "{origin}: node {}: {degree} links meet there, more than the \
+                 {MAX_FITTING_LINKS} of any fitting the robot can pass",
+                net.nodes[n].id
+            )));
+        }
         if let Some(n) = joint.filter(|_| degree >= 3) {
             // A tee (or a cross, modelled as a tee).
             let (e, x) = (p.link, q.link);

@@ -536,3 +536,24 @@ fn slope_changes_are_vertical_bends() {
     };
     assert!((mid.inclination_deg - rise).abs() < 1e-3);
 }
+
+#[test]
+fn a_node_where_too_many_links_meet_is_refused() {
+    // B joins 20 pipes: no fitting.
+    let mut net = String::from("[JUNCTIONS]\n A 0\n B 0\n C 0\n");
+    for k in 0..18 {
+        net.push_str(&format!(" N{k} 0\n"));
+    }
+    net.push_str("[PIPES]\n P1 A B 100 12 100\n P2 B C 100 12 100\n");
+    for k in 0..18 {
+        net.push_str(&format!(" Q{k} B N{k} 100 12 100\n"));
+    }
+    net.push_str("[COORDINATES]\n A 0 0\n B 100 0\n C 200 0\n");
+    for k in 0..18 {
+        net.push_str(&format!(" N{k} 100 {}\n", k + 1));
+    }
+    let e = import_epanet_str(&net, "star.inp", &ImportOptions::new("A", "C"))
+        .unwrap_err()
+        .to_string();
+    assert!(e.contains("node B: 20 links meet there"), "{e}");
+}
