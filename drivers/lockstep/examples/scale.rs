@@ -136,15 +136,27 @@ fn lockstep(which: &str, seconds: f64) -> ExitCode {
         |_| {},
     );
     let wall = t1.elapsed().as_secs_f64();
+    // Stop errors against the truth: the coarser grid of a long route must not show here.
+    let worst = |seen: bool| {
+        summary
+            .stops
+            .iter()
+            .filter(|s| s.wall_seen == seen)
+            .map(|s| s.position_error_m.abs())
+            .fold(0.0f64, f64::max)
+            * 1e3
+    };
     let simulated = sim.cl.time_s();
     println!(
         "lockstep {which}: set-up (plant, localizer, navigator) {:.1} ms; {simulated:.1} s \
-         simulated in {wall:.2} s wall: {:.0}x real time; {:.1} m travelled, {} stops, {}; \
-         peak RSS {} kB",
+         simulated in {wall:.2} s wall: {:.0}x real time; {:.1} m travelled, {} stops (worst \
+         {:.1} mm wall in view, {:.1} mm blind), {}; peak RSS {} kB",
         t_new.as_secs_f64() * 1e3,
         simulated / wall,
         summary.distance_m,
         summary.stops.len(),
+        worst(true),
+        worst(false),
         summary.final_state,
         status_kb("VmHWM:").unwrap_or(0)
     );
