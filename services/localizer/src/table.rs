@@ -1276,6 +1276,32 @@ mod scale_tests {
     }
 
     #[test]
+    fn a_route_near_the_length_limit_keeps_every_straights_sensitivity() {
+        // 9946 m: lengthening its first straight by 1 % breaks the 10 km route limit, which
+        // made the old build skip that straight (its ℓ 0 all along its end).
+        let text = "version = 1\nname = \"limit\"\ndiameter_m = 0.3556\n[[segment]]\n\
+                    kind = \"straight\"\nlength_m = 9940.0\n[[segment]]\nkind = \"bend\"\n\
+                    angle_deg = 90\nradius_d = 1.5\nturn = \"left\"\n[[segment]]\n\
+                    kind = \"straight\"\nlength_m = 5.0\n[end]\ncap_after_m = 0.0\n";
+        let route = RouteMap::from_toml_str(text, "limit").unwrap();
+        assert!(
+            lengthened(&route, 0).is_none(),
+            "the parser refuses the lengthened map"
+        );
+        let table = RangeTable::build(&route, HALF, route.total_length_m(), &params());
+        assert!(table.len() <= MAX_ENTRIES, "{}", table.len());
+        let end = route.segments()[0].end_m;
+        let mut s = end - 3.0;
+        while s < end - 0.05 {
+            let (r, e) = table.lookup(s);
+            assert!(r > 0.0 && e.base == 0, "at {s}: {r} {e:?}");
+            assert!(e.l[0] > 0.0, "at {s}: {e:?}");
+            s += 0.25;
+        }
+        assert!(table.seen(0, 0, end - 1.0));
+    }
+
+    #[test]
     fn windows_and_levers_match_their_scans() {
         let p = params();
         for (name, route) in routes() {
