@@ -22,7 +22,7 @@ pub const MAX_FLOW_M_S: f64 = 5.0;
 pub const MAX_STRAIGHT_LENGTH_M: f64 = 10_000.0;
 /// Longest route from A to B along the centreline, m (10 km): two to five times what one
 /// battery charge covers (2–4 km at 0.15–0.3 m/s; `pipebot plan`'s worst case 5.4 km), and the
-/// localizer's range table (at most 2²⁰ points) keeps a grid of 1 cm or finer over it.
+/// localizer's range table (at most 2¹⁹ points) keeps a grid of 1.9 cm or finer over it (5 mm up to 2.6 km).
 pub const MAX_ROUTE_LENGTH_M: f64 = 10_000.0;
 /// Largest bend centreline radius, m: elbows are 1–1.5 D, pulled bends up to about 40 D
 /// (20 m in a 20 in main); a main laid in a curve by deflecting its joints (3–5° per 6 m pipe)
