@@ -167,10 +167,7 @@ impl Devices {
                 Message::ImuBurst(b) => {
                     self.imu_rx_ns = Some(ctx.now_ns);
                     if let Some(s) = self.imu.on_imu_burst(b, frame.time_us, ctx.clock) {
-                        // Before this sample's estimate, so that it is already relative to the
-                        // start pipe.
-                        self.rebase_if_pending();
-                        let mut a = self.attitude.update(&s);
+                        let mut a = self.estimate(&s);
                         // The count wraps like the message's 16 bits.
                         a.frame_turns = self.counters.frame_turns as u16;
                         if self.control.is_some() {
@@ -264,6 +261,18 @@ impl Devices {
         if self.mission.on_status(status) {
             self.rebase_pending = true;
         }
+    }
+
+    /// The attitude filter's estimate of IMU sample `s`; then a re-base pending for a new
+    /// mission is made if the estimate is valid. After the estimate, not before: the first
+    /// sample after an MCU restart is the one that finds the gap and restarts the alignment
+    /// (the yaw back to 0), and a re-base on the still-valid estimate before it took the yaw
+    /// the alignment was about to drop. The sample's own estimate is in the old frame: the
+    /// robot is at rest at A, waiting for the mission to start.
+    fn estimate(&mut self, s: &ImuSample) -> Attitude {
+        let a = self.attitude.update(s);
+        self.rebase_if_pending();
+        a
     }
 
     /// Re-bases the pipe frame for a new mission once the estimate is valid.
@@ -688,31 +697,33 @@ mod tests {
             ..MissionStatus::default()
         };
         let mut t_ns = 0u64;
-        let mut at_rest = |d: &mut Devices, n: u32| {
+        let mut at_rest = |d: &mut Devices, n: u32, gap_ns: u64| {
+            t_ns += gap_ns;
             for _ in 0..n {
                 t_ns += 5_000_000;
                 let mut s = ImuSample::default();
                 s.header.stamp_ns = t_ns;
                 s.accel_m_s2 = [0.0, 0.0, 9.806_65];
-                d.attitude.update(&s);
-                d.rebase_if_pending();
+                d.estimate(&s);
             }
         };
         // Mission 1 under way when first heard of: no re-base.
         d.on_mission_status(&mission(1, MissionState::Travelling));
-        at_rest(d, 400);
+        at_rest(d, 400, 0);
         assert!(d.attitude.is_valid());
         assert_eq!(d.counters.mission_rebases, 0);
         // Its 90° bend turned the frame.
         d.on_controller_status(&status(1, left(90.0)));
         assert!((d.attitude.pipe_heading_rad().to_degrees() - 90.0).abs() < 1e-6);
-        // The MCU restarts (the filter re-aligns) and mission 2 starts meanwhile: the re-base
-        // waits for the estimate.
-        d.attitude.realign();
+        // Mission 2 starts while the MCU is restarted: its stream resumes after a gap longer
+        // than the re-alignment's, and the first sample after it restarts the alignment (the
+        // yaw back to 0). The estimate was valid until that sample: the re-base waits for the
+        // new alignment, and is made on its yaw.
         d.on_mission_status(&mission(2, MissionState::Starting));
-        d.rebase_if_pending();
-        assert_eq!(d.counters.mission_rebases, 0, "not on an invalid estimate");
-        at_rest(d, 400);
+        at_rest(d, 1, 3_000_000_000);
+        assert!(!d.attitude.is_valid(), "re-aligning");
+        assert_eq!(d.counters.mission_rebases, 0, "not before the alignment");
+        at_rest(d, 400, 0);
         assert_eq!(d.counters.mission_rebases, 1);
         let (_, _, yaw) = pipebot_attitude::euler_zyx(&d.attitude.orientation());
         assert!(
@@ -724,7 +735,7 @@ mod tests {
         // Its later statuses do not re-base again.
         d.on_mission_status(&mission(2, MissionState::Travelling));
         d.on_mission_status(&mission(2, MissionState::Starting));
-        at_rest(d, 10);
+        at_rest(d, 10, 0);
         assert_eq!(d.counters.mission_rebases, 1);
     }
 
