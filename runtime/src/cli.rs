@@ -141,6 +141,8 @@ pub enum Command {
     Record(crate::record::RecordArgs),
     /// Publish a recording back on the bus under its own prefix (never on the live topics).
     Replay(crate::replay::ReplayArgs),
+    /// Re-simulate a recording's localizer in lockstep and compare its poses (exit 1: diverged).
+    Resim(crate::resim::ResimArgs),
     /// Live terminal view of a running daemon: topics, link, safety, controller, pose, mission.
     Top(crate::top::TopArgs),
     /// PNG plots of a recording: attitude, wheel speeds, speed, range, pose, phase.
@@ -510,6 +512,7 @@ pub fn main() -> ExitCode {
         Command::Mission(ref args) => crate::mission::main(cli.config.as_deref(), args),
         Command::Record(ref args) => crate::record::main(cli.config.as_deref(), args),
         Command::Replay(ref args) => crate::replay::main(cli.config.as_deref(), args),
+        Command::Resim(ref args) => crate::resim::main(cli.config.as_deref(), args),
         Command::Top(ref args) => crate::top::main(cli.config.as_deref(), args),
         Command::Plot(ref args) => crate::plot::main(cli.config.as_deref(), args),
         Command::Schema(ref args) => crate::schema::main(cli.config.as_deref(), args),

@@ -29,6 +29,7 @@ pub mod output;
 pub mod plot;
 pub mod record;
 pub mod replay;
+pub mod resim;
 pub mod route_cmd;
 pub mod rt;
 pub mod schema;
