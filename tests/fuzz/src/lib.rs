@@ -42,21 +42,23 @@ pub fn ci_inputs(name: &str) -> u64 {
 }
 
 /// Every target's name, in the order the binary runs them.
-pub const TARGETS: [&str; 9] = [
+pub const TARGETS: [&str; 10] = [
     "wire",
     "config-env",
     "calibration",
     "route",
     "mcap-plot",
     "mcap-replay",
+    "mcap-resim",
     "plot-draw",
     "mission",
     "epanet",
 ];
 
 /// Targets run only when named (not in CI, not by default): `pipebot plot` end to end draws
-/// and encodes a PNG per input, 94 ms in a test build.
-pub const OFFLINE_ONLY: [&str; 1] = ["plot-draw"];
+/// and encodes a PNG per input, 94 ms in a test build; `pipebot resim` reads a file per input
+/// (2.4 ms on a busy disk; its reader, `mcap_in`, is fuzzed on bytes by `mcap-replay`).
+pub const OFFLINE_ONLY: [&str; 2] = ["plot-draw", "mcap-resim"];
 
 /// The target named `name`.
 pub fn target(name: &str) -> Option<Box<dyn engine::Target>> {
@@ -68,6 +70,7 @@ pub fn target(name: &str) -> Option<Box<dyn engine::Target>> {
         "route" => Box::new(route::Route::new()),
         "mcap-plot" => Box::new(mcap::Plot),
         "mcap-replay" => Box::new(mcap::Replay),
+        "mcap-resim" => Box::new(mcap::Resim::new()),
         "plot-draw" => Box::new(plot::PlotDraw::new()),
         "mission" => Box::new(mission::Mission::new()),
         "epanet" => Box::new(epanet::Epanet),

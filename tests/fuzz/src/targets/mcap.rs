@@ -419,3 +419,99 @@ impl Target for Replay {
         MCAP_ALLOC_BASE + MCAP_ALLOC_PER_BYTE * len
     }
 }
+
+/// `pipebot resim`'s reading: `pipebot::resim::read` (the shared bounded reader on a file,
+/// the wheel, range and pose samples decoded, the inputs sorted by stamp).
+#[derive(Debug)]
+pub struct Resim {
+    file: std::path::PathBuf,
+}
+
+impl Resim {
+    /// The target, with its scratch recording in the temporary directory.
+    pub fn new() -> Self {
+        let dir = std::env::temp_dir().join(format!("pipebot-fuzz-{}-resim", std::process::id()));
+        std::fs::create_dir_all(&dir).expect("scratch directory");
+        Self {
+            file: dir.join("fuzz.mcap"),
+        }
+    }
+}
+
+impl Default for Resim {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+impl Drop for Resim {
+    fn drop(&mut self) {
+        if let Some(dir) = self.file.parent() {
+            let _ = std::fs::remove_dir_all(dir);
+        }
+    }
+}
+
+impl Target for Resim {
+    fn name(&self) -> &'static str {
+        "mcap-resim"
+    }
+
+    fn seeds(&self) -> Vec<Vec<u8>> {
+        mcap_seeds()
+    }
+
+    fn max_len(&self) -> usize {
+        256 * 1024
+    }
+
+    fn mutate(&self, rng: &mut Rng, data: &mut Vec<u8>, _dict: &[Vec<u8>]) -> bool {
+        mutate_mcap(rng, data)
+    }
+
+    fn grow_to(&self) -> usize {
+        1 << 20
+    }
+
+    fn run(&mut self, input: &[u8], features: &mut Features) -> Result<(), String> {
+        std::fs::write(&self.file, input).map_err(|e| format!("scratch file: {e}"))?;
+        match pipebot::resim::read(&self.file) {
+            Ok(rec) => {
+                features.add(
+                    "inputs",
+                    u64::from(64 - (rec.inputs.len() as u64).leading_zeros()),
+                );
+                features.add(
+                    "poses",
+                    u64::from(64 - (rec.poses.len() as u64).leading_zeros()),
+                );
+                features.add("undecodable", rec.undecodable.min(4));
+                if let Some(end) = &rec.end {
+                    let end = end.to_string();
+                    features.add_text("end", &end);
+                    check_line("a recording's end", &end)?;
+                }
+                if rec
+                    .inputs
+                    .windows(2)
+                    .any(|w| w[0].stamp_ns() > w[1].stamp_ns())
+                {
+                    return Err("resim's inputs are not in stamp order".to_owned());
+                }
+                Ok(())
+            }
+            Err(e) => {
+                let e = e.to_string();
+                let shape = e.split_once(": ").map_or(e.as_str(), |(_, r)| r);
+                features.add_text("err", shape);
+                check_line("a resim error", &e)
+            }
+        }
+    }
+
+    /// The decoded samples (a wheel or range sample is 56–136 bytes for a message of at least
+    /// 31) and each pose kept twice, decoded and as a JSON value.
+    fn alloc_bound(&self, len: usize) -> usize {
+        MCAP_ALLOC_BASE + 32 * len
+    }
+}
