@@ -39,6 +39,10 @@ const SONAR_HALF_ANGLE_DEG: f64 = 7.5;
 /// four wheel reports and about one echo per step); 400 cover two seconds of them.
 const START_SEARCH: usize = 400;
 
+/// Poses reproduced from a start that settle it as the daemon's (one second of 50 Hz
+/// poses): the search does not try earlier starts, and a divergence after them is reported.
+const SURE_START_POSES: usize = 50;
+
 /// The network of `pipebot run --sim` when none is named: the built-in default.
 const DEFAULT_NETWORK: &str = include_str!("../../deploy/routes/default.toml");
 
@@ -71,22 +75,6 @@ impl Input {
             Input::Wheels(w) => w.header.stamp_ns,
         }
     }
-
-    /// Echoes before wheel reports of the same stamp: the daemon feeds an echo before the
-    /// first wheel report stamped at or after it.
-    fn order(&self) -> u8 {
-        match self {
-            Input::Range(_) => 0,
-            Input::Wheels(_) => 1,
-        }
-    }
-
-    fn topic(&self) -> &'static str {
-        match self {
-            Input::Range(_) => topics::RANGE.name,
-            Input::Wheels(_) => topics::WHEELS.name,
-        }
-    }
 }
 
 /// What a recording holds for a re-simulation of its localizer.
@@ -94,14 +82,51 @@ impl Input {
 pub struct Recording {
     /// The configuration the daemon ran with (the `pipebot` metadata's `config`), TOML.
     pub config_toml: Option<String>,
-    /// Wheel and range reports in stamp order (echoes first on equal stamps).
-    pub inputs: Vec<Input>,
-    /// The recorded `pipebot/pose` samples, each as decoded and as its JSON, in file order.
-    pub poses: Vec<(PoseEstimate, Value)>,
-    /// Messages on a localizer topic that do not decode (a damaged or foreign file).
+    /// `pipebot/wheels` reports in stamp order.
+    pub wheels: Vec<WheelState>,
+    /// `pipebot/range` reports in publication order (`header.seq`, then file order): the
+    /// order they queue in, which is not their stamps' when a no-echo report, stamped at the
+    /// trigger, is published at the echo timeout.
+    pub echoes: Vec<RangeSample>,
+    /// The recorded `pipebot/pose` samples, each as decoded and as its recorded JSON text,
+    /// in file order.
+    pub poses: Vec<(PoseEstimate, Vec<u8>)>,
+    /// Messages on a localizer topic that do not decode, or not back to the same text (a
+    /// damaged or foreign file): not fed.
     pub undecodable: u64,
     /// How the reading ended (complete, cut short, damaged).
     pub end: Option<mcap_in::End>,
+}
+
+/// Decodes a recorded message, `fix` re-reading its `f64` fields exactly (serde_json's
+/// default float parsing may be an ulp off, and the filter would then not get the numbers
+/// the daemon had); `None` unless it serialises back to the very text recorded.
+fn decode_exact<T: serde::Serialize + serde::de::DeserializeOwned>(
+    data: &[u8],
+    fix: impl FnOnce(&mut T),
+) -> Option<T> {
+    let mut m: T = decode(data).ok()?;
+    fix(&mut m);
+    (serde_json::to_vec(&m).ok()? == data).then_some(m)
+}
+
+/// The array of `N` numbers at `"key":[…]` in `data`, each parsed exactly (Rust's correctly
+/// rounded `f64` parsing; `null` is NaN).
+fn exact_f64s<const N: usize>(data: &[u8], key: &str) -> Option<[f64; N]> {
+    let text = std::str::from_utf8(data).ok()?;
+    let at = text.find(&format!("\"{key}\":["))? + key.len() + 4;
+    let body = &text[at..at + text[at..].find(']')?];
+    let mut out = [0.0; N];
+    let mut parts = body.split(',');
+    for o in &mut out {
+        let p = parts.next()?.trim();
+        *o = if p == "null" {
+            f64::NAN
+        } else {
+            p.parse().ok()?
+        };
+    }
+    parts.next().is_none().then_some(out)
 }
 
 /// Reads `path` with the shared bounded reader.
@@ -112,7 +137,10 @@ pub fn read(path: &Path) -> Result<Recording, mcap_in::InputError> {
         Item::Channel { id, topic, .. } => {
             channels.insert(id, topic.to_owned());
         }
-        Item::Metadata { name, entries } if name == "pipebot" => {
+        Item::Metadata {
+            name: "pipebot",
+            entries,
+        } => {
             if let Some((_, v)) = entries.iter().find(|(k, _)| *k == "config") {
                 rec.config_toml = Some((*v).to_owned());
             }
@@ -125,24 +153,29 @@ pub fn read(path: &Path) -> Result<Recording, mcap_in::InputError> {
                 return;
             };
             let ok = if topic == topics::WHEELS.name {
-                decode::<WheelState>(data).map(|w| rec.inputs.push(Input::Wheels(w)))
-            } else if topic == topics::RANGE.name {
-                decode::<RangeSample>(data).map(|r| rec.inputs.push(Input::Range(r)))
-            } else if topic == topics::POSE.name {
-                decode::<PoseEstimate>(data).and_then(|p| {
-                    rec.poses.push((p, serde_json::from_slice(data)?));
-                    Ok(())
+                decode_exact::<WheelState>(data, |w| {
+                    if let Some(a) = exact_f64s(data, "angle_rad") {
+                        w.angle_rad = a;
+                    }
                 })
+                .map(|w| rec.wheels.push(w))
+            } else if topic == topics::RANGE.name {
+                decode_exact::<RangeSample>(data, |_| {}).map(|r| rec.echoes.push(r))
+            } else if topic == topics::POSE.name {
+                decode::<PoseEstimate>(data)
+                    .ok()
+                    .map(|p| rec.poses.push((p, data.to_vec())))
             } else {
-                Ok(())
+                Some(())
             };
-            if ok.is_err() {
+            if ok.is_none() {
                 rec.undecodable += 1;
             }
         }
     })?;
-    // Stable: reports of one stamp and topic keep their recorded order.
-    rec.inputs.sort_by_key(|i| (i.stamp_ns(), i.order()));
+    // Stable: reports of one stamp keep their recorded order.
+    rec.wheels.sort_by_key(|w| w.header.stamp_ns);
+    rec.echoes.sort_by_key(|r| r.header.seq);
     rec.end = Some(scan.end);
     Ok(rec)
 }
@@ -247,108 +280,224 @@ fn fresh(config: &Config, route: &RouteMap) -> (ParticleFilter, WheelOdometry) {
     )
 }
 
-/// Compares the estimate after a step with the recorded pose.
-fn compare(filter: &ParticleFilter, recorded: &Value) -> Option<(String, String, String)> {
-    let pose = filter.estimate_wall_relative();
-    let resim = serde_json::to_value(pose).unwrap_or(Value::Null);
-    first_difference("", recorded, &resim)
+/// Compares the estimate after a step with the recorded pose: the text the daemon's
+/// recorder wrote against the text of the re-simulated estimate (with the recorded
+/// publisher's `header.seq` and `header.source`), so that no float is compared through a
+/// parser; on a difference, the first field that differs.
+fn compare(filter: &ParticleFilter, recorded_text: &[u8]) -> Option<(String, String, String)> {
+    let mut pose = filter.estimate_wall_relative();
+    let recorded: Value = serde_json::from_slice(recorded_text).unwrap_or(Value::Null);
+    pose.header.seq = recorded["header"]["seq"].as_u64().unwrap_or(0);
+    pose.header.source = recorded["header"]["source"]
+        .as_u64()
+        .and_then(|s| u32::try_from(s).ok())
+        .unwrap_or(0);
+    if serde_json::to_vec(&pose).is_ok_and(|t| t == recorded_text) {
+        return None;
+    }
+    // Through the text, as the recorder wrote it: an `f32` field becomes the same number
+    // (`to_value` would widen it to an `f64` the text never holds).
+    let resim = serde_json::to_vec(&pose)
+        .and_then(|t| serde_json::from_slice(&t))
+        .unwrap_or(Value::Null);
+    Some(first_difference("", &recorded, &resim).unwrap_or_else(|| {
+        // Two texts of numbers a parser reads as one: say so rather than nothing.
+        (
+            "(text)".into(),
+            String::from_utf8_lossy(recorded_text).into_owned(),
+            serde_json::to_string(&pose).unwrap_or_default(),
+        )
+    }))
+}
+
+/// The filter and odometry of one candidate history, with where it stands in the inputs.
+#[derive(Clone)]
+struct Sim {
+    filter: ParticleFilter,
+    odometry: WheelOdometry,
+    /// The next wheel report to take.
+    wheel: usize,
+    /// The next echo to take.
+    echo: usize,
+}
+
+impl Sim {
+    /// One navigation step as `take_reports` makes it: the wheel reports `wheel..wheel_end`
+    /// and the echoes `echo..echo + echoes`, each echo before the first wheel report stamped
+    /// at or after it, the rest after the last. Whether the filter changed.
+    fn step(&mut self, rec: &Recording, wheel_end: usize, echoes: usize) -> bool {
+        let batch = &rec.echoes[self.echo..self.echo + echoes];
+        let mut next = 0;
+        let mut changed = false;
+        for w in &rec.wheels[self.wheel..wheel_end] {
+            while next < batch.len() && batch[next].header.stamp_ns <= w.header.stamp_ns {
+                changed |= feed(
+                    &mut self.filter,
+                    &mut self.odometry,
+                    &Input::Range(batch[next]),
+                );
+                next += 1;
+            }
+            changed |= feed(&mut self.filter, &mut self.odometry, &Input::Wheels(*w));
+        }
+        for e in &batch[next..] {
+            changed |= feed(&mut self.filter, &mut self.odometry, &Input::Range(*e));
+        }
+        self.wheel = wheel_end;
+        self.echo += echoes;
+        changed
+    }
+
+    /// The last inputs taken, newest last (topic, stamp ns).
+    fn recent(&self, rec: &Recording) -> Vec<(&'static str, u64)> {
+        let mut v: Vec<(&'static str, u64)> = rec.wheels[self.wheel.saturating_sub(3)..self.wheel]
+            .iter()
+            .map(|w| (topics::WHEELS.name, w.header.stamp_ns))
+            .chain(
+                rec.echoes[self.echo.saturating_sub(2)..self.echo]
+                    .iter()
+                    .map(|r| (topics::RANGE.name, r.header.stamp_ns)),
+            )
+            .collect();
+        v.sort_by_key(|(_, s)| *s);
+        v
+    }
+}
+
+/// Range reports one navigation step takes at most (the component's `RANGE_BATCH`).
+const RANGE_BATCH: usize = 8;
+
+/// Echoes a step whose pose is stamped `t` may take from `sim.echo` on: at most a batch, and
+/// none stamped after `t` (the pose would carry its stamp).
+fn echoes_up_to(rec: &Recording, sim: &Sim, t: u64) -> usize {
+    rec.echoes[sim.echo..]
+        .iter()
+        .take(RANGE_BATCH)
+        .take_while(|r| r.header.stamp_ns <= t)
+        .count()
+}
+
+/// Runs the steps of the recorded poses `from..` on `sim`: each step takes the wheel reports
+/// up to the pose's stamp and as many of the queued echoes as reproduce the pose, all of
+/// them tried first (an echo published late, after the step that took the wheel reports
+/// around its stamp, waits for the next step, as in the daemon). Returns the poses
+/// reproduced, the inputs fed and the first divergence.
+fn run_steps(rec: &Recording, mut sim: Sim, from: usize) -> (usize, usize, Option<Divergence>) {
+    let mut fed = 0;
+    for (k, (pose, text)) in rec.poses.iter().enumerate().skip(from) {
+        let t = pose.header.stamp_ns;
+        let wheel_end =
+            sim.wheel + rec.wheels[sim.wheel..].partition_point(|w| w.header.stamp_ns <= t);
+        let most = echoes_up_to(rec, &sim, t);
+        let mut first_diff = None;
+        let mut matched = None;
+        for m in (0..=most).rev() {
+            let mut cand = sim.clone();
+            let changed = cand.step(rec, wheel_end, m);
+            let diff = if changed {
+                compare(&cand.filter, text)
+            } else {
+                Some((
+                    "header.stamp_ns".into(),
+                    t.to_string(),
+                    "none (no input since the previous pose)".into(),
+                ))
+            };
+            match diff {
+                None => {
+                    matched = Some(cand);
+                    break;
+                }
+                Some(d) if first_diff.is_none() => first_diff = Some((d, cand.recent(rec))),
+                Some(_) => {}
+            }
+        }
+        match (matched, first_diff) {
+            (Some(next), _) => {
+                fed += (next.wheel - sim.wheel) + (next.echo - sim.echo);
+                sim = next;
+            }
+            (None, Some(((field, recorded, resimulated), inputs))) => {
+                let d = Divergence {
+                    topic: topics::POSE.name,
+                    index: k,
+                    stamp_ns: t,
+                    field,
+                    recorded,
+                    resimulated,
+                    inputs,
+                };
+                return (k - from, fed, Some(d));
+            }
+            (None, None) => unreachable!("at least one candidate (no echo) is tried"),
+        }
+    }
+    (rec.poses.len() - from, fed, None)
 }
 
 /// Re-simulates the localizer on `rec`'s inputs with `config` on `route` and compares every
-/// recorded pose.
+/// recorded pose. The first step's start (the filter set up between two steps, the reports
+/// before it consumed without one) is searched: each wheel report before the first pose, the
+/// latest first, with the echoes stamped after the report before it; of the starts that
+/// reproduce the first pose, the first that reproduces them all, else the one that goes
+/// furthest.
 pub fn localizer(rec: &Recording, config: &Config, route: &RouteMap) -> Outcome {
-    let mut outcome = Outcome {
+    let mut best = Outcome {
         identical_poses: 0,
         recorded_poses: rec.poses.len(),
         inputs_fed: 0,
         first_input: 0,
         divergence: None,
     };
-    let Some((first, first_json)) = rec.poses.first() else {
-        return outcome;
+    let Some((first, _)) = rec.poses.first() else {
+        return best;
     };
     let t0 = first.header.stamp_ns;
-    // The inputs up to the first pose's stamp: the first step ends with them.
-    let end0 = rec.inputs.partition_point(|i| i.stamp_ns() <= t0);
-    let recent = |upto: usize| {
-        rec.inputs[upto.saturating_sub(4)..upto]
-            .iter()
-            .map(|i| (i.topic(), i.stamp_ns()))
-            .collect::<Vec<_>>()
-    };
-    // Latest start first: the set-up ends just before a step, and earlier reports were
-    // consumed without a filter.
-    let mut found = None;
-    let mut first_diff = None;
-    for start in (end0.saturating_sub(START_SEARCH)..end0).rev() {
-        let (mut f, mut o) = fresh(config, route);
-        let mut changed = false;
-        for i in &rec.inputs[start..end0] {
-            changed |= feed(&mut f, &mut o, i);
+    let end0 = rec.wheels.partition_point(|w| w.header.stamp_ns <= t0);
+    let base = {
+        let (filter, odometry) = fresh(config, route);
+        Sim {
+            filter,
+            odometry,
+            wheel: 0,
+            echo: 0,
         }
-        if !changed {
+    };
+    let mut first_divergence = None;
+    for start in (end0.saturating_sub(START_SEARCH)..=end0).rev() {
+        let echo = match start.checked_sub(1) {
+            Some(p) => {
+                let after = rec.wheels[p].header.stamp_ns;
+                rec.echoes.partition_point(|r| r.header.stamp_ns <= after)
+            }
+            None => 0,
+        };
+        let mut sim = base.clone();
+        sim.wheel = start;
+        sim.echo = echo;
+        let (identical, fed, divergence) = run_steps(rec, sim, 0);
+        if identical == 0 {
+            if first_divergence.is_none() {
+                first_divergence = divergence;
+            }
             continue;
         }
-        match compare(&f, first_json) {
-            None => {
-                found = Some((start, f, o));
-                break;
-            }
-            Some(d) if first_diff.is_none() => first_diff = Some(d),
-            Some(_) => {}
+        if identical > best.identical_poses {
+            best.identical_poses = identical;
+            best.inputs_fed = fed;
+            best.first_input = start;
+            best.divergence = divergence;
+        }
+        // A start that reproduces a second of poses is the start: another one that matches
+        // the first poses does so only while the robot is at rest, and parts within a few.
+        if best.divergence.is_none() || identical >= SURE_START_POSES {
+            break;
         }
     }
-    let Some((start, mut filter, mut odometry)) = found else {
-        let (field, recorded, resimulated) =
-            first_diff.unwrap_or(("(any)".into(), first_json.to_string(), "none".into()));
-        outcome.divergence = Some(Divergence {
-            topic: topics::POSE.name,
-            index: 0,
-            stamp_ns: t0,
-            field,
-            recorded,
-            resimulated,
-            inputs: recent(end0),
-        });
-        return outcome;
-    };
-    outcome.first_input = start;
-    outcome.inputs_fed = end0 - start;
-    outcome.identical_poses = 1;
-    let mut next = end0;
-    for (k, (pose, json)) in rec.poses.iter().enumerate().skip(1) {
-        let t = pose.header.stamp_ns;
-        let end = next + rec.inputs[next..].partition_point(|i| i.stamp_ns() <= t);
-        let mut changed = false;
-        for i in &rec.inputs[next..end] {
-            changed |= feed(&mut filter, &mut odometry, i);
-        }
-        outcome.inputs_fed += end - next;
-        next = end;
-        let diff = if changed {
-            compare(&filter, json)
-        } else {
-            Some((
-                "header.stamp_ns".into(),
-                t.to_string(),
-                "none (no input since the previous pose)".into(),
-            ))
-        };
-        if let Some((field, recorded, resimulated)) = diff {
-            outcome.divergence = Some(Divergence {
-                topic: topics::POSE.name,
-                index: k,
-                stamp_ns: t,
-                field,
-                recorded,
-                resimulated,
-                inputs: recent(end),
-            });
-            return outcome;
-        }
-        outcome.identical_poses += 1;
+    if best.identical_poses == 0 {
+        best.divergence = first_divergence;
     }
-    outcome
+    best
 }
 
 /// The configuration recorded in the file's metadata, loaded and validated as a config file.
@@ -389,7 +538,7 @@ pub fn main(_config: Option<&Path>, args: &ResimArgs) -> ExitCode {
         Ok(c) => c,
         Err(m) => return usage(m),
     };
-    if rec.poses.is_empty() || !rec.inputs.iter().any(|i| matches!(i, Input::Wheels(_))) {
+    if rec.poses.is_empty() || rec.wheels.is_empty() {
         return usage(format!(
             "{file}: no {} or no {} samples: not a recording of a mission",
             topics::POSE.name,

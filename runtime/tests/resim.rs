@@ -1,0 +1,258 @@
+//! `pipebot resim` (issue 19, item 5): a recorded real-time mission's poses are reproduced
+//! by the localizer re-simulated in lockstep, bit for bit, and one altered input makes the
+//! re-simulation part at that input's stamp or after it.
+//!
+//! The mission is the whole daemon against the virtual MCU (`pipebot run --sim --record`) on
+//! the short network of `schema_valid.rs`: a straight, a 90° bend with a dwell, a straight, a
+//! dwell at B (about 20 s of mission).
+
+use std::collections::{BTreeMap, HashMap};
+use std::path::Path;
+use std::process::{Command, Output};
+use std::time::{Duration, Instant};
+
+use pipebot::mcap_in::{self, Item};
+use pipebot_msgs::topics;
+use pipebot_system_tests::TestBus;
+use pipebot_system_tests::procs::Daemon;
+use serde_json::Value;
+
+/// The simulated network: travel, a steered bend with a dwell, travel, a dwell at B.
+const NETWORK: &str = r#"
+version = 1
+name = "resim check"
+diameter_m = 0.3556
+
+[[segment]]
+kind = "straight"
+length_m = 1.2
+inclination_deg = 0.0
+flow_m_s = -0.2
+
+[[segment]]
+kind = "bend"
+angle_deg = 90
+radius_d = 1.5
+turn = "left"
+dwell_s = 2
+
+[[segment]]
+kind = "straight"
+length_m = 1.0
+inclination_deg = 0.0
+flow_m_s = -0.1
+
+[end]
+cap_after_m = 0.0
+dwell_s = 1
+"#;
+
+fn resim(file: &Path, network: &Path) -> Output {
+    Command::new(env!("CARGO_BIN_EXE_pipebot"))
+        .env("PIPEBOT_CONFIG", "")
+        .env_remove("RUST_LOG")
+        .arg("resim")
+        .arg(file)
+        .arg("--network")
+        .arg(network)
+        .output()
+        .unwrap()
+}
+
+/// Records a mission to `recording`.
+fn record_mission(dir: &Path, network: &Path, recording: &Path) {
+    let bus = TestBus::new();
+    let mut cmd = Command::new(env!("CARGO_BIN_EXE_pipebot"));
+    cmd.env("PIPEBOT_CONFIG", "")
+        .env_remove("RUST_LOG")
+        .envs(bus.pipebot_env())
+        .args(["run", "--sim", "--network"])
+        .arg(network)
+        .arg("--record")
+        .arg(recording);
+    let mut daemon = Daemon::spawn("run-sim", cmd, dir);
+    // The mission ends by itself at B; the limit only turns a hang into a failure.
+    let end = Instant::now() + Duration::from_secs(300);
+    let status = loop {
+        if let Some(s) = daemon.exited() {
+            break s;
+        }
+        assert!(
+            Instant::now() < end,
+            "the mission did not end: {}",
+            daemon.stderr()
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    };
+    let stdout = std::fs::read_to_string(dir.join("run-sim.stdout")).unwrap();
+    assert!(
+        status.success() && stdout.contains("mission reached B"),
+        "run --sim failed ({status:?}):\n{stdout}\n{}",
+        daemon.stderr()
+    );
+}
+
+/// Copies the recording `from` to `to` (uncompressed, through the `mcap` crate's writer);
+/// the first message for which `alter` returns (stamp, field, number) gets that top-level
+/// field's number replaced in its text (the rest of the text as written); returns the stamp.
+fn rewrite(
+    from: &Path,
+    to: &Path,
+    mut alter: impl FnMut(&str, &Value) -> Option<(u64, &'static str, String)>,
+) -> Option<u64> {
+    let mut channels: Vec<(u16, String, String)> = Vec::new();
+    let mut messages: Vec<(u16, u64, Vec<u8>)> = Vec::new();
+    let mut metadata: Vec<(String, BTreeMap<String, String>)> = Vec::new();
+    let scan = mcap_in::read_file(from, |item| match item {
+        Item::Channel {
+            id,
+            topic,
+            message_encoding,
+        } => channels.push((id, topic.to_owned(), message_encoding.to_owned())),
+        Item::Message {
+            channel_id,
+            log_time,
+            data,
+        } => messages.push((channel_id, log_time, data.to_vec())),
+        Item::Metadata { name, entries } => metadata.push((
+            name.to_owned(),
+            entries
+                .iter()
+                .map(|(k, v)| ((*k).to_owned(), (*v).to_owned()))
+                .collect(),
+        )),
+    })
+    .unwrap();
+    assert_eq!(scan.end, mcap_in::End::Complete);
+    let out = std::io::BufWriter::new(std::fs::File::create(to).unwrap());
+    let mut w = mcap::WriteOptions::new()
+        .compression(None)
+        .create(out)
+        .unwrap();
+    let mut ids = HashMap::new();
+    let mut names = HashMap::new();
+    for (id, topic, enc) in &channels {
+        ids.insert(*id, w.add_channel(0, topic, enc, &BTreeMap::new()).unwrap());
+        names.insert(*id, topic.clone());
+    }
+    let mut altered = None;
+    for (seq, (ch, log_time, data)) in messages.iter().enumerate() {
+        let mut data = data.clone();
+        if altered.is_none() {
+            let v: Value = serde_json::from_slice(&data).unwrap();
+            if let Some((stamp, field, number)) = alter(&names[ch], &v) {
+                let text = String::from_utf8(data).unwrap();
+                let key = format!("\"{field}\":");
+                let at = text.find(&key).unwrap() + key.len();
+                let end = at + text[at..].find([',', '}']).unwrap();
+                data = format!("{}{number}{}", &text[..at], &text[end..]).into_bytes();
+                altered = Some(stamp);
+            }
+        }
+        let header = mcap::records::MessageHeader {
+            channel_id: ids[ch],
+            sequence: seq as u32,
+            log_time: *log_time,
+            publish_time: *log_time,
+        };
+        w.write_to_known_channel(&header, &data).unwrap();
+    }
+    for (name, entries) in metadata {
+        w.write_metadata(&mcap::records::Metadata {
+            name,
+            metadata: entries,
+        })
+        .unwrap();
+    }
+    w.finish().unwrap();
+    altered
+}
+
+fn text(o: &Output) -> String {
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&o.stdout),
+        String::from_utf8_lossy(&o.stderr)
+    )
+}
+
+#[test]
+fn a_recorded_mission_re_simulates_identically_and_an_altered_echo_diverges() {
+    let dir = tempfile::tempdir().unwrap();
+    let network = dir.path().join("network.toml");
+    std::fs::write(&network, NETWORK).unwrap();
+    let recording = dir.path().join("mission.mcap");
+    record_mission(dir.path(), &network, &recording);
+
+    // The recording itself: every pose reproduced.
+    let out = resim(&recording, &network);
+    let said = text(&out);
+    println!("{said}");
+    assert_eq!(out.status.code(), Some(0), "{said}");
+    assert!(said.contains("identical"), "{said}");
+    let counts: Vec<u64> = said
+        .split_whitespace()
+        .take(5)
+        .filter_map(|w| w.parse().ok())
+        .collect();
+    // "FILE: N of N poses identical": a real mission's poses, all of them.
+    assert!(
+        counts.len() == 2 && counts[0] == counts[1] && counts[0] > 200,
+        "{said}"
+    );
+
+    // A copy through another writer, unaltered, still identical (the copy is faithful).
+    let copy = dir.path().join("copy.mcap");
+    assert_eq!(rewrite(&recording, &copy, |_, _| None), None);
+    let out = resim(&copy, &network);
+    assert_eq!(out.status.code(), Some(0), "{}", text(&out));
+
+    // One echo, in the middle of the mission, read 0.3 m longer.
+    let mut valid_echoes = 0;
+    let altered = dir.path().join("altered.mcap");
+    let stamp = rewrite(&recording, &altered, |topic, v: &Value| {
+        if topic != topics::RANGE.name || !v["range_m"].is_f64() {
+            return None;
+        }
+        valid_echoes += 1;
+        if valid_echoes < 40 {
+            return None;
+        }
+        // To the millimetre: a number an f32 writes back as the same text (the re-simulation
+        // takes only messages it reads exactly).
+        let longer = ((v["range_m"].as_f64().unwrap() + 0.3) * 1000.0).round() / 1000.0;
+        Some((
+            v["header"]["stamp_ns"].as_u64().unwrap(),
+            "range_m",
+            format!("{longer}"),
+        ))
+    })
+    .expect("an echo to alter");
+    let out = resim(&altered, &network);
+    let said = text(&out);
+    println!("altered echo at {stamp} ns: {said}");
+    assert_eq!(out.status.code(), Some(1), "{said}");
+    assert!(
+        !said.contains("undecodable"),
+        "the altered echo was not read: {said}"
+    );
+    let at: u64 = said
+        .split("stamp ")
+        .nth(1)
+        .and_then(|s| s.split_whitespace().next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("no divergence stamp in: {said}"));
+    assert!(
+        said.contains("first divergence: pipebot/pose") && at >= stamp,
+        "diverged at {at} ns, before the altered echo at {stamp} ns: {said}"
+    );
+    // At the first pose after the echo: the poses before it were reproduced.
+    assert!(at - stamp < 100_000_000, "diverged only at {at} ns: {said}");
+
+    // Not a recording: exit 2, the file named.
+    let junk = dir.path().join("junk.mcap");
+    std::fs::write(&junk, b"not an mcap file at all").unwrap();
+    let out = resim(&junk, &network);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+    assert!(text(&out).contains("junk.mcap"), "{}", text(&out));
+}
