@@ -26,7 +26,28 @@ const CI_LIMITS: WorldLimits = WorldLimits {
 /// Seeds whose missions failed in the baseline campaign (docs/campaigns.md), with the class
 /// they failed with then: the navigation fixes make them reach B (`regression_seeds_reach_b`,
 /// to be un-ignored once they do).
-const REGRESSION_SEEDS: &[(u64, FailureClass)] = &[];
+const REGRESSION_SEEDS: &[(u64, FailureClass)] = &[
+    // An invisible first tee: "localizer unconverged at CT1 mark".
+    (2, FailureClass::LocalizerUnconverged),
+    // A single straight to an open B: "localizer unconverged at B mark".
+    (4, FailureClass::LocalizerUnconverged),
+    // Holding at the CT1 mark to converge until the time limit.
+    (153, FailureClass::Timeout),
+    // Lost with σ 5 mm for 30 s.
+    (15, FailureClass::LocalizerLost),
+    // Lost, then re-fixed 0.39 m off.
+    (10, FailureClass::ReFixedOff),
+    // Watchdog: attitude ψ −37° after horizontal bends on slopes.
+    (3, FailureClass::SafeStop),
+    // Watchdog: attitude φ −40° (risers).
+    (12, FailureClass::SafeStop),
+    // Watchdog: encoder 1 silent 3 m into a 6 m world with a vertical bend.
+    (40, FailureClass::SafeStop),
+    // Watchdog: stuck, 2 attempts failed (stall).
+    (52, FailureClass::SafeStop),
+    // No progress in a turn: 37 of 90°.
+    (86, FailureClass::StuckInTurn),
+];
 
 fn tee_way(entry: TeeEntry, exit: &str) -> TeeWay {
     *TEE_WAYS
