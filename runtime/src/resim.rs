@@ -82,12 +82,8 @@ impl Input {
 pub struct Recording {
     /// The configuration the daemon ran with (the `pipebot` metadata's `config`), TOML.
     pub config_toml: Option<String>,
-    /// `pipebot/wheels` reports in stamp order.
-    pub wheels: Vec<WheelState>,
-    /// `pipebot/range` reports in publication order (`header.seq`, then file order): the
-    /// order they queue in, which is not their stamps' when a no-echo report, stamped at the
-    /// trigger, is published at the echo timeout.
-    pub echoes: Vec<RangeSample>,
+    /// Wheel and range reports in stamp order (echoes first on equal stamps).
+    pub inputs: Vec<Input>,
     /// The recorded `pipebot/pose` samples, each as decoded and as its recorded JSON text,
     /// in file order.
     pub poses: Vec<(PoseEstimate, Vec<u8>)>,
@@ -158,9 +154,9 @@ pub fn read(path: &Path) -> Result<Recording, mcap_in::InputError> {
                         w.angle_rad = a;
                     }
                 })
-                .map(|w| rec.wheels.push(w))
+                .map(|w| rec.inputs.push(Input::Wheels(w)))
             } else if topic == topics::RANGE.name {
-                decode_exact::<RangeSample>(data, |_| {}).map(|r| rec.echoes.push(r))
+                decode_exact::<RangeSample>(data, |_| {}).map(|r| rec.inputs.push(Input::Range(r)))
             } else if topic == topics::POSE.name {
                 decode::<PoseEstimate>(data)
                     .ok()
@@ -173,9 +169,9 @@ pub fn read(path: &Path) -> Result<Recording, mcap_in::InputError> {
             }
         }
     })?;
-    // Stable: reports of one stamp keep their recorded order.
-    rec.wheels.sort_by_key(|w| w.header.stamp_ns);
-    rec.echoes.sort_by_key(|r| r.header.seq);
+    // Stable: reports of one stamp and topic keep their recorded order.
+    rec.inputs
+        .sort_by_key(|i| (i.stamp_ns(), matches!(i, Input::Wheels(_))));
     rec.end = Some(scan.end);
     Ok(rec)
 }
@@ -310,6 +306,33 @@ fn compare(filter: &ParticleFilter, recorded_text: &[u8]) -> Option<(String, Str
     }))
 }
 
+/// The localizer's inputs as the navigation component takes them.
+struct Streams {
+    /// `pipebot/wheels` reports in stamp order.
+    wheels: Vec<WheelState>,
+    /// `pipebot/range` reports in publication order (`header.seq`): the order they queue
+    /// in, which is not their stamps' when a no-echo report, stamped at the trigger, is
+    /// published at the echo timeout.
+    echoes: Vec<RangeSample>,
+}
+
+impl Streams {
+    fn of(rec: &Recording) -> Self {
+        let mut s = Streams {
+            wheels: Vec::new(),
+            echoes: Vec::new(),
+        };
+        for i in &rec.inputs {
+            match i {
+                Input::Wheels(w) => s.wheels.push(*w),
+                Input::Range(r) => s.echoes.push(*r),
+            }
+        }
+        s.echoes.sort_by_key(|r| r.header.seq);
+        s
+    }
+}
+
 /// The filter and odometry of one candidate history, with where it stands in the inputs.
 #[derive(Clone)]
 struct Sim {
@@ -325,7 +348,7 @@ impl Sim {
     /// One navigation step as `take_reports` makes it: the wheel reports `wheel..wheel_end`
     /// and the echoes `echo..echo + echoes`, each echo before the first wheel report stamped
     /// at or after it, the rest after the last. Whether the filter changed.
-    fn step(&mut self, rec: &Recording, wheel_end: usize, echoes: usize) -> bool {
+    fn step(&mut self, rec: &Streams, wheel_end: usize, echoes: usize) -> bool {
         let batch = &rec.echoes[self.echo..self.echo + echoes];
         let mut next = 0;
         let mut changed = false;
@@ -349,7 +372,7 @@ impl Sim {
     }
 
     /// The last inputs taken, newest last (topic, stamp ns).
-    fn recent(&self, rec: &Recording) -> Vec<(&'static str, u64)> {
+    fn recent(&self, rec: &Streams) -> Vec<(&'static str, u64)> {
         let mut v: Vec<(&'static str, u64)> = rec.wheels[self.wheel.saturating_sub(3)..self.wheel]
             .iter()
             .map(|w| (topics::WHEELS.name, w.header.stamp_ns))
@@ -369,7 +392,7 @@ const RANGE_BATCH: usize = 8;
 
 /// Echoes a step whose pose is stamped `t` may take from `sim.echo` on: at most a batch, and
 /// none stamped after `t` (the pose would carry its stamp).
-fn echoes_up_to(rec: &Recording, sim: &Sim, t: u64) -> usize {
+fn echoes_up_to(rec: &Streams, sim: &Sim, t: u64) -> usize {
     rec.echoes[sim.echo..]
         .iter()
         .take(RANGE_BATCH)
@@ -382,9 +405,14 @@ fn echoes_up_to(rec: &Recording, sim: &Sim, t: u64) -> usize {
 /// them tried first (an echo published late, after the step that took the wheel reports
 /// around its stamp, waits for the next step, as in the daemon). Returns the poses
 /// reproduced, the inputs fed and the first divergence.
-fn run_steps(rec: &Recording, mut sim: Sim, from: usize) -> (usize, usize, Option<Divergence>) {
+fn run_steps(
+    rec: &Streams,
+    poses: &[(PoseEstimate, Vec<u8>)],
+    mut sim: Sim,
+    from: usize,
+) -> (usize, usize, Option<Divergence>) {
     let mut fed = 0;
-    for (k, (pose, text)) in rec.poses.iter().enumerate().skip(from) {
+    for (k, (pose, text)) in poses.iter().enumerate().skip(from) {
         let t = pose.header.stamp_ns;
         let wheel_end =
             sim.wheel + rec.wheels[sim.wheel..].partition_point(|w| w.header.stamp_ns <= t);
@@ -432,7 +460,7 @@ fn run_steps(rec: &Recording, mut sim: Sim, from: usize) -> (usize, usize, Optio
             (None, None) => unreachable!("at least one candidate (no echo) is tried"),
         }
     }
-    (rec.poses.len() - from, fed, None)
+    (poses.len() - from, fed, None)
 }
 
 /// Re-simulates the localizer on `rec`'s inputs with `config` on `route` and compares every
@@ -441,15 +469,16 @@ fn run_steps(rec: &Recording, mut sim: Sim, from: usize) -> (usize, usize, Optio
 /// latest first, with the echoes stamped after the report before it; of the starts that
 /// reproduce the first pose, the first that reproduces them all, else the one that goes
 /// furthest.
-pub fn localizer(rec: &Recording, config: &Config, route: &RouteMap) -> Outcome {
+pub fn localizer(recording: &Recording, config: &Config, route: &RouteMap) -> Outcome {
+    let rec = &Streams::of(recording);
     let mut best = Outcome {
         identical_poses: 0,
-        recorded_poses: rec.poses.len(),
+        recorded_poses: recording.poses.len(),
         inputs_fed: 0,
         first_input: 0,
         divergence: None,
     };
-    let Some((first, _)) = rec.poses.first() else {
+    let Some((first, _)) = recording.poses.first() else {
         return best;
     };
     let t0 = first.header.stamp_ns;
@@ -475,7 +504,7 @@ pub fn localizer(rec: &Recording, config: &Config, route: &RouteMap) -> Outcome 
         let mut sim = base.clone();
         sim.wheel = start;
         sim.echo = echo;
-        let (identical, fed, divergence) = run_steps(rec, sim, 0);
+        let (identical, fed, divergence) = run_steps(rec, &recording.poses, sim, 0);
         if identical == 0 {
             if first_divergence.is_none() {
                 first_divergence = divergence;
@@ -538,7 +567,7 @@ pub fn main(_config: Option<&Path>, args: &ResimArgs) -> ExitCode {
         Ok(c) => c,
         Err(m) => return usage(m),
     };
-    if rec.poses.is_empty() || rec.wheels.is_empty() {
+    if rec.poses.is_empty() || !rec.inputs.iter().any(|i| matches!(i, Input::Wheels(_))) {
         return usage(format!(
             "{file}: no {} or no {} samples: not a recording of a mission",
             topics::POSE.name,
