@@ -618,3 +618,133 @@ pub fn main(_config: Option<&Path>, args: &ResimArgs) -> ExitCode {
     };
     crate::output::exit_code(outln!("{}", lines.join("\n")), code)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use pipebot_msgs::RangeStatus;
+
+    const T0: u64 = 1_000_000_000;
+    const MS: u64 = 1_000_000;
+
+    /// A daemon's history on the default network: a wheel report every 5 ms (2 mm each),
+    /// arriving 0.5 ms after its stamp; an echo every 60 ms, arriving 1 ms after its stamp,
+    /// but the `late`th a no-echo report arriving 38 ms after it (at the echo timeout); a
+    /// step every 20 ms taking what has arrived, as `take_reports` does, and publishing a pose.
+    fn history(late: usize) -> (Recording, Config, RouteMap) {
+        let config = Config::default();
+        let route = RouteMap::from_toml_str(DEFAULT_NETWORK, "default").unwrap();
+        let wheels: Vec<WheelState> = (0..400u64)
+            .map(|k| {
+                let mut w = WheelState::default();
+                w.header.stamp_ns = T0 + k * 5 * MS;
+                w.header.seq = k;
+                w.angle_rad = [k as f64 * 0.002 / config.robot.wheel_radius_m; 3];
+                w
+            })
+            .collect();
+        let echoes: Vec<(u64, RangeSample)> = (0..33u64)
+            .map(|j| {
+                let mut r = RangeSample {
+                    range_m: 1.0,
+                    min_range_m: 0.02,
+                    max_range_m: 4.0,
+                    status: RangeStatus::Valid.into(),
+                    ..RangeSample::default()
+                };
+                r.header.stamp_ns = T0 + j * 60 * MS + 2 * MS;
+                r.header.seq = j;
+                let mut arrives = r.header.stamp_ns + MS;
+                if j as usize == late {
+                    r.range_m = f32::NAN;
+                    r.status = RangeStatus::NoEcho.into();
+                    arrives = r.header.stamp_ns + 38 * MS;
+                }
+                (arrives, r)
+            })
+            .collect();
+        let (mut f, mut o) = fresh(&config, &route);
+        let (mut wi, mut ei) = (0, 0);
+        let mut poses = Vec::new();
+        for n in 0..100u64 {
+            let now = T0 + n * 20 * MS + 10 * MS;
+            let mut batch = Vec::new();
+            while ei < echoes.len() && echoes[ei].0 <= now && batch.len() < RANGE_BATCH {
+                batch.push(echoes[ei].1);
+                ei += 1;
+            }
+            let mut next = 0;
+            let mut changed = false;
+            while wi < wheels.len() && wheels[wi].header.stamp_ns + MS / 2 <= now {
+                let w = wheels[wi];
+                while next < batch.len() && batch[next].header.stamp_ns <= w.header.stamp_ns {
+                    changed |= feed(&mut f, &mut o, &Input::Range(batch[next]));
+                    next += 1;
+                }
+                changed |= feed(&mut f, &mut o, &Input::Wheels(w));
+                wi += 1;
+            }
+            for e in &batch[next..] {
+                changed |= feed(&mut f, &mut o, &Input::Range(*e));
+            }
+            if changed {
+                let mut pose = f.estimate_wall_relative();
+                pose.header.seq = poses.len() as u64;
+                pose.header.source = 7;
+                poses.push((pose, serde_json::to_vec(&pose).unwrap()));
+            }
+        }
+        let mut inputs: Vec<Input> = wheels.iter().map(|w| Input::Wheels(*w)).collect();
+        inputs.extend(echoes.iter().map(|(_, r)| Input::Range(*r)));
+        inputs.sort_by_key(|i| (i.stamp_ns(), matches!(i, Input::Wheels(_))));
+        let rec = Recording {
+            config_toml: None,
+            inputs,
+            poses,
+            undecodable: 0,
+            end: None,
+        };
+        (rec, config, route)
+    }
+
+    #[test]
+    fn a_late_echo_is_fed_in_the_step_that_took_it() {
+        let (rec, config, route) = history(10);
+        let out = localizer(&rec, &config, &route);
+        assert_eq!(out.divergence, None);
+        assert_eq!(out.identical_poses, rec.poses.len());
+        assert!(rec.poses.len() > 90);
+
+        // The case is one: in stamp order the late echo meets other odometry.
+        let (mut f, mut o) = fresh(&config, &route);
+        for i in &rec.inputs {
+            feed(&mut f, &mut o, i);
+        }
+        let last = &rec.poses.last().unwrap().1;
+        assert!(
+            compare(&f, last).is_some(),
+            "stamp order gives the same filter"
+        );
+    }
+
+    #[test]
+    fn an_altered_echo_diverges_at_its_step() {
+        let (mut rec, config, route) = history(usize::MAX);
+        let at = rec
+            .inputs
+            .iter()
+            .position(|i| matches!(i, Input::Range(r) if r.header.seq == 12))
+            .unwrap();
+        let Input::Range(r) = &mut rec.inputs[at] else {
+            unreachable!()
+        };
+        r.range_m += 0.3;
+        let stamp = r.header.stamp_ns;
+        let d = localizer(&rec, &config, &route)
+            .divergence
+            .expect("a divergence");
+        assert_eq!(d.topic, topics::POSE.name);
+        // The first pose after the echo, not one before.
+        assert!(d.stamp_ns >= stamp && d.stamp_ns < stamp + 20 * MS, "{d:?}");
+    }
+}
