@@ -189,6 +189,7 @@ impl ClosedLoop {
     pub fn restart_mcu(&mut self, plant: PhysicalPlant) {
         *self.ls.plant_mut() = plant;
         let a = self.ls.plant().wheel_angles_rad();
+        #[allow(clippy::needless_range_loop)] // k walks four arrays of the same wheels
         for k in 0..3 {
             self.count_offset[k] = self.counts[k] - (a[k] / self.rad_per_count).floor() as i64;
             self.estimators[k].reset();
