@@ -506,7 +506,11 @@ pub fn localizer(recording: &Recording, config: &Config, route: &RouteMap) -> Ou
         sim.echo = echo;
         let (identical, fed, divergence) = run_steps(rec, &recording.poses, sim, 0);
         if identical == 0 {
-            if first_divergence.is_none() {
+            // The latest start with an input to show, not one that took none.
+            let took_none = |d: &Option<Divergence>| {
+                d.as_ref().is_none_or(|d| d.resimulated.starts_with("none"))
+            };
+            if took_none(&first_divergence) {
                 first_divergence = divergence;
             }
             continue;
@@ -613,6 +617,13 @@ pub fn main(_config: Option<&Path>, args: &ResimArgs) -> ExitCode {
             ));
             let inputs: Vec<String> = d.inputs.iter().map(|(t, s)| format!("{t} {s}")).collect();
             lines.push(format!("  last inputs: {}", inputs.join(", ")));
+            if outcome.identical_poses == 0 {
+                lines.push(
+                    "  no start of the filter reproduces the first pose: another route \
+                     (--network), configuration or build than the daemon's?"
+                        .into(),
+                );
+            }
             ExitCode::from(EXIT_FAILURE)
         }
     };
