@@ -400,11 +400,32 @@ fn echoes_up_to(rec: &Streams, sim: &Sim, t: u64) -> usize {
         .count()
 }
 
+/// A step where fewer echoes than the number taken were not tried: the state before it, to
+/// come back to if a later pose cannot be reproduced.
+struct Choice {
+    /// The step (recorded pose index).
+    k: usize,
+    /// The state before the step.
+    before: Sim,
+    /// Inputs fed before the step.
+    fed: usize,
+    /// Echo counts not tried, in order.
+    rest: Vec<usize>,
+}
+
+/// Steps taken back at most: a choice this many poses before a divergence is not reopened.
+const BACKTRACK_POSES: usize = 100;
+/// Returns to an earlier choice at most, per run.
+const BACKTRACKS: usize = 200;
+
 /// Runs the steps of the recorded poses `from..` on `sim`: each step takes the wheel reports
 /// up to the pose's stamp and as many of the queued echoes as reproduce the pose, all of
 /// them tried first (an echo published late, after the step that took the wheel reports
-/// around its stamp, waits for the next step, as in the daemon). Returns the poses
-/// reproduced, the inputs fed and the first divergence.
+/// around its stamp, waits for the next step, as in the daemon). Two counts can reproduce a
+/// pose alike (a no-echo update in an open pipe leaves the estimate as it was, to the bit,
+/// but its renormalised weights an ulp off), so when a later pose cannot be reproduced the
+/// latest such step is taken again with fewer echoes. Returns the poses reproduced, the
+/// inputs fed and the first divergence (of the history that went furthest).
 fn run_steps(
     rec: &Streams,
     poses: &[(PoseEstimate, Vec<u8>)],
@@ -412,14 +433,22 @@ fn run_steps(
     from: usize,
 ) -> (usize, usize, Option<Divergence>) {
     let mut fed = 0;
-    for (k, (pose, text)) in poses.iter().enumerate().skip(from) {
+    let mut k = from;
+    let mut choices: Vec<Choice> = Vec::new();
+    let mut forced: Option<Vec<usize>> = None;
+    let mut furthest: Option<(usize, usize, Divergence)> = None;
+    let mut backtracks = 0;
+    while k < poses.len() {
+        let (pose, text) = &poses[k];
         let t = pose.header.stamp_ns;
         let wheel_end =
             sim.wheel + rec.wheels[sim.wheel..].partition_point(|w| w.header.stamp_ns <= t);
-        let most = echoes_up_to(rec, &sim, t);
+        let counts = forced
+            .take()
+            .unwrap_or_else(|| (0..=echoes_up_to(rec, &sim, t)).rev().collect());
         let mut first_diff = None;
         let mut matched = None;
-        for m in (0..=most).rev() {
+        for (n, &m) in counts.iter().enumerate() {
             let mut cand = sim.clone();
             let changed = cand.step(rec, wheel_end, m);
             let diff = if changed {
@@ -433,32 +462,53 @@ fn run_steps(
             };
             match diff {
                 None => {
-                    matched = Some(cand);
+                    matched = Some((cand, counts[n + 1..].to_vec()));
                     break;
                 }
                 Some(d) if first_diff.is_none() => first_diff = Some((d, cand.recent(rec))),
                 Some(_) => {}
             }
         }
-        match (matched, first_diff) {
-            (Some(next), _) => {
-                fed += (next.wheel - sim.wheel) + (next.echo - sim.echo);
-                sim = next;
+        if let Some((next, rest)) = matched {
+            if !rest.is_empty() {
+                // Only the recent ones: each holds a filter (its table included).
+                choices.retain(|c| c.k + BACKTRACK_POSES >= k);
+                choices.push(Choice {
+                    k,
+                    before: sim.clone(),
+                    fed,
+                    rest,
+                });
             }
-            (None, Some(((field, recorded, resimulated), inputs))) => {
-                let d = Divergence {
-                    topic: topics::POSE.name,
-                    index: k,
-                    stamp_ns: t,
-                    field,
-                    recorded,
-                    resimulated,
-                    inputs,
-                };
-                return (k - from, fed, Some(d));
-            }
-            (None, None) => unreachable!("at least one candidate (no echo) is tried"),
+            fed += (next.wheel - sim.wheel) + (next.echo - sim.echo);
+            sim = next;
+            k += 1;
+            continue;
         }
+        if let Some(((field, recorded, resimulated), inputs)) = first_diff
+            && furthest.as_ref().is_none_or(|(f, _, _)| k - from > *f)
+        {
+            let d = Divergence {
+                topic: topics::POSE.name,
+                index: k,
+                stamp_ns: t,
+                field,
+                recorded,
+                resimulated,
+                inputs,
+            };
+            furthest = Some((k - from, fed, d));
+        }
+        choices.retain(|c| c.k + BACKTRACK_POSES >= k);
+        let Some(c) = choices.pop().filter(|_| backtracks < BACKTRACKS) else {
+            let (n, fed, d) = furthest.expect("a divergence was recorded");
+            return (n, fed, Some(d));
+        };
+        backtracks += 1;
+        k = c.k;
+        sim = c.before;
+        fed = c.fed;
+        forced = Some(c.rest);
     }
     (poses.len() - from, fed, None)
 }
