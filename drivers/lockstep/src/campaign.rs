@@ -166,6 +166,52 @@ pub struct MissionOutcome {
     pub sum_error2_m2: f64,
     /// Σ σ² over the poses, m².
     pub sum_std2_m2: f64,
+    /// The same over the poses published as converged only (what the navigator trusts).
+    pub converged: PoseConsistency,
+}
+
+/// Poses against the truth: how many, how many outside 3σ, Σ error², Σ σ².
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct PoseConsistency {
+    /// Poses.
+    pub poses: u64,
+    /// Of them, with the true error outside 3σ.
+    pub outside_3sigma: u64,
+    /// Σ true error², m².
+    pub sum_error2_m2: f64,
+    /// Σ σ², m².
+    pub sum_std2_m2: f64,
+}
+
+impl PoseConsistency {
+    fn add(&mut self, error_m: f64, std_m: f64) {
+        self.poses += 1;
+        self.outside_3sigma += u64::from(error_m.abs() > 3.0 * std_m);
+        self.sum_error2_m2 += error_m * error_m;
+        self.sum_std2_m2 += std_m * std_m;
+    }
+
+    fn merge(&mut self, o: &Self) {
+        self.poses += o.poses;
+        self.outside_3sigma += o.outside_3sigma;
+        self.sum_error2_m2 += o.sum_error2_m2;
+        self.sum_std2_m2 += o.sum_std2_m2;
+    }
+
+    /// RMS true error, m.
+    pub fn rms_error_m(&self) -> f64 {
+        (self.sum_error2_m2 / self.poses.max(1) as f64).sqrt()
+    }
+
+    /// RMS σ, m.
+    pub fn rms_std_m(&self) -> f64 {
+        (self.sum_std2_m2 / self.poses.max(1) as f64).sqrt()
+    }
+
+    /// Share outside 3σ, 0…1.
+    pub fn outside_share(&self) -> f64 {
+        self.outside_3sigma as f64 / self.poses.max(1) as f64
+    }
 }
 
 /// What kind of world a mission ran in: the features the issue names as failing, first match
@@ -235,6 +281,7 @@ pub fn run_mission(seed: u64, opts: &CampaignOptions) -> MissionOutcome {
         outside_3sigma: 0,
         sum_error2_m2: 0.0,
         sum_std2_m2: 0.0,
+        converged: PoseConsistency::default(),
     };
     let mut config = opts.config.clone();
     config.sim.seed = seed;
@@ -252,6 +299,7 @@ pub fn run_mission(seed: u64, opts: &CampaignOptions) -> MissionOutcome {
         let mut sim = MissionSim::new(&config, pipebot_plant::sim_params(&config, route));
         let mut seen = 0;
         let (mut n, mut outside, mut e2, mut s2) = (0u64, 0u64, 0.0f64, 0.0f64);
+        let mut converged = PoseConsistency::default();
         let summary = sim.run(&mission_opts, |s| {
             if s.navigation_steps() == seen {
                 return;
@@ -265,11 +313,14 @@ pub fn run_mission(seed: u64, opts: &CampaignOptions) -> MissionOutcome {
             }
             e2 += err * err;
             s2 += p.std_m * p.std_m;
+            if p.converged == 1 {
+                converged.add(err, p.std_m);
+            }
         });
-        (summary, n, outside, e2, s2)
+        (summary, n, outside, e2, s2, converged)
     }));
     match run {
-        Ok((summary, n, outside, e2, s2)) => {
+        Ok((summary, n, outside, e2, s2, converged)) => {
             outcome.failure = if summary.reached_b {
                 None
             } else {
@@ -283,6 +334,7 @@ pub fn run_mission(seed: u64, opts: &CampaignOptions) -> MissionOutcome {
             outcome.outside_3sigma = outside;
             outcome.sum_error2_m2 = e2;
             outcome.sum_std2_m2 = s2;
+            outcome.converged = converged;
         }
         Err(payload) => {
             outcome.final_state = payload
@@ -420,6 +472,8 @@ pub struct CampaignReport {
     pub rms_error_m: f64,
     /// RMS σ over the poses, m.
     pub rms_std_m: f64,
+    /// The same over the poses published as converged.
+    pub converged: PoseConsistency,
     /// Every mission, in seed order.
     pub outcomes: Vec<MissionOutcome>,
 }
@@ -455,6 +509,10 @@ impl CampaignReport {
         let e2: f64 = outcomes.iter().map(|o| o.sum_error2_m2).sum();
         let s2: f64 = outcomes.iter().map(|o| o.sum_std2_m2).sum();
         let n = poses.max(1) as f64;
+        let mut converged = PoseConsistency::default();
+        for o in &outcomes {
+            converged.merge(&o.converged);
+        }
         Self {
             missions: outcomes.len(),
             reached_b: outcomes.iter().filter(|o| o.reached_b).count(),
@@ -465,6 +523,7 @@ impl CampaignReport {
             outside_3sigma: outcomes.iter().map(|o| o.outside_3sigma).sum(),
             rms_error_m: (e2 / n).sqrt(),
             rms_std_m: (s2 / n).sqrt(),
+            converged,
             outcomes,
         }
     }
@@ -559,6 +618,18 @@ impl fmt::Display for CampaignReport {
             self.rms_std_m * 1e3,
             self.rms_error_m * 1e3,
             self.std_to_error_ratio()
+        )?;
+        let c = &self.converged;
+        writeln!(
+            f,
+            "  of them converged: {} of {} outside 3σ ({:.2} %), RMS σ {:.1} mm vs RMS error \
+             {:.1} mm (ratio {:.2})",
+            c.outside_3sigma,
+            c.poses,
+            100.0 * c.outside_share(),
+            c.rms_std_m() * 1e3,
+            c.rms_error_m() * 1e3,
+            c.rms_std_m() / c.rms_error_m()
         )
     }
 }

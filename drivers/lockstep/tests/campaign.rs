@@ -258,6 +258,13 @@ fn check_report(r: &CampaignReport, missions: usize) {
             "seed {}",
             o.seed
         );
+        let c = &o.converged;
+        assert!(
+            c.poses <= o.poses && c.outside_3sigma <= c.poses.min(o.outside_3sigma),
+            "seed {}",
+            o.seed
+        );
+        assert!(c.sum_error2_m2 <= o.sum_error2_m2 && c.sum_std2_m2 <= o.sum_std2_m2);
         if o.reached_b {
             // B's own stop is the last one.
             let last = o.stops.last().expect("a stop at B");
@@ -278,6 +285,10 @@ fn check_report(r: &CampaignReport, missions: usize) {
         "poses"
     );
     assert!(r.rms_error_m.is_finite() && r.rms_std_m > 0.0);
+    assert_eq!(
+        r.converged.poses,
+        r.outcomes.iter().map(|o| o.converged.poses).sum::<u64>()
+    );
 }
 
 #[test]
