@@ -48,26 +48,38 @@ dwell_s = 1
 "#;
 
 fn resim(file: &Path, network: &Path) -> Output {
+    resim_on(file, Some(network))
+}
+
+/// `pipebot resim FILE [--network ROUTE]`.
+fn resim_on(file: &Path, network: Option<&Path>) -> Output {
     Command::new(env!("CARGO_BIN_EXE_pipebot"))
         .env("PIPEBOT_CONFIG", "")
         .env_remove("RUST_LOG")
         .arg("resim")
         .arg(file)
-        .arg("--network")
-        .arg(network)
+        .args(
+            network
+                .iter()
+                .flat_map(|n| [std::ffi::OsStr::new("--network"), n.as_os_str()]),
+        )
         .output()
         .unwrap()
 }
 
-/// Records a mission to `recording`.
-fn record_mission(dir: &Path, network: &Path, recording: &Path) {
+/// Records a mission to `recording` on `network` (`None`: the built-in default network).
+fn record_mission(dir: &Path, network: Option<&Path>, recording: &Path) {
     let bus = TestBus::new();
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_pipebot"));
     cmd.env("PIPEBOT_CONFIG", "")
         .env_remove("RUST_LOG")
         .envs(bus.pipebot_env())
-        .args(["run", "--sim", "--network"])
-        .arg(network)
+        .args(["run", "--sim"])
+        .args(
+            network
+                .iter()
+                .flat_map(|n| [std::ffi::OsStr::new("--network"), n.as_os_str()]),
+        )
         .arg("--record")
         .arg(recording);
     let mut daemon = Daemon::spawn("run-sim", cmd, dir);
@@ -182,7 +194,7 @@ fn a_recorded_mission_re_simulates_identically_and_an_altered_echo_diverges() {
     let network = dir.path().join("network.toml");
     std::fs::write(&network, NETWORK).unwrap();
     let recording = dir.path().join("mission.mcap");
-    record_mission(dir.path(), &network, &recording);
+    record_mission(dir.path(), Some(&network), &recording);
 
     // The recording itself: every pose reproduced.
     let out = resim(&recording, &network);
@@ -255,4 +267,21 @@ fn a_recorded_mission_re_simulates_identically_and_an_altered_echo_diverges() {
     let out = resim(&junk, &network);
     assert_eq!(out.status.code(), Some(2), "{}", text(&out));
     assert!(text(&out).contains("junk.mcap"), "{}", text(&out));
+}
+
+/// The whole default mission (about 90 s of `run --sim`, six stops, bends and tees, blind
+/// stops): every pose reproduced, including where a no-echo update in an open pipe makes two
+/// step histories reproduce a pose alike (resim takes the step again when a later pose
+/// parts). Over a minute, so only with `--ignored`.
+#[test]
+#[ignore]
+fn the_default_mission_re_simulates_identically() {
+    let dir = tempfile::tempdir().unwrap();
+    let recording = dir.path().join("default.mcap");
+    record_mission(dir.path(), None, &recording);
+    let out = resim_on(&recording, None);
+    let said = text(&out);
+    println!("{said}");
+    assert_eq!(out.status.code(), Some(0), "{said}");
+    assert!(said.contains("identical"), "{said}");
 }
