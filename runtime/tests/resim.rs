@@ -261,6 +261,36 @@ fn a_recorded_mission_re_simulates_identically_and_an_altered_echo_diverges() {
     // At the first pose after the echo: the poses before it were reproduced.
     assert!(at - stamp < 100_000_000, "diverged only at {at} ns: {said}");
 
+    // Re-simulated on another route (the default network): no start reproduces the first
+    // pose, and the report says what to look at.
+    let out = resim_on(&recording, None);
+    let said = text(&out);
+    assert_eq!(out.status.code(), Some(1), "{said}");
+    assert!(
+        said.contains("pipebot/pose #0") && said.contains("another route (--network)"),
+        "{said}"
+    );
+
+    // An MCAP file without the recorder's configuration: exit 2, said.
+    let bare = dir.path().join("bare.mcap");
+    let out = std::io::BufWriter::new(std::fs::File::create(&bare).unwrap());
+    mcap::WriteOptions::new()
+        .compression(None)
+        .create(out)
+        .unwrap()
+        .finish()
+        .unwrap();
+    let out = resim(&bare, &network);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+    assert!(
+        text(&out).contains("bare.mcap: no recorded configuration"),
+        "{}",
+        text(&out)
+    );
+    // Not a regular file: exit 2.
+    let out = resim(Path::new("/dev/zero"), &network);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+
     // Not a recording: exit 2, the file named.
     let junk = dir.path().join("junk.mcap");
     std::fs::write(&junk, b"not an mcap file at all").unwrap();
