@@ -21,11 +21,11 @@ pub const CI_INPUTS: u64 = 100_000;
 /// Inputs of the configuration target in CI, and of the calibration target. Every
 /// `Config::load_with_env` serialises the compiled-in defaults into a `config::Config` twice,
 /// 2.8 ms each in a test build (the `config` crate sets each of the ~400 keys on its own), so a
-/// load takes 1.2 ms (config-env, most inputs refused early) to 6.3 ms (calibration, two valid
-/// layers), measured on 2 busy cores: 10⁵ of them would take 2 and 10 minutes of one core.
+/// load takes 0.6–2.1 ms (config-env, most inputs refused early) to 4–7.7 ms (calibration, two
+/// valid layers), measured on 2 busy cores: 10⁵ of them would take 3.5 and 13 minutes.
 /// Both become [`CI_INPUTS`] once the loader builds its defaults layer once (measured: 0.16 ms
 /// for the defaults as one TOML source instead of 2.8 ms).
-pub const CI_CONFIG_INPUTS: [u64; 2] = [20_000, 5_000];
+pub const CI_CONFIG_INPUTS: [u64; 2] = [10_000, 5_000];
 
 /// Inputs of the EPANET import in CI: a network of 30 kB is parsed, searched and written as
 /// a route map in 0.25 to 1.1 ms (test build): 10⁵ of them would take up to 2 minutes.
