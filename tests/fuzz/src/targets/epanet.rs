@@ -11,8 +11,15 @@ use crate::engine::{Features, Target};
 use crate::mutate::{Rng, toml_aware};
 use crate::targets::config::MAX_ERROR_BYTES;
 
+/// A network: its file name, its text and node pairs to import between.
+type Network = (
+    &'static str,
+    &'static str,
+    &'static [(&'static str, &'static str)],
+);
+
 /// EPANET's example networks, as the route crate's tests use them.
-const NETWORKS: [(&str, &str, &[(&str, &str)]); 3] = [
+const NETWORKS: [Network; 3] = [
     (
         "Net1.inp",
         include_str!("../../../../schemas/route/tests/data/epanet/Net1.inp"),
