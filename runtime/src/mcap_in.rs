@@ -566,7 +566,7 @@ fn chunk(body: &[u8], at: u64, scan: &mut Scan, on: &mut dyn FnMut(Item<'_>)) ->
     if !compression.is_empty() {
         scan.compressed_chunks += 1;
         scan.compression
-            .get_or_insert_with(|| compression.to_owned());
+            .get_or_insert_with(|| printable_name(compression));
         return Ok(());
     }
     if uncompressed_size != compressed_size {
@@ -681,9 +681,35 @@ impl<'a> Cur<'a> {
     }
 }
 
+/// A name read from the file (a chunk's compression), as a warning may print it: control
+/// characters escaped and at most 32 characters, so a crafted name cannot break the one-line
+/// warning or fill the terminal.
+fn printable_name(name: &str) -> String {
+    const MOST: usize = 32;
+    let escaped: String = name.chars().flat_map(char::escape_debug).collect();
+    if escaped.chars().count() <= MOST {
+        escaped
+    } else {
+        let head: String = escaped.chars().take(MOST).collect();
+        format!("{head}… ({} bytes)", name.len())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_compression_name_from_the_file_prints_on_one_short_line() {
+        assert_eq!(printable_name("zstd"), "zstd");
+        assert_eq!(printable_name("zs\ntd"), "zs\\ntd");
+        let long = printable_name(&"x".repeat(10_000));
+        assert!(
+            long.starts_with("xxxx") && long.ends_with("… (10000 bytes)"),
+            "{long}"
+        );
+        assert!(long.chars().count() < 64, "{long}");
+    }
 
     fn rec(opcode: u8, body: &[u8]) -> Vec<u8> {
         let mut v = vec![opcode];
