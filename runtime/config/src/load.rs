@@ -4,13 +4,14 @@
 use std::collections::BTreeMap;
 use std::io::Read;
 use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 
 use toml::Spanned;
 use toml::de::{DeTable, DeValue};
 
 use crate::bench::{BENCH_ONLY, CALIBRATION_KEYS};
 use crate::bounds::bounds_of;
-use crate::error::{ConfigError, Origin};
+use crate::error::{ConfigError, Origin, quote};
 use crate::model::{
     Config, FailsafeAction, LocalizerInit, LogSink, Medium, RangeSensorKind, SimObstacle, Steering,
 };
@@ -121,11 +122,10 @@ impl Config {
         file: Option<&Path>,
         env: impl IntoIterator<Item = (String, String)>,
     ) -> Result<Loaded, ConfigError> {
-        let defaults = toml::Table::try_from(schema_sample())
-            .expect("the default configuration serializes to a TOML table");
+        let defaults = schema_table();
 
         let file_keys = match file {
-            Some(path) => Some(read_file(path, &defaults, FileKind::Config)?),
+            Some(path) => Some(read_file(path, defaults, FileKind::Config)?),
             None => None,
         };
 
@@ -138,7 +138,7 @@ impl Config {
             };
             let key = rest.to_ascii_lowercase().replace("__", ".");
             let shape =
-                check_known(&key, &defaults).map_err(|expected| ConfigError::UnknownKey {
+                check_known(&key, defaults).map_err(|expected| ConfigError::UnknownKey {
                     origin: Origin::Env { var: var.clone() },
                     key: key.clone(),
                     expected,
@@ -147,8 +147,9 @@ impl Config {
                 return Err(ConfigError::Invalid {
                     origin: Origin::Env { var: var.clone() },
                     message: format!(
-                        "wrong type: expected {}, found {value:?}",
-                        expected_of(&key, shape)
+                        "wrong type: expected {}, found {}",
+                        expected_of(&key, shape),
+                        quote(&value)
                     ),
                     key,
                 });
@@ -158,8 +159,10 @@ impl Config {
         }
 
         // The calibration file named by the layers so far (file, then environment).
+        let first = build(&file_keys, None, &env_values);
         let calibration = {
-            let named: Option<PathBuf> = build(&file_keys, None, &env_values)
+            let named: Option<PathBuf> = first
+                .as_ref()
                 .ok()
                 .and_then(|c| c.get_string("calibration.file").ok())
                 .filter(|f| !f.is_empty())
@@ -169,7 +172,7 @@ impl Config {
                     let base = file.and_then(Path::parent).unwrap_or(Path::new(""));
                     let path = if f.is_absolute() { f } else { base.join(f) };
                     if path.exists() {
-                        Some(read_file(&path, &defaults, FileKind::Calibration)?)
+                        Some(read_file(&path, defaults, FileKind::Calibration)?)
                     } else {
                         None
                     }
@@ -204,8 +207,13 @@ impl Config {
             Origin::Default
         };
 
-        let layered = build(&file_keys, calibration.as_ref(), &env_values)
-            .map_err(|e| from_config_error(e, &locate))?;
+        // Without a calibration file the layers are those already built: parsing the file
+        // through `config` again would double the cost of a load.
+        let layered = match &calibration {
+            None => first,
+            Some(c) => build(&file_keys, Some(c), &env_values),
+        }
+        .map_err(|e| from_config_error(e, &locate))?;
         let config: Config = layered
             .try_deserialize()
             .map_err(|e| from_config_error(e, &locate))?;
@@ -232,16 +240,33 @@ impl Config {
     }
 }
 
+/// [`schema_sample`] as a TOML table, built once per process: the key and type checks of
+/// every load read it.
+fn schema_table() -> &'static toml::Table {
+    static TABLE: OnceLock<toml::Table> = OnceLock::new();
+    TABLE.get_or_init(|| {
+        toml::Table::try_from(schema_sample())
+            .expect("the default configuration serializes to a TOML table")
+    })
+}
+
+/// The compiled-in defaults as the `config` crate's layer, built once per process: serialising
+/// them into it cost about 2.8 ms, and every load layers them twice.
+fn defaults_layer() -> &'static config::Config {
+    static LAYER: OnceLock<config::Config> = OnceLock::new();
+    LAYER.get_or_init(|| {
+        config::Config::try_from(&Config::default())
+            .expect("the default configuration is representable")
+    })
+}
+
 /// Layers defaults, the file, the calibration file and the environment.
 fn build(
     file: &Option<FileKeys>,
     calibration: Option<&FileKeys>,
     env: &config::Map<String, String>,
 ) -> Result<config::Config, config::ConfigError> {
-    let mut builder = config::Config::builder().add_source(
-        config::Config::try_from(&Config::default())
-            .expect("the default configuration is representable"),
-    );
+    let mut builder = config::Config::builder().add_source(defaults_layer().clone());
     for fk in [file.as_ref(), calibration].into_iter().flatten() {
         builder = builder.add_source(config::File::from_str(&fk.text, config::FileFormat::Toml));
     }
@@ -628,7 +653,8 @@ fn unknown_variant_message(error: &config::ConfigError) -> Option<String> {
     .find(|(n, _)| *n == name)?;
     let list: Vec<String> = variants.iter().map(|v| format!("{v:?}")).collect();
     Some(format!(
-        "{value:?} is not supported, expected one of {}",
+        "{} is not supported, expected one of {}",
+        quote(value),
         list.join(", ")
     ))
 }

@@ -1,6 +1,7 @@
 //! Range, unit and cross-field checks of a parsed configuration.
 
 use crate::bounds::{MAX_STRING_BYTES, bounds_of, list_bounds_of};
+use crate::error::quote;
 use crate::leaves::{Leaf, leaves};
 use crate::model::{Config, FailsafeAction};
 
@@ -99,7 +100,13 @@ impl Config {
     fn validate_sets(&self) -> Check {
         let b = &self.bus;
         if !b.root.is_absolute() {
-            return fail("bus.root", format!("{:?} must be an absolute path", b.root));
+            return fail(
+                "bus.root",
+                format!(
+                    "{} must be an absolute path",
+                    quote(&b.root.to_string_lossy())
+                ),
+            );
         }
         if b.prefix.is_empty()
             || b.prefix.len() > 32
@@ -111,8 +118,8 @@ impl Config {
             return fail(
                 "bus.prefix",
                 format!(
-                    "{:?}: expected 1 to 32 characters of a-z, 0-9, '_', '-'",
-                    b.prefix
+                    "{}: expected 1 to 32 characters of a-z, 0-9, '_', '-'",
+                    quote(&b.prefix)
                 ),
             );
         }
@@ -200,7 +207,10 @@ impl Config {
         if !r.dir.is_absolute() {
             return fail(
                 "recorder.dir",
-                format!("{:?} must be an absolute path", r.dir),
+                format!(
+                    "{} must be an absolute path",
+                    quote(&r.dir.to_string_lossy())
+                ),
             );
         }
         // Topic names are checked against pipebot's topics when the recorder starts (this
@@ -209,7 +219,10 @@ impl Config {
             if !t.starts_with("pipebot/") {
                 return fail(
                     &format!("recorder.topics[{i}]"),
-                    format!("{t:?}: expected a pipebot topic such as \"pipebot/imu\""),
+                    format!(
+                        "{}: expected a pipebot topic such as \"pipebot/imu\"",
+                        quote(t)
+                    ),
                 );
             }
         }

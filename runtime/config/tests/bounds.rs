@@ -724,3 +724,52 @@ fn every_string_is_at_most_4096_bytes() {
         format!("{path}:2:1: link.port: 4097 bytes long, expected at most 4096")
     );
 }
+
+/// One error line for `r`, checked to be a single line of at most 1 KiB.
+fn short_line(r: Result<impl std::fmt::Debug, ConfigError>) -> String {
+    let line = r.expect_err("refused").to_string();
+    assert!(!line.contains('\n'), "one line: {line:.200}");
+    assert!(line.len() <= 1024, "{} bytes: {line:.200}", line.len());
+    line
+}
+
+#[test]
+fn errors_quote_a_bounded_prefix_of_a_huge_value_or_variable_name() {
+    let huge = "r".repeat(1_000_000);
+    // A relative 1 MB bus.root, in the file and in the environment.
+    let (r, _) = load_text(&format!("[bus]\nroot = \"{huge}\"\n"));
+    let line = short_line(r);
+    assert!(line.contains("bus.root"), "{line}");
+    let r = Config::load_with_env(None, vec![("PIPEBOT__BUS__ROOT".into(), huge.clone())]);
+    let line = short_line(r);
+    assert!(line.contains("bus.root"), "{line}");
+    // An absolute one is refused by its length, still in one short line.
+    let r = Config::load_with_env(
+        None,
+        vec![("PIPEBOT__BUS__ROOT".into(), format!("/{huge}"))],
+    );
+    assert!(short_line(r).contains("bus.root"));
+    // A 1 MB value of the wrong type, and one for an enum key.
+    let r = Config::load_with_env(None, vec![("PIPEBOT__LINK__BAUD".into(), huge.clone())]);
+    let line = short_line(r);
+    assert!(
+        line.contains("link.baud") && line.contains("1000000 bytes"),
+        "{line}"
+    );
+    let (r, _) = load_text(&format!("[link]\nbaud = \"{huge}\"\n"));
+    assert!(short_line(r).contains("link.baud"));
+    let (r, _) = load_text(&format!("[recorder]\ntopics = [\"{huge}\"]\n"));
+    assert!(short_line(r).contains("recorder.topics[0]"));
+    // A 100 kB variable name: the error names its start and its length.
+    let var = format!("PIPEBOT__BUS__{}", "Y".repeat(100_000));
+    let r = Config::load_with_env(None, vec![(var, "1".into())]);
+    let line = short_line(r);
+    assert!(
+        line.contains("environment variable PIPEBOT__BUS__YYYY"),
+        "{line}"
+    );
+    assert!(
+        line.contains("bus.yyyy") && line.contains("unknown key"),
+        "{line}"
+    );
+}
