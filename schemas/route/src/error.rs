@@ -33,7 +33,14 @@ pub enum ErrorKind {
     /// A configuration (or B) lies too close behind the previous one for the robot to stop
     /// before it.
     TooClose,
+    /// Not a problem of its own: the last entry of [`RouteMap::diagnose`](crate::RouteMap::diagnose)
+    /// when more than [`MAX_DIAGNOSTICS`] problems were found, counting the ones not listed.
+    TooManyProblems,
 }
+
+/// Most problems listed for one route map; the rest are counted in one last line, so a map of
+/// thousands of bad keys costs bounded time and output.
+pub const MAX_DIAGNOSTICS: usize = 100;
 
 /// One problem found in a route map, with its place in the file.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -194,32 +201,56 @@ impl From<Diagnostic> for RouteError {
     }
 }
 
-/// 1-based line and column (in characters) of a byte offset; never panics, clamps to the text.
-pub(crate) fn line_col(text: &str, offset: usize) -> (usize, usize) {
-    let mut end = offset.min(text.len());
-    while end > 0 && !text.is_char_boundary(end) {
-        end -= 1;
+/// Where each line of a text starts, built once per parse so that placing a diagnostic costs a
+/// binary search, not a scan from the start of the text (quadratic over thousands of problems).
+pub(crate) struct LineIndex {
+    /// Byte offset of the first byte of each line; `starts[0]` is 0.
+    starts: Vec<usize>,
+}
+
+impl LineIndex {
+    pub(crate) fn new(text: &str) -> Self {
+        let starts = std::iter::once(0)
+            .chain(text.match_indices('\n').map(|(i, _)| i + 1))
+            .collect();
+        LineIndex { starts }
     }
-    let before = &text[..end];
-    let line = before.matches('\n').count() + 1;
-    let line_start = before.rfind('\n').map_or(0, |i| i + 1);
-    let column = before[line_start..].chars().count() + 1;
-    (line, column)
+
+    /// 1-based line and column (in characters) of a byte offset of `text` (the text the index
+    /// was built from); never panics, clamps to the text.
+    pub(crate) fn line_col(&self, text: &str, offset: usize) -> (usize, usize) {
+        let mut end = offset.min(text.len());
+        while end > 0 && !text.is_char_boundary(end) {
+            end -= 1;
+        }
+        // Lines starting at or before `end`: at least the first, which starts at 0.
+        let line = self.starts.partition_point(|&s| s <= end).max(1);
+        let line_start = self.starts[line - 1];
+        let column = text[line_start..end].chars().count() + 1;
+        (line, column)
+    }
 }
 
 #[cfg(test)]
 mod tests {
-    use super::line_col;
+    use super::LineIndex;
+
+    fn line_col(text: &str, offset: usize) -> (usize, usize) {
+        LineIndex::new(text).line_col(text, offset)
+    }
 
     #[test]
     fn line_col_counts_lines_and_characters() {
         let text = "a = 1\nbé = 2\n";
         assert_eq!(line_col(text, 0), (1, 1));
+        assert_eq!(line_col(text, 5), (1, 6));
         assert_eq!(line_col(text, 6), (2, 1));
         // "é" is two bytes: the "=" after "bé " is the 4th character.
         assert_eq!(line_col(text, 10), (2, 4));
         // Inside a multi-byte character and past the end: clamped, no panic.
         assert_eq!(line_col(text, 8), (2, 2));
         assert_eq!(line_col(text, 1000), (3, 1));
+        assert_eq!(line_col("", 0), (1, 1));
+        assert_eq!(line_col("\n\n", 2), (3, 1));
     }
 }

@@ -12,7 +12,7 @@ mod write;
 
 use std::path::Path;
 
-pub use error::{Diagnostic, ErrorKind, RouteError};
+pub use error::{Diagnostic, ErrorKind, MAX_DIAGNOSTICS, RouteError};
 pub use load::{MAX_ROUTE_BYTES, MAX_SEGMENTS};
 pub use model::{
     Action, Bend, Configuration, DEFAULT_MEASURE_DWELL_S, DEFAULT_STOP_DISTANCE_M, End,
@@ -50,7 +50,8 @@ impl RouteMap {
 
     /// Every problem of a route map's text, in file order (empty when it is valid). Problems of
     /// the route's geometry (configurations too close) are looked for only once each value is
-    /// valid.
+    /// valid. At most [`MAX_DIAGNOSTICS`] are listed; when there are more, one last entry of
+    /// kind [`ErrorKind::TooManyProblems`], placed at the first one left out, counts them.
     pub fn diagnose(text: &str, origin: &str) -> Vec<Diagnostic> {
         parse::parse(text, origin).err().unwrap_or_default()
     }

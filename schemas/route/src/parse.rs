@@ -5,7 +5,7 @@ use std::ops::Range;
 use toml::Spanned;
 use toml::de::{DeTable, DeValue};
 
-use crate::error::{Diagnostic, ErrorKind, line_col};
+use crate::error::{Diagnostic, ErrorKind, LineIndex, MAX_DIAGNOSTICS};
 use crate::load::MAX_SEGMENTS;
 use crate::model::{
     Action, Bend, DEFAULT_MEASURE_DWELL_S, DEFAULT_STOP_DISTANCE_M, End, FORMAT_VERSION, INCH_M,
@@ -115,7 +115,12 @@ struct Parsed {
 struct Parser<'t> {
     text: &'t str,
     origin: &'t str,
+    /// Problems found, not yet placed (line and column 0); at most `2 * MAX_DIAGNOSTICS`.
     diags: Vec<Diagnostic>,
+    /// Problems left out of `diags` because earlier ones in file order filled it.
+    dropped: usize,
+    /// Byte offset of the first problem left out (in file order).
+    first_dropped: usize,
 }
 
 /// Parse and validate; on failure every problem found, in file order.
@@ -124,6 +129,8 @@ pub(crate) fn parse(text: &str, origin: &str) -> Result<RouteMap, Vec<Diagnostic
         text,
         origin,
         diags: Vec::new(),
+        dropped: 0,
+        first_dropped: usize::MAX,
     };
     let doc = match DeTable::parse(text) {
         Ok(doc) => doc,
@@ -135,20 +142,19 @@ pub(crate) fn parse(text: &str, origin: &str) -> Result<RouteMap, Vec<Diagnostic
                 ErrorKind::Syntax,
                 format!("TOML syntax error: {}", e.message()),
             );
-            return Err(p.diags);
+            return Err(p.finish());
         }
     };
     let map = p.document(doc.get_ref());
     if !p.diags.is_empty() {
-        p.diags.sort_by_key(|d| d.offset);
-        return Err(p.diags);
+        return Err(p.finish());
     }
     match map {
         Some(map) => Ok(map),
         None => {
             // Every path that returns None records a diagnostic first; keep the promise anyway.
             p.push(&(0..0), "", ErrorKind::InvalidValue, "invalid route map");
-            Err(p.diags)
+            Err(p.finish())
         }
     }
 }
@@ -234,16 +240,61 @@ fn fmt_list(words: &[&str]) -> String {
 impl<'t> Parser<'t> {
     fn push(&mut self, span: &Range<usize>, key: &str, kind: ErrorKind, message: impl AsRef<str>) {
         let offset = span.start.min(self.text.len());
-        let (line, column) = line_col(self.text, offset);
+        // Placed (line, column) in `finish`, only if kept.
         self.diags.push(Diagnostic {
             origin: self.origin.to_string(),
-            line,
-            column,
+            line: 0,
+            column: 0,
             offset,
             key: key.to_string(),
             kind,
             message: one_line(message.as_ref()),
         });
+        if self.diags.len() >= 2 * MAX_DIAGNOSTICS {
+            self.keep_first();
+        }
+    }
+
+    /// Keeps the first `MAX_DIAGNOSTICS` problems in file order and counts the rest. The sort
+    /// is stable and those kept were pushed before any newer one, so the result is the same as
+    /// sorting every problem once and cutting the list.
+    fn keep_first(&mut self) {
+        self.diags.sort_by_key(|d| d.offset);
+        if self.diags.len() > MAX_DIAGNOSTICS {
+            self.first_dropped = self.first_dropped.min(self.diags[MAX_DIAGNOSTICS].offset);
+            self.dropped += self.diags.len() - MAX_DIAGNOSTICS;
+            self.diags.truncate(MAX_DIAGNOSTICS);
+        }
+    }
+
+    /// The problems to report, in file order, placed by line and column; when some were left
+    /// out, one last line counts them.
+    fn finish(mut self) -> Vec<Diagnostic> {
+        self.keep_first();
+        if self.dropped > 0 {
+            let more = if self.dropped == 1 {
+                "problem"
+            } else {
+                "problems"
+            };
+            self.diags.push(Diagnostic {
+                origin: self.origin.to_string(),
+                line: 0,
+                column: 0,
+                offset: self.first_dropped,
+                key: String::new(),
+                kind: ErrorKind::TooManyProblems,
+                message: format!(
+                    "… and {} more {more}; only the first {MAX_DIAGNOSTICS} are listed",
+                    self.dropped
+                ),
+            });
+        }
+        let lines = LineIndex::new(self.text);
+        for d in &mut self.diags {
+            (d.line, d.column) = lines.line_col(self.text, d.offset);
+        }
+        self.diags
     }
 
     /// Reports keys not in `allowed`; `kind` names the table for the message.

@@ -5,7 +5,9 @@ use std::path::Path;
 use std::sync::mpsc;
 use std::time::Duration;
 
-use pipebot_route::{ErrorKind, MAX_ROUTE_BYTES, MAX_SEGMENTS, RouteError, RouteMap};
+use pipebot_route::{
+    ErrorKind, MAX_DIAGNOSTICS, MAX_ROUTE_BYTES, MAX_SEGMENTS, RouteError, RouteMap,
+};
 
 use crate::nth_line_of;
 
@@ -185,4 +187,94 @@ fn a_symlink_to_a_route_file_loads_and_one_to_a_fifo_does_not() {
     std::os::unix::fs::symlink(&fifo, &to_fifo).unwrap();
     let err = load_within_10_s(&to_fifo).unwrap_err();
     assert_eq!(err.kind(), ErrorKind::NotAFile);
+}
+
+/// The fuzzer's worst case: lab-straight.toml grown to 1 MiB by 46 000 unknown keys. Every
+/// problem used to be placed by scanning the text from its start (quadratic: over 20 s); now
+/// the first `MAX_DIAGNOSTICS` are listed, then one line counts the rest.
+#[test]
+fn a_map_of_46000_unknown_keys_lists_a_bounded_number_of_problems() {
+    let seed = std::fs::read_to_string(concat!(
+        env!("CARGO_MANIFEST_DIR"),
+        "/../../deploy/routes/lab-straight.toml"
+    ))
+    .unwrap();
+    let (head, tail) = seed.split_at(seed.find("\n[[segment]]").unwrap() + 1);
+    let mut text = String::from(head);
+    let mut keys = 0;
+    loop {
+        let line = format!("kind{keys} = 1234567890\n");
+        if text.len() + line.len() + tail.len() > MAX_ROUTE_BYTES as usize {
+            break;
+        }
+        text.push_str(&line);
+        keys += 1;
+    }
+    text.push_str(tail);
+    assert!(keys >= 46_000, "{keys} keys");
+    assert!(text.len() > MAX_ROUTE_BYTES as usize - 64);
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("many-keys.toml");
+    std::fs::write(&path, &text).unwrap();
+
+    let all = RouteMap::diagnose(&text, "many-keys.toml");
+    assert_eq!(all.len(), MAX_DIAGNOSTICS + 1, "{:#?}", &all[..3]);
+    let first_key = nth_line_of(&text, "kind0 = ", 0);
+    for (i, d) in all[..MAX_DIAGNOSTICS].iter().enumerate() {
+        assert_eq!(d.kind, ErrorKind::UnknownKey, "{d:?}");
+        assert_eq!(d.key, format!("kind{i}"), "{d:?}");
+        assert_eq!((d.line, d.column), (first_key + i, 1), "{d:?}");
+    }
+    let more = &all[MAX_DIAGNOSTICS];
+    assert_eq!(more.kind, ErrorKind::TooManyProblems);
+    assert_eq!(
+        more.to_string(),
+        format!(
+            "many-keys.toml:{}:1: … and {} more problems; only the first {MAX_DIAGNOSTICS} are \
+             listed",
+            first_key + MAX_DIAGNOSTICS,
+            keys - MAX_DIAGNOSTICS
+        )
+    );
+    // The whole listing stays small: about 100 lines of one problem each.
+    let shown: usize = all.iter().map(|d| d.to_string().len() + 1).sum();
+    assert!(shown <= (MAX_DIAGNOSTICS + 1) * 200, "{shown} bytes listed");
+
+    // Loading reports the first, as for any map.
+    let err = RouteMap::load(&path).unwrap_err();
+    assert_eq!(err.kind(), ErrorKind::UnknownKey);
+    assert_eq!(err.line(), Some(first_key));
+    assert_eq!(err.key(), Some("kind0"));
+    assert!(!err.to_string().contains('\n'));
+}
+
+/// Cutting the list keeps exactly the first problems in file order, also when it is cut while
+/// problems are still being found (300 of them: cut once at 200, then at the end).
+#[test]
+fn the_listed_problems_are_the_first_in_file_order() {
+    let mut text = String::from("name = \"order\"\ndiameter_in = 14\n");
+    for i in 0..150 {
+        text.push_str(&format!("top{i} = 1\n"));
+    }
+    text.push_str("\n[[segment]]\nkind = \"straight\"\nlength_m = 1.0\n");
+    for i in 0..150 {
+        text.push_str(&format!("seg{i} = 1\n"));
+    }
+    let all = RouteMap::diagnose(&text, "order.toml");
+    assert_eq!(all.len(), MAX_DIAGNOSTICS + 1);
+    assert!(all.windows(2).all(|w| w[0].offset <= w[1].offset));
+    let keys: Vec<&str> = all[..MAX_DIAGNOSTICS]
+        .iter()
+        .map(|d| d.key.as_str())
+        .collect();
+    let expected: Vec<String> = (0..MAX_DIAGNOSTICS).map(|i| format!("top{i}")).collect();
+    assert_eq!(keys, expected);
+    assert_eq!(
+        all[MAX_DIAGNOSTICS].message,
+        format!("… and 200 more problems; only the first {MAX_DIAGNOSTICS} are listed")
+    );
+    assert_eq!(
+        all[MAX_DIAGNOSTICS].line,
+        nth_line_of(&text, "top100 = ", 0)
+    );
 }
