@@ -121,6 +121,9 @@ struct Parser<'t> {
     dropped: usize,
     /// Byte offset of the first problem left out (in file order).
     first_dropped: usize,
+    /// Once the list was cut: the offset of the last problem kept. A problem found later at or
+    /// after it would be cut too, so it is only counted.
+    cutoff: usize,
 }
 
 /// Parse and validate; on failure every problem found, in file order.
@@ -131,6 +134,7 @@ pub(crate) fn parse(text: &str, origin: &str) -> Result<RouteMap, Vec<Diagnostic
         diags: Vec::new(),
         dropped: 0,
         first_dropped: usize::MAX,
+        cutoff: usize::MAX,
     };
     let doc = match DeTable::parse(text) {
         Ok(doc) => doc,
@@ -239,6 +243,9 @@ fn fmt_list(words: &[&str]) -> String {
 
 impl<'t> Parser<'t> {
     fn push(&mut self, span: &Range<usize>, key: &str, kind: ErrorKind, message: impl AsRef<str>) {
+        if self.counted_only(span) {
+            return;
+        }
         let offset = span.start.min(self.text.len());
         // Placed (line, column) in `finish`, only if kept.
         self.diags.push(Diagnostic {
@@ -264,7 +271,20 @@ impl<'t> Parser<'t> {
             self.first_dropped = self.first_dropped.min(self.diags[MAX_DIAGNOSTICS].offset);
             self.dropped += self.diags.len() - MAX_DIAGNOSTICS;
             self.diags.truncate(MAX_DIAGNOSTICS);
+            self.cutoff = self.diags[MAX_DIAGNOSTICS - 1].offset;
         }
+    }
+
+    /// Counts, without recording, a problem at `span` that the list of the first
+    /// `MAX_DIAGNOSTICS` has no room for; its caller then need not build the message.
+    fn counted_only(&mut self, span: &Range<usize>) -> bool {
+        let offset = span.start.min(self.text.len());
+        if offset < self.cutoff {
+            return false;
+        }
+        self.dropped += 1;
+        self.first_dropped = self.first_dropped.min(offset);
+        true
     }
 
     /// The problems to report, in file order, placed by line and column; when some were left
@@ -302,7 +322,7 @@ impl<'t> Parser<'t> {
         let allowed = t.allowed;
         for (key, _) in t.table.iter() {
             let name: &str = key.get_ref();
-            if allowed.contains(&name) {
+            if allowed.contains(&name) || self.counted_only(&key.span()) {
                 continue;
             }
             let owner = [
