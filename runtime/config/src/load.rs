@@ -158,15 +158,25 @@ impl Config {
             env_values.insert(var, value);
         }
 
-        // The calibration file named by the layers so far (file, then environment).
-        let first = build(&file_keys, None, &env_values);
+        // The calibration file named by the layers so far (file, then environment). Read
+        // straight from the variable or the file's own table where it is a plain string,
+        // which saves building the layers twice when a calibration file is named; anything
+        // else (a wrong type, say) goes through the layers as before, so the error is theirs.
+        let direct = direct_calibration_name(&file_keys, &env_vars, &env_values);
+        let first = match direct {
+            Some(_) => None,
+            None => Some(build(&file_keys, None, &env_values)),
+        };
         let calibration = {
-            let named: Option<PathBuf> = first
-                .as_ref()
-                .ok()
-                .and_then(|c| c.get_string("calibration.file").ok())
-                .filter(|f| !f.is_empty())
-                .map(PathBuf::from);
+            let named: Option<PathBuf> = match &direct {
+                Some(name) => Some(name.clone()),
+                None => first
+                    .as_ref()
+                    .and_then(|f| f.as_ref().ok())
+                    .and_then(|c| c.get_string("calibration.file").ok()),
+            }
+            .filter(|f| !f.is_empty())
+            .map(PathBuf::from);
             match named {
                 Some(f) => {
                     let base = file.and_then(Path::parent).unwrap_or(Path::new(""));
@@ -209,9 +219,9 @@ impl Config {
 
         // Without a calibration file the layers are those already built: parsing the file
         // through `config` again would double the cost of a load.
-        let layered = match &calibration {
-            None => first,
-            Some(c) => build(&file_keys, Some(c), &env_values),
+        let layered = match (&calibration, first) {
+            (None, Some(first)) => first,
+            (c, _) => build(&file_keys, c.as_ref(), &env_values),
         }
         .map_err(|e| from_config_error(e, &locate))?;
         let config: Config = layered
@@ -258,6 +268,31 @@ fn defaults_layer() -> &'static config::Config {
         config::Config::try_from(&Config::default())
             .expect("the default configuration is representable")
     })
+}
+
+/// `calibration.file` where it is set as a plain string: by its environment variable, else in
+/// the config file; the default (none) when neither sets it. `None` when it is set some
+/// other way (not a string), for the layers to judge.
+fn direct_calibration_name(
+    file: &Option<FileKeys>,
+    env_vars: &BTreeMap<String, String>,
+    env_values: &config::Map<String, String>,
+) -> Option<String> {
+    const KEY: &str = "calibration.file";
+    if let Some(var) = env_vars.get(KEY) {
+        return env_values.get(var).cloned();
+    }
+    match file {
+        Some(fk) if fk.spans.contains_key(KEY) => {
+            let table: toml::Table = toml::from_str(&fk.text).ok()?;
+            table
+                .get("calibration")?
+                .get("file")?
+                .as_str()
+                .map(str::to_owned)
+        }
+        _ => Some(String::new()),
+    }
 }
 
 /// Layers defaults, the file, the calibration file and the environment.

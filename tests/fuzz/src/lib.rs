@@ -18,18 +18,17 @@ static ALLOCATOR: alloc::Counting = alloc::Counting;
 /// Inputs per parser in CI (`cargo test -p pipebot-fuzz`), unless `PIPEBOT_FUZZ_INPUTS` says.
 pub const CI_INPUTS: u64 = 100_000;
 
-/// Inputs of the configuration target in CI, and of the calibration target. Every
-/// `Config::load_with_env` serialises the compiled-in defaults into a `config::Config` twice,
-/// 2.8 ms each in a test build (the `config` crate sets each of the ~400 keys on its own), so a
-/// load takes 0.6–2.1 ms (config-env, most inputs refused early) to 4–7.7 ms (calibration, two
-/// valid layers), measured on 2 busy cores: 10⁵ of them would take 3.5 and 13 minutes.
-/// Both become [`CI_INPUTS`] once the loader builds its defaults layer once (measured: 0.16 ms
-/// for the defaults as one TOML source instead of 2.8 ms).
-pub const CI_CONFIG_INPUTS: [u64; 2] = [10_000, 5_000];
+/// Inputs of the configuration target in CI, and of the calibration target. Since the loader
+/// builds its defaults layer once, a load costs 177 µs (config-env) and 595 µs (calibration:
+/// two layered files, and each input checked against the load without it), measured with
+/// `PIPEBOT_FUZZ_INPUTS=100000 cargo test -p pipebot-fuzz --test fuzz -- --nocapture` on
+/// 2 busy cores (2026-12-24): 10⁵ calibration inputs take 60 s, the suite's whole budget, so
+/// CI runs 3·10⁴ of them and the 10⁵ and more are the offline run's.
+pub const CI_CONFIG_INPUTS: [u64; 2] = [100_000, 30_000];
 
 /// Inputs of the EPANET import in CI: a network of 30 kB is parsed, searched and written as
-/// a route map in 0.25 to 1.1 ms (test build): 10⁵ of them would take up to 2 minutes.
-pub const CI_EPANET_INPUTS: u64 = 10_000;
+/// a route map in 384 µs on average (test build): 10⁵ take 38 s, so CI runs 5·10⁴.
+pub const CI_EPANET_INPUTS: u64 = 50_000;
 
 /// The CI input count of the target `name`.
 pub fn ci_inputs(name: &str) -> u64 {

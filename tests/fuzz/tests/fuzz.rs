@@ -1,5 +1,5 @@
-//! The CI fuzz run: 10⁵ mutated inputs per parser (10⁴ and 5·10³ for the configuration
-//! and calibration targets, 10⁴ for the EPANET import, see `ci_inputs`;
+//! The CI fuzz run: 10⁵ mutated inputs per parser (3·10⁴ for the calibration file and 5·10⁴
+//! for the EPANET import, see `ci_inputs`;
 //! `PIPEBOT_FUZZ_INPUTS` sets every count), with 0 panics, 0 inputs over 1 s, 0 allocations
 //! over the parser's bound and 0 broken invariants; the corpus must grow (the guidance finds
 //! behaviour the seeds do not show).
