@@ -351,6 +351,9 @@ impl ClosedLoop {
             speed[k] = cps * self.rad_per_count;
             angle[k] = count as f64 * self.rad_per_count;
         }
+        // As the driver does with each wheel report (see pipebot_mcu): the next IMU sample's
+        // rest detector knows whether the wheels turn.
+        self.filter.note_wheel_speeds(t_ns, speed);
         let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
             att.q_wxyz[0],
             att.q_wxyz[1],

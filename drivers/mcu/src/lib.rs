@@ -201,6 +201,10 @@ impl Devices {
                 }
                 Message::EncoderCounts(c) => {
                     let s = self.motor.on_encoder_counts(c, frame.time_us, ctx.clock);
+                    // The attitude filter's rest detector must know the wheels turn: at a
+                    // steady speed the IMU alone cannot tell driving from rest.
+                    self.attitude
+                        .note_wheel_speeds(s.header.stamp_ns, s.speed_rad_s.map(f64::from));
                     publish(&mut self.wheels_pub, s, &mut self.counters);
                     if let Some(ctl) = self.control.as_mut() {
                         ctl.on_wheels(&s);

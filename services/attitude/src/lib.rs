@@ -72,6 +72,16 @@ pub struct MahonyConfig {
     pub stationary_gyro_tol_rad_s: f64,
     /// Rest detector: consecutive samples within both tolerances before "stationary".
     pub stationary_samples: u32,
+    /// Rest detector: fastest wheel, rad/s, above which the robot is moving whatever the
+    /// IMU says (see [`MahonyFilter::note_wheel_speeds`]). At a steady speed in a straight
+    /// pipe the IMU reads exactly what it reads at rest, and a detector on the IMU alone
+    /// learnt the heading corrections of the drive as gyro bias: ψ held at 0 in the estimate
+    /// while the true ψ wandered to 23° over a 13 m mission. 0.2 rad/s (1 cm/s on 50 mm
+    /// wheels) is below the slowest approach (1 rad/s) and above the holding jitter of a stop.
+    pub stationary_wheel_tol_rad_s: f64,
+    /// A wheel report older than this (by the IMU sample's stamp) no longer vetoes rest, s:
+    /// with the encoders silent the IMU decides alone.
+    pub wheel_report_max_age_s: f64,
     /// Time constant of the bias low-pass while stationary, s.
     pub bias_tau_s: f64,
     /// Largest dt that is integrated, s; a longer gap is skipped (time base reset), counted.
@@ -100,6 +110,8 @@ impl Default for MahonyConfig {
             stationary_accel_tol_m_s2: 0.8,
             stationary_gyro_tol_rad_s: 0.03,
             stationary_samples: 40,
+            stationary_wheel_tol_rad_s: 0.2,
+            wheel_report_max_age_s: 0.25,
             bias_tau_s: 1.0,
             max_dt_s: 0.05,
             realign_gap_s: 1.0,
@@ -186,6 +198,9 @@ pub struct MahonyFilter {
     stationary: bool,
     err_lp: f64,
     accel_hint: Vector3<f64>,
+    /// Stamp of the last wheel report whose fastest wheel turned faster than
+    /// `stationary_wheel_tol_rad_s`, ns.
+    wheels_turning_ns: Option<u64>,
     stats: MahonyStats,
     last: Attitude,
 }
@@ -211,6 +226,7 @@ impl MahonyFilter {
             stationary: false,
             err_lp: 0.0,
             accel_hint: Vector3::zeros(),
+            wheels_turning_ns: None,
             stats: MahonyStats::default(),
             last: Attitude::default(),
         }
@@ -318,6 +334,31 @@ impl MahonyFilter {
         self.accel_hint = Vector3::from(accel_robot_m_s2);
     }
 
+    /// The wheels' speeds at `stamp_ns` (the wheel report's stamp), rad/s: while any wheel
+    /// turns faster than `stationary_wheel_tol_rad_s`, and for `wheel_report_max_age_s`
+    /// after the last report that said so, the robot is not at rest (no bias learning; the
+    /// initial alignment is the IMU's alone). A report with a non-finite speed is refused
+    /// (counted).
+    pub fn note_wheel_speeds(&mut self, stamp_ns: u64, speed_rad_s: [f64; 3]) {
+        if !speed_rad_s.iter().all(|v| v.is_finite()) {
+            self.stats.refused_settings += 1;
+            return;
+        }
+        if speed_rad_s
+            .iter()
+            .any(|w| w.abs() > self.cfg.stationary_wheel_tol_rad_s)
+        {
+            self.wheels_turning_ns = Some(stamp_ns);
+        }
+    }
+
+    /// Whether a recent wheel report says the robot moves (at the IMU sample's `stamp_ns`).
+    fn wheels_turning(&self, stamp_ns: u64) -> bool {
+        self.wheels_turning_ns.is_some_and(|t| {
+            stamp_ns < t || (stamp_ns - t) as f64 * 1e-9 <= self.cfg.wheel_report_max_age_s
+        })
+    }
+
     /// Restarts the alignment (the estimate is invalid until the robot has been at rest for
     /// `align_samples`); bias and pipe frame are kept.
     pub fn realign(&mut self) {
@@ -382,7 +423,8 @@ impl MahonyFilter {
 
         let a_norm = a.norm();
         let g_dev = (a_norm - self.cfg.gravity_m_s2).abs();
-        self.detect_rest(g_dev, &w, dt);
+        let wheels_turning = self.wheels_turning(stamp);
+        self.detect_rest(g_dev, &w, dt, wheels_turning);
 
         if !self.aligned {
             self.accumulate_alignment(&a, &w, g_dev);
@@ -443,8 +485,9 @@ impl MahonyFilter {
         self.stationary = false;
     }
 
-    fn detect_rest(&mut self, g_dev: f64, w: &Vector3<f64>, dt: Option<f64>) {
-        let still = g_dev < self.cfg.stationary_accel_tol_m_s2
+    fn detect_rest(&mut self, g_dev: f64, w: &Vector3<f64>, dt: Option<f64>, wheels: bool) {
+        let still = !wheels
+            && g_dev < self.cfg.stationary_accel_tol_m_s2
             && (w - self.bias).norm() < self.cfg.stationary_gyro_tol_rad_s;
         if still {
             self.still_count = self.still_count.saturating_add(1);
@@ -467,6 +510,9 @@ impl MahonyFilter {
         }
     }
 
+    /// The alignment is the IMU's alone: a braked robot creeps down a slope or with the flow
+    /// (14 mm/s in a generated world) with its wheels turning, but it does not turn, and the
+    /// mission cannot start before the alignment.
     fn accumulate_alignment(&mut self, a: &Vector3<f64>, w: &Vector3<f64>, g_dev: f64) {
         if g_dev >= self.cfg.stationary_accel_tol_m_s2 || w.norm() >= self.cfg.align_gyro_tol_rad_s
         {

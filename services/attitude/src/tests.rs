@@ -443,3 +443,64 @@ fn turning_the_pipe_frame_up_a_riser_keeps_phi_and_psi_small() {
     );
     assert!(deg(att.psi_rad).abs() < 0.1, "psi {}", deg(att.psi_rad));
 }
+
+/// Driving at a steady speed the IMU reads what it reads at rest; a slow heading change of
+/// the drive (0.01 rad/s, under the gyro tolerance of the rest detector) must stay heading,
+/// not be learnt as gyro bias, once the wheels say they turn. Without the wheel reports the
+/// IMU-only detector takes the robot for at rest and the yaw estimate stays near 0 while the
+/// truth turns (the defect the wheel veto fixes: the estimate and the truth parted by 23° on
+/// a simulated mission).
+#[test]
+fn a_slow_turn_while_the_wheels_turn_is_not_learnt_as_bias() {
+    let bias = Vector3::new(0.002, -0.001, 0.004);
+    let yaw_rate = 0.01;
+    let run = |wheels: bool| {
+        let mut f = MahonyFilter::new(MahonyConfig::default());
+        let q0 = UnitQuaternion::identity();
+        let mut t = rest(&mut f, 0, 400, &q0, bias);
+        assert!(f.is_valid());
+        let dt = DT_NS as f64 * 1e-9;
+        let dq = UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, yaw_rate) * dt);
+        let mut q = q0;
+        for _ in 0..(20.0 / dt) as u32 {
+            if wheels {
+                f.note_wheel_speeds(t, [4.0, 4.0, 4.0]);
+            }
+            q *= dq;
+            let w = Vector3::new(0.0, 0.0, yaw_rate) + bias;
+            f.update(&sample(t, gravity_in_body(&q), w));
+            t += DT_NS;
+        }
+        let (_, _, yaw) = euler_zyx(&f.orientation());
+        (yaw, f.gyro_bias())
+    };
+    let truth = yaw_rate * 20.0;
+    let (yaw, b) = run(true);
+    assert!((yaw - truth).abs() < 0.005, "yaw {yaw} against {truth}");
+    assert!((b - bias).norm() < 1e-3, "bias {b} against {bias}");
+    let (yaw_imu_only, _) = run(false);
+    assert!(
+        (yaw_imu_only - truth).abs() > 0.1,
+        "without the wheels the turn is absorbed: yaw {yaw_imu_only} against {truth}"
+    );
+}
+
+/// Wheel reports go stale: after `wheel_report_max_age_s` without one the IMU decides alone,
+/// so a robot whose encoders fell silent still learns its bias at rest.
+#[test]
+fn a_stale_wheel_report_no_longer_vetoes_rest() {
+    let mut f = MahonyFilter::new(MahonyConfig::default());
+    let q = UnitQuaternion::identity();
+    let t = rest(&mut f, 0, 400, &q, Vector3::zeros());
+    assert!(f.is_aligned() && f.is_stationary());
+    f.note_wheel_speeds(t, [0.0, -5.0, 0.0]);
+    let t = rest(&mut f, t, 45, &q, Vector3::zeros());
+    assert!(
+        !f.is_stationary(),
+        "the wheels turned 0.22 s ago: not at rest"
+    );
+    rest(&mut f, t, 100, &q, Vector3::zeros());
+    assert!(f.is_stationary(), "the report is stale: the IMU decides");
+    f.note_wheel_speeds(t, [f64::NAN, 0.0, 0.0]);
+    assert_eq!(f.stats().refused_settings, 1);
+}
