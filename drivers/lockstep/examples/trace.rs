@@ -1,7 +1,9 @@
 //! A campaign mission's trace, for finding out why a seed fails: prints the generated world's
 //! map and where its fittings truly are, then every 0.1 s of simulated time the navigator's phase, the true and estimated arc
 //! length, the plant's true ψ and φ (relative to the true pipe's local axis) beside the
-//! attitude filter's, and the controller's turn progress, then the mission's final state.
+//! attitude filter's (relative to the start pipe's frame: lockstep never turns the filter's
+//! frame, the controller keeps its own), and the controller's turn progress, then the
+//! mission's final state.
 //!
 //! `cargo run --release -p pipebot-lockstep --example trace -- SEED [SPEED_M_S]` runs mission
 //! SEED as `pipebot campaign --seed SEED` does (same world, speed, seeds, dwell and limit).
