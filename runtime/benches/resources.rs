@@ -1,4 +1,4 @@
-//! CPU use and resident memory of the daemon during a simulated mission (issue 9): the
+//! CPU use and resident memory of the daemon during a simulated mission: the
 //! virtual MCU (`pipebot sim`, with the physical plant of the default network) in one
 //! process, the daemon (`pipebot run`, every component, the mission started by itself) in
 //! another, as on the robot, so the daemon's figures hold no simulator. Read from

@@ -1,5 +1,5 @@
 //! `pipebot campaign`: many lockstep missions over generated worlds and seeds, in parallel
-//! over the cores (issue 19; the library is `pipebot_lockstep::campaign`, the notes
+//! over the cores (the library is `pipebot_lockstep::campaign`, the notes
 //! docs/campaigns.md).
 
 use std::path::Path;

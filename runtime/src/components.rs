@@ -1,7 +1,7 @@
 //! The components the daemon knows, by name (`pipebot run --only NAME,…`).
 //!
-//! Drivers and services register here as they land; each runs as a supervised thread in
-//! `pipebot run`, or alone in its own process with `--only`.
+//! Every driver and service of the daemon is registered here; each runs as a supervised
+//! thread in `pipebot run`, or alone in its own process with `--only`.
 
 use std::collections::BTreeMap;
 use std::sync::Arc;

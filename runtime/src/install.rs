@@ -1,4 +1,4 @@
-//! `pipebot install-service`: lays down the systemd units, user, udev rule (issue 9).
+//! `pipebot install-service`: lays down the systemd units, user, udev rule.
 //!
 //! The files are the ones in the repository's `deploy/` (embedded at build time), so what is
 //! installed is what `systemd-analyze verify` checked in CI. Units, the udev rule and the

@@ -1,7 +1,7 @@
 //! Standard output of the command-line tools, written the way Unix tools write it.
 //!
 //! `println!` panics ("failed printing to stdout: Broken pipe") when the reader has gone, as
-//! `pipebot check-config | head -1` does. Every tool prints through [`write`] (or the
+//! `pipebot check-config | head -1` does. Every tool prints through [`write()`] (or the
 //! [`outln!`](crate::outln) / [`out!`](crate::out) macros) instead: a closed stdout is
 //! [`StdoutError::Closed`], which the tool takes as "done": it stops, leaves the bus cleanly
 //! (its publishers and subscribers dropped) and exits without a word, with the code its work

@@ -1,4 +1,4 @@
-//! `pipebot plot`: PNG plots of a recording (issue 8), the way the paper's figures 7, 9 and 16
+//! `pipebot plot`: PNG plots of a recording, the way the paper's figures 7, 9 and 16
 //! show a run: attitude φ/ψ, wheel speeds, linear speed, range, pose along the route and the
 //! controller's phase, one panel each, against time in seconds from the first plotted sample.
 //!

@@ -1,4 +1,4 @@
-//! `pipebot record`: record live topics to an MCAP file (issue 8), and the daemon's
+//! `pipebot record`: record live topics to an MCAP file, and the daemon's
 //! `recorder` component (`[recorder]`, `pipebot run --sim --record FILE`).
 
 use std::path::{Path, PathBuf};

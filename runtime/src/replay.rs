@@ -1,4 +1,4 @@
-//! `pipebot replay`: publish a recording back on the bus under its own prefix (issue 8).
+//! `pipebot replay`: publish a recording back on the bus under its own prefix.
 //!
 //! The replay bus is a bus of its own (an iceoryx2 prefix other than the live `bus.prefix`,
 //! `pipebot_replay_` by default), so services and tools run against a recorded run without

@@ -1,5 +1,5 @@
 //! `pipebot resim FILE.mcap`: deterministic re-simulation of a recorded mission's localizer
-//! (issue 19, item 5; docs/resim.md).
+//! (docs/resim.md).
 //!
 //! The recording's wheel and range reports go, without a bus, a thread or a clock, through
 //! the same [`ParticleFilter`] and [`WheelOdometry`] the navigation component runs, wired as

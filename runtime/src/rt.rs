@@ -1,4 +1,4 @@
-//! Real-time settings of the daemon's threads (issue 9): SCHED_FIFO, affinity, mlockall.
+//! Real-time settings of the daemon's threads: SCHED_FIFO, affinity, mlockall.
 //!
 //! `[realtime]` in the configuration gives each class of thread — the driver thread (`mcu`:
 //! serial link, drivers, attitude and, in one process, the controller), the controller in a

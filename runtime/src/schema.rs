@@ -1,5 +1,5 @@
-//! `pipebot schema`: message layouts for other languages (issue 8) and the JSON Schemas of
-//! the messages as recorded (issue 18).
+//! `pipebot schema`: message layouts for other languages and the JSON Schemas of
+//! the messages as recorded.
 //!
 //! `--python` writes a Python module of ctypes structures for iceoryx2's Python binding
 //! (PyPI package `iceoryx2`, the same 0.10 release as the daemon's), generated from the

@@ -1,4 +1,4 @@
-//! Two missions on one running daemon in real time (issue 19), the virtual MCU restarted
+//! Two missions on one running daemon in real time, the virtual MCU restarted
 //! between them so that the robot starts again at A, as a robot reinserted for its next
 //! inspection: `pipebot sim` (the MCU, behind a symlink as udev names the real one) and
 //! `pipebot run` apart, the missions started with `pipebot mission start`. The first mission's

@@ -1,4 +1,4 @@
-//! Only the safety path is critical (issue 17, item 4): a recorder that cannot write (its
+//! Only the safety path is critical: a recorder that cannot write (its
 //! file on a 2 MiB tmpfs) is retried while `pipebot run --sim` still reaches B, with the alarm
 //! on the bus (heartbeat state `Failed`) and in `pipebot top --once`; a critical component
 //! that exhausts its restarts brakes the robot (confirmed by the driver thread) before the

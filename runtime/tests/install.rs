@@ -401,8 +401,8 @@ fn exposure(unit: &Path) -> Option<(f64, String)> {
     Some((score, line))
 }
 
-/// Both units, as installed, are rated at most 2.0 by `systemd-analyze security` (issue 17:
-/// 3.2 before), with the real-time settings still in them.
+/// Both units, as installed, are rated at most 2.0 by `systemd-analyze security` (3.2
+/// before), with the real-time settings still in them.
 #[test]
 fn systemd_analyze_security_rates_both_units_at_most_2() {
     if Command::new("systemd-analyze")

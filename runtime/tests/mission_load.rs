@@ -1,4 +1,4 @@
-//! `mission start` never holds up navigation (issue 17, item 5): a running daemon (`pipebot
+//! `mission start` never holds up navigation: a running daemon (`pipebot
 //! run --sim` on an isolated bus) is sent, mid-mission, a route map of 10⁶ segments (45 MB), a
 //! FIFO with no writer, /dev/zero, 1 MiB of too many segments and two valid maps. Each is
 //! refused with its reason, the mission goes on, and navigation never stalls on the loading:

@@ -1,4 +1,4 @@
-//! Recordings are never overwritten and always readable (issue 17, item 7), from the outside:
+//! Recordings are never overwritten and always readable, from the outside:
 //! the built binary on an isolated bus, the files judged by the `mcap` Python package's
 //! default reader (`make_reader`, what tools built on it use) and the Rust `mcap` crate.
 //!

@@ -1,4 +1,4 @@
-//! Nothing foreign publishes on a live bus (issue 17, item 2): a replay, or a second daemon,
+//! Nothing foreign publishes on a live bus: a replay, or a second daemon,
 //! looks at the bus itself (a live daemon's mark under that root and prefix), whatever its own
 //! configuration says, and refuses with one line and exit code 2. Daemons split over
 //! processes (`run --only` on disjoint components) still run side by side.

@@ -1,4 +1,4 @@
-//! `pipebot resim` (issue 19, item 5): a recorded real-time mission's poses are reproduced
+//! `pipebot resim`: a recorded real-time mission's poses are reproduced
 //! by the localizer re-simulated in lockstep, bit for bit, and one altered input makes the
 //! re-simulation part at that input's stamp or after it.
 //!

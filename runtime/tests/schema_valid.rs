@@ -1,4 +1,4 @@
-//! The recordings' JSON schemas say what is written (issue 18): every message of a recorded
+//! The recordings' JSON schemas say what is written: every message of a recorded
 //! simulated mission validates against its channel's schema under a real JSON-Schema
 //! validator (the Python `jsonschema` package, through tests/schema_valid.py, reading the
 //! file with the `mcap` package), including the fields written as `null` (non-finite floats).

@@ -6,7 +6,7 @@
 //! nothing here compares a duration driven by the wall clock (the mission's time, its energy,
 //! which grows with time) against a margin. The lockstep run of the same world is printed
 //! beside it for the reader, not asserted against: two cores shared with a compiler shift a
-//! real-time stop by more than the lockstep twin's centimetres (issue 17: 95.9 s against
+//! real-time stop by more than the lockstep twin's centimetres (95.9 s against
 //! 89.7 s failed the old 5 % bound with both cores busy).
 
 use std::process::Command;

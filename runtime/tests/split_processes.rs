@@ -1,4 +1,4 @@
-//! Components in separate processes are as steady as in one (issue 17, item 11): a whole
+//! Components in separate processes are as steady as in one: a whole
 //! simulated mission with the controller in a process of its own (`pipebot run --only
 //! controller`) beside `pipebot run --sim --only mcu,watchdog,navigation,health` on one bus,
 //! both real-time scheduled as configured. Judged from the recorded samples:

@@ -1,4 +1,4 @@
-//! A kill during start-up does not brick the bus (issue 17, item 3): `pipebot run --sim` is
+//! A kill during start-up does not brick the bus: `pipebot run --sim` is
 //! SIGKILLed at 50 random (seeded) moments of its first 500 ms (what a power cut during boot or
 //! a systemd kill does), and every start after such a kill publishes `pipebot/imu` within 2 s,
 //! judged on the first sample's own stamp; the log of each start says what it removed, and at

@@ -1,4 +1,4 @@
-//! Fault injection across processes (issue 7): the daemon split over three processes on one
+//! Fault injection across processes: the daemon split over three processes on one
 //! isolated bus — `pipebot run --only health,mcu,navigation`, `--only watchdog` and
 //! `--only controller` — against one virtual MCU with the physical plant, owned by this test,
 //! on the default network (`deploy/routes/default.toml`) with the mission started by itself.

@@ -1,4 +1,4 @@
-//! Scale figures (issue 19, item 6) for the default network and a generated 5 km main with 500
+//! Scale figures for the default network and a generated 5 km main with 500
 //! fittings, side by side: route load + check + localizer set-up (wall time and the process's
 //! peak RSS, each route in a fresh process of this binary, so that one route's peak does not
 //! hide the other's), the plant and navigator set-up of a lockstep mission, and the lockstep
@@ -7,7 +7,7 @@
 //! `cargo run --release -p pipebot-lockstep --example scale [-- SECONDS]` (default 600 s of
 //! simulated mission per route; the default network's mission ends at B sooner). The lockstep
 //! figure runs on `long-visible`, the same size with every fitting in the rangefinder's view:
-//! generated routes with blind fittings still fail early (issue 19, items 2–4). Internal modes: `setup ROUTE`, `lockstep ROUTE SECONDS`, with
+//! generated routes with blind fittings still fail early. Internal modes: `setup ROUTE`, `lockstep ROUTE SECONDS`, with
 //! ROUTE `default`, `long`, `long-visible` or either with `:SEED`; `write-long PATH` writes the generated route's map.
 #![allow(missing_docs)]
 

@@ -1,4 +1,4 @@
-//! Campaigns (issue 19, item 3): many lockstep missions over generated worlds
+//! Campaigns: many lockstep missions over generated worlds
 //! ([`crate::worlds`]) and seeds, in parallel over the cores, judged on the plant's truth.
 //!
 //! Mission `seed` is world `seed` ([`crate::worlds::generate_within`]) driven as

@@ -1,4 +1,4 @@
-//! Generated worlds (issue 19, item 2): seeded route maps of networks the robot can travel,
+//! Generated worlds: seeded route maps of networks the robot can travel,
 //! for campaigns of lockstep missions on networks nobody here wrote.
 //!
 //! Everything follows from one `u64` seed ([`generate`]): the pipe diameter (9–20 in), the

@@ -1,4 +1,4 @@
-//! Generated worlds and campaigns (issue 19, items 2 and 3): every generated map is a valid
+//! Generated worlds and campaigns: every generated map is a valid
 //! route within the generator's promises, over many seeds; a CI-sized campaign runs, classifies
 //! its failures, reports figures consistent with its missions, and re-runs a seed alone
 //! identically; a known-good world reaches B. The ≥ 99.5 % target is the navigation fixes'

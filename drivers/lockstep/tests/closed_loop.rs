@@ -1,4 +1,4 @@
-//! Closed-loop acceptance of the motion controller against the physical plant (issue 5),
+//! Closed-loop acceptance of the motion controller against the physical plant,
 //! lockstep, with the plant's mismatch to the design model on: inertia 15 % off, 2 ms
 //! actuation delay, motor and gear lag, arm springs, traction limits, BMI160 noise and bias,
 //! quantised IMU and encoders. Judged on the plant's true state and simulated time.

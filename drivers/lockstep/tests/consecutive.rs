@@ -1,4 +1,4 @@
-//! Missions one after another on one robot (issue 19): the same controller, attitude filter,
+//! Missions one after another on one robot: the same controller, attitude filter,
 //! navigator and watchdog run every mission, the virtual MCU restarted with the robot back at A
 //! between two of them (as a robot taken out and reinserted for its next inspection). Each
 //! mission must start from a clean state: before the re-base at a new mission id the second

@@ -1,4 +1,4 @@
-//! Routes imported from EPANET's example networks (issue 19, item 1) run to B in lockstep: the
+//! Routes imported from EPANET's example networks run to B in lockstep: the
 //! controller, localizer and navigator against the physical plant on the imported network,
 //! with the map's straights off by up to ±5 % as in `tests/mission.rs`.
 
@@ -122,9 +122,9 @@ fn longer_imported_routes_reach_b() {
 /// Net3 241 -> 249: 445 ft of 10-in pipe to a tee at node 247 whose branch the robot takes,
 /// then 10 ft. Fails today ("safe stop at 135.64 m: attitude φ -0° ψ 37°", no stop at the
 /// tee, which is at 135.5 m): a long first straight ending in a tee whose branch is taken, the
-/// invisible first fitting of issue 19. Kept so that its fix shows here.
+/// invisible first fitting (docs/campaigns.md). Kept so that its fix shows here.
 #[test]
-#[ignore = "fails until issue 19's invisible first fitting is fixed"]
+#[ignore = "fails until the invisible first fitting is steered"]
 fn net3_241_to_249_a_branch_as_first_fitting_reaches_b() {
     check("Net3.inp", "241", "249", &[1]);
 }

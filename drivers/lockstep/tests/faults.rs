@@ -1,4 +1,4 @@
-//! The watchdog's fault-injection suite in lockstep (issue 7): each fault injected into a
+//! The watchdog's fault-injection suite in lockstep: each fault injected into a
 //! whole mission on the default network, with the watchdog in the loop as the daemon runs it
 //! (gating the motors, reaching the navigator), detected and handled as configured. Times are
 //! simulated; detection delays are judged from the watchdog's own transitions.

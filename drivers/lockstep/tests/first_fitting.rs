@@ -1,4 +1,4 @@
-//! A first fitting the rangefinder cannot see (issue 19): a first straight of metres ending in
+//! A first fitting the rangefinder cannot see: a first straight of metres ending in
 //! a tee passed straight on, or a branch taken.
 
 use pipebot_config::Config;

@@ -1,4 +1,4 @@
-//! Whole missions in lockstep (issue 6): the robot's controller, localizer and navigator
+//! Whole missions in lockstep: the robot's controller, localizer and navigator
 //! against the physical plant driving a true network whose straights are off the map.
 
 use pipebot_config::Config;

@@ -1,4 +1,4 @@
-//! Localisation on whole missions in lockstep (issue 6): a global start (the position unknown
+//! Localisation on whole missions in lockstep: a global start (the position unknown
 //! along the first straight; the navigator drives on while the filter converges) converges
 //! before the first stop and the mission reaches B; a kidnap (the truth jumps by a segment,
 //! unseen by the odometry) is detected from the measurement likelihood and stops the mission

@@ -1,4 +1,4 @@
-//! End-to-end latency of the driver thread (issue 9): an IMU burst's frame bytes read from the
+//! End-to-end latency of the driver thread: an IMU burst's frame bytes read from the
 //! serial port → decoded sample → attitude → controller → the motor frame's bytes written, all
 //! in one wake-up of the real [`McuNode`] against the virtual MCU over a pty, timed inside the
 //! node with hdrhistogram ([`pipebot_mcu::ChainProbe`]); and the loop's period jitter (the
@@ -16,7 +16,7 @@
 //! The table gives p50/p99/p99.9/max and the ratios the issue sets goals for: chain / raw
 //! wake-up (goal ≤ 1.5 at p50 and p99) and loop jitter / raw timer jitter (goal ≤ 2 at p99).
 //!
-//! With `diag` (issue 8), the same chain at 200 Hz side by side with and without the recorder
+//! With `diag`, the same chain at 200 Hz side by side with and without the recorder
 //! (every topic to an MCAP file, polled every 20 ms) and eight diagnostic subscribers (each
 //! its own node, draining eight topics every 100 ms, as `pipebot top` or `echo` do) attached,
 //! in alternating rounds; goal: the chain's p99 within 10 % of the bare one.

@@ -2,8 +2,8 @@
 //!
 //! One real-time thread owns the serial port ([`pipebot_link::SerialLink`]) and runs the device
 //! drivers back to back on every wake-up (docs/architecture.md, latency budget): an IMU frame is decoded,
-//! published and — once the controller runs in this thread too — answered with a motor frame
-//! in the same wake-up. The drivers are sans-IO state machines; this crate routes frames to
+//! published and, with the controller in this thread (the default), answered with a motor
+//! frame in the same wake-up. The drivers are sans-IO state machines; this crate routes frames to
 //! them, sends what they queue, applies the motor commands and safety states from the bus to
 //! the motor driver, and publishes `pipebot/imu`, `pipebot/range`, `pipebot/wheels` and
 //! `pipebot/link`. The attitude filter runs right behind the IMU driver on the same wake-up

@@ -1,4 +1,4 @@
-//! Replug within 1 s (issue 17, item 10): the driver thread (`McuNode::step` in its loop, the
+//! Replug within 1 s: the driver thread (`McuNode::step` in its loop, the
 //! real drivers, the real bus) against the virtual MCU behind a udev-style symlink, emulating a
 //! real Mega (DTR reset on open, 0.5 s bootloader). The virtual cable is pulled and plugged back
 //! after down times of 0.2 s, 2 s and 6 s (the last beyond the old 4–5 s backoff cap); each

@@ -1,5 +1,5 @@
-//! Real-time schedule accuracy of the virtual MCU behind its pty (issue 4: "within 1 ms at
-//! p99"). A host opens the slave, starts every stream (IMU bursts every 5 ms, encoders every
+//! Real-time schedule accuracy of the virtual MCU behind its pty (the target: "within
+//! 1 ms at p99"). A host opens the slave, starts every stream (IMU bursts every 5 ms, encoders every
 //! 5 ms, sonar, status), sends `MotorSet` every 5 ms, and reads and decodes everything for
 //! 20 s (5 s with `PIPEBOT_BENCH_QUICK=1`). Printed: the core thread's wake-up lateness
 //! (`VirtualMcu::schedule_lateness`), the IMU burst spacing in MCU time (header `time_us`)

@@ -1,4 +1,4 @@
-//! `pipebot top`: the live terminal view of a running daemon (issue 8): every pipebot topic
+//! `pipebot top`: the live terminal view of a running daemon: every pipebot topic
 //! with its rate (from the samples' own stamps), the age of its last sample and its
 //! publisher and subscriber counts; the serial link, the watchdog's safety state, the
 //! controller, the pose along the route, the mission and the components; alarms highlighted.

@@ -1,4 +1,4 @@
-//! Scale (issue 19, item 6): the default network and a generated 5 km main with 500 fittings
+//! Scale: the default network and a generated 5 km main with 500 fittings
 //! side by side, at the default particle count: the localizer's set-up (the route parsed and
 //! checked, the expected-range table built, the particles drawn) and one filter step (motion
 //! update, range update, estimate) 1 m before the route's first fitting. Peak memory and the

@@ -17,7 +17,7 @@ pub const MAX_FEATURES: usize = 64;
 /// One mutated input in this many is grown to the target's [`Target::grow_to`].
 pub const GROW_ONE_IN: usize = 1000;
 
-/// An input slower than this is a failure (issue 18: "0 inputs that take over 1 s").
+/// An input slower than this is a failure (the target: "0 inputs that take over 1 s").
 pub const SLOW_INPUT: Duration = Duration::from_secs(1);
 
 /// An input still running after this long is a hang: the process saves it and aborts.

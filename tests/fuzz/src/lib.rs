@@ -1,5 +1,5 @@
-//! `pipebot-fuzz`: mutation-guided fuzzing of every parser of pipebot on the stable toolchain
-//! (issue 18). See docs/fuzzing.md for the design, the bounds and the commands.
+//! `pipebot-fuzz`: mutation-guided fuzzing of every parser of pipebot on the stable toolchain.
+//! See docs/fuzzing.md for the design, the bounds and the commands.
 //!
 //! Each parser is a [`Target`](engine::Target): real seed inputs of the project (the shipped
 //! configuration and route maps, the protocol's test vectors, recordings written like the

@@ -1,6 +1,6 @@
 //! The harness itself: it must count a panic, an input over its allocation bound and a slow
-//! input as failures, and its mutators must find the `mcap` crate's overflow that issue 18
-//! reports (the reader `pipebot replay` used before `mcap_in`).
+//! input as failures, and its mutators must find the `mcap` crate's overflow found by the
+//! bad-input review (the reader `pipebot replay` used before `mcap_in`).
 
 use std::time::Duration;
 

@@ -1,4 +1,4 @@
-//! EPANET import (issue 19, item 1): routes from EPANET's example networks Net1–Net3 (US EPA,
+//! EPANET import: routes from EPANET's example networks Net1–Net3 (US EPA,
 //! public domain, as shipped by the `wntr` package; see tests/data/epanet/README.md) and the
 //! refusals a path the robot cannot travel gets.
 

@@ -70,7 +70,7 @@ fn lab_straight_is_the_papers_experiment() {
 #[test]
 fn default_route_suits_a_short_sim_mission() {
     let map = load("default.toml");
-    // The simulator's default network (issue 4): 4–6 configurations over 8–15 m.
+    // The simulator's default network: 4–6 configurations over 8–15 m.
     assert!(
         (4..=6).contains(&map.configuration_count()),
         "{}",

@@ -34,7 +34,7 @@ pub enum Fittings {
     Mixed,
     /// Horizontal bends of 30–90° at 1.5–3 D only in level pipe, no reflectors: every fitting
     /// in the rangefinder's view, as on the default network (for a mission that runs its whole length while
-    /// generated worlds with blind fittings still fail, issue 19).
+    /// generated worlds with blind fittings still fail).
     Visible,
 }
 
