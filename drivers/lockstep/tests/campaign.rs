@@ -348,6 +348,19 @@ fn a_known_good_world_reaches_b_with_its_stops_on_the_mark() {
     }
 }
 
+/// World 32: its first straight is truly 9 % short, so the blind tee CT1 (entered along its
+/// run, left by the branch) is 0.38 m before the map's; the robot stops by the map, and the
+/// pipe starts turning under it before the bend's reference does. Held against the wall by a
+/// reference that had not begun, the robot jammed 50° across the branch, carried the turn
+/// into CT2 and was stopped by the watchdog (ψ 41°, docs/campaigns.md). The controller now
+/// takes up the turn where the pipe forces the body round.
+#[test]
+fn a_blind_tee_before_its_map_position_is_turned_where_the_pipe_turns() {
+    let o = run_mission(32, &CampaignOptions::default());
+    eprintln!("seed 32: {} — {}", o.world, o.final_state);
+    assert!(o.reached_b, "{}", o.final_state);
+}
+
 #[test]
 #[ignore = "the baseline's failures; un-ignore once the navigation fixes make them reach B"]
 fn regression_seeds_reach_b() {

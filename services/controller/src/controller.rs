@@ -43,6 +43,10 @@ use crate::pid::{Pid, PidGains};
 use crate::schedule::GainSchedule;
 use crate::steering::{SteeringRule, Turn, TurnCheck, TurnStatus, twist_angle, wheel_speeds};
 
+/// How far the body may turn ahead of a bend's reference before the reference is moved up to
+/// it, rad (about 9°: above the stabiliser's error on a straight).
+const EARLY_TURN_MARGIN_RAD: f64 = 0.15;
+
 /// How the common and differential modes are combined.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum MixMode {
@@ -540,8 +544,21 @@ impl Controller {
             // A bend's axis is the same in the frames before and after it, so a bend passed
             // backwards is the same turn with the distance and the rotation counted negative.
             let sign = if t.reverse { -1.0 } else { 1.0 };
-            let d = sign * (x - t.entry_x_m) - turn.start_m;
+            let mut d = sign * (x - t.entry_x_m) - turn.start_m;
             let len = turn.length_m();
+            // The pipe turns the robot where the fitting truly is, which a blind fitting's
+            // estimate can put decimetres off: once the body has turned further than the
+            // reference would have it (the arms force it round), the reference takes up the
+            // turn from there instead of holding the body against the wall.
+            let reached_now = sign * twist_angle(&q_cur, &turn.axis());
+            let forced = reached_now - EARLY_TURN_MARGIN_RAD;
+            if forced > 0.0 && turn.curvature() > 0.0 {
+                let d_forced = (forced / (sign * turn.curvature()).abs()).min(len);
+                if d_forced > d {
+                    t.entry_x_m += sign * (d - d_forced);
+                    d = d_forced;
+                }
+            }
             let in_bend = d >= 0.0 && d < len;
             let past = d >= len;
             let theta = sign * turn.curvature() * clamp_or_nan(d, 0.0, len);
