@@ -550,10 +550,10 @@ impl Controller {
             // estimate can put decimetres off: once the body has turned further than the
             // reference would have it (the arms force it round), the reference takes up the
             // turn from there instead of holding the body against the wall.
-            let reached_now = sign * twist_angle(&q_cur, &turn.axis());
-            let forced = reached_now - EARLY_TURN_MARGIN_RAD;
+            let reached = sign * twist_angle(&q_cur, &turn.axis());
+            let forced = reached - EARLY_TURN_MARGIN_RAD;
             if forced > 0.0 && turn.curvature() > 0.0 {
-                let d_forced = (forced / (sign * turn.curvature()).abs()).min(len);
+                let d_forced = (forced / turn.curvature()).min(len);
                 if d_forced > d {
                     t.entry_x_m += sign * (d - d_forced);
                     d = d_forced;
@@ -573,7 +573,6 @@ impl Controller {
                     r,
                 ));
             }
-            let reached = sign * twist_angle(&q_cur, &turn.axis());
             let st = self
                 .check
                 .update(reached, turn.angle_rad, in_bend, past, dt);
