@@ -304,10 +304,12 @@ impl<P: Send + 'static> NavigatorService<P> {
         };
         if let Some(p) = &self.pending {
             let why = format!(
-                "a route map is being loaded already ({}, for {:.1} s): wait for that start's \
-                 answer",
+                // The path last: a reply holds 104 bytes, and a long path must not cut off
+                // what the operator is to do.
+                "a route map is being loaded already (for {:.1} s): wait for that start's \
+                 answer; loading {}",
+                Duration::from_nanos(now_ns.saturating_sub(p.since_ns)).as_secs_f64(),
                 p.path,
-                Duration::from_nanos(now_ns.saturating_sub(p.since_ns)).as_secs_f64()
             );
             self.refuse(Some(request), &path, &why, now_ns);
             return;

@@ -157,13 +157,19 @@ fn a_start_is_answered_with_its_verdict_while_the_service_answers_the_rest() {
     poll_until(&mut svc, |_| second.is_finished());
     let reply = second.join().unwrap().unwrap();
     assert_eq!(reply.accepted, 0);
+    // The reply holds 104 bytes: the path (last) is cut where the checkout's path is long.
+    let message = reply.message.as_str();
+    let (advice, loading) = message
+        .split_once("; loading ")
+        .unwrap_or_else(|| panic!("no path in {message:?}"));
     assert!(
-        reply.message.as_str().starts_with(&format!(
-            "a route map is being loaded already ({}",
-            route.display()
-        )),
-        "{}",
-        reply.message.as_str()
+        advice.starts_with("a route map is being loaded already (for ")
+            && advice.ends_with(" s): wait for that start's answer"),
+        "{message}"
+    );
+    assert!(
+        !loading.is_empty() && route.to_str().unwrap().starts_with(loading),
+        "{message}"
     );
     assert!(!first.is_finished(), "the first start was answered early");
 
