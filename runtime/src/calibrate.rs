@@ -17,11 +17,11 @@
 use std::time::{Duration, Instant};
 
 use pipebot_bus::Bus;
-use pipebot_mcu::McuNode;
 use pipebot_msgs::{
     ImuSample, LinkState, MotorCommand, MotorMode, Phase, SafetyMode, SafetyState, WheelState,
     source, topics,
 };
+use pipebot_node::McuNode;
 
 /// How calibration drives the robot.
 #[derive(Debug, Clone, Copy, PartialEq)]

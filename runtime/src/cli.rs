@@ -5,11 +5,12 @@ use std::process::ExitCode;
 use std::sync::Arc;
 
 use clap::{Parser, Subcommand};
-use pipebot_bus::BusOptions;
 use pipebot_config::{Config, Loaded};
 
-use crate::supervisor::{Event, Outcome, Supervisor};
-use crate::{EXIT_FAILURE, EXIT_USAGE, logging, notify, tools};
+use pipebot_daemon::run::{RunRequest, load_config, load_route};
+use pipebot_daemon::{EXIT_FAILURE, EXIT_USAGE, bus_options, logging};
+
+use crate::tools;
 
 /// Onboard runtime of the pipebot in-pipe inspection robot.
 #[derive(Debug, Parser)]
@@ -423,11 +424,22 @@ pub fn main() -> ExitCode {
             if let Some(seed) = seed {
                 loaded.config.sim.seed = seed;
             }
-            let sim = sim.then(|| SimRun {
-                network: network.clone(),
-                summary_json: summary_json.clone(),
-            });
-            run(loaded, route, only.as_deref(), sim, record.clone())
+            let request = RunRequest {
+                loaded,
+                route,
+                only: only.clone(),
+                record: record.clone(),
+            };
+            if !sim {
+                return pipebot_daemon::run::run(request, None);
+            }
+            // The simulated robot is given the map of the network it is in.
+            let network = match sim_network(network.as_deref(), &request.loaded) {
+                Ok(r) => r,
+                Err(code) => return code,
+            };
+            let mut world = crate::simrun::SimWorld::new(network, summary_json.clone());
+            pipebot_daemon::run::run(request, Some(&mut world))
         }
         Command::Sim {
             ref network,
@@ -595,36 +607,6 @@ fn plan_not_finite(report: &pipebot_plant::PlanReport) -> Option<String> {
 }
 
 /// Loads the configuration; on failure prints the one-line error and gives exit code 2.
-fn load_config(explicit: Option<&std::path::Path>) -> Result<Loaded, ExitCode> {
-    let file = pipebot_config::find_config_file(explicit);
-    Config::load(file.as_deref()).map_err(|e| {
-        eprintln!("pipebot: {e}");
-        ExitCode::from(EXIT_USAGE)
-    })
-}
-
-/// Loads and validates the route map the configuration names; on failure prints the one-line
-/// error (file:line:col: key: what is expected) and gives exit code 2.
-fn load_route(loaded: &Loaded) -> Result<Option<pipebot_route::RouteMap>, ExitCode> {
-    let Some(path) = loaded.route_map_path() else {
-        return Ok(None);
-    };
-    pipebot_route::RouteMap::load(&path).map(Some).map_err(|e| {
-        eprintln!("pipebot: route map: {e}");
-        ExitCode::from(EXIT_USAGE)
-    })
-}
-
-/// The bus options a configuration describes.
-pub fn bus_options(config: &Config, node_name: &str) -> BusOptions {
-    BusOptions {
-        root: Some(config.bus.root.clone()),
-        prefix: Some(config.bus.prefix.clone()),
-        node_name: node_name.to_owned(),
-        cleanup_dead_nodes: true,
-    }
-}
-
 fn with_tool_bus(
     config: Option<&std::path::Path>,
     name: &str,
@@ -663,7 +645,7 @@ fn with_tool_bus(
 const DEFAULT_NETWORK: &str = include_str!("../../deploy/routes/default.toml");
 
 /// What the virtual MCU's plant is.
-enum SimPlant {
+pub(crate) enum SimPlant {
     /// The physical plant driving through this network.
     Physical(pipebot_route::RouteMap),
     /// The simple plant with its wheels free, as on a bench stand (calibration).
@@ -671,7 +653,7 @@ enum SimPlant {
 }
 
 /// Starts the virtual MCU described by `config` with `plant` behind it.
-fn spawn_vmcu(
+pub(crate) fn spawn_vmcu(
     config: &Config,
     link: Option<&std::path::Path>,
     plant: SimPlant,
@@ -777,7 +759,7 @@ fn calibrate(loaded: Loaded, sim: bool, output: Option<&std::path::Path>) -> Exi
             return ExitCode::from(EXIT_FAILURE);
         }
     };
-    let mut node = match pipebot_mcu::McuNode::new(&bus, &config) {
+    let mut node = match pipebot_node::McuNode::new(&bus, &config) {
         Ok(n) => n,
         Err(e) => {
             eprintln!("pipebot: {e}");
@@ -868,269 +850,4 @@ fn sim(
     }
     vmcu.run_until(&stop);
     ExitCode::SUCCESS
-}
-
-/// What `run --sim` was asked for.
-struct SimRun {
-    network: Option<PathBuf>,
-    summary_json: Option<PathBuf>,
-}
-
-/// The components a `pipebot run` with `only` and these `specs` runs: the specs' names, and
-/// the controller where the driver thread hosts it (`mcu` and `controller` in one process).
-fn components_run(only: Option<&str>, specs: &[crate::component::Spec]) -> Vec<String> {
-    let mut names: Vec<String> = specs.iter().map(|s| s.name.to_owned()).collect();
-    let controller = only.is_none_or(|o| o.split(',').any(|n| n.trim() == "controller"));
-    if controller && !names.iter().any(|n| n == "controller") {
-        names.push("controller".to_owned());
-    }
-    names
-}
-
-/// Refuses a second daemon on a bus where a live one already runs any of the components
-/// this one would start (`ours`) (`--only` on disjoint components is a split deployment and runs).
-/// Called with this process's daemon mark held: of two daemons started at once, the one
-/// whose mark is younger refuses (it looks again once no node is half-way through its creation). What a live daemon
-/// runs: the components its command line asked for and the component nodes it holds (its
-/// recorder, its console).
-fn second_daemon_check(opts: &BusOptions, ours: &[String]) -> Result<(), String> {
-    clash_with_older_daemons(opts, ours)?;
-    // A daemon whose mark is older than ours may not have been visible yet: iceoryx2 stamps a
-    // node's id before it creates the node's files, and lists it only once they are all
-    // there. Looked at again once no node of a live process is half-way there, the younger
-    // of two daemons started at once always refuses.
-    let config = opts.iceoryx2_config().map_err(|e| e.to_string())?;
-    std::thread::sleep(MARK_SETTLE_MIN);
-    let end = std::time::Instant::now() + MARK_SETTLE_MAX;
-    while !pipebot_bus::cleanup::nodes_being_created(&config).is_empty()
-        && std::time::Instant::now() < end
-    {
-        std::thread::sleep(std::time::Duration::from_millis(5));
-    }
-    clash_with_older_daemons(opts, ours)
-}
-
-/// Longer than a daemon's id takes to its first file on the bus (a few system calls).
-const MARK_SETTLE_MIN: std::time::Duration = std::time::Duration::from_millis(10);
-
-/// At most this long for the nodes of other processes half-way through their creation.
-const MARK_SETTLE_MAX: std::time::Duration = std::time::Duration::from_millis(500);
-
-/// [`second_daemon_check`]'s look at the bus: which older live daemon runs one of `ours`.
-fn clash_with_older_daemons(opts: &BusOptions, ours: &[String]) -> Result<(), String> {
-    let config = opts.iceoryx2_config().map_err(|e| e.to_string())?;
-    let daemons = pipebot_bus::live_daemons(&config);
-    let me = std::process::id();
-    let Some(mine) = daemons.iter().find(|d| d.pid == me) else {
-        return Ok(());
-    };
-    let known = |n: &str| ours.iter().any(|o| o == n);
-    let mut clashes = Vec::new();
-    for d in daemons.iter().filter(|d| d.pid != me && d.older_than(mine)) {
-        let mut theirs: Vec<String> = match pipebot_bus::started_with(d.pid) {
-            Some(pipebot_bus::StartedWith::Only(list)) => list,
-            Some(pipebot_bus::StartedWith::Default) => {
-                components_run(None, &crate::components::all())
-            }
-            None => Vec::new(),
-        };
-        theirs.extend(d.nodes.iter().cloned());
-        let mut both: Vec<&str> = theirs
-            .iter()
-            .map(String::as_str)
-            .filter(|n| known(n))
-            .collect();
-        both.sort_unstable();
-        both.dedup();
-        if !both.is_empty() {
-            clashes.push(format!("pid {} runs {}", d.pid, both.join(", ")));
-        }
-    }
-    if clashes.is_empty() {
-        return Ok(());
-    }
-    Err(format!(
-        "a pipebot daemon already runs components this one would start on this bus ({}, prefix \
-         {}): {}; stop it first, or start only other components here with --only",
-        config.global.root_path(),
-        config.global.prefix,
-        clashes.join("; "),
-    ))
-}
-
-fn run(
-    loaded: Loaded,
-    route: Option<pipebot_route::RouteMap>,
-    only: Option<&str>,
-    sim: Option<SimRun>,
-    record: Option<PathBuf>,
-) -> ExitCode {
-    let mut loaded = loaded;
-    logging::init(&loaded.config.log);
-    // Bench-only keys (motor.arm_without_watchdog, watchdog.manual): refused under systemd
-    // (INVOCATION_ID or NOTIFY_SOCKET set), a WARN line per key and layer otherwise.
-    match loaded.bench_only_check(std::env::vars_os()) {
-        Ok(warnings) => warnings.iter().for_each(|w| tracing::warn!("{w}")),
-        Err(line) => {
-            eprintln!("pipebot: {line}");
-            return ExitCode::from(EXIT_USAGE);
-        }
-    }
-    // The simulated robot is given the map of the network it is in, and runs its mission.
-    let sim_route = if let Some(s) = &sim {
-        match sim_network(s.network.as_deref(), &loaded) {
-            Ok(r) => Some(r),
-            Err(code) => return code,
-        }
-    } else {
-        None
-    };
-    let mission_route = sim_route.clone().or(route.clone()).map(Arc::new);
-    if sim.is_some() {
-        loaded.config.mission.autostart = true;
-    }
-    let start = pipebot_controller::StartPipe::of(route.as_ref().or(sim_route.as_ref()));
-    let mut specs = match crate::components::select(only, start, mission_route) {
-        Ok(s) => s,
-        Err(m) => {
-            eprintln!("pipebot: {m}");
-            return ExitCode::from(EXIT_USAGE);
-        }
-    };
-    // The recorder runs when enabled, named in --only, or asked for with --record.
-    if let Some(file) = record {
-        specs.retain(|s| s.name != "recorder");
-        specs.push(crate::components::recorder(Some(file)));
-    } else if loaded.config.recorder.enabled && only.is_none() {
-        specs.push(crate::components::recorder(None));
-    }
-    if specs.iter().any(|s| s.name == "recorder")
-        && let Err(m) = crate::record::check_config(&loaded.config)
-    {
-        eprintln!("pipebot: {m}");
-        return ExitCode::from(EXIT_USAGE);
-    }
-    // Open the bus once up front as this process's daemon mark, held until the daemon stops:
-    // cleans up after a killed predecessor, fails early with one clear message if the bus is
-    // unusable, and tells the subscribers in other daemon processes (`--only`) that this
-    // process's publishers are the daemon's (pipebot_bus::daemon). Then, before anything
-    // else starts, a daemon already running these components on this bus is refused.
-    let _daemon_mark =
-        match pipebot_bus::daemon::DaemonMark::hold(&bus_options(&loaded.config, "pipebot")) {
-            Ok(m) => m,
-            Err(e) => {
-                eprintln!("pipebot: {e}");
-                return ExitCode::from(EXIT_FAILURE);
-            }
-        };
-    let mut starting = components_run(only, &specs);
-    if sim_route.is_some() {
-        starting.push("console".to_owned());
-    }
-    if let Err(m) = second_daemon_check(&bus_options(&loaded.config, "pipebot"), &starting) {
-        eprintln!("pipebot: {m}");
-        return ExitCode::from(EXIT_USAGE);
-    }
-    // Kept alive until the daemon stops.
-    let _vmcu = if let Some(route) = sim_route {
-        tracing::info!(
-            network = route.name(),
-            length_m = route.total_length_m(),
-            "physical simulator"
-        );
-        let vmcu = match spawn_vmcu(&loaded.config, None, SimPlant::Physical(route)) {
-            Ok(v) => v,
-            Err(code) => return code,
-        };
-        loaded.config.link.port = vmcu.port_path().display().to_string();
-        tracing::info!(port = %loaded.config.link.port, "virtual MCU started");
-        crate::simrun::realtime_for_the_simulated_mcu(&vmcu, &loaded.config.realtime);
-        specs.push(crate::components::console());
-        Some(Arc::new(vmcu))
-    } else {
-        None
-    };
-    let config = Arc::new(loaded.config);
-    let opts = bus_options(&config, "pipebot");
-    let names: Vec<&str> = specs.iter().map(|s| s.name).collect();
-    tracing::info!(
-        config = %loaded.file.as_ref().map_or("compiled-in defaults".into(), |f| f.display().to_string()),
-        bus = %config.bus.root.display(),
-        components = %names.join(","),
-        "pipebot starting"
-    );
-    let supervisor = Supervisor::new(config.clone(), opts.clone(), specs);
-    if let Err(e) = supervisor.stop_on_signals() {
-        eprintln!("pipebot: cannot install the signal handlers: {e}");
-        return ExitCode::from(EXIT_FAILURE);
-    }
-    let summary = Arc::new(std::sync::Mutex::new(None));
-    let quit = Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let referee = _vmcu.as_ref().map(|vmcu| {
-        let (vmcu, handle, summary, quit) = (
-            vmcu.clone(),
-            supervisor.handle(),
-            summary.clone(),
-            quit.clone(),
-        );
-        let (opts, max_range) = (opts.clone(), config.sonar.max_range_m);
-        std::thread::spawn(move || {
-            if let Err(e) = crate::simrun::referee(vmcu, opts, handle, max_range, summary, quit) {
-                tracing::error!("sim referee: {e}");
-            }
-        })
-    });
-    let keeper = crate::sdwatchdog::spawn(supervisor.liveness(), opts.clone(), quit.clone());
-    let mut started = std::collections::BTreeSet::new();
-    let total = names.len();
-    let outcome = supervisor.run(|ev| match ev {
-        Event::Started(name) if started.insert(*name) && started.len() == total => {
-            tracing::info!("all components up");
-            notify::ready(&format!("running: {}", names.join(", ")));
-        }
-        Event::StopRequested => notify::stopping(),
-        Event::GaveUp(name, _) => notify::status(&format!("{name} failed; stopping")),
-        _ => {}
-    });
-    quit.store(true, std::sync::atomic::Ordering::Relaxed);
-    if let Some(r) = referee {
-        let _ = r.join();
-    }
-    if let Some(k) = keeper {
-        let _ = k.join();
-    }
-    if let Some(s) = &sim {
-        let summary = summary
-            .lock()
-            .unwrap_or_else(std::sync::PoisonError::into_inner)
-            .clone();
-        let Some(summary) = summary else {
-            eprintln!("pipebot: the simulated mission did not end (stopped before B)");
-            return ExitCode::from(EXIT_FAILURE);
-        };
-        crate::simrun::print(&summary);
-        if let Some(path) = &s.summary_json
-            && let Err(e) = crate::simrun::write_json(&summary, path)
-        {
-            eprintln!("pipebot: cannot write {}: {e}", path.display());
-            return ExitCode::from(EXIT_FAILURE);
-        }
-        if !summary.reached_b {
-            return ExitCode::from(EXIT_FAILURE);
-        }
-    }
-    match outcome {
-        Outcome::Stopped => {
-            tracing::info!("pipebot stopped");
-            ExitCode::SUCCESS
-        }
-        Outcome::StopTimedOut(late) => {
-            tracing::error!(components = ?late, "did not stop in time; exiting anyway");
-            ExitCode::SUCCESS
-        }
-        Outcome::Failed(name, why) => {
-            tracing::error!(component = name, "gave up: {why}");
-            ExitCode::from(EXIT_FAILURE)
-        }
-    }
 }

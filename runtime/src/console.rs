@@ -5,7 +5,18 @@ use std::time::{Duration, Instant};
 
 use pipebot_msgs::{ComponentState, RangeStatus, topics};
 
-use crate::component::{Component, Context};
+use pipebot_daemon::component::{Component, Context, Spec};
+
+/// The console component of `pipebot run --sim`: one line a second of what the robot is
+/// doing, under the tools' source id (no daemon component uses it).
+pub fn spec() -> Spec {
+    Spec {
+        name: "console",
+        source: pipebot_msgs::source::TOOL,
+        about: "prints the robot's state once a second (run --sim)",
+        factory: std::sync::Arc::new(|_| Ok(Box::new(Console))),
+    }
+}
 
 /// Prints link state, IMU rate and reading, attitude, controller phase, range, wheel speeds
 /// and speed along the pipe.

@@ -36,11 +36,15 @@ pub const ROUTES: [(&str, &str); 3] = [
 ];
 
 /// The executable path the units in `deploy/` name; replaced by the installed one.
-const UNIT_BIN: &str = "/usr/local/bin/pipebot";
+const UNIT_BIN: &str = "/usr/local/bin/pipebotd";
+/// The daemon's executable: built beside `pipebot` (`cargo build --release -p pipebot-daemon`).
+const DAEMON_NAME: &str = "pipebotd";
 /// `bus.root` of [`DEFAULT_CONFIG`] (checked by a test against the file).
 const DEFAULT_BUS_ROOT: &str = "/run/pipebot/bus";
-/// Where a binary living in a home directory is copied (`ProtectHome=` hides homes).
-const COPIED_BIN: &str = "/usr/local/bin/pipebot";
+/// Where the daemon is copied when it lives in a home directory (`ProtectHome=` hides homes).
+const COPIED_BIN: &str = "/usr/local/bin/pipebotd";
+/// Where the tools are copied with it, so that `pipebot top` works for the pipebot user.
+const COPIED_TOOLS: &str = "/usr/local/bin/pipebot";
 /// Directories `ProtectHome=yes` makes inaccessible to the service.
 const HIDDEN_BY_PROTECT_HOME: [&str; 3] = ["/home/", "/root/", "/run/user/"];
 
@@ -54,9 +58,9 @@ pub struct InstallArgs {
     /// Print what would be written and run; change nothing.
     #[arg(long)]
     pub dry_run: bool,
-    /// The pipebot executable the units start, as seen on the target (default: this one;
-    /// copied to /usr/local/bin when it lives under /home or /root, which ProtectHome= hides
-    /// from the service).
+    /// The daemon executable (`pipebotd`) the units start, as seen on the target (default:
+    /// the `pipebotd` next to this executable; both copied to /usr/local/bin when they live
+    /// under /home or /root, which ProtectHome= hides from the service).
     #[arg(long, value_name = "PATH")]
     pub bin: Option<PathBuf>,
 }
@@ -253,22 +257,34 @@ fn install(config: Option<&Path>, args: &InstallArgs) -> Result<String, Failure>
         None => {
             let exe = std::env::current_exe()
                 .map_err(|e| Failure::Io(format!("cannot find this executable: {e}")))?;
-            let shown = exe.display().to_string();
+            let daemon = exe.with_file_name(DAEMON_NAME);
+            if !daemon.is_file() {
+                return Err(Failure::Usage(format!(
+                    "no {DAEMON_NAME} next to {}: build it (cargo build --release -p \
+                     pipebot-daemon), or give --bin PATH",
+                    exe.display()
+                )));
+            }
+            let shown = daemon.display().to_string();
             let hidden = HIDDEN_BY_PROTECT_HOME.iter().any(|h| shown.starts_with(h));
-            match plain_path(&exe) {
+            match plain_path(&daemon) {
                 Some(p) if !hidden => p.to_owned(),
                 _ => {
                     // ProtectHome= (or an awkward path) would keep systemd from starting it.
-                    let target = inst.target(COPIED_BIN);
-                    let verb = if args.dry_run { "would copy" } else { "copied" };
-                    inst.report.push(format!(
-                        "{verb:<11} {shown} -> {} (ProtectHome= hides home directories from the service)",
-                        target.display()
-                    ));
-                    if !args.dry_run {
-                        let bytes = std::fs::read(&exe)
-                            .map_err(|e| Failure::Io(format!("cannot read {shown}: {e}")))?;
-                        write_atomically(&target, &bytes, 0o755).map_err(Failure::Io)?;
+                    for (from, to) in [(&daemon, COPIED_BIN), (&exe, COPIED_TOOLS)] {
+                        let target = inst.target(to);
+                        let verb = if args.dry_run { "would copy" } else { "copied" };
+                        inst.report.push(format!(
+                            "{verb:<11} {} -> {} (ProtectHome= hides home directories from the service)",
+                            from.display(),
+                            target.display()
+                        ));
+                        if !args.dry_run {
+                            let bytes = std::fs::read(from).map_err(|e| {
+                                Failure::Io(format!("cannot read {}: {e}", from.display()))
+                            })?;
+                            write_atomically(&target, &bytes, 0o755).map_err(Failure::Io)?;
+                        }
                     }
                     COPIED_BIN.to_owned()
                 }
@@ -443,12 +459,12 @@ mod tests {
 
     #[test]
     fn exec_start_gets_the_installed_binary() {
-        let u = unit_with_bin(SERVICE_UNIT, "/opt/pb/bin/pipebot");
+        let u = unit_with_bin(SERVICE_UNIT, "/opt/pb/bin/pipebotd");
         assert!(
-            u.contains("\nExecStart=/opt/pb/bin/pipebot --config /etc/pipebot/pipebot.toml run\n")
+            u.contains("\nExecStart=/opt/pb/bin/pipebotd --config /etc/pipebot/pipebot.toml\n")
         );
-        let t = unit_with_bin(TEMPLATE_UNIT, "/opt/pb/bin/pipebot");
-        assert!(t.contains(" run --only %I\n"), "{t}");
+        let t = unit_with_bin(TEMPLATE_UNIT, "/opt/pb/bin/pipebotd");
+        assert!(t.contains("pipebot.toml --only %I\n"), "{t}");
         assert!(!u.contains(UNIT_BIN) && !t.contains(UNIT_BIN));
         assert_eq!(plain_path(Path::new("relative/pipebot")), None);
         assert_eq!(plain_path(Path::new("/a b/pipebot")), None);

@@ -21,7 +21,8 @@ use pipebot_msgs::{
     FixedStr, MissionAction, MissionReply, MissionRequest, MissionState, MissionStatus, source,
 };
 
-use crate::{EXIT_FAILURE, EXIT_USAGE, logging};
+use crate::{EXIT_FAILURE, EXIT_USAGE};
+use pipebot_daemon::logging;
 
 /// Highest mission speed accepted on the command line, m/s (as `pipebot plan`).
 const MAX_SPEED_M_S: f64 = 3.0;
@@ -113,7 +114,7 @@ pub fn main(config: Option<&Path>, args: &MissionArgs) -> ExitCode {
             Ok(l) => l,
             Err(e) => return usage(&e.to_string()),
         };
-    let mut opts = crate::cli::bus_options(&loaded.config, "pipebot-mission");
+    let mut opts = pipebot_daemon::bus_options(&loaded.config, "pipebot-mission");
     // Tools may run as another user; cleaning up is the daemon's job.
     opts.cleanup_dead_nodes = false;
     let reply = Bus::open(&opts).and_then(|bus| {

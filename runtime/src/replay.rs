@@ -25,7 +25,8 @@ use serde::de::DeserializeOwned;
 
 use crate::mcap_in::{End, Item};
 use crate::outln;
-use crate::{EXIT_FAILURE, EXIT_USAGE, logging};
+use crate::{EXIT_FAILURE, EXIT_USAGE};
+use pipebot_daemon::logging;
 
 /// The topics a replay never publishes: they arm and drive the motors.
 pub const NEVER_REPLAYED: [&str; 2] = [topics::SAFETY.name, topics::MOTOR_CMD.name];
@@ -402,7 +403,7 @@ pub fn main(config: Option<&Path>, args: &ReplayArgs) -> ExitCode {
     for (topic, (n, why)) in &loaded.skipped {
         eprintln!("pipebot: {n} samples of {topic} left out: {why}");
     }
-    let mut opts = crate::cli::bus_options(&cfg, "pipebot-replay");
+    let mut opts = pipebot_daemon::bus_options(&cfg, "pipebot-replay");
     opts.prefix = Some(args.prefix.clone());
     // The bus itself, not the configuration, says whether a robot is live there.
     match pipebot_bus::live_daemon_refusal(&opts, "a replay") {

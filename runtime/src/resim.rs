@@ -3,7 +3,7 @@
 //!
 //! The recording's wheel and range reports go, without a bus, a thread or a clock, through
 //! the same [`ParticleFilter`] and [`WheelOdometry`] the navigation component runs, wired as
-//! it wires them ([`crate::navigation`]): the filter built on the mission's route with the
+//! it wires them ([`pipebot_daemon::navigation`]): the filter built on the mission's route with the
 //! recorded configuration (its `pipebot` metadata's `config`: the seed, the particles, the
 //! beam model), each wheel report's odometry one prediction, each echo fed before the first
 //! wheel report stamped at or after it. The daemon published one pose per 50 Hz step, after
@@ -32,7 +32,7 @@ use crate::mcap_in::{self, Item};
 use crate::{EXIT_FAILURE, EXIT_USAGE, outln};
 
 /// HC-SR04 beam half-angle, degrees: the navigation component's (the sensor's 15° cone).
-const SONAR_HALF_ANGLE_DEG: f64 = 7.5;
+use pipebot_core::HCSR04_HALF_ANGLE_DEG as SONAR_HALF_ANGLE_DEG;
 
 /// Reports before the first recorded pose tried as the first one the filter took: the
 /// daemon's first step after the set-up takes at most a few steps' reports (20 ms each,
@@ -210,7 +210,7 @@ pub struct Outcome {
     pub divergence: Option<Divergence>,
 }
 
-/// Feeds one report as [`crate::navigation`]'s `take_reports` does; whether the filter
+/// Feeds one report as [`pipebot_daemon::navigation`]'s `take_reports` does; whether the filter
 /// changed (a wheel report with a non-finite angle is ignored, as there).
 fn feed(filter: &mut ParticleFilter, odometry: &mut WheelOdometry, input: &Input) -> bool {
     match input {

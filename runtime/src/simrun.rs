@@ -1,6 +1,8 @@
-//! `pipebot run --sim`'s mission referee: watches the mission from the bus like any tool,
-//! reads the simulated plant's truth at each stop, stops the daemon when the mission ends,
-//! and prints (and optionally writes) the summary judged on the truth.
+//! `pipebot run --sim`: the simulated world beside the daemon ([`SimWorld`], the daemon's
+//! [`Companion`]): the virtual MCU with the physical plant, the console, and the mission
+//! referee, which watches the mission from the bus like any tool, reads the simulated plant's
+//! truth at each stop, stops the daemon when the mission ends, and prints (and optionally
+//! writes) the summary judged on the truth.
 
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
@@ -12,7 +14,99 @@ use pipebot_msgs::{MissionState, PoseEstimate, topics};
 use pipebot_plant::PhysicalPlant;
 use pipebot_vmcu::VirtualMcu;
 
-use crate::supervisor::Handle;
+use pipebot_config::Config;
+use pipebot_daemon::component::Spec;
+use pipebot_daemon::run::Companion;
+use pipebot_daemon::supervisor::Handle;
+use pipebot_daemon::{EXIT_FAILURE, rt};
+use pipebot_route::RouteMap;
+
+/// The simulated world of `pipebot run --sim`, run beside the daemon in its process.
+pub struct SimWorld {
+    route: RouteMap,
+    summary_json: Option<PathBuf>,
+    vmcu: Option<Arc<VirtualMcu>>,
+    summary: Arc<Mutex<Option<MissionSummary>>>,
+}
+
+impl SimWorld {
+    /// A world whose network is `route` (the robot is given its map); the summary goes to
+    /// `summary_json` as well as to stdout.
+    pub fn new(route: RouteMap, summary_json: Option<PathBuf>) -> Self {
+        Self {
+            route,
+            summary_json,
+            vmcu: None,
+            summary: Arc::new(Mutex::new(None)),
+        }
+    }
+}
+
+impl Companion for SimWorld {
+    fn mission_route(&self) -> Option<&RouteMap> {
+        Some(&self.route)
+    }
+
+    fn components(&self) -> Vec<Spec> {
+        vec![crate::console::spec()]
+    }
+
+    fn start(&mut self, config: &mut Config) -> Result<(), std::process::ExitCode> {
+        tracing::info!(
+            network = self.route.name(),
+            length_m = self.route.total_length_m(),
+            "physical simulator"
+        );
+        let vmcu = crate::cli::spawn_vmcu(
+            config,
+            None,
+            crate::cli::SimPlant::Physical(self.route.clone()),
+        )?;
+        config.link.port = vmcu.port_path().display().to_string();
+        tracing::info!(port = %config.link.port, "virtual MCU started");
+        realtime_for_the_simulated_mcu(&vmcu, &config.realtime);
+        self.vmcu = Some(Arc::new(vmcu));
+        Ok(())
+    }
+
+    fn spawn(
+        &mut self,
+        stop: Handle,
+        bus: BusOptions,
+        config: &Config,
+        quit: Arc<std::sync::atomic::AtomicBool>,
+    ) -> Option<std::thread::JoinHandle<()>> {
+        let vmcu = self.vmcu.clone()?;
+        let (summary, max_range) = (self.summary.clone(), config.sonar.max_range_m);
+        Some(std::thread::spawn(move || {
+            if let Err(e) = referee(vmcu, bus, stop, max_range, summary, quit) {
+                tracing::error!("sim referee: {e}");
+            }
+        }))
+    }
+
+    fn finish(&mut self) -> Option<std::process::ExitCode> {
+        let failure = Some(std::process::ExitCode::from(EXIT_FAILURE));
+        let summary = self
+            .summary
+            .lock()
+            .unwrap_or_else(std::sync::PoisonError::into_inner)
+            .clone();
+        let Some(summary) = summary else {
+            eprintln!("pipebot: the simulated mission did not end (stopped before B)");
+            return failure;
+        };
+        print(&summary);
+        if let Some(path) = &self.summary_json
+            && let Err(e) = write_json(&summary, path)
+        {
+            eprintln!("pipebot: cannot write {}: {e}", path.display());
+            return failure;
+        }
+        // Reached B: the daemon's own outcome (a component that gave up still fails).
+        if summary.reached_b { None } else { failure }
+    }
+}
 
 /// Gives the simulated MCU's core thread the driver thread's real-time class when `[realtime]`
 /// is enabled: it stands for a microcontroller with a CPU of its own, whose IMU frames come on
@@ -26,7 +120,7 @@ pub fn realtime_for_the_simulated_mcu(vmcu: &VirtualMcu, rt: &pipebot_config::Re
     let rt = rt.clone();
     // The closure runs on the core thread: the settings apply to it.
     vmcu.with_plant(move |_| {
-        crate::rt::apply_to_this_thread(&rt, crate::rt::ThreadClass::Driver);
+        rt::apply_to_this_thread(&rt, rt::ThreadClass::Driver);
     });
 }
 

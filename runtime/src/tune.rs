@@ -49,7 +49,7 @@ pub const SPEED_MEAN_WINDOW_S: f64 = 0.1;
 const ALIGN_MAX_S: f64 = 3.0;
 
 const DEG: f64 = std::f64::consts::PI / 180.0;
-const STANDARD_GRAVITY: f64 = 9.806_65;
+use pipebot_core::STANDARD_GRAVITY;
 
 /// Why a tune command failed.
 #[derive(Debug, Clone, PartialEq)]

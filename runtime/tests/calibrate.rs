@@ -27,7 +27,7 @@ fn calibration_finds_a_swapped_motor_and_the_imu_tilt() {
     let vmcu = VirtualMcu::spawn(vcfg, Box::new(SimplePlant::new(plant))).unwrap();
     config.link.port = vmcu.port_path().display().to_string();
     let b = bus.open("calibrate");
-    let mut node = pipebot_mcu::McuNode::new(&b, &config).unwrap();
+    let mut node = pipebot_node::McuNode::new(&b, &config).unwrap();
     let cal = measure(&mut node, &b, &Options::default(), 0.0).unwrap();
 
     assert_eq!(cal.polarity, [1, -1, 1], "counts {:?}", cal.counts);

@@ -540,7 +540,7 @@ fn tune_lqr_prints_the_design_as_json_and_refuses_bad_weights() {
 /// Components (threads with a heartbeat) of a plain `pipebot run`: mcu and controller share
 /// the driver thread.
 fn daemon_components() -> usize {
-    pipebot::components::select(None, pipebot_controller::StartPipe::of(None), None)
+    pipebot_daemon::components::select(None, pipebot_controller::StartPipe::of(None), None)
         .unwrap()
         .len()
 }

@@ -46,7 +46,7 @@ fn install_service_lays_down_units_udev_rule_user_and_config() {
     let unit = read(root, "etc/systemd/system/pipebot.service");
     for line in [
         "Type=notify",
-        &format!("ExecStart={BIN} --config /etc/pipebot/pipebot.toml run"),
+        &format!("ExecStart={BIN} --config /etc/pipebot/pipebot.toml"),
         "WatchdogSec=5s",
         "Restart=on-failure",
         "RestartPreventExitStatus=2",
@@ -93,7 +93,7 @@ fn install_service_lays_down_units_udev_rule_user_and_config() {
     assert!(
         has_line(
             &template,
-            &format!("ExecStart={BIN} --config /etc/pipebot/pipebot.toml run --only %I")
+            &format!("ExecStart={BIN} --config /etc/pipebot/pipebot.toml --only %I")
         ),
         "{template}"
     );
@@ -191,7 +191,7 @@ fn a_second_install_keeps_a_changed_config_and_renews_the_units() {
         "[Service]\nExecStart=/old\n"
     );
 
-    let out = ok(&install(root, &["--bin", "/opt/pipebot/bin/pipebot"]));
+    let out = ok(&install(root, &["--bin", "/opt/pipebot/bin/pipebotd"]));
     assert_eq!(read(root, "etc/pipebot/pipebot.toml"), changed);
     assert!(
         out.lines()
@@ -206,35 +206,64 @@ fn a_second_install_keeps_a_changed_config_and_renews_the_units() {
     );
     assert!(has_line(
         &read(root, "etc/systemd/system/pipebot.service"),
-        "ExecStart=/opt/pipebot/bin/pipebot --config /etc/pipebot/pipebot.toml run"
+        "ExecStart=/opt/pipebot/bin/pipebotd --config /etc/pipebot/pipebot.toml"
     ));
 }
 
 #[test]
-fn without_bin_the_units_start_this_executable_or_a_copy_outside_home() {
+fn without_bin_the_units_start_the_daemon_beside_this_executable() {
+    // A copy of the tools in a directory of its own (current_exe() sees through symlinks),
+    // first alone, then with a daemon beside it.
     let dir = tempfile::tempdir().unwrap();
-    let root = dir.path();
-    let out = ok(&install(root, &[]));
-    let unit = read(root, "etc/systemd/system/pipebot.service");
-    let exe = std::fs::canonicalize(BIN).unwrap();
-    let exe = exe.display().to_string();
+    let bin = dir.path().join("bin");
+    std::fs::create_dir(&bin).unwrap();
+    let tools = bin.join("pipebot");
+    std::fs::copy(BIN, &tools).unwrap();
+    let run = |root: &Path| {
+        Command::new(&tools)
+            .env("PIPEBOT_CONFIG", "")
+            .args(["install-service", "--root"])
+            .arg(root)
+            .output()
+            .unwrap()
+    };
+    let root = dir.path().join("root");
+    let out = run(&root);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert_eq!(
+        err.trim(),
+        format!(
+            "pipebot: install-service: no pipebotd next to {}: build it (cargo build --release \
+             -p pipebot-daemon), or give --bin PATH",
+            tools.display()
+        )
+    );
+    assert!(!root.join("etc").exists());
+
+    let daemon = bin.join("pipebotd");
+    std::fs::write(&daemon, b"#!/bin/sh\n").unwrap();
+    let out = ok(&run(&root));
+    let unit = read(&root, "etc/systemd/system/pipebot.service");
+    let shown = daemon.display().to_string();
     let hidden = ["/home/", "/root/", "/run/user/"]
         .iter()
-        .any(|h| exe.starts_with(h));
+        .any(|h| shown.starts_with(h));
     if hidden {
         assert!(
             has_line(
                 &unit,
-                "ExecStart=/usr/local/bin/pipebot --config /etc/pipebot/pipebot.toml run"
+                "ExecStart=/usr/local/bin/pipebotd --config /etc/pipebot/pipebot.toml"
             ),
             "{unit}"
         );
+        assert!(root.join("usr/local/bin/pipebotd").exists(), "{out}");
         assert!(root.join("usr/local/bin/pipebot").exists(), "{out}");
     } else {
         assert!(
             has_line(
                 &unit,
-                &format!("ExecStart={exe} --config /etc/pipebot/pipebot.toml run")
+                &format!("ExecStart={shown} --config /etc/pipebot/pipebot.toml")
             ),
             "{unit}"
         );

@@ -1,4 +1,4 @@
-//! The hardware-in-the-loop rig: the daemon's driver thread ([`pipebot_mcu::McuNode`], the real
+//! The hardware-in-the-loop rig: the daemon's driver thread ([`pipebot_node::McuNode`], the real
 //! link and driver code) against the virtual MCU over a pty, on an isolated bus, with the test
 //! playing the controller and the watchdog — or, with [`RigOptions::controller`], the
 //! navigator and the watchdog while the daemon's own controller runs in the driver thread.
@@ -14,11 +14,11 @@ use std::time::{Duration, Instant};
 use pipebot_bus::{Bus, Publisher, Subscriber};
 use pipebot_config::Config;
 use pipebot_controller::StartPipe;
-use pipebot_mcu::McuNode;
 use pipebot_msgs::{
     Attitude, ControllerStatus, ImuSample, LinkStats, MotorCommand, MotorMode, NavCommand, Phase,
     RangeSample, SafetyMode, SafetyState, WheelState, source, topics,
 };
+use pipebot_node::McuNode;
 use pipebot_plant::{PhysicalPlant, PhysicalPlantParams};
 use pipebot_vmcu::{Plant, SimplePlant, SimplePlantParams, VirtualMcu, VmcuConfig};
 

@@ -1,6 +1,6 @@
 //! Hardware-in-the-loop checks of the real MCU firmware: `drivers/firmware/mega2560` built with
 //! avr-gcc and run in simavr by the simulation bench (`drivers/firmware/simbench`), its UART on
-//! a pty, against the daemon's real driver thread (`pipebot_mcu::McuNode`). The bench plays
+//! a pty, against the daemon's real driver thread (`pipebot_node::McuNode`). The bench plays
 //! the devices (BMI160 register file, HC-SR04 echoes, encoder pulse trains, battery on ADC0)
 //! and prints the L298N pins it reads back; the test plays the controller and the watchdog,
 //! like `hil.rs` does against the virtual MCU.
@@ -18,11 +18,11 @@ use std::time::{Duration, Instant};
 
 use pipebot_bus::{Bus, Publisher, Subscriber};
 use pipebot_config::Config;
-use pipebot_mcu::McuNode;
 use pipebot_msgs::{
     IMU_FLAG_ACCEL_SATURATED, ImuSample, LinkState, LinkStats, MotorCommand, MotorMode, Phase,
     RangeSample, RangeStatus, SafetyMode, SafetyState, WheelState, source, topics,
 };
+use pipebot_node::McuNode;
 use pipebot_system_tests::TestBus;
 use pipebot_wire::{Capabilities, ResetCause};
 
@@ -1124,7 +1124,7 @@ fn firmware_in_simavr_answers_every_frame_as_protocol_md_section_5_says() {
 /// sequence gaps) on a raw pty, stepped by the test; a second, plain decoder on the same bytes
 /// keeps every accepted frame for the test's independent count.
 struct LinkHost {
-    core: pipebot_mcu::pipebot_link::LinkCore,
+    core: pipebot_node::pipebot_link::LinkCore,
     port: std::fs::File,
     rx: std::sync::mpsc::Receiver<Vec<u8>>,
     tap: pipebot_wire::Decoder,
@@ -1158,7 +1158,7 @@ impl LinkHost {
                 }
             }
         });
-        let mut core = pipebot_mcu::pipebot_link::LinkCore::new(&cfg);
+        let mut core = pipebot_node::pipebot_link::LinkCore::new(&cfg);
         core.port_opened(pipebot_bus::monotonic_ns());
         Self {
             core,
@@ -1172,7 +1172,7 @@ impl LinkHost {
 
     /// Feeds what arrives within `d` to the core and writes what it queues.
     fn run_for(&mut self, d: Duration) {
-        use pipebot_mcu::pipebot_link::LinkEvent;
+        use pipebot_node::pipebot_link::LinkEvent;
         let end = Instant::now() + d;
         loop {
             let now_ns = pipebot_bus::monotonic_ns();

@@ -459,7 +459,7 @@ fn real_mcu_when_pipebot_hil_port_names_one() {
     let b = bus.open("hil-real");
     let mut c = config();
     c.link.port = port;
-    let mut node = pipebot_mcu::McuNode::new(&b, &c).unwrap();
+    let mut node = pipebot_node::McuNode::new(&b, &c).unwrap();
     let mut imu = b.subscriber(&pipebot_msgs::topics::IMU).unwrap();
     let mut samples = Vec::new();
     let end = std::time::Instant::now() + Duration::from_secs(20);
@@ -627,7 +627,7 @@ fn the_daemons_controller_holds_0_2_m_s_and_the_attitude_on_a_straight() {
 /// sequence gaps) on a raw pty, stepped by the test; a second, plain decoder on the same bytes
 /// keeps every accepted frame for the test's independent count.
 struct LinkHost {
-    core: pipebot_mcu::pipebot_link::LinkCore,
+    core: pipebot_node::pipebot_link::LinkCore,
     port: std::fs::File,
     rx: std::sync::mpsc::Receiver<Vec<u8>>,
     tap: pipebot_wire::Decoder,
@@ -661,7 +661,7 @@ impl LinkHost {
                 }
             }
         });
-        let mut core = pipebot_mcu::pipebot_link::LinkCore::new(&cfg);
+        let mut core = pipebot_node::pipebot_link::LinkCore::new(&cfg);
         core.port_opened(pipebot_bus::monotonic_ns());
         Self {
             core,
@@ -675,7 +675,7 @@ impl LinkHost {
 
     /// Feeds what arrives within `d` to the core and writes what it queues.
     fn run_for(&mut self, d: Duration) {
-        use pipebot_mcu::pipebot_link::LinkEvent;
+        use pipebot_node::pipebot_link::LinkEvent;
         let end = Instant::now() + d;
         loop {
             let now_ns = pipebot_bus::monotonic_ns();

@@ -79,8 +79,8 @@ use pipebot_wire::{
 pub use config::{AccRange, Bmi160Config, Bmi160ConfigError, Bmi160Options, GyrRange, Odr};
 pub use timefit::ClockFit;
 
-/// Standard gravity, m/s².
-pub const STANDARD_GRAVITY: f64 = 9.806_65;
+/// Standard gravity, m/s²: the unit of the accelerometer range (defined in `pipebot-core`).
+pub use pipebot_core::STANDARD_GRAVITY;
 
 /// Wait after the soft reset command, ns (datasheet: ≥ 1 ms).
 pub const SOFT_RESET_WAIT_NS: u64 = 1_000_000;

@@ -26,8 +26,9 @@ use std::time::{Duration, Instant};
 
 use pipebot_bus::{Bus, BusError};
 
-use crate::{EXIT_FAILURE, EXIT_USAGE, logging};
+use crate::{EXIT_FAILURE, EXIT_USAGE};
 use gather::{Gatherer, Inventory};
+use pipebot_daemon::logging;
 
 /// How often the subscribers are drained, ms: well inside the 160 ms the IMU's 32-sample
 /// queue holds at 200 Hz.
@@ -78,7 +79,7 @@ pub fn main(config: Option<&Path>, args: &TopArgs) -> ExitCode {
             Ok(l) => l,
             Err(e) => return usage(&e.to_string()),
         };
-    let mut opts = crate::cli::bus_options(&loaded.config, "pipebot-top");
+    let mut opts = pipebot_daemon::bus_options(&loaded.config, "pipebot-top");
     // Tools may run as another user; cleaning up is the daemon's job.
     opts.cleanup_dead_nodes = false;
     let bus = match Bus::open(&opts) {

@@ -530,6 +530,26 @@ bus_message! {
     }
 }
 
+impl Attitude {
+    /// Whether every number of the estimate is finite (quaternion, angles, rates, bias): the
+    /// filter never publishes one that is not, and a consumer treats such an estimate as
+    /// invalid.
+    pub fn is_finite(&self) -> bool {
+        self.q_wxyz.iter().all(|v| v.is_finite())
+            && [
+                self.phi_rad,
+                self.psi_rad,
+                self.roll_rad,
+                self.phi_rate_rad_s,
+                self.psi_rate_rad_s,
+                self.roll_rate_rad_s,
+            ]
+            .iter()
+            .all(|v| v.is_finite())
+            && self.gyro_bias_rad_s.iter().all(|v| v.is_finite())
+    }
+}
+
 impl NavCommand {
     /// Phase 1 where the robot stands (held where phase 1 begins, the whole supply voltage),
     /// stamped `stamp_ns`, in a pipe of inner diameter `diameter_m` (m): the command a bench or

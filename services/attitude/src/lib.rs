@@ -41,8 +41,10 @@
 use nalgebra::{Quaternion, UnitQuaternion, Vector3};
 use pipebot_msgs::{Attitude, Header, ImuSample};
 
-/// Standard gravity, m/s².
-pub const STANDARD_GRAVITY: f64 = 9.806_65;
+/// Standard gravity, m/s² (defined in `pipebot-core`).
+pub use pipebot_core::STANDARD_GRAVITY;
+/// The attitude angle convention (defined in `pipebot-core`).
+pub use pipebot_core::euler_zyx;
 
 /// Largest |specific force| on an axis a sample may carry, m/s² (about 100 g; the BMI160's
 /// widest range is ±16 g = 157 m/s²): beyond it the sample is refused as impossible.
@@ -140,7 +142,7 @@ impl MahonyConfig {
             accel_reject_m_s2: a.accel_reject_m_s2,
             stationary_gyro_tol_rad_s: a.stationary_gyro_tol_rad_s,
             stationary_accel_tol_m_s2: a.stationary_accel_tol_m_s2,
-            align_samples: ((0.5 * odr).round() as u32).max(1),
+            align_samples: config.attitude_align_samples(),
             stationary_samples: ((0.2 * odr).round() as u32).max(1),
             max_dt_s: d.max_dt_s.max(5.0 / odr),
             ..d
@@ -280,6 +282,17 @@ impl MahonyFilter {
     /// The pipe segment's heading in the navigation frame, rad.
     pub fn pipe_heading_rad(&self) -> f64 {
         self.pipe_heading_rad
+    }
+
+    /// Re-bases the pipe frame on a mission's start pipe of inclination `inclination_rad`
+    /// (rad, + uphill, from the map), its heading the robot's own (at A the robot stands
+    /// aligned with its pipe), so φ and ψ read the robot against the pipe it is in, whatever
+    /// the bends of an earlier mission turned the frame by and wherever a re-alignment (an
+    /// MCU restart) put the estimate's yaw. Call with the estimate valid: an alignment still
+    /// to come would reset the yaw under the new frame.
+    pub fn rebase_on_start_pipe(&mut self, inclination_rad: f64) {
+        let (_, _, yaw) = euler_zyx(&self.orientation());
+        self.set_pipe_frame(inclination_rad, yaw);
     }
 
     /// Sets the local pipe frame: the segment's inclination (rad, + uphill: from the map) and
@@ -592,31 +605,9 @@ impl MahonyFilter {
     }
 }
 
-/// Whether every number of an estimate is finite (quaternion, angles, rates, bias): the
-/// filter never produces one that is not, and a consumer treats such an estimate as invalid.
+/// Whether every number of an estimate is finite: [`Attitude::is_finite`].
 pub fn attitude_is_finite(a: &Attitude) -> bool {
-    a.q_wxyz.iter().all(|v| v.is_finite())
-        && [
-            a.phi_rad,
-            a.psi_rad,
-            a.roll_rad,
-            a.phi_rate_rad_s,
-            a.psi_rate_rad_s,
-            a.roll_rate_rad_s,
-        ]
-        .iter()
-        .all(|v| v.is_finite())
-        && a.gyro_bias_rad_s.iter().all(|v| v.is_finite())
-}
-
-/// z-y-x decomposition `q = Rz(yaw) ⊗ Ry(pitch) ⊗ Rx(roll)`: returns (roll, pitch, yaw), rad.
-/// Pitch is clamped to ±90° at the singularity.
-pub fn euler_zyx(q: &UnitQuaternion<f64>) -> (f64, f64, f64) {
-    let (w, x, y, z) = (q.w, q.i, q.j, q.k);
-    let roll = (2.0 * (w * x + y * z)).atan2(1.0 - 2.0 * (x * x + y * y));
-    let pitch = (2.0 * (w * y - z * x)).clamp(-1.0, 1.0).asin();
-    let yaw = (2.0 * (w * z + x * y)).atan2(1.0 - 2.0 * (y * y + z * z));
-    (roll, pitch, yaw)
+    a.is_finite()
 }
 
 /// Body rates `ω` (rad/s) to z-y-x Euler rates at (roll, pitch): returns (roll rate, pitch

@@ -29,8 +29,8 @@
 //! schedule solved at construction ([`GainSchedule`]).
 
 use nalgebra::{Matrix3x4, UnitQuaternion, Vector3, Vector4};
-use pipebot_attitude::euler_zyx;
 use pipebot_config::{Config, Steering};
+use pipebot_core::euler_zyx;
 use pipebot_msgs::{
     CONTROL_FLAG_ATTITUDE_INVALID, CONTROL_FLAG_INPUT_STALE, CONTROL_FLAG_TORQUE_LIMITED,
     CONTROL_FLAG_VOLTAGE_LIMITED, ControllerStatus, MotorCommand, MotorMode, MotorModeCode,

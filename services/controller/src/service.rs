@@ -3,7 +3,7 @@
 //!
 //! Sans-loop: the owner calls [`ControllerService::on_wheels`] and
 //! [`ControllerService::on_attitude`] as samples arrive and [`ControllerService::poll`] on its
-//! tick. In the daemon the driver thread (drivers/mcu) owns it, right behind the attitude
+//! tick. In the daemon the driver thread (runtime/node) owns it, right behind the attitude
 //! filter, so an IMU frame in and the motor frame out cost one wake-up (docs/architecture.md, latency
 //! budget); `pipebot run --only controller` runs it alone in its own process, woken by the
 //! attitude samples. Neither path allocates or logs per sample.
@@ -59,19 +59,6 @@ impl StartPipe {
             diameter_m: d.unwrap_or(crate::lqr::PIPE_14_IN_M),
             inclination_rad: incl.unwrap_or(0.0).to_radians(),
         }
-    }
-}
-
-impl StartPipe {
-    /// Re-bases the attitude filter's pipe frame on this start pipe at a mission's start: the
-    /// pipe's inclination from the map, its heading the robot's own (at A the robot stands
-    /// aligned with its pipe), so φ and ψ read the robot against the pipe it is in, whatever
-    /// the bends of an earlier mission turned the frame by and wherever a re-alignment (an
-    /// MCU restart) put the estimate's yaw. Call with the estimate valid: an alignment still
-    /// to come would reset the yaw under the new frame.
-    pub fn rebase(&self, attitude: &mut pipebot_attitude::MahonyFilter) {
-        let (_, _, yaw) = pipebot_attitude::euler_zyx(&attitude.orientation());
-        attitude.set_pipe_frame(self.inclination_rad, yaw);
     }
 }
 

@@ -16,15 +16,13 @@ pub(crate) struct Rng {
 impl Rng {
     /// A generator whose state is four SplitMix64 outputs of `seed` (never all zero).
     pub(crate) fn new(seed: u64) -> Self {
-        let mut x = seed;
-        let mut split = || {
-            x = x.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = x;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
-        };
-        let s = [split(), split(), split(), split()];
+        let mut split = pipebot_core::SplitMix64::new(seed);
+        let s = [
+            split.next_u64(),
+            split.next_u64(),
+            split.next_u64(),
+            split.next_u64(),
+        ];
         Self { s, spare: None }
     }
 

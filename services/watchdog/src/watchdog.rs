@@ -4,7 +4,6 @@
 //! Pure logic on the samples' own stamps and a caller-given `now`: the daemon feeds it host
 //! monotonic time, the lockstep simulator simulated time.
 
-use pipebot_attitude::{MahonyConfig, attitude_is_finite};
 use pipebot_config::{Config, FailsafeAction, WatchdogConfig};
 use pipebot_msgs::{
     Attitude, ConfigKind, ControllerStatus, FixedStr, Heartbeat, IMU_FLAG_ACCEL_SATURATED,
@@ -182,8 +181,7 @@ impl Watchdog {
             attitude_invalid: Persist::default(),
             pose_non_finite: Persist::default(),
             attitude_invalid_limit_s: {
-                let m = MahonyConfig::from_config(config);
-                let align_s = f64::from(m.align_samples) / f64::from(config.imu.odr_hz.max(1));
+                let align_s = config.attitude_align_s();
                 2.0 * align_s + cfg.imu_fault_s
             },
             controller: None,
@@ -290,7 +288,7 @@ impl Watchdog {
     /// failed estimator, flagged and acted on as a failed IMU (`on_imu_fault`).
     pub fn on_attitude(&mut self, a: &Attitude) {
         let t = a.header.stamp_ns;
-        let finite = attitude_is_finite(a);
+        let finite = a.is_finite();
         if !finite {
             self.stats.non_finite_attitudes += 1;
         }
