@@ -292,6 +292,21 @@ impl Quantity {
         }
     }
 
+    /// The circuit's stated accuracy at `value`, in the quantity's unit (datasheet front
+    /// pages: pH ±0.002, ORP ±1 mV, EC ±2 %, DO ±0.05 mg/L, RTD ±(0.10 + 0.0017·|t|) °C);
+    /// `None` for quantities the datasheets give none for. The probe's own settling, fouling
+    /// and calibration come on top.
+    pub fn accuracy(self, value: f64) -> Option<f64> {
+        match self {
+            Self::Ph => Some(0.002),
+            Self::Orp => Some(1.0),
+            Self::Conductivity => Some(0.02 * value.abs()),
+            Self::DissolvedOxygen => Some(0.05),
+            Self::Temperature => Some(0.10 + 0.0017 * value.abs()),
+            _ => None,
+        }
+    }
+
     /// Name for messages.
     pub const fn name(self) -> &'static str {
         match self {

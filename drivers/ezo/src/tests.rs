@@ -432,11 +432,7 @@ fn a_read_waits_the_processing_delay_then_reads_and_retries_on_254() {
     let mut bus = EzoBus::new(only(Circuit::Ph)).unwrap();
     bus.submit(Circuit::Ph, Command::Read).unwrap();
     assert_eq!(write_of(bus.poll(0)), (0x63, "R".into()));
-    assert_eq!(
-        bus.poll(MS),
-        None,
-        "nothing while the write is outstanding"
-    );
+    assert_eq!(bus.poll(MS), None, "nothing while the write is outstanding");
     bus.on_reply(2 * MS, I2cResult::Written);
     assert_eq!(bus.poll(901 * MS), None, "900 ms after the write report");
     assert_eq!(
