@@ -528,10 +528,8 @@ impl EzoBus {
         if let Some((_, c)) = due {
             return Some(self.issue_read(c, now_ns));
         }
-        // The oldest queued job whose circuit is free. The queue is not ordered by slot, so
-        // order among one circuit's jobs is kept by taking the first free slot index that
-        // holds a job for it only when no older one exists: jobs are appended in the first
-        // free slot, hence a compaction keeps FIFO order.
+        // The oldest queued job whose circuit is free. The queue is kept contiguous in arrival
+        // order (`compact_queue`), so one circuit's jobs run in the order submitted.
         let pos = self
             .queue
             .iter()

@@ -727,3 +727,67 @@ fn config_is_validated() {
     assert!(cfg.validate().is_err());
     assert!(EzoBusConfig::default().validate().is_ok());
 }
+
+#[test]
+fn random_mcu_reports_never_panic_and_never_give_an_out_of_range_value() {
+    // The whole driver, not only the decoder: random commands, random outcomes (writes,
+    // failures, reads of random or nearly valid bytes, silence), random time steps.
+    let mut rng = Rng(99);
+    let mut bus = EzoBus::new(EzoBusConfig::default()).unwrap();
+    let templates: [&[u8]; 6] = [
+        b"\x017.012\0",
+        b"\x01-1023.000\0",
+        b"\xfe",
+        b"\xff",
+        b"\x02\0",
+        b"\x01?Cal,1\0",
+    ];
+    let mut now = 0u64;
+    let mut values = 0;
+    for i in 0..300_000u64 {
+        now += rng.next() % (400 * MS);
+        if rng.next().is_multiple_of(50) {
+            let c = Circuit::ALL[(rng.next() % 5) as usize];
+            let cmd = [
+                Command::Read,
+                Command::Info,
+                Command::Calibrate(Calibration::Query),
+                Command::ReadCompensated { temp_c: 20.0 },
+                Command::Sleep,
+            ][(rng.next() % 5) as usize];
+            let _ = bus.submit(c, cmd);
+        }
+        if i % 997 == 0 {
+            let _ = bus.start_cycle();
+        }
+        let t = bus.poll(now);
+        let mut bytes: Vec<u8> = if rng.next().is_multiple_of(2) {
+            templates[(rng.next() % templates.len() as u64) as usize].to_vec()
+        } else {
+            (0..rng.next() % 34).map(|_| rng.next() as u8).collect()
+        };
+        if rng.next().is_multiple_of(7) && !bytes.is_empty() {
+            let k = (rng.next() as usize) % bytes.len();
+            bytes[k] = rng.next() as u8;
+        }
+        match (t, rng.next() % 10) {
+            (_, 0) => {} // silence
+            (_, 1) => bus.on_reply(now, I2cResult::Failed(I2cFailure::Bus)),
+            (Some(I2cTransaction::Write { .. }), _) => bus.on_reply(now, I2cResult::Written),
+            (_, _) => bus.on_reply(now, I2cResult::Read(&bytes)),
+        }
+        while let Some(e) = bus.pop_event() {
+            if let EzoEvent::Reading(r) = e {
+                values += 1;
+                let (lo, hi) = r.quantity.range();
+                assert!(r.value.is_finite() && (lo..=hi).contains(&r.value), "{r:?}");
+                assert_eq!(r.unit, r.quantity.unit());
+            }
+        }
+    }
+    let st = bus.stats();
+    assert!(
+        values > 0 && st.garbage > 0 && st.timeouts > 0 && st.stale_replies > 0,
+        "{st:?}"
+    );
+}
