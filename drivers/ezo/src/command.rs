@@ -79,6 +79,14 @@ pub enum Command {
     QueryTemperature,
     /// `K,<k>`: the conductivity probe's cell constant (EC only), 0.01 … 10 (1/cm).
     SetK(f64),
+    /// `O,<EC|TDS|S|SG|mg|%>,<1|0>`: enable or disable one output of the EC or DO reading
+    /// (EC and DO datasheets, "Enable/disable parameters").
+    SetOutput {
+        /// Which output.
+        output: Output,
+        /// Enabled.
+        on: bool,
+    },
     /// A `Cal` command.
     Calibrate(Calibration),
     /// `i`: device type and firmware version.
@@ -87,6 +95,45 @@ pub enum Command {
     Status,
     /// `Sleep`: low-power mode until the next command; never answered over I2C.
     Sleep,
+}
+
+/// One output field of the EC or DO reading.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Output {
+    /// EC: conductivity (`EC`).
+    Conductivity,
+    /// EC: total dissolved solids (`TDS`).
+    Tds,
+    /// EC: salinity (`S`).
+    Salinity,
+    /// EC: specific gravity (`SG`).
+    SpecificGravity,
+    /// DO: mg/L (`mg`).
+    MilligramPerLitre,
+    /// DO: saturation (`%`).
+    Saturation,
+}
+
+impl Output {
+    /// The parameter as the `O` command spells it.
+    pub const fn code(self) -> &'static str {
+        match self {
+            Self::Conductivity => "EC",
+            Self::Tds => "TDS",
+            Self::Salinity => "S",
+            Self::SpecificGravity => "SG",
+            Self::MilligramPerLitre => "mg",
+            Self::Saturation => "%",
+        }
+    }
+
+    /// The circuit that has this output.
+    pub const fn circuit(self) -> Circuit {
+        match self {
+            Self::Conductivity | Self::Tds | Self::Salinity | Self::SpecificGravity => Circuit::Ec,
+            Self::MilligramPerLitre | Self::Saturation => Circuit::Do,
+        }
+    }
 }
 
 /// Why a command cannot be encoded for a circuit.
@@ -194,6 +241,7 @@ impl Command {
             Self::SetTemperature { .. } => "T",
             Self::QueryTemperature => "T,?",
             Self::SetK(_) => "K",
+            Self::SetOutput { .. } => "O",
             Self::Calibrate(c) => match c {
                 Calibration::PhMid(_) => "Cal,mid",
                 Calibration::PhLow(_) => "Cal,low",
@@ -264,6 +312,12 @@ impl Command {
                 }
                 let k = check(circuit, what, k, 0.01, 10.0, "0.01 … 10")?;
                 write!(b, "K,{k:.2}")
+            }
+            Self::SetOutput { output, on } => {
+                if output.circuit() != circuit {
+                    return not_for;
+                }
+                write!(b, "O,{},{}", output.code(), u8::from(on))
             }
             Self::Calibrate(cal) => {
                 if !cal.applies_to(circuit) {

@@ -434,6 +434,37 @@ impl EzoBus {
         Ok(())
     }
 
+    /// Queues the `O` commands that make the EC and DO circuits' outputs match the
+    /// configuration (run once after power-up: the circuits keep them, but a replaced circuit
+    /// comes with its factory outputs). Six commands.
+    pub fn configure_outputs(&mut self) -> Result<(), QueueError> {
+        use crate::Output as O;
+        let ec = self.config.ec_outputs;
+        let do_ = self.config.do_outputs;
+        let wanted = [
+            (O::Conductivity, ec.conductivity),
+            (O::Tds, ec.tds),
+            (O::Salinity, ec.salinity),
+            (O::SpecificGravity, ec.specific_gravity),
+            (O::MilligramPerLitre, do_.mg_l),
+            (O::Saturation, do_.saturation),
+        ];
+        let needed = wanted
+            .iter()
+            .filter(|(o, _)| self.config.probes[o.circuit().index()].enabled)
+            .count();
+        if self.queue.iter().filter(|j| j.is_none()).count() < needed {
+            self.stats.queue_full += 1;
+            return Err(QueueError::Full);
+        }
+        for (output, on) in wanted {
+            if self.config.probes[output.circuit().index()].enabled {
+                self.enqueue(output.circuit(), Command::SetOutput { output, on }, false)?;
+            }
+        }
+        Ok(())
+    }
+
     /// Starts a measurement cycle: RTD first, then pH, EC and DO with `RT,<t>` from its
     /// reading (plain `R`, flagged uncompensated, without a valid one) and ORP with `R`.
     /// Ends with [`EzoEvent::CycleDone`].

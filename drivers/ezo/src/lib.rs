@@ -39,6 +39,32 @@
 //! compensation temperature and read), and ORP, which has no compensation, with `R`. Without
 //! a valid temperature (RTD failed, absent, or outside [`EzoBusConfig::water_temp_range_c`])
 //! they read with `R` and their [`ReadingFlags::temperature_compensated`] is false.
+//!
+//! # Example: the MCU link's side
+//! ```
+//! use pipebot_ezo::{Circuit, Command, EzoBus, EzoBusConfig, EzoEvent, I2cResult, I2cTransaction};
+//!
+//! let mut bus = EzoBus::new(EzoBusConfig::default()).unwrap();
+//! bus.submit(Circuit::Ph, Command::Read).unwrap();
+//! let mut now_ns = 0;
+//! while !bus.is_idle() {
+//!     // Perform each transaction on the MCU's bus and report its outcome.
+//!     match bus.poll(now_ns) {
+//!         Some(I2cTransaction::Write { addr, bytes }) => {
+//!             assert_eq!((addr, bytes.as_bytes()), (0x63, &b"R"[..]));
+//!             bus.on_reply(now_ns, I2cResult::Written);
+//!         }
+//!         Some(I2cTransaction::Read { addr, len }) => {
+//!             assert_eq!((addr, len), (0x63, 32));
+//!             bus.on_reply(now_ns, I2cResult::Read(b"\x017.012\0"));
+//!         }
+//!         None => now_ns += 10_000_000,
+//!     }
+//! }
+//! let Some(EzoEvent::Reading(r)) = bus.pop_event() else { panic!("no reading") };
+//! assert_eq!((r.value, r.unit.symbol()), (7.012, "pH"));
+//! assert!(now_ns >= 900_000_000, "read after the 900 ms processing delay");
+//! ```
 #![forbid(unsafe_code)]
 
 mod command;
@@ -48,7 +74,7 @@ pub mod reply;
 use core::fmt;
 
 pub use command::{
-    COMPENSATION_RANGE_C, Calibration, Command, CommandBytes, EncodeError, MAX_COMMAND_LEN,
+    COMPENSATION_RANGE_C, Calibration, Command, CommandBytes, EncodeError, MAX_COMMAND_LEN, Output,
 };
 pub use driver::{
     CalibrationState, ConfigError, EVENT_CAPACITY, EzoBus, EzoBusConfig, EzoEvent, EzoStats,

@@ -507,6 +507,7 @@ pub fn decode(
         // Commands acknowledged by the code alone.
         Command::SetTemperature { .. }
         | Command::SetK(_)
+        | Command::SetOutput { .. }
         | Command::Calibrate(_)
         | Command::Sleep => {
             if !text.is_empty() {

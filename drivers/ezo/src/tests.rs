@@ -72,6 +72,22 @@ fn commands_encode_to_the_datasheet_bytes() {
         (Circuit::Rtd, Command::Info, "i"),
         (Circuit::Do, Command::Status, "Status"),
         (Circuit::Ph, Command::Sleep, "Sleep"),
+        (
+            Circuit::Ec,
+            Command::SetOutput {
+                output: Output::Tds,
+                on: true,
+            },
+            "O,TDS,1",
+        ),
+        (
+            Circuit::Do,
+            Command::SetOutput {
+                output: Output::Saturation,
+                on: false,
+            },
+            "O,%,0",
+        ),
     ];
     for &(c, cmd, text) in cases {
         assert_eq!(enc(c, cmd), text, "{c} {cmd:?}");
@@ -95,6 +111,20 @@ fn commands_the_circuit_lacks_or_bad_arguments_are_refused() {
         (Circuit::Ec, Command::Calibrate(K::EcSingle(0.0))),
         (Circuit::Ec, Command::SetK(f64::INFINITY)),
         (Circuit::Orp, Command::Calibrate(K::Orp(1500.0))),
+        (
+            Circuit::Ph,
+            Command::SetOutput {
+                output: Output::Tds,
+                on: true,
+            },
+        ),
+        (
+            Circuit::Ec,
+            Command::SetOutput {
+                output: Output::MilligramPerLitre,
+                on: true,
+            },
+        ),
     ];
     for &(c, cmd) in refused {
         assert!(cmd.encode(c).is_err(), "{c} {cmd:?}");

@@ -1,8 +1,8 @@
 //! The real driver (pipebot-ezo) against the emulator, in closed loop, for every circuit.
 
 use pipebot_ezo::{
-    Calibration as K, CalibrationState, Circuit, Command, EcOutputs, EzoBus, EzoBusConfig,
-    EzoError, EzoEvent, Firmware, I2cResult, Quantity, Reading, Reply,
+    Calibration as K, CalibrationState, Circuit, Command, DoOutputs, EcOutputs, EzoBus,
+    EzoBusConfig, EzoError, EzoEvent, Firmware, I2cResult, Quantity, Reading, Reply,
 };
 use pipebot_sim_ezo::{
     CircuitFault, ProbeCondition, ProbeModel, SimBus, SimCircuit, SimResult, WaterState,
@@ -676,19 +676,32 @@ fn ec_output_fields_must_match_the_configuration() {
             ..
         }]
     ));
-    // Configured to match: two readings.
+    // Configured to match, and the circuits set up by the driver: two EC fields, two DO.
     let config = EzoBusConfig {
         ec_outputs: EcOutputs {
             tds: true,
             ..EcOutputs::default()
         },
+        do_outputs: DoOutputs {
+            mg_l: true,
+            saturation: true,
+        },
         ..EzoBusConfig::default()
     };
     let mut l = Loop::with_config(config, water_25c(), 13);
-    l.sim.circuit_mut(Circuit::Ec).write(0, b"O,TDS,1", &w);
-    l.wait(60);
+    l.bus.configure_outputs().unwrap();
+    let ev = l.run();
+    assert!(failures(&ev).is_empty(), "{ev:?}");
+    l.wait(300);
     let rs = readings(&l.command(Circuit::Ec, Command::Read));
     let q: Vec<_> = rs.iter().map(|r| r.quantity).collect();
     assert_eq!(q, [Quantity::Conductivity, Quantity::Tds]);
-    assert!((rs[1].value - 0.54 * rs[0].value).abs() < 0.2 * rs[0].value.max(1.0));
+    assert!(
+        (rs[1].value - 0.54 * rs[0].value).abs() < 0.01 * rs[0].value,
+        "{rs:?}"
+    );
+    let rs = readings(&l.command(Circuit::Do, Command::Read));
+    let q: Vec<_> = rs.iter().map(|r| r.quantity).collect();
+    assert_eq!(q, [Quantity::DissolvedOxygen, Quantity::OxygenSaturation]);
+    assert_eq!(rs[1].unit.symbol(), "%");
 }
