@@ -399,15 +399,26 @@ impl SimCircuit {
             let v: f64 = s.parse().map_err(|_| ())?;
             if v.is_finite() { Ok(v) } else { Err(()) }
         };
+        // A compensation temperature outside the RTD's range is refused (our assumption: the
+        // datasheets do not say).
+        let temp = |s: &str| {
+            num(s).and_then(|t| {
+                if (-126.0..=1254.0).contains(&t) {
+                    Ok(t)
+                } else {
+                    Err(())
+                }
+            })
+        };
         match (head, args) {
             ("r", None) => Ok(self.reading_text(water)),
             ("rt", Some(t)) if compensated => {
-                self.comp_temp_c = num(t)?;
+                self.comp_temp_c = temp(t)?;
                 Ok(self.reading_text(water))
             }
             ("t", Some("?")) if compensated => Ok(format!("?T,{:.2}", self.comp_temp_c)),
             ("t", Some(t)) if compensated => {
-                self.comp_temp_c = num(t)?;
+                self.comp_temp_c = temp(t)?;
                 Ok(String::new())
             }
             ("k", Some("?")) if c == Circuit::Ec => Ok(format!("?K,{:.2}", self.k)),

@@ -705,3 +705,41 @@ fn ec_output_fields_must_match_the_configuration() {
     assert_eq!(q, [Quantity::DissolvedOxygen, Quantity::OxygenSaturation]);
     assert_eq!(rs[1].unit.symbol(), "%");
 }
+
+#[test]
+fn random_command_bytes_never_panic_the_emulator() {
+    let w = water_25c();
+    let mut state = 5u64;
+    let mut next = move || {
+        state = state
+            .wrapping_mul(6_364_136_223_846_793_005)
+            .wrapping_add(1_442_695_040_888_963_407);
+        (state >> 33) as u8
+    };
+    let words: [&[u8]; 12] = [
+        b"R", b"RT,", b"Cal,", b"mid,", b"T,", b"?", b"K,", b"O,", b"-", b"1e308", b"nan", b"Sleep",
+    ];
+    for c in Circuit::ALL {
+        let mut sim = SimCircuit::new(c, ProbeModel::typical(c), 1);
+        let mut now = 0;
+        for _ in 0..20_000 {
+            let mut cmd = vec![];
+            for _ in 0..(next() % 4) {
+                if next() % 2 == 0 {
+                    cmd.extend_from_slice(words[usize::from(next()) % words.len()]);
+                } else {
+                    cmd.push(next());
+                }
+            }
+            now += u64::from(next()) * 10 * MS;
+            sim.write(now, &cmd, &w);
+            let r = sim.read(
+                now + u64::from(next()) * 10 * MS,
+                usize::from(next() % 40),
+                &mut || 0,
+            );
+            assert!(!r.is_empty());
+            assert!(matches!(r[0], 1 | 2 | 254 | 255), "{c} {cmd:?} -> {r:?}");
+        }
+    }
+}
