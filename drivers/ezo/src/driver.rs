@@ -348,7 +348,7 @@ pub struct EzoBus {
     event_head: usize,
     event_len: usize,
     calibration: [CalibrationState; 5],
-    /// The compensation temperature each active cycle job was sent with.
+    /// Where the measurement cycle is.
     cycle: CycleState,
     stats: EzoStats,
 }
@@ -432,6 +432,31 @@ impl EzoBus {
             in_cycle,
         });
         Ok(())
+    }
+
+    /// The link to the MCU went down: every queued and in-progress command fails with
+    /// [`EzoError::LinkDown`] (the MCU lost whatever it was doing), a running cycle is
+    /// abandoned without [`EzoEvent::CycleDone`]. Calibration states are kept: the circuits
+    /// keep theirs.
+    pub fn on_link_down(&mut self) {
+        self.outstanding = None;
+        self.cycle = CycleState::Idle;
+        for c in Circuit::ALL {
+            if let Some(a) = self.active[c.index()].take() {
+                self.push_event(EzoEvent::Failed(EzoError::LinkDown {
+                    circuit: c,
+                    command: a.job.bytes,
+                }));
+            }
+        }
+        for i in 0..QUEUE_CAPACITY {
+            if let Some(j) = self.queue[i].take() {
+                self.push_event(EzoEvent::Failed(EzoError::LinkDown {
+                    circuit: j.circuit,
+                    command: j.bytes,
+                }));
+            }
+        }
     }
 
     /// Queues the `O` commands that make the EC and DO circuits' outputs match the

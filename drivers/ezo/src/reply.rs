@@ -231,6 +231,14 @@ pub enum EzoError {
         /// What the MCU reported.
         failure: I2cFailure,
     },
+    /// The link to the MCU went down with the command queued or in progress.
+    #[error("EZO {circuit}: \"{command}\" dropped: link to the MCU down")]
+    LinkDown {
+        /// The circuit.
+        circuit: Circuit,
+        /// The command.
+        command: CommandBytes,
+    },
     /// The command could not be encoded for the circuit (nothing was sent).
     #[error(transparent)]
     Encode(#[from] EncodeError),
@@ -247,7 +255,8 @@ impl EzoError {
             | Self::OutOfRange { circuit, .. }
             | Self::NoProbe { circuit, .. }
             | Self::Timeout { circuit, .. }
-            | Self::Bus { circuit, .. } => circuit,
+            | Self::Bus { circuit, .. }
+            | Self::LinkDown { circuit, .. } => circuit,
             Self::Encode(EncodeError::NotForCircuit { circuit, .. })
             | Self::Encode(EncodeError::Argument { circuit, .. }) => circuit,
         }

@@ -821,3 +821,30 @@ fn random_mcu_reports_never_panic_and_never_give_an_out_of_range_value() {
         "{st:?}"
     );
 }
+
+#[test]
+fn link_down_fails_everything_in_progress_and_the_bus_starts_over() {
+    let mut bus = EzoBus::new(EzoBusConfig::default()).unwrap();
+    bus.start_cycle().unwrap();
+    bus.submit(Circuit::Ph, Command::Info).unwrap();
+    assert!(matches!(
+        bus.poll(0),
+        Some(I2cTransaction::Write { addr: 0x66, .. })
+    ));
+    bus.on_link_down();
+    let ev = events(&mut bus);
+    assert_eq!(ev.len(), 2, "{ev:?}");
+    assert!(
+        ev.iter()
+            .all(|e| matches!(e, EzoEvent::Failed(EzoError::LinkDown { .. })))
+    );
+    assert!(bus.is_idle() && !bus.cycle_running());
+    // A late report is stale; a new cycle starts cleanly.
+    bus.on_reply(MS, I2cResult::Written);
+    assert_eq!(bus.stats().stale_replies, 1);
+    bus.start_cycle().unwrap();
+    assert!(matches!(
+        bus.poll(2 * MS),
+        Some(I2cTransaction::Write { addr: 0x66, .. })
+    ));
+}
