@@ -122,3 +122,24 @@ fn a_bad_configuration_is_one_line_and_exit_2() {
     let out = Command::new(PIPEBOTD).arg("--sim").output().unwrap();
     assert_eq!(out.status.code(), Some(2));
 }
+
+#[test]
+fn the_readme_row_of_pipebotd_names_options_it_takes() {
+    let readme = include_str!("../../../README.md");
+    let row = readme
+        .lines()
+        .find(|l| l.starts_with("| `pipebotd "))
+        .expect("a README row for pipebotd");
+    let out = Command::new(PIPEBOTD).arg("--help").output().unwrap();
+    assert!(out.status.success());
+    let help = String::from_utf8(out.stdout).unwrap();
+    let cell = row.split(" | ").next().unwrap();
+    let options: Vec<&str> = cell
+        .split(|c: char| !(c.is_ascii_lowercase() || c == '-'))
+        .filter(|w| w.starts_with("--") && w.len() > 2)
+        .collect();
+    assert!(options.len() >= 3, "{options:?}");
+    for o in options {
+        assert!(help.contains(o), "pipebotd --help lacks {o}:\n{help}");
+    }
+}
