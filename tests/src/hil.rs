@@ -1,9 +1,9 @@
 //! The hardware-in-the-loop rig: the daemon's driver thread ([`pipebot_node::McuNode`], the real
 //! link and driver code) against the virtual MCU over a pty, on an isolated bus, with the test
-//! playing the controller and the watchdog — or, with [`RigOptions::controller`], the
+//! playing the controller and the watchdog — or, with [`RigOptions::controller`](crate::hil::RigOptions::controller), the
 //! navigator and the watchdog while the daemon's own controller runs in the driver thread.
 //!
-//! The rig runs the node on the test's own thread ([`Rig::run_for`], [`Rig::run_until`]), so the
+//! The rig runs the node on the test's own thread ([`Rig::run_for`](crate::hil::Rig::run_for), [`Rig::run_until`](crate::hil::Rig::run_until)), so the
 //! test can read the node's clock sync and the bus between steps. Everything a test judges comes
 //! from time stamps (MCU time in the virtual MCU's logs, host time in the samples), not from
 //! wall-clock margins.

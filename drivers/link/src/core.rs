@@ -86,13 +86,13 @@ pub struct LinkCounters {
     pub mcu_resets: u64,
     /// MCU frames lost: sequence numbers the MCU used and the host never accepted, whether the
     /// MCU dropped the frame for a full transmit buffer, the line corrupted it or the decoder
-    /// rejected it (PROTOCOL.md section 4.2; late frames within [`SEQ_WINDOW`] are not lost).
+    /// rejected it (PROTOCOL.md section 4.2; late frames within `SEQ_WINDOW` are not lost).
     pub seq_lost: u64,
     /// MCU frames that arrived after a frame numbered later (replies overtake stream frames).
     pub seq_late: u64,
     /// MCU frames that repeated a sequence number received just before (within the window).
     pub seq_duplicates: u64,
-    /// Jumps of more than [`SEQ_WINDOW`] numbers backwards without a reset Hello: the count
+    /// Jumps of more than `SEQ_WINDOW` numbers backwards without a reset Hello: the count
     /// restarted there (not counted as losses).
     pub seq_discontinuities: u64,
     /// Frames the MCU itself dropped for a full transmit buffer, since its boot, as its latest

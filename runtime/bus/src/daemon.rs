@@ -71,7 +71,7 @@ pub fn node_pid(node: &iceoryx2::identifiers::UniqueNodeId) -> Option<u32> {
 /// Whether process `pid` runs the same program as this process: the executable at the same
 /// path. A binary replaced on disk since a process started (an upgrade while a split daemon
 /// runs, its units restarted one by one) still counts: the kernel then names the old file
-/// "<path> (deleted)", and the path is what an installation manages. `false` when either
+/// `<path> (deleted)`, and the path is what an installation manages. `false` when either
 /// cannot be read (another user's process, a process that exited).
 pub fn same_executable(pid: u32) -> bool {
     same_program(

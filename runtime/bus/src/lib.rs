@@ -7,7 +7,7 @@
 //! * [`Publisher`] and [`Subscriber`] are typed by a [`pipebot_msgs::Topic`], so the QoS of a
 //!   topic is the one fixed in `pipebot-msgs` and nowhere else. Publishers fill in the header's
 //!   sequence number and source and notify the topic's event service after each send.
-//! * Services wake up through those events ([`Subscriber::with_wakeup`], [`Waiter`]); diagnostic
+//! * Services wake up through those events ([`Bus::subscriber_with_wakeup`], [`Waiter`]); diagnostic
 //!   tools poll a plain [`Subscriber`] at their own pace, and because a tool opens no listener,
 //!   attaching it costs the publisher nothing: a notify costs one system call per *listener*.
 //!

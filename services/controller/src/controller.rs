@@ -312,7 +312,7 @@ impl Controller {
     /// index of the last configuration turned (the next mission's first bend may carry the
     /// same index, and would not be turned), the turn check — and the reference frame is the
     /// attitude estimate's own, which the owner re-bases on the start pipe
-    /// ([`StartPipe::rebase`](crate::StartPipe::rebase)). The turn count goes on: it only
+    /// (`MahonyFilter::rebase_on_start_pipe` of pipebot-attitude). The turn count goes on: it only
     /// pairs turns with re-bases. Allocates nothing.
     pub fn new_mission(&mut self) {
         self.turn = None;

@@ -6,7 +6,7 @@
 //! pose sample and [`NavigatorService::poll`] on its tick (requests, status when due).
 //!
 //! # Requests
-//! Every request is checked field by field ([`check_request`](crate::check_request)) before
+//! Every request is checked field by field ([`check_request`]) before
 //! anything is done with it: one out of bounds (an unknown action, a speed that is NaN or
 //! above 3 m/s, a route path that is relative, not UTF-8 or has a NUL inside, a non-zero
 //! reserved byte) is answered `accepted = 0` with `field: cause`, and counted

@@ -26,7 +26,7 @@
 //! * A recording never overwrites a file: each is created new (`O_EXCL`), and a name taken
 //!   (a restart within the same second, a clock stepped back) becomes `<stem>-1.mcap`,
 //!   `<stem>-2.mcap`, … ([`create_new`]). The writer holds a lock on the open file.
-//! * A file cut short ([`repair`]): its summary and footer are rebuilt from its complete
+//! * A file cut short ([`repair()`]): its summary and footer are rebuilt from its complete
 //!   records, the torn tail dropped and counted, the space reserved ahead given back, so
 //!   that indexed readers open it.
 #![warn(missing_docs)]
