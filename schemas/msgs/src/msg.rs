@@ -204,6 +204,33 @@ code_enum! {
 }
 
 code_enum! {
+    /// Progress of the controller's phase 3 turn as its error check reports it
+    /// (`ControllerStatus::turn_status` carries the code: the field stays a `u8` so that the
+    /// recordings' JSON, a number, is unchanged).
+    TurnStatus / TurnStatusCode {
+        /// Not steering.
+        Inactive = 0,
+        /// Travelling towards the bend's start.
+        Approaching = 1,
+        /// Inside the bend, the rotation advancing.
+        Turning = 2,
+        /// The rotation reached the target within the tolerance: handed back to phase 2.
+        Complete = 3,
+        /// The rotation went beyond the target by more than the tolerance.
+        Overshoot = 4,
+        /// The rotation has not advanced for the configured time (stuck or wrong exit).
+        NoProgress = 5,
+    }
+}
+
+impl TurnStatus {
+    /// The code `ControllerStatus::turn_status` carries.
+    pub const fn code(self) -> u8 {
+        self as u8
+    }
+}
+
+code_enum! {
     /// A step of the watchdog's recovery of a stuck robot.
     RecoveryStep / RecoveryStepCode {
         /// No recovery.
@@ -854,8 +881,8 @@ bus_message! {
         pub config_index: u32,
         /// Phase running.
         pub phase: PhaseCode,
-        /// Phase 3 error check: 0 inactive, 1 approaching, 2 turning, 3 complete, 4 overshoot,
-        /// 5 no progress.
+        /// Phase 3 error check: a [`TurnStatus`] code (0 inactive, 1 approaching, 2 turning,
+        /// 3 complete, 4 overshoot, 5 no progress).
         pub turn_status: u8,
         /// `CONTROL_FLAG_*` bits.
         pub flags: u8,

@@ -155,36 +155,8 @@ pub fn twist_angle(q: &UnitQuaternion<f64>, axis: &Vector3<f64>) -> f64 {
     }
 }
 
-/// Progress of a turn as the error check reports it.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum TurnStatus {
-    /// Not steering.
-    Inactive,
-    /// Travelling towards the bend's start.
-    Approaching,
-    /// Inside the bend, the rotation advancing.
-    Turning,
-    /// The rotation reached the target within the tolerance: handed back to phase 2.
-    Complete,
-    /// The rotation went beyond the target by more than the tolerance.
-    Overshoot,
-    /// The rotation has not advanced for the configured time (stuck or wrong exit).
-    NoProgress,
-}
-
-impl TurnStatus {
-    /// Wire code (`ControllerStatus::turn_status`).
-    pub fn code(self) -> u8 {
-        match self {
-            Self::Inactive => 0,
-            Self::Approaching => 1,
-            Self::Turning => 2,
-            Self::Complete => 3,
-            Self::Overshoot => 4,
-            Self::NoProgress => 5,
-        }
-    }
-}
+/// Progress of a turn as the error check reports it (the bus schema's enumeration).
+pub use pipebot_msgs::TurnStatus;
 
 /// The error check: rotation reached against the target and against time.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -155,7 +155,7 @@ struct Seen {
 impl Seen {
     fn record(&mut self, out: &ControlOutput, ctl: &Controller) {
         self.phases[ctl.phase() as usize] = true;
-        self.turn_complete |= out.status.turn_status == 3;
+        self.turn_complete |= out.status.turn_status == pipebot_msgs::TurnStatus::Complete.code();
         self.frame_turns += u32::from(out.frame_turn.is_some());
         let d = out.status.diameter_m;
         if d != 0.0

@@ -5,7 +5,7 @@ use core::fmt;
 use pipebot_config::{MissionConfig, RobotConfig};
 use pipebot_msgs::{
     ConfigKind, ControllerStatus, FixedStr, Header, LocalizerState, MeasureEvent, MissionState,
-    MissionStatus, NavCommand, Phase, PoseEstimate,
+    MissionStatus, NavCommand, Phase, PoseEstimate, TurnStatus,
 };
 use pipebot_route::RouteMap;
 
@@ -22,15 +22,6 @@ use safety::SafetyView;
 
 /// How long the navigator holds for a lost localizer before it fails the mission, s.
 pub const LOST_TIMEOUT_S: f64 = 30.0;
-
-/// `ControllerStatus::turn_status`: inside the bend, the rotation advancing.
-const TURN_TURNING: u8 = 2;
-/// `ControllerStatus::turn_status`: the rotation reached its target.
-const TURN_COMPLETE: u8 = 3;
-/// `ControllerStatus::turn_status`: the rotation went beyond its target.
-const TURN_OVERSHOOT: u8 = 4;
-/// `ControllerStatus::turn_status`: the rotation stopped advancing.
-const TURN_NO_PROGRESS: u8 = 5;
 
 /// Tuning of the navigator that is not in `[mission]`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -970,9 +961,9 @@ impl Navigator {
         else {
             return None;
         };
-        match ctl.turn_status {
-            TURN_COMPLETE => *turn_done = true,
-            TURN_OVERSHOOT if !*overshoot => {
+        match TurnStatus::from_u8(ctl.turn_status) {
+            Some(TurnStatus::Complete) => *turn_done = true,
+            Some(TurnStatus::Overshoot) if !*overshoot => {
                 *overshoot = true;
                 self.detail = fixed(format_args!(
                     "{} turn overshoot at {:.2} m: {:.0} of {:.0} deg",
@@ -982,7 +973,7 @@ impl Navigator {
                     f64::from(ctl.turn_target_rad).to_degrees()
                 ));
             }
-            TURN_NO_PROGRESS if !*turn_done => {
+            Some(TurnStatus::NoProgress) if !*turn_done => {
                 let (s, std) = (self.last_s, self.last_std);
                 let reached = f64::from(ctl.turn_reached_rad).to_degrees();
                 let target = f64::from(ctl.turn_target_rad).to_degrees();
@@ -1014,7 +1005,10 @@ impl Navigator {
         };
         matches!(stop.maneuver, Maneuver::Turn { .. })
             && ctl.config_index == stop.index
-            && matches!(ctl.turn_status, TURN_TURNING | TURN_OVERSHOOT)
+            && matches!(
+                TurnStatus::from_u8(ctl.turn_status),
+                Some(TurnStatus::Turning | TurnStatus::Overshoot)
+            )
     }
 
     /// After a hold the controller restarts the turn from where it is: its start is measured

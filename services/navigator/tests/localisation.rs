@@ -254,7 +254,9 @@ fn the_odometry_while_lost_in_a_turn_carries_the_last_fix_on() {
         nav.start(default_route(), 0).unwrap();
         let mut world = World::default();
         world
-            .run_until(&mut nav, 100.0, |_, w| w.turn_status == 2 && w.s > 2.1)
+            .run_until(&mut nav, 100.0, |_, w| {
+                w.turn_status == pipebot_msgs::TurnStatus::Turning.code() && w.s > 2.1
+            })
             .expect("inside the CT1 turn");
         (nav, world)
     };

@@ -516,7 +516,7 @@ fn no_progress_in_a_turn_fails_the_mission_with_the_position() {
     let mut nav = navigator();
     nav.start(default_route(), 0).unwrap();
     let mut world = World {
-        force_turn_status: Some(5),
+        force_turn_status: Some(pipebot_msgs::TurnStatus::NoProgress.code()),
         ..World::default()
     };
     let failed = world
@@ -538,7 +538,7 @@ fn an_overshoot_is_reported_and_the_mission_goes_on() {
     let mut nav = navigator();
     nav.start(default_route(), 0).unwrap();
     let mut world = World {
-        force_turn_status: Some(4),
+        force_turn_status: Some(pipebot_msgs::TurnStatus::Overshoot.code()),
         ..World::default()
     };
     let o = world
@@ -567,7 +567,9 @@ fn a_pause_inside_a_turn_takes_effect_when_the_turn_completes() {
     nav.start(default_route(), 0).unwrap();
     let mut world = World::default();
     world
-        .run_until(&mut nav, 60.0, |_, w| w.turn_status == 2)
+        .run_until(&mut nav, 60.0, |_, w| {
+            w.turn_status == pipebot_msgs::TurnStatus::Turning.code()
+        })
         .unwrap();
     world.step(&mut nav);
     nav.pause(world.t_ns).unwrap();

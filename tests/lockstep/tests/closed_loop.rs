@@ -322,7 +322,9 @@ fn bend_pass(
                 t += 0.1;
             }
         }
-        let done = rec.iter().position(|r| r.output.status.turn_status == 3);
+        let done = rec
+            .iter()
+            .position(|r| r.output.status.turn_status == pipebot_msgs::TurnStatus::Complete.code());
         if let Some(i) = done
             && rec.last().unwrap().t_s > rec[i].t_s + 3.0
         {
@@ -336,7 +338,7 @@ fn bend_pass(
         .t_s;
     let done = rec
         .iter()
-        .find(|r| r.output.status.turn_status == 3)
+        .find(|r| r.output.status.turn_status == pipebot_msgs::TurnStatus::Complete.code())
         .ok_or_else(|| {
             let last = rec.last().unwrap();
             format!(

@@ -4,7 +4,7 @@
 
 use pipebot_config::{MissionConfig, RobotConfig};
 use pipebot_msgs::{
-    ControllerStatus, LocalizerState, MissionState, NavCommand, Phase, PoseEstimate,
+    ControllerStatus, LocalizerState, MissionState, NavCommand, Phase, PoseEstimate, TurnStatus,
 };
 use pipebot_navigator::{NavOutput, Navigator};
 use pipebot_route::RouteMap;
@@ -73,7 +73,7 @@ impl Default for World {
             phase: Phase::Idle,
             turn: None,
             done_index: None,
-            turn_status: 0,
+            turn_status: TurnStatus::Inactive.code(),
             nav_index: u32::MAX,
             force_turn_status: None,
         }
@@ -125,11 +125,11 @@ impl World {
                     start_m: nav.turn_start_m.max(0.0),
                     length_m: nav.turn_angle_rad * nav.bend_radius_m,
                 });
-                self.turn_status = 1;
+                self.turn_status = TurnStatus::Approaching.code();
             }
         } else {
             self.turn = None;
-            self.turn_status = 0;
+            self.turn_status = TurnStatus::Inactive.code();
         }
         self.phase = phase;
         self.nav_index = nav.config_index;
@@ -141,18 +141,19 @@ impl World {
         {
             let d = self.s - t.entry_x - t.start_m;
             self.turn_status = if d >= t.length_m {
-                3
+                TurnStatus::Complete
             } else if d >= 0.0 {
-                2
+                TurnStatus::Turning
             } else {
-                1
-            };
+                TurnStatus::Approaching
+            }
+            .code();
             if let Some(forced) = self.force_turn_status
                 && d >= 0.0
             {
                 self.turn_status = forced;
             }
-            if self.turn_status == 3 {
+            if self.turn_status == TurnStatus::Complete.code() {
                 self.done_index = Some(t.index);
             }
         }
