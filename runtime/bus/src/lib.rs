@@ -13,6 +13,31 @@
 //!
 //! Ports are bound to the thread that created them (iceoryx2's `ipc::Service` ports are not
 //! `Send`): each component opens its own [`Bus`] on its own thread.
+//!
+//! A range sample published and taken back, on a bus of its own in a temporary directory (a
+//! diagnostic tool in another process does the same with the daemon's root and prefix):
+//!
+//! ```
+//! use pipebot_bus::{Bus, BusOptions};
+//! use pipebot_msgs::{RangeSample, source, topics};
+//!
+//! let dir = tempfile::tempdir()?;
+//! let bus = Bus::open(&BusOptions {
+//!     root: Some(dir.path().join("bus")),
+//!     prefix: Some(format!("pbdoc{}_", std::process::id())),
+//!     ..BusOptions::new("doc-example")
+//! })?;
+//! let mut subscriber = bus.subscriber(&topics::RANGE)?;
+//! let mut publisher = bus.publisher(&topics::RANGE, source::id(source::TOOL, 0))?;
+//! let sent = RangeSample {
+//!     range_m: 0.42,
+//!     ..Default::default()
+//! };
+//! let seq = publisher.publish(sent)?;
+//! let got = subscriber.receive_copy()?.expect("the sample just sent");
+//! assert_eq!((got.range_m, got.header.seq), (0.42, seq));
+//! # Ok::<(), Box<dyn std::error::Error>>(())
+//! ```
 #![warn(missing_docs)]
 
 pub mod cleanup;
