@@ -1,4 +1,12 @@
 //! The mission state machine.
+//!
+//! This file holds the states, the mission's commands (start, pause, resume, abort), the
+//! step that dispatches to the state's handler, and the commands and holds every state sends.
+//! Each state's handler is an `impl Navigator` of its own: `starting` (converging on the way
+//! to the first stop), `travelling`, `dwelling` (stopping on the mark and the dwell),
+//! `steering` (turns and the controller's turn status), `lost` (a lost localizer and the
+//! re-fix check), `exit` (the battery's return), `safety` (the watchdog's state), and
+//! `status` (the published mission status).
 
 use core::fmt;
 
@@ -10,11 +18,17 @@ use pipebot_msgs::{
 use pipebot_route::RouteMap;
 
 use crate::MissionError;
-use crate::plan::{Maneuver, Stop, check_route, plan};
+use crate::plan::{Stop, check_route, plan};
 use crate::text::fixed;
 
+mod dwelling;
 mod exit;
+mod lost;
 mod safety;
+mod starting;
+mod status;
+mod steering;
+mod travelling;
 use exit::ExitView;
 pub use exit::REVERSE_INDEX_BIT;
 pub use safety::SAFETY_STALE_NS;
@@ -22,15 +36,6 @@ use safety::SafetyView;
 
 /// How long the navigator holds for a lost localizer before it fails the mission, s.
 pub const LOST_TIMEOUT_S: f64 = 30.0;
-
-/// `ControllerStatus::turn_status`: inside the bend, the rotation advancing.
-const TURN_TURNING: u8 = 2;
-/// `ControllerStatus::turn_status`: the rotation reached its target.
-const TURN_COMPLETE: u8 = 3;
-/// `ControllerStatus::turn_status`: the rotation went beyond its target.
-const TURN_OVERSHOOT: u8 = 4;
-/// `ControllerStatus::turn_status`: the rotation stopped advancing.
-const TURN_NO_PROGRESS: u8 = 5;
 
 /// Tuning of the navigator that is not in `[mission]`.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -527,51 +532,11 @@ impl Navigator {
         // recovers a stuck robot: wheels spinning or sliding then move the odometry and not the
         // robot, the filter disagrees with its own motion model by design, and the recovery's
         // outcome (freed, or a safe stop) is the watchdog's to decide.
-        if self.mode != Mode::Starting && !self.safety_recovering(now) {
-            if !usable {
-                match self.lost_since {
-                    None => {
-                        self.lost_since = Some(now);
-                        self.lost_fix = (self.last_s, self.last_std);
-                        self.lost_odometry_m = 0.0;
-                        self.lost_step_ns = now;
-                        self.detail = fixed(format_args!(
-                            "localizer lost at {:.2} m: holding",
-                            self.last_s
-                        ));
-                    }
-                    Some(t0) if secs(now.saturating_sub(t0)) > self.opts.lost_timeout_s => {
-                        let waited = secs(now.saturating_sub(t0));
-                        let (s, std) = self.lost_fix;
-                        return self.fail(
-                            now,
-                            format_args!(
-                                "localizer lost at {s:.2} m (std {std:.3} m) for {waited:.0} s: stopped"
-                            ),
-                        );
-                    }
-                    Some(_) => {}
-                }
-            }
-            if self.lost_since.is_some() {
-                // The odometry goes on while the filter is lost (the robot brakes, or
-                // finishes a turn).
-                let dt = secs(now.saturating_sub(self.lost_step_ns));
-                if pose.speed_m_s.is_finite() {
-                    self.lost_odometry_m += pose.speed_m_s * dt;
-                }
-                self.lost_step_ns = now;
-                if tracking {
-                    self.lost_since = None;
-                    if let Some(cmd) = self.check_refix(pose, now) {
-                        return cmd;
-                    }
-                    self.detail = fixed(format_args!(
-                        "localizer recovered at {:.2} m",
-                        pose.arc_length_m
-                    ));
-                }
-            }
+        if self.mode != Mode::Starting
+            && !self.safety_recovering(now)
+            && let Some(cmd) = self.follow_localizer(pose, now, usable, tracking)
+        {
+            return cmd;
         }
         let lost = self.lost_since.is_some();
         self.in_turn = self.turning(ctl);
@@ -604,432 +569,6 @@ impl Navigator {
         }
     }
 
-    /// A fix after a loss: accepted where the last fix carried on by the odometry since the
-    /// loss says the robot is (within 3σ of each, 5 % of the odometry and
-    /// `refix_margin_m`: a loss from a few misleading echoes, debris or a dropout burst, ends
-    /// where it began); anywhere else the mission fails, naming both positions. The robot
-    /// holds while lost, so such a fix comes from a stationary view, and a stationary view is
-    /// ambiguous in a pipe — a wall, a valve or a bend's outer wall 0.7 m ahead look the same —
-    /// so the filter's collapse onto one of the hypotheses its re-spread admits is chance, not
-    /// evidence (on the default network 2 of 3 such fixes after a kidnap by a segment were
-    /// metres off). Either the robot moved without the odometry seeing it (a kidnap: the
-    /// mission's record of stops and turns no longer holds) or the fix is wrong: in both cases
-    /// the mission stops for an operator. `None`: accepted.
-    fn check_refix(&mut self, pose: &PoseEstimate, now: u64) -> Option<NavCommand> {
-        let (last, last_std) = self.lost_fix;
-        let odometry = self.lost_odometry_m;
-        let (s, std) = (pose.arc_length_m, pose.std_m);
-        let off = s - (last + odometry);
-        let tolerance = 3.0 * (last_std + std) + 0.05 * odometry.abs() + self.opts.refix_margin_m;
-        if off.abs() <= tolerance {
-            return None;
-        }
-        Some(self.fail(
-            now,
-            format_args!("localizer lost at {last:.2} m, re-fixed {off:+.2} m off at {s:.2} m"),
-        ))
-    }
-
-    /// Starting on an estimate that has not converged (a global start: the position unknown
-    /// along the first segment). A robot that stands still sees nothing new — with no wall in
-    /// range, or a wall further than σ_map × distance allows, the filter cannot converge — so
-    /// it drives on in phase 2 towards the first stop while the filter converges: at the
-    /// mission speed while even the far side of the estimate (mean + 3σ) is short of the
-    /// stop's approach zone, at the approach speed from there. Once the estimate reaches the
-    /// stop's mark unconverged it holds in phase 1 — no stop is made, and no measurement
-    /// started, on an estimate not known to be on the mark — and after `lost_timeout_s` held
-    /// there the mission fails, naming the position and σ. A converged estimate hands over to
-    /// Travelling (see [`Navigator::step`]), which makes the stop.
-    fn seek(&mut self, pose: &PoseEstimate, now: u64) -> NavCommand {
-        let stop = &self.stops[self.target];
-        let which = label(stop);
-        let mark = stop.mark_m;
-        let (s, std) = (pose.arc_length_m, pose.std_m);
-        if s >= mark {
-            let since = match self.seek_hold_since {
-                Some(t) => t,
-                None => {
-                    self.seek_hold_since = Some(now);
-                    self.detail = fixed(format_args!(
-                        "starting: at {which} mark, std {std:.3} m: holding to converge"
-                    ));
-                    now
-                }
-            };
-            let waited = secs(now.saturating_sub(since));
-            if waited > self.opts.lost_timeout_s {
-                return self.fail(
-                    now,
-                    format_args!(
-                        "localizer unconverged at {which} mark {waited:.0} s: {s:.2} m, std {std:.3} m"
-                    ),
-                );
-            }
-            return self.hold(now);
-        }
-        if !self.seeking || self.seek_hold_since.is_some() {
-            self.seeking = true;
-            self.seek_hold_since = None;
-            self.detail = fixed(format_args!(
-                "starting: converging (std {std:.3} m), driving to {which}"
-            ));
-        }
-        let v = pose.speed_m_s.max(0.0);
-        let cruise = self.speed_m_s;
-        let v_brake = cruise.max(v);
-        let braking = v_brake * v_brake / (2.0 * self.opts.brake_decel_m_s2);
-        let far = s + 3.0 * std;
-        let speed = if mark - far > self.cfg.approach_distance_m + braking {
-            cruise
-        } else {
-            self.cfg.approach_speed_m_s.min(cruise)
-        };
-        self.command(Phase::Track, speed, u32::MAX, now)
-    }
-
-    /// Phase 2 towards the current stop, slowing for it and stopping at its mark.
-    fn travel(&mut self, pose: &PoseEstimate, now: u64, lost: bool) -> NavCommand {
-        let Mode::Travelling { approach } = self.mode else {
-            return self.hold(now);
-        };
-        if lost {
-            return self.hold(now);
-        }
-        let stop = &self.stops[self.target];
-        let mark = stop.mark_m;
-        let s = pose.arc_length_m;
-        let v = pose.speed_m_s.max(0.0);
-        let cruise = self.speed_m_s;
-        let slow = self.cfg.approach_speed_m_s.min(cruise);
-        let mut approach = approach;
-        if !approach {
-            let v_brake = cruise.max(v);
-            let braking = v_brake * v_brake / (2.0 * self.opts.brake_decel_m_s2);
-            if mark - s <= self.cfg.approach_distance_m + braking {
-                approach = true;
-                self.mode = Mode::Travelling { approach };
-                self.detail = fixed(format_args!(
-                    "approaching {} (mark {:.2} m)",
-                    label(stop),
-                    self.dir() * mark
-                ));
-            }
-        }
-        let confident = pose.std_m < self.cfg.stop_std_m;
-        let trigger = mark - self.cfg.latency_s * v;
-        if (confident && s >= trigger) || s >= mark {
-            self.mode = Mode::Stopping {
-                since_ns: now,
-                at_m: s,
-                speed_m_s: v,
-                repositions: 0,
-                correcting: false,
-            };
-            let stop = &self.stops[self.target];
-            let at = self.dir() * s;
-            self.detail = if confident {
-                fixed(format_args!("stopping at {} ({at:.2} m)", label(stop)))
-            } else {
-                fixed(format_args!(
-                    "stopping at {} ({at:.2} m), std {:.3} m",
-                    label(stop),
-                    pose.std_m
-                ))
-            };
-            return self.hold(now);
-        }
-        let speed = if approach { slow } else { cruise };
-        self.command(Phase::Track, speed, u32::MAX, now)
-    }
-
-    /// Phase 1 at the mark until the robot is still; then the dwell begins.
-    fn stopping(
-        &mut self,
-        pose: &PoseEstimate,
-        ctl: &ControllerStatus,
-        now: u64,
-        lost: bool,
-        measure: &mut Option<MeasureEvent>,
-    ) -> NavCommand {
-        let Mode::Stopping {
-            since_ns,
-            at_m,
-            speed_m_s,
-            repositions,
-            correcting,
-        } = self.mode
-        else {
-            return self.hold(now);
-        };
-        if lost {
-            return self.hold(now);
-        }
-        let err = self.stops[self.target].mark_m - pose.arc_length_m;
-        if correcting {
-            // Creep onto the mark (either way), then settle again.
-            if err.abs() <= 0.25 * self.opts.mark_tolerance_m
-                || secs(now.saturating_sub(since_ns)) >= 10.0
-            {
-                self.mode = Mode::Stopping {
-                    since_ns: now,
-                    at_m,
-                    speed_m_s,
-                    repositions,
-                    correcting: false,
-                };
-                return self.hold(now);
-            }
-            let slow = self.cfg.approach_speed_m_s;
-            let v = (2.0 * err).clamp(-slow, slow);
-            let v = if v.abs() < 0.01 {
-                0.01f64.copysign(err)
-            } else {
-                v
-            };
-            return self.command(Phase::Track, v, u32::MAX, now);
-        }
-        let still = pose.speed_m_s.abs() <= self.opts.settled_speed_m_s
-            && f64::from(ctl.speed_m_s).abs() <= self.opts.settled_speed_m_s;
-        let timed_out = secs(now.saturating_sub(since_ns)) >= self.opts.settle_timeout_s;
-        if still
-            && err.abs() > self.opts.mark_tolerance_m
-            && pose.std_m < self.opts.reposition_std_m
-            && repositions < self.opts.max_repositions
-        {
-            self.mode = Mode::Stopping {
-                since_ns: now,
-                at_m,
-                speed_m_s,
-                repositions: repositions + 1,
-                correcting: true,
-            };
-            return self.hold(now);
-        }
-        if (still || timed_out) && self.reverse {
-            // A stop on the way back only steadies the robot for the turn behind it.
-            self.mode = Mode::Dwelling { since_ns: now };
-        } else if still || timed_out {
-            let stop = &self.stops[self.target];
-            let elapsed_s = secs(now.saturating_sub(self.start_ns));
-            self.records.push(StopRecord {
-                config_index: stop.index,
-                planned_m: stop.mark_m,
-                commanded_at_m: at_m,
-                commanded_speed_m_s: speed_m_s,
-                estimated_m: pose.arc_length_m,
-                std_m: pose.std_m,
-                stamp_ns: now,
-                elapsed_s,
-            });
-            self.detail = if stop.measure.is_empty() {
-                fixed(format_args!(
-                    "dwelling at {} for {:.0} s",
-                    label(stop),
-                    stop.dwell_s
-                ))
-            } else {
-                fixed(format_args!(
-                    "dwelling at {}: {} for {:.0} s",
-                    label(stop),
-                    stop.measure,
-                    stop.dwell_s
-                ))
-            };
-            *measure = Some(self.measure_event(1, now));
-            self.mode = Mode::Dwelling { since_ns: now };
-        }
-        self.hold(now)
-    }
-
-    /// Phase 1 for the dwell; then steering (or, at B, completion).
-    fn dwelling(
-        &mut self,
-        pose: &PoseEstimate,
-        now: u64,
-        lost: bool,
-        measure: &mut Option<MeasureEvent>,
-    ) -> NavCommand {
-        let Mode::Dwelling { since_ns } = self.mode else {
-            return self.hold(now);
-        };
-        let stop = &self.stops[self.target];
-        if secs(now.saturating_sub(since_ns)) < stop.dwell_s {
-            return self.hold(now);
-        }
-        if self.reverse {
-            if stop.is_end() {
-                return self.returned(now);
-            }
-        } else {
-            *measure = Some(self.measure_event(0, now));
-        }
-        let stop = &self.stops[self.target];
-        if stop.is_end() {
-            let (s, std) = (self.last_s, self.last_std);
-            self.end(
-                Mode::Completed,
-                now,
-                format_args!("completed at B: {s:.2} m, std {std:.3} m"),
-            );
-            return self.hold(now);
-        }
-        self.mode = Mode::Steering {
-            turn_start_m: None,
-            turn_done: false,
-            overshoot: false,
-        };
-        self.detail = match stop.maneuver {
-            Maneuver::Turn { angle_rad, .. } => fixed(format_args!(
-                "steering through {}: {} {:.0} deg {}",
-                label(stop),
-                kind_word(stop.kind),
-                angle_rad.to_degrees(),
-                stop.way
-            )),
-            _ => fixed(format_args!("passing {}: tee straight on", label(stop))),
-        };
-        self.steer(pose, now, lost)
-    }
-
-    /// Phase 3 through a turn (phase 2 at the steering speed through a tee straight on) until
-    /// the estimate passes the configuration's end and the controller reports the turn done.
-    fn steer(&mut self, pose: &PoseEstimate, now: u64, lost: bool) -> NavCommand {
-        let Mode::Steering {
-            turn_start_m,
-            turn_done,
-            ..
-        } = self.mode
-        else {
-            return self.hold(now);
-        };
-        let stop = &self.stops[self.target];
-        let index = stop.index;
-        match stop.maneuver {
-            Maneuver::Straight => {
-                if lost {
-                    self.hold(now)
-                } else if pose.arc_length_m >= stop.end_m {
-                    self.next_stop(pose, now, lost)
-                } else {
-                    self.command(Phase::Track, self.cfg.steer_speed_m_s, index, now)
-                }
-            }
-            Maneuver::Turn {
-                angle_rad,
-                plane_rad,
-                radius_m,
-            } => {
-                if lost && !self.in_turn {
-                    self.forget_turn_start();
-                    return self.hold(now);
-                }
-                if turn_done && !lost && pose.arc_length_m >= stop.end_m {
-                    return self.next_stop(pose, now, lost);
-                }
-                let start = match turn_start_m {
-                    Some(t) => t,
-                    None => {
-                        let t = (stop.start_m - self.last_s).max(0.0);
-                        if let Mode::Steering { turn_start_m, .. } = &mut self.mode {
-                            *turn_start_m = Some(t);
-                        }
-                        t
-                    }
-                };
-                let mut nav = self.command(Phase::Steer, self.cfg.steer_speed_m_s, index, now);
-                nav.turn_angle_rad = angle_rad;
-                nav.turn_plane_rad = plane_rad;
-                nav.bend_radius_m = radius_m;
-                nav.turn_start_m = start;
-                nav
-            }
-            Maneuver::End => self.hold(now),
-        }
-    }
-
-    /// From a configuration's end to the next stop.
-    fn next_stop(&mut self, pose: &PoseEstimate, now: u64, lost: bool) -> NavCommand {
-        self.target = (self.target + 1).min(self.stops.len() - 1);
-        self.mode = Mode::Travelling { approach: false };
-        self.detail_travelling();
-        self.travel(pose, now, lost)
-    }
-
-    /// Reads the controller's error check for the turn being steered: complete, overshoot
-    /// (reported), no progress (the mission fails).
-    fn watch_turn(&mut self, ctl: &ControllerStatus, now: u64) -> Option<NavCommand> {
-        let stop = self.stops.get(self.target)?;
-        if !matches!(stop.maneuver, Maneuver::Turn { .. }) || ctl.config_index != stop.index {
-            return None;
-        }
-        let Mode::Steering {
-            turn_start_m: Some(_),
-            turn_done,
-            overshoot,
-        } = &mut self.mode
-        else {
-            return None;
-        };
-        match ctl.turn_status {
-            TURN_COMPLETE => *turn_done = true,
-            TURN_OVERSHOOT if !*overshoot => {
-                *overshoot = true;
-                self.detail = fixed(format_args!(
-                    "{} turn overshoot at {:.2} m: {:.0} of {:.0} deg",
-                    label(stop),
-                    self.last_s,
-                    f64::from(ctl.turn_reached_rad).to_degrees(),
-                    f64::from(ctl.turn_target_rad).to_degrees()
-                ));
-            }
-            TURN_NO_PROGRESS if !*turn_done => {
-                let (s, std) = (self.last_s, self.last_std);
-                let reached = f64::from(ctl.turn_reached_rad).to_degrees();
-                let target = f64::from(ctl.turn_target_rad).to_degrees();
-                let label = label(stop);
-                return Some(self.fail(
-                    now,
-                    format_args!(
-                        "no progress in the {label} turn at {s:.2} m (std {std:.3}): {reached:.0} of {target:.0} deg"
-                    ),
-                ));
-            }
-            _ => {}
-        }
-        None
-    }
-
-    /// Whether the controller is inside the turn being steered (the hold is deferred).
-    fn turning(&self, ctl: &ControllerStatus) -> bool {
-        let Mode::Steering {
-            turn_start_m: Some(_),
-            turn_done: false,
-            ..
-        } = self.mode
-        else {
-            return false;
-        };
-        let Some(stop) = self.stops.get(self.target) else {
-            return false;
-        };
-        matches!(stop.maneuver, Maneuver::Turn { .. })
-            && ctl.config_index == stop.index
-            && matches!(ctl.turn_status, TURN_TURNING | TURN_OVERSHOOT)
-    }
-
-    /// After a hold the controller restarts the turn from where it is: its start is measured
-    /// again when phase 3 is next commanded.
-    fn forget_turn_start(&mut self) {
-        if let Mode::Steering {
-            turn_start_m,
-            turn_done: false,
-            ..
-        } = &mut self.mode
-        {
-            *turn_start_m = None;
-        }
-    }
-
     fn fail(&mut self, now: u64, why: fmt::Arguments<'_>) -> NavCommand {
         self.end(Mode::Failed, now, why);
         self.hold(now)
@@ -1055,45 +594,6 @@ impl Navigator {
                 state: m.base_state(),
             }),
             _ => Ok(()),
-        }
-    }
-
-    /// The first stop ahead of `s`: the first configuration not yet entered, or B.
-    fn first_target(&self, s: f64) -> usize {
-        self.stops
-            .iter()
-            .position(|st| st.is_end() || st.start_m > s)
-            .unwrap_or(self.stops.len().saturating_sub(1))
-    }
-
-    fn detail_travelling(&mut self) {
-        let stop = &self.stops[self.target];
-        self.detail = fixed(format_args!(
-            "{} to {} (stop at {:.2} m)",
-            if self.reverse {
-                "returning"
-            } else {
-                "travelling"
-            },
-            label(stop),
-            self.dir() * stop.mark_m
-        ));
-    }
-
-    fn measure_event(&self, started: u8, now: u64) -> MeasureEvent {
-        let stop = &self.stops[self.target];
-        MeasureEvent {
-            header: Header {
-                stamp_ns: now,
-                ..Header::default()
-            },
-            arc_length_m: self.last_s,
-            std_m: self.last_std,
-            dwell_s: stop.dwell_s,
-            config_index: stop.index,
-            started,
-            reserved: [0; 3],
-            measure: stop.measure,
         }
     }
 
@@ -1137,91 +637,5 @@ impl Navigator {
             effort: self.cfg.cruise_effort as f32,
             reserved2: 0,
         }
-    }
-
-    /// Remaining time to B, s: the distance to each stop mark at the mission speed, each
-    /// configuration from its mark to its end at the steering speed, and the dwells left.
-    fn eta_s(&self, now: u64) -> f64 {
-        if !self.mode.is_active() || self.stops.is_empty() {
-            return 0.0;
-        }
-        let now = self.paused_since.unwrap_or(now);
-        let (cruise, steer) = (self.speed_m_s, self.cfg.steer_speed_m_s);
-        let mut pos = self.last_s;
-        let mut t = 0.0;
-        for (j, stop) in self.stops.iter().enumerate().skip(self.target) {
-            let here = j == self.target;
-            let at_mark = here
-                && matches!(
-                    self.mode,
-                    Mode::Stopping { .. } | Mode::Dwelling { .. } | Mode::Steering { .. }
-                );
-            if !at_mark {
-                t += (stop.mark_m - pos).max(0.0) / cruise;
-                pos = pos.max(stop.mark_m);
-            }
-            t += match (here, self.mode) {
-                (true, Mode::Dwelling { since_ns }) => {
-                    (stop.dwell_s - secs(now.saturating_sub(since_ns))).max(0.0)
-                }
-                (true, Mode::Steering { .. }) => 0.0,
-                _ => stop.dwell_s,
-            };
-            if !stop.is_end() {
-                t += (stop.end_m - pos.max(stop.mark_m)).max(0.0) / steer;
-                pos = pos.max(stop.end_m);
-            }
-        }
-        t
-    }
-
-    fn refresh_status(&mut self, now: u64) {
-        let route_length_m = match self.stops.last() {
-            Some(b) if b.mark_m > 0.0 => b.mark_m,
-            _ => self.route.as_ref().map_or(0.0, |r| r.total_length_m()),
-        };
-        let lost_hold = self.lost_since.is_some()
-            && !self.in_turn
-            && matches!(self.mode, Mode::Travelling { .. } | Mode::Steering { .. });
-        let pause_hold = self.paused_since.is_some() && !self.in_turn;
-        let state = if self.mode.is_active() && (pause_hold || lost_hold) {
-            MissionState::Paused
-        } else {
-            self.mode.base_state()
-        };
-        let elapsed_s = match self.mode {
-            Mode::Idle => 0.0,
-            _ => secs(self.end_ns.unwrap_or(now).saturating_sub(self.start_ns)),
-        };
-        let config_index = match self.mode {
-            Mode::Idle => u32::MAX,
-            _ => self
-                .stops
-                .get(self.target)
-                .map_or(u32::MAX, |st| st.index & !REVERSE_INDEX_BIT),
-        };
-        let progress = if route_length_m > 0.0 {
-            (self.real_s() / route_length_m).clamp(0.0, 1.0)
-        } else {
-            0.0
-        };
-        self.status = MissionStatus {
-            header: Header {
-                stamp_ns: now,
-                ..Header::default()
-            },
-            arc_length_m: self.real_s(),
-            route_length_m,
-            elapsed_s,
-            eta_s: self.eta_s(now),
-            progress: progress as f32,
-            mission_id: self.mission_id,
-            config_index,
-            config_count: self.stops.len().saturating_sub(1) as u32,
-            stops_done: self.records.len() as u32,
-            state: state.into(),
-            reserved: [0; 3],
-            detail: self.detail,
-        };
     }
 }
