@@ -60,16 +60,17 @@ pub use error::{DecodeError, EncodeError};
 pub use flags::{Capabilities, Faults, ResetCause};
 pub use framing::{Frame, FrameBuf, decode_raw, encode, encode_raw, encode_to_buf};
 pub use message::{
-    Direction, EncoderConfigure, EncoderCounts, Heartbeat, HeartbeatReply, Hello, HelloRequest,
-    I2cRead, I2cReadReply, I2cStatus, I2cWrite, I2cWriteReply, ImuBurst, ImuStreamStart,
-    ImuStreamStop, Message, MessageType, MotorCommand, MotorMode, MotorSet, Nack, NackCode,
-    SonarConfigure, SonarEcho, SonarStatus, Status, StatusConfigure,
+    AnalogConfigure, AnalogSample, Direction, EncoderConfigure, EncoderCounts, Heartbeat,
+    HeartbeatReply, Hello, HelloRequest, I2cRawOp, I2cRawRead, I2cRawResult, I2cRawStatus,
+    I2cRawWrite, I2cRead, I2cReadReply, I2cStatus, I2cWrite, I2cWriteReply, ImuBurst,
+    ImuStreamStart, ImuStreamStop, Message, MessageType, MotorCommand, MotorMode, MotorSet, Nack,
+    NackCode, SonarConfigure, SonarEcho, SonarStatus, Status, StatusConfigure,
 };
 
 /// Version of the protocol described in `PROTOCOL.md`, sent in every frame header (byte 0).
 ///
 /// Receivers drop frames of any other version (counted as [`DecoderStats::bad_version`]).
-pub const PROTOCOL_VERSION: u8 = 2;
+pub const PROTOCOL_VERSION: u8 = 3;
 
 /// Default line rate in baud (8N1). Exact on the Mega's 16 MHz clock (UBRR = 1 with U2X), and
 /// about 100 bytes per millisecond; 115 200 baud could not carry the IMU at 200 Hz plus the
@@ -85,8 +86,9 @@ pub const HEADER_LEN: usize = 8;
 /// Length of the CRC-32C trailer in bytes.
 pub const CRC_LEN: usize = 4;
 
-/// Largest payload of any message type, in bytes ([`EncoderCounts`]).
-pub const MAX_PAYLOAD_LEN: usize = 24;
+/// Largest payload of any message type, in bytes ([`I2cRawResult`]: 4 bytes of header fields
+/// and 32 of data; version 2's largest was [`EncoderCounts`], 24).
+pub const MAX_PAYLOAD_LEN: usize = 36;
 
 /// Largest raw frame (header + payload + CRC, before COBS), in bytes.
 pub const MAX_RAW_FRAME_LEN: usize = HEADER_LEN + MAX_PAYLOAD_LEN + CRC_LEN;
@@ -116,6 +118,19 @@ pub const BMI160_BURST_LEN: usize = 16;
 
 /// Most data bytes one [`I2cWrite`] or [`I2cRead`] transfers.
 pub const I2C_MAX_LEN: usize = 16;
+
+/// Most data bytes one [`I2cRawWrite`] or [`I2cRawRead`] transfers (version 3): the EZO
+/// circuits' longest reply, and the Arduino `Wire` buffer the vendor library sizes to.
+pub const I2C_RAW_MAX_LEN: usize = 32;
+
+/// Largest count of the Mega's 10-bit ADC ([`AnalogSample::counts`]).
+pub const ADC_MAX_COUNTS: u16 = 1023;
+
+/// Highest ADC channel an [`AnalogConfigure`] may name: the Mega's A15.
+pub const ANALOG_MAX_CHANNEL: u8 = 15;
+
+/// Shortest analog sample period in milliseconds (100 Hz; 2.4 kB/s on the line).
+pub const ANALOG_MIN_PERIOD_MS: u16 = 10;
 
 /// Shortest HC-SR04 trigger period in milliseconds (the sensor needs ≥ 60 ms per measurement).
 pub const SONAR_MIN_PERIOD_MS: u16 = 60;

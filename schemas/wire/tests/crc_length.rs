@@ -231,6 +231,19 @@ fn impossible_field_values_are_rejected_with_the_field_offset() {
         // MotorSet: undefined mode 3 for motor 1, and for motor 2.
         (0x8A, vec![1, 0, 0, 3, 0, 0, 0, 0, 0], "motor[1].mode", 3),
         (0x8A, vec![1, 0, 0, 1, 0, 0, 7, 0, 0], "motor[2].mode", 6),
+        // Version 3. I2cRawResult: undefined op, undefined status, len 33, data with a write's
+        // result, data with a failed read's.
+        (0x0A, [vec![1, 2, 0, 0], vec![0; 32]].concat(), "op", 1),
+        (0x0A, [vec![1, 1, 6, 0], vec![0; 32]].concat(), "status", 2),
+        (0x0A, [vec![1, 1, 0, 33], vec![0; 32]].concat(), "len", 3),
+        (0x0A, [vec![1, 0, 0, 1], vec![0; 32]].concat(), "op", 1),
+        (0x0A, [vec![1, 1, 5, 1], vec![0; 32]].concat(), "status", 2),
+        // AnalogSample: 1024 counts from a 10-bit ADC.
+        (0x0B, vec![0, 0, 0, 0x00, 0x04, 0, 0, 0, 0], "counts", 3),
+        // I2cRawWrite len 33, I2cRawRead count 33 (and 255).
+        (0x8B, [vec![1, 0x63, 33], vec![0; 32]].concat(), "len", 2),
+        (0x8C, vec![1, 0x63, 33], "count", 2),
+        (0x8C, vec![1, 0x63, 255], "count", 2),
     ];
     let after = Frame::new(1, 2, HelloRequest);
     for (code, payload, field, offset) in cases {
@@ -292,11 +305,11 @@ fn every_invalid_field_rejection_names_the_changed_bytes_offset() {
                             Some(offset),
                             "{ty:?} `{field}` is not in the offset table"
                         );
-                        // u8 fields are the byte itself; the Status currents are u16.
-                        // Clearing Status's CURRENT_VALID flag (offset 2) makes the currents
-                        // the offending fields.
+                        // u8 fields are the byte itself; the Status currents and the
+                        // AnalogSample counts are u16. Clearing Status's CURRENT_VALID flag
+                        // (offset 2) makes the currents the offending fields.
                         let current = field.starts_with("motor_current_ma");
-                        let width = if current { 2 } else { 1 };
+                        let width = if current || field == "counts" { 2 } else { 1 };
                         assert!(
                             (usize::from(offset)..usize::from(offset) + width).contains(&at)
                                 || (current && at == 2),

@@ -138,6 +138,8 @@ fn frame_sizes() {
             (MessageType::ImuBurst, 20),
             (MessageType::SonarEcho, 9),
             (MessageType::EncoderCounts, 24),
+            (MessageType::I2cRawResult, 36),
+            (MessageType::AnalogSample, 9),
             (MessageType::HelloRequest, 0),
             (MessageType::Heartbeat, 12),
             (MessageType::I2cWrite, 20),
@@ -148,10 +150,14 @@ fn frame_sizes() {
             (MessageType::EncoderConfigure, 2),
             (MessageType::StatusConfigure, 2),
             (MessageType::MotorSet, 9),
+            (MessageType::I2cRawWrite, 35),
+            (MessageType::I2cRawRead, 3),
+            (MessageType::AnalogConfigure, 3),
         ]
     );
-    assert_eq!(MAX_FRAME_LEN, 39);
-    assert_eq!(MessageType::EncoderCounts.wire_len(), MAX_FRAME_LEN);
+    // Version 3: the raw I2C result (32 data bytes) is the longest frame (version 2: 39).
+    assert_eq!(MAX_FRAME_LEN, 51);
+    assert_eq!(MessageType::I2cRawResult.wire_len(), MAX_FRAME_LEN);
     assert_eq!(MessageType::HelloRequest.wire_len(), 15);
 }
 

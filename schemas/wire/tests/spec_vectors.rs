@@ -95,6 +95,55 @@ fn vectors() -> Vec<(&'static str, Frame)> {
                 },
             ),
         ),
+        // Version 3: the EZO pH reading "R" and its reply, and a pressure sample.
+        (
+            "i2c_raw_write",
+            Frame::new(40, 0, I2cRawWrite::new(5, 0x63, b"R").unwrap()),
+        ),
+        (
+            "i2c_raw_read",
+            Frame::new(
+                41,
+                0,
+                I2cRawRead {
+                    tag: 6,
+                    addr: 0x63,
+                    count: 7,
+                },
+            ),
+        ),
+        (
+            "i2c_raw_result",
+            Frame::new(
+                300,
+                2_000_000,
+                I2cRawResult::read_ok(6, b"\x017.000\0").unwrap(),
+            ),
+        ),
+        (
+            "analog_configure",
+            Frame::new(
+                42,
+                0,
+                AnalogConfigure {
+                    channel: 0,
+                    period_ms: 100,
+                },
+            ),
+        ),
+        (
+            "analog_sample",
+            Frame::new(
+                301,
+                2_100_000,
+                AnalogSample {
+                    channel: 0,
+                    index: 21,
+                    counts: 405,
+                    sample_time_us: 2_100_000,
+                },
+            ),
+        ),
     ]
 }
 
@@ -159,6 +208,34 @@ fn fields(f: &Frame) -> String {
                 );
                 line(&format!("motor[{i}].duty"), c.duty.to_string());
             }
+        }
+        Message::I2cRawWrite(m) => {
+            line("tag", m.tag.to_string());
+            line("addr", format!("0x{:02x}", m.addr));
+            line("len", m.len.to_string());
+            line("data", b(&m.data));
+        }
+        Message::I2cRawRead(m) => {
+            line("tag", m.tag.to_string());
+            line("addr", format!("0x{:02x}", m.addr));
+            line("count", m.count.to_string());
+        }
+        Message::I2cRawResult(m) => {
+            line("tag", m.tag.to_string());
+            line("op", format!("{} ({:?})", m.op.code(), m.op));
+            line("status", format!("{} ({:?})", m.status.code(), m.status));
+            line("len", m.len.to_string());
+            line("data", b(&m.data));
+        }
+        Message::AnalogConfigure(m) => {
+            line("channel", m.channel.to_string());
+            line("period_ms", m.period_ms.to_string());
+        }
+        Message::AnalogSample(m) => {
+            line("channel", m.channel.to_string());
+            line("index", m.index.to_string());
+            line("counts", m.counts.to_string());
+            line("sample_time_us", m.sample_time_us.to_string());
         }
         Message::HelloRequest(_) | Message::ImuStreamStop(_) => {}
         other => panic!("no field listing for {other:?}; add one to use it as a vector"),
@@ -309,6 +386,10 @@ fn spec_constants_table_matches_the_codec() {
         ("BMI160_BURST_START", BMI160_BURST_START.into()),
         ("BMI160_BURST_LEN", BMI160_BURST_LEN as u64),
         ("I2C_MAX_LEN", I2C_MAX_LEN as u64),
+        ("I2C_RAW_MAX_LEN", I2C_RAW_MAX_LEN as u64),
+        ("ADC_MAX_COUNTS", ADC_MAX_COUNTS.into()),
+        ("ANALOG_MAX_CHANNEL", ANALOG_MAX_CHANNEL.into()),
+        ("ANALOG_MIN_PERIOD_MS", ANALOG_MIN_PERIOD_MS.into()),
         ("SONAR_MIN_PERIOD_MS", SONAR_MIN_PERIOD_MS.into()),
         (
             "SONAR_DEFAULT_ECHO_TIMEOUT_US",

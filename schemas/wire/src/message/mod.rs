@@ -4,6 +4,7 @@
 
 mod host;
 mod mcu;
+mod probe;
 
 pub use host::{
     EncoderConfigure, Heartbeat, HelloRequest, I2cRead, I2cWrite, ImuStreamStart, ImuStreamStop,
@@ -12,6 +13,9 @@ pub use host::{
 pub use mcu::{
     EncoderCounts, HeartbeatReply, Hello, I2cReadReply, I2cStatus, I2cWriteReply, ImuBurst, Nack,
     NackCode, SonarEcho, SonarStatus, Status,
+};
+pub use probe::{
+    AnalogConfigure, AnalogSample, I2cRawOp, I2cRawRead, I2cRawResult, I2cRawStatus, I2cRawWrite,
 };
 
 use crate::bytes::{Reader, Writer};
@@ -180,6 +184,10 @@ messages! {
     SonarEcho = 0x08;
     /// 0x09, MCU → host: cumulative wheel-encoder counts.
     EncoderCounts = 0x09;
+    /// 0x0A, MCU → host: result of an [`I2cRawWrite`] or [`I2cRawRead`] (version 3).
+    I2cRawResult = 0x0A;
+    /// 0x0B, MCU → host: one sample of the analog (line-pressure) stream (version 3).
+    AnalogSample = 0x0B;
     /// 0x81, host → MCU: asks the MCU to send a [`Hello`].
     HelloRequest = 0x81;
     /// 0x82, host → MCU: clock-sync probe, answered by a [`HeartbeatReply`].
@@ -200,6 +208,12 @@ messages! {
     StatusConfigure = 0x89;
     /// 0x8A, host → MCU: motor outputs; also the motor keep-alive.
     MotorSet = 0x8A;
+    /// 0x8B, host → MCU: plain I²C write of up to 32 bytes, no register byte (version 3).
+    I2cRawWrite = 0x8B;
+    /// 0x8C, host → MCU: plain I²C read of up to 32 bytes, no write phase (version 3).
+    I2cRawRead = 0x8C;
+    /// 0x8D, host → MCU: start, restart or stop the analog sample stream (version 3).
+    AnalogConfigure = 0x8D;
 }
 
 impl MessageType {
@@ -251,6 +265,12 @@ impl MessageType {
             (Self::MotorSet, "motor[0].mode") => 0,
             (Self::MotorSet, "motor[1].mode") => 3,
             (Self::MotorSet, "motor[2].mode") => 6,
+            (Self::I2cRawResult, "op") => 1,
+            (Self::I2cRawResult, "status") => 2,
+            (Self::I2cRawResult, "len") => 3,
+            (Self::AnalogSample, "counts") => 3,
+            (Self::I2cRawWrite, "len") => 2,
+            (Self::I2cRawRead, "count") => 2,
             _ => return None,
         };
         Some(offset)

@@ -108,6 +108,66 @@ pub fn arb_encoder_counts() -> impl Strategy<Value = EncoderCounts> {
     })
 }
 
+pub fn arb_i2c_raw_result() -> impl Strategy<Value = I2cRawResult> {
+    (
+        any::<u8>(),
+        pick(I2cRawOp::ALL),
+        pick(I2cRawStatus::ALL),
+        0u8..=32,
+        any::<[u8; 32]>(),
+    )
+        .prop_map(|(tag, op, status, len, data)| {
+            // A result carries data only for a successful read (the codec's cross-field rule).
+            let len = if op == I2cRawOp::Read && status == I2cRawStatus::Ok {
+                len
+            } else {
+                0
+            };
+            I2cRawResult {
+                tag,
+                op,
+                status,
+                len,
+                data,
+            }
+        })
+}
+
+pub fn arb_analog_sample() -> impl Strategy<Value = AnalogSample> {
+    (any::<u8>(), any::<u16>(), 0u16..=1023, any::<u32>()).prop_map(
+        |(channel, index, counts, sample_time_us)| AnalogSample {
+            channel,
+            index,
+            counts,
+            sample_time_us,
+        },
+    )
+}
+
+pub fn arb_i2c_raw_write() -> impl Strategy<Value = I2cRawWrite> {
+    (any::<u8>(), any::<u8>(), 0u8..=32, any::<[u8; 32]>()).prop_map(|(tag, addr, len, data)| {
+        I2cRawWrite {
+            tag,
+            addr,
+            len,
+            data,
+        }
+    })
+}
+
+pub fn arb_i2c_raw_read() -> impl Strategy<Value = I2cRawRead> {
+    (any::<u8>(), any::<u8>(), 0u8..=32).prop_map(|(tag, addr, count)| I2cRawRead {
+        tag,
+        addr,
+        count,
+    })
+}
+
+pub fn arb_analog_configure() -> impl Strategy<Value = AnalogConfigure> {
+    (any::<u8>(), any::<u16>())
+        .prop_map(|(channel, period_ms)| AnalogConfigure { channel, period_ms })
+}
+
 pub fn arb_hello_request() -> impl Strategy<Value = HelloRequest> {
     Just(HelloRequest)
 }
@@ -203,6 +263,11 @@ pub fn arb_message() -> BoxedStrategy<Message> {
         arb_encoder_configure().prop_map(Message::from).boxed(),
         arb_status_configure().prop_map(Message::from).boxed(),
         arb_motor_set().prop_map(Message::from).boxed(),
+        arb_i2c_raw_result().prop_map(Message::from).boxed(),
+        arb_analog_sample().prop_map(Message::from).boxed(),
+        arb_i2c_raw_write().prop_map(Message::from).boxed(),
+        arb_i2c_raw_read().prop_map(Message::from).boxed(),
+        arb_analog_configure().prop_map(Message::from).boxed(),
     ])
     .boxed()
 }
@@ -391,6 +456,44 @@ pub fn representative_frames() -> Vec<Frame> {
         .into(),
         MotorSet {
             motors: [MotorCommand::COAST; 3],
+        }
+        .into(),
+        // Version 3: an EZO pH reply "1" + "7.000" + NUL, a full 32-byte read, a write's and a
+        // refused request's results, the pressure stream, a 32-byte command and the stop.
+        I2cRawResult::read_ok(11, b"\x017.000\0").unwrap().into(),
+        I2cRawResult::read_ok(12, &[0xFF; 32]).unwrap().into(),
+        I2cRawResult::without_data(13, I2cRawOp::Write, I2cRawStatus::Ok).into(),
+        I2cRawResult::without_data(14, I2cRawOp::Read, I2cRawStatus::Busy).into(),
+        AnalogSample {
+            channel: 0,
+            index: 0,
+            counts: 0,
+            sample_time_us: 0,
+        }
+        .into(),
+        AnalogSample {
+            channel: 15,
+            index: u16::MAX,
+            counts: 1023,
+            sample_time_us: u32::MAX,
+        }
+        .into(),
+        I2cRawWrite::new(15, 0x63, b"R").unwrap().into(),
+        I2cRawWrite::new(16, 0x64, &[b'A'; 32]).unwrap().into(),
+        I2cRawRead {
+            tag: 17,
+            addr: 0x63,
+            count: 32,
+        }
+        .into(),
+        AnalogConfigure {
+            channel: 0,
+            period_ms: 100,
+        }
+        .into(),
+        AnalogConfigure {
+            channel: 3,
+            period_ms: 0,
         }
         .into(),
     ];
