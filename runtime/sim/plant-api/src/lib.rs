@@ -16,6 +16,10 @@ use pipebot_wire::MotorMode;
 /// Standard gravity, m/s² (the one definition is in `pipebot-core`).
 pub use pipebot_core::STANDARD_GRAVITY;
 
+/// Line pressure of a plant without hydraulics, kPa gauge: mid-range of the 100 … 500 kPa the
+/// paper's distribution lines run at.
+pub const DEFAULT_LINE_PRESSURE_KPA: f64 = 300.0;
+
 /// What one L298N channel applies to its motor.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct WheelDrive {
@@ -83,6 +87,12 @@ pub trait Plant: Send + 'static {
     fn arc_length_m(&self) -> f64;
     /// Speed along the pipe, m/s.
     fn speed_m_s(&self) -> f64;
+    /// Water pressure in the pipe at the robot, kPa gauge: what the line-pressure transducer
+    /// on the MCU's ADC measures. The default is a constant [`DEFAULT_LINE_PRESSURE_KPA`] for
+    /// a plant that models no hydraulics.
+    fn line_pressure_kpa(&self) -> f64 {
+        DEFAULT_LINE_PRESSURE_KPA
+    }
     /// The plant as `Any`, so a test can downcast to the concrete plant to read its state.
     fn as_any(&self) -> &dyn Any;
     /// The plant as mutable `Any`, so a test can change it (move the wall, inject a fault).

@@ -213,6 +213,12 @@ pub struct PhysicalPlantParams {
     pub range_max_m: f64,
     /// Half-angle of the rangefinder's cone, degrees (HC-SR04: 7.5; 0: centreline ray only).
     pub sonar_half_angle_deg: f64,
+    /// Line pressure at the route's start (arc length 0), kPa gauge: the head the main runs
+    /// at. Along the route the pressure is this minus ρ·g·Δh for the pipe's rise Δh since the
+    /// start (the static head; friction losses are not modelled). Default 300 kPa.
+    pub line_head_kpa: f64,
+    /// Density of the water, kg/m³ (default 999.5, fresh water at 12 °C).
+    pub water_density_kg_m3: f64,
 }
 
 impl PhysicalPlantParams {
@@ -254,6 +260,8 @@ impl PhysicalPlantParams {
             noise: None,
             range_max_m: config.sonar.max_range_m.min(RANGEFINDER_MAX_RANGE_M),
             sonar_half_angle_deg: HCSR04_HALF_ANGLE_DEG,
+            line_head_kpa: pipebot_plant_api::DEFAULT_LINE_PRESSURE_KPA,
+            water_density_kg_m3: 999.5,
         }
     }
 
@@ -423,6 +431,46 @@ pub struct PhysicalPlant {
     rng: Option<SplitMix64>,
     noise_accel: [f64; 3],
     noise_gyro: [f64; 3],
+    /// Elevation of the true route above its start every [`ELEVATION_STEP_M`] of arc length,
+    /// m (the rise integrated from the inclination), for the line pressure.
+    elevation_m: Vec<f64>,
+}
+
+/// Arc-length spacing of the elevation table, m.
+const ELEVATION_STEP_M: f64 = 1.0;
+/// Longest route the elevation table covers, m (beyond it the last elevation holds): bounds
+/// its memory at 400 kB.
+const ELEVATION_MAX_M: f64 = 50_000.0;
+
+/// The rise of `route` above its start at every `ELEVATION_STEP_M`, by the trapezoidal rule
+/// over the inclination (inside a configuration interpolated as the route does).
+fn elevation_table(route: &RouteMap) -> Vec<f64> {
+    let total = route.total_length_m();
+    let total = if total.is_finite() {
+        total.clamp(0.0, ELEVATION_MAX_M)
+    } else {
+        0.0
+    };
+    let n = (total / ELEVATION_STEP_M).ceil() as usize;
+    let sin_at = |s: f64| {
+        route
+            .inclination_at(s.min(total))
+            .unwrap_or(0.0)
+            .to_radians()
+            .sin()
+    };
+    let mut z = Vec::with_capacity(n + 1);
+    z.push(0.0);
+    let mut prev = sin_at(0.0);
+    for i in 1..=n {
+        let s1 = (i as f64 * ELEVATION_STEP_M).min(total);
+        let s0 = ((i - 1) as f64 * ELEVATION_STEP_M).min(total);
+        let next = sin_at(s1);
+        let last = z.last().copied().unwrap_or(0.0);
+        z.push(last + 0.5 * (prev + next) * (s1 - s0));
+        prev = next;
+    }
+    z
 }
 
 fn mat_t_vec(m: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
@@ -451,6 +499,23 @@ fn rotation(roll: f64, pitch: f64, yaw: f64) -> [[f64; 3]; 3] {
 }
 
 impl PhysicalPlant {
+    /// Elevation of the true route at arc length `s_m` above its start, m.
+    pub fn elevation_at(&self, s_m: f64) -> f64 {
+        let Some(&last) = self.elevation_m.last() else {
+            return 0.0;
+        };
+        if !s_m.is_finite() || s_m <= 0.0 {
+            return 0.0;
+        }
+        let x = s_m / ELEVATION_STEP_M;
+        let i = x.floor() as usize;
+        match (self.elevation_m.get(i), self.elevation_m.get(i + 1)) {
+            (Some(&a), Some(&b)) => a + (b - a) * (x - i as f64),
+            (Some(&a), None) => a,
+            _ => last,
+        }
+    }
+
     /// A plant at rest at `params.start_m`, arms on the wall, full drive off (coast).
     pub fn new(params: PhysicalPlantParams) -> Self {
         let [r, p, y] = params.mounting_rpy_deg.map(f64::to_radians);
@@ -507,8 +572,10 @@ impl PhysicalPlant {
             rng: params.noise.map(|n| SplitMix64::new(n.seed)),
             noise_accel: [0.0; 3],
             noise_gyro: [0.0; 3],
+            elevation_m: Vec::new(),
             params,
         };
+        plant.elevation_m = elevation_table(&plant.true_route);
         plant.update_local();
         let r0 = plant.local.diameter_m / 2.0;
         plant.st.arm_radius_m = [r0; 3];
@@ -1001,6 +1068,14 @@ impl Plant for PhysicalPlant {
 
     fn speed_m_s(&self) -> f64 {
         self.st.v_m_s
+    }
+
+    /// `line_head_kpa − ρ·g·Δh / 1000`, Δh the true route's rise from its start to the
+    /// robot (linear between the table's metres).
+    fn line_pressure_kpa(&self) -> f64 {
+        self.params.line_head_kpa
+            - self.params.water_density_kg_m3 * STANDARD_GRAVITY * self.elevation_at(self.st.s_m)
+                / 1000.0
     }
 
     fn as_any(&self) -> &dyn Any {
@@ -1643,5 +1718,33 @@ mod tests {
     #[should_panic(expected = "PhysicalPlantParams::bend: invalid route")]
     fn the_bend_helper_rejects_a_radius_below_half_the_diameter() {
         let _ = PhysicalPlantParams::bend(0.3048, 0.1, 90.0, "left", 1.0, 1.0);
+    }
+
+    /// The line pressure falls by ρ·g·Δh as the pipe rises: on a 5° uphill straight, 50 m in
+    /// is 4.36 m higher, 42.7 kPa less than the 300 kPa head at the start; a level pipe keeps
+    /// the head, and a plant of another head starts there.
+    #[test]
+    fn line_pressure_follows_the_elevation_along_the_route() {
+        let mut p = PhysicalPlant::new(PhysicalPlantParams::straight(100.0, 0.3048, 5.0, 0.0));
+        assert!((p.line_pressure_kpa() - 300.0).abs() < 1e-9);
+        p.teleport_to_s(50.0);
+        let dh = 50.0 * 5f64.to_radians().sin();
+        assert!((p.elevation_at(50.0) - dh).abs() < 1e-9);
+        let want = 300.0 - 999.5 * STANDARD_GRAVITY * dh / 1000.0;
+        assert!(
+            (p.line_pressure_kpa() - want).abs() < 1e-6,
+            "{}",
+            p.line_pressure_kpa()
+        );
+        assert!((p.line_pressure_kpa() - 257.3).abs() < 0.1);
+        // Halfway between the table's metres, linear.
+        assert!((p.elevation_at(50.5) - 50.5 * 5f64.to_radians().sin()).abs() < 1e-9);
+        let mut level = PhysicalPlant::new(PhysicalPlantParams {
+            line_head_kpa: 450.0,
+            ..PhysicalPlantParams::straight(100.0, 0.3048, 0.0, 0.0)
+        });
+        level.teleport_to_s(80.0);
+        assert_eq!(level.line_pressure_kpa(), 450.0);
+        assert_eq!(level.elevation_at(f64::NAN), 0.0);
     }
 }
