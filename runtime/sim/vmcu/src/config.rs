@@ -5,6 +5,8 @@ use std::path::PathBuf;
 
 use pipebot_config::Config;
 
+use crate::probes::{PressureParams, WaterProfile};
+
 /// Everything the virtual MCU needs; build it with [`VmcuConfig::from_config`] and adjust the
 /// test knobs as needed. [`Default`] is `from_config(&Config::default())`.
 #[derive(Debug, Clone, PartialEq)]
@@ -63,6 +65,16 @@ pub struct VmcuConfig {
     pub corruption_seed: u64,
     /// Entries kept in each of the frame log and the motor log (oldest dropped first).
     pub log_capacity: usize,
+    /// The true water chemistry along the route, as the EZO probes see it (protocol version
+    /// 3): a base water and plumes by arc length. Default: the base water everywhere.
+    pub water: WaterProfile,
+    /// The line-pressure transducer on the ADC (channel, full scale).
+    pub pressure: PressureParams,
+    /// Seed of the EZO circuits' noise.
+    pub ezo_seed: u64,
+    /// Raw I²C requests the MCU holds, running one included (PROTOCOL.md 8.9: at least 2; the
+    /// firmware holds 4); a request beyond it is answered `Busy`.
+    pub raw_queue_len: usize,
 }
 
 /// The emulated BMI160 (docs/hardware.md) and its errors.
@@ -153,6 +165,10 @@ impl VmcuConfig {
             corruption_one_in: 0,
             corruption_seed: 0x5EED_0FC0_440B,
             log_capacity: 65_536,
+            water: WaterProfile::default(),
+            pressure: PressureParams::default(),
+            ezo_seed: 0xE20_5EED,
+            raw_queue_len: 4,
         }
     }
 

@@ -7,9 +7,16 @@
 //! steps the plant to each. The runner thread calls it with the wall clock's simulation time
 //! and sleeps until [`Firmware::deadline`].
 
+use std::collections::VecDeque;
 use std::f64::consts::TAU;
 use std::sync::{Arc, Mutex, MutexGuard};
 
+use pipebot_sim_ezo::{I2cFailure, I2cTransaction, SimBus, SimResult};
+
+use pipebot_wire::{
+    ANALOG_MAX_CHANNEL, ANALOG_MIN_PERIOD_MS, AnalogSample, I2C_RAW_MAX_LEN, I2cRawOp,
+    I2cRawResult, I2cRawStatus,
+};
 use pipebot_wire::{BMI160_BURST_LEN, I2C_MAX_LEN, MOTOR_TIMEOUT_MS};
 use pipebot_wire::{
     Capabilities, DecodeError, EncoderCounts, Faults, Frame, FrameBuf, HeartbeatReply, Hello,
@@ -23,6 +30,7 @@ use crate::clock::SimClock;
 use crate::config::VmcuConfig;
 use crate::logs::{MotorLogEntry, MotorSource, SentFrame, Shared, Truth};
 use crate::plant::{Plant, WheelDrive};
+use crate::probes::raw_transaction_us;
 use crate::uart::{Priority, Uart};
 
 /// Width of the HC-SR04 trigger pulse, µs.
@@ -33,6 +41,43 @@ const NACK_LIMIT_US: u64 = 10_000;
 const SONAR_MAX_TIMEOUT_US: u32 = 60_000;
 /// Shortest accepted IMU stream period, µs.
 const IMU_MIN_PERIOD_US: u32 = 1000;
+/// How often the probes' water is updated to the robot's position, µs: the probes settle with
+/// time constants of tens of seconds, so 100 ms steps are continuous to them.
+const WATER_STEP_US: u64 = 100_000;
+
+/// A raw I²C request waiting for, or on, the bus.
+#[derive(Debug, Clone, Copy)]
+struct RawRequest {
+    tag: u8,
+    addr: u8,
+    op: I2cRawOp,
+    /// Write: `data[..len]`; read: `len` bytes.
+    len: u8,
+    data: [u8; I2C_RAW_MAX_LEN],
+}
+
+/// The raw transaction on the bus: when it started and ends, and its result.
+#[derive(Debug, Clone, Copy)]
+struct RawRunning {
+    start: u64,
+    end: u64,
+    /// `None`: the emulated circuit stays silent (its fault `Silent`), nothing is reported.
+    result: Option<I2cRawResult>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct AnalogStream {
+    channel: u8,
+    period_us: u64,
+    t0: u64,
+    slot: u64,
+}
+
+impl AnalogStream {
+    fn next(&self) -> u64 {
+        self.t0 + self.slot * self.period_us
+    }
+}
 
 /// A frame the firmware put on the line.
 #[derive(Debug, Clone, Copy)]
@@ -76,6 +121,9 @@ enum Ev {
     Imu,
     Encoder,
     Status,
+    RawI2c,
+    Analog,
+    Water,
     Uart,
 }
 
@@ -116,6 +164,13 @@ pub(crate) struct Firmware {
     last_limited_nack: Option<u64>,
     sonar_stuck: bool,
     imu_present: bool,
+    /// The EZO circuits on the I²C bus, in the water (they keep their power and state across
+    /// an MCU reset: they are supplied by the robot, not by the Mega).
+    ezo: SimBus,
+    water_next: u64,
+    raw_queue: VecDeque<RawRequest>,
+    raw_running: Option<RawRunning>,
+    analog: Option<AnalogStream>,
 }
 
 fn lock(shared: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
@@ -144,6 +199,8 @@ impl Firmware {
         let k = cfg.counts_per_wheel_rev / TAU;
         let enc_raw = plant.wheel_angles_rad().map(|a| (a * k).round() as i64);
         let us_per_byte = cfg.wire_time_us(1);
+        let cfg_water = cfg.water.at(plant.arc_length_m());
+        let cfg_ezo_seed = cfg.ezo_seed;
         let mut fw = Self {
             bmi: Bmi160::new(cfg.imu.clone()),
             uart: Uart::new(us_per_byte, cfg.tx_buffer_bytes),
@@ -178,6 +235,11 @@ impl Firmware {
             last_limited_nack: None,
             sonar_stuck: false,
             imu_present: true,
+            ezo: SimBus::new(cfg_water, cfg_ezo_seed),
+            water_next: 0,
+            raw_queue: VecDeque::new(),
+            raw_running: None,
+            analog: None,
         };
         fw.reboot(0, ResetCause::POWER_ON, true);
         fw
@@ -214,6 +276,9 @@ impl Firmware {
             (self.imu.map(|s| s.next()), Ev::Imu),
             (self.enc_next, Ev::Encoder),
             (self.status_next, Ev::Status),
+            (self.raw_running.map(|r| r.end), Ev::RawI2c),
+            (self.analog.map(|a| a.next()), Ev::Analog),
+            (Some(self.water_next), Ev::Water),
             (self.uart.next_start(), Ev::Uart),
         ];
         candidates
@@ -272,7 +337,142 @@ impl Firmware {
                 self.send_status(e);
                 self.status_next = Some(e + self.status_period_us);
             }
+            Ev::RawI2c => self.raw_done(e),
+            Ev::Analog => self.analog_slot(e),
+            Ev::Water => {
+                self.update_water(e);
+                self.water_next = e + WATER_STEP_US;
+            }
             Ev::Uart => self.start_frames(e),
+        }
+    }
+
+    /// The EZO emulator's clock: true ns since spawn at simulation time `t`.
+    fn ezo_ns(&self, t: u64) -> u64 {
+        (self.clock.host_s(t) * 1e9).max(0.0) as u64
+    }
+
+    /// Moves the probes on to `t` in the water they were in, then puts them in the water at
+    /// the robot's arc length now.
+    fn update_water(&mut self, t: u64) {
+        let ns = self.ezo_ns(t);
+        self.ezo.advance(ns);
+        let water = self.cfg.water.at(self.plant.arc_length_m());
+        self.ezo.set_water(water);
+    }
+
+    /// A raw request passed the checks: answered `Busy` if the queue is full, else queued and
+    /// started if the bus is free.
+    fn raw_request(&mut self, t: u64, req: RawRequest) {
+        lock(&self.shared).stats.raw_requests += 1;
+        let held = self.raw_queue.len() + usize::from(self.raw_running.is_some());
+        if held >= self.cfg.raw_queue_len.max(1) {
+            lock(&self.shared).stats.raw_busy += 1;
+            let busy = I2cRawResult::without_data(req.tag, req.op, I2cRawStatus::Busy);
+            self.send(t, Priority::Reply, busy);
+            return;
+        }
+        self.raw_queue.push_back(req);
+        if self.raw_running.is_none() {
+            self.raw_start(t);
+        }
+    }
+
+    /// Starts the next queued raw transaction at `t`: the emulated circuit answers at its
+    /// start (its state at the START condition), the result goes out when the TWI at 100 kHz
+    /// would have finished.
+    fn raw_start(&mut self, t: u64) {
+        let Some(req) = self.raw_queue.pop_front() else {
+            return;
+        };
+        self.update_water(t);
+        let ns = self.ezo_ns(t);
+        let n = usize::from(req.len).min(I2C_RAW_MAX_LEN);
+        let outcome = match req.op {
+            I2cRawOp::Write => self.ezo.transact(
+                ns,
+                &I2cTransaction::Write {
+                    addr: req.addr,
+                    bytes: &req.data[..n],
+                },
+            ),
+            I2cRawOp::Read => self.ezo.transact(
+                ns,
+                &I2cTransaction::Read {
+                    addr: req.addr,
+                    len: req.len,
+                },
+            ),
+        };
+        let failed = |status| I2cRawResult::without_data(req.tag, req.op, status);
+        let (result, moved) = match outcome {
+            None => (None, n),
+            Some(SimResult::Written) => (Some(failed(I2cRawStatus::Ok)), n),
+            Some(SimResult::Read(mut bytes)) => {
+                // The master clocks `count` bytes whatever the circuit has: a short answer (a
+                // lone 254 or 255) is padded with NULs, as the circuits clock them out.
+                bytes.resize(n, 0);
+                (I2cRawResult::read_ok(req.tag, &bytes[..n]), n)
+            }
+            // The address byte was not acknowledged: the master stops after it.
+            Some(SimResult::Failed(I2cFailure::AddressNack)) => {
+                (Some(failed(I2cRawStatus::AddressNack)), 0)
+            }
+            Some(SimResult::Failed(f)) => {
+                let status = match f {
+                    I2cFailure::DataNack => I2cRawStatus::DataNack,
+                    I2cFailure::BusTimeout => I2cRawStatus::Timeout,
+                    I2cFailure::AddressNack | I2cFailure::Bus => I2cRawStatus::BusError,
+                };
+                (Some(failed(status)), n)
+            }
+        };
+        if result.is_none_or(|r| r.status != I2cRawStatus::Ok) {
+            self.events |= Faults::I2C_ERROR;
+        }
+        self.raw_running = Some(RawRunning {
+            start: t,
+            end: t + raw_transaction_us(moved),
+            result,
+        });
+    }
+
+    /// The running raw transaction ended at `e`: its result is queued, stamped with its start,
+    /// and the next one starts.
+    fn raw_done(&mut self, e: u64) {
+        let Some(run) = self.raw_running.take() else {
+            return;
+        };
+        match run.result {
+            Some(result) => {
+                let stamp = self.mcu_time(run.start);
+                self.send_stamped(e, Priority::Reply, result.into(), stamp);
+            }
+            None => lock(&self.shared).stats.raw_unreported += 1,
+        }
+        self.raw_start(e);
+    }
+
+    fn analog_slot(&mut self, e: u64) {
+        let Some(mut a) = self.analog else { return };
+        let index = a.slot as u16; // wraps, as the wire index does
+        a.slot += 1;
+        self.analog = Some(a);
+        let p = self.cfg.pressure;
+        let counts = if a.channel == p.channel {
+            p.counts(self.plant.line_pressure_kpa())
+        } else {
+            p.floating_counts.min(pipebot_wire::ADC_MAX_COUNTS)
+        };
+        let sample_time_us = self.mcu_time(e);
+        let sample = AnalogSample {
+            channel: a.channel,
+            index,
+            counts,
+            sample_time_us,
+        };
+        if self.send(e, Priority::Stream, sample) {
+            lock(&self.shared).stats.analog_samples += 1;
         }
     }
 
@@ -356,8 +556,13 @@ impl Firmware {
     /// they start on the line, so the counter skips one here and the host sees the drop as a
     /// gap exactly where the firmware (which numbers at queueing) would put it.
     fn send(&mut self, t: u64, prio: Priority, msg: impl Into<Message>) -> bool {
-        let msg = msg.into();
-        let ok = self.uart.enqueue(t, prio, msg, self.mcu_time(t));
+        let stamp = self.mcu_time(t);
+        self.send_stamped(t, prio, msg.into(), stamp)
+    }
+
+    /// [`send`](Self::send) with the header time stamp `time_us` (an event earlier than `t`).
+    fn send_stamped(&mut self, t: u64, prio: Priority, msg: Message, time_us: u32) -> bool {
+        let ok = self.uart.enqueue(t, prio, msg, time_us);
         if !ok {
             self.events |= Faults::TX_OVERFLOW;
             self.seq = self.seq.wrapping_add(1);
@@ -419,6 +624,10 @@ impl Firmware {
         self.enc_period_us = 0;
         self.enc_next = None;
         self.sonar = None;
+        // A transaction on the bus when the Mega resets is cut off: nothing reports it.
+        self.raw_queue.clear();
+        self.raw_running = None;
+        self.analog = None;
         self.booting_until = t + u64::from(self.cfg.boot_delay_ms) * 1000;
         self.hello_at = Some(self.booting_until);
         self.host_seen = false;
@@ -710,6 +919,52 @@ impl Firmware {
                 self.status_period_us = u64::from(c.period_ms) * 1000;
                 self.status_next = (c.period_ms > 0).then_some(t + self.status_period_us);
             }
+            Message::I2cRawWrite(w) => {
+                if w.addr > 0x7F {
+                    return self.reject(t, &frame, 1);
+                }
+                if w.len == 0 {
+                    return self.reject(t, &frame, 2);
+                }
+                let req = RawRequest {
+                    tag: w.tag,
+                    addr: w.addr,
+                    op: I2cRawOp::Write,
+                    len: w.len,
+                    data: w.data,
+                };
+                self.raw_request(t, req);
+            }
+            Message::I2cRawRead(r) => {
+                if r.addr > 0x7F {
+                    return self.reject(t, &frame, 1);
+                }
+                if r.count == 0 {
+                    return self.reject(t, &frame, 2);
+                }
+                let req = RawRequest {
+                    tag: r.tag,
+                    addr: r.addr,
+                    op: I2cRawOp::Read,
+                    len: r.count,
+                    data: [0; I2C_RAW_MAX_LEN],
+                };
+                self.raw_request(t, req);
+            }
+            Message::AnalogConfigure(c) => {
+                if c.channel > ANALOG_MAX_CHANNEL {
+                    return self.reject(t, &frame, 0);
+                }
+                if c.period_ms != 0 && c.period_ms < ANALOG_MIN_PERIOD_MS {
+                    return self.reject(t, &frame, 1);
+                }
+                self.analog = (c.period_ms > 0).then_some(AnalogStream {
+                    channel: c.channel,
+                    period_us: u64::from(c.period_ms) * 1000,
+                    t0: t,
+                    slot: 0,
+                });
+            }
             Message::MotorSet(m) => {
                 self.motors = m.motors;
                 self.motor_deadline = Some(rx.max(t) + u64::from(MOTOR_TIMEOUT_MS) * 1000);
@@ -812,6 +1067,21 @@ impl Firmware {
         self.bmi.set_chip_id(id);
     }
 
+    /// Runs `f` on the EZO circuits at `t` (their probes moved on to `t` first).
+    pub(crate) fn with_ezo(&mut self, t: u64, f: impl FnOnce(&mut SimBus)) {
+        self.advance_to(t);
+        self.update_water(t);
+        f(&mut self.ezo);
+    }
+
+    /// Replaces the water profile at `t` (the probes see it from now on, through their lag).
+    pub(crate) fn set_water(&mut self, t: u64, water: crate::probes::WaterProfile) {
+        self.advance_to(t);
+        self.update_water(t);
+        self.cfg.water = water;
+        self.update_water(t);
+    }
+
     /// Ground truth at `t`.
     pub(crate) fn truth(&mut self, t: u64) -> Truth {
         self.advance_to(t);
@@ -837,6 +1107,8 @@ impl Firmware {
             motor_timeout: self.motor_timeout,
             accel_mode: self.bmi.modes().0,
             gyro_mode: self.bmi.modes().1,
+            water: self.cfg.water.at(self.plant.arc_length_m()),
+            line_pressure_kpa: self.plant.line_pressure_kpa(),
         }
     }
 }

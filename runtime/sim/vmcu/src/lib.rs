@@ -29,7 +29,7 @@
 //!   `boot_delay_ms` in which received frames are swallowed, then `Hello` (seq 0), repeated every
 //!   `hello_repeat_ms` until a valid frame arrives; also on `HelloRequest`, and right after a
 //!   host opens the port while the MCU still waits for its first frame.
-//! * **Messages**: every host message of PROTOCOL.md (version 2) with its argument checks
+//! * **Messages**: every host message of PROTOCOL.md (version 3) with its argument checks
 //!   (`Nack` `BadArgument` with the field's offset), `Nack`s for rejected frames (framing,
 //!   length and CRC failures at most one per 10 ms, referring to the COBS-decoded bytes;
 //!   invalid fields as `InvalidField` with the field's offset), `Status` with battery, currents
@@ -43,6 +43,24 @@
 //!   `Stuck` when the test knob says so.
 //! * **Encoders**: counts = round(wheel angle · 4·PPR·G / 2π), edge times interpolated within
 //!   the plant's steps.
+//! * **EZO circuits** (version 3): `I2cRawWrite`/`I2cRawRead` go to a
+//!   [`pipebot_sim_ezo::SimBus`] owned by the MCU (pH 0x63, ORP 0x62, EC 0x64, DO 0x61,
+//!   RTD 0x66; other addresses `AddressNack`), one at a time from a FIFO of
+//!   [`VmcuConfig::raw_queue_len`] = 4 (a request beyond it: `Busy` at once), each taking the
+//!   TWI's time at 100 kHz ([`raw_transaction_us`]: 9 SCL periods per byte, address included,
+//!   plus START and STOP); the result is queued when it ends, stamped with its start. A read
+//!   is padded with NULs to `count`. A circuit with fault `Silent` leaves its transaction
+//!   unreported (counted in [`VmcuStats::raw_unreported`]). The circuits keep their state
+//!   across an MCU reset (their supply is the robot's); a transaction running at the reset is
+//!   lost.
+//! * **Water**: the probes are in [`VmcuConfig::water`] at the plant's arc length, updated every
+//!   100 ms and at every transaction: a base water and [`Plume`]s (high conductivity, low ORP)
+//!   by arc length; [`VirtualMcu::set_water_profile`] changes it, [`VirtualMcu::with_ezo`]
+//!   reaches the circuits (faults, probe models).
+//! * **Line pressure** (version 3): `AnalogConfigure` starts samples on a fixed grid; the
+//!   configured channel ([`PressureParams::channel`], A0) reads the plant's
+//!   [`Plant::line_pressure_kpa`] through a ratiometric 0.5–4.5 V transducer
+//!   ([`PressureParams::counts`]), other channels a floating pin.
 //! * **L298N**: duty quantised like `analogWrite` (8 bits), × battery voltage to the plant
 //!   (the bridge's own drop is left to the plant's and the host's motor models); the 250 ms
 //!   motor timeout brakes and reports.
@@ -94,8 +112,9 @@
 //! if bit 6 is set), from the plant's truth plus bias at the moment it completes.
 //!
 //! # Not emulated
-//! The I²C bus timing (a transaction completes the moment its frame arrives, so
-//! `Busy` is never sent), the UART receive buffer (`RX_OVERFLOW` never set), EEPROM wear, the
+//! The register I²C bus timing (an `I2cRead`/`I2cWrite` completes the moment its frame arrives,
+//! so its `Busy` Nack is never sent; raw transactions are timed, above), the IMU slots a raw
+//! transaction would delay on the Mega, the UART receive buffer (`RX_OVERFLOW` never set), EEPROM wear, the
 //! hardware watchdog, and DTR unless [`VmcuConfig::reset_on_open`] is set.
 
 mod bmi160;
@@ -105,6 +124,7 @@ mod firmware;
 mod lateness;
 mod logs;
 mod plant;
+mod probes;
 mod pty;
 mod runner;
 mod uart;
@@ -126,10 +146,12 @@ pub use bmi160::{
 pub use config::{Bmi160Params, SonarParams, VmcuConfig};
 pub use lateness::LatenessStats;
 pub use logs::{MotorLogEntry, MotorSource, PlugEvent, SentFrame, Truth, VmcuStats};
+pub use pipebot_sim_ezo::{Circuit, CircuitFault, SimBus, WaterState};
 pub use plant::{
     ImuNoise, ImuTruth, Plant, STANDARD_GRAVITY, SimplePlant, SimplePlantParams, WallContact,
     WheelDrive,
 };
+pub use probes::{Plume, PressureParams, RAW_I2C_HZ, WaterProfile, raw_transaction_us};
 
 use crate::clock::SimClock;
 use crate::firmware::Firmware;
@@ -329,6 +351,31 @@ impl VirtualMcu {
     /// fails with an address NACK).
     pub fn set_imu_present(&self, present: bool) {
         let _ = self.tx.send(CoreMsg::ImuPresent(present));
+    }
+
+    /// Runs `f` on the EZO circuits behind the raw I²C messages now, in the core thread (their
+    /// probes moved on to this instant first): inject a fault (`circuit_mut(c).set_fault`), foul
+    /// a probe, read a circuit's state.
+    ///
+    /// # Panics
+    /// If the core thread has stopped, or `f` panicked.
+    pub fn with_ezo<R: Send + 'static>(
+        &self,
+        f: impl FnOnce(&mut SimBus) -> R + Send + 'static,
+    ) -> R {
+        let (tx, rx) = channel::bounded(1);
+        let job = move |b: &mut SimBus| {
+            let _ = tx.send(f(b));
+        };
+        self.tx
+            .send(CoreMsg::WithEzo(Box::new(job)))
+            .expect(CORE_GONE);
+        rx.recv().expect(CORE_GONE)
+    }
+
+    /// Replaces the water chemistry along the route (the probes follow through their lag).
+    pub fn set_water_profile(&self, water: WaterProfile) {
+        let _ = self.tx.send(CoreMsg::Water(water));
     }
 
     /// Test knob: the CHIP_ID the BMI160 presents (0xD1 for a real one).

@@ -115,6 +115,15 @@ pub struct VmcuStats {
     pub motor_sets: u64,
     /// Motor timeouts (brakes by the MCU's own 250 ms timer).
     pub motor_timeouts: u64,
+    /// Raw I²C requests (`I2cRawWrite`, `I2cRawRead`) that passed the checks (version 3).
+    pub raw_requests: u64,
+    /// Of them, answered `Busy` (queue full).
+    pub raw_busy: u64,
+    /// Raw transactions an emulated circuit left unreported (its fault `Silent`): no result
+    /// was sent for them.
+    pub raw_unreported: u64,
+    /// AnalogSamples queued (version 3).
+    pub analog_samples: u64,
 }
 
 /// Ground truth at one instant.
@@ -158,6 +167,10 @@ pub struct Truth {
     pub accel_mode: AccMode,
     /// The BMI160's gyro power mode.
     pub gyro_mode: GyrMode,
+    /// The true water at the robot's arc length (the probes' settled target).
+    pub water: pipebot_sim_ezo::WaterState,
+    /// The plant's line pressure at the robot, kPa gauge.
+    pub line_pressure_kpa: f64,
 }
 
 /// State shared between the emulation threads and the handle.

@@ -17,6 +17,8 @@ use pipebot_core::SplitMix64;
 
 /// A closure run on the plant in the core thread.
 pub(crate) type PlantJob = Box<dyn FnOnce(&mut dyn Plant) + Send>;
+/// A closure run on the EZO circuits in the core thread.
+pub(crate) type EzoJob = Box<dyn FnOnce(&mut pipebot_sim_ezo::SimBus) + Send>;
 
 /// A request to the core thread.
 pub(crate) enum CoreMsg {
@@ -32,6 +34,10 @@ pub(crate) enum CoreMsg {
     Truth(Sender<Truth>),
     /// Run a closure on the plant (then acknowledge).
     WithPlant(PlantJob),
+    /// Run a closure on the EZO circuits (then acknowledge).
+    WithEzo(EzoJob),
+    /// Replace the water profile.
+    Water(crate::probes::WaterProfile),
     /// Reboot with this cause.
     Reset(ResetCause),
     /// Replace the port (`None`: unplugged); a new port reboots the MCU. Acknowledged.
@@ -165,6 +171,8 @@ impl Core {
                 let _ = reply.send(self.fw.truth(now));
             }
             CoreMsg::WithPlant(f) => self.fw.with_plant(now, f),
+            CoreMsg::WithEzo(f) => self.fw.with_ezo(now, f),
+            CoreMsg::Water(w) => self.fw.set_water(now, w),
             CoreMsg::Reset(cause) => self.fw.reset(now, cause),
             CoreMsg::Port { port, reply } => {
                 let host_ns = host_monotonic_ns();
