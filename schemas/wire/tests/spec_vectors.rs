@@ -126,7 +126,7 @@ fn vectors() -> Vec<(&'static str, Frame)> {
                 42,
                 0,
                 AnalogConfigure {
-                    channel: 0,
+                    channel: 1,
                     period_ms: 100,
                 },
             ),
@@ -137,7 +137,7 @@ fn vectors() -> Vec<(&'static str, Frame)> {
                 301,
                 2_100_000,
                 AnalogSample {
-                    channel: 0,
+                    channel: 1,
                     index: 21,
                     counts: 405,
                     sample_time_us: 2_100_000,

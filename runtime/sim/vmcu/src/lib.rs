@@ -58,7 +58,7 @@
 //!   by arc length; [`VirtualMcu::set_water_profile`] changes it, [`VirtualMcu::with_ezo`]
 //!   reaches the circuits (faults, probe models).
 //! * **Line pressure** (version 3): `AnalogConfigure` starts samples on a fixed grid; the
-//!   configured channel ([`PressureParams::channel`], A0) reads the plant's
+//!   configured channel ([`PressureParams::channel`], A1) reads the plant's
 //!   [`Plant::line_pressure_kpa`] through a ratiometric 0.5–4.5 V transducer
 //!   ([`PressureParams::counts`]), other channels a floating pin.
 //! * **L298N**: duty quantised like `analogWrite` (8 bits), × battery voltage to the plant

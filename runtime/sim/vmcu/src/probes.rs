@@ -114,10 +114,11 @@ pub struct PressureParams {
 }
 
 impl Default for PressureParams {
-    /// A0, a 1 MPa transducer (the paper's lines run 100 … 500 kPa).
+    /// A1 (the firmware's `PRESSURE_ADC_CHANNEL`; A0 is the battery divider), a 1 MPa
+    /// transducer (the paper's lines run 100 … 500 kPa).
     fn default() -> Self {
         Self {
-            channel: 0,
+            channel: 1,
             full_scale_kpa: 1000.0,
             floating_counts: 0,
         }

@@ -570,14 +570,14 @@ fn raw_and_analog_limits_are_nacked_with_the_fields_offset() {
     assert_eq!(vmcu.stats().raw_requests, 0);
 }
 
-/// The analog stream: A0 every 20 ms carries the plant's line pressure through the transducer
+/// The analog stream: A1 every 20 ms carries the plant's line pressure through the transducer
 /// (300 kPa on 1 MPa: 348 counts; 450 kPa: 471), on an exact 20 ms grid of MCU stamps with the
 /// index counting slots; another channel reads the floating pin; period 0 stops it.
 #[test]
 fn the_analog_stream_samples_the_plants_line_pressure_on_its_grid() {
     let (vmcu, mut host) = spawn(VmcuConfig::default());
     host.send(AnalogConfigure {
-        channel: 0,
+        channel: 1,
         period_ms: 20,
     });
     let samples = |frames: &[Frame]| -> Vec<(u32, AnalogSample)> {
@@ -592,7 +592,7 @@ fn the_analog_stream_samples_the_plants_line_pressure_on_its_grid() {
     let first = samples(&host.collect(Duration::from_millis(300)));
     assert!(first.len() >= 10, "{} samples", first.len());
     for (i, (t, s)) in first.iter().enumerate() {
-        assert_eq!((s.channel, s.index, s.counts), (0, i as u16, 348), "{s:?}");
+        assert_eq!((s.channel, s.index, s.counts), (1, i as u16, 348), "{s:?}");
         assert_eq!(*t, s.sample_time_us, "the header carries the sample's time");
     }
     for pair in first.windows(2) {
@@ -614,7 +614,7 @@ fn the_analog_stream_samples_the_plants_line_pressure_on_its_grid() {
     });
     let other: Vec<(u32, AnalogSample)> = samples(&host.collect(Duration::from_millis(200)))
         .into_iter()
-        .skip_while(|(_, s)| s.channel == 0)
+        .skip_while(|(_, s)| s.channel == 1)
         .collect();
     assert!(!other.is_empty());
     assert!(other.iter().all(|(_, s)| s.channel == 5 && s.counts == 0));
