@@ -1347,3 +1347,246 @@ fn firmware_in_simavr_counts_a_frame_dropped_for_a_full_buffer_as_a_sequence_gap
     assert_eq!(h.core.counters().mcu_tx_dropped, st.tx_frames_dropped);
     assert_eq!(st.rx_frame_errors, 0);
 }
+
+/// Protocol version 3 on the firmware (PROTOCOL.md 6.20–6.24, 8.9, 8.10): raw I²C write and
+/// read against the bench's EZO-pH at 0x63 (`R`: 254 while processing, then `1` + "7.000" +
+/// NUL after 900 ms, then 255), at 100 kHz (TWBR 72 at the circuit's START, as the bench
+/// reports: simavr 1.6 clocks every TWI bit in 1 µs whatever TWBR says, so the duration cannot
+/// show it), the raw queue of four (of six back-to-back reads at least four run and the rest
+/// are answered Busy, every tag once), the limits nacked with their offsets, and the pressure
+/// transducer's voltage on A1 sampled on the configured grid (1.7 V: 348 counts; 4.0 V: 819).
+#[test]
+fn firmware_in_simavr_reads_an_ezo_ph_and_samples_the_line_pressure() {
+    use pipebot_wire::{
+        AnalogConfigure, Frame, I2cRawOp, I2cRawRead, I2cRawResult, I2cRawStatus, I2cRawWrite,
+        Message, MessageType, NackCode, StatusConfigure,
+    };
+    let Some((elf, bench)) = built() else {
+        return;
+    };
+    let _turn = ONE_AT_A_TIME
+        .lock()
+        .unwrap_or_else(std::sync::PoisonError::into_inner);
+    let mut b = Bench::start(elf, bench, &[]);
+    b.send("pressure 1.7");
+    let mut p = RawPort::open(&b.port);
+    p.wait_for("the boot hello", |f| f.msg_type() == MessageType::Hello);
+    p.send(StatusConfigure { period_ms: 0 });
+    let result = |p: &RawPort, tag: u8| -> (u32, I2cRawResult) {
+        let f = p.wait_for(
+            "an I2cRawResult",
+            |f| matches!(f.msg, Message::I2cRawResult(r) if r.tag == tag),
+        );
+        let Message::I2cRawResult(r) = f.msg else {
+            unreachable!()
+        };
+        (f.time_us, r)
+    };
+
+    // "R" and an immediate read, sent in one write: the read finds the circuit processing.
+    let mut batch = Vec::new();
+    for (seq, msg) in [
+        (
+            100u16,
+            Message::from(I2cRawWrite::new(1, 0x63, b"R").unwrap()),
+        ),
+        (
+            101,
+            I2cRawRead {
+                tag: 2,
+                addr: 0x63,
+                count: 7,
+            }
+            .into(),
+        ),
+    ] {
+        batch.extend_from_slice(
+            pipebot_wire::encode_to_buf(&Frame::new(seq, 0, msg))
+                .unwrap()
+                .as_bytes(),
+        );
+    }
+    p.port.write_all(&batch).unwrap();
+    let (tw, w) = result(&p, 1);
+    let (tr, r) = result(&p, 2);
+    assert_eq!(
+        (w.op, w.status, w.len),
+        (I2cRawOp::Write, I2cRawStatus::Ok, 0)
+    );
+    assert!(
+        tr.wrapping_sub(tw) > 200,
+        "the read after the write's 200 µs"
+    );
+    assert_eq!((r.op, r.status), (I2cRawOp::Read, I2cRawStatus::Ok));
+    assert_eq!(r.bytes(), [254, 0, 0, 0, 0, 0, 0], "still processing");
+    let ezo = b.lines.lock().unwrap().clone();
+    let got_r: Vec<&String> = ezo
+        .iter()
+        .filter(|l| l.starts_with("EZO ") && l.ends_with(" R"))
+        .collect();
+    assert_eq!(got_r.len(), 1, "the circuit got R once: {ezo:?}");
+    let twbr = got_r[0].split_whitespace().nth(2);
+    assert_eq!(
+        twbr,
+        Some("72"),
+        "SCL = 16 MHz / (16 + 2 TWBR) = 100 kHz: {got_r:?}"
+    );
+
+    std::thread::sleep(Duration::from_millis(1000));
+    p.send(I2cRawRead {
+        tag: 3,
+        addr: 0x63,
+        count: 7,
+    });
+    let (t3, reply) = result(&p, 3);
+    assert!(t3.wrapping_sub(tw) >= 900_000);
+    assert_eq!(reply.bytes(), b"\x017.000\0", "{reply:?}");
+    p.send(I2cRawRead {
+        tag: 4,
+        addr: 0x63,
+        count: 2,
+    });
+    assert_eq!(result(&p, 4).1.bytes(), [255, 0], "nothing more to send");
+    p.send(I2cRawRead {
+        tag: 5,
+        addr: 0x70,
+        count: 32,
+    });
+    let absent = result(&p, 5).1;
+    assert_eq!((absent.status, absent.len), (I2cRawStatus::AddressNack, 0));
+
+    // Six 32-byte reads back to back (about 3 ms each on the bus, 0.18 ms each on the line):
+    // four are held, two refused.
+    let mut batch = Vec::new();
+    for tag in 10..16u8 {
+        let f = Frame::new(
+            200 + u16::from(tag),
+            0,
+            I2cRawRead {
+                tag,
+                addr: 0x63,
+                count: 32,
+            },
+        );
+        batch.extend_from_slice(pipebot_wire::encode_to_buf(&f).unwrap().as_bytes());
+    }
+    p.port.write_all(&batch).unwrap();
+    let got: Vec<(u32, I2cRawResult)> = (10..16u8).map(|tag| result(&p, tag)).collect();
+    let statuses: Vec<I2cRawStatus> = got.iter().map(|(_, r)| r.status).collect();
+    // The requests arrive 180 µs apart and a read takes about 1 ms from request to result
+    // here: the first four are held, the fifth finds the queue full or just freed, the sixth
+    // full.
+    let ran = statuses
+        .iter()
+        .take_while(|&&s| s == I2cRawStatus::Ok)
+        .count();
+    assert!((4..6).contains(&ran), "{statuses:?}");
+    assert!(
+        statuses[ran..].iter().all(|&s| s == I2cRawStatus::Busy),
+        "{statuses:?}"
+    );
+    for pair in got[..ran].windows(2) {
+        let dt = pair[1].0.wrapping_sub(pair[0].0);
+        assert!(
+            (1..100_000).contains(&dt),
+            "run in order of arrival: {dt} µs"
+        );
+    }
+    assert_eq!(got[0].1.data[..2], [255, 0], "nothing to send: 255, NULs");
+    std::thread::sleep(Duration::from_millis(50));
+    let answers = p
+        .frames
+        .lock()
+        .unwrap()
+        .iter()
+        .filter(|f| matches!(f.msg, Message::I2cRawResult(r) if (10..16).contains(&r.tag)))
+        .count();
+    assert_eq!(answers, 6, "every tag answered once");
+
+    // Limits (PROTOCOL.md section 5).
+    let before = p.nacks().len();
+    let s1 = p.send(I2cRawWrite::new(20, 0x80, b"R").unwrap());
+    let s2 = p.send(I2cRawRead {
+        tag: 21,
+        addr: 0x63,
+        count: 0,
+    });
+    let s3 = p.send(AnalogConfigure {
+        channel: 16,
+        period_ms: 100,
+    });
+    let s4 = p.send(AnalogConfigure {
+        channel: 1,
+        period_ms: 9,
+    });
+    let mut raw = header(pipebot_wire::PROTOCOL_VERSION, 0x8C, 300);
+    raw.extend_from_slice(&[22, 0x63, 33]);
+    p.send_raw(&raw, None);
+    std::thread::sleep(Duration::from_millis(100));
+    let nacks: Vec<(u8, u16, NackCode, u8)> = p.nacks()[before..]
+        .iter()
+        .map(|n| (n.ref_type, n.ref_seq, n.code, n.detail))
+        .collect();
+    assert_eq!(
+        nacks,
+        [
+            (0x8B, s1, NackCode::BadArgument, 1),
+            (0x8C, s2, NackCode::BadArgument, 2),
+            (0x8D, s3, NackCode::BadArgument, 0),
+            (0x8D, s4, NackCode::BadArgument, 1),
+            (0x8C, 300, NackCode::InvalidField, 2),
+        ]
+    );
+
+    // The pressure on A1 every 20 ms.
+    let samples = |p: &RawPort, from: usize| -> Vec<(u32, pipebot_wire::AnalogSample)> {
+        p.frames.lock().unwrap()[from..]
+            .iter()
+            .filter_map(|f| match f.msg {
+                Message::AnalogSample(s) => Some((f.time_us, s)),
+                _ => None,
+            })
+            .collect()
+    };
+    let from = p.frames.lock().unwrap().len();
+    p.send(AnalogConfigure {
+        channel: 1,
+        period_ms: 20,
+    });
+    std::thread::sleep(Duration::from_millis(400));
+    let s = samples(&p, from);
+    assert!(s.len() >= 15, "{} samples", s.len());
+    for (i, (t, a)) in s.iter().enumerate() {
+        assert_eq!((a.channel, a.index), (1, i as u16));
+        assert!(
+            a.counts.abs_diff(348) <= 1,
+            "1.7 V read as {} counts",
+            a.counts
+        );
+        assert_eq!(*t, a.sample_time_us);
+    }
+    for pair in s.windows(2) {
+        let dt = pair[1]
+            .1
+            .sample_time_us
+            .wrapping_sub(pair[0].1.sample_time_us);
+        assert!(dt.abs_diff(20_000) < 300, "samples {dt} µs apart");
+    }
+    b.send("pressure 4.0");
+    std::thread::sleep(Duration::from_millis(100));
+    let from = p.frames.lock().unwrap().len();
+    std::thread::sleep(Duration::from_millis(200));
+    let s = samples(&p, from);
+    assert!(
+        !s.is_empty() && s.iter().all(|(_, a)| a.counts.abs_diff(819) <= 1),
+        "{s:?}"
+    );
+    p.send(AnalogConfigure {
+        channel: 1,
+        period_ms: 0,
+    });
+    std::thread::sleep(Duration::from_millis(100));
+    let from = p.frames.lock().unwrap().len();
+    std::thread::sleep(Duration::from_millis(200));
+    assert!(samples(&p, from).is_empty(), "period 0 stops the stream");
+}

@@ -1,5 +1,5 @@
 /* pipebot MCU firmware for the Arduino Mega 2560: a thin, timed bridge between the host daemon
- * and the robot's devices, speaking the wire protocol of schemas/PROTOCOL.md (version 2).
+ * and the robot's devices, speaking the wire protocol of schemas/PROTOCOL.md (version 3).
  *
  * Interrupts do the timing-critical parts (UART rings, TWI bytes, encoder edges, echo edges,
  * the IMU slot grid); the main loop parses frames, runs the schedules (sonar, encoder reports,
@@ -126,6 +126,29 @@ static uint8_t req_active;
 static uint32_t req_time;
 static uint8_t req_rbuf[I2C_MAX_LEN];
 static uint32_t twi_started;
+static uint32_t twi_timeout_us = 2000; /* of the transaction on the bus */
+
+/* Raw I2C requests (version 3, the EZO circuits): a FIFO of four, run after the register
+ * requests; a request that finds it full is answered Busy at once (PROTOCOL.md 8.9). */
+typedef struct {
+    uint8_t op, tag, addr, len;
+    uint8_t data[I2C_RAW_MAX_LEN];
+} raw_req_t;
+#define RAW_QUEUE 4
+static raw_req_t raw_q[RAW_QUEUE];
+static uint8_t raw_head, raw_count;
+static uint8_t raw_active;
+static uint32_t raw_time;
+static uint8_t raw_rbuf[I2C_RAW_MAX_LEN];
+
+/* Analog stream (version 3, the line pressure): one channel on the grid t0 + k * period. The
+ * ADC is shared with the battery: a due sample takes the next conversion. */
+static uint8_t analog_on, analog_channel;
+static uint32_t analog_period_us, analog_next;
+static uint16_t analog_index;
+static uint8_t adc_for_analog; /* the conversion running is the analog sample's */
+static uint16_t analog_sample_index;
+static uint32_t analog_time;
 
 /* ------------------------------------------------------------------ sending */
 
@@ -377,18 +400,57 @@ static void sonar_poll(uint32_t now) {
 
 /* ------------------------------------------------------------------ battery */
 
+/* Selects ADC channel 0 ... 15 (MUX5 in ADCSRB for A8 ... A15), AVcc reference. The mux
+ * change takes effect at the next conversion start, and the reference does not change, so the
+ * first conversion on the new channel is valid (ATmega2560 datasheet, 26.5). */
+static void adc_select(uint8_t ch) {
+    ADMUX = (1 << REFS0) | (ch & 7);
+    if (ch & 8) ADCSRB |= (1 << MUX5);
+    else ADCSRB &= ~(1 << MUX5);
+}
+
 static void adc_init(void) {
-    ADMUX = (1 << REFS0) | (BATTERY_ADC_CHANNEL & 7); /* AVcc reference */
-    ADCSRB = 0;
-    DIDR0 = 1 << (BATTERY_ADC_CHANNEL & 7);
+    adc_select(BATTERY_ADC_CHANNEL);
+    DIDR0 = (1 << (BATTERY_ADC_CHANNEL & 7)) | (1 << (PRESSURE_ADC_CHANNEL & 7));
+    /* Prescaler 128: a 125 kHz ADC clock, 104 us per conversion. */
     ADCSRA = (1 << ADEN) | (1 << ADSC) | (1 << ADPS2) | (1 << ADPS1) | (1 << ADPS0);
 }
 
-static void adc_poll(void) {
+static void send_analog(uint16_t counts) {
+    uint8_t p[9];
+    p[0] = analog_channel;
+    put16(p + 1, analog_sample_index);
+    put16(p + 3, counts & 0x3FF);
+    put32(p + 5, analog_time);
+    send(PRIO_STREAM, T_ANALOG_SAMPLE, analog_time, p, sizeof p);
+}
+
+/* Never waits for the ADC: a finished conversion is taken (the battery's, or a due analog
+ * sample's, which is sent), and the next one started: a due analog slot's if there is one. */
+static void adc_poll(uint32_t now) {
     if (ADCSRA & (1 << ADSC)) return;
     uint16_t a = ADC;
-    battery_mv = (uint16_t)((uint32_t)a * ADC_REF_MV * BATTERY_DIVIDER_NUM / BATTERY_DIVIDER_DEN / 1024);
-    battery_time = micros();
+    if (adc_for_analog) {
+        adc_for_analog = 0;
+        if (analog_on) send_analog(a);
+        adc_select(BATTERY_ADC_CHANNEL);
+    } else {
+        battery_mv = (uint16_t)((uint32_t)a * ADC_REF_MV * BATTERY_DIVIDER_NUM / BATTERY_DIVIDER_DEN / 1024);
+        battery_time = micros();
+    }
+    if (analog_on && (int32_t)(now - analog_next) >= 0) {
+        analog_sample_index = analog_index++;
+        analog_next += analog_period_us;
+        /* Fell behind by whole periods (never at 10 ms and more): the skipped slots' indices
+         * are used up, so the host sees the gap. */
+        while ((int32_t)(now - analog_next) >= 0) {
+            analog_next += analog_period_us;
+            analog_index++;
+        }
+        adc_select(analog_channel);
+        adc_for_analog = 1;
+        analog_time = micros();
+    }
     ADCSRA |= (1 << ADSC);
 }
 
@@ -409,6 +471,7 @@ static void imu_try_start_noirq(void) {
     burst_time = micros_noirq();
     burst_active = 1;
     twi_started = burst_time;
+    twi_timeout_us = 2000;
     memset(burst_data, 0, sizeof burst_data);
     twi_start_noirq(imu_addr, imu_reg, 0, 0, burst_data, imu_len);
 }
@@ -473,12 +536,28 @@ static void i2c_reply(const i2c_req_t *r, uint8_t status) {
     }
 }
 
+/* The I2cRawResult of a raw request (status I2C_BUSY: refused, `data` unused). */
+static void raw_result(uint8_t tag, uint8_t op, uint8_t status, uint8_t len, const uint8_t *data,
+                       uint32_t time_us) {
+    uint8_t p[4 + I2C_RAW_MAX_LEN];
+    memset(p, 0, sizeof p);
+    if (status != I2C_OK && status != I2C_BUSY) events |= F_I2C_ERROR;
+    p[0] = tag;
+    p[1] = op;
+    p[2] = status;
+    if (status == I2C_OK && op == RAW_OP_READ) {
+        p[3] = len;
+        memcpy(p + 4, data, len);
+    }
+    send(PRIO_REPLY, T_I2C_RAW_RESULT, time_us, p, sizeof p);
+}
+
 static void twi_poll(uint32_t now) {
     uint8_t st = twi_state();
-    uint32_t started;
-    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { started = twi_started; }
+    uint32_t started, timeout;
+    ATOMIC_BLOCK(ATOMIC_RESTORESTATE) { started = twi_started; timeout = twi_timeout_us; }
     /* Signed: the slot interrupt may have started a burst after `now` was taken. */
-    if (st == TWI_BUSY && (int32_t)(now - started) > 2000) { /* ~2 ms transaction timeout */
+    if (st == TWI_BUSY && (int32_t)(now - started) > (int32_t)timeout) {
         twi_abort();
         st = TWI_DONE;
     }
@@ -527,6 +606,12 @@ static void twi_poll(uint32_t now) {
             i2c_reply(&req_q[req_head], status);
             req_head = (req_head + 1) % REQ_QUEUE;
             req_count--;
+        } else if (raw_active) {
+            raw_active = 0;
+            raw_req_t *r = &raw_q[raw_head];
+            raw_result(r->tag, r->op, status, r->len, raw_rbuf, raw_time);
+            raw_head = (raw_head + 1) % RAW_QUEUE;
+            raw_count--;
         }
     }
     if (imu_overrun) {
@@ -542,8 +627,18 @@ static void twi_poll(uint32_t now) {
                 req_active = 1;
                 req_time = micros_noirq();
                 twi_started = req_time;
+                twi_timeout_us = 2000; /* ~2 ms: a 16-byte burst takes 0.45 ms at 400 kHz */
                 if (r->read) twi_start_noirq(r->addr, r->reg, 0, 0, req_rbuf, r->len);
                 else twi_start_noirq(r->addr, r->reg, r->data, r->len, 0, 0);
+            } else if (raw_count) {
+                raw_req_t *r = &raw_q[raw_head];
+                raw_active = 1;
+                raw_time = micros_noirq();
+                twi_started = raw_time;
+                twi_timeout_us = I2C_RAW_TIMEOUT_US;
+                memset(raw_rbuf, 0, sizeof raw_rbuf);
+                if (r->op == RAW_OP_READ) twi_start_raw_noirq(r->addr, 0, 0, raw_rbuf, r->len);
+                else twi_start_raw_noirq(r->addr, r->data, r->len, 0, 0);
             }
         }
     }
@@ -564,9 +659,24 @@ static void i2c_enqueue(uint8_t read, uint8_t type, uint16_t seq, const uint8_t 
     req_count++;
 }
 
+static void raw_enqueue(uint8_t op, const uint8_t *p) {
+    if (raw_count == RAW_QUEUE) {
+        raw_result(p[0], op, I2C_BUSY, 0, 0, micros());
+        return;
+    }
+    raw_req_t *r = &raw_q[(raw_head + raw_count) % RAW_QUEUE];
+    r->op = op;
+    r->tag = p[0];
+    r->addr = p[1];
+    r->len = p[2];
+    if (op == RAW_OP_WRITE) memcpy(r->data, p + 3, I2C_RAW_MAX_LEN);
+    raw_count++;
+}
+
 /* ------------------------------------------------------------------ receiving */
 
-static const uint8_t payload_len[10] = {0, 12, 20, 4, 7, 0, 7, 2, 2, 9}; /* 0x81 .. 0x8A */
+/* 0x81 .. 0x8D */
+static const uint8_t payload_len[13] = {0, 12, 20, 4, 7, 0, 7, 2, 2, 9, 35, 3, 3};
 
 #define FIELDS_VALID 0xFF
 /* Check 7 of PROTOCOL.md section 5: the payload offset of the first field holding a value it can
@@ -577,6 +687,8 @@ static uint8_t invalid_field(uint8_t type, const uint8_t *p) {
     case T_I2C_READ: return p[3] <= I2C_MAX_LEN ? FIELDS_VALID : 3;
     case T_IMU_STREAM_START: return p[2] <= I2C_MAX_LEN ? FIELDS_VALID : 2;
     case T_SONAR_CONFIGURE: return p[0] <= 1 ? FIELDS_VALID : 0;
+    case T_I2C_RAW_WRITE: return p[2] <= I2C_RAW_MAX_LEN ? FIELDS_VALID : 2;
+    case T_I2C_RAW_READ: return p[2] <= I2C_RAW_MAX_LEN ? FIELDS_VALID : 2;
     case T_MOTOR_SET:
         for (uint8_t i = 0; i < 9; i += 3)
             if (p[i] > MODE_BRAKE) return i;
@@ -640,6 +752,27 @@ static void on_frame(uint8_t type, uint16_t seq, const uint8_t *p, uint32_t rx) 
         status_period_ms = get16(p);
         status_next = now + (uint32_t)status_period_ms * 1000;
         break;
+    case T_I2C_RAW_WRITE:
+        if (p[1] > 0x7F) { reject(type, seq, NACK_BAD_ARGUMENT, 1); break; }
+        if (p[2] == 0) { reject(type, seq, NACK_BAD_ARGUMENT, 2); break; }
+        raw_enqueue(RAW_OP_WRITE, p);
+        break;
+    case T_I2C_RAW_READ:
+        if (p[1] > 0x7F) { reject(type, seq, NACK_BAD_ARGUMENT, 1); break; }
+        if (p[2] == 0) { reject(type, seq, NACK_BAD_ARGUMENT, 2); break; }
+        raw_enqueue(RAW_OP_READ, p);
+        break;
+    case T_ANALOG_CONFIGURE: {
+        uint16_t period = get16(p + 1);
+        if (p[0] > ANALOG_MAX_CHANNEL) { reject(type, seq, NACK_BAD_ARGUMENT, 0); break; }
+        if (period != 0 && period < ANALOG_MIN_PERIOD_MS) { reject(type, seq, NACK_BAD_ARGUMENT, 1); break; }
+        analog_on = period != 0;
+        analog_channel = p[0];
+        analog_period_us = (uint32_t)period * 1000;
+        analog_index = 0;
+        analog_next = now; /* slot 0 at once */
+        break;
+    }
     case T_MOTOR_SET:
         for (uint8_t i = 0; i < 3; i++) motor_apply(i, p[3 * i], (int16_t)get16(p + 3 * i + 1));
         motor_deadline = rx + (uint32_t)MOTOR_TIMEOUT_MS * 1000;
@@ -672,7 +805,7 @@ static void on_encoded(uint32_t rx) {
         return;
     }
     if (raw[0] != PROTOCOL_VERSION) { reject(type, seq, NACK_BAD_VERSION, raw[0]); return; }
-    if (type < T_HELLO_REQUEST || type > T_MOTOR_SET) { reject(type, seq, NACK_UNKNOWN_TYPE, 0); return; }
+    if (type < T_HELLO_REQUEST || type > T_ANALOG_CONFIGURE) { reject(type, seq, NACK_UNKNOWN_TYPE, 0); return; }
     if (len - HEADER_LEN - CRC_LEN != payload_len[type - T_HELLO_REQUEST]) {
         reject(type, seq, NACK_BAD_LENGTH, 0);
         return;
@@ -738,7 +871,7 @@ int main(void) {
         for (uint8_t i = 0; i < 40 && rx_poll(); i++) busy = 1;
         now = micros();
         twi_poll(now);
-        adc_poll();
+        adc_poll(now);
         if (!motor_timeout && (int32_t)(now - motor_deadline) >= 0) {
             motors_brake();
             motor_timeout = 1;

@@ -82,5 +82,12 @@
 /* SDA = D20 (PD1), SCL = D21 (PD0). The Mega's on-board 10 kOhm pull-ups go to 5 V: use a
  * level-shifted 3.3 V BMI160 breakout (or remove the pull-ups and pull up to 3.3 V). */
 #define I2C_HZ 400000UL
+/* Raw transactions (the EZO circuits on the probe harness) at I2C standard mode. */
+#define I2C_RAW_HZ 100000UL
+
+/* ---- Line-pressure transducer: A1 (ADC1) ---- */
+/* Ratiometric 0.5 ... 4.5 V at its 5 V supply, the same 5 V as AVcc, straight to A1 (an
+ * AnalogConfigure may name any of A0 ... A15; A1 is where the harness puts it). */
+#define PRESSURE_ADC_CHANNEL 1
 
 #endif

@@ -1,13 +1,13 @@
-/* Constants of the host <-> MCU wire protocol, version 2 (schemas/PROTOCOL.md). */
+/* Constants of the host <-> MCU wire protocol, version 3 (schemas/PROTOCOL.md). */
 #ifndef PIPEBOT_PROTOCOL_H
 #define PIPEBOT_PROTOCOL_H
 
-#define PROTOCOL_VERSION 2
+#define PROTOCOL_VERSION 3
 #define HEADER_LEN 8
 #define CRC_LEN 4
-#define MAX_PAYLOAD_LEN 24
-#define MAX_RAW_FRAME_LEN 36
-#define MAX_ENCODED_LEN 37
+#define MAX_PAYLOAD_LEN 36 /* I2cRawResult (version 3; version 2: 24) */
+#define MAX_RAW_FRAME_LEN 48
+#define MAX_ENCODED_LEN 49
 #define MOTOR_TIMEOUT_MS 250
 #define I2C_MAX_LEN 16
 #define SONAR_MIN_PERIOD_MS 60
@@ -16,6 +16,11 @@
 #define NACK_LIMIT_US 10000UL
 #define HELLO_REPEAT_MS 1000
 #define DEFAULT_STATUS_PERIOD_MS 100
+/* Version 3: raw I2C (EZO circuits) and the analog stream (line pressure) */
+#define I2C_RAW_MAX_LEN 32
+#define I2C_RAW_TIMEOUT_US 10000UL /* a 32-byte transaction at 100 kHz takes 3 ms */
+#define ANALOG_MAX_CHANNEL 15
+#define ANALOG_MIN_PERIOD_MS 10
 
 /* MCU -> host */
 #define T_HELLO 0x01
@@ -27,6 +32,8 @@
 #define T_IMU_BURST 0x07
 #define T_SONAR_ECHO 0x08
 #define T_ENCODER_COUNTS 0x09
+#define T_I2C_RAW_RESULT 0x0A
+#define T_ANALOG_SAMPLE 0x0B
 /* host -> MCU */
 #define T_HELLO_REQUEST 0x81
 #define T_HEARTBEAT 0x82
@@ -38,6 +45,9 @@
 #define T_ENCODER_CONFIGURE 0x88
 #define T_STATUS_CONFIGURE 0x89
 #define T_MOTOR_SET 0x8A
+#define T_I2C_RAW_WRITE 0x8B
+#define T_I2C_RAW_READ 0x8C
+#define T_ANALOG_CONFIGURE 0x8D
 
 /* Nack codes */
 #define NACK_UNKNOWN_TYPE 1
@@ -55,6 +65,11 @@
 #define I2C_DATA_NACK 2
 #define I2C_TIMEOUT 3
 #define I2C_BUS_ERROR 4
+#define I2C_BUSY 5 /* I2cRawResult only: the raw queue was full, not executed */
+
+/* I2cRawResult op */
+#define RAW_OP_WRITE 0
+#define RAW_OP_READ 1
 
 /* Sonar status */
 #define SONAR_OK 0

@@ -7,7 +7,7 @@
 
 static volatile uint8_t state = TWI_IDLE;
 static volatile uint8_t result;
-static uint8_t sla, reg_addr, wlen, rlen, idx, phase;
+static uint8_t sla, reg_addr, wlen, rlen, idx, phase, raw;
 static const uint8_t *wptr;
 static uint8_t *rptr;
 
@@ -18,11 +18,14 @@ static uint8_t *rptr;
 
 #define TWCR_GO ((1 << TWINT) | (1 << TWEN) | (1 << TWIE))
 
+/* SCL = F_CPU / (16 + 2 TWBR) with prescaler 1. */
+#define TWBR_OF(hz) ((uint8_t)((F_CPU / (hz) - 16) / 2))
+
 void twi_init(void) {
     /* Internal pull-ups off: the bus is pulled up on the (level-shifted) breakout. */
     PORTD &= ~((1 << PD0) | (1 << PD1));
     TWSR = 0; /* prescaler 1 */
-    TWBR = (uint8_t)((F_CPU / I2C_HZ - 16) / 2);
+    TWBR = TWBR_OF(I2C_HZ);
     TWCR = (1 << TWEN);
 }
 
@@ -30,6 +33,8 @@ uint8_t twi_ready_noirq(void) { return state == TWI_IDLE && !(TWCR & (1 << TWSTO
 
 void twi_start_noirq(uint8_t addr, uint8_t reg, const uint8_t *wdata, uint8_t wl,
                      uint8_t *rdata, uint8_t rl) {
+    TWBR = TWBR_OF(I2C_HZ);
+    raw = 0;
     sla = (uint8_t)(addr << 1);
     reg_addr = reg;
     wptr = wdata;
@@ -38,6 +43,22 @@ void twi_start_noirq(uint8_t addr, uint8_t reg, const uint8_t *wdata, uint8_t wl
     rlen = rl;
     idx = 0;
     phase = PH_REG;
+    state = TWI_BUSY;
+    TWCR = TWCR_GO | (1 << TWSTA);
+}
+
+void twi_start_raw_noirq(uint8_t addr, const uint8_t *wdata, uint8_t wl, uint8_t *rdata,
+                         uint8_t rl) {
+    TWBR = TWBR_OF(I2C_RAW_HZ);
+    raw = 1;
+    /* A raw read addresses the device with the read bit in its first START: no write phase. */
+    sla = (uint8_t)(addr << 1) | (rl ? 1 : 0);
+    wptr = wdata;
+    wlen = wl;
+    rptr = rdata;
+    rlen = rl;
+    idx = 0;
+    phase = rl ? PH_RDATA : PH_REG;
     state = TWI_BUSY;
     TWCR = TWCR_GO | (1 << TWSTA);
 }
@@ -78,7 +99,12 @@ ISR(TWI_vect) {
         break;
     case 0x18: /* SLA+W ACK */
     send_reg:
-        TWDR = reg_addr;
+        if (raw) {
+            /* A raw write has no register byte: its first data byte goes out now (wlen >= 1). */
+            TWDR = wptr[idx++];
+        } else {
+            TWDR = reg_addr;
+        }
         phase = PH_WDATA;
         TWCR = TWCR_GO;
         break;

@@ -13,6 +13,12 @@ void twi_init(void);
  * then if `rlen` > 0 read `rlen` bytes into `rdata`. */
 void twi_start_noirq(uint8_t addr, uint8_t reg, const uint8_t *wdata, uint8_t wlen,
                      uint8_t *rdata, uint8_t rlen);
+/* Starts a raw transaction (interrupts off, TWI idle; version 3, the EZO circuits): with
+ * `rlen` = 0 a plain write of `wlen` >= 1 bytes (no register byte), else a plain read of `rlen`
+ * bytes (no write phase). SCL runs at 100 kHz for it (I2C_RAW_HZ); the next register
+ * transaction restores I2C_HZ. */
+void twi_start_raw_noirq(uint8_t addr, const uint8_t *wdata, uint8_t wlen, uint8_t *rdata,
+                         uint8_t rlen);
 uint8_t twi_state(void);
 /* Result (I2C_* status) of a finished transaction; returns the bus to idle. */
 uint8_t twi_finish(void);

@@ -6,7 +6,12 @@
  *   - an HC-SR04: an echo pulse 460 us after each trigger, 2 d / c wide (no wall: a 38 ms
  *     pulse, as the module gives without an echo);
  *   - three quadrature encoders producing x4 pulse trains at a configured count rate;
- *   - the battery voltage on ADC0 behind the 4:1 divider of pins.h;
+ *   - a minimal EZO-pH circuit at I2C address 0x63 (protocol version 3's raw messages): a
+ *     plain write is a command; "R" is processed for 900 ms, then a plain read answers 1,
+ *     "7.000" and a NUL (254 while processing, 255 when there is nothing to send, NULs past
+ *     the reply); any other command answers 2 (syntax error) after 300 ms;
+ *   - the battery voltage on ADC0 behind the 4:1 divider of pins.h, and the line-pressure
+ *     transducer's output on ADC1 (default 1.7 V: 300 kPa on a 1 MPa transducer);
  *   - the L298N outputs (EN PWM compare values and IN1/IN2) read back and printed on change.
  *
  * stdout, one line each (the test parses them):
@@ -16,9 +21,13 @@
  *   STATUS <us> <time_us> <faults> <rx_frame_errors> <battery_mv> <tx_frames_dropped>
  *                                    a Status the MCU sent
  *   BOOT <n>                         the MCU (re)started, n-th time in this bench
+ *   EZO <us> <twbr> <command>        the EZO-pH received a command (its bytes, printable);
+ *                                    twbr: the TWBR register at its START (simavr 1.6 times
+ *                                    every TWI bit at 1 us whatever TWBR says, so the bit rate
+ *                                    the firmware set is checked here: 72 = 100 kHz)
  *   STAT <sim_s> <max_lag_ms> <lag_ms> <tx_flips> <rx_flips> <cpu_s>   every simulated second
  * stdin commands (one per line): accel X Y Z (m/s2) | gyro X Y Z (rad/s) | sonar D (m, <0 =
- * no wall) | sound C (m/s) | wheel I COUNTS_PER_S | battery V | reset | corrupt_tx N |
+ * no wall) | sound C (m/s) | wheel I COUNTS_PER_S | battery V | pressure V (volts on A1) | reset | corrupt_tx N |
  * corrupt_rx N (flip one random bit in 1 of N bytes, 0 = off) | chip_id X | echo_stuck 0/1
  * (ECHO held high, as some clones do) | quit.
  * The bench exits when stdin closes. BENCH_TRACE=1 in the environment turns on simavr's trace
@@ -122,7 +131,7 @@ static size_t cobs_decode(const uint8_t *in, size_t n, uint8_t *raw) {
 static void log_tx_frame(void) {
     uint8_t raw[64];
     size_t n = cobs_decode(tx_frame, tx_frame_len, raw);
-    if (n == 12 + 19 && raw[1] == 0x03) { /* protocol 2: Status is 19 bytes */
+    if (n == 12 + 19 && raw[1] == 0x03) { /* protocols 2 and 3: Status is 19 bytes */
         const uint8_t *p = raw + 8;
         uint32_t time_us = raw[4] | raw[5] << 8 | raw[6] << 16 | (uint32_t)raw[7] << 24;
         printf("STATUS %.0f %u %u %u %u %u\n", us_now(), time_us, p[9] | p[10] << 8,
@@ -302,12 +311,79 @@ static void bmi_write(double t, uint8_t r, uint8_t v) {
     }
 }
 
+/* ------------------------------------------------------------------ EZO-pH */
+#define EZO_ADDR 0x63
+static int ezo_sel, ezo_sel_read;
+static char ezo_cmd[33];
+static size_t ezo_cmd_len;
+static double ezo_ready_us = -1; /* a reply exists from then on; -1: nothing to send */
+static uint8_t ezo_reply[40];
+static size_t ezo_reply_len, ezo_pos;
+static int ezo_code_sent; /* the reply's success code went out in this read */
+static unsigned ezo_twbr;  /* TWBR (0xB8) at the START that addressed the circuit */
+
+static void ezo_command(double t) {
+    ezo_cmd[ezo_cmd_len] = 0;
+    for (size_t i = 0; i < ezo_cmd_len; i++)
+        if (ezo_cmd[i] < 0x20 || ezo_cmd[i] > 0x7E) ezo_cmd[i] = '?';
+    printf("EZO %.0f %u %s\n", t, ezo_twbr, ezo_cmd);
+    if ((ezo_cmd[0] == 'R' || ezo_cmd[0] == 'r') && ezo_cmd_len == 1) {
+        static const uint8_t ok[] = {1, '7', '.', '0', '0', '0', 0};
+        memcpy(ezo_reply, ok, sizeof ok);
+        ezo_reply_len = sizeof ok;
+        ezo_ready_us = t + 900000.0; /* the pH datasheet's processing delay for R */
+    } else {
+        ezo_reply[0] = 2; /* syntax error */
+        ezo_reply[1] = 0;
+        ezo_reply_len = 2;
+        ezo_ready_us = t + 300000.0;
+    }
+}
+
+/* The byte a plain read clocks out next. */
+static uint8_t ezo_read_byte(double t) {
+    size_t i = ezo_pos++;
+    if (ezo_ready_us < 0) return i == 0 ? 255 : 0;
+    if (t < ezo_ready_us) return i == 0 ? 254 : 0;
+    if (i == 0) ezo_code_sent = 1;
+    return i < ezo_reply_len ? ezo_reply[i] : 0;
+}
+
+/* The EZO circuit's side of a bus condition; returns 1 if it was addressed. */
+static int ezo_twi(avr_twi_msg_irq_t v, avr_irq_t *in, double t) {
+    if (v.u.twi.msg & TWI_COND_STOP) {
+        if (ezo_sel && !ezo_sel_read && ezo_cmd_len) ezo_command(t);
+        if (ezo_sel && ezo_sel_read && ezo_code_sent) ezo_ready_us = -1; /* the reply was read */
+        ezo_sel = 0;
+    }
+    if (v.u.twi.msg & TWI_COND_START) {
+        ezo_sel = (v.u.twi.addr >> 1) == EZO_ADDR;
+        if (ezo_sel) {
+            ezo_sel_read = v.u.twi.addr & 1;
+            ezo_cmd_len = 0;
+            ezo_pos = 0;
+            ezo_code_sent = 0;
+            ezo_twbr = avr->data[0xB8];
+            avr_raise_irq(in, avr_twi_irq_msg(TWI_COND_ACK, v.u.twi.addr, 1));
+        }
+    }
+    if (!ezo_sel) return 0;
+    if (v.u.twi.msg & TWI_COND_WRITE) {
+        avr_raise_irq(in, avr_twi_irq_msg(TWI_COND_ACK, v.u.twi.addr, 1));
+        if (ezo_cmd_len < sizeof ezo_cmd - 1) ezo_cmd[ezo_cmd_len++] = (char)v.u.twi.data;
+    }
+    if (v.u.twi.msg & TWI_COND_READ)
+        avr_raise_irq(in, avr_twi_irq_msg(TWI_COND_READ, v.u.twi.addr, ezo_read_byte(t)));
+    return 1;
+}
+
 static void twi_hook(struct avr_irq_t *irq, uint32_t value, void *param) {
     (void)irq; (void)param;
     avr_twi_msg_irq_t v;
     v.u.v = value;
     avr_irq_t *in = avr_io_getirq(avr, AVR_IOCTL_TWI_GETIRQ(0), TWI_IRQ_INPUT);
     double t = us_now();
+    if (ezo_twi(v, in, t)) return;
     if (v.u.twi.msg & TWI_COND_STOP) sel = 0;
     if (v.u.twi.msg & TWI_COND_START) {
         sel = 0;
@@ -420,8 +496,10 @@ static void enc_set(int i, double rate) {
 
 /* ------------------------------------------------------------------ battery, motors */
 static double battery_v = 12.0;
+static double pressure_v = 1.7;
 static void battery_set(void) {
     avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC0), (uint32_t)llround(battery_v * 1000.0 / 4.0));
+    avr_raise_irq(avr_io_getirq(avr, AVR_IOCTL_ADC_GETIRQ, ADC_IRQ_ADC1), (uint32_t)llround(pressure_v * 1000.0));
 }
 
 static char motor_line[128];
@@ -457,6 +535,7 @@ static void command(char *l) {
     else if (sscanf(l, "sound %lf", &a) == 1) sound_m_s = a;
     else if (sscanf(l, "wheel %d %lf", &i, &a) == 2 && i >= 0 && i < 3) enc_set(i, a);
     else if (sscanf(l, "battery %lf", &a) == 1) { battery_v = a; battery_set(); }
+    else if (sscanf(l, "pressure %lf", &a) == 1) { pressure_v = a; battery_set(); }
     else if (sscanf(l, "corrupt_tx %u", &u) == 1) corrupt_tx = u;
     else if (sscanf(l, "corrupt_rx %u", &u) == 1) corrupt_rx = u;
     else if (sscanf(l, "chip_id %x", &u) == 1) bmi_chip_id = (uint8_t)u;
@@ -523,6 +602,7 @@ static void boot(int first) {
     uart_xoff = 0;
     bmi_defaults();
     sel = 0;
+    ezo_sel = 0; /* the circuit keeps its state: it is not reset with the MCU */
     boots++;
     printf("BOOT %u\n", boots);
 }
