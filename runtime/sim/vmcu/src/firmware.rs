@@ -11,7 +11,7 @@ use std::collections::VecDeque;
 use std::f64::consts::TAU;
 use std::sync::{Arc, Mutex, MutexGuard};
 
-use pipebot_sim_ezo::{I2cFailure, I2cTransaction, SimBus, SimResult};
+use pipebot_sim_ezo::{Circuit, CircuitFault, I2cFailure, I2cTransaction, SimBus, SimResult};
 
 use pipebot_wire::{
     ANALOG_MAX_CHANNEL, ANALOG_MIN_PERIOD_MS, AnalogSample, I2C_RAW_MAX_LEN, I2cRawOp,
@@ -59,9 +59,11 @@ struct RawRequest {
 /// The raw transaction on the bus: when it started and ends, and its result.
 #[derive(Debug, Clone, Copy)]
 struct RawRunning {
+    req: RawRequest,
     start: u64,
     end: u64,
-    /// `None`: the emulated circuit stays silent (its fault `Silent`), nothing is reported.
+    /// `None`: the emulated circuit stays silent (its fault `Silent`), nothing is reported; for
+    /// a write, not known before its end.
     result: Option<I2cRawResult>,
 }
 
@@ -378,32 +380,56 @@ impl Firmware {
         }
     }
 
-    /// Starts the next queued raw transaction at `t`: the emulated circuit answers at its
-    /// start (its state at the START condition), the result goes out when the TWI at 100 kHz
-    /// would have finished.
+    /// Starts the next queued raw transaction at `t`. A read is answered by the emulated circuit
+    /// at its start (its state when it clocks the bytes out); a write reaches the circuit at its
+    /// end (the STOP condition ends an EZO command), so a write cut off by a reset is never
+    /// processed. The result goes out when the TWI at 100 kHz would have finished: an address
+    /// that no circuit acknowledges ends after the address byte.
     fn raw_start(&mut self, t: u64) {
         let Some(req) = self.raw_queue.pop_front() else {
             return;
         };
-        self.update_water(t);
-        let ns = self.ezo_ns(t);
         let n = usize::from(req.len).min(I2C_RAW_MAX_LEN);
-        let outcome = match req.op {
-            I2cRawOp::Write => self.ezo.transact(
-                ns,
-                &I2cTransaction::Write {
-                    addr: req.addr,
-                    bytes: &req.data[..n],
-                },
-            ),
-            I2cRawOp::Read => self.ezo.transact(
-                ns,
-                &I2cTransaction::Read {
-                    addr: req.addr,
-                    len: req.len,
-                },
-            ),
+        let (result, moved) = match req.op {
+            I2cRawOp::Read => {
+                self.update_water(t);
+                let ns = self.ezo_ns(t);
+                let outcome = self.ezo.transact(
+                    ns,
+                    &I2cTransaction::Read {
+                        addr: req.addr,
+                        len: req.len,
+                    },
+                );
+                self.raw_outcome(&req, outcome)
+            }
+            // Known at the end; its duration depends only on whether the address is answered.
+            I2cRawOp::Write => (None, if self.ezo_answers(req.addr) { n } else { 0 }),
         };
+        self.raw_running = Some(RawRunning {
+            req,
+            start: t,
+            end: t + raw_transaction_us(moved),
+            result,
+        });
+    }
+
+    /// Whether a circuit acknowledges `addr` (present, not `Absent`).
+    fn ezo_answers(&self, addr: u8) -> bool {
+        Circuit::ALL.iter().any(|&c| {
+            let sim = self.ezo.circuit(c);
+            sim.address() == addr && sim.fault() != CircuitFault::Absent
+        })
+    }
+
+    /// The result of a raw transaction's outcome on the emulated bus, and the data bytes the
+    /// bus moved (`None`: unreported, a `Silent` circuit).
+    fn raw_outcome(
+        &mut self,
+        req: &RawRequest,
+        outcome: Option<SimResult>,
+    ) -> (Option<I2cRawResult>, usize) {
+        let n = usize::from(req.len).min(I2C_RAW_MAX_LEN);
         let failed = |status| I2cRawResult::without_data(req.tag, req.op, status);
         let (result, moved) = match outcome {
             None => (None, n),
@@ -430,19 +456,28 @@ impl Firmware {
         if result.is_none_or(|r| r.status != I2cRawStatus::Ok) {
             self.events |= Faults::I2C_ERROR;
         }
-        self.raw_running = Some(RawRunning {
-            start: t,
-            end: t + raw_transaction_us(moved),
-            result,
-        });
+        (result, moved)
     }
 
-    /// The running raw transaction ended at `e`: its result is queued, stamped with its start,
-    /// and the next one starts.
+    /// The running raw transaction ended at `e`: a write is delivered to its circuit now; the
+    /// result is queued, stamped with the transaction's start, and the next one starts.
     fn raw_done(&mut self, e: u64) {
-        let Some(run) = self.raw_running.take() else {
+        let Some(mut run) = self.raw_running.take() else {
             return;
         };
+        if run.req.op == I2cRawOp::Write {
+            self.update_water(e);
+            let ns = self.ezo_ns(e);
+            let n = usize::from(run.req.len).min(I2C_RAW_MAX_LEN);
+            let outcome = self.ezo.transact(
+                ns,
+                &I2cTransaction::Write {
+                    addr: run.req.addr,
+                    bytes: &run.req.data[..n],
+                },
+            );
+            run.result = self.raw_outcome(&run.req, outcome).0;
+        }
         match run.result {
             Some(result) => {
                 let stamp = self.mcu_time(run.start);
@@ -1351,5 +1386,81 @@ mod tests {
             assert_eq!(e.trigger_time_us, 4_000_100_000 + 60_000 * k as u32);
             assert_eq!(f.time_us, e.trigger_time_us + 10 + 460 + expect);
         }
+    }
+
+    /// A reset cuts the raw transaction on the bus and the queue behind it (nothing reports
+    /// them: the host's timeout does) and stops the analog stream. A write cut before its STOP
+    /// never reaches the circuit; one that completed does, and the circuit keeps it across the
+    /// MCU's reset (its supply is the robot's).
+    #[test]
+    fn a_reset_drops_the_raw_queue_and_the_analog_stream_but_not_the_circuits_state() {
+        use pipebot_wire::{AnalogConfigure, I2cRawRead, I2cRawWrite};
+        let mut r = Rig::new(cfg(), SimplePlantParams::default());
+        let boot = 100_000; // past the boot window
+        r.host(boot, StatusConfigure { period_ms: 0 });
+        r.host(
+            boot,
+            AnalogConfigure {
+                channel: 1,
+                period_ms: 10,
+            },
+        );
+        r.host(boot + 1, I2cRawWrite::new(1, 0x63, b"R").unwrap());
+        for tag in 2..5 {
+            r.host(
+                boot + 2,
+                I2cRawRead {
+                    tag,
+                    addr: 0x63,
+                    count: 32,
+                },
+            );
+        }
+        r.run(boot + 100); // "R" (200 µs) still on the bus
+        assert!(r.of(MessageType::I2cRawResult).is_empty());
+        r.fw.reset(boot + 100, ResetCause::EXTERNAL);
+        r.run(boot + 500_000);
+        let results = r.of(MessageType::I2cRawResult);
+        assert!(results.is_empty(), "{results:?}");
+        let samples = r.of(MessageType::AnalogSample);
+        assert!(
+            samples.iter().all(|(t, _)| *t <= boot + 100),
+            "no sample after the reset: {samples:?}"
+        );
+        let results = |r: &Rig| -> Vec<I2cRawResult> {
+            r.of(MessageType::I2cRawResult)
+                .into_iter()
+                .filter_map(|(_, f)| match f.msg {
+                    Message::I2cRawResult(x) => Some(x),
+                    _ => None,
+                })
+                .collect()
+        };
+        // The cut "R" never reached the circuit: it has nothing to send.
+        let again = boot + 1_500_000;
+        r.host(again, StatusConfigure { period_ms: 0 });
+        let read = |tag| I2cRawRead {
+            tag,
+            addr: 0x63,
+            count: 8,
+        };
+        r.host(again, read(9));
+        r.run(again + 10_000);
+        assert_eq!(results(&r)[0].data[0], 255, "{:?}", results(&r));
+        // A complete "R" before a reset: its reply waits for the next boot.
+        r.host(again + 20_000, I2cRawWrite::new(10, 0x63, b"R").unwrap());
+        r.run(again + 30_000);
+        r.fw.reset(again + 30_000, ResetCause::EXTERNAL);
+        let later = again + 1_500_000;
+        r.host(later, StatusConfigure { period_ms: 0 });
+        r.host(later, read(11));
+        r.run(later + 10_000);
+        let got = results(&r);
+        assert_eq!(got.len(), 3, "{got:?}");
+        assert_eq!((got[2].tag, got[2].status), (11, I2cRawStatus::Ok));
+        assert_eq!(
+            got[2].data[0], 1,
+            "the reading survived the MCU's reset: {got:?}"
+        );
     }
 }

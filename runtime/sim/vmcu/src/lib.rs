@@ -48,8 +48,10 @@
 //!   RTD 0x66; other addresses `AddressNack`), one at a time from a FIFO of
 //!   [`VmcuConfig::raw_queue_len`] = 4 (a request beyond it: `Busy` at once), each taking the
 //!   TWI's time at 100 kHz ([`raw_transaction_us`]: 9 SCL periods per byte, address included,
-//!   plus START and STOP); the result is queued when it ends, stamped with its start. A read
-//!   is padded with NULs to `count`. A circuit with fault `Silent` leaves its transaction
+//!   plus START and STOP; an unanswered address ends after the address byte); a write reaches
+//!   its circuit at its end (the STOP ends an EZO command), a read is answered at its start;
+//!   the result is queued when it ends, stamped with its start. A read is padded with NULs to
+//!   `count`. A circuit with fault `Silent` leaves its transaction
 //!   unreported (counted in [`VmcuStats::raw_unreported`]). The circuits keep their state
 //!   across an MCU reset (their supply is the robot's); a transaction running at the reset is
 //!   lost.
