@@ -264,7 +264,8 @@ fn version_mismatch_names_both_versions_and_does_not_configure() {
     h.feed(&encode_to_buf(&frame).unwrap(), T0 + 700 * MS);
     let err = h.core.last_error().unwrap().to_string();
     assert!(
-        err.contains("protocol version 1") && err.contains("this host speaks 2"),
+        err.contains("protocol version 1")
+            && err.contains(&format!("this host speaks {PROTOCOL_VERSION}")),
         "{err}"
     );
     assert!(h.events.is_empty());
@@ -274,7 +275,10 @@ fn version_mismatch_names_both_versions_and_does_not_configure() {
     h.core.poll(T0 + 2500 * MS);
     assert!(matches!(
         h.core.last_error(),
-        Some(LinkError::VersionMismatch { mcu: 1, host: 2 })
+        Some(LinkError::VersionMismatch {
+            mcu: 1,
+            host: PROTOCOL_VERSION
+        })
     ));
     assert!(
         types(&h.sent())
@@ -282,14 +286,17 @@ fn version_mismatch_names_both_versions_and_does_not_configure() {
             .all(|t| *t == MessageType::HelloRequest)
     );
 
-    // Payload version 3 inside a version-2 frame.
+    // A newer payload version inside a frame of this host's version (a firmware ahead).
     let mut h = H::new().open(T0);
-    let mut v3 = hello(1);
-    v3.protocol_version = 3;
-    h.feed_msg(0, 1_000_000, v3, T0 + 700 * MS);
+    let mut ahead = hello(1);
+    ahead.protocol_version = PROTOCOL_VERSION + 1;
+    h.feed_msg(0, 1_000_000, ahead, T0 + 700 * MS);
     assert_eq!(
         h.core.last_error(),
-        Some(&LinkError::VersionMismatch { mcu: 3, host: 2 })
+        Some(&LinkError::VersionMismatch {
+            mcu: PROTOCOL_VERSION + 1,
+            host: PROTOCOL_VERSION
+        })
     );
     assert!(h.events.is_empty());
     assert_eq!(h.core.state(), LinkState::Handshake);

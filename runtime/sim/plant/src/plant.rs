@@ -167,6 +167,46 @@ pub struct PhysicalPlant {
     rng: Option<SplitMix64>,
     noise_accel: [f64; 3],
     noise_gyro: [f64; 3],
+    /// Elevation of the true route above its start every [`ELEVATION_STEP_M`] of arc length,
+    /// m (the rise integrated from the inclination), for the line pressure.
+    elevation_m: Vec<f64>,
+}
+
+/// Arc-length spacing of the elevation table, m.
+const ELEVATION_STEP_M: f64 = 1.0;
+/// Longest route the elevation table covers, m (beyond it the last elevation holds): bounds
+/// its memory at 400 kB.
+const ELEVATION_MAX_M: f64 = 50_000.0;
+
+/// The rise of `route` above its start at every `ELEVATION_STEP_M`, by the trapezoidal rule
+/// over the inclination (inside a configuration interpolated as the route does).
+fn elevation_table(route: &RouteMap) -> Vec<f64> {
+    let total = route.total_length_m();
+    let total = if total.is_finite() {
+        total.clamp(0.0, ELEVATION_MAX_M)
+    } else {
+        0.0
+    };
+    let n = (total / ELEVATION_STEP_M).ceil() as usize;
+    let sin_at = |s: f64| {
+        route
+            .inclination_at(s.min(total))
+            .unwrap_or(0.0)
+            .to_radians()
+            .sin()
+    };
+    let mut z = Vec::with_capacity(n + 1);
+    z.push(0.0);
+    let mut prev = sin_at(0.0);
+    for i in 1..=n {
+        let s1 = (i as f64 * ELEVATION_STEP_M).min(total);
+        let s0 = ((i - 1) as f64 * ELEVATION_STEP_M).min(total);
+        let next = sin_at(s1);
+        let last = z.last().copied().unwrap_or(0.0);
+        z.push(last + 0.5 * (prev + next) * (s1 - s0));
+        prev = next;
+    }
+    z
 }
 
 fn mat_t_vec(m: &[[f64; 3]; 3], v: [f64; 3]) -> [f64; 3] {
@@ -195,6 +235,23 @@ fn rotation(roll: f64, pitch: f64, yaw: f64) -> [[f64; 3]; 3] {
 }
 
 impl PhysicalPlant {
+    /// Elevation of the true route at arc length `s_m` above its start, m.
+    pub fn elevation_at(&self, s_m: f64) -> f64 {
+        let Some(&last) = self.elevation_m.last() else {
+            return 0.0;
+        };
+        if !s_m.is_finite() || s_m <= 0.0 {
+            return 0.0;
+        }
+        let x = s_m / ELEVATION_STEP_M;
+        let i = x.floor() as usize;
+        match (self.elevation_m.get(i), self.elevation_m.get(i + 1)) {
+            (Some(&a), Some(&b)) => a + (b - a) * (x - i as f64),
+            (Some(&a), None) => a,
+            _ => last,
+        }
+    }
+
     /// A plant at rest at `params.start_m`, arms on the wall, full drive off (coast).
     pub fn new(params: PhysicalPlantParams) -> Self {
         let [r, p, y] = params.mounting_rpy_deg.map(f64::to_radians);
@@ -251,8 +308,10 @@ impl PhysicalPlant {
             rng: params.noise.map(|n| SplitMix64::new(n.seed)),
             noise_accel: [0.0; 3],
             noise_gyro: [0.0; 3],
+            elevation_m: Vec::new(),
             params,
         };
+        plant.elevation_m = elevation_table(&plant.true_route);
         plant.update_local();
         let r0 = plant.local.diameter_m / 2.0;
         plant.st.arm_radius_m = [r0; 3];
@@ -447,6 +506,16 @@ impl Plant for PhysicalPlant {
 
     fn speed_m_s(&self) -> f64 {
         self.st.v_m_s
+    }
+
+    /// `line_head_kpa − ρ·g·Δh / 1000`, Δh the true route's rise from its start to the
+    /// robot (linear between the table's metres).
+    fn line_pressure_kpa(&self) -> f64 {
+        self.params.line_head_kpa
+            - self.params.water_density_kg_m3
+                * pipebot_plant_api::STANDARD_GRAVITY
+                * self.elevation_at(self.st.s_m)
+                / 1000.0
     }
 
     fn as_any(&self) -> &dyn Any {

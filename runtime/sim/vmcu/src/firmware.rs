@@ -7,9 +7,16 @@
 //! steps the plant to each. The runner thread calls it with the wall clock's simulation time
 //! and sleeps until [`Firmware::deadline`].
 
+use std::collections::VecDeque;
 use std::f64::consts::TAU;
 use std::sync::{Arc, Mutex, MutexGuard};
 
+use pipebot_sim_ezo::{Circuit, CircuitFault, I2cFailure, I2cTransaction, SimBus, SimResult};
+
+use pipebot_wire::{
+    ANALOG_MAX_CHANNEL, ANALOG_MIN_PERIOD_MS, AnalogSample, I2C_RAW_MAX_LEN, I2cRawOp,
+    I2cRawResult, I2cRawStatus,
+};
 use pipebot_wire::{BMI160_BURST_LEN, I2C_MAX_LEN, MOTOR_TIMEOUT_MS};
 use pipebot_wire::{
     Capabilities, DecodeError, EncoderCounts, Faults, Frame, FrameBuf, HeartbeatReply, Hello,
@@ -23,6 +30,7 @@ use crate::clock::SimClock;
 use crate::config::VmcuConfig;
 use crate::logs::{MotorLogEntry, MotorSource, SentFrame, Shared, Truth};
 use crate::plant::{Plant, WheelDrive};
+use crate::probes::raw_transaction_us;
 use crate::uart::{Priority, Uart};
 
 /// Width of the HC-SR04 trigger pulse, µs.
@@ -33,6 +41,45 @@ const NACK_LIMIT_US: u64 = 10_000;
 const SONAR_MAX_TIMEOUT_US: u32 = 60_000;
 /// Shortest accepted IMU stream period, µs.
 const IMU_MIN_PERIOD_US: u32 = 1000;
+/// How often the probes' water is updated to the robot's position, µs: the probes settle with
+/// time constants of tens of seconds, so 100 ms steps are continuous to them.
+const WATER_STEP_US: u64 = 100_000;
+
+/// A raw I²C request waiting for, or on, the bus.
+#[derive(Debug, Clone, Copy)]
+struct RawRequest {
+    tag: u8,
+    addr: u8,
+    op: I2cRawOp,
+    /// Write: `data[..len]`; read: `len` bytes.
+    len: u8,
+    data: [u8; I2C_RAW_MAX_LEN],
+}
+
+/// The raw transaction on the bus: when it started and ends, and its result.
+#[derive(Debug, Clone, Copy)]
+struct RawRunning {
+    req: RawRequest,
+    start: u64,
+    end: u64,
+    /// `None`: the emulated circuit stays silent (its fault `Silent`), nothing is reported; for
+    /// a write, not known before its end.
+    result: Option<I2cRawResult>,
+}
+
+#[derive(Debug, Clone, Copy)]
+struct AnalogStream {
+    channel: u8,
+    period_us: u64,
+    t0: u64,
+    slot: u64,
+}
+
+impl AnalogStream {
+    fn next(&self) -> u64 {
+        self.t0 + self.slot * self.period_us
+    }
+}
 
 /// A frame the firmware put on the line.
 #[derive(Debug, Clone, Copy)]
@@ -76,6 +123,9 @@ enum Ev {
     Imu,
     Encoder,
     Status,
+    RawI2c,
+    Analog,
+    Water,
     Uart,
 }
 
@@ -116,6 +166,13 @@ pub(crate) struct Firmware {
     last_limited_nack: Option<u64>,
     sonar_stuck: bool,
     imu_present: bool,
+    /// The EZO circuits on the I²C bus, in the water (they keep their power and state across
+    /// an MCU reset: they are supplied by the robot, not by the Mega).
+    ezo: SimBus,
+    water_next: u64,
+    raw_queue: VecDeque<RawRequest>,
+    raw_running: Option<RawRunning>,
+    analog: Option<AnalogStream>,
 }
 
 fn lock(shared: &Mutex<Shared>) -> MutexGuard<'_, Shared> {
@@ -144,6 +201,8 @@ impl Firmware {
         let k = cfg.counts_per_wheel_rev / TAU;
         let enc_raw = plant.wheel_angles_rad().map(|a| (a * k).round() as i64);
         let us_per_byte = cfg.wire_time_us(1);
+        let cfg_water = cfg.water.at(plant.arc_length_m());
+        let cfg_ezo_seed = cfg.ezo_seed;
         let mut fw = Self {
             bmi: Bmi160::new(cfg.imu.clone()),
             uart: Uart::new(us_per_byte, cfg.tx_buffer_bytes),
@@ -178,6 +237,11 @@ impl Firmware {
             last_limited_nack: None,
             sonar_stuck: false,
             imu_present: true,
+            ezo: SimBus::new(cfg_water, cfg_ezo_seed),
+            water_next: 0,
+            raw_queue: VecDeque::new(),
+            raw_running: None,
+            analog: None,
         };
         fw.reboot(0, ResetCause::POWER_ON, true);
         fw
@@ -214,6 +278,9 @@ impl Firmware {
             (self.imu.map(|s| s.next()), Ev::Imu),
             (self.enc_next, Ev::Encoder),
             (self.status_next, Ev::Status),
+            (self.raw_running.map(|r| r.end), Ev::RawI2c),
+            (self.analog.map(|a| a.next()), Ev::Analog),
+            (Some(self.water_next), Ev::Water),
             (self.uart.next_start(), Ev::Uart),
         ];
         candidates
@@ -272,7 +339,175 @@ impl Firmware {
                 self.send_status(e);
                 self.status_next = Some(e + self.status_period_us);
             }
+            Ev::RawI2c => self.raw_done(e),
+            Ev::Analog => self.analog_slot(e),
+            Ev::Water => {
+                self.update_water(e);
+                self.water_next = e + WATER_STEP_US;
+            }
             Ev::Uart => self.start_frames(e),
+        }
+    }
+
+    /// The EZO emulator's clock: true ns since spawn at simulation time `t`.
+    fn ezo_ns(&self, t: u64) -> u64 {
+        (self.clock.host_s(t) * 1e9).max(0.0) as u64
+    }
+
+    /// Moves the probes on to `t` in the water they were in, then puts them in the water at
+    /// the robot's arc length now.
+    fn update_water(&mut self, t: u64) {
+        let ns = self.ezo_ns(t);
+        self.ezo.advance(ns);
+        let water = self.cfg.water.at(self.plant.arc_length_m());
+        self.ezo.set_water(water);
+    }
+
+    /// A raw request passed the checks: answered `Busy` if the queue is full, else queued and
+    /// started if the bus is free.
+    fn raw_request(&mut self, t: u64, req: RawRequest) {
+        lock(&self.shared).stats.raw_requests += 1;
+        let held = self.raw_queue.len() + usize::from(self.raw_running.is_some());
+        if held >= self.cfg.raw_queue_len.max(1) {
+            lock(&self.shared).stats.raw_busy += 1;
+            let busy = I2cRawResult::without_data(req.tag, req.op, I2cRawStatus::Busy);
+            self.send(t, Priority::Reply, busy);
+            return;
+        }
+        self.raw_queue.push_back(req);
+        if self.raw_running.is_none() {
+            self.raw_start(t);
+        }
+    }
+
+    /// Starts the next queued raw transaction at `t`. A read is answered by the emulated circuit
+    /// at its start (its state when it clocks the bytes out); a write reaches the circuit at its
+    /// end (the STOP condition ends an EZO command), so a write cut off by a reset is never
+    /// processed. The result goes out when the TWI at 100 kHz would have finished: an address
+    /// that no circuit acknowledges ends after the address byte.
+    fn raw_start(&mut self, t: u64) {
+        let Some(req) = self.raw_queue.pop_front() else {
+            return;
+        };
+        let n = usize::from(req.len).min(I2C_RAW_MAX_LEN);
+        let (result, moved) = match req.op {
+            I2cRawOp::Read => {
+                self.update_water(t);
+                let ns = self.ezo_ns(t);
+                let outcome = self.ezo.transact(
+                    ns,
+                    &I2cTransaction::Read {
+                        addr: req.addr,
+                        len: req.len,
+                    },
+                );
+                self.raw_outcome(&req, outcome)
+            }
+            // Known at the end; its duration depends only on whether the address is answered.
+            I2cRawOp::Write => (None, if self.ezo_answers(req.addr) { n } else { 0 }),
+        };
+        self.raw_running = Some(RawRunning {
+            req,
+            start: t,
+            end: t + raw_transaction_us(moved),
+            result,
+        });
+    }
+
+    /// Whether a circuit acknowledges `addr` (present, not `Absent`).
+    fn ezo_answers(&self, addr: u8) -> bool {
+        Circuit::ALL.iter().any(|&c| {
+            let sim = self.ezo.circuit(c);
+            sim.address() == addr && sim.fault() != CircuitFault::Absent
+        })
+    }
+
+    /// The result of a raw transaction's outcome on the emulated bus, and the data bytes the
+    /// bus moved (`None`: unreported, a `Silent` circuit).
+    fn raw_outcome(
+        &mut self,
+        req: &RawRequest,
+        outcome: Option<SimResult>,
+    ) -> (Option<I2cRawResult>, usize) {
+        let n = usize::from(req.len).min(I2C_RAW_MAX_LEN);
+        let failed = |status| I2cRawResult::without_data(req.tag, req.op, status);
+        let (result, moved) = match outcome {
+            None => (None, n),
+            Some(SimResult::Written) => (Some(failed(I2cRawStatus::Ok)), n),
+            Some(SimResult::Read(mut bytes)) => {
+                // The master clocks `count` bytes whatever the circuit has: a short answer (a
+                // lone 254 or 255) is padded with NULs, as the circuits clock them out.
+                bytes.resize(n, 0);
+                (I2cRawResult::read_ok(req.tag, &bytes[..n]), n)
+            }
+            // The address byte was not acknowledged: the master stops after it.
+            Some(SimResult::Failed(I2cFailure::AddressNack)) => {
+                (Some(failed(I2cRawStatus::AddressNack)), 0)
+            }
+            Some(SimResult::Failed(f)) => {
+                let status = match f {
+                    I2cFailure::DataNack => I2cRawStatus::DataNack,
+                    I2cFailure::BusTimeout => I2cRawStatus::Timeout,
+                    I2cFailure::AddressNack | I2cFailure::Bus => I2cRawStatus::BusError,
+                };
+                (Some(failed(status)), n)
+            }
+        };
+        if result.is_none_or(|r| r.status != I2cRawStatus::Ok) {
+            self.events |= Faults::I2C_ERROR;
+        }
+        (result, moved)
+    }
+
+    /// The running raw transaction ended at `e`: a write is delivered to its circuit now; the
+    /// result is queued, stamped with the transaction's start, and the next one starts.
+    fn raw_done(&mut self, e: u64) {
+        let Some(mut run) = self.raw_running.take() else {
+            return;
+        };
+        if run.req.op == I2cRawOp::Write {
+            self.update_water(e);
+            let ns = self.ezo_ns(e);
+            let n = usize::from(run.req.len).min(I2C_RAW_MAX_LEN);
+            let outcome = self.ezo.transact(
+                ns,
+                &I2cTransaction::Write {
+                    addr: run.req.addr,
+                    bytes: &run.req.data[..n],
+                },
+            );
+            run.result = self.raw_outcome(&run.req, outcome).0;
+        }
+        match run.result {
+            Some(result) => {
+                let stamp = self.mcu_time(run.start);
+                self.send_stamped(e, Priority::Reply, result.into(), stamp);
+            }
+            None => lock(&self.shared).stats.raw_unreported += 1,
+        }
+        self.raw_start(e);
+    }
+
+    fn analog_slot(&mut self, e: u64) {
+        let Some(mut a) = self.analog else { return };
+        let index = a.slot as u16; // wraps, as the wire index does
+        a.slot += 1;
+        self.analog = Some(a);
+        let p = self.cfg.pressure;
+        let counts = if a.channel == p.channel {
+            p.counts(self.plant.line_pressure_kpa())
+        } else {
+            p.floating_counts.min(pipebot_wire::ADC_MAX_COUNTS)
+        };
+        let sample_time_us = self.mcu_time(e);
+        let sample = AnalogSample {
+            channel: a.channel,
+            index,
+            counts,
+            sample_time_us,
+        };
+        if self.send(e, Priority::Stream, sample) {
+            lock(&self.shared).stats.analog_samples += 1;
         }
     }
 
@@ -356,8 +591,13 @@ impl Firmware {
     /// they start on the line, so the counter skips one here and the host sees the drop as a
     /// gap exactly where the firmware (which numbers at queueing) would put it.
     fn send(&mut self, t: u64, prio: Priority, msg: impl Into<Message>) -> bool {
-        let msg = msg.into();
-        let ok = self.uart.enqueue(t, prio, msg, self.mcu_time(t));
+        let stamp = self.mcu_time(t);
+        self.send_stamped(t, prio, msg.into(), stamp)
+    }
+
+    /// [`send`](Self::send) with the header time stamp `time_us` (an event earlier than `t`).
+    fn send_stamped(&mut self, t: u64, prio: Priority, msg: Message, time_us: u32) -> bool {
+        let ok = self.uart.enqueue(t, prio, msg, time_us);
         if !ok {
             self.events |= Faults::TX_OVERFLOW;
             self.seq = self.seq.wrapping_add(1);
@@ -419,6 +659,10 @@ impl Firmware {
         self.enc_period_us = 0;
         self.enc_next = None;
         self.sonar = None;
+        // A transaction on the bus when the Mega resets is cut off: nothing reports it.
+        self.raw_queue.clear();
+        self.raw_running = None;
+        self.analog = None;
         self.booting_until = t + u64::from(self.cfg.boot_delay_ms) * 1000;
         self.hello_at = Some(self.booting_until);
         self.host_seen = false;
@@ -710,6 +954,52 @@ impl Firmware {
                 self.status_period_us = u64::from(c.period_ms) * 1000;
                 self.status_next = (c.period_ms > 0).then_some(t + self.status_period_us);
             }
+            Message::I2cRawWrite(w) => {
+                if w.addr > 0x7F {
+                    return self.reject(t, &frame, 1);
+                }
+                if w.len == 0 {
+                    return self.reject(t, &frame, 2);
+                }
+                let req = RawRequest {
+                    tag: w.tag,
+                    addr: w.addr,
+                    op: I2cRawOp::Write,
+                    len: w.len,
+                    data: w.data,
+                };
+                self.raw_request(t, req);
+            }
+            Message::I2cRawRead(r) => {
+                if r.addr > 0x7F {
+                    return self.reject(t, &frame, 1);
+                }
+                if r.count == 0 {
+                    return self.reject(t, &frame, 2);
+                }
+                let req = RawRequest {
+                    tag: r.tag,
+                    addr: r.addr,
+                    op: I2cRawOp::Read,
+                    len: r.count,
+                    data: [0; I2C_RAW_MAX_LEN],
+                };
+                self.raw_request(t, req);
+            }
+            Message::AnalogConfigure(c) => {
+                if c.channel > ANALOG_MAX_CHANNEL {
+                    return self.reject(t, &frame, 0);
+                }
+                if c.period_ms != 0 && c.period_ms < ANALOG_MIN_PERIOD_MS {
+                    return self.reject(t, &frame, 1);
+                }
+                self.analog = (c.period_ms > 0).then_some(AnalogStream {
+                    channel: c.channel,
+                    period_us: u64::from(c.period_ms) * 1000,
+                    t0: t,
+                    slot: 0,
+                });
+            }
             Message::MotorSet(m) => {
                 self.motors = m.motors;
                 self.motor_deadline = Some(rx.max(t) + u64::from(MOTOR_TIMEOUT_MS) * 1000);
@@ -812,6 +1102,21 @@ impl Firmware {
         self.bmi.set_chip_id(id);
     }
 
+    /// Runs `f` on the EZO circuits at `t` (their probes moved on to `t` first).
+    pub(crate) fn with_ezo(&mut self, t: u64, f: impl FnOnce(&mut SimBus)) {
+        self.advance_to(t);
+        self.update_water(t);
+        f(&mut self.ezo);
+    }
+
+    /// Replaces the water profile at `t` (the probes see it from now on, through their lag).
+    pub(crate) fn set_water(&mut self, t: u64, water: crate::probes::WaterProfile) {
+        self.advance_to(t);
+        self.update_water(t);
+        self.cfg.water = water;
+        self.update_water(t);
+    }
+
     /// Ground truth at `t`.
     pub(crate) fn truth(&mut self, t: u64) -> Truth {
         self.advance_to(t);
@@ -837,6 +1142,8 @@ impl Firmware {
             motor_timeout: self.motor_timeout,
             accel_mode: self.bmi.modes().0,
             gyro_mode: self.bmi.modes().1,
+            water: self.cfg.water.at(self.plant.arc_length_m()),
+            line_pressure_kpa: self.plant.line_pressure_kpa(),
         }
     }
 }
@@ -1079,5 +1386,81 @@ mod tests {
             assert_eq!(e.trigger_time_us, 4_000_100_000 + 60_000 * k as u32);
             assert_eq!(f.time_us, e.trigger_time_us + 10 + 460 + expect);
         }
+    }
+
+    /// A reset cuts the raw transaction on the bus and the queue behind it (nothing reports
+    /// them: the host's timeout does) and stops the analog stream. A write cut before its STOP
+    /// never reaches the circuit; one that completed does, and the circuit keeps it across the
+    /// MCU's reset (its supply is the robot's).
+    #[test]
+    fn a_reset_drops_the_raw_queue_and_the_analog_stream_but_not_the_circuits_state() {
+        use pipebot_wire::{AnalogConfigure, I2cRawRead, I2cRawWrite};
+        let mut r = Rig::new(cfg(), SimplePlantParams::default());
+        let boot = 100_000; // past the boot window
+        r.host(boot, StatusConfigure { period_ms: 0 });
+        r.host(
+            boot,
+            AnalogConfigure {
+                channel: 1,
+                period_ms: 10,
+            },
+        );
+        r.host(boot + 1, I2cRawWrite::new(1, 0x63, b"R").unwrap());
+        for tag in 2..5 {
+            r.host(
+                boot + 2,
+                I2cRawRead {
+                    tag,
+                    addr: 0x63,
+                    count: 32,
+                },
+            );
+        }
+        r.run(boot + 100); // "R" (200 µs) still on the bus
+        assert!(r.of(MessageType::I2cRawResult).is_empty());
+        r.fw.reset(boot + 100, ResetCause::EXTERNAL);
+        r.run(boot + 500_000);
+        let results = r.of(MessageType::I2cRawResult);
+        assert!(results.is_empty(), "{results:?}");
+        let samples = r.of(MessageType::AnalogSample);
+        assert!(
+            samples.iter().all(|(t, _)| *t <= boot + 100),
+            "no sample after the reset: {samples:?}"
+        );
+        let results = |r: &Rig| -> Vec<I2cRawResult> {
+            r.of(MessageType::I2cRawResult)
+                .into_iter()
+                .filter_map(|(_, f)| match f.msg {
+                    Message::I2cRawResult(x) => Some(x),
+                    _ => None,
+                })
+                .collect()
+        };
+        // The cut "R" never reached the circuit: it has nothing to send.
+        let again = boot + 1_500_000;
+        r.host(again, StatusConfigure { period_ms: 0 });
+        let read = |tag| I2cRawRead {
+            tag,
+            addr: 0x63,
+            count: 8,
+        };
+        r.host(again, read(9));
+        r.run(again + 10_000);
+        assert_eq!(results(&r)[0].data[0], 255, "{:?}", results(&r));
+        // A complete "R" before a reset: its reply waits for the next boot.
+        r.host(again + 20_000, I2cRawWrite::new(10, 0x63, b"R").unwrap());
+        r.run(again + 30_000);
+        r.fw.reset(again + 30_000, ResetCause::EXTERNAL);
+        let later = again + 1_500_000;
+        r.host(later, StatusConfigure { period_ms: 0 });
+        r.host(later, read(11));
+        r.run(later + 10_000);
+        let got = results(&r);
+        assert_eq!(got.len(), 3, "{got:?}");
+        assert_eq!((got[2].tag, got[2].status), (11, I2cRawStatus::Ok));
+        assert_eq!(
+            got[2].data[0], 1,
+            "the reading survived the MCU's reset: {got:?}"
+        );
     }
 }

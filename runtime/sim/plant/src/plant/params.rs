@@ -151,6 +151,12 @@ pub struct PhysicalPlantParams {
     pub range_max_m: f64,
     /// Half-angle of the rangefinder's cone, degrees (HC-SR04: 7.5; 0: centreline ray only).
     pub sonar_half_angle_deg: f64,
+    /// Line pressure at the route's start (arc length 0), kPa gauge: the head the main runs
+    /// at. Along the route the pressure is this minus ρ·g·Δh for the pipe's rise Δh since the
+    /// start (the static head; friction losses are not modelled). Default 300 kPa.
+    pub line_head_kpa: f64,
+    /// Density of the water, kg/m³ (default 999.5, fresh water at 12 °C).
+    pub water_density_kg_m3: f64,
 }
 
 impl PhysicalPlantParams {
@@ -192,6 +198,8 @@ impl PhysicalPlantParams {
             noise: None,
             range_max_m: config.sonar.max_range_m.min(RANGEFINDER_MAX_RANGE_M),
             sonar_half_angle_deg: HCSR04_HALF_ANGLE_DEG,
+            line_head_kpa: pipebot_plant_api::DEFAULT_LINE_PRESSURE_KPA,
+            water_density_kg_m3: 999.5,
         }
     }
 

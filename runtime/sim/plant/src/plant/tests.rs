@@ -587,3 +587,32 @@ fn a_downward_bend_pitches_the_other_way() {
         "{f:?}"
     );
 }
+
+/// The line pressure falls by ρ·g·Δh as the pipe rises: on a 5° uphill straight, 50 m in
+/// is 4.36 m higher, 42.7 kPa less than the 300 kPa head at the start; a level pipe keeps
+/// the head, and a plant of another head starts there.
+#[test]
+fn line_pressure_follows_the_elevation_along_the_route() {
+    let g = pipebot_plant_api::STANDARD_GRAVITY;
+    let mut p = PhysicalPlant::new(PhysicalPlantParams::straight(100.0, 0.3048, 5.0, 0.0));
+    assert!((p.line_pressure_kpa() - 300.0).abs() < 1e-9);
+    p.teleport_to_s(50.0);
+    let dh = 50.0 * 5f64.to_radians().sin();
+    assert!((p.elevation_at(50.0) - dh).abs() < 1e-9);
+    let want = 300.0 - 999.5 * g * dh / 1000.0;
+    assert!(
+        (p.line_pressure_kpa() - want).abs() < 1e-6,
+        "{}",
+        p.line_pressure_kpa()
+    );
+    assert!((p.line_pressure_kpa() - 257.3).abs() < 0.1);
+    // Halfway between the table's metres, linear.
+    assert!((p.elevation_at(50.5) - 50.5 * 5f64.to_radians().sin()).abs() < 1e-9);
+    let mut level = PhysicalPlant::new(PhysicalPlantParams {
+        line_head_kpa: 450.0,
+        ..PhysicalPlantParams::straight(100.0, 0.3048, 0.0, 0.0)
+    });
+    level.teleport_to_s(80.0);
+    assert_eq!(level.line_pressure_kpa(), 450.0);
+    assert_eq!(level.elevation_at(f64::NAN), 0.0);
+}
