@@ -1,5 +1,5 @@
 //! `pipebot plot`: a recording written with the `mcap` crate the way the recorder writes one
-//! (docs: /work/notes/mcap-convention.md — JSON messages, a JSON schema per channel, log time =
+//! (docs/recording.md: JSON messages, a JSON schema per channel, log time =
 //! the sample's stamp) from known samples is plotted; the PNG decodes, has the size the panels
 //! ask for and the first series' colour in every panel. A truncated recording still plots; a
 //! file that is no recording, or one without any plotted topic, is refused with exit code 2.

@@ -309,3 +309,47 @@ fn the_service_links_no_simulator_harness_plotting_or_terminal_ui() {
     }
     assert!(daemon.contains("iceoryx2") && daemon.contains("pipebot-node"));
 }
+
+/// The repository stands alone: no tracked file points at the team's brief outside it (the
+/// design and hardware notes live in docs/, in the project's own words) or at a path of the
+/// machine it was written on.
+#[test]
+fn no_file_names_a_path_outside_the_repository() {
+    let root = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let out = Command::new("git")
+        .current_dir(&root)
+        .args(["ls-files", "-z"])
+        .output()
+        .expect("git runs");
+    if !out.status.success() {
+        // Not a git checkout (a source tarball): nothing to list.
+        return;
+    }
+    let outside = ["../shared", "DESIGN.md", "HARDWARE.md", "/work/", "/check/"];
+    let mut found = Vec::new();
+    let files: Vec<&[u8]> = out
+        .stdout
+        .split(|b| *b == 0)
+        .filter(|f| !f.is_empty())
+        .collect();
+    assert!(files.len() > 100, "{} tracked files", files.len());
+    for f in files {
+        let name = String::from_utf8_lossy(f).into_owned();
+        if name == "tests/tests/layers.rs" {
+            continue;
+        }
+        let Ok(text) = std::fs::read_to_string(root.join(&name)) else {
+            continue; // binary files
+        };
+        for (i, line) in text.lines().enumerate() {
+            if let Some(p) = outside.iter().find(|p| line.contains(**p)) {
+                found.push(format!("{name}:{}: {p}", i + 1));
+            }
+        }
+    }
+    assert!(
+        found.is_empty(),
+        "paths outside the repository:\n{}",
+        found.join("\n")
+    );
+}
