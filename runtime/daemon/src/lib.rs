@@ -13,7 +13,8 @@
 //!   [`recorder`]: the MCAP recorder component.
 //! * [`rt`]: SCHED_FIFO, affinity and locked memory; [`sdwatchdog`]: the systemd watchdog
 //!   keeper; [`notify`]: the `sd_notify` plumbing; [`logging`]: tracing to stderr or journald;
-//!   [`output`]: standard output that a closed pipe ends quietly.
+//!   [`output`]: standard output that a closed pipe ends quietly; [`exit`]: what ends a command
+//!   early ([`exit::Exit`]) and the one place it becomes an exit code.
 //!
 //! It links the real-time node, the services and the bus, never the simulator, the test
 //! harness, plotting or a terminal UI (a test in `tests/tests/layers.rs` holds it to that).
@@ -30,6 +31,7 @@
 pub mod component;
 pub mod components;
 pub mod controller_process;
+pub mod exit;
 pub mod logging;
 pub mod navigation;
 pub mod notify;
@@ -42,7 +44,9 @@ pub mod supervisor;
 
 pub use run::bus_options;
 
-/// Exit code for a usage or configuration error (as clap uses for bad arguments).
+/// Exit code for a usage or configuration error (as clap uses for bad arguments):
+/// [`exit::Exit::Usage`]'s.
 pub const EXIT_USAGE: u8 = 2;
-/// Exit code for a runtime failure (bus unusable, component gave up).
+/// Exit code for a runtime failure (bus unusable, component gave up): [`exit::Exit::Failure`]'s
+/// and a failed [`exit::verdict`]'s.
 pub const EXIT_FAILURE: u8 = 1;

@@ -16,7 +16,7 @@ use std::fmt;
 use std::io::{self, Write};
 use std::process::ExitCode;
 
-use crate::EXIT_FAILURE;
+use crate::exit::Exit;
 
 /// Why standard output could not be written.
 #[derive(Debug)]
@@ -64,14 +64,12 @@ pub fn text(text: &str) -> Result<(), StdoutError> {
 
 /// The exit code of a tool whose work ended with `code` and its printing with `result`:
 /// `code` when everything was written or the reader had gone (quietly: nobody wanted the
-/// rest, and the work's own outcome still counts), 1 with one line on stderr otherwise.
+/// rest, and the work's own outcome still counts), 1 with one line on stderr otherwise (an
+/// [`Exit::Failure`] reported here, so that the work's own error can still follow it).
 pub fn exit_code(result: Result<(), StdoutError>, code: ExitCode) -> ExitCode {
     match result {
         Ok(()) | Err(StdoutError::Closed) => code,
-        Err(e @ StdoutError::Failed(_)) => {
-            eprintln!("pipebot: {e}");
-            ExitCode::from(EXIT_FAILURE)
-        }
+        Err(e @ StdoutError::Failed(_)) => Exit::failure(e).report(),
     }
 }
 
@@ -97,6 +95,7 @@ macro_rules! outln {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use crate::EXIT_FAILURE;
 
     #[test]
     fn a_broken_pipe_is_closed_and_other_errors_fail() {
