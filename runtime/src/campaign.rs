@@ -9,7 +9,7 @@ use clap::Args;
 use pipebot_lockstep::campaign::{CampaignOptions, run_campaign, run_mission};
 use pipebot_lockstep::worlds::WorldLimits;
 
-use crate::{EXIT_FAILURE, EXIT_USAGE};
+use pipebot_daemon::exit::{Exit, verdict};
 
 /// Most missions one campaign runs.
 pub const MAX_MISSIONS: u64 = 1_000_000;
@@ -39,11 +39,6 @@ pub struct CampaignArgs {
     /// One JSON object (the report with every mission) instead of the table.
     #[arg(long)]
     pub json: bool,
-}
-
-fn usage(message: &str) -> ExitCode {
-    eprintln!("pipebot: {message}");
-    ExitCode::from(EXIT_USAGE)
 }
 
 /// The campaign `args` ask for on top of `config`; the error is the one-line usage message
@@ -106,16 +101,10 @@ pub fn options(
 
 /// Runs the campaign; exits 0 when every mission reached B, 1 otherwise, 2 on bad arguments
 /// or configuration.
-pub fn main(config: Option<&Path>, args: &CampaignArgs) -> ExitCode {
-    let loaded =
-        match pipebot_config::Config::load(pipebot_config::find_config_file(config).as_deref()) {
-            Ok(l) => l,
-            Err(e) => return usage(&e.to_string()),
-        };
-    let opts = match options(args, loaded.config) {
-        Ok(o) => o,
-        Err(m) => return usage(&m),
-    };
+pub fn main(config: Option<&Path>, args: &CampaignArgs) -> Result<ExitCode, Exit> {
+    let loaded = pipebot_config::Config::load(pipebot_config::find_config_file(config).as_deref())
+        .map_err(Exit::usage)?;
+    let opts = options(args, loaded.config).map_err(Exit::Usage)?;
     let (first_seed, missions) = (opts.first_seed, opts.missions);
     let report = if missions == 1 {
         // One mission (a failure's re-run): on this thread, no pool.
@@ -138,22 +127,14 @@ pub fn main(config: Option<&Path>, args: &CampaignArgs) -> ExitCode {
         })
     };
     let printed = if args.json {
-        match serde_json::to_string(&report) {
-            Ok(text) => crate::outln!("{text}"),
-            Err(e) => {
-                eprintln!("pipebot: campaign report: {e}");
-                return ExitCode::from(EXIT_FAILURE);
-            }
-        }
+        let text = serde_json::to_string(&report)
+            .map_err(|e| Exit::failure(format_args!("campaign report: {e}")))?;
+        crate::outln!("{text}")
     } else {
         crate::out!("{report}")
     };
-    let code = if report.reached_b == report.missions {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::from(EXIT_FAILURE)
-    };
-    crate::output::exit_code(printed, code)
+    let code = verdict(report.reached_b == report.missions);
+    Ok(crate::output::exit_code(printed, code))
 }
 
 #[cfg(test)]

@@ -7,8 +7,9 @@ use std::sync::Arc;
 use clap::{Parser, Subcommand};
 use pipebot_config::{Config, Loaded};
 
+use pipebot_daemon::exit::Exit;
 use pipebot_daemon::run::{RunRequest, load_config, load_route};
-use pipebot_daemon::{EXIT_FAILURE, EXIT_USAGE, bus_options, logging};
+use pipebot_daemon::{bus_options, logging};
 
 use crate::tools;
 
@@ -194,24 +195,17 @@ pub enum TuneCommand {
     Step(crate::tune::StepArgs),
 }
 
-fn tune(loaded: &Loaded, cmd: &TuneCommand) -> ExitCode {
-    let report = |r: Result<String, crate::tune::TuneError>| match r {
-        Ok(text) => crate::output::exit_code(crate::output::text(&text), ExitCode::SUCCESS),
-        Err(crate::tune::TuneError::Usage(m)) => {
-            eprintln!("pipebot: {m}");
-            ExitCode::from(EXIT_USAGE)
-        }
-        Err(crate::tune::TuneError::Failure(m)) => {
-            eprintln!("pipebot: {m}");
-            ExitCode::from(EXIT_FAILURE)
-        }
+fn tune(loaded: &Loaded, cmd: &TuneCommand) -> Result<ExitCode, Exit> {
+    let report = |r: Result<String, crate::tune::TuneError>| {
+        let text = r?;
+        Ok(crate::output::exit_code(
+            crate::output::text(&text),
+            ExitCode::SUCCESS,
+        ))
     };
     match cmd {
         TuneCommand::Gains(args) => {
-            let route = match load_route(loaded) {
-                Ok(r) => r,
-                Err(code) => return code,
-            };
+            let route = load_route(loaded)?;
             let d = args
                 .diameter
                 .unwrap_or_else(|| crate::tune::default_diameter(route.as_ref()));
@@ -224,10 +218,7 @@ fn tune(loaded: &Loaded, cmd: &TuneCommand) -> ExitCode {
             }))
         }
         TuneCommand::Step(args) => {
-            let route = match load_route(loaded) {
-                Ok(r) => r,
-                Err(code) => return code,
-            };
+            let route = load_route(loaded)?;
             report(
                 crate::tune::StepOptions::from_args(&loaded.config, route.as_ref(), args)
                     .and_then(|o| crate::tune::step_response(&loaded.config, &o))
@@ -251,40 +242,33 @@ fn tune(loaded: &Loaded, cmd: &TuneCommand) -> ExitCode {
                 None => defaults.q,
                 Some(&[a, b, c, d]) => [a, b, c, d],
                 Some(v) => {
-                    eprintln!(
-                        "pipebot: --q: expected 4 comma-separated weights (φ, φ̇, ψ, ψ̇), got {}",
+                    return Err(Exit::usage(format_args!(
+                        "--q: expected 4 comma-separated weights (φ, φ̇, ψ, ψ̇), got {}",
                         v.len()
-                    );
-                    return ExitCode::from(EXIT_USAGE);
+                    )));
                 }
             };
             let r: [f64; 3] = match r.as_deref() {
                 None => defaults.r,
                 Some(&[a, b, c]) => [a, b, c],
                 Some(v) => {
-                    eprintln!(
-                        "pipebot: --r: expected 3 comma-separated weights (wheels 1–3), got {}",
+                    return Err(Exit::usage(format_args!(
+                        "--r: expected 3 comma-separated weights (wheels 1–3), got {}",
                         v.len()
-                    );
-                    return ExitCode::from(EXIT_USAGE);
+                    )));
                 }
             };
-            if let Err(m) = check_lqr_args(&loaded.config, *diameter, &q, &r) {
-                eprintln!("pipebot: {m}");
-                return ExitCode::from(EXIT_USAGE);
-            }
+            check_lqr_args(&loaded.config, *diameter, &q, &r).map_err(Exit::usage)?;
             let dt = 1.0 / loaded.config.control.rate_hz;
-            match pipebot_controller::lqr::tune_lqr(&loaded.config.robot, *diameter, q, r, dt) {
-                Ok(report) if *json => crate::output::exit_code(
-                    crate::outln!("{}", report.to_json()),
-                    ExitCode::SUCCESS,
-                ),
-                Ok(report) => crate::output::exit_code(crate::out!("{report}"), ExitCode::SUCCESS),
-                Err(e) => {
-                    eprintln!("pipebot: tune lqr: {e}");
-                    ExitCode::from(EXIT_USAGE)
-                }
-            }
+            let report =
+                pipebot_controller::lqr::tune_lqr(&loaded.config.robot, *diameter, q, r, dt)
+                    .map_err(|e| Exit::usage(format_args!("tune lqr: {e}")))?;
+            let printed = if *json {
+                crate::outln!("{}", report.to_json())
+            } else {
+                crate::out!("{report}")
+            };
+            Ok(crate::output::exit_code(printed, ExitCode::SUCCESS))
         }
     }
 }
@@ -365,24 +349,20 @@ fn check_tool_args(cmd: &Command) -> Result<(), String> {
     Ok(())
 }
 
-/// Entry point of the executable.
+/// Entry point of the executable: the verb's exit code, or its error reported (the one place
+/// an error of a verb becomes an exit code).
 pub fn main() -> ExitCode {
-    let cli = Cli::parse();
-    if let Err(m) = check_tool_args(&cli.command) {
-        eprintln!("pipebot: {m}");
-        return ExitCode::from(EXIT_USAGE);
-    }
+    pipebot_daemon::exit::finish(verb(Cli::parse()))
+}
+
+/// Runs the verb `cli` names.
+fn verb(cli: Cli) -> Result<ExitCode, Exit> {
+    check_tool_args(&cli.command).map_err(Exit::usage)?;
     match cli.command {
         Command::CheckConfig { ref file } => {
             let file = file.clone().or(cli.config.clone());
-            let l = match load_config(file.as_deref()) {
-                Ok(l) => l,
-                Err(code) => return code,
-            };
-            let route = match load_route(&l) {
-                Ok(r) => r,
-                Err(code) => return code,
-            };
+            let l = load_config(file.as_deref())?;
+            let route = load_route(&l)?;
             // What `run` would warn about (or refuse under systemd), said before it runs.
             for key in l.bench_only_keys() {
                 eprintln!("pipebot: warning: {}", key.warning());
@@ -403,7 +383,7 @@ pub fn main() -> ExitCode {
                 }
                 crate::output::text(&l.config.to_toml())
             })();
-            crate::output::exit_code(printed, ExitCode::SUCCESS)
+            Ok(crate::output::exit_code(printed, ExitCode::SUCCESS))
         }
         Command::Run {
             ref only,
@@ -413,14 +393,8 @@ pub fn main() -> ExitCode {
             ref summary_json,
             ref record,
         } => {
-            let mut loaded = match load_config(cli.config.as_deref()) {
-                Ok(l) => l,
-                Err(code) => return code,
-            };
-            let route = match load_route(&loaded) {
-                Ok(r) => r,
-                Err(code) => return code,
-            };
+            let mut loaded = load_config(cli.config.as_deref())?;
+            let route = load_route(&loaded)?;
             if let Some(seed) = seed {
                 loaded.config.sim.seed = seed;
             }
@@ -434,10 +408,7 @@ pub fn main() -> ExitCode {
                 return pipebot_daemon::run::run(request, None);
             }
             // The simulated robot is given the map of the network it is in.
-            let network = match sim_network(network.as_deref(), &request.loaded) {
-                Ok(r) => r,
-                Err(code) => return code,
-            };
+            let network = sim_network(network.as_deref(), &request.loaded)?;
             let mut world = crate::simrun::SimWorld::new(network, summary_json.clone());
             pipebot_daemon::run::run(request, Some(&mut world))
         }
@@ -445,17 +416,11 @@ pub fn main() -> ExitCode {
             ref network,
             ref link,
         } => {
-            let loaded = match load_config(cli.config.as_deref()) {
-                Ok(l) => l,
-                Err(code) => return code,
-            };
+            let loaded = load_config(cli.config.as_deref())?;
             sim(loaded, network.as_deref(), link.as_deref())
         }
         Command::Calibrate { sim, ref output } => {
-            let loaded = match load_config(cli.config.as_deref()) {
-                Ok(l) => l,
-                Err(code) => return code,
-            };
+            let loaded = load_config(cli.config.as_deref())?;
             calibrate(loaded, sim, output.as_deref())
         }
         Command::Plan {
@@ -467,10 +432,7 @@ pub fn main() -> ExitCode {
             electronics_w,
             json,
         } => {
-            let loaded = match load_config(cli.config.as_deref()) {
-                Ok(l) => l,
-                Err(code) => return code,
-            };
+            let loaded = load_config(cli.config.as_deref())?;
             let mut params = pipebot_plant::PlanParams::from_config(&loaded.config);
             params.speed_m_s = speed;
             params.flow_m_s = flow;
@@ -487,36 +449,31 @@ pub fn main() -> ExitCode {
                 if let Some(v) = v
                     && !(lo..=hi).contains(&v)
                 {
-                    eprintln!("pipebot: {name} {v} is out of range, expected {lo} to {hi}");
-                    return ExitCode::from(EXIT_USAGE);
+                    return Err(Exit::usage(format_args!(
+                        "{name} {v} is out of range, expected {lo} to {hi}"
+                    )));
                 }
             }
             let report = match route {
-                Some(path) => match pipebot_route::RouteMap::load(path) {
-                    Ok(map) => pipebot_plant::plan(&map, &params),
-                    Err(e) => {
-                        eprintln!("pipebot: route map: {e}");
-                        return ExitCode::from(EXIT_USAGE);
-                    }
-                },
+                Some(path) => {
+                    let map = pipebot_route::RouteMap::load(path)
+                        .map_err(|e| Exit::usage(format_args!("route map: {e}")))?;
+                    pipebot_plant::plan(&map, &params)
+                }
                 None => pipebot_plant::plan_uniform(None, &params),
             };
             if let Some(why) = plan_not_finite(&report) {
-                eprintln!("pipebot: plan: not finite: {why}");
-                return ExitCode::from(EXIT_USAGE);
+                return Err(Exit::usage(format_args!("plan: not finite: {why}")));
             }
             let printed = if json {
                 crate::outln!("{}", report.to_json())
             } else {
                 crate::out!("{report}")
             };
-            crate::output::exit_code(printed, ExitCode::SUCCESS)
+            Ok(crate::output::exit_code(printed, ExitCode::SUCCESS))
         }
         Command::Tune(ref cmd) => {
-            let loaded = match load_config(cli.config.as_deref()) {
-                Ok(l) => l,
-                Err(code) => return code,
-            };
+            let loaded = load_config(cli.config.as_deref())?;
             tune(&loaded, cmd)
         }
         Command::Campaign(ref args) => crate::campaign::main(cli.config.as_deref(), args),
@@ -606,38 +563,24 @@ fn plan_not_finite(report: &pipebot_plant::PlanReport) -> Option<String> {
     Some(format!("{path} is not finite for these inputs"))
 }
 
-/// Loads the configuration; on failure prints the one-line error and gives exit code 2.
+/// Loads the configuration (its error is a usage error, exit code 2), opens the bus as the
+/// tool `name` and runs `f` on it.
 fn with_tool_bus(
     config: Option<&std::path::Path>,
     name: &str,
     f: impl FnOnce(&pipebot_bus::Bus) -> Result<(), tools::ToolError>,
-) -> ExitCode {
+) -> Result<ExitCode, Exit> {
     logging::init_tool();
-    let loaded = match load_config(config) {
-        Ok(l) => l,
-        Err(code) => return code,
-    };
+    let loaded = load_config(config)?;
     let mut opts = bus_options(&loaded.config, name);
     // Tools may run as another user; cleaning up is the daemon's job.
     opts.cleanup_dead_nodes = false;
-    let bus = match pipebot_bus::Bus::open(&opts) {
-        Ok(b) => b,
-        Err(e) => {
-            eprintln!("pipebot: {e}");
-            return ExitCode::from(EXIT_FAILURE);
-        }
-    };
+    let bus = pipebot_bus::Bus::open(&opts).map_err(Exit::failure)?;
     match f(&bus) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(tools::ToolError::Usage(m)) => {
-            eprintln!("pipebot: {m}");
-            ExitCode::from(EXIT_USAGE)
-        }
-        Err(tools::ToolError::Bus(e)) => {
-            eprintln!("pipebot: {e}");
-            ExitCode::from(EXIT_FAILURE)
-        }
-        Err(tools::ToolError::Stdout(e)) => crate::output::exit_code(Err(e), ExitCode::SUCCESS),
+        Ok(()) => Ok(ExitCode::SUCCESS),
+        Err(tools::ToolError::Usage(m)) => Err(Exit::Usage(m)),
+        Err(tools::ToolError::Bus(e)) => Err(Exit::failure(e)),
+        Err(tools::ToolError::Stdout(e)) => Ok(crate::output::exit_code(Err(e), ExitCode::SUCCESS)),
     }
 }
 
@@ -657,7 +600,7 @@ pub(crate) fn spawn_vmcu(
     config: &Config,
     link: Option<&std::path::Path>,
     plant: SimPlant,
-) -> Result<pipebot_vmcu::VirtualMcu, ExitCode> {
+) -> Result<pipebot_vmcu::VirtualMcu, Exit> {
     let mut vcfg = pipebot_vmcu::VmcuConfig::from_config(config);
     vcfg.link_path = link.map(std::path::Path::to_path_buf);
     // A real IMU is never noise-free (and the driver rightly flags constant readings as
@@ -676,10 +619,8 @@ pub(crate) fn spawn_vmcu(
             Box::new(pipebot_vmcu::SimplePlant::new(params))
         }
     };
-    pipebot_vmcu::VirtualMcu::spawn(vcfg, plant).map_err(|e| {
-        eprintln!("pipebot: cannot start the virtual MCU: {e}");
-        ExitCode::from(EXIT_FAILURE)
-    })
+    pipebot_vmcu::VirtualMcu::spawn(vcfg, plant)
+        .map_err(|e| Exit::failure(format_args!("cannot start the virtual MCU: {e}")))
 }
 
 /// The network the simulator drives: the given route map, else the configured one, else the
@@ -687,7 +628,7 @@ pub(crate) fn spawn_vmcu(
 fn sim_network(
     explicit: Option<&std::path::Path>,
     loaded: &Loaded,
-) -> Result<pipebot_route::RouteMap, ExitCode> {
+) -> Result<pipebot_route::RouteMap, Exit> {
     let path = explicit
         .map(std::path::Path::to_path_buf)
         .or_else(|| loaded.route_map_path());
@@ -695,13 +636,14 @@ fn sim_network(
         Some(p) => pipebot_route::RouteMap::load(p),
         None => pipebot_route::RouteMap::from_toml_str(DEFAULT_NETWORK, "built-in default network"),
     };
-    result.map_err(|e| {
-        eprintln!("pipebot: route map: {e}");
-        ExitCode::from(EXIT_USAGE)
-    })
+    result.map_err(|e| Exit::usage(format_args!("route map: {e}")))
 }
 
-fn calibrate(loaded: Loaded, sim: bool, output: Option<&std::path::Path>) -> ExitCode {
+fn calibrate(
+    loaded: Loaded,
+    sim: bool,
+    output: Option<&std::path::Path>,
+) -> Result<ExitCode, Exit> {
     logging::init(&loaded.config.log);
     let out = output.map(std::path::Path::to_path_buf).unwrap_or_else(|| {
         let f = &loaded.config.calibration.file;
@@ -729,43 +671,19 @@ fn calibrate(loaded: Loaded, sim: bool, output: Option<&std::path::Path>) -> Exi
     // Calibration runs with the wheels free (robot on a stand): in a pipe every wheel would
     // roll along with the one being driven.
     let _vmcu = if sim {
-        match spawn_vmcu(&config, None, SimPlant::Bench) {
-            Ok(v) => {
-                config.link.port = v.port_path().display().to_string();
-                Some(v)
-            }
-            Err(code) => return code,
-        }
+        let v = spawn_vmcu(&config, None, SimPlant::Bench)?;
+        config.link.port = v.port_path().display().to_string();
+        Some(v)
     } else {
         None
     };
     // It drives the motors and publishes the sensors: never beside a live daemon.
     let opts = bus_options(&config, "pipebot-calibrate");
-    match pipebot_bus::live_daemon_refusal(&opts, "calibration") {
-        Ok(None) => {}
-        Ok(Some(m)) => {
-            eprintln!("pipebot: {m}; stop the daemon first");
-            return ExitCode::from(EXIT_USAGE);
-        }
-        Err(e) => {
-            eprintln!("pipebot: {e}");
-            return ExitCode::from(EXIT_USAGE);
-        }
+    if let Some(m) = pipebot_bus::live_daemon_refusal(&opts, "calibration").map_err(Exit::usage)? {
+        return Err(Exit::usage(format_args!("{m}; stop the daemon first")));
     }
-    let bus = match pipebot_bus::Bus::open(&opts) {
-        Ok(b) => b,
-        Err(e) => {
-            eprintln!("pipebot: {e}");
-            return ExitCode::from(EXIT_FAILURE);
-        }
-    };
-    let mut node = match pipebot_node::McuNode::new(&bus, &config) {
-        Ok(n) => n,
-        Err(e) => {
-            eprintln!("pipebot: {e}");
-            return ExitCode::from(EXIT_FAILURE);
-        }
-    };
+    let bus = pipebot_bus::Bus::open(&opts).map_err(Exit::failure)?;
+    let mut node = pipebot_node::McuNode::new(&bus, &config).map_err(Exit::failure)?;
     // The products are the calibration file and the exit code: what is printed is for a
     // person watching, and a closed stdout (or a full disk behind it) must not stop the
     // measurement or the motors' test half-way.
@@ -775,23 +693,15 @@ fn calibrate(loaded: Loaded, sim: bool, output: Option<&std::path::Path>) -> Exi
     );
     let result =
         crate::calibrate::measure(&mut node, &bus, &crate::calibrate::Options::default(), yaw);
-    let cal = match result {
-        Ok(c) => c,
-        Err(e) => {
-            eprintln!("pipebot: calibration failed: {e}");
-            return ExitCode::from(EXIT_FAILURE);
-        }
-    };
+    let cal = result.map_err(|e| Exit::failure(format_args!("calibration failed: {e}")))?;
     let when = format!(
         "unix time {}",
         std::time::SystemTime::now()
             .duration_since(std::time::UNIX_EPOCH)
             .map_or(0, |d| d.as_secs())
     );
-    if let Err(e) = std::fs::write(&out, cal.to_toml(&when)) {
-        eprintln!("pipebot: cannot write {}: {e}", out.display());
-        return ExitCode::from(EXIT_FAILURE);
-    }
+    std::fs::write(&out, cal.to_toml(&when))
+        .map_err(|e| Exit::failure(format_args!("cannot write {}: {e}", out.display())))?;
     let _ = crate::outln!(
         "motor polarity {:?}; IMU mounting roll {:.2}°, pitch {:.2}°; gyro bias [{:.4}, {:.4}, {:.4}] rad/s",
         cal.polarity,
@@ -808,12 +718,11 @@ fn calibrate(loaded: Loaded, sim: bool, output: Option<&std::path::Path>) -> Exi
     }
     let _ = crate::outln!("written to {}", out.display());
     if cal.ok() {
-        ExitCode::SUCCESS
+        Ok(ExitCode::SUCCESS)
     } else {
-        eprintln!(
-            "pipebot: wiring faults found: the motor driver will refuse to arm until they are fixed and calibration is rerun"
-        );
-        ExitCode::from(EXIT_FAILURE)
+        Err(Exit::failure(
+            "wiring faults found: the motor driver will refuse to arm until they are fixed and calibration is rerun",
+        ))
     }
 }
 
@@ -821,17 +730,11 @@ fn sim(
     loaded: Loaded,
     network: Option<&std::path::Path>,
     link: Option<&std::path::Path>,
-) -> ExitCode {
+) -> Result<ExitCode, Exit> {
     logging::init(&loaded.config.log);
-    let route = match sim_network(network, &loaded) {
-        Ok(r) => r,
-        Err(code) => return code,
-    };
+    let route = sim_network(network, &loaded)?;
     let name = route.name().to_owned();
-    let vmcu = match spawn_vmcu(&loaded.config, link, SimPlant::Physical(route)) {
-        Ok(v) => v,
-        Err(code) => return code,
-    };
+    let vmcu = spawn_vmcu(&loaded.config, link, SimPlant::Physical(route))?;
     // The virtual MCU is the product and runs until Ctrl-C whoever reads these lines.
     let _ = crate::outln!(
         "virtual MCU on {} (network \"{name}\")",
@@ -849,5 +752,5 @@ fn sim(
         let _ = signal_hook::flag::register(sig, stop.clone());
     }
     vmcu.run_until(&stop);
-    ExitCode::SUCCESS
+    Ok(ExitCode::SUCCESS)
 }

@@ -10,7 +10,7 @@ use std::io::Write;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use crate::{EXIT_FAILURE, EXIT_USAGE};
+use pipebot_daemon::exit::Exit;
 
 /// The daemon's unit (every component in one process).
 pub const SERVICE_UNIT: &str = include_str!("../../deploy/systemd/pipebot.service");
@@ -190,26 +190,15 @@ pub fn unit_value<'a>(unit: &'a str, key: &str) -> Option<&'a str> {
 }
 
 /// Runs `pipebot install-service`.
-pub fn main(config: Option<&Path>, args: &InstallArgs) -> ExitCode {
-    match install(config, args) {
-        Ok(text) => crate::output::exit_code(crate::output::text(&text), ExitCode::SUCCESS),
-        Err(Failure::Usage(m)) => {
-            eprintln!("pipebot: install-service: {m}");
-            ExitCode::from(EXIT_USAGE)
-        }
-        Err(Failure::Io(m)) => {
-            eprintln!("pipebot: install-service: {m}");
-            ExitCode::from(EXIT_FAILURE)
-        }
-    }
+pub fn main(config: Option<&Path>, args: &InstallArgs) -> Result<ExitCode, Exit> {
+    let text = install(config, args).map_err(|e| e.prefixed("install-service"))?;
+    Ok(crate::output::exit_code(
+        crate::output::text(&text),
+        ExitCode::SUCCESS,
+    ))
 }
 
-enum Failure {
-    Usage(String),
-    Io(String),
-}
-
-fn install(config: Option<&Path>, args: &InstallArgs) -> Result<String, Failure> {
+fn install(config: Option<&Path>, args: &InstallArgs) -> Result<String, Exit> {
     let root = args.root.clone().unwrap_or_else(|| PathBuf::from("/"));
     if !root.is_absolute() && args.root.is_some() {
         // Relative roots are fine for the files, but say where they went in full.
@@ -218,7 +207,7 @@ fn install(config: Option<&Path>, args: &InstallArgs) -> Result<String, Failure>
             &InstallArgs {
                 root: Some(
                     std::env::current_dir()
-                        .map_err(|e| Failure::Io(format!("current directory: {e}")))?
+                        .map_err(|e| Exit::Failure(format!("current directory: {e}")))?
                         .join(&root),
                 ),
                 dry_run: args.dry_run,
@@ -231,9 +220,9 @@ fn install(config: Option<&Path>, args: &InstallArgs) -> Result<String, Failure>
     // The configuration to install: the given file (checked first) or the default.
     let config_text = match config {
         Some(path) => {
-            pipebot_config::Config::load(Some(path)).map_err(|e| Failure::Usage(e.to_string()))?;
+            pipebot_config::Config::load(Some(path)).map_err(|e| Exit::Usage(e.to_string()))?;
             std::fs::read_to_string(path)
-                .map_err(|e| Failure::Usage(format!("{}: {e}", path.display())))?
+                .map_err(|e| Exit::Usage(format!("{}: {e}", path.display())))?
         }
         None => DEFAULT_CONFIG.to_owned(),
     };
@@ -248,7 +237,7 @@ fn install(config: Option<&Path>, args: &InstallArgs) -> Result<String, Failure>
     let bin = match &args.bin {
         Some(b) => plain_path(b)
             .ok_or_else(|| {
-                Failure::Usage(format!(
+                Exit::Usage(format!(
                     "--bin {}: expected an absolute path of letters, digits and /._+-",
                     b.display()
                 ))
@@ -256,10 +245,10 @@ fn install(config: Option<&Path>, args: &InstallArgs) -> Result<String, Failure>
             .to_owned(),
         None => {
             let exe = std::env::current_exe()
-                .map_err(|e| Failure::Io(format!("cannot find this executable: {e}")))?;
+                .map_err(|e| Exit::Failure(format!("cannot find this executable: {e}")))?;
             let daemon = exe.with_file_name(DAEMON_NAME);
             if !daemon.is_file() {
-                return Err(Failure::Usage(format!(
+                return Err(Exit::Usage(format!(
                     "no {DAEMON_NAME} next to {}: build it (cargo build --release -p \
                      pipebot-daemon), or give --bin PATH",
                     exe.display()
@@ -281,9 +270,9 @@ fn install(config: Option<&Path>, args: &InstallArgs) -> Result<String, Failure>
                         ));
                         if !args.dry_run {
                             let bytes = std::fs::read(from).map_err(|e| {
-                                Failure::Io(format!("cannot read {}: {e}", from.display()))
+                                Exit::Failure(format!("cannot read {}: {e}", from.display()))
                             })?;
-                            write_atomically(&target, &bytes, 0o755).map_err(Failure::Io)?;
+                            write_atomically(&target, &bytes, 0o755).map_err(Exit::Failure)?;
                         }
                     }
                     COPIED_BIN.to_owned()
@@ -292,7 +281,7 @@ fn install(config: Option<&Path>, args: &InstallArgs) -> Result<String, Failure>
         }
     };
 
-    let io = Failure::Io;
+    let io = Exit::Failure;
     inst.file(
         "/etc/systemd/system/pipebot.service",
         &unit_with_bin(SERVICE_UNIT, &bin),

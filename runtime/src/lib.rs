@@ -2,7 +2,8 @@
 //! (`pipebot-daemon`, the library the robot's unit runs as `pipebotd`), with the simulated
 //! world beside it for `run --sim`; every other verb is a tool.
 //!
-//! * [`cli`]: the verbs, each handed to its module.
+//! * [`cli`]: the verbs, each handed to its module; each returns its exit code or the
+//!   [`Exit`](pipebot_daemon::exit::Exit) that ended it, which `cli::main` reports once.
 //! * The simulated run: [`simrun`] (the world beside the daemon and the mission referee of
 //!   `run --sim`), [`console`] (its live line), [`campaign`] (many lockstep missions),
 //!   [`resim`] (a recording's localizer again).
@@ -30,7 +31,8 @@ pub mod tools;
 pub mod top;
 pub mod tune;
 
-/// The exit codes, defined once for the daemon and the tools.
+/// The exit codes, defined once for the daemon and the tools; every verb's error is a
+/// [`pipebot_daemon::exit::Exit`], which [`cli::main`] turns into one of them.
 pub use pipebot_daemon::{EXIT_FAILURE, EXIT_USAGE};
 /// Standard output of the tools, shared with the daemon: a closed pipe ends a tool quietly.
 pub use pipebot_daemon::{out, outln, output};

@@ -192,6 +192,17 @@ impl InputError {
     }
 }
 
+impl From<InputError> for pipebot_daemon::exit::Exit {
+    /// A bad file is a usage error (exit code 2), a failed read a failure (exit code 1).
+    fn from(e: InputError) -> Self {
+        if e.is_bad_input() {
+            Self::usage(e)
+        } else {
+            Self::failure(e)
+        }
+    }
+}
+
 /// Reads the MCAP recording held in `bytes`, handing each channel, message and metadata
 /// record to `on` in file order. The entry point for fuzzing: never panics, and allocates
 /// no more than one record's parsed fields at a time.

@@ -21,7 +21,7 @@ use pipebot_msgs::{
     FixedStr, MissionAction, MissionReply, MissionRequest, MissionState, MissionStatus, source,
 };
 
-use crate::{EXIT_FAILURE, EXIT_USAGE};
+use pipebot_daemon::exit::Exit;
 use pipebot_daemon::logging;
 
 /// Highest mission speed accepted on the command line, m/s (as `pipebot plan`).
@@ -94,26 +94,20 @@ impl MissionCommand {
 }
 
 /// Runs `pipebot mission …` with the configuration `config` (as `--config`).
-pub fn main(config: Option<&Path>, args: &MissionArgs) -> ExitCode {
+pub fn main(config: Option<&Path>, args: &MissionArgs) -> Result<ExitCode, Exit> {
     logging::init_tool();
-    let request = match build_request(&args.command) {
-        Ok(r) => r,
-        Err(m) => return usage(&m),
-    };
+    let request = build_request(&args.command).map_err(Exit::Usage)?;
     let timeout = args.timeout.unwrap_or(match args.command {
         MissionCommand::Start { .. } => START_TIMEOUT_S,
         _ => DEFAULT_TIMEOUT_S,
     });
     if !(timeout.is_finite() && timeout > 0.0 && timeout <= MAX_TIMEOUT_S) {
-        return usage(&format!(
+        return Err(Exit::usage(format_args!(
             "--timeout {timeout} is out of range, expected 0 < S <= {MAX_TIMEOUT_S}"
-        ));
+        )));
     }
-    let loaded =
-        match pipebot_config::Config::load(pipebot_config::find_config_file(config).as_deref()) {
-            Ok(l) => l,
-            Err(e) => return usage(&e.to_string()),
-        };
+    let loaded = pipebot_config::Config::load(pipebot_config::find_config_file(config).as_deref())
+        .map_err(Exit::usage)?;
     let mut opts = pipebot_daemon::bus_options(&loaded.config, "pipebot-mission");
     // Tools may run as another user; cleaning up is the daemon's job.
     opts.cleanup_dead_nodes = false;
@@ -129,13 +123,7 @@ pub fn main(config: Option<&Path>, args: &MissionArgs) -> ExitCode {
         };
         client.call(request, Duration::from_secs_f64(wait))
     });
-    let reply = match reply {
-        Ok(r) => r,
-        Err(e) => {
-            eprintln!("pipebot: {e}");
-            return ExitCode::from(EXIT_FAILURE);
-        }
-    };
+    let reply = reply.map_err(Exit::failure)?;
     print_reply(&args.command, request.route_path.as_str(), &reply)
 }
 
@@ -150,11 +138,6 @@ pub fn refusal_text(message: &str, route_path: &str) -> String {
         }
         _ => message.to_owned(),
     }
-}
-
-fn usage(message: &str) -> ExitCode {
-    eprintln!("pipebot: {message}");
-    ExitCode::from(EXIT_USAGE)
 }
 
 /// The request `command` sends; for `start`, after loading its route map. The error is the
@@ -197,7 +180,11 @@ pub fn build_request(command: &MissionCommand) -> Result<MissionRequest, String>
     Ok(request)
 }
 
-fn print_reply(command: &MissionCommand, route_path: &str, reply: &MissionReply) -> ExitCode {
+fn print_reply(
+    command: &MissionCommand,
+    route_path: &str,
+    reply: &MissionReply,
+) -> Result<ExitCode, Exit> {
     let verb = command.verb();
     let message = reply.message.as_str();
     if reply.accepted == 0 {
@@ -206,38 +193,31 @@ fn print_reply(command: &MissionCommand, route_path: &str, reply: &MissionReply)
         } else {
             refusal_text(message, route_path)
         };
-        eprintln!("pipebot: mission {verb} refused: {why}");
-        return ExitCode::from(EXIT_FAILURE);
+        return Err(Exit::failure(format_args!("mission {verb} refused: {why}")));
     }
-    match command {
-        MissionCommand::Status { json: true } => match serde_json::to_string(&reply.status) {
-            Ok(line) => crate::output::exit_code(crate::outln!("{line}"), ExitCode::SUCCESS),
-            Err(e) => {
-                eprintln!("pipebot: mission status: cannot write JSON: {e}");
-                ExitCode::from(EXIT_FAILURE)
+    let printed = match command {
+        MissionCommand::Status { json: true } => {
+            let line = serde_json::to_string(&reply.status).map_err(|e| {
+                Exit::failure(format_args!("mission status: cannot write JSON: {e}"))
+            })?;
+            crate::outln!("{line}")
+        }
+        MissionCommand::Status { json: false } => (|| {
+            if !message.is_empty() {
+                crate::outln!("{message}")?;
             }
-        },
-        MissionCommand::Status { json: false } => {
-            let printed = (|| {
-                if !message.is_empty() {
-                    crate::outln!("{message}")?;
-                }
-                crate::output::text(&status_text(&reply.status))
-            })();
-            crate::output::exit_code(printed, ExitCode::SUCCESS)
-        }
-        _ => {
-            let printed = (|| {
-                if message.is_empty() {
-                    crate::outln!("mission {verb}: accepted")?;
-                } else {
-                    crate::outln!("mission {verb}: accepted: {message}")?;
-                }
-                crate::outln!("{}", status_line(&reply.status))
-            })();
-            crate::output::exit_code(printed, ExitCode::SUCCESS)
-        }
-    }
+            crate::output::text(&status_text(&reply.status))
+        })(),
+        _ => (|| {
+            if message.is_empty() {
+                crate::outln!("mission {verb}: accepted")?;
+            } else {
+                crate::outln!("mission {verb}: accepted: {message}")?;
+            }
+            crate::outln!("{}", status_line(&reply.status))
+        })(),
+    };
+    Ok(crate::output::exit_code(printed, ExitCode::SUCCESS))
 }
 
 fn state_name(status: &MissionStatus) -> String {

@@ -16,9 +16,8 @@ use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
 pub use draw::{PANEL_HEIGHT_MIN, TITLE_HEIGHT};
+use pipebot_daemon::exit::Exit;
 pub use read::{Recording, SeriesData};
-
-use crate::{EXIT_FAILURE, EXIT_USAGE};
 
 /// The largest image drawn, pixels (50 Mpx: 150 MB of RGB while drawing; the default
 /// figure is 1.6 Mpx).
@@ -113,16 +112,10 @@ impl Panel {
     }
 }
 
-/// Why a plot was not made.
-#[derive(Debug, thiserror::Error)]
-pub enum PlotError {
-    /// Bad arguments or an input file that is not a usable recording (exit code 2).
-    #[error("{0}")]
-    Usage(String),
-    /// Drawing or writing the PNG failed (exit code 1).
-    #[error("{0}")]
-    Failure(String),
-}
+/// Why a plot was not made: an [`Exit::Usage`] for bad arguments or an input file that is not
+/// a usable recording (exit code 2), an [`Exit::Failure`] when drawing or writing the PNG
+/// failed (exit code 1).
+pub type PlotError = Exit;
 
 /// What a finished plot contains.
 #[derive(Debug, Clone)]
@@ -268,27 +261,18 @@ pub fn plot(args: &PlotArgs) -> Result<PlotReport, PlotError> {
 }
 
 /// Runs `pipebot plot`.
-pub fn main(_config: Option<&Path>, args: &PlotArgs) -> ExitCode {
-    match plot(args) {
-        Ok(r) => crate::output::exit_code(
-            crate::outln!(
-                "{}: {} ({}×{} px, {:.1} s, {} samples)",
-                r.output.display(),
-                r.panels.join(", "),
-                r.size.0,
-                r.size.1,
-                r.duration_s,
-                r.samples
-            ),
-            ExitCode::SUCCESS,
+pub fn main(_config: Option<&Path>, args: &PlotArgs) -> Result<ExitCode, Exit> {
+    let r = plot(args).map_err(|e| e.prefixed("plot"))?;
+    Ok(crate::output::exit_code(
+        crate::outln!(
+            "{}: {} ({}×{} px, {:.1} s, {} samples)",
+            r.output.display(),
+            r.panels.join(", "),
+            r.size.0,
+            r.size.1,
+            r.duration_s,
+            r.samples
         ),
-        Err(PlotError::Usage(m)) => {
-            eprintln!("pipebot: plot: {m}");
-            ExitCode::from(EXIT_USAGE)
-        }
-        Err(PlotError::Failure(m)) => {
-            eprintln!("pipebot: plot: {m}");
-            ExitCode::from(EXIT_FAILURE)
-        }
-    }
+        ExitCode::SUCCESS,
+    ))
 }

@@ -10,8 +10,9 @@ use std::time::{Duration, Instant};
 use pipebot_config::Config;
 use pipebot_recorder::{RecordError, RecordOptions, Recorder};
 
+use pipebot_daemon::exit::Exit;
+use pipebot_daemon::logging;
 use pipebot_daemon::recorder::{POLL, describe_repair, print_report};
-use pipebot_daemon::{EXIT_FAILURE, EXIT_USAGE, logging};
 
 /// Arguments of `pipebot record`.
 #[derive(Debug, clap::Args)]
@@ -77,72 +78,45 @@ fn options(args: &RecordArgs, output: &Path, config: &Config) -> Result<RecordOp
 
 /// `pipebot record --repair FILE`: one line saying what was done; exit 2 if the file is
 /// not one to repair (not MCAP, compressed), 1 if it cannot be (I/O, being written).
-fn repair_main(path: &Path) -> ExitCode {
+fn repair_main(path: &Path) -> Result<ExitCode, Exit> {
     let never = AtomicBool::new(false);
     match pipebot_recorder::repair(path, &never) {
-        Ok(outcome) => crate::output::exit_code(
+        Ok(outcome) => Ok(crate::output::exit_code(
             crate::outln!("{}", describe_repair(path, &outcome)),
             ExitCode::SUCCESS,
-        ),
-        Err(e) => {
-            eprintln!("pipebot: {e}");
-            ExitCode::from(if e.is_bad_file() {
-                EXIT_USAGE
-            } else {
-                EXIT_FAILURE
-            })
-        }
+        )),
+        Err(e) if e.is_bad_file() => Err(Exit::usage(e)),
+        Err(e) => Err(Exit::failure(e)),
     }
 }
 
 /// Runs `pipebot record`.
-pub fn main(config: Option<&Path>, args: &RecordArgs) -> ExitCode {
+pub fn main(config: Option<&Path>, args: &RecordArgs) -> Result<ExitCode, Exit> {
     logging::init_tool();
     let output = match (&args.repair, &args.output) {
         (Some(file), _) => return repair_main(file),
         (None, Some(output)) => output,
-        (None, None) => {
-            eprintln!("pipebot: record: give the file to write with -o FILE");
-            return ExitCode::from(EXIT_USAGE);
-        }
+        (None, None) => return Err(Exit::usage("record: give the file to write with -o FILE")),
     };
     let file = pipebot_config::find_config_file(config);
-    let loaded = match Config::load(file.as_deref()) {
-        Ok(l) => l,
-        Err(e) => {
-            eprintln!("pipebot: {e}");
-            return ExitCode::from(EXIT_USAGE);
-        }
-    };
+    let loaded = Config::load(file.as_deref()).map_err(Exit::usage)?;
     for t in &args.topics {
         if pipebot_msgs::topics::by_name(t).is_none() {
-            eprintln!("pipebot: {}", pipebot_recorder::unknown_topic(t));
-            return ExitCode::from(EXIT_USAGE);
+            return Err(Exit::usage(pipebot_recorder::unknown_topic(t)));
         }
     }
     if let Some(d) = args.duration
         && !(d.is_finite() && d > 0.0)
     {
-        eprintln!("pipebot: --duration {d}: expected a positive number of seconds");
-        return ExitCode::from(EXIT_USAGE);
+        return Err(Exit::usage(format_args!(
+            "--duration {d}: expected a positive number of seconds"
+        )));
     }
-    let opts = match options(args, output, &loaded.config) {
-        Ok(o) => o,
-        Err(m) => {
-            eprintln!("pipebot: {m}");
-            return ExitCode::from(EXIT_USAGE);
-        }
-    };
+    let opts = options(args, output, &loaded.config).map_err(Exit::usage)?;
     let mut bus_opts = pipebot_daemon::bus_options(&loaded.config, "pipebot-record");
     // Tools may run as another user; cleaning up is the daemon's job.
     bus_opts.cleanup_dead_nodes = false;
-    let bus = match pipebot_bus::Bus::open(&bus_opts) {
-        Ok(b) => b,
-        Err(e) => {
-            eprintln!("pipebot: {e}");
-            return ExitCode::from(EXIT_FAILURE);
-        }
-    };
+    let bus = pipebot_bus::Bus::open(&bus_opts).map_err(Exit::failure)?;
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         let _ = signal_hook::flag::register(sig, stop.clone());
@@ -150,13 +124,9 @@ pub fn main(config: Option<&Path>, args: &RecordArgs) -> ExitCode {
     let mut rec = match Recorder::start(&bus, &args.topics, opts) {
         Ok(r) => r,
         Err(e @ (RecordError::Io { .. } | RecordError::Mcap { .. })) => {
-            eprintln!("pipebot: {e}");
-            return ExitCode::from(EXIT_USAGE);
+            return Err(Exit::usage(e));
         }
-        Err(e) => {
-            eprintln!("pipebot: {e}");
-            return ExitCode::from(EXIT_FAILURE);
-        }
+        Err(e) => return Err(Exit::failure(e)),
     };
     let taken = if rec.path() == output {
         String::new()
@@ -193,10 +163,7 @@ pub fn main(config: Option<&Path>, args: &RecordArgs) -> ExitCode {
     // own failure, which matters more).
     let printed = crate::output::exit_code(printed, ExitCode::SUCCESS);
     match report.error.or(failure) {
-        Some(e) => {
-            eprintln!("pipebot: recording ended early: {e}");
-            ExitCode::from(EXIT_FAILURE)
-        }
-        None => printed,
+        Some(e) => Err(Exit::failure(format_args!("recording ended early: {e}"))),
+        None => Ok(printed),
     }
 }

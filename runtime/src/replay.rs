@@ -25,7 +25,7 @@ use serde::de::DeserializeOwned;
 
 use crate::mcap_in::{End, Item};
 use crate::outln;
-use crate::{EXIT_FAILURE, EXIT_USAGE};
+use pipebot_daemon::exit::{Exit, verdict};
 use pipebot_daemon::logging;
 
 /// The topics a replay never publishes: they arm and drive the motors.
@@ -95,14 +95,14 @@ fn skip(l: &mut Loaded, topic: &str, why: &'static str) {
 /// damage, with a warning. A file that is not a recording, or a set of files without a
 /// sample to replay, is refused. The files' bytes, held in memory to publish them in time
 /// order, are at most [`MAX_RECORDING_BYTES`](crate::mcap_in::MAX_RECORDING_BYTES) in all.
-fn load(files: &[PathBuf], wanted: &[String]) -> Result<Loaded, LoadError> {
+fn load(files: &[PathBuf], wanted: &[String]) -> Result<Loaded, Exit> {
     let mut sizes = 0u64;
     for path in files {
-        let (_, len) = crate::mcap_in::open(path).map_err(LoadError::from)?;
+        let (_, len) = crate::mcap_in::open(path).map_err(Exit::from)?;
         sizes = sizes.saturating_add(len);
     }
     if files.len() > 1 && sizes > crate::mcap_in::MAX_RECORDING_BYTES {
-        return Err(LoadError::Usage(format!(
+        return Err(Exit::Usage(format!(
             "the {} files hold {sizes} bytes in all, more than the {} bytes (16 GiB) a replay \
              holds in memory",
             files.len(),
@@ -114,7 +114,7 @@ fn load(files: &[PathBuf], wanted: &[String]) -> Result<Loaded, LoadError> {
     for path in files {
         let mut channels = HashMap::new();
         let scan = crate::mcap_in::read_file(path, |item| l.item(&mut channels, wanted, item))
-            .map_err(LoadError::from)?;
+            .map_err(Exit::from)?;
         messages += scan.messages;
         match &scan.end {
             End::Complete => {}
@@ -156,7 +156,7 @@ fn load(files: &[PathBuf], wanted: &[String]) -> Result<Loaded, LoadError> {
                 "none of its {messages} messages is a JSON sample of a pipebot topic this build replays"
             )
         };
-        return Err(LoadError::Usage(format!(
+        return Err(Exit::Usage(format!(
             "{}: no pipebot samples to replay ({what})",
             names.join(", ")
         )));
@@ -165,24 +165,6 @@ fn load(files: &[PathBuf], wanted: &[String]) -> Result<Loaded, LoadError> {
     // so one topic's samples keep their recorded order).
     l.messages.sort_by_key(|m| m.log_time);
     Ok(l)
-}
-
-/// Why the recording was not loaded.
-enum LoadError {
-    /// A file that is no recording, or no sample to replay (exit code 2).
-    Usage(String),
-    /// Reading failed (exit code 1).
-    Failure(String),
-}
-
-impl From<crate::mcap_in::InputError> for LoadError {
-    fn from(e: crate::mcap_in::InputError) -> Self {
-        if e.is_bad_input() {
-            LoadError::Usage(e.to_string())
-        } else {
-            LoadError::Failure(e.to_string())
-        }
-    }
 }
 
 /// How many samples `pipebot replay` would publish from the recording held in `bytes` (all
@@ -331,11 +313,6 @@ impl TopicVisitor for MakeReplayer<'_> {
     }
 }
 
-fn usage(m: String) -> ExitCode {
-    eprintln!("pipebot: {m}");
-    ExitCode::from(EXIT_USAGE)
-}
-
 /// Checks the arguments against the live configuration.
 fn check(args: &ReplayArgs, config: &Config) -> Result<(), String> {
     if !(args.speed.is_finite() && (MIN_SPEED..=MAX_SPEED).contains(&args.speed)) {
@@ -382,51 +359,28 @@ fn check(args: &ReplayArgs, config: &Config) -> Result<(), String> {
 }
 
 /// Runs `pipebot replay`.
-pub fn main(config: Option<&Path>, args: &ReplayArgs) -> ExitCode {
+pub fn main(config: Option<&Path>, args: &ReplayArgs) -> Result<ExitCode, Exit> {
     logging::init_tool();
     let file = pipebot_config::find_config_file(config);
-    let cfg = match Config::load(file.as_deref()) {
-        Ok(l) => l.config,
-        Err(e) => return usage(e.to_string()),
-    };
-    if let Err(m) = check(args, &cfg) {
-        return usage(m);
-    }
-    let loaded = match load(&args.files, &args.topics) {
-        Ok(l) => l,
-        Err(LoadError::Usage(m)) => return usage(m),
-        Err(LoadError::Failure(m)) => {
-            eprintln!("pipebot: {m}");
-            return ExitCode::from(EXIT_FAILURE);
-        }
-    };
+    let cfg = Config::load(file.as_deref()).map_err(Exit::usage)?.config;
+    check(args, &cfg).map_err(Exit::Usage)?;
+    let loaded = load(&args.files, &args.topics)?;
     for (topic, (n, why)) in &loaded.skipped {
         eprintln!("pipebot: {n} samples of {topic} left out: {why}");
     }
     let mut opts = pipebot_daemon::bus_options(&cfg, "pipebot-replay");
     opts.prefix = Some(args.prefix.clone());
     // The bus itself, not the configuration, says whether a robot is live there.
-    match pipebot_bus::live_daemon_refusal(&opts, "a replay") {
-        Ok(None) => {}
-        Ok(Some(m)) => return usage(format!("{m}; pick another --prefix")),
-        Err(e) => return usage(e.to_string()),
+    if let Some(m) = pipebot_bus::live_daemon_refusal(&opts, "a replay").map_err(Exit::usage)? {
+        return Err(Exit::usage(format_args!("{m}; pick another --prefix")));
     }
-    let bus = match Bus::open(&opts) {
-        Ok(b) => b,
-        Err(e) => {
-            eprintln!("pipebot: {e}");
-            return ExitCode::from(EXIT_FAILURE);
-        }
-    };
+    let bus = Bus::open(&opts).map_err(Exit::failure)?;
     let mut pubs: Vec<Box<dyn Replayer>> = Vec::new();
     for t in &loaded.topics {
         match with_topic(t, MakeReplayer { bus: &bus }) {
             Some(Ok(p)) => pubs.push(p),
-            Some(Err(e)) => {
-                eprintln!("pipebot: {e}");
-                return ExitCode::from(EXIT_FAILURE);
-            }
-            None => return usage(pipebot_recorder::unknown_topic(t).to_string()),
+            Some(Err(e)) => return Err(Exit::failure(e)),
+            None => return Err(Exit::usage(pipebot_recorder::unknown_topic(t))),
         }
     }
     let stop = Arc::new(AtomicBool::new(false));
@@ -471,8 +425,7 @@ pub fn main(config: Option<&Path>, args: &ReplayArgs) -> ExitCode {
         if Instant::now() >= next_look {
             next_look += DAEMON_LOOK_PERIOD;
             if let Ok(Some(m)) = pipebot_bus::live_daemon_refusal(&opts, "a replay") {
-                eprintln!("pipebot: {m}; stopped");
-                return ExitCode::from(EXIT_FAILURE);
+                return Err(Exit::failure(format_args!("{m}; stopped")));
             }
         }
         // A crafted recording may span 584 years: a wait beyond what Duration holds is
@@ -504,12 +457,8 @@ pub fn main(config: Option<&Path>, args: &ReplayArgs) -> ExitCode {
         }
         Ok(())
     })();
-    let code = if failed.iter().any(|&f| f > 0) {
-        ExitCode::from(EXIT_FAILURE)
-    } else {
-        ExitCode::SUCCESS
-    };
-    crate::output::exit_code(printed, code)
+    let code = verdict(failed.iter().all(|&f| f == 0));
+    Ok(crate::output::exit_code(printed, code))
 }
 
 #[cfg(test)]

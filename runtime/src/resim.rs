@@ -29,7 +29,8 @@ use pipebot_route::RouteMap;
 use serde_json::Value;
 
 use crate::mcap_in::{self, Item};
-use crate::{EXIT_FAILURE, EXIT_USAGE, outln};
+use crate::outln;
+use pipebot_daemon::exit::{Exit, verdict};
 
 /// HC-SR04 beam half-angle, degrees: the navigation component's (the sensor's 15° cone).
 use pipebot_core::HCSR04_HALF_ANGLE_DEG as SONAR_HALF_ANGLE_DEG;
@@ -598,45 +599,32 @@ fn recorded_config(path: &Path, text: &str) -> Result<Config, String> {
 }
 
 /// `pipebot resim FILE`: exit 0 identical, 1 diverged, 2 not a recording of a mission.
-pub fn main(_config: Option<&Path>, args: &ResimArgs) -> ExitCode {
-    let usage = |m: String| {
-        eprintln!("pipebot: resim: {m}");
-        ExitCode::from(EXIT_USAGE)
-    };
-    let rec = match read(&args.file) {
-        Ok(r) => r,
-        Err(e) if e.is_bad_input() => return usage(e.to_string()),
-        Err(e) => {
-            eprintln!("pipebot: resim: {e}");
-            return ExitCode::from(EXIT_FAILURE);
-        }
-    };
+pub fn main(_config: Option<&Path>, args: &ResimArgs) -> Result<ExitCode, Exit> {
+    resim(args).map_err(|e| e.prefixed("resim"))
+}
+
+fn resim(args: &ResimArgs) -> Result<ExitCode, Exit> {
+    let rec = read(&args.file)?;
     let file = args.file.display();
     let Some(text) = rec.config_toml.as_deref() else {
-        return usage(format!(
+        return Err(Exit::usage(format_args!(
             "{file}: no recorded configuration (metadata pipebot.config): not a pipebot recording"
-        ));
+        )));
     };
-    let config = match recorded_config(&args.file, text) {
-        Ok(c) => c,
-        Err(m) => return usage(m),
-    };
+    let config = recorded_config(&args.file, text).map_err(Exit::Usage)?;
     if rec.poses.is_empty() || !rec.inputs.iter().any(|i| matches!(i, Input::Wheels(_))) {
-        return usage(format!(
+        return Err(Exit::usage(format_args!(
             "{file}: no {} or no {} samples: not a recording of a mission",
             topics::POSE.name,
             topics::WHEELS.name
-        ));
+        )));
     }
     let route = match &args.network {
         Some(p) => RouteMap::load(p),
         None if !config.route.map.as_os_str().is_empty() => RouteMap::load(&config.route.map),
         None => RouteMap::from_toml_str(DEFAULT_NETWORK, "built-in default network"),
     };
-    let route = match route {
-        Ok(r) => r,
-        Err(e) => return usage(format!("route map: {e}")),
-    };
+    let route = route.map_err(|e| Exit::usage(format_args!("route map: {e}")))?;
     let outcome = localizer(&rec, &config, &route);
     let mut lines = vec![format!(
         "{file}: {} of {} poses identical, from {} wheel and range reports (the first taken: \
@@ -674,10 +662,13 @@ pub fn main(_config: Option<&Path>, args: &ResimArgs) -> ExitCode {
                         .into(),
                 );
             }
-            ExitCode::from(EXIT_FAILURE)
+            verdict(false)
         }
     };
-    crate::output::exit_code(outln!("{}", lines.join("\n")), code)
+    Ok(crate::output::exit_code(
+        outln!("{}", lines.join("\n")),
+        code,
+    ))
 }
 
 #[cfg(test)]

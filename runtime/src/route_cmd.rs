@@ -6,7 +6,7 @@ use std::process::ExitCode;
 use clap::{Args, Subcommand};
 use pipebot_route::epanet::{self, ImportOptions};
 
-use crate::{EXIT_FAILURE, EXIT_USAGE};
+use pipebot_daemon::exit::Exit;
 
 /// `pipebot route …`.
 #[derive(Debug, Subcommand)]
@@ -51,29 +51,22 @@ pub struct ImportEpanetArgs {
 }
 
 /// Runs `pipebot route …`: 0 when written, 2 for bad input or a path the robot cannot travel.
-pub fn main(config: Option<&std::path::Path>, cmd: &RouteCommand) -> ExitCode {
+pub fn main(config: Option<&std::path::Path>, cmd: &RouteCommand) -> Result<ExitCode, Exit> {
     match cmd {
         RouteCommand::ImportEpanet(args) => import(config, args),
     }
 }
 
-fn import(config: Option<&std::path::Path>, args: &ImportEpanetArgs) -> ExitCode {
+fn import(config: Option<&std::path::Path>, args: &ImportEpanetArgs) -> Result<ExitCode, Exit> {
     let file = pipebot_config::find_config_file(config);
-    let loaded = match pipebot_config::Config::load(file.as_deref()) {
-        Ok(l) => l,
-        Err(e) => {
-            eprintln!("pipebot: {e}");
-            return ExitCode::from(EXIT_USAGE);
-        }
-    };
+    let loaded = pipebot_config::Config::load(file.as_deref()).map_err(Exit::usage)?;
     if let Some(c) = args.end_cap_m
         && !(0.0..=pipebot_route::MAX_CAP_AFTER_M).contains(&c)
     {
-        eprintln!(
-            "pipebot: --end-cap-m {c}: expected 0 to {} m",
+        return Err(Exit::usage(format_args!(
+            "--end-cap-m {c}: expected 0 to {} m",
             pipebot_route::MAX_CAP_AFTER_M
-        );
-        return ExitCode::from(EXIT_USAGE);
+        )));
     }
     let robot = &loaded.config.robot;
     let min_radius = |d: f64| pipebot_navigator::min_bend_radius_m(robot, d);
@@ -86,26 +79,18 @@ fn import(config: Option<&std::path::Path>, args: &ImportEpanetArgs) -> ExitCode
     opts.name = args.name.clone();
     opts.end_cap_m = args.end_cap_m;
     if let Some(path) = &args.flows {
-        match epanet::read_bounded(path) {
-            Ok(text) => opts.flows = Some((path.display().to_string(), text)),
-            Err(e) => {
-                eprintln!("pipebot: --flows: {e}");
-                return ExitCode::from(EXIT_USAGE);
-            }
-        }
+        let text =
+            epanet::read_bounded(path).map_err(|e| Exit::usage(format_args!("--flows: {e}")))?;
+        opts.flows = Some((path.display().to_string(), text));
     }
-    let imported = match epanet::import_epanet_file(&args.inp, &opts) {
-        Ok(i) => i,
-        Err(e) => {
-            eprintln!("pipebot: route import-epanet: {e}");
-            return ExitCode::from(EXIT_USAGE);
-        }
-    };
+    let imported = epanet::import_epanet_file(&args.inp, &opts)
+        .map_err(|e| Exit::usage(format_args!("route import-epanet: {e}")))?;
     // The navigator's own check, as `mission start` will make it.
-    if let Err(e) = pipebot_navigator::check_route(robot, &imported.map) {
-        eprintln!("pipebot: route import-epanet: the robot cannot travel this route: {e}");
-        return ExitCode::from(EXIT_USAGE);
-    }
+    pipebot_navigator::check_route(robot, &imported.map).map_err(|e| {
+        Exit::usage(format_args!(
+            "route import-epanet: the robot cannot travel this route: {e}"
+        ))
+    })?;
     for w in &imported.warnings {
         eprintln!("pipebot: warning: {w}");
     }
@@ -120,16 +105,14 @@ fn import(config: Option<&std::path::Path>, args: &ImportEpanetArgs) -> ExitCode
         imported.map.total_length_m()
     );
     match &args.output {
-        Some(path) => match std::fs::write(path, &imported.toml) {
-            Ok(()) => ExitCode::SUCCESS,
-            Err(e) => {
-                eprintln!("pipebot: cannot write {}: {e}", path.display());
-                ExitCode::from(EXIT_FAILURE)
-            }
-        },
+        Some(path) => {
+            std::fs::write(path, &imported.toml)
+                .map_err(|e| Exit::failure(format_args!("cannot write {}: {e}", path.display())))?;
+            Ok(ExitCode::SUCCESS)
+        }
         None => {
             let printed = crate::output::text(&imported.toml);
-            crate::output::exit_code(printed, ExitCode::SUCCESS)
+            Ok(crate::output::exit_code(printed, ExitCode::SUCCESS))
         }
     }
 }

@@ -21,7 +21,7 @@ use pipebot_msgs::BusMessage;
 use pipebot_msgs::layout::{self, CodeLayout, Kind, Prim, StructLayout};
 use pipebot_recorder::TopicVisitor;
 
-use crate::{EXIT_FAILURE, EXIT_USAGE};
+use pipebot_daemon::exit::Exit;
 
 /// Arguments of `pipebot schema`.
 #[derive(Debug, clap::Args)]
@@ -40,42 +40,35 @@ pub struct SchemaArgs {
 }
 
 /// Runs `pipebot schema`.
-pub fn main(config: Option<&Path>, args: &SchemaArgs) -> ExitCode {
+pub fn main(config: Option<&Path>, args: &SchemaArgs) -> Result<ExitCode, Exit> {
     let text = if args.json {
         json_schemas()
     } else if args.python {
         // The module's default bus is the effective configuration's, so a script on the
         // robot finds the daemon without being told where its bus lives.
         let file = pipebot_config::find_config_file(config);
-        let loaded = match pipebot_config::Config::load(file.as_deref()) {
-            Ok(l) => l,
-            Err(e) => {
-                eprintln!("pipebot: {e}");
-                return ExitCode::from(EXIT_USAGE);
-            }
-        };
+        let loaded = pipebot_config::Config::load(file.as_deref()).map_err(Exit::usage)?;
         let bus = &loaded.config.bus;
         python_module(&bus.root.to_string_lossy(), &bus.prefix)
     } else {
-        eprintln!(
-            "pipebot: schema: choose what to write: --python (a Python module) or --json \
-             (JSON Schemas)"
-        );
-        return ExitCode::from(EXIT_USAGE);
+        return Err(Exit::usage(
+            "schema: choose what to write: --python (a Python module) or --json \
+             (JSON Schemas)",
+        ));
     };
     match &args.output {
         // A closed reader (`| head`) ends it quietly, a failed write is one line and exit 1.
-        None => crate::output::exit_code(crate::output::text(&text), ExitCode::SUCCESS),
-        Some(path) => match std::fs::write(path, text) {
-            Ok(()) => {
-                eprintln!("pipebot: schema: wrote {}", path.display());
-                ExitCode::SUCCESS
-            }
-            Err(e) => {
-                eprintln!("pipebot: schema: cannot write {}: {e}", path.display());
-                ExitCode::from(EXIT_FAILURE)
-            }
-        },
+        None => Ok(crate::output::exit_code(
+            crate::output::text(&text),
+            ExitCode::SUCCESS,
+        )),
+        Some(path) => {
+            std::fs::write(path, text).map_err(|e| {
+                Exit::failure(format_args!("schema: cannot write {}: {e}", path.display()))
+            })?;
+            eprintln!("pipebot: schema: wrote {}", path.display());
+            Ok(ExitCode::SUCCESS)
+        }
     }
 }
 

@@ -16,9 +16,10 @@ use pipebot_vmcu::VirtualMcu;
 
 use pipebot_config::Config;
 use pipebot_daemon::component::Spec;
+use pipebot_daemon::exit::{Exit, verdict};
+use pipebot_daemon::rt;
 use pipebot_daemon::run::Companion;
 use pipebot_daemon::supervisor::Handle;
-use pipebot_daemon::{EXIT_FAILURE, rt};
 use pipebot_route::RouteMap;
 
 /// The simulated world of `pipebot run --sim`, run beside the daemon in its process.
@@ -51,7 +52,7 @@ impl Companion for SimWorld {
         vec![crate::console::spec()]
     }
 
-    fn start(&mut self, config: &mut Config) -> Result<(), std::process::ExitCode> {
+    fn start(&mut self, config: &mut Config) -> Result<(), Exit> {
         tracing::info!(
             network = self.route.name(),
             length_m = self.route.total_length_m(),
@@ -85,26 +86,28 @@ impl Companion for SimWorld {
         }))
     }
 
-    fn finish(&mut self) -> Option<std::process::ExitCode> {
-        let failure = Some(std::process::ExitCode::from(EXIT_FAILURE));
+    fn finish(&mut self) -> Option<Result<std::process::ExitCode, Exit>> {
         let summary = self
             .summary
             .lock()
             .unwrap_or_else(std::sync::PoisonError::into_inner)
             .clone();
         let Some(summary) = summary else {
-            eprintln!("pipebot: the simulated mission did not end (stopped before B)");
-            return failure;
+            return Some(Err(Exit::failure(
+                "the simulated mission did not end (stopped before B)",
+            )));
         };
         print(&summary);
         if let Some(path) = &self.summary_json
             && let Err(e) = write_json(&summary, path)
         {
-            eprintln!("pipebot: cannot write {}: {e}", path.display());
-            return failure;
+            return Some(Err(Exit::failure(format_args!(
+                "cannot write {}: {e}",
+                path.display()
+            ))));
         }
         // Reached B: the daemon's own outcome (a component that gave up still fails).
-        if summary.reached_b { None } else { failure }
+        (!summary.reached_b).then(|| Ok(verdict(false)))
     }
 }
 

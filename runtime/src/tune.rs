@@ -16,6 +16,7 @@ use std::fmt::Write as _;
 
 use pipebot_config::{Config, Steering};
 use pipebot_controller::{Controller, PidGains};
+use pipebot_daemon::exit::Exit;
 use pipebot_lockstep::{ClosedLoop, PLANT_STEP_S, Record};
 use pipebot_msgs::Phase;
 use pipebot_plant::{PhysicalPlantParams, PlantNoise};
@@ -51,24 +52,10 @@ const ALIGN_MAX_S: f64 = 3.0;
 const DEG: f64 = std::f64::consts::PI / 180.0;
 use pipebot_core::STANDARD_GRAVITY;
 
-/// Why a tune command failed.
-#[derive(Debug, Clone, PartialEq)]
-pub enum TuneError {
-    /// A bad argument or configuration (exit code 2); the message names the flag or key.
-    Usage(String),
-    /// The simulation could not run (exit code 1).
-    Failure(String),
-}
-
-impl std::fmt::Display for TuneError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            Self::Usage(m) | Self::Failure(m) => f.write_str(m),
-        }
-    }
-}
-
-impl std::error::Error for TuneError {}
+/// Why a tune command failed: a [`Exit::Usage`] for a bad argument or configuration (exit
+/// code 2; the message names the flag or key), a [`Exit::Failure`] when the simulation could
+/// not run (exit code 1).
+pub type TuneError = Exit;
 
 /// `pipebot tune gains`'s arguments.
 #[derive(Debug, Clone, clap::Args)]

@@ -23,7 +23,8 @@
 //! use pipebot_daemon::run::{RunRequest, run};
 //! let loaded = pipebot_daemon::run::load_config(None).expect("a valid configuration");
 //! let route = pipebot_daemon::run::load_route(&loaded).expect("a valid route map");
-//! let code = run(RunRequest { loaded, route, only: None, record: None }, None);
+//! let outcome = run(RunRequest { loaded, route, only: None, record: None }, None);
+//! let code = pipebot_daemon::exit::finish(outcome);
 //! # let _ = code;
 //! ```
 #![warn(missing_docs)]

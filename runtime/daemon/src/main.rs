@@ -5,6 +5,7 @@ use std::path::PathBuf;
 use std::process::ExitCode;
 
 use clap::Parser;
+use pipebot_daemon::exit::Exit;
 use pipebot_daemon::run::{RunRequest, load_config, load_route, run};
 
 /// The pipebot daemon: every component as a supervised thread (or only some of them).
@@ -26,15 +27,12 @@ struct Args {
 }
 
 fn main() -> ExitCode {
-    let args = Args::parse();
-    let loaded = match load_config(args.config.as_deref()) {
-        Ok(l) => l,
-        Err(code) => return code,
-    };
-    let route = match load_route(&loaded) {
-        Ok(r) => r,
-        Err(code) => return code,
-    };
+    pipebot_daemon::exit::finish(daemon(Args::parse()))
+}
+
+fn daemon(args: Args) -> Result<ExitCode, Exit> {
+    let loaded = load_config(args.config.as_deref())?;
+    let route = load_route(&loaded)?;
     let request = RunRequest {
         loaded,
         route,

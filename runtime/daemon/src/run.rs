@@ -13,30 +13,27 @@ use pipebot_config::{Config, Loaded};
 use pipebot_route::RouteMap;
 
 use crate::component::Spec;
+use crate::exit::{Exit, verdict};
 use crate::supervisor::{Event, Handle, Outcome, Supervisor};
-use crate::{EXIT_FAILURE, EXIT_USAGE, logging, notify};
+use crate::{logging, notify};
 
 /// Loads and validates the configuration (`explicit`, else `$PIPEBOT_CONFIG`, else
-/// /etc/pipebot/pipebot.toml if it exists, else the defaults); on failure prints the one-line
-/// error (file:line: key: what is expected) and gives exit code 2.
-pub fn load_config(explicit: Option<&std::path::Path>) -> Result<Loaded, ExitCode> {
+/// /etc/pipebot/pipebot.toml if it exists, else the defaults); the error is the one-line
+/// usage error (file:line: key: what is expected, exit code 2).
+pub fn load_config(explicit: Option<&std::path::Path>) -> Result<Loaded, Exit> {
     let file = pipebot_config::find_config_file(explicit);
-    Config::load(file.as_deref()).map_err(|e| {
-        eprintln!("pipebot: {e}");
-        ExitCode::from(EXIT_USAGE)
-    })
+    Config::load(file.as_deref()).map_err(Exit::usage)
 }
 
-/// Loads and validates the route map the configuration names; on failure prints the one-line
-/// error (file:line:col: key: what is expected) and gives exit code 2.
-pub fn load_route(loaded: &Loaded) -> Result<Option<pipebot_route::RouteMap>, ExitCode> {
+/// Loads and validates the route map the configuration names; the error is the one-line
+/// usage error (route map: file:line:col: key: what is expected, exit code 2).
+pub fn load_route(loaded: &Loaded) -> Result<Option<pipebot_route::RouteMap>, Exit> {
     let Some(path) = loaded.route_map_path() else {
         return Ok(None);
     };
-    pipebot_route::RouteMap::load(&path).map(Some).map_err(|e| {
-        eprintln!("pipebot: route map: {e}");
-        ExitCode::from(EXIT_USAGE)
-    })
+    pipebot_route::RouteMap::load(&path)
+        .map(Some)
+        .map_err(|e| Exit::usage(format_args!("route map: {e}")))
 }
 
 /// The bus options a configuration describes.
@@ -154,7 +151,7 @@ pub trait Companion {
     /// second daemon on the bus).
     fn components(&self) -> Vec<Spec>;
     /// Starts it, before the components: it may point the configuration at its serial port.
-    fn start(&mut self, config: &mut Config) -> Result<(), ExitCode>;
+    fn start(&mut self, config: &mut Config) -> Result<(), Exit>;
     /// Its thread beside the supervisor (`stop` ends the daemon, `quit` is set once the
     /// supervisor has stopped).
     fn spawn(
@@ -164,14 +161,18 @@ pub trait Companion {
         config: &Config,
         quit: Arc<AtomicBool>,
     ) -> Option<JoinHandle<()>>;
-    /// After the daemon stopped and the thread ended: its verdict, which replaces the
-    /// daemon's own exit code when it is `Some`.
-    fn finish(&mut self) -> Option<ExitCode>;
+    /// After the daemon stopped and the thread ended: its verdict (an exit code, or the error
+    /// that ended it), which replaces the daemon's own outcome when it is `Some`.
+    fn finish(&mut self) -> Option<Result<ExitCode, Exit>>;
 }
 
 /// Runs the daemon until SIGINT/SIGTERM (or a component gives up, or the companion stops
-/// it): supervises the components, tells systemd, keeps its watchdog; the exit code.
-pub fn run(request: RunRequest, mut companion: Option<&mut dyn Companion>) -> ExitCode {
+/// it): supervises the components, tells systemd, keeps its watchdog; the exit code, or the
+/// error that kept it from running.
+pub fn run(
+    request: RunRequest,
+    mut companion: Option<&mut dyn Companion>,
+) -> Result<ExitCode, Exit> {
     let RunRequest {
         mut loaded,
         route,
@@ -184,10 +185,7 @@ pub fn run(request: RunRequest, mut companion: Option<&mut dyn Companion>) -> Ex
     // (INVOCATION_ID or NOTIFY_SOCKET set), a WARN line per key and layer otherwise.
     match loaded.bench_only_check(std::env::vars_os()) {
         Ok(warnings) => warnings.iter().for_each(|w| tracing::warn!("{w}")),
-        Err(line) => {
-            eprintln!("pipebot: {line}");
-            return ExitCode::from(EXIT_USAGE);
-        }
+        Err(line) => return Err(Exit::usage(line)),
     }
     let sim_route = companion.as_ref().and_then(|c| c.mission_route().cloned());
     let mission_route = sim_route.clone().or(route.clone()).map(Arc::new);
@@ -195,13 +193,7 @@ pub fn run(request: RunRequest, mut companion: Option<&mut dyn Companion>) -> Ex
         loaded.config.mission.autostart = true;
     }
     let start = pipebot_controller::StartPipe::of(route.as_ref().or(sim_route.as_ref()));
-    let mut specs = match crate::components::select(only, start, mission_route) {
-        Ok(s) => s,
-        Err(m) => {
-            eprintln!("pipebot: {m}");
-            return ExitCode::from(EXIT_USAGE);
-        }
-    };
+    let mut specs = crate::components::select(only, start, mission_route).map_err(Exit::usage)?;
     // The recorder runs when enabled, named in --only, or asked for with --record.
     if let Some(file) = record {
         specs.retain(|s| s.name != "recorder");
@@ -209,11 +201,8 @@ pub fn run(request: RunRequest, mut companion: Option<&mut dyn Companion>) -> Ex
     } else if loaded.config.recorder.enabled && only.is_none() {
         specs.push(crate::components::recorder(None));
     }
-    if specs.iter().any(|s| s.name == "recorder")
-        && let Err(m) = crate::recorder::check_config(&loaded.config)
-    {
-        eprintln!("pipebot: {m}");
-        return ExitCode::from(EXIT_USAGE);
+    if specs.iter().any(|s| s.name == "recorder") {
+        crate::recorder::check_config(&loaded.config).map_err(Exit::usage)?;
     }
     // Open the bus once up front as this process's daemon mark, held until the daemon stops:
     // cleans up after a killed predecessor, fails early with one clear message if the bus is
@@ -221,27 +210,17 @@ pub fn run(request: RunRequest, mut companion: Option<&mut dyn Companion>) -> Ex
     // process's publishers are the daemon's (pipebot_bus::daemon). Then, before anything
     // else starts, a daemon already running these components on this bus is refused.
     let _daemon_mark =
-        match pipebot_bus::daemon::DaemonMark::hold(&bus_options(&loaded.config, "pipebot")) {
-            Ok(m) => m,
-            Err(e) => {
-                eprintln!("pipebot: {e}");
-                return ExitCode::from(EXIT_FAILURE);
-            }
-        };
+        pipebot_bus::daemon::DaemonMark::hold(&bus_options(&loaded.config, "pipebot"))
+            .map_err(Exit::failure)?;
     let mut starting = components_run(only, &specs);
     let extra = companion
         .as_ref()
         .map(|c| c.components())
         .unwrap_or_default();
     starting.extend(extra.iter().map(|s| s.name.to_owned()));
-    if let Err(m) = second_daemon_check(&bus_options(&loaded.config, "pipebot"), &starting) {
-        eprintln!("pipebot: {m}");
-        return ExitCode::from(EXIT_USAGE);
-    }
+    second_daemon_check(&bus_options(&loaded.config, "pipebot"), &starting).map_err(Exit::usage)?;
     if let Some(c) = companion.as_mut() {
-        if let Err(code) = c.start(&mut loaded.config) {
-            return code;
-        }
+        c.start(&mut loaded.config)?;
         specs.extend(extra);
     }
     let config = Arc::new(loaded.config);
@@ -254,10 +233,9 @@ pub fn run(request: RunRequest, mut companion: Option<&mut dyn Companion>) -> Ex
         "pipebot starting"
     );
     let supervisor = Supervisor::new(config.clone(), opts.clone(), specs);
-    if let Err(e) = supervisor.stop_on_signals() {
-        eprintln!("pipebot: cannot install the signal handlers: {e}");
-        return ExitCode::from(EXIT_FAILURE);
-    }
+    supervisor
+        .stop_on_signals()
+        .map_err(|e| Exit::failure(format_args!("cannot install the signal handlers: {e}")))?;
     let quit = Arc::new(AtomicBool::new(false));
     let beside = companion
         .as_mut()
@@ -281,10 +259,10 @@ pub fn run(request: RunRequest, mut companion: Option<&mut dyn Companion>) -> Ex
     if let Some(k) = keeper {
         let _ = k.join();
     }
-    if let Some(code) = companion.as_mut().and_then(|c| c.finish()) {
-        return code;
+    if let Some(verdict) = companion.as_mut().and_then(|c| c.finish()) {
+        return verdict;
     }
-    match outcome {
+    Ok(match outcome {
         Outcome::Stopped => {
             tracing::info!("pipebot stopped");
             ExitCode::SUCCESS
@@ -295,7 +273,7 @@ pub fn run(request: RunRequest, mut companion: Option<&mut dyn Companion>) -> Ex
         }
         Outcome::Failed(name, why) => {
             tracing::error!(component = name, "gave up: {why}");
-            ExitCode::from(EXIT_FAILURE)
+            verdict(false)
         }
-    }
+    })
 }

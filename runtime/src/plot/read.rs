@@ -316,13 +316,7 @@ impl Recording {
     /// or damaged file gives what precedes the damage and a warning.
     pub fn read(path: &Path) -> Result<Self, PlotError> {
         let mut b = Builder::default();
-        let scan = crate::mcap_in::read_file(path, |item| b.item(item)).map_err(|e| {
-            if e.is_bad_input() {
-                PlotError::Usage(e.to_string())
-            } else {
-                PlotError::Failure(e.to_string())
-            }
-        })?;
+        let scan = crate::mcap_in::read_file(path, |item| b.item(item))?;
         Ok(b.finish(&scan))
     }
 

@@ -26,8 +26,8 @@ use std::time::{Duration, Instant};
 
 use pipebot_bus::{Bus, BusError};
 
-use crate::{EXIT_FAILURE, EXIT_USAGE};
 use gather::{Gatherer, Inventory};
+use pipebot_daemon::exit::Exit;
 use pipebot_daemon::logging;
 
 /// How often the subscribers are drained, ms: well inside the 160 ms the IMU's 32-sample
@@ -52,40 +52,34 @@ pub struct TopArgs {
 }
 
 /// Runs `pipebot top`.
-pub fn main(config: Option<&Path>, args: &TopArgs) -> ExitCode {
+pub fn main(config: Option<&Path>, args: &TopArgs) -> Result<ExitCode, Exit> {
     logging::init_tool();
     if !(args.window.is_finite() && (0.1..=60.0).contains(&args.window)) {
-        return usage(&format!(
+        return Err(Exit::usage(format_args!(
             "--window {} is out of range, expected 0.1 to 60 s",
             args.window
-        ));
+        )));
     }
     if !(args.refresh_hz.is_finite() && (1.0..=30.0).contains(&args.refresh_hz)) {
-        return usage(&format!(
+        return Err(Exit::usage(format_args!(
             "--refresh-hz {} is out of range, expected 1 to 30",
             args.refresh_hz
-        ));
+        )));
     }
     // Refused before touching the bus: raw mode on a pipe would only print garbage.
     let terminal = std::io::stdout().is_terminal() && std::io::stdin().is_terminal();
     if !args.once && !terminal {
-        return usage(
+        return Err(Exit::usage(
             "top needs a terminal (stdin and stdout must be a TTY; over ssh: `ssh -t`); for a \
              plain-text snapshot use `pipebot top --once`",
-        );
+        ));
     }
-    let loaded =
-        match pipebot_config::Config::load(pipebot_config::find_config_file(config).as_deref()) {
-            Ok(l) => l,
-            Err(e) => return usage(&e.to_string()),
-        };
+    let loaded = pipebot_config::Config::load(pipebot_config::find_config_file(config).as_deref())
+        .map_err(Exit::usage)?;
     let mut opts = pipebot_daemon::bus_options(&loaded.config, "pipebot-top");
     // Tools may run as another user; cleaning up is the daemon's job.
     opts.cleanup_dead_nodes = false;
-    let bus = match Bus::open(&opts) {
-        Ok(b) => b,
-        Err(e) => return failure(&e.to_string()),
-    };
+    let bus = Bus::open(&opts).map_err(Exit::failure)?;
     let bus_name = format!(
         "{} (prefix {})",
         loaded.config.bus.root.display(),
@@ -97,20 +91,7 @@ pub fn main(config: Option<&Path>, args: &TopArgs) -> ExitCode {
     } else {
         tui(&bus, &opts, gatherer, args.refresh_hz)
     };
-    match result {
-        Ok(code) => code,
-        Err(e) => failure(&e),
-    }
-}
-
-fn usage(message: &str) -> ExitCode {
-    eprintln!("pipebot: {message}");
-    ExitCode::from(EXIT_USAGE)
-}
-
-fn failure(message: &str) -> ExitCode {
-    eprintln!("pipebot: {message}");
-    ExitCode::from(EXIT_FAILURE)
+    result.map_err(Exit::Failure)
 }
 
 /// A flag that SIGINT/SIGTERM set (in the UI, raw mode turns Ctrl-C into a key instead).
@@ -129,7 +110,8 @@ fn no_daemon(bus_name: &str) -> String {
     )
 }
 
-/// `--once`: gather for `window_s`, print the snapshot.
+/// `--once`: gather for `window_s`, print the snapshot (the error: no daemon on the bus, or
+/// the bus failed).
 fn once(bus: &Bus, mut g: Gatherer, window_s: f64) -> Result<ExitCode, String> {
     let stop = interrupted();
     let err = |e: BusError| e.to_string();
@@ -137,8 +119,7 @@ fn once(bus: &Bus, mut g: Gatherer, window_s: f64) -> Result<ExitCode, String> {
         .map_err(err)?;
     let first = g.snapshot(pipebot_bus::monotonic_ns());
     if !first.daemon_present() {
-        eprintln!("pipebot: {}", no_daemon(&first.bus));
-        return Ok(ExitCode::from(EXIT_FAILURE));
+        return Err(no_daemon(&first.bus));
     }
     // Only polling while gathering: reading the inventory takes long enough for the
     // short queues (8 samples = 40 ms of controller status) to overflow.
@@ -153,8 +134,7 @@ fn once(bus: &Bus, mut g: Gatherer, window_s: f64) -> Result<ExitCode, String> {
     g.set_counts(Inventory::read(bus).map_err(err)?);
     let snap = g.snapshot(now);
     if !snap.daemon_present() {
-        eprintln!("pipebot: {}", no_daemon(&snap.bus));
-        return Ok(ExitCode::from(EXIT_FAILURE));
+        return Err(no_daemon(&snap.bus));
     }
     // A closed pipe (`| head`) ends it quietly; another write error is reported.
     Ok(crate::output::exit_code(
