@@ -174,23 +174,16 @@ pub struct World {
     pub features: WorldFeatures,
 }
 
-/// SplitMix64: a small, fixed generator, so a seed names the same world on every build
-/// (the `rand` crates promise no stability of their streams across versions).
+/// The generator of the worlds: `pipebot-core`'s SplitMix64, a small fixed generator, so a
+/// seed names the same world on every build (the `rand` crates promise no stability of their
+/// streams across versions), with the draws a world needs.
 #[derive(Debug, Clone)]
-struct SplitMix(u64);
+struct SplitMix(pipebot_core::SplitMix64);
 
 impl SplitMix {
-    fn next_u64(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
     /// Uniform in [0, 1).
     fn unit(&mut self) -> f64 {
-        (self.next_u64() >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
+        self.0.unit()
     }
 
     fn uniform(&mut self, lo: f64, hi: f64) -> f64 {
@@ -291,7 +284,7 @@ impl Writer {
 
 /// The TOML text of world `seed` within `limits` (deterministic), and what it contains.
 pub fn world_toml(seed: u64, limits: &WorldLimits) -> (String, WorldFeatures) {
-    let mut rng = SplitMix(seed ^ 0x5749_4F52_4C44_5331);
+    let mut rng = SplitMix(pipebot_core::SplitMix64::new(seed ^ 0x5749_4F52_4C44_5331));
     let lo = limits.min_length_m.clamp(5.0, 500.0);
     let hi = limits.max_length_m.clamp(lo, 500.0);
     let d_in = round_to(rng.uniform(9.0, 20.0), 0.1).clamp(9.0, 20.0);
