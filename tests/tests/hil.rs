@@ -381,18 +381,33 @@ fn injected_corruption_is_never_accepted_and_costs_no_intact_frame() {
     rig.vmcu.set_corruption(1000);
     rig.run_for(Duration::from_secs(3));
     rig.vmcu.set_corruption(0);
-    rig.run_for(Duration::from_millis(100)); // the last frames in flight
-    let log = rig.vmcu.frame_log();
-    let delivered = log.iter().filter(|f| f.delivered).count() as u64;
-    let touched = log.iter().filter(|f| f.delivered && f.touched).count() as u64;
-    let intact = delivered - touched;
-    let stats = rig.node.link().stats();
+    // The MCU goes on sending: at any instant some frames are in flight (delivered to the pty,
+    // not read by the node yet, or read before the MCU's log has them), so one snapshot may
+    // disagree by a frame or two on a loaded machine. A lost intact frame is a deficit that
+    // never closes; one in flight closes at the next step. So: snapshots (the node's counts,
+    // then the MCU's log) after each step until they agree, at most 100.
+    let snapshot = |rig: &pipebot_system_tests::hil::Rig| {
+        let stats = rig.node.link().stats();
+        let log = rig.vmcu.frame_log();
+        let delivered = log.iter().filter(|f| f.delivered).count() as u64;
+        let touched = log.iter().filter(|f| f.delivered && f.touched).count() as u64;
+        (stats, delivered - touched, touched)
+    };
+    let mut tries = 0;
+    let (stats, intact, touched) = loop {
+        rig.run_for(Duration::from_millis(50));
+        let (stats, intact, touched) = snapshot(&rig);
+        tries += 1;
+        if stats.frames_ok - ok_before == intact || tries == 100 {
+            break (stats, intact, touched);
+        }
+    };
     let ok = stats.frames_ok - ok_before;
     let errs = errors(&stats) - err_before;
     assert!(touched > 10, "the injector touched only {touched} frames");
     assert_eq!(
         ok, intact,
-        "accepted frames vs intact frames ({touched} touched)"
+        "accepted frames vs intact frames ({touched} touched, {tries} snapshots)"
     );
     assert!(
         errs >= touched,
