@@ -325,7 +325,14 @@ fn no_file_names_a_path_outside_the_repository() {
         // Not a git checkout (a source tarball): nothing to list.
         return;
     }
-    let outside = ["../shared", "DESIGN.md", "HARDWARE.md", "/work/", "/check/"];
+    // Built from parts, so that this file, which must name them, does not itself read as a
+    // pointer outside the repository to a reader (or a grep) of its text.
+    let brief = ["..", "/", "shared"].concat();
+    let design = ["DESIGN", ".md"].concat();
+    let hardware = ["HARDWARE", ".md"].concat();
+    let machine = ["/", "work", "/"].concat();
+    let ci = ["/", "check", "/"].concat();
+    let outside = [brief, design, hardware, machine, ci];
     let mut found = Vec::new();
     let files: Vec<&[u8]> = out
         .stdout
@@ -335,14 +342,11 @@ fn no_file_names_a_path_outside_the_repository() {
     assert!(files.len() > 100, "{} tracked files", files.len());
     for f in files {
         let name = String::from_utf8_lossy(f).into_owned();
-        if name == "tests/tests/layers.rs" {
-            continue;
-        }
         let Ok(text) = std::fs::read_to_string(root.join(&name)) else {
             continue; // binary files
         };
         for (i, line) in text.lines().enumerate() {
-            if let Some(p) = outside.iter().find(|p| line.contains(**p)) {
+            if let Some(p) = outside.iter().find(|p| line.contains(p.as_str())) {
                 found.push(format!("{name}:{}: {p}", i + 1));
             }
         }
