@@ -10,7 +10,7 @@ use ratatui::widgets::{Block, Cell, Paragraph, Row, Table, Wrap};
 use super::model::{Level, Panel, Snapshot, age_cell, count_cells, rate_cell, row_level, row_note};
 
 /// Width of the topic table, columns (the panels share the rest).
-const TABLE_WIDTH: u16 = 66;
+const TABLE_WIDTH: u16 = 68;
 
 fn style(level: Level) -> Style {
     match level {
@@ -123,7 +123,7 @@ fn render_topics(frame: &mut Frame, s: &Snapshot, area: Rect) {
     let table = Table::new(
         rows,
         [
-            Constraint::Length(25),
+            Constraint::Length(27),
             Constraint::Length(8),
             Constraint::Length(8),
             Constraint::Length(4),
@@ -282,7 +282,7 @@ pub(crate) mod tests {
     #[test]
     fn every_topic_row_and_panel_is_drawn() {
         let s = snapshot(false);
-        let (lines, _) = draw(&s, 140, 45);
+        let (lines, _) = draw(&s, 140, 52);
         let screen = lines.join("\n");
         for t in &topics::ALL {
             assert!(screen.contains(t.name), "{} missing:\n{screen}", t.name);

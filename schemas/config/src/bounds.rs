@@ -215,6 +215,29 @@ pub static BOUNDS: &[KeyBounds] = &[
     k("realtime.controller_cpus[]", I(0.0), I(1023.0), "", "a CPU set holds 1024 CPUs"),
     k("realtime.other_cpus[]", I(0.0), I(1023.0), "", "a CPU set holds 1024 CPUs"),
     k("realtime.prefault_stack_kib", I(0.0), I(1024.0), "KiB", "half the threads' 2 MiB stacks"),
+    // [probes]
+    k("probes.cycle_s", I(0.5), I(3600.0), "s", "a cycle of five circuits takes about 2 s; at least one an hour"),
+    k("probes.reply_timeout_ms", I(10.0), I(10_000.0), "ms", "a 32-byte read is 3 ms at 100 kHz; 10 s is a dead MCU"),
+    k("probes.pressure_channel", I(0.0), I(15.0), "", "the Mega's ADC channels A0 … A15"),
+    k("probes.pressure_period_ms", I(10.0), I(60_000.0), "ms", "the MCU's AnalogConfigure bounds (≥ 10 ms), at least once a minute"),
+    k("probes.pressure_full_scale_kpa", I(10.0), I(100_000.0), "kPa", "transducers of 10 kPa to 100 MPa; mains run 100–500 kPa"),
+    k("probes.settle_window_s", I(2.0), I(600.0), "s", "a few readings to ten minutes"),
+    k("probes.settle_min_samples", I(3.0), I(1000.0), "", "a line fit needs three points"),
+    k("probes.settle_timeout_s", I(1.0), I(3600.0), "s", "at most the longest dwell (an hour)"),
+    k("probes.settle_slope_per_min[]", E(0.0), I(1e6), "unit/min", "positive; per quantity"),
+    k("probes.settle_spread[]", E(0.0), I(1e6), "unit", "positive; per quantity"),
+    k("probes.calibration_max_age_days", I(1.0), I(3650.0), "days", "a day to ten years"),
+    // [sim.water]
+    k("sim.water.ph", I(0.0), I(14.0), "pH", "the pH scale"),
+    k("sim.water.orp_mv", I(-1000.0), I(1000.0), "mV", "the EZO-ORP's range (±1019.9 mV)"),
+    k("sim.water.ec_us_cm", I(0.1), I(200_000.0), "µS/cm", "pure water to brine"),
+    k("sim.water.do_mg_l", I(0.0), I(50.0), "mg/L", "anoxic to supersaturated"),
+    k("sim.water.temp_c", I(0.0), I(40.0), "°C", "water in a main"),
+    k("sim.water.plumes[].start_m", I(0.0), I(100_000.0), "m", "along a route of at most 100 km"),
+    k("sim.water.plumes[].end_m", I(0.0), I(100_000.0), "m", "along a route of at most 100 km; after start_m"),
+    k("sim.water.plumes[].ramp_m", I(0.0), I(10_000.0), "m", "blended edges"),
+    k("sim.water.plumes[].ec_us_cm", I(0.1), I(200_000.0), "µS/cm", "pure water to brine"),
+    k("sim.water.plumes[].orp_mv", I(-1000.0), I(1000.0), "mV", "the EZO-ORP's range"),
     // [recorder]
     k("recorder.rotate_mb", I(0.0), I(1e6), "MB", "0: never; at most 1 TB per file"),
     k("recorder.rotate_s", I(0.0), I(1e6), "s", "0: never; at most 11 days per file"),
@@ -246,6 +269,10 @@ pub static LIST_BOUNDS: &[ListBounds] = &[
     ListBounds { key: "realtime.controller_cpus", max: 1024, why: "a CPU set holds 1024 CPUs, each listed once" },
     ListBounds { key: "realtime.other_cpus", max: 1024, why: "a CPU set holds 1024 CPUs, each listed once" },
     ListBounds { key: "recorder.topics", max: 64, why: "pipebot has fewer than 64 topics" },
+    ListBounds { key: "probes.fitted", max: 5, why: "five EZO circuits" },
+    ListBounds { key: "sim.water.plumes", max: 1000, why: "one every 100 m of a 100 km route" },
+    ListBounds { key: "sim.water.fouled", max: 5, why: "five EZO circuits" },
+    ListBounds { key: "sim.water.absent", max: 5, why: "five EZO circuits" },
 ];
 
 /// The longest length of list `key`.

@@ -87,6 +87,15 @@ pub fn schema_sample() -> Config {
     c.realtime.controller_cpus = vec![0];
     c.realtime.other_cpus = vec![0];
     c.recorder.topics = vec!["pipebot/imu".to_owned()];
+    c.sim.water.plumes = vec![crate::SimPlume {
+        start_m: 1.0,
+        end_m: 2.0,
+        ramp_m: 0.5,
+        ec_us_cm: 1500.0,
+        orp_mv: 250.0,
+    }];
+    c.sim.water.fouled = vec!["ph".to_owned()];
+    c.sim.water.absent = vec!["do".to_owned()];
     c
 }
 

@@ -46,6 +46,75 @@ pub struct Config {
     pub realtime: RealtimeConfig,
     /// The daemon's MCAP recorder.
     pub recorder: RecorderConfig,
+    /// Water-quality probes, the line-pressure transducer and the measurement at each stop.
+    pub probes: ProbesConfig,
+}
+
+/// `[probes]`: the Atlas Scientific EZO circuits on the MCU's I²C bus, the ratiometric
+/// line-pressure transducer on an MCU ADC pin, and the measurement at each stop (the settling
+/// rule). Off in the compiled-in defaults (a robot without probes); docs/probes.md.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ProbesConfig {
+    /// Read the probes and the transducer, and measure at every stop that names a
+    /// measurement.
+    pub enabled: bool,
+    /// The EZO circuits fitted, by key: `rtd`, `ph`, `orp`, `ec`, `do` (each at its factory
+    /// address).
+    pub fitted: Vec<String>,
+    /// A reading cycle (every fitted circuit once, the RTD first for the compensation) starts
+    /// at most this often, s.
+    pub cycle_s: f64,
+    /// The MCU must report each I²C transaction within this, ms.
+    pub reply_timeout_ms: u64,
+    /// A pressure transducer is wired to `pressure_channel`.
+    pub pressure: bool,
+    /// ADC channel of the transducer (A0 is the battery divider).
+    pub pressure_channel: u8,
+    /// Pressure sampling period, ms.
+    pub pressure_period_ms: u32,
+    /// The transducer's full scale (its 4.5 V output), kPa gauge.
+    pub pressure_full_scale_kpa: f64,
+    /// Settling rule: the window the slope and spread are judged over, s.
+    pub settle_window_s: f64,
+    /// Settling rule: valid readings the window must hold.
+    pub settle_min_samples: u32,
+    /// Settling rule: give up this long after the dwell's start (the value is then flagged
+    /// timed out), s.
+    pub settle_timeout_s: f64,
+    /// Settling rule: largest |slope| of the window's line fit, per minute, for pH, ORP (mV),
+    /// EC (µS/cm), DO (mg/L), temperature (°C), in that order.
+    pub settle_slope_per_min: [f64; 5],
+    /// Settling rule: largest spread (standard deviation about the line fit), in the same
+    /// order and units.
+    pub settle_spread: [f64; 5],
+    /// The probes' calibration record (dates and points), written by `pipebot probe
+    /// calibrate`; relative to the config file's directory.
+    pub calibration_file: PathBuf,
+    /// A calibration older than this is flagged stale in every measurement, days.
+    pub calibration_max_age_days: u32,
+}
+
+impl Default for ProbesConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            fitted: ["rtd", "ph", "orp", "ec", "do"].map(String::from).to_vec(),
+            cycle_s: 2.0,
+            reply_timeout_ms: 250,
+            pressure: true,
+            pressure_channel: 1,
+            pressure_period_ms: 100,
+            pressure_full_scale_kpa: 1000.0,
+            settle_window_s: 20.0,
+            settle_min_samples: 6,
+            settle_timeout_s: 180.0,
+            settle_slope_per_min: [0.003, 1.0, 5.0, 0.05, 0.05],
+            settle_spread: [0.003, 1.0, 5.0, 0.03, 0.05],
+            calibration_file: PathBuf::from("/var/lib/pipebot/probes.toml"),
+            calibration_max_age_days: 30,
+        }
+    }
 }
 
 /// `[recorder]`: the daemon's `recorder` component, writing the topics to MCAP files.
@@ -549,6 +618,69 @@ pub struct SimConfig {
     /// Fault injection for the tests: `fault_component` fails this long after the daemon
     /// starts, and again at every restart, s (0: never).
     pub fault_fail_after_s: f64,
+    /// The water along the simulated route, which the emulated probes sense.
+    pub water: SimWaterConfig,
+}
+
+/// `[sim.water]`: the true water chemistry along the simulated route (the emulated EZO
+/// probes settle towards it), and probe faults to inject.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimWaterConfig {
+    /// pH outside every plume.
+    pub ph: f64,
+    /// ORP outside every plume, mV.
+    pub orp_mv: f64,
+    /// Conductivity at 25 °C outside every plume, µS/cm.
+    pub ec_us_cm: f64,
+    /// Dissolved oxygen outside every plume, mg/L.
+    pub do_mg_l: f64,
+    /// Water temperature, °C.
+    pub temp_c: f64,
+    /// Stretches of different water (a loss of disinfectant residual: high conductivity, low
+    /// ORP), by true arc length.
+    pub plumes: Vec<SimPlume>,
+    /// Probes to foul (they drift and never settle), by key (`ph`, `orp`, `ec`, `do`, `rtd`).
+    pub fouled: Vec<String>,
+    /// Probes absent from the bus (their address NACKs), by key.
+    pub absent: Vec<String>,
+}
+
+impl Default for SimWaterConfig {
+    /// Chlorinated drinking water in a main: pH 7.4, ORP 650 mV, 450 µS/cm, 9.5 mg/L, 12 °C.
+    fn default() -> Self {
+        Self {
+            ph: 7.4,
+            orp_mv: 650.0,
+            ec_us_cm: 450.0,
+            do_mg_l: 9.5,
+            temp_c: 12.0,
+            plumes: Vec::new(),
+            fouled: Vec::new(),
+            absent: Vec::new(),
+        }
+    }
+}
+
+/// A plume in the simulated water.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SimPlume {
+    /// True arc length where it begins, m.
+    pub start_m: f64,
+    /// True arc length where it ends, m.
+    pub end_m: f64,
+    /// Length of each blended edge, m.
+    #[serde(default = "default_ramp_m")]
+    pub ramp_m: f64,
+    /// Conductivity at 25 °C inside, µS/cm.
+    pub ec_us_cm: f64,
+    /// ORP inside, mV.
+    pub orp_mv: f64,
+}
+
+fn default_ramp_m() -> f64 {
+    2.0
 }
 
 /// A step or debris in the simulated pipe.
@@ -580,6 +712,7 @@ impl Default for SimConfig {
             fault_component: String::new(),
             fault_hang_after_s: 0.0,
             fault_fail_after_s: 0.0,
+            water: SimWaterConfig::default(),
         }
     }
 }

@@ -226,11 +226,47 @@ impl Config {
                 );
             }
         }
+        self.validate_probes()
+    }
+
+    /// `[probes]` and `[sim.water]`: the circuits named are EZO circuits.
+    fn validate_probes(&self) -> Check {
+        const CIRCUITS: [&str; 5] = ["rtd", "ph", "orp", "ec", "do"];
+        let lists = [
+            ("probes.fitted", &self.probes.fitted),
+            ("sim.water.fouled", &self.sim.water.fouled),
+            ("sim.water.absent", &self.sim.water.absent),
+        ];
+        for (key, list) in lists {
+            for (i, c) in list.iter().enumerate() {
+                if !CIRCUITS.contains(&c.as_str()) {
+                    return fail(
+                        &format!("{key}[{i}]"),
+                        format!(
+                            "{}: expected one of the EZO circuits {}",
+                            quote(c),
+                            CIRCUITS.join(", ")
+                        ),
+                    );
+                }
+            }
+        }
         Ok(())
     }
 
     /// Keys that depend on each other (every value already in range).
     fn validate_across(&self) -> Check {
+        for (i, p) in self.sim.water.plumes.iter().enumerate() {
+            if p.end_m <= p.start_m {
+                return fail(
+                    &format!("sim.water.plumes[{i}].end_m"),
+                    format!(
+                        "{} m is not after start_m ({} m): a plume is a stretch of pipe",
+                        p.end_m, p.start_m
+                    ),
+                );
+            }
+        }
         let s = &self.supervisor;
         for key in [
             "supervisor.restart_backoff_max_ms",

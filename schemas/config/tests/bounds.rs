@@ -663,8 +663,11 @@ fn bench_only_keys_are_reported_with_their_layer() {
 fn every_list_has_a_longest_length() {
     let sample = toml::Value::try_from(schema_sample()).unwrap();
     for b in pipebot_config::LIST_BOUNDS {
-        let (section, key) = b.key.split_once('.').unwrap();
-        let element = sample[section][key][0].clone();
+        // Lists may sit in sub-tables (`sim.water.plumes`).
+        let parts: Vec<&str> = b.key.split('.').collect();
+        let at =
+            |v: &toml::Value| -> toml::Value { parts.iter().fold(v.clone(), |v, p| v[*p].clone()) };
+        let element = at(&sample)[0].clone();
         let list = |n: usize| -> toml::Value {
             let items = (0..n)
                 .map(|i| match &element {
@@ -674,7 +677,11 @@ fn every_list_has_a_longest_length() {
                 })
                 .collect();
             let mut t = sample.clone();
-            t[section][key] = toml::Value::Array(items);
+            let mut slot = &mut t;
+            for p in &parts {
+                slot = &mut slot[*p];
+            }
+            *slot = toml::Value::Array(items);
             t
         };
         let (r, _) = load_text(&toml::to_string(&list(b.max)).unwrap());

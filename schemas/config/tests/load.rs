@@ -103,7 +103,7 @@ fn unknown_section_is_refused() {
     assert_eq!(
         msg,
         format!(
-            "{path}:3:2: lnk: unknown key; expected one of: attitude, battery, bus, calibration, control, imu, link, localizer, log, mission, motor, realtime, recorder, robot, route, sim, sonar, supervisor, watchdog"
+            "{path}:3:2: lnk: unknown key; expected one of: attitude, battery, bus, calibration, control, imu, link, localizer, log, mission, motor, probes, realtime, recorder, robot, route, sim, sonar, supervisor, watchdog"
         )
     );
 }

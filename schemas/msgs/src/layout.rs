@@ -221,6 +221,11 @@ codes! {
     LocalizerStateCode => LocalizerState,
     MissionStateCode => MissionState,
     MissionActionCode => MissionAction,
+    QuantityCode => Quantity,
+    ProbeStatusCode => ProbeStatus,
+    MeasurementStateCode => MeasurementState,
+    ProbeActionCode => ProbeAction,
+    CalPointCode => CalPoint,
 }
 
 /// `SafetyState::reason` is a plain `u16` holding a [`SafetyReason`] code; generators list
@@ -323,6 +328,21 @@ describe! {
     }
     message MissionRequest { header, speed_m_s, action, reserved, route_path }
     message MissionReply { header, status, accepted, reserved, message }
+    message ProbeReading {
+        header, value, compensation_c, cycle, quantity, status, flags, calibration_points,
+        reserved, detail
+    }
+    message PressureSample { header, pressure_kpa, counts, index, status, flags, reserved }
+    message Measurement {
+        header, value, arc_length_m, std_m, started_ns, settling_s, spread, slope_per_min,
+        config_index, mission_id, calibration_age_days, samples, flags, quantity, reserved,
+        config_name
+    }
+    message MeasurementStatus {
+        header, started_ns, config_index, settled, total, state, reserved, elapsed_s, reserved2
+    }
+    message ProbeRequest { header, request_id, value, action, quantity, point, reserved }
+    message ProbeReply { header, request_id, accepted, reserved, message }
 }
 
 /// Every code enumeration the described structs use, plus [`extra_codes`], each once, in

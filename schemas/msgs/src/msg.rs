@@ -1035,3 +1035,312 @@ bus_message! {
         pub message: FixedStr<104>,
     }
 }
+
+code_enum! {
+    /// A quantity the robot measures in the water main: the five EZO circuits and the line
+    /// pressure transducer.
+    Quantity / QuantityCode {
+        /// pH (EZO-pH), pH units.
+        Ph = 0,
+        /// Oxidation-reduction potential (EZO-ORP), mV.
+        Orp = 1,
+        /// Electrical conductivity, temperature-compensated to 25 °C (EZO-EC), µS/cm.
+        Conductivity = 2,
+        /// Dissolved oxygen (EZO-DO), mg/L.
+        DissolvedOxygen = 3,
+        /// Water temperature (EZO-RTD), °C.
+        Temperature = 4,
+        /// Line pressure, gauge (the ratiometric transducer), kPa.
+        Pressure = 5,
+    }
+}
+
+impl Quantity {
+    /// The unit the value is in, as shown in reports (`pH`, `mV`, `µS/cm`, `mg/L`, `°C`, `kPa`).
+    pub const fn unit(self) -> &'static str {
+        match self {
+            Quantity::Ph => "pH",
+            Quantity::Orp => "mV",
+            Quantity::Conductivity => "µS/cm",
+            Quantity::DissolvedOxygen => "mg/L",
+            Quantity::Temperature => "°C",
+            Quantity::Pressure => "kPa",
+        }
+    }
+
+    /// The short lower-case name the configuration and the CLI use (`ph`, `orp`, `ec`, `do`,
+    /// `rtd`, `pressure`).
+    pub const fn key(self) -> &'static str {
+        match self {
+            Quantity::Ph => "ph",
+            Quantity::Orp => "orp",
+            Quantity::Conductivity => "ec",
+            Quantity::DissolvedOxygen => "do",
+            Quantity::Temperature => "rtd",
+            Quantity::Pressure => "pressure",
+        }
+    }
+
+    /// The quantity named `key` (see [`Quantity::key`]).
+    pub fn from_key(key: &str) -> Option<Self> {
+        Self::ALL.iter().copied().find(|q| q.key() == key)
+    }
+}
+
+code_enum! {
+    /// Outcome of one probe reading: a value only with `Ok`; anything else is a fault named
+    /// in the reading's `detail`, and its value is 0 and meaningless.
+    ProbeStatus / ProbeStatusCode {
+        /// A value checked against the circuit's reply rules and physical range.
+        Ok = 0,
+        /// The circuit reports no probe (RTD −1023 °C) or is not at its address (NACK).
+        NoProbe = 1,
+        /// No answer in time (a hung circuit, a silent MCU).
+        Timeout = 2,
+        /// A reply that breaks the circuit's rules (bad code, bad text, wrong field count).
+        Garbage = 3,
+        /// The circuit refused the command (response code 2).
+        Syntax = 4,
+        /// The I²C bus failed (data NACK, bus error, MCU queue full).
+        BusError = 5,
+        /// A well-formed value outside the quantity's physical range.
+        OutOfRange = 6,
+        /// The transducer's output is outside its live band (open wire, short to supply).
+        SensorFault = 7,
+        /// The MCU link is down: nothing was read.
+        LinkDown = 8,
+    }
+}
+
+/// [`ProbeReading::flags`]: the value was read with the RTD's water temperature as the
+/// circuit's compensation temperature.
+pub const PROBE_FLAG_TEMP_COMPENSATED: u8 = 1 << 0;
+/// [`ProbeReading::flags`]: the value is inside the sensor's fault band but outside its
+/// specified range (pressure transducer below 0.5 V or above 4.5 V): kept, not trusted.
+pub const PROBE_FLAG_OUT_OF_SPEC: u8 = 1 << 1;
+
+bus_message! {
+    /// One reading of one probe (`pipebot/probe/reading`), published by the node as each
+    /// reading cycle's reply arrives; the line pressure comes on `pipebot/pressure`.
+    ProbeReading, type_name = "pipebot.ProbeReading.v1", version = 1, size = 88,
+    {
+        /// Sample header; `stamp_ns` is when the circuit's reply was read.
+        pub header: Header,
+        /// The value in [`Quantity::unit`]; 0 unless `status` is `Ok`.
+        pub value: f64,
+        /// Compensation temperature the circuit used, °C (NaN-free: 0 when not compensated).
+        pub compensation_c: f32,
+        /// The reading cycle this belongs to (one cycle reads every fitted circuit once).
+        pub cycle: u32,
+        /// Which quantity.
+        pub quantity: QuantityCode,
+        /// Whether it is a value.
+        pub status: ProbeStatusCode,
+        /// `PROBE_FLAG_*` bits.
+        pub flags: u8,
+        /// Calibration points the circuit reports (`Cal,?`); 255: not asked yet.
+        pub calibration_points: u8,
+        /// Reserved, zero.
+        pub reserved: [u8; 4],
+        /// What went wrong, with the circuit, the command and the bytes read; empty when `Ok`.
+        pub detail: FixedStr<40>,
+    }
+}
+
+bus_message! {
+    /// One line-pressure sample from the transducer on the MCU's ADC (`pipebot/pressure`,
+    /// 10 Hz by default).
+    PressureSample, type_name = "pipebot.PressureSample.v1", version = 1, size = 48,
+    {
+        /// Sample header; `stamp_ns` is the MCU's sampling time on the host clock.
+        pub header: Header,
+        /// Gauge pressure, kPa; 0 unless `status` is `Ok`.
+        pub pressure_kpa: f64,
+        /// Raw ADC counts (0 … 1023).
+        pub counts: u16,
+        /// The MCU's sample index (a gap is a lost sample).
+        pub index: u16,
+        /// Whether it is a value (`Ok`, `SensorFault` or `LinkDown`).
+        pub status: ProbeStatusCode,
+        /// `PROBE_FLAG_OUT_OF_SPEC` when outside 0.5 … 4.5 V but not a fault.
+        pub flags: u8,
+        /// Reserved, zero.
+        pub reserved: [u8; 10],
+    }
+}
+
+/// [`Measurement::flags`]: the readings met the settling rule (slope and spread over the
+/// window).
+pub const MEAS_FLAG_SETTLED: u16 = 1 << 0;
+/// [`Measurement::flags`]: the settling timeout or the dwell's limit came first; the value is
+/// the last window's mean, not a settled one.
+pub const MEAS_FLAG_TIMED_OUT: u16 = 1 << 1;
+/// [`Measurement::flags`]: the value lies outside the span of the probe's calibration points.
+pub const MEAS_FLAG_OUT_OF_CAL_RANGE: u16 = 1 << 2;
+/// [`Measurement::flags`]: the probe's last calibration is older than the configured limit.
+pub const MEAS_FLAG_CAL_STALE: u16 = 1 << 3;
+/// [`Measurement::flags`]: the probe has never been calibrated (no record, or `Cal,?` 0).
+pub const MEAS_FLAG_NOT_CALIBRATED: u16 = 1 << 4;
+/// [`Measurement::flags`]: every reading in the window was temperature-compensated.
+pub const MEAS_FLAG_TEMP_COMPENSATED: u16 = 1 << 5;
+/// [`Measurement::flags`]: no valid reading at all (the probe answered faults or nothing):
+/// `value` is 0 and meaningless.
+pub const MEAS_FLAG_NO_READING: u16 = 1 << 6;
+/// [`Measurement::flags`]: some readings in the window were faults.
+pub const MEAS_FLAG_FAULTS_SEEN: u16 = 1 << 7;
+
+bus_message! {
+    /// The measured value of one quantity at one stop (`pipebot/measurement`), published by
+    /// the measurement service at the end of a stop's measurement.
+    Measurement, type_name = "pipebot.Measurement.v1", version = 1, size = 104,
+    {
+        /// Sample header; `stamp_ns` is when the measurement ended.
+        pub header: Header,
+        /// The value in the quantity's unit (mean of the settling window).
+        pub value: f64,
+        /// Estimated arc length of the stop, m.
+        pub arc_length_m: f64,
+        /// Its standard deviation, m.
+        pub std_m: f64,
+        /// When the measurement started (the dwell's start), host monotonic ns.
+        pub started_ns: u64,
+        /// Time from the dwell's start to the settled window's end (or to the timeout), s.
+        pub settling_s: f32,
+        /// Standard deviation of the readings about the window's line fit, in the unit.
+        pub spread: f32,
+        /// Slope of the window's line fit, unit per minute.
+        pub slope_per_min: f32,
+        /// Configuration index of the stop (the configuration count: B).
+        pub config_index: u32,
+        /// Mission the stop belongs to.
+        pub mission_id: u32,
+        /// Days since the probe's last calibration; 65535: never calibrated (or not a probe
+        /// that calibrates, the pressure).
+        pub calibration_age_days: u16,
+        /// Valid readings in the window.
+        pub samples: u16,
+        /// `MEAS_FLAG_*` bits.
+        pub flags: u16,
+        /// Which quantity.
+        pub quantity: QuantityCode,
+        /// Reserved, zero.
+        pub reserved: [u8; 5],
+        /// The configuration's name on the route map (`"T1"`, …; empty if it has none).
+        pub config_name: FixedStr<16>,
+    }
+}
+
+code_enum! {
+    /// Where the measurement at a stop stands.
+    MeasurementState / MeasurementStateCode {
+        /// No stop being measured.
+        Idle = 0,
+        /// Reading the probes, waiting for them to settle.
+        Measuring = 1,
+        /// Every quantity settled or timed out; its `Measurement`s are published.
+        Done = 2,
+        /// Cut short (the dwell ended, the mission stopped); what was settled is published.
+        Aborted = 3,
+    }
+}
+
+bus_message! {
+    /// The measurement service's state (`pipebot/measurement/status`): the navigator ends a
+    /// dwell early once it reads `Done` for its stop, and not before its minimum dwell.
+    MeasurementStatus, type_name = "pipebot.MeasurementStatus.v1", version = 1, size = 56,
+    {
+        /// Sample header.
+        pub header: Header,
+        /// The dwell's start this refers to (the `MeasureEvent`'s stamp), host monotonic ns.
+        pub started_ns: u64,
+        /// Configuration index of the stop.
+        pub config_index: u32,
+        /// Quantities settled so far.
+        pub settled: u8,
+        /// Quantities measured at this stop.
+        pub total: u8,
+        /// Where it stands.
+        pub state: MeasurementStateCode,
+        /// Reserved, zero.
+        pub reserved: [u8; 1],
+        /// Seconds since the dwell's start.
+        pub elapsed_s: f32,
+        /// Reserved, zero.
+        pub reserved2: [u8; 12],
+    }
+}
+
+code_enum! {
+    /// What a probe request asks for.
+    ProbeAction / ProbeActionCode {
+        /// The fitted probes, their calibration state and dates.
+        List = 0,
+        /// One reading of every fitted probe (or of `quantity`'s).
+        Read = 1,
+        /// Calibrate `quantity` at `point` with the standard's `value`.
+        Calibrate = 2,
+        /// Clear `quantity`'s calibration.
+        ClearCalibration = 3,
+    }
+}
+
+code_enum! {
+    /// A calibration point of an EZO circuit (its datasheet's `Cal` command).
+    CalPoint / CalPointCode {
+        /// pH mid point (`Cal,mid,<pH>`; first, clears the others).
+        Mid = 0,
+        /// pH low point (`Cal,low,<pH>`), EC low point (`Cal,low,<µS/cm>`).
+        Low = 1,
+        /// pH high point (`Cal,high,<pH>`), EC high point (`Cal,high,<µS/cm>`).
+        High = 2,
+        /// EC dry calibration (`Cal,dry`; first).
+        Dry = 3,
+        /// One-point calibration: EC `Cal,<µS/cm>`, ORP `Cal,<mV>`, RTD `Cal,<°C>`.
+        Single = 4,
+        /// DO in air, 100 % saturation (`Cal`).
+        Atmospheric = 5,
+        /// DO zero solution (`Cal,0`).
+        Zero = 6,
+    }
+}
+
+bus_message! {
+    /// A request to the probe service (`pipebot/probe/control`, request-response), and the
+    /// same request forwarded to the node (`pipebot/probe/cmd`).
+    ProbeRequest, type_name = "pipebot.ProbeRequest.v1", version = 1, size = 48,
+    {
+        /// Sample header.
+        pub header: Header,
+        /// Set by the requester; the reply carries it back.
+        pub request_id: u64,
+        /// The standard's value for `Calibrate` (pH, µS/cm, mV, °C), else 0.
+        pub value: f64,
+        /// What to do.
+        pub action: ProbeActionCode,
+        /// Which probe (`Calibrate`, `ClearCalibration`; for `List` and `Read`: ignored,
+        /// all of them).
+        pub quantity: QuantityCode,
+        /// Which calibration point (`Calibrate`).
+        pub point: CalPointCode,
+        /// Reserved, zero.
+        pub reserved: [u8; 5],
+    }
+}
+
+bus_message! {
+    /// The answer to a [`ProbeRequest`] (the service's reply, and the node's on
+    /// `pipebot/probe/reply`).
+    ProbeReply, type_name = "pipebot.ProbeReply.v1", version = 1, size = 288,
+    {
+        /// Sample header.
+        pub header: Header,
+        /// The request's id.
+        pub request_id: u64,
+        /// 1 when the request was carried out, 0 when refused or failed.
+        pub accepted: u8,
+        /// Reserved, zero.
+        pub reserved: [u8; 7],
+        /// What was done or why not; for `List` and `Read` one line per probe.
+        pub message: FixedStr<248>,
+    }
+}

@@ -133,8 +133,25 @@ pub const MISSION_STATUS: Topic<MissionStatus> =
 /// The measurement hook: stops at a mark and departures.
 pub const MEASURE: Topic<MeasureEvent> = Topic::new("pipebot/mission/measure", Qos::stream(8, 2));
 
+/// Readings of the water-quality probes, one per probe per reading cycle (node).
+pub const PROBE_READING: Topic<ProbeReading> =
+    Topic::new("pipebot/probe/reading", Qos::stream(32, 2));
+/// Line pressure from the transducer, 10 Hz (node).
+pub const PRESSURE: Topic<PressureSample> = Topic::new("pipebot/pressure", Qos::stream(16, 2));
+/// Probe commands (calibration, one-off reads) from the probe service to the node; only the
+/// daemon's are obeyed.
+pub const PROBE_CMD: Topic<ProbeRequest> = Topic::new("pipebot/probe/cmd", Qos::stream(8, 2));
+/// The node's answers to `pipebot/probe/cmd`.
+pub const PROBE_REPLY: Topic<ProbeReply> = Topic::new("pipebot/probe/reply", Qos::stream(8, 2));
+/// One value per quantity per stop, with its position and quality flags (measurement service).
+pub const MEASUREMENT: Topic<Measurement> = Topic::new("pipebot/measurement", Qos::stream(32, 2));
+/// Where the measurement of the current stop stands (measurement service; the navigator
+/// ends the dwell on `Done`).
+pub const MEASUREMENT_STATUS: Topic<MeasurementStatus> =
+    Topic::new("pipebot/measurement/status", Qos::stream(8, 2));
+
 /// Every pipebot topic.
-pub const ALL: [TopicInfo; 13] = [
+pub const ALL: [TopicInfo; 19] = [
     IMU.info(),
     RANGE.info(),
     WHEELS.info(),
@@ -148,6 +165,12 @@ pub const ALL: [TopicInfo; 13] = [
     SAFETY.info(),
     HEARTBEAT.info(),
     LINK.info(),
+    PROBE_READING.info(),
+    PRESSURE.info(),
+    PROBE_CMD.info(),
+    PROBE_REPLY.info(),
+    MEASUREMENT.info(),
+    MEASUREMENT_STATUS.info(),
 ];
 
 /// Looks a topic up by its service name.

@@ -281,7 +281,13 @@ pub fn with_topic<V: TopicVisitor>(name: &str, v: V) -> Option<V::Output> {
         LINK,
         CONTROLLER_STATUS,
         MISSION_STATUS,
-        MEASURE
+        MEASURE,
+        PROBE_READING,
+        PRESSURE,
+        PROBE_CMD,
+        PROBE_REPLY,
+        MEASUREMENT,
+        MEASUREMENT_STATUS
     );
     None
 }
