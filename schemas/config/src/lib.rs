@@ -19,6 +19,7 @@ mod error;
 mod leaves;
 mod load;
 mod model;
+pub mod probe_record;
 mod validate;
 
 pub use bench::{BenchOnlyKey, BenchOnlyKind, CALIBRATION_KEYS, SYSTEMD_VARS, systemd_variable};
@@ -31,3 +32,4 @@ pub use load::{
     find_config_file, schema_sample,
 };
 pub use model::*;
+pub use probe_record::ProbeCalibrations;
