@@ -342,7 +342,9 @@ describe! {
         header, started_ns, config_index, settled, total, state, reserved, elapsed_s, reserved2
     }
     message ProbeRequest { header, request_id, value, action, quantity, point, reserved }
-    message ProbeReply { header, request_id, accepted, reserved, message }
+    message ProbeReply {
+        header, request_id, accepted, calibration_points, quantity, reserved, message
+    }
 }
 
 /// Every code enumeration the described structs use, plus [`extra_codes`], each once, in

@@ -1338,8 +1338,13 @@ bus_message! {
         pub request_id: u64,
         /// 1 when the request was carried out, 0 when refused or failed.
         pub accepted: u8,
+        /// After `Calibrate` or `ClearCalibration`: the calibration points the circuit
+        /// reports (`Cal,?`); 255 otherwise or unknown.
+        pub calibration_points: u8,
+        /// The request's quantity.
+        pub quantity: QuantityCode,
         /// Reserved, zero.
-        pub reserved: [u8; 7],
+        pub reserved: [u8; 5],
         /// What was done or why not; for `List` and `Read` one line per probe.
         pub message: FixedStr<248>,
     }
