@@ -67,9 +67,11 @@ fn run_sim_mission_reaches_b_and_matches_lockstep() {
     // The same world in lockstep.
     let mut config = Config::default();
     config.sim.seed = SEED;
-    let route =
-        RouteMap::from_toml_str(include_str!("../../deploy/routes/default.toml"), "default")
-            .unwrap();
+    let route = RouteMap::from_toml_str(
+        include_str!("../../../deploy/routes/default.toml"),
+        "default",
+    )
+    .unwrap();
     let mut sim = MissionSim::new(&config, pipebot_plant::sim_params(&config, route));
     let lock = sim.run(&MissionOptions::default(), |_| {});
     eprintln!("real time: {real:?}\nlockstep:  {lock:?}");
