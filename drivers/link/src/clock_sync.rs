@@ -437,16 +437,12 @@ fn to_i64(v: u64) -> i64 {
 pub(crate) mod tests {
     use super::*;
 
-    /// Deterministic PRNG for the tests (SplitMix64).
-    pub(crate) struct Rng(pub u64);
+    /// Deterministic PRNG for the tests (the simulator's SplitMix64).
+    pub(crate) struct Rng(pub pipebot_core::SplitMix64);
 
     impl Rng {
         pub(crate) fn next_u64(&mut self) -> u64 {
-            self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-            let mut z = self.0;
-            z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-            z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-            z ^ (z >> 31)
+            self.0.next_u64()
         }
 
         /// Uniform in [lo, hi).
@@ -515,7 +511,7 @@ pub(crate) mod tests {
     /// after `settle_s`.
     fn simulate(mcu: McuModel, seed: u64, secs: u64, settle_s: u64, outlier_p: f64) -> Outcome {
         const BAUD: u32 = 1_000_000;
-        let mut rng = Rng(seed);
+        let mut rng = Rng(pipebot_core::SplitMix64::new(seed));
         let mut cs = ClockSync::new(BAUD);
         let byte_ns = 10_000u64;
         let delay = |rng: &mut Rng| {
@@ -636,7 +632,7 @@ pub(crate) mod tests {
 
     /// Largest errors of `seeds` random runs (drift ±500 ppm, any start), µs, sorted.
     fn sweep(seeds: usize, outlier_p: f64, settle_s: u64) -> Vec<f64> {
-        let mut rng = Rng(42);
+        let mut rng = Rng(pipebot_core::SplitMix64::new(42));
         let mut errs: Vec<f64> = (0..seeds)
             .map(|_| {
                 let drift = rng.range(0, 1000) as f64 - 500.0;

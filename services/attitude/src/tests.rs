@@ -6,22 +6,8 @@ use core::f64::consts::PI;
 const DT_NS: u64 = 5_000_000; // 200 Hz
 const G: f64 = STANDARD_GRAVITY;
 
-/// SplitMix64 + Box–Muller.
-struct Rng(u64);
-impl Rng {
-    fn unit(&mut self) -> f64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        ((z ^ (z >> 31)) >> 11) as f64 * (1.0 / (1u64 << 53) as f64)
-    }
-    fn gauss(&mut self) -> f64 {
-        let u1 = 1.0 - self.unit();
-        let u2 = self.unit();
-        (-2.0 * u1.ln()).sqrt() * (2.0 * PI * u2).cos()
-    }
-}
+/// The simulator's generator (SplitMix64, Box–Muller normals).
+type Rng = pipebot_core::SplitMix64;
 
 fn sample(stamp_ns: u64, a: Vector3<f64>, w: Vector3<f64>) -> ImuSample {
     ImuSample {
@@ -162,15 +148,15 @@ fn constant_yaw_rate_integrates_to_the_right_angle_without_accel_help() {
 #[test]
 fn gyro_bias_converges_at_rest_and_tracks_a_change() {
     let bias = Vector3::new(0.010, -0.008, 0.012);
-    let mut rng = Rng(7);
+    let mut rng = Rng::new(7);
     let mut f = MahonyFilter::new(MahonyConfig::default());
     let q = zyx(0.05, -0.1, 0.0);
     let a0 = gravity_in_body(&q);
     let mut t = 1;
     let mut run = |f: &mut MahonyFilter, t: &mut u64, n: u32, b: Vector3<f64>| {
         for _ in 0..n {
-            let na = Vector3::new(rng.gauss(), rng.gauss(), rng.gauss()) * 0.02;
-            let nw = Vector3::new(rng.gauss(), rng.gauss(), rng.gauss()) * 0.002;
+            let na = Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * 0.02;
+            let nw = Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * 0.002;
             f.update(&sample(*t, a0 + na, b + nw));
             *t += DT_NS;
         }
@@ -210,7 +196,7 @@ fn moving_is_not_stationary() {
 /// Returns the largest φ/ψ/roll error after 3 s, degrees.
 fn run_trajectory(lin_accel: f64, hint_fraction: f64) -> f64 {
     let bias = Vector3::new(0.006, -0.009, 0.004); // ≈ 0.5 °/s
-    let mut rng = Rng(42);
+    let mut rng = Rng::new(42);
     let mut f = MahonyFilter::new(MahonyConfig::default());
     let dt = DT_NS as f64 * 1e-9;
     let traj = |t: f64| -> (f64, f64, f64, f64, f64, f64) {
@@ -253,8 +239,8 @@ fn run_trajectory(lin_accel: f64, hint_fraction: f64) -> f64 {
         f.set_linear_accel_hint([lin * hint_fraction, 0.0, 0.0]);
         let a = gravity_in_body(&q)
             + Vector3::new(lin, 0.0, 0.0)
-            + Vector3::new(rng.gauss(), rng.gauss(), rng.gauss()) * 0.018;
-        let wm = w + bias + Vector3::new(rng.gauss(), rng.gauss(), rng.gauss()) * 0.0012;
+            + Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * 0.018;
+        let wm = w + bias + Vector3::new(rng.gaussian(), rng.gaussian(), rng.gaussian()) * 0.0012;
         let att = f.update(&sample(stamp, a, wm));
         if std::env::var_os("ATT_TRACE").is_some() && k % 20 == 0 {
             eprintln!(

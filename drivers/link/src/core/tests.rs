@@ -646,7 +646,7 @@ fn heartbeat_round_trips_give_rtt_offset_drift_and_frame_times() {
         start_us: 2_000_000,
         drift_ppm: 200.0,
     };
-    let mut rng = Rng(7);
+    let mut rng = Rng(pipebot_core::SplitMix64::new(7));
     let mut h = H::new().open(T0);
     let byte_ns = 10_000;
     h.feed_msg(

@@ -1,27 +1,19 @@
 //! A seeded generator of long multi-fitting route maps for the scale figures and the range
 //! table's tests: straights of random length (with now and then a listed reflector), bends of
 //! 10–90° at 1–3 D towards every side, tees passed straight on, turned into and entered from
-//! the branch, and a capped end. Deterministic for a seed (its own SplitMix64, no dependency).
+//! the branch, and a capped end. Deterministic for a seed (pipebot-core's SplitMix64).
 
-/// SplitMix64: small, fast and the same on every platform.
-struct Mix(u64);
+/// The simulator's generator (SplitMix64: the same stream on every platform).
+struct Mix(pipebot_core::SplitMix64);
 
 impl Mix {
-    fn next(&mut self) -> u64 {
-        self.0 = self.0.wrapping_add(0x9E37_79B9_7F4A_7C15);
-        let mut z = self.0;
-        z = (z ^ (z >> 30)).wrapping_mul(0xBF58_476D_1CE4_E5B9);
-        z = (z ^ (z >> 27)).wrapping_mul(0x94D0_49BB_1331_11EB);
-        z ^ (z >> 31)
-    }
-
     /// Uniform in [0, 1).
     fn unit(&mut self) -> f64 {
-        (self.next() >> 11) as f64 / (1u64 << 53) as f64
+        self.0.unit()
     }
 
     fn pick<'a>(&mut self, items: &[&'a str]) -> &'a str {
-        items[(self.next() % items.len() as u64) as usize]
+        items[(self.0.next_u64() % items.len() as u64) as usize]
     }
 }
 
@@ -44,7 +36,7 @@ pub enum Fittings {
 pub fn scale_route_toml(seed: u64, fittings: usize, length_m: f64, kinds: Fittings) -> String {
     use std::fmt::Write as _;
     let diameter = 0.3556;
-    let mut rng = Mix(seed ^ 0x5CA1_E000);
+    let mut rng = Mix(pipebot_core::SplitMix64::new(seed ^ 0x5CA1_E000));
     let mut fitting_text = Vec::with_capacity(fittings);
     let mut fitting_len = 0.0;
     for _ in 0..fittings {
