@@ -381,7 +381,7 @@ impl Default for AttitudeConfig {
         Self {
             kp: 1.0,
             ki: 0.02,
-            bias_tau_s: 1.0,
+            bias_tau_s: 300.0,
             accel_reject_m_s2: 2.5,
             stationary_gyro_tol_rad_s: 0.03,
             stationary_accel_tol_m_s2: 0.8,

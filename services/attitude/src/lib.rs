@@ -114,7 +114,7 @@ impl Default for MahonyConfig {
             stationary_samples: 40,
             stationary_wheel_tol_rad_s: 0.2,
             wheel_report_max_age_s: 0.25,
-            bias_tau_s: 1.0,
+            bias_tau_s: 300.0,
             max_dt_s: 0.05,
             realign_gap_s: 1.0,
             accel_reject_m_s2: 2.5,

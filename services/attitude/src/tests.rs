@@ -149,7 +149,12 @@ fn constant_yaw_rate_integrates_to_the_right_angle_without_accel_help() {
 fn gyro_bias_converges_at_rest_and_tracks_a_change() {
     let bias = Vector3::new(0.010, -0.008, 0.012);
     let mut rng = Rng::new(7);
-    let mut f = MahonyFilter::new(MahonyConfig::default());
+    // The learning law with a fast low-pass (the default, 300 s, is too slow to see a step in
+    // a unit test; `a_slow_true_rotation_at_rest_is_not_learnt_as_bias` is why).
+    let mut f = MahonyFilter::new(MahonyConfig {
+        bias_tau_s: 1.0,
+        ..MahonyConfig::default()
+    });
     let q = zyx(0.05, -0.1, 0.0);
     let a0 = gravity_in_body(&q);
     let mut t = 1;
@@ -441,7 +446,11 @@ fn a_slow_turn_while_the_wheels_turn_is_not_learnt_as_bias() {
     let bias = Vector3::new(0.002, -0.001, 0.004);
     let yaw_rate = 0.01;
     let run = |wheels: bool| {
-        let mut f = MahonyFilter::new(MahonyConfig::default());
+        // A fast bias low-pass, under which the veto is what keeps the turn out of the bias.
+        let mut f = MahonyFilter::new(MahonyConfig {
+            bias_tau_s: 1.0,
+            ..MahonyConfig::default()
+        });
         let q0 = UnitQuaternion::identity();
         let mut t = rest(&mut f, 0, 400, &q0, bias);
         assert!(f.is_valid());
@@ -489,4 +498,48 @@ fn a_stale_wheel_report_no_longer_vetoes_rest() {
     assert!(f.is_stationary(), "the report is stale: the IMU decides");
     f.note_wheel_speeds(t, [f64::NAN, 0.0, 0.0]);
     assert_eq!(f.stats().refused_settings, 1);
+}
+
+/// A robot held at a stop can still turn slowly (a disturbance torque the stabiliser only
+/// counters if it sees it) with its wheels still, so nothing but the gyro tells the turn from
+/// bias. With the default low-pass (`bias_tau_s` 300 s) a 0.0026 rad/s turn for 120 s — what
+/// a lockstep mission's two-minute dwell showed: the plant's true ψ −17.6° against an estimate
+/// of +0.35° with the old 1 s — is still seen as a turn; with 1 s it is absorbed.
+#[test]
+fn a_slow_true_rotation_at_rest_is_not_learnt_as_bias() {
+    let bias = Vector3::new(0.002, -0.001, 0.004);
+    let rate = 0.0026;
+    let run = |tau: f64| {
+        let mut f = MahonyFilter::new(MahonyConfig {
+            bias_tau_s: tau,
+            ..MahonyConfig::default()
+        });
+        let q0 = UnitQuaternion::identity();
+        let mut t = rest(&mut f, 0, 400, &q0, bias);
+        assert!(f.is_valid());
+        let dt = DT_NS as f64 * 1e-9;
+        let dq = UnitQuaternion::from_scaled_axis(Vector3::new(0.0, 0.0, rate) * dt);
+        let mut q = q0;
+        for _ in 0..(120.0 / dt) as u32 {
+            q *= dq;
+            f.update(&sample(
+                t,
+                gravity_in_body(&q),
+                Vector3::new(0.0, 0.0, rate) + bias,
+            ));
+            t += DT_NS;
+        }
+        let (_, _, yaw) = euler_zyx(&f.orientation());
+        yaw
+    };
+    let truth = rate * 120.0;
+    let slow = run(MahonyConfig::default().bias_tau_s);
+    // About r·t²/(2τ) is absorbed: 0.062 rad of the 0.312 (in a mission the stabiliser sees
+    // the turn and stops it, so far less turn is there to absorb).
+    assert!((slow - truth).abs() < 0.08, "yaw {slow} against {truth}");
+    let fast = run(1.0);
+    assert!(
+        (fast - truth).abs() > 0.25,
+        "a 1 s low-pass absorbs the turn: yaw {fast} against {truth}"
+    );
 }

@@ -45,6 +45,24 @@ const WEIGHT_FLOOR: f64 = 1e-150;
 /// Segments on either side of the estimate's segment over which a lost filter re-spreads.
 const RESPREAD_SEGMENTS: usize = 2;
 
+/// Net odometry travel, m, below which the robot counts as at rest between two range readings.
+/// A robot at rest (a dwell, a pause, waiting at A) hears the same wall from the same spot 16
+/// times a second, and those readings are not independent: their error is the same bias of
+/// the echo, the map and the pipe. Applied at full rate they multiplied the weights by one
+/// likelihood over and over — a two-minute dwell weighed 1,900 copies of a reading and the
+/// cloud shrank to a millimetre (σ 0.001 m at B against centimetres of truth). At rest a
+/// reading is therefore applied at most once per [`STILL_PERIOD_NS`]. 2 mm is below one
+/// reading's travel at the approach speed (0.05 m/s at 16 Hz: 3 mm), so moving readings are
+/// all applied, and above the encoders' jitter at rest, which a net displacement does not
+/// accumulate.
+const STILL_TRAVEL_M: f64 = 0.002;
+
+/// At rest, the shortest time between two applied range readings, ns: about the time over
+/// which the echo of a still robot decorrelates (flow noise, the arms settling), so a rest
+/// still re-checks its position (and can find itself kidnapped, or fix itself after being
+/// lost) without counting one reading sixteen times a second.
+const STILL_PERIOD_NS: u64 = 1_000_000_000;
+
 /// Counters of what the filter has done.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct FilterStats {
@@ -69,6 +87,10 @@ pub struct FilterStats {
     /// Times the state (particles, weights, speed) came out non-finite (noise settings far
     /// out of range): each re-initialises the filter, spread over the route as lost.
     pub non_finite_resets: u64,
+    /// Range samples not applied because the robot had not moved since the last one the
+    /// particles weighed and that one is less than a second old ([`STILL_TRAVEL_M`],
+    /// [`STILL_PERIOD_NS`]): repeats of one reading, not new evidence.
+    pub still_skips: u64,
 }
 
 /// Per-segment constants of the route, for the particles' segment bookkeeping.
@@ -257,6 +279,9 @@ pub struct ParticleFilter {
     ess: f64,
     likelihood: f64,
     low_count: u32,
+    /// Net odometry since the last applied range reading, m, and that reading's stamp, ns;
+    /// `None` when the particles have not weighed one since they were drawn or re-spread.
+    moved_since_range_m: Option<(f64, u64)>,
     stats: FilterStats,
 }
 
@@ -349,6 +374,7 @@ impl ParticleFilter {
             ess: n as f64,
             likelihood: f64::NAN,
             low_count: 0,
+            moved_since_range_m: None,
             stats: FilterStats::default(),
             cfg,
         };
@@ -460,6 +486,9 @@ impl ParticleFilter {
                 }
                 _ => LocalizerState::Converging,
             };
+        }
+        if let Some((m, _)) = &mut self.moved_since_range_m {
+            *m += delta_odometry_m;
         }
         if delta_odometry_m == 0.0 {
             return;
@@ -581,6 +610,7 @@ impl ParticleFilter {
         self.speed_m_s = 0.0;
         self.ess = self.n as f64;
         self.low_count = 0;
+        self.moved_since_range_m = None;
         self.state = LocalizerState::Lost;
     }
 
@@ -611,6 +641,14 @@ impl ParticleFilter {
                 return;
             }
         };
+        let stamp = sample.header.stamp_ns;
+        if self.moved_since_range_m.is_some_and(|(m, at)| {
+            m.abs() < STILL_TRAVEL_M && stamp.saturating_sub(at) < STILL_PERIOD_NS
+        }) {
+            self.stats.still_skips += 1;
+            return;
+        }
+        self.moved_since_range_m = Some((0.0, stamp));
         self.stats.range_updates += 1;
         self.last_stamp_ns = self.last_stamp_ns.max(sample.header.stamp_ns);
         // Move the particles to the moment the sound hit the wall.
@@ -799,6 +837,7 @@ impl ParticleFilter {
     /// Lost: resample, then spread every other particle uniformly over the estimate's segment
     /// and `RESPREAD_SEGMENTS` on either side.
     fn respread(&mut self) {
+        self.moved_since_range_m = None;
         self.resample();
         let (mean, _) = self.mean_std();
         let k = self.segs.walk(0, mean.clamp(0.0, self.s_max));

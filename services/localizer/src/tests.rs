@@ -337,9 +337,10 @@ fn echoes_that_fit_nowhere_declare_the_estimate_lost() {
     let c = cfg(2000, 7);
     let mut f = ParticleFilter::new(straight(3.0, true), &c, HALF, 4.0);
     f.predict(0.5, DT_NS);
+    // The robot stands still, so its readings count once a second each.
     for k in 0..u64::from(c.lost_after) {
         assert_eq!(f.state(), LocalizerState::Tracking, "after {k}");
-        f.update_range(&sample((2 + k) * DT_NS, Some(1.0)));
+        f.update_range(&sample(2 * DT_NS + k * 1_000_000_000, Some(1.0)));
         assert!(f64::from(f.estimate().likelihood) < c.lost_likelihood);
     }
     assert_eq!(f.state(), LocalizerState::Lost);
@@ -348,7 +349,7 @@ fn echoes_that_fit_nowhere_declare_the_estimate_lost() {
     assert_eq!(e.converged, 0);
     assert!(e.std_m > 0.3, "re-spread: {e:?}");
     // The robot drives on toward the cap; the filter gets its odometry again.
-    let (mut t, mut truth) = (100 * DT_NS, 2.0);
+    let (mut t, mut truth) = (u64::from(c.lost_after) * 1_000_000_000, 2.0);
     let mut tracking_at = None;
     for k in 0..720u32 {
         t += DT_NS;
@@ -541,8 +542,9 @@ fn a_non_finite_state_is_re_initialised_from_the_next_input() {
         assert_eq!(f.state(), LocalizerState::Lost, "{what}");
         assert_eq!(e.converged, 0, "{what}");
     }
-    // The robot stands 3 m before the end cap: the readings fix it again.
-    for k in 0..1000 {
+    // The robot stands 3 m before the end cap: the readings fix it again (at rest one a
+    // second counts: 25 s of them).
+    for k in 0..5000 {
         t += DT_NS;
         f.predict(0.0, t);
         if k % 12 == 0 {
