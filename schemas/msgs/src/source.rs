@@ -39,6 +39,10 @@ pub const RECORDER: u16 = 10;
 pub const SIM: u16 = 11;
 /// The supervisor of the daemon.
 pub const SUPERVISOR: u16 = 12;
+/// The EZO water-quality circuits' driver (pH, ORP, EC, DO, RTD readings).
+pub const EZO: u16 = 13;
+/// The line-pressure transducer's driver.
+pub const PRESSURE: u16 = 14;
 /// A diagnostic or test tool outside the daemon.
 pub const TOOL: u16 = 0xFFFF;
 
@@ -57,6 +61,8 @@ pub fn component_name(source: u32) -> &'static str {
         RECORDER => "recorder",
         SIM => "sim",
         SUPERVISOR => "supervisor",
+        EZO => "ezo",
+        PRESSURE => "pressure",
         TOOL => "tool",
         _ => "unknown",
     }

@@ -3,9 +3,10 @@
 
 use std::path::PathBuf;
 
-use pipebot_config::Config;
+use pipebot_config::{Config, SimWaterConfig};
+use pipebot_sim_ezo::{Circuit, CircuitFault, WaterState};
 
-use crate::probes::{PressureParams, WaterProfile};
+use crate::probes::{Plume, PressureParams, WaterProfile};
 
 /// Everything the virtual MCU needs; build it with [`VmcuConfig::from_config`] and adjust the
 /// test knobs as needed. [`Default`] is `from_config(&Config::default())`.
@@ -72,6 +73,12 @@ pub struct VmcuConfig {
     pub pressure: PressureParams,
     /// Seed of the EZO circuits' noise.
     pub ezo_seed: u64,
+    /// Faults the EZO circuits have from the start (e.g. [`CircuitFault::Absent`]: the address
+    /// is not acknowledged); they persist across MCU resets, as the circuits keep their power.
+    pub ezo_faults: Vec<(Circuit, CircuitFault)>,
+    /// Circuits whose probe is fouled from the start (slow, biased, wandering: it never
+    /// settles; `pipebot_sim_ezo::ProbeCondition::fouled`).
+    pub ezo_fouled: Vec<Circuit>,
     /// Raw I²C requests the MCU holds, running one included (PROTOCOL.md 8.9: at least 2; the
     /// firmware holds 4); a request beyond it is answered `Busy`.
     pub raw_queue_len: usize,
@@ -132,7 +139,9 @@ impl Default for SonarParams {
 
 impl VmcuConfig {
     /// The virtual MCU for a daemon configuration: link baud, `[sim]` clock and pacing,
-    /// current sense, IMU address, the sonar's medium and range, the encoder resolution.
+    /// current sense, IMU address, the sonar's medium and range, the encoder resolution, the
+    /// water along the route and the probes' faults (`[sim.water]`), the pressure
+    /// transducer's channel and full scale (`[probes]`).
     pub fn from_config(config: &Config) -> Self {
         let r = &config.robot;
         Self {
@@ -165,9 +174,17 @@ impl VmcuConfig {
             corruption_one_in: 0,
             corruption_seed: 0x5EED_0FC0_440B,
             log_capacity: 65_536,
-            water: WaterProfile::default(),
-            pressure: PressureParams::default(),
+            water: water_profile(&config.sim.water),
+            pressure: PressureParams {
+                channel: config.probes.pressure_channel,
+                full_scale_kpa: config.probes.pressure_full_scale_kpa,
+                ..PressureParams::default()
+            },
             ezo_seed: 0xE20_5EED,
+            ezo_faults: circuits(&config.sim.water.absent)
+                .map(|c| (c, CircuitFault::Absent))
+                .collect(),
+            ezo_fouled: circuits(&config.sim.water.fouled).collect(),
             raw_queue_len: 4,
         }
     }
@@ -180,6 +197,46 @@ impl VmcuConfig {
             0.0
         }
     }
+}
+
+/// The water of `[sim.water]`: its base water and its plumes (which keep the base's pH and
+/// DO: the configuration gives a plume its conductivity and ORP only).
+pub fn water_profile(w: &SimWaterConfig) -> WaterProfile {
+    WaterProfile {
+        base: WaterState {
+            ph: w.ph,
+            orp_mv: w.orp_mv,
+            ec_us_cm: w.ec_us_cm,
+            do_mg_l: w.do_mg_l,
+            temp_c: w.temp_c,
+        },
+        plumes: w
+            .plumes
+            .iter()
+            .map(|p| Plume {
+                start_m: p.start_m,
+                end_m: p.end_m,
+                ramp_m: p.ramp_m,
+                ec_us_cm: p.ec_us_cm,
+                orp_mv: p.orp_mv,
+                ph: None,
+                do_mg_l: None,
+            })
+            .collect(),
+    }
+}
+
+/// The emulator's circuits named by the configuration's keys (`rtd`, `ph`, `orp`, `ec`,
+/// `do`; validated by `pipebot_config`, an unknown key is skipped).
+fn circuits(keys: &[String]) -> impl Iterator<Item = Circuit> + '_ {
+    keys.iter().filter_map(|k| match k.as_str() {
+        "ph" => Some(Circuit::Ph),
+        "orp" => Some(Circuit::Orp),
+        "ec" => Some(Circuit::Ec),
+        "do" => Some(Circuit::Do),
+        "rtd" => Some(Circuit::Rtd),
+        _ => None,
+    })
 }
 
 impl Default for VmcuConfig {

@@ -243,6 +243,14 @@ impl Firmware {
             raw_running: None,
             analog: None,
         };
+        for &(c, fault) in &fw.cfg.ezo_faults {
+            fw.ezo.circuit_mut(c).set_fault(fault);
+        }
+        for &c in &fw.cfg.ezo_fouled {
+            fw.ezo
+                .circuit_mut(c)
+                .set_condition(pipebot_sim_ezo::ProbeCondition::fouled(c));
+        }
         fw.reboot(0, ResetCause::POWER_ON, true);
         fw
     }

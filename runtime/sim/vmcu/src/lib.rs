@@ -145,7 +145,7 @@ pub use bmi160::{
     ACC_STARTUP_US, AccMode, CHIP_ID_BMI160, FOC_US, GYR_FAST_STARTUP_US, GYR_STARTUP_US, GyrMode,
     SOFT_RESET_US,
 };
-pub use config::{Bmi160Params, SonarParams, VmcuConfig};
+pub use config::{Bmi160Params, SonarParams, VmcuConfig, water_profile};
 pub use lateness::LatenessStats;
 pub use logs::{MotorLogEntry, MotorSource, PlugEvent, SentFrame, Truth, VmcuStats};
 pub use pipebot_sim_ezo::{Circuit, CircuitFault, SimBus, WaterState};

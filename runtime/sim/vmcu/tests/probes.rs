@@ -672,3 +672,82 @@ fn the_ec_and_orp_probes_see_the_plume_at_the_robots_arc_length() {
     let (_, orp) = host.ezo(0x62, "R", 950);
     assert!((value(&orp) - 650.0).abs() < 1.0, "ORP {orp:?}");
 }
+
+/// `[sim.water]` reaches the emulator through `VmcuConfig::from_config`: the base water is the
+/// truth at the robot, a plume over the robot's arc length (the simple plant's robot sits at
+/// 0 m) changes its conductivity and ORP only, the circuits named `absent` do not acknowledge
+/// their address (from the first transaction on), the `fouled` probes are fouled, the others
+/// clean and present; `[probes]` places the pressure transducer (channel, full scale).
+#[test]
+fn the_sim_water_section_sets_the_water_the_plumes_and_the_probe_faults() {
+    let mut config = pipebot_config::Config::default();
+    let w = &mut config.sim.water;
+    (w.ph, w.orp_mv, w.ec_us_cm, w.do_mg_l, w.temp_c) = (7.9, 610.0, 380.0, 8.2, 9.5);
+    w.plumes = vec![pipebot_config::SimPlume {
+        start_m: -5.0,
+        end_m: 5.0,
+        ramp_m: 1.0,
+        ec_us_cm: 1200.0,
+        orp_mv: 300.0,
+    }];
+    w.absent = vec!["orp".into()];
+    w.fouled = vec!["ph".into(), "do".into()];
+    config.probes.pressure_channel = 3;
+    config.probes.pressure_full_scale_kpa = 1600.0;
+    let cfg = VmcuConfig::from_config(&config);
+    assert_eq!(
+        (cfg.pressure.channel, cfg.pressure.full_scale_kpa),
+        (3, 1600.0)
+    );
+    let (vmcu, mut host) = spawn(cfg);
+    let truth = vmcu.truth().water;
+    assert_eq!(
+        (
+            truth.ph,
+            truth.orp_mv,
+            truth.ec_us_cm,
+            truth.do_mg_l,
+            truth.temp_c
+        ),
+        (7.9, 300.0, 1200.0, 8.2, 9.5),
+        "the plume's EC and ORP over the base's pH, DO and temperature"
+    );
+    let (faults, fouled) = vmcu.with_ezo(|bus| {
+        let faults: Vec<CircuitFault> = Circuit::ALL
+            .iter()
+            .map(|&c| bus.circuit(c).fault())
+            .collect();
+        let fouled: Vec<bool> = Circuit::ALL
+            .iter()
+            .map(|&c| {
+                matches!(
+                    bus.circuit(c).probe().condition,
+                    pipebot_sim_ezo::ProbeCondition::Fouled { .. }
+                )
+            })
+            .collect();
+        (faults, fouled)
+    });
+    // Circuit::ALL: pH, ORP, EC, DO, RTD.
+    use CircuitFault::{Absent, None as Fine};
+    assert_eq!(faults, [Fine, Absent, Fine, Fine, Fine]);
+    assert_eq!(fouled, [true, false, false, true, false]);
+    let orp = host.raw_read(0x62, 32);
+    assert_eq!(orp.status, I2cRawStatus::AddressNack, "the absent ORP");
+    let ph = host.raw_write(0x63, b"R");
+    assert_eq!(ph.status, I2cRawStatus::Ok, "the present pH");
+    // The transducer on A3 at 1.6 MPa full scale: 300 kPa is 1024·(0.1 + 0.8·300/1600) = 256.
+    host.send(AnalogConfigure {
+        channel: 3,
+        period_ms: 20,
+    });
+    let s = host
+        .wait(Duration::from_secs(1), |f| {
+            matches!(f.msg, Message::AnalogSample(_))
+        })
+        .expect("an analog sample");
+    let Message::AnalogSample(s) = s.msg else {
+        unreachable!()
+    };
+    assert_eq!((s.channel, s.counts), (3, 256));
+}
