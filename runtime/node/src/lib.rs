@@ -19,6 +19,8 @@
 //! ([`NodeCounters`]) and state changes are logged.
 #![warn(missing_docs)]
 
+mod probes;
+
 use std::time::{Duration, Instant};
 
 use nalgebra::{Quaternion, UnitQuaternion};
@@ -35,6 +37,8 @@ use pipebot_msgs::{
 };
 use pipebot_range::{Hcsr04, RangeSensor};
 use pipebot_wire::{Message, MessageType, Nack, Outbox};
+
+pub use probes::{MAX_REQUESTS, ProbeCounters, REQUEST_TIMEOUT_NS};
 
 /// The serial link crate this driver thread runs on (its sans-IO core, counters and
 /// sequence-gap count), for tests and tools that drive an MCU without the whole node.
@@ -68,6 +72,8 @@ pub struct NodeCounters {
     pub refused_foreign: u64,
     /// New missions the attitude filter's pipe frame was re-based on the start pipe for.
     pub mission_rebases: u64,
+    /// The water-quality probes and the line pressure.
+    pub probes: ProbeCounters,
 }
 
 /// The device drivers and their publishers: everything the link's event handler touches.
@@ -94,6 +100,8 @@ struct Devices {
     /// estimate (after an MCU restart the filter re-aligns first, its yaw reset).
     rebase_pending: bool,
     mission: MissionStart,
+    /// The EZO circuits, the pressure transducer and the probe commands.
+    probes: probes::Probes,
 }
 
 /// Where the driver thread's time goes, for the latency benchmark
@@ -157,12 +165,15 @@ impl Devices {
                 self.imu.on_link_up(ctx.now_ns, ctx.outbox);
                 self.range.on_link_up(ctx.now_ns, ctx.outbox);
                 self.motor.on_link_up(ctx.now_ns, ctx.outbox);
+                self.probes
+                    .on_link_up(ctx.now_ns, ctx.outbox, &mut self.counters);
             }
             LinkEvent::Down { reason } => {
                 tracing::warn!("MCU link down: {reason}; motors count as stopped");
                 self.imu.on_link_down();
                 self.range.on_link_down();
                 self.motor.on_link_down();
+                self.probes.on_link_down(ctx.now_ns, &mut self.counters);
             }
             LinkEvent::Frame { frame, .. } => match &frame.msg {
                 Message::ImuBurst(b) => {
@@ -212,6 +223,11 @@ impl Devices {
                     }
                 }
                 Message::Status(s) => self.motor.on_status(s),
+                Message::I2cRawResult(r) => {
+                    self.probes
+                        .on_raw_result(r, ctx.now_ns, ctx.outbox, &mut self.counters);
+                }
+                Message::AnalogSample(s) => self.probes.on_analog(s, ctx.clock, &mut self.counters),
                 Message::Nack(n) => self.on_nack(n, ctx.now_ns, ctx.outbox),
                 _ => self.counters.unrouted_frames += 1,
             },
@@ -233,6 +249,9 @@ impl Devices {
                 | MessageType::EncoderConfigure
                 | MessageType::StatusConfigure,
             ) => self.motor.on_nack(nack, now_ns, out),
+            Some(
+                MessageType::I2cRawWrite | MessageType::I2cRawRead | MessageType::AnalogConfigure,
+            ) => self.probes.on_nack(nack, &mut self.counters),
             _ => self.counters.unrouted_nacks += 1,
         }
     }
@@ -363,6 +382,9 @@ pub enum NodeError {
     /// The controller could not start.
     #[error("controller: {0}")]
     Controller(#[from] pipebot_controller::ServiceError),
+    /// The probes' configuration is not usable (`[probes]`).
+    #[error("probes: {0}")]
+    Probes(String),
 }
 
 impl McuNode {
@@ -439,6 +461,7 @@ impl McuNode {
             }),
             rebase_pending: false,
             mission: MissionStart::default(),
+            probes: probes::Probes::new(bus, &config.probes)?,
         };
         let now = Instant::now();
         Ok(Self {
@@ -529,6 +552,9 @@ impl McuNode {
         self.devices.imu.poll(now_ns, &mut self.outbox);
         self.devices.range.poll(now_ns, &mut self.outbox);
         self.devices.motor.poll(now_ns, &mut self.outbox);
+        self.devices
+            .probes
+            .poll(now_ns, &mut self.outbox, &mut self.devices.counters);
         let mut motor_frame = false;
         for msg in self.outbox.drain() {
             motor_frame |= matches!(msg, Message::MotorSet(_));
@@ -560,6 +586,7 @@ impl McuNode {
             stats.header.stamp_ns = now_ns;
             publish(&mut self.link_pub, stats, &mut self.devices.counters);
             self.log_refused();
+            self.devices.probes.log_changes(&self.devices.counters);
         }
     }
 
@@ -641,6 +668,16 @@ impl McuNode {
     /// The range driver.
     pub fn range(&self) -> &Hcsr04 {
         &self.devices.range
+    }
+
+    /// The EZO circuits' driver, when the probes are enabled (`[probes] enabled`).
+    pub fn ezo(&self) -> Option<&pipebot_ezo::EzoBus> {
+        self.devices.probes.ezo()
+    }
+
+    /// The line-pressure transducer, when the probes and it are enabled.
+    pub fn pressure(&self) -> Option<&pipebot_pressure::PressureSensor> {
+        self.devices.probes.pressure()
     }
 
     /// The controller, when it runs in this thread.

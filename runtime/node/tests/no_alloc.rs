@@ -3,7 +3,9 @@
 //! motors armed, every wake-up reads frames, decodes IMU bursts, encoder counts and status,
 //! runs the attitude filter and the controller, writes the motor frame and publishes the
 //! samples — `McuNode::step` for a few hundred frames, counted on this thread only (the
-//! virtual MCU's thread and the test's own publishing are not counted). Start-up (the link's
+//! virtual MCU's thread and the test's own publishing are not counted). The water-quality
+//! probes are on: their reading cycles, the pressure stream, and two probe commands (a `Read`
+//! and a calibration) answered within the counted window. Start-up (the link's
 //! handshake, the IMU's configuration) may allocate and is not counted. iceoryx2 0.10's own
 //! allocation per loaned sample is counted apart and reported (see [`ICEORYX2`]).
 #![allow(missing_docs, unsafe_code)]
@@ -16,7 +18,9 @@ use std::time::{Duration, Instant};
 use pipebot_bus::{Bus, BusOptions, monotonic_ns};
 use pipebot_config::Config;
 use pipebot_controller::StartPipe;
-use pipebot_msgs::{LinkState, NavCommand, source, topics};
+use pipebot_msgs::{
+    CalPoint, LinkState, NavCommand, ProbeAction, ProbeRequest, Quantity, source, topics,
+};
 use pipebot_node::McuNode;
 use pipebot_vmcu::{SimplePlant, SimplePlantParams, VirtualMcu, VmcuConfig};
 
@@ -76,6 +80,8 @@ fn the_driver_threads_wake_ups_do_not_allocate() {
     let dir = tempfile::tempdir().unwrap();
     let mut config = Config::default();
     config.motor.arm_without_watchdog = true;
+    config.probes.enabled = true;
+    config.probes.cycle_s = 1.0;
     let vmcu = VirtualMcu::spawn(
         VmcuConfig::from_config(&config),
         Box::new(SimplePlant::new(SimplePlantParams::from_config(&config))),
@@ -92,6 +98,10 @@ fn the_driver_threads_wake_ups_do_not_allocate() {
     let mut nav_pub = bus
         .publisher(&topics::NAV, source::id(source::NAVIGATOR, 0))
         .unwrap();
+    let mut probe_cmd = bus
+        .publisher(&topics::PROBE_CMD, source::id(source::TOOL, 0))
+        .unwrap();
+    let mut probe_replies = bus.subscriber(&topics::PROBE_REPLY).unwrap();
     let hold = |now| NavCommand::hold_here(now, 14.0 * 0.0254);
     // Up, streaming and a second of warm-up (first samples, first commands, the statistics).
     let t0 = Instant::now();
@@ -118,12 +128,46 @@ fn the_driver_threads_wake_ups_do_not_allocate() {
     }
     let frames0 = node.link().stats().frames_ok;
     let samples0 = node.imu().stats().samples;
-    // Counted by frames, not by time: 400 IMU samples is 2 s of MCU time at 200 Hz.
+    let probes0 = node.counters().probes;
+    for (id, action, point) in [
+        (1, ProbeAction::Read, CalPoint::Mid),
+        (2, ProbeAction::Calibrate, CalPoint::Single),
+    ] {
+        let mut r = ProbeRequest {
+            request_id: id,
+            value: 12.0,
+            action: action.into(),
+            quantity: Quantity::Temperature.into(),
+            point: point.into(),
+            ..ProbeRequest::default()
+        };
+        r.header.stamp_ns = monotonic_ns();
+        probe_cmd.publish(r).unwrap();
+    }
+    // Counted by frames, not by time: 800 IMU samples is 4 s of MCU time at 200 Hz, two
+    // probe cycles and more.
     counting(true);
-    while node.imu().stats().samples < samples0 + 400 {
+    while node.imu().stats().samples < samples0 + 800 {
         step(&mut node, true);
     }
     counting(false);
+    let probes = node.counters().probes;
+    assert!(
+        probes.readings - probes0.readings >= 5,
+        "probe readings in the window: {probes:?}"
+    );
+    assert!(probes.pressure_samples - probes0.pressure_samples >= 30);
+    let mut answered = Vec::new();
+    while let Some(r) = probe_replies.receive_copy().unwrap() {
+        assert_eq!(r.accepted, 1, "{r:?}");
+        answered.push(r.request_id);
+    }
+    answered.sort_unstable();
+    assert_eq!(
+        answered,
+        [1, 2],
+        "both probe commands answered in the window"
+    );
     let frames = node.link().stats().frames_ok - frames0;
     vmcu.stop();
     assert!(
