@@ -548,15 +548,15 @@ impl Probes {
         out: &mut Outbox,
         counters: &mut NodeCounters,
     ) {
+        if self.hw.as_ref().is_some_and(|h| !h.ezo.is_idle()) {
+            // A hello without a link loss (the MCU reset): what it was doing is gone, as if
+            // the link had gone down.
+            self.on_link_down(now_ns, counters);
+        }
         self.up = true;
         let Some(hw) = self.hw.as_deref_mut() else {
             return;
         };
-        if !hw.ezo.is_idle() {
-            // A hello without a link loss (the MCU reset): what it was doing is gone.
-            hw.ezo.on_link_down();
-            hw.drain(&mut self.requests, now_ns, counters);
-        }
         hw.raw.outstanding = None;
         let _ = hw.ezo.configure_outputs();
         for c in Circuit::ALL {
