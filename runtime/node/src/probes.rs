@@ -1433,6 +1433,156 @@ fn tx_addr(t: &I2cTransaction) -> u8 {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use pipebot_bus::BusOptions;
+    use pipebot_wire::Message;
+
+    fn bus(dir: &tempfile::TempDir, name: &str) -> Bus {
+        Bus::open(&BusOptions {
+            root: Some(dir.path().join("bus")),
+            prefix: Some(format!("pbprobeunit{name}{}_", std::process::id())),
+            ..BusOptions::new(name)
+        })
+        .unwrap()
+    }
+
+    /// The raw messages the probes queued, taken.
+    fn sent(out: &mut Outbox) -> Vec<Message> {
+        out.drain().collect()
+    }
+
+    fn tag_of(m: &Message) -> u8 {
+        match m {
+            Message::I2cRawWrite(w) => w.tag,
+            Message::I2cRawRead(r) => r.tag,
+            other => panic!("not a raw request: {other:?}"),
+        }
+    }
+
+    /// The link's side of the EZO transactions, with the real driver and the MCU's results
+    /// fed by hand: every transaction a fresh tag; `Busy` sends the same request again 10 ms
+    /// later with a new tag; the result of the new tag is the driver's, the old one's (and any
+    /// other) is late, dropped and counted; a transaction the driver timed out and re-issued
+    /// gets a new tag, and the timed-out one's result is late too.
+    #[test]
+    fn tags_are_fresh_busy_is_resent_and_late_results_are_dropped() {
+        let dir = tempfile::tempdir().unwrap();
+        let bus = bus(&dir, "tags");
+        let config = ProbesConfig {
+            enabled: true,
+            fitted: vec!["ph".into()],
+            pressure: false,
+            ..ProbesConfig::default()
+        };
+        let mut p = Probes::new(&bus, &config).unwrap();
+        let mut c = NodeCounters::default();
+        let mut out = Outbox::new();
+        let t0 = 1_000_000_000;
+        p.on_link_up(t0, &mut out, &mut c);
+        assert!(sent(&mut out).is_empty(), "no pressure stream configured");
+        p.poll(t0, &mut out, &mut c);
+        // The pH's `Cal,?` (queued at link up) goes first.
+        let first = sent(&mut out);
+        assert_eq!(first.len(), 1, "one transaction at a time: {first:?}");
+        let Message::I2cRawWrite(w) = first[0] else {
+            panic!("{first:?}")
+        };
+        assert_eq!((w.addr, w.bytes()), (0x63, &b"Cal,?"[..]));
+        p.poll(t0 + MS, &mut out, &mut c);
+        assert!(sent(&mut out).is_empty(), "nothing before its result");
+
+        // Busy: not before 10 ms, then the same bytes under a new tag.
+        let busy = I2cRawResult::without_data(w.tag, I2cRawOp::Write, I2cRawStatus::Busy);
+        p.on_raw_result(&busy, t0 + 2 * MS, &mut out, &mut c);
+        assert_eq!(c.probes.busy_resends, 1);
+        p.poll(t0 + 5 * MS, &mut out, &mut c);
+        assert!(sent(&mut out).is_empty(), "resent 10 ms later, not at once");
+        p.poll(t0 + 13 * MS, &mut out, &mut c);
+        let again = sent(&mut out);
+        let Message::I2cRawWrite(w2) = again[0] else {
+            panic!("{again:?}")
+        };
+        assert_eq!((w2.addr, w2.bytes()), (0x63, &b"Cal,?"[..]));
+        assert_ne!(w2.tag, w.tag, "a new tag for the resend");
+
+        // The old tag's result is late; the new tag's is the driver's.
+        let ok = |tag| I2cRawResult::without_data(tag, I2cRawOp::Write, I2cRawStatus::Ok);
+        p.on_raw_result(&ok(w.tag), t0 + 14 * MS, &mut out, &mut c);
+        assert_eq!(c.probes.late_results, 1);
+        assert!(sent(&mut out).is_empty());
+        p.on_raw_result(&ok(w2.tag), t0 + 15 * MS, &mut out, &mut c);
+        assert_eq!(
+            p.ezo().unwrap().stats().sent,
+            1,
+            "the write reached the driver once"
+        );
+        // The first cycle's RTD is not fitted: the pH's `RT`/`R` waits behind its `Cal,?`.
+        // Read the `Cal,?` after its 300 ms.
+        let t1 = t0 + 15 * MS + 300 * MS;
+        p.poll(t1, &mut out, &mut c);
+        let read = sent(&mut out);
+        let Message::I2cRawRead(r) = read[0] else {
+            panic!("{read:?}")
+        };
+        assert_ne!(r.tag, w2.tag);
+        // No result: the driver times out after 250 ms and reads again, under a new tag.
+        p.poll(t1 + 251 * MS, &mut out, &mut c);
+        let retry = sent(&mut out);
+        assert_eq!(retry.len(), 1, "{retry:?}");
+        let r2 = tag_of(&retry[0]);
+        assert_ne!(r2, r.tag, "a retry gets a new tag");
+        let reply = I2cRawResult::read_ok(r.tag, b"\x01?Cal,2\0").unwrap();
+        p.on_raw_result(&reply, t1 + 252 * MS, &mut out, &mut c);
+        assert_eq!(
+            c.probes.late_results, 2,
+            "the timed-out read's result is late"
+        );
+        assert_eq!(
+            p.ezo().unwrap().calibration(Circuit::Ph),
+            CalibrationState::Unknown
+        );
+        let reply = I2cRawResult::read_ok(r2, b"\x01?Cal,2\0").unwrap();
+        p.on_raw_result(&reply, t1 + 253 * MS, &mut out, &mut c);
+        assert_eq!(
+            p.ezo().unwrap().calibration(Circuit::Ph),
+            CalibrationState::Points(2)
+        );
+        assert_eq!(p.ezo().unwrap().stats().stale_replies, 0);
+    }
+
+    /// With the probes off every request is answered, refused, naming why; an unknown action
+    /// is refused as such even then.
+    #[test]
+    fn with_the_probes_off_requests_are_answered_refused() {
+        let dir = tempfile::tempdir().unwrap();
+        let bus = bus(&dir, "off");
+        let mut p = Probes::new(&bus, &ProbesConfig::default()).unwrap();
+        let mut cmd = bus
+            .publisher(&topics::PROBE_CMD, source::id(source::TOOL, 0))
+            .unwrap();
+        let mut replies = bus.subscriber(&topics::PROBE_REPLY).unwrap();
+        let mut c = NodeCounters::default();
+        let mut out = Outbox::new();
+        for (id, action) in [(1, 1), (2, 42)] {
+            let mut r = ProbeRequest {
+                request_id: id,
+                ..ProbeRequest::default()
+            };
+            r.action.0 = action;
+            r.header.stamp_ns = pipebot_bus::monotonic_ns();
+            cmd.publish(r).unwrap();
+        }
+        p.poll(pipebot_bus::monotonic_ns(), &mut out, &mut c);
+        let got: Vec<ProbeReply> = std::iter::from_fn(|| replies.receive_copy().unwrap()).collect();
+        assert_eq!(got.len(), 2, "{got:?}");
+        assert_eq!((got[0].request_id, got[0].accepted), (1, 0));
+        assert_eq!(
+            got[0].message.as_str(),
+            "the probes are off ([probes] enabled = false)"
+        );
+        assert_eq!(got[1].message.as_str(), "unknown action code 42");
+        assert_eq!((c.probes.requests, c.probes.requests_refused), (2, 2));
+        assert!(out.is_empty());
+    }
 
     #[test]
     fn text_truncates_at_a_character_boundary_without_failing() {
