@@ -74,13 +74,20 @@ fn ideal_probes(vmcu: &VirtualMcu) {
 impl Rig {
     /// The virtual MCU of `config` (its `[sim.water]`), then, after `before_node` ran on the
     /// bus, the driver thread.
-    fn start(
+    fn start(config: Config, before_node: impl FnOnce(&Bus, &mut Publisher<ProbeRequest>)) -> Self {
+        let vmcu = VmcuConfig::from_config(&config);
+        Self::start_with(config, vmcu, before_node)
+    }
+
+    /// As [`Rig::start`] with a virtual MCU of its own configuration.
+    fn start_with(
         mut config: Config,
+        vmcu: VmcuConfig,
         before_node: impl FnOnce(&Bus, &mut Publisher<ProbeRequest>),
     ) -> Self {
         let dir = tempfile::tempdir().unwrap();
         let vmcu = VirtualMcu::spawn(
-            VmcuConfig::from_config(&config),
+            vmcu,
             Box::new(SimplePlant::new(SimplePlantParams::from_config(&config))),
         )
         .unwrap();
@@ -614,5 +621,50 @@ fn an_absent_circuit_reads_no_probe_and_foreign_commands_are_ignored() {
     assert_eq!((r.accepted, r.calibration_points), (1, 0), "{r:?}");
     drop(child.stdin.take());
     assert!(child.wait().unwrap().success());
+    rig.vmcu.stop();
+}
+
+/// The transducer's faults and its out-of-spec band, end to end: a node configured for A2 while
+/// the transducer is on A1 reads the unconnected pin (0 counts, below the open-wire threshold):
+/// every sample a `SensorFault`, value 0, counted; a transducer whose 4.5 V is below the line
+/// pressure (a 290 kPa one in a 300 kPa main, 949 counts: 4.63 V) gives values flagged out of
+/// spec, never faults.
+#[test]
+fn pressure_faults_and_out_of_spec_values_are_flagged() {
+    let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
+    let mut config = probes_config();
+    config.probes.fitted.clear();
+    config.probes.pressure_channel = 2;
+    let mut vmcu = VmcuConfig::from_config(&config);
+    vmcu.pressure.channel = 1;
+    let mut rig = Rig::start_with(config, vmcu, |_, _| {});
+    rig.run_until("ten pressure samples", Duration::from_secs(60), |r| {
+        r.pressure.len() >= 10
+    });
+    for s in &rig.pressure {
+        assert_eq!(s.status.get(), Some(ProbeStatus::SensorFault), "{s:?}");
+        assert_eq!((s.pressure_kpa, s.counts), (0.0, 0));
+    }
+    let c = rig.node.counters().probes;
+    assert_eq!(c.pressure_faults, c.pressure_samples);
+    assert!(rig.readings.is_empty(), "no circuit fitted");
+    rig.vmcu.stop();
+    drop(rig);
+
+    let config = probes_config();
+    let mut vmcu = VmcuConfig::from_config(&config);
+    vmcu.pressure.full_scale_kpa = 290.0;
+    let mut rig = Rig::start_with(config, vmcu, |_, _| {});
+    rig.run_until("ten pressure samples", Duration::from_secs(60), |r| {
+        r.pressure.len() >= 10
+    });
+    for s in &rig.pressure {
+        assert_eq!(s.status.get(), Some(ProbeStatus::Ok), "{s:?}");
+        assert_eq!(s.counts, 949);
+        assert_eq!(s.flags, pipebot_msgs::PROBE_FLAG_OUT_OF_SPEC, "{s:?}");
+        // 1000 kPa · (949/1024 − 0.1) / 0.8
+        assert!((s.pressure_kpa - 1033.447).abs() < 0.01, "{s:?}");
+    }
+    assert_eq!(rig.node.counters().probes.pressure_faults, 0);
     rig.vmcu.stop();
 }
