@@ -67,7 +67,7 @@ pub use inventory::{
 };
 pub use logging::route_iceoryx2_logs_into_tracing;
 pub use publisher::Publisher;
-pub use rpc::{Client, MISSION_SERVICE, Server};
+pub use rpc::{Client, Deferred, MISSION_SERVICE, PROBE_SERVICE, Server};
 pub use subscriber::{Received, Subscriber};
 pub use waiter::{WaitEvent, Waiter};
 

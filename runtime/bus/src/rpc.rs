@@ -31,6 +31,10 @@ use crate::{Bus, BusError, Ipc, monotonic_ns};
 /// [`pipebot_msgs::MissionReply`] out (`pipebot mission …`).
 pub const MISSION_SERVICE: &str = "pipebot/mission/control";
 
+/// The probe service: [`pipebot_msgs::ProbeRequest`] in, [`pipebot_msgs::ProbeReply`] out
+/// (`pipebot probe …`: calibration and one-off reads of the water-quality probes).
+pub const PROBE_SERVICE: &str = "pipebot/probe/control";
+
 /// Servers a service admits: exactly one component answers, so no second daemon on the same
 /// bus can take requests meant for the first.
 const MAX_SERVERS: usize = 1;
@@ -53,6 +57,9 @@ fn no_server_hint(name: &str) -> String {
     match name {
         MISSION_SERVICE => {
             "no mission service on the bus: is the daemon running with the navigator?".to_owned()
+        }
+        PROBE_SERVICE => {
+            "no probe service on the bus: is the daemon running with probes enabled?".to_owned()
         }
         _ => format!("no server for {name} on the bus: is the daemon running?"),
     }

@@ -6,10 +6,10 @@ use std::sync::{Arc, mpsc};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
-use pipebot_bus::{Bus, BusError, BusOptions, MISSION_SERVICE};
+use pipebot_bus::{Bus, BusError, BusOptions, MISSION_SERVICE, PROBE_SERVICE};
 use pipebot_msgs::{
     FixedStr, ImuSample, MissionAction, MissionReply, MissionRequest, MissionState,
-    MissionStateCode,
+    MissionStateCode, ProbeReply, ProbeRequest,
 };
 
 /// An isolated bus: its own root directory and shared-memory prefix.
@@ -251,6 +251,24 @@ fn no_server_times_out_naming_the_service() {
     assert!(text.contains(MISSION_SERVICE), "{text}");
     assert!(
         text.contains("no mission service on the bus: is the daemon running with the navigator?"),
+        "{text}"
+    );
+}
+
+#[test]
+fn no_probe_service_names_the_probes_setting() {
+    let bus = TestBus::new();
+    let node = bus.open("test-client");
+    let mut client = node
+        .client::<ProbeRequest, ProbeReply>(PROBE_SERVICE)
+        .unwrap();
+    let err = client
+        .call(ProbeRequest::default(), Duration::from_millis(100))
+        .unwrap_err();
+    let text = err.to_string();
+    assert!(text.contains(PROBE_SERVICE), "{text}");
+    assert!(
+        text.contains("no probe service on the bus: is the daemon running with probes enabled?"),
         "{text}"
     );
 }

@@ -1317,8 +1317,8 @@ bus_message! {
         pub value: f64,
         /// What to do.
         pub action: ProbeActionCode,
-        /// Which probe (`Calibrate`, `ClearCalibration`; for `List` and `Read`: ignored,
-        /// all of them).
+        /// Which probe (`Calibrate`, `ClearCalibration`, and a `Read` of one probe);
+        /// [`PROBE_ALL`] for `List` and a `Read` of every fitted probe.
         pub quantity: QuantityCode,
         /// Which calibration point (`Calibrate`).
         pub point: CalPointCode,
@@ -1327,10 +1327,14 @@ bus_message! {
     }
 }
 
+/// [`ProbeRequest::quantity`] of a `List`, and of a `Read` of every fitted probe: no single
+/// quantity (a code no [`Quantity`] has).
+pub const PROBE_ALL: QuantityCode = QuantityCode(255);
+
 bus_message! {
     /// The answer to a [`ProbeRequest`] (the service's reply, and the node's on
     /// `pipebot/probe/reply`).
-    ProbeReply, type_name = "pipebot.ProbeReply.v1", version = 1, size = 288,
+    ProbeReply, type_name = "pipebot.ProbeReply.v2", version = 2, size = 1040,
     {
         /// Sample header.
         pub header: Header,
@@ -1345,7 +1349,8 @@ bus_message! {
         pub quantity: QuantityCode,
         /// Reserved, zero.
         pub reserved: [u8; 5],
-        /// What was done or why not; for `List` and `Read` one line per probe.
-        pub message: FixedStr<248>,
+        /// What was done or why not; for `List` and `Read` one line per probe (room for five
+        /// lines of a circuit's state with its calibration date and age appended).
+        pub message: FixedStr<1000>,
     }
 }

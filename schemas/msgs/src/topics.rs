@@ -139,8 +139,15 @@ pub const PROBE_READING: Topic<ProbeReading> =
 /// Line pressure from the transducer, 10 Hz (node).
 pub const PRESSURE: Topic<PressureSample> = Topic::new("pipebot/pressure", Qos::stream(16, 2));
 /// Probe commands (calibration, one-off reads) from the probe service to the node; only the
-/// daemon's are obeyed.
-pub const PROBE_CMD: Topic<ProbeRequest> = Topic::new("pipebot/probe/cmd", Qos::stream(8, 2));
+/// daemon's are obeyed. No history: a node (re)starting must never carry out a calibration
+/// sent before it attached (its requester was answered "no answer" long ago).
+pub const PROBE_CMD: Topic<ProbeRequest> = Topic::new(
+    "pipebot/probe/cmd",
+    Qos {
+        history: 0,
+        ..Qos::stream(8, 2)
+    },
+);
 /// The node's answers to `pipebot/probe/cmd`.
 pub const PROBE_REPLY: Topic<ProbeReply> = Topic::new("pipebot/probe/reply", Qos::stream(8, 2));
 /// One value per quantity per stop, with its position and quality flags (measurement service).
