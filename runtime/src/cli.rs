@@ -123,6 +123,9 @@ pub enum Command {
     /// Start, pause, resume or abort the mission, or show its status (asks the daemon's
     /// navigator over the bus).
     Mission(crate::mission::MissionArgs),
+    /// List, read, calibrate or clear the water-quality probes (asks the daemon's probe
+    /// service over the bus; calibrate at the launch tube, no mission under way).
+    Probe(crate::probe::ProbeArgs),
     /// List pipebot's topics on the bus with their publisher and subscriber counts.
     List,
     /// Print live samples of a topic (polls; attaching costs the publisher nothing).
@@ -479,6 +482,7 @@ fn verb(cli: Cli) -> Result<ExitCode, Exit> {
         Command::Campaign(ref args) => crate::campaign::main(cli.config.as_deref(), args),
         Command::Route(ref cmd) => crate::route_cmd::main(cli.config.as_deref(), cmd),
         Command::Mission(ref args) => crate::mission::main(cli.config.as_deref(), args),
+        Command::Probe(ref args) => crate::probe::main(cli.config.as_deref(), args),
         Command::Record(ref args) => crate::record::main(cli.config.as_deref(), args),
         Command::Replay(ref args) => crate::replay::main(cli.config.as_deref(), args),
         Command::Resim(ref args) => crate::resim::main(cli.config.as_deref(), args),

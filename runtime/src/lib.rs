@@ -8,19 +8,21 @@
 //!   `run --sim`), [`console`] (its live line), [`campaign`] (many lockstep missions),
 //!   [`resim`] (a recording's localizer again).
 //! * The tools: [`tools`] (`list`, `echo`, `hz`), [`top`], [`record`] and [`replay`], [`plot`],
-//!   [`schema`], [`mission`], [`tune`], [`calibrate`], [`install`] (`install-service`),
-//!   [`route_cmd`] (`route import-epanet`); [`mcap_in`]: the one reader of recordings,
-//!   bounded on any input.
+//!   [`schema`], [`mission`] and [`probe`] (both over [`daemon_rpc`]), [`tune`], [`calibrate`],
+//!   [`install`] (`install-service`), [`route_cmd`] (`route import-epanet`); [`mcap_in`]: the
+//!   one reader of recordings, bounded on any input.
 #![warn(missing_docs)]
 
 pub mod calibrate;
 pub mod campaign;
 pub mod cli;
 pub mod console;
+pub mod daemon_rpc;
 pub mod install;
 pub mod mcap_in;
 pub mod mission;
 pub mod plot;
+pub mod probe;
 pub mod record;
 pub mod replay;
 pub mod resim;

@@ -13,10 +13,9 @@
 
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
-use std::time::Duration;
 
 use clap::{Args, Subcommand};
-use pipebot_bus::{Bus, MISSION_SERVICE};
+use pipebot_bus::MISSION_SERVICE;
 use pipebot_msgs::{
     FixedStr, MissionAction, MissionReply, MissionRequest, MissionState, MissionStatus, source,
 };
@@ -26,8 +25,6 @@ use pipebot_daemon::logging;
 
 /// Highest mission speed accepted on the command line, m/s (as `pipebot plan`).
 const MAX_SPEED_M_S: f64 = 3.0;
-/// Longest wait for the daemon's answer that `--timeout` accepts, s.
-const MAX_TIMEOUT_S: f64 = 600.0;
 /// Default wait for the daemon's answer, s.
 const DEFAULT_TIMEOUT_S: f64 = 2.0;
 /// Default wait for the answer to `start`, s: the daemon answers once it has read the route
@@ -101,29 +98,17 @@ pub fn main(config: Option<&Path>, args: &MissionArgs) -> Result<ExitCode, Exit>
         MissionCommand::Start { .. } => START_TIMEOUT_S,
         _ => DEFAULT_TIMEOUT_S,
     });
-    if !(timeout.is_finite() && timeout > 0.0 && timeout <= MAX_TIMEOUT_S) {
-        return Err(Exit::usage(format_args!(
-            "--timeout {timeout} is out of range, expected 0 < S <= {MAX_TIMEOUT_S}"
-        )));
-    }
-    let loaded = pipebot_config::Config::load(pipebot_config::find_config_file(config).as_deref())
-        .map_err(Exit::usage)?;
-    let mut opts = pipebot_daemon::bus_options(&loaded.config, "pipebot-mission");
-    // Tools may run as another user; cleaning up is the daemon's job.
-    opts.cleanup_dead_nodes = false;
-    let reply = Bus::open(&opts).and_then(|bus| {
-        let mut client = bus.client::<MissionRequest, MissionReply>(MISSION_SERVICE)?;
-        // A start's long wait is for a daemon that is there; with none on the bus (yet) the
-        // call gives up as soon as for the other commands (it still reaches a daemon that
-        // comes up meanwhile).
-        let wait = if client.server_count() == 0 {
-            timeout.min(DEFAULT_TIMEOUT_S)
-        } else {
-            timeout
-        };
-        client.call(request, Duration::from_secs_f64(wait))
-    });
-    let reply = reply.map_err(Exit::failure)?;
+    crate::daemon_rpc::check_timeout(timeout)?;
+    // A start's long wait is for a daemon that is there; with none on the bus (yet) the call
+    // gives up as soon as for the other commands.
+    let reply = crate::daemon_rpc::call::<MissionRequest, MissionReply>(
+        config,
+        "pipebot-mission",
+        MISSION_SERVICE,
+        request,
+        timeout,
+        DEFAULT_TIMEOUT_S,
+    )?;
     print_reply(&args.command, request.route_path.as_str(), &reply)
 }
 

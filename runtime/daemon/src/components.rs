@@ -85,6 +85,18 @@ pub fn recorder(file: Option<std::path::PathBuf>) -> Spec {
     }
 }
 
+/// The probe service (`[probes]`): `pipebot probe …` over `pipebot/probe/control`, forwarded
+/// to the node. Not in [`all_for`]: `pipebot run` adds it when `probes.enabled` is true;
+/// `--only probes` picks it whatever `enabled` says.
+pub fn probes() -> Spec {
+    Spec {
+        name: "probes",
+        source: pipebot_msgs::source::PROBES,
+        about: "probe service: calibration and one-off reads of the water-quality probes (pipebot/probe/control)",
+        factory: Arc::new(|_| Ok(Box::new(crate::probes::Probes))),
+    }
+}
+
 /// The driver thread hosting the controller: what `mcu` and `controller` in one process
 /// become (one wake-up from IMU frame to motor frame).
 fn mcu_with_controller(start: StartPipe) -> Spec {
@@ -243,7 +255,7 @@ fn pick(
     let Some(only) = only else {
         return Ok(all);
     };
-    all.push(recorder(None));
+    all.extend([recorder(None), probes()]);
     let mut picked = Vec::new();
     for name in only.split(',').map(str::trim).filter(|n| !n.is_empty()) {
         match all.iter().find(|s| s.name == name) {
@@ -312,7 +324,7 @@ mod tests {
     #[test]
     fn the_components_of_a_process_have_their_own_source_ids() {
         let mut specs = super::all();
-        specs.push(super::recorder(None));
+        specs.extend([super::recorder(None), super::probes()]);
         for (i, a) in specs.iter().enumerate() {
             // The tools' id, which `run --sim`'s console sends under.
             assert_ne!(a.source, pipebot_msgs::source::TOOL, "{}", a.name);

@@ -10,7 +10,7 @@
 //!   heartbeat, the shutdown flag); [`components`]: every component, by name.
 //! * [`navigation`]: the localizer and the navigator in one 50 Hz thread;
 //!   [`controller_process`]: the controller in a process of its own (`--only controller`);
-//!   [`recorder`]: the MCAP recorder component.
+//!   [`recorder`]: the MCAP recorder component; [`probes`]: the probe service component.
 //! * [`rt`]: SCHED_FIFO, affinity and locked memory; [`sdwatchdog`]: the systemd watchdog
 //!   keeper; [`notify`]: the `sd_notify` plumbing; [`logging`]: tracing to stderr or journald;
 //!   [`output`]: standard output that a closed pipe ends quietly; [`exit`]: what ends a command
@@ -37,6 +37,7 @@ pub mod logging;
 pub mod navigation;
 pub mod notify;
 pub mod output;
+pub mod probes;
 pub mod recorder;
 pub mod rt;
 pub mod run;

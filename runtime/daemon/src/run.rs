@@ -180,6 +180,8 @@ pub fn run(
         record,
     } = request;
     let only = only.as_deref();
+    // Every component reads the probes' record where the config file's directory puts it.
+    loaded.config.probes.calibration_file = loaded.probe_calibration_path();
     logging::init(&loaded.config.log);
     // Bench-only keys (motor.arm_without_watchdog, watchdog.manual): refused under systemd
     // (INVOCATION_ID or NOTIFY_SOCKET set), a WARN line per key and layer otherwise.
@@ -203,6 +205,10 @@ pub fn run(
     }
     if specs.iter().any(|s| s.name == "recorder") {
         crate::recorder::check_config(&loaded.config).map_err(Exit::usage)?;
+    }
+    // The probe service runs when the probes are enabled, or named in --only.
+    if loaded.config.probes.enabled && only.is_none() {
+        specs.push(crate::components::probes());
     }
     // Open the bus once up front as this process's daemon mark, held until the daemon stops:
     // cleans up after a killed predecessor, fails early with one clear message if the bus is

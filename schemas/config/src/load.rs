@@ -40,6 +40,16 @@ pub struct Loaded {
 }
 
 impl Loaded {
+    /// The probes' calibration record (`probes.calibration_file`), resolved against the
+    /// config file's directory as `calibration.file` is (as given without a config file).
+    pub fn probe_calibration_path(&self) -> PathBuf {
+        let file = &self.config.probes.calibration_file;
+        match self.file.as_deref().and_then(Path::parent) {
+            Some(dir) if file.is_relative() => dir.join(file),
+            _ => file.clone(),
+        }
+    }
+
     /// The route map file, resolved against the config file's directory; `None` when the
     /// configuration names none.
     pub fn route_map_path(&self) -> Option<PathBuf> {

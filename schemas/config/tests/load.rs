@@ -57,6 +57,34 @@ fn documented_default_file_equals_compiled_defaults() {
 }
 
 #[test]
+fn the_probe_calibration_record_is_resolved_against_the_config_files_directory() {
+    let dir = tempfile::tempdir().unwrap();
+    let file = dir.path().join("pipebot.toml");
+    std::fs::write(
+        &file,
+        "[probes]\ncalibration_file = \"state/probes.toml\"\n",
+    )
+    .unwrap();
+    let loaded = Config::load_with_env(Some(&file), Vec::new()).unwrap();
+    assert_eq!(
+        loaded.probe_calibration_path(),
+        dir.path().join("state/probes.toml")
+    );
+    std::fs::write(&file, "[probes]\ncalibration_file = \"/srv/probes.toml\"\n").unwrap();
+    let loaded = Config::load_with_env(Some(&file), Vec::new()).unwrap();
+    assert_eq!(
+        loaded.probe_calibration_path(),
+        Path::new("/srv/probes.toml")
+    );
+    // Without a file: the default, absolute.
+    let loaded = Config::load_with_env(None, Vec::new()).unwrap();
+    assert_eq!(
+        loaded.probe_calibration_path(),
+        Path::new("/var/lib/pipebot/probes.toml")
+    );
+}
+
+#[test]
 fn defaults_are_valid_and_round_trip_through_check_config_output() {
     Config::default().validate().unwrap();
     let printed = Config::default().to_toml();

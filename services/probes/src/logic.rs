@@ -30,10 +30,10 @@ const LATE_KEPT: usize = 4;
 const MESSAGE_CAPACITY: usize = 1000;
 
 /// What the service does with a request.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub enum Step {
-    /// Answer the requester with this now (a refusal, or busy).
-    Answer(ProbeReply),
+    /// Answer the requester with this now (a refusal, or busy); boxed, a reply being 1 KB.
+    Answer(Box<ProbeReply>),
     /// Publish this on `pipebot/probe/cmd` and wait for the node's reply with its id.
     Forward(ProbeRequest),
 }
@@ -149,14 +149,14 @@ impl ProbeCore {
         if let Some(f) = &self.in_flight {
             self.stats.busy += 1;
             let what = what(&f.request);
-            return Step::Answer(reply_to(
+            return Step::Answer(Box::new(reply_to(
                 request,
                 false,
                 &format!(
                     "busy: the probe service is waiting for the node's answer to `{what}`; it \
                      takes one request at a time: try again once that one is answered"
                 ),
-            ));
+            )));
         }
         match self.check(request) {
             Ok(quantity) => {
@@ -178,7 +178,11 @@ impl ProbeCore {
             }
             Err(why) => {
                 self.stats.refused += 1;
-                Step::Answer(reply_to(request, false, &format!("refused: {why}")))
+                Step::Answer(Box::new(reply_to(
+                    request,
+                    false,
+                    &format!("refused: {why}"),
+                )))
             }
         }
     }
@@ -235,7 +239,9 @@ impl ProbeCore {
                     points::check_value(q, point, request.value)?;
                 }
                 if let Some(state) = self.mission.filter(|s| under_way(*s)) {
-                    let name = state.get().map_or("in an unknown state", MissionState::name);
+                    let name = state
+                        .get()
+                        .map_or("in an unknown state", MissionState::name);
                     return Err(format!(
                         "a mission is under way ({name}): the probes are calibrated at the \
                          launch tube, before a mission or after it has ended"
@@ -312,7 +318,12 @@ impl ProbeCore {
 
     /// The answer to `request` from the node's `reply`: the record updated after a
     /// calibration, the dates merged into a list.
-    fn finish(&mut self, request: &ProbeRequest, reply: &ProbeReply, now_unix_s: u64) -> ProbeReply {
+    fn finish(
+        &mut self,
+        request: &ProbeRequest,
+        reply: &ProbeReply,
+        now_unix_s: u64,
+    ) -> ProbeReply {
         let node_text = reply.message.as_str();
         let mut answer = reply_to(request, reply.accepted == 1, node_text);
         answer.calibration_points = reply.calibration_points;
@@ -355,13 +366,23 @@ impl ProbeCore {
                     } else {
                         r.circuits.get(q.key()).map_or(0, |c| c.points)
                     };
-                    r.record(q.key(), points::point_key(point), request.value, points, now_unix_s);
+                    r.record(
+                        q.key(),
+                        points::point_key(point),
+                        request.value,
+                        points,
+                        now_unix_s,
+                    );
                 });
                 let circuit = if points_known {
                     format!(
                         "the circuit reports {} calibration point{}",
                         reply.calibration_points,
-                        if reply.calibration_points == 1 { "" } else { "s" }
+                        if reply.calibration_points == 1 {
+                            ""
+                        } else {
+                            "s"
+                        }
                     )
                 } else {
                     "the circuit did not report its calibration points".to_owned()
@@ -452,7 +473,11 @@ fn what(request: &ProbeRequest) -> String {
         (Some(ProbeAction::Calibrate), Some(q)) => match request.point.get() {
             Some(p) => format!(
                 "calibrate {}",
-                points::describe(request.quantity.get().unwrap_or(Quantity::Ph), p, request.value)
+                points::describe(
+                    request.quantity.get().unwrap_or(Quantity::Ph),
+                    p,
+                    request.value
+                )
             ),
             None => format!("calibrate {q}"),
         },
@@ -517,8 +542,12 @@ pub fn merge_dates(
     };
     let suffix = |key: &str, short: bool| -> String {
         let Some(c) = record.circuits.get(key) else {
-            return if short { ", no cal. record" } else { ", no calibration on record" }
-                .to_owned();
+            return if short {
+                ", no cal. record"
+            } else {
+                ", no calibration on record"
+            }
+            .to_owned();
         };
         let when = if short {
             calibrated_at(c).chars().take(10).collect()

@@ -41,14 +41,22 @@ pub const fn point_key(point: CalPoint) -> &'static str {
 
 /// The point named `word` (see [`point_key`]).
 pub fn point_from_key(word: &str) -> Option<CalPoint> {
-    CalPoint::ALL.iter().copied().find(|p| point_key(*p) == word)
+    CalPoint::ALL
+        .iter()
+        .copied()
+        .find(|p| point_key(*p) == word)
 }
 
 /// The calibration points circuit `probe` has, in the order a calibration applies them.
 pub fn points_of(probe: Quantity) -> &'static [CalPoint] {
     match probe {
         Quantity::Ph => &[CalPoint::Mid, CalPoint::Low, CalPoint::High],
-        Quantity::Conductivity => &[CalPoint::Dry, CalPoint::Single, CalPoint::Low, CalPoint::High],
+        Quantity::Conductivity => &[
+            CalPoint::Dry,
+            CalPoint::Single,
+            CalPoint::Low,
+            CalPoint::High,
+        ],
         Quantity::DissolvedOxygen => &[CalPoint::Atmospheric, CalPoint::Zero],
         Quantity::Orp | Quantity::Temperature => &[CalPoint::Single],
         Quantity::Pressure => &[],
@@ -73,9 +81,9 @@ pub const fn takes_value(point: CalPoint) -> bool {
 /// What one calibration point of one circuit means, for `pipebot probe --help` and the docs.
 pub fn point_meaning(probe: Quantity, point: CalPoint) -> &'static str {
     match (probe, point) {
-        (Quantity::Ph, CalPoint::Mid) => "pH 7.00 buffer; first: clears the low and high points",
-        (Quantity::Ph, CalPoint::Low) => "pH 4.00 buffer, after mid",
-        (Quantity::Ph, CalPoint::High) => "pH 10.00 buffer, after mid and low",
+        (Quantity::Ph, CalPoint::Mid) => "the mid buffer (pH 7.00); first: clears low and high",
+        (Quantity::Ph, CalPoint::Low) => "the low buffer (pH 4.00), after mid",
+        (Quantity::Ph, CalPoint::High) => "the high buffer (pH 10.00), after mid and low",
         (Quantity::Conductivity, CalPoint::Dry) => "probe dry, in air; always first",
         (Quantity::Conductivity, CalPoint::Single) => "one-point, in a standard (µS/cm)",
         (Quantity::Conductivity, CalPoint::Low) => "two-point: the lower standard (µS/cm)",
@@ -100,7 +108,12 @@ fn value_range(probe: Quantity) -> (f64, f64, bool, &'static str) {
             "a conductivity standard is above 0 µS/cm (the circuit cannot calibrate to 0: that \
              is the dry point)",
         ),
-        Quantity::Orp => (-1019.9, 1019.9, true, "an ORP standard is -1019.9 to 1019.9 mV"),
+        Quantity::Orp => (
+            -1019.9,
+            1019.9,
+            true,
+            "an ORP standard is -1019.9 to 1019.9 mV",
+        ),
         Quantity::Temperature => (
             -126.0,
             1254.0,
@@ -219,9 +232,7 @@ pub fn parse_calibration(
                 point_meaning(probe, point)
             ));
         }
-        (true, Some(v)) => {
-            number(v).ok_or_else(|| format!("{value_arg} {v:?}: not a number"))?
-        }
+        (true, Some(v)) => number(v).ok_or_else(|| format!("{value_arg} {v:?}: not a number"))?,
     };
     check_value(probe, point, value).map_err(|e| format!("{value_arg} {e}"))?;
     Ok((probe, point, value))
@@ -284,8 +295,14 @@ mod tests {
     #[test]
     fn the_command_line_words_parse_or_name_the_argument_at_fault() {
         let ok = |p, q, v| parse_calibration(p, q, v).unwrap();
-        assert_eq!(ok("ph", "mid", Some("7.00")), (Quantity::Ph, CalPoint::Mid, 7.0));
-        assert_eq!(ok("ec", "dry", None), (Quantity::Conductivity, CalPoint::Dry, 0.0));
+        assert_eq!(
+            ok("ph", "mid", Some("7.00")),
+            (Quantity::Ph, CalPoint::Mid, 7.0)
+        );
+        assert_eq!(
+            ok("ec", "dry", None),
+            (Quantity::Conductivity, CalPoint::Dry, 0.0)
+        );
         assert_eq!(
             ok("ec", "12880", None),
             (Quantity::Conductivity, CalPoint::Single, 12880.0)
@@ -294,8 +311,14 @@ mod tests {
             ok("ec", "high", Some("80000")),
             (Quantity::Conductivity, CalPoint::High, 80000.0)
         );
-        assert_eq!(ok("orp", "-50", None), (Quantity::Orp, CalPoint::Single, -50.0));
-        assert_eq!(ok("orp", "single", Some("225")), (Quantity::Orp, CalPoint::Single, 225.0));
+        assert_eq!(
+            ok("orp", "-50", None),
+            (Quantity::Orp, CalPoint::Single, -50.0)
+        );
+        assert_eq!(
+            ok("orp", "single", Some("225")),
+            (Quantity::Orp, CalPoint::Single, 225.0)
+        );
         assert_eq!(
             ok("do", "atmospheric", None),
             (Quantity::DissolvedOxygen, CalPoint::Atmospheric, 0.0)
@@ -308,7 +331,10 @@ mod tests {
         );
         assert!(err("ph", "7.00", None).starts_with("POINT \"7.00\": ph needs a point"));
         assert!(err("ph", "mid", None).starts_with("VALUE: ph mid needs the standard's value"));
-        assert_eq!(err("ph", "mid", Some("seven")), "VALUE \"seven\": not a number");
+        assert_eq!(
+            err("ph", "mid", Some("seven")),
+            "VALUE \"seven\": not a number"
+        );
         assert_eq!(
             err("ph", "mid", Some("15")),
             "VALUE 15 is out of range: a pH standard is 0 to 14 pH"
@@ -324,6 +350,9 @@ mod tests {
     fn a_step_is_described_as_it_is_typed() {
         assert_eq!(describe(Quantity::Ph, CalPoint::Mid, 7.0), "ph mid 7");
         assert_eq!(describe(Quantity::Orp, CalPoint::Single, 225.0), "orp 225");
-        assert_eq!(describe(Quantity::Conductivity, CalPoint::Dry, 0.0), "ec dry");
+        assert_eq!(
+            describe(Quantity::Conductivity, CalPoint::Dry, 0.0),
+            "ec dry"
+        );
     }
 }

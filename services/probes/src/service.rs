@@ -41,9 +41,7 @@ impl ProbeService {
             cmd: bus.publisher(&topics::PROBE_CMD, source::id(source::PROBES, 0))?,
             // The node's answers change the calibration record, the mission's state lets
             // calibrations through: only the daemon's count.
-            replies: bus
-                .subscriber(&topics::PROBE_REPLY)?
-                .only_from_daemon(bus),
+            replies: bus.subscriber(&topics::PROBE_REPLY)?.only_from_daemon(bus),
             mission: bus
                 .subscriber(&topics::MISSION_STATUS)?
                 .only_from_daemon(bus),
@@ -68,7 +66,7 @@ impl ProbeService {
         while let Some(request) = self.server.take()? {
             match self.core.request(request.request(), now_ns) {
                 Step::Answer(reply) => {
-                    self.server.answer(request, reply);
+                    self.server.answer(request, *reply);
                 }
                 Step::Forward(mut cmd) => {
                     cmd.header.stamp_ns = now_ns;

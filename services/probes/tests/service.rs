@@ -211,7 +211,11 @@ fn a_calibration_is_forwarded_answered_by_the_node_and_recorded() {
     let busy = call(&bus, list(42)).join().unwrap().unwrap();
     assert_eq!(busy.accepted, 0);
     assert_eq!(busy.request_id, 42);
-    assert!(busy.message.as_str().starts_with("busy: "), "{}", busy.message.as_str());
+    assert!(
+        busy.message.as_str().starts_with("busy: "),
+        "{}",
+        busy.message.as_str()
+    );
 
     node.answer(&cmd, true, 1, "");
     let reply = pending.join().unwrap().unwrap();
@@ -219,7 +223,10 @@ fn a_calibration_is_forwarded_answered_by_the_node_and_recorded() {
     assert_eq!(reply.request_id, 41);
     assert_eq!(reply.calibration_points, 1);
     assert!(
-        reply.message.as_str().starts_with("calibrated ph mid 7: the circuit reports 1"),
+        reply
+            .message
+            .as_str()
+            .starts_with("calibrated ph mid 7: the circuit reports 1"),
         "{}",
         reply.message.as_str()
     );
@@ -234,7 +241,10 @@ fn a_calibration_is_forwarded_answered_by_the_node_and_recorded() {
     node.answer(&cmd, true, 255, "ph: 1 point\nec: 0 points");
     let reply = pending.join().unwrap().unwrap();
     let lines: Vec<&str> = reply.message.as_str().lines().collect();
-    assert!(lines[0].starts_with("ph: 1 point, calibrated "), "{lines:?}");
+    assert!(
+        lines[0].starts_with("ph: 1 point, calibrated "),
+        "{lines:?}"
+    );
     assert!(lines[0].ends_with(" UTC, today"), "{lines:?}");
     assert_eq!(lines[1], "ec: 0 points, no calibration on record");
 
@@ -270,13 +280,19 @@ fn a_point_the_circuit_does_not_have_and_a_mission_under_way_are_refused_without
     };
     s.header.stamp_ns = pipebot_bus::monotonic_ns();
     status.publish(s).unwrap();
-    let reply = call(&bus, calibrate(Quantity::Conductivity, CalPoint::Dry, 0.0, 2))
-        .join()
-        .unwrap()
-        .unwrap();
+    let reply = call(
+        &bus,
+        calibrate(Quantity::Conductivity, CalPoint::Dry, 0.0, 2),
+    )
+    .join()
+    .unwrap()
+    .unwrap();
     assert_eq!(reply.accepted, 0);
     assert!(
-        reply.message.as_str().starts_with("refused: a mission is under way (Travelling)"),
+        reply
+            .message
+            .as_str()
+            .starts_with("refused: a mission is under way (Travelling)"),
         "{}",
         reply.message.as_str()
     );
@@ -289,7 +305,10 @@ fn a_point_the_circuit_does_not_have_and_a_mission_under_way_are_refused_without
     // Mission over: calibrations go through again.
     s.state = MissionState::Completed.into();
     status.publish(s).unwrap();
-    let pending = call(&bus, calibrate(Quantity::Conductivity, CalPoint::Dry, 0.0, 4));
+    let pending = call(
+        &bus,
+        calibrate(Quantity::Conductivity, CalPoint::Dry, 0.0, 4),
+    );
     let cmd = node.next_command();
     assert_eq!(cmd.point.get(), Some(CalPoint::Dry));
     node.answer(&cmd, true, 0, "");
@@ -314,7 +333,11 @@ fn no_answer_from_the_node_is_answered_with_the_timeout_message() {
     );
     // Free again after the timeout.
     let reply = call(&bus, list(6)).join().unwrap().unwrap();
-    assert!(reply.message.as_str().starts_with("no answer"), "{}", reply.message.as_str());
+    assert!(
+        reply.message.as_str().starts_with("no answer"),
+        "{}",
+        reply.message.as_str()
+    );
     assert_eq!(svc.stop().timeouts, 2);
 }
 
@@ -374,14 +397,20 @@ fn a_reply_from_a_process_that_is_not_the_daemon_is_ignored() {
     let mut line = String::new();
     while !line.trim_end().ends_with("READY") {
         line.clear();
-        assert!(out.read_line(&mut line).unwrap() > 0, "the forger ended early");
+        assert!(
+            out.read_line(&mut line).unwrap() > 0,
+            "the forger ended early"
+        );
     }
     std::thread::spawn(move || std::io::copy(&mut out, &mut std::io::sink()));
 
     // The service has seen the forged reply and dropped it: its request still waits.
     let end = Instant::now() + HANG;
     while svc.refused_replies.load(Ordering::Relaxed) == 0 && !pending.is_finished() {
-        assert!(Instant::now() < end, "the forged reply never reached the service");
+        assert!(
+            Instant::now() < end,
+            "the forged reply never reached the service"
+        );
         std::thread::sleep(Duration::from_millis(1));
     }
     assert!(!pending.is_finished(), "answered by a forged reply");
@@ -391,12 +420,22 @@ fn a_reply_from_a_process_that_is_not_the_daemon_is_ignored() {
     node.answer(&cmd, true, 1, "from the daemon");
     let reply = pending.join().unwrap().unwrap();
     assert_eq!(reply.accepted, 1);
-    assert!(reply.message.as_str().ends_with("(node: from the daemon)"), "{}", reply.message.as_str());
+    assert!(
+        reply.message.as_str().ends_with("(node: from the daemon)"),
+        "{}",
+        reply.message.as_str()
+    );
     assert_eq!(reply.calibration_points, 1);
-    assert_eq!(ProbeCalibrations::load(&bus.record()).unwrap().circuits["ph"].points, 1);
+    assert_eq!(
+        ProbeCalibrations::load(&bus.record()).unwrap().circuits["ph"].points,
+        1
+    );
 
     drop(child.stdin.take());
     assert!(child.wait().unwrap().success());
     let stats = svc.stop();
-    assert_eq!(stats.unmatched_replies, 0, "the forged reply never got as far as matching");
+    assert_eq!(
+        stats.unmatched_replies, 0,
+        "the forged reply never got as far as matching"
+    );
 }

@@ -71,7 +71,7 @@ fn forwarded(step: Step) -> ProbeRequest {
 
 fn answered(step: Step) -> ProbeReply {
     match step {
-        Step::Answer(a) => a,
+        Step::Answer(a) => *a,
         Step::Forward(r) => panic!("forwarded instead of answered: {r:?}"),
     }
 }
@@ -112,7 +112,12 @@ fn a_point_or_value_the_circuit_does_not_have_is_refused_before_the_node_hears_o
             "refused: quantity code 5 is not a probe",
         ),
         (
-            request(ProbeAction::Calibrate, QuantityCode(200), CalPoint::Mid, 7.0),
+            request(
+                ProbeAction::Calibrate,
+                QuantityCode(200),
+                CalPoint::Mid,
+                7.0,
+            ),
             "refused: quantity code 200 is not a probe",
         ),
         (
@@ -133,7 +138,11 @@ fn a_point_or_value_the_circuit_does_not_have_is_refused_before_the_node_hears_o
         let a = answered(f.core.request(&req, 0));
         assert_eq!(a.accepted, 0);
         assert_eq!(a.request_id, 77, "the requester's id comes back");
-        assert!(a.message.as_str().starts_with(says), "{}", a.message.as_str());
+        assert!(
+            a.message.as_str().starts_with(says),
+            "{}",
+            a.message.as_str()
+        );
     }
     assert_eq!(f.core.stats().refused, 9);
     assert_eq!(f.core.stats().forwarded, 0);
@@ -143,12 +152,20 @@ fn a_point_or_value_the_circuit_does_not_have_is_refused_before_the_node_hears_o
 #[test]
 fn a_probe_that_is_not_fitted_is_refused_naming_the_fitted_ones() {
     let mut f = fixture_with(&["rtd", "ph"]);
-    let a = answered(f.core.request(&calibrate(Quantity::DissolvedOxygen, CalPoint::Zero, 0.0), 0));
+    let a = answered(f.core.request(
+        &calibrate(Quantity::DissolvedOxygen, CalPoint::Zero, 0.0),
+        0,
+    ));
     assert_eq!(
         a.message.as_str(),
         "refused: do is not fitted on this robot (probes.fitted: rtd, ph)"
     );
-    let read_ec = request(ProbeAction::Read, Quantity::Conductivity.into(), CalPoint::Mid, 0.0);
+    let read_ec = request(
+        ProbeAction::Read,
+        Quantity::Conductivity.into(),
+        CalPoint::Mid,
+        0.0,
+    );
     assert_eq!(answered(f.core.request(&read_ec, 0)).accepted, 0);
     // A list goes to the node whatever is fitted (it says which answer).
     forwarded(f.core.request(&list(), 0));
@@ -184,7 +201,8 @@ fn calibrations_are_refused_while_a_mission_is_under_way_and_reads_are_not() {
             );
         }
         let r = forwarded(f.core.request(&list(), 0));
-        f.core.node_reply(&node_reply(r.request_id, true, 255, "ph ok"), NOW);
+        f.core
+            .node_reply(&node_reply(r.request_id, true, 255, "ph ok"), NOW);
     }
     // A state this build does not know is taken as under way.
     f.core.mission_status(&MissionStatus {
@@ -201,7 +219,8 @@ fn calibrations_are_refused_while_a_mission_is_under_way_and_reads_are_not() {
     ] {
         f.core.mission_status(&mission(ended));
         let r = forwarded(f.core.request(&cal, 0));
-        f.core.node_reply(&node_reply(r.request_id, true, 1, ""), NOW);
+        f.core
+            .node_reply(&node_reply(r.request_id, true, 1, ""), NOW);
     }
 }
 
@@ -226,10 +245,17 @@ fn forwarded_requests_get_fresh_ids_and_one_is_with_the_node_at_a_time() {
     assert_eq!(f.core.stats().busy, 1);
 
     // Another id is not this request's answer.
-    assert!(f.core.node_reply(&node_reply(999, true, 2, ""), NOW).is_none());
+    assert!(
+        f.core
+            .node_reply(&node_reply(999, true, 2, ""), NOW)
+            .is_none()
+    );
     assert_eq!(f.core.stats().unmatched_replies, 1);
     assert!(f.core.busy());
-    let a = f.core.node_reply(&node_reply(1000, true, 2, ""), NOW).unwrap();
+    let a = f
+        .core
+        .node_reply(&node_reply(1000, true, 2, ""), NOW)
+        .unwrap();
     assert_eq!(a.request_id, 77);
     assert_eq!(a.accepted, 1);
     assert!(!f.core.busy());
@@ -242,7 +268,10 @@ fn forwarded_requests_get_fresh_ids_and_one_is_with_the_node_at_a_time() {
 #[test]
 fn an_accepted_calibration_is_recorded_with_the_circuits_points_and_the_date() {
     let mut f = fixture();
-    let mid = forwarded(f.core.request(&calibrate(Quantity::Ph, CalPoint::Mid, 7.0), 0));
+    let mid = forwarded(
+        f.core
+            .request(&calibrate(Quantity::Ph, CalPoint::Mid, 7.0), 0),
+    );
     let a = f
         .core
         .node_reply(&node_reply(mid.request_id, true, 1, ""), NOW)
@@ -257,51 +286,108 @@ fn an_accepted_calibration_is_recorded_with_the_circuits_points_and_the_date() {
             f.path.display()
         )
     );
-    let low = forwarded(f.core.request(&calibrate(Quantity::Ph, CalPoint::Low, 4.0), 0));
+    let low = forwarded(
+        f.core
+            .request(&calibrate(Quantity::Ph, CalPoint::Low, 4.0), 0),
+    );
     let a = f
         .core
-        .node_reply(&node_reply(low.request_id, true, 2, "Cal,low,4.00 ok"), NOW + 60)
+        .node_reply(
+            &node_reply(low.request_id, true, 2, "Cal,low,4.00 ok"),
+            NOW + 60,
+        )
         .unwrap();
-    assert!(a.message.as_str().ends_with("(node: Cal,low,4.00 ok)"), "{}", a.message.as_str());
+    assert!(
+        a.message.as_str().ends_with("(node: Cal,low,4.00 ok)"),
+        "{}",
+        a.message.as_str()
+    );
     let record = ProbeCalibrations::load(&f.path).unwrap();
     let ph = &record.circuits["ph"];
     assert_eq!(ph.points, 2);
     assert_eq!(ph.calibrated.to_string(), "2026-12-24T16:40:14Z");
-    let standards: Vec<(&str, f64)> = ph.standards.iter().map(|s| (s.point.as_str(), s.value)).collect();
+    let standards: Vec<(&str, f64)> = ph
+        .standards
+        .iter()
+        .map(|s| (s.point.as_str(), s.value))
+        .collect();
     assert_eq!(standards, [("mid", 7.0), ("low", 4.0)]);
 
     // The circuit not saying its points: the record claims none more than it had.
-    let high = forwarded(f.core.request(&calibrate(Quantity::Ph, CalPoint::High, 10.0), 0));
+    let high = forwarded(
+        f.core
+            .request(&calibrate(Quantity::Ph, CalPoint::High, 10.0), 0),
+    );
     let a = f
         .core
         .node_reply(&node_reply(high.request_id, true, 255, ""), NOW + 120)
         .unwrap();
-    assert!(a.message.as_str().contains("did not report its calibration points"));
-    assert_eq!(ProbeCalibrations::load(&f.path).unwrap().circuits["ph"].points, 2);
+    assert!(
+        a.message
+            .as_str()
+            .contains("did not report its calibration points")
+    );
+    assert_eq!(
+        ProbeCalibrations::load(&f.path).unwrap().circuits["ph"].points,
+        2
+    );
 
     // Cleared: gone from the record.
-    let clear = request(ProbeAction::ClearCalibration, Quantity::Ph.into(), CalPoint::Mid, 0.0);
+    let clear = request(
+        ProbeAction::ClearCalibration,
+        Quantity::Ph.into(),
+        CalPoint::Mid,
+        0.0,
+    );
     let c = forwarded(f.core.request(&clear, 0));
-    let a = f.core.node_reply(&node_reply(c.request_id, true, 0, ""), NOW).unwrap();
+    let a = f
+        .core
+        .node_reply(&node_reply(c.request_id, true, 0, ""), NOW)
+        .unwrap();
     assert_eq!(a.accepted, 1);
     assert!(a.message.as_str().starts_with("cleared ph's calibration"));
-    assert!(ProbeCalibrations::load(&f.path).unwrap().circuits.is_empty());
+    assert!(
+        ProbeCalibrations::load(&f.path)
+            .unwrap()
+            .circuits
+            .is_empty()
+    );
 }
 
 #[test]
 fn a_refusal_by_the_node_passes_through_and_changes_no_record() {
     let mut f = fixture();
-    let r = forwarded(f.core.request(&calibrate(Quantity::Ph, CalPoint::Mid, 7.0), 0));
+    let r = forwarded(
+        f.core
+            .request(&calibrate(Quantity::Ph, CalPoint::Mid, 7.0), 0),
+    );
     let a = f
         .core
-        .node_reply(&node_reply(r.request_id, false, 255, "ph: Cal,mid,7.00: syntax error (code 2)"), NOW)
+        .node_reply(
+            &node_reply(
+                r.request_id,
+                false,
+                255,
+                "ph: Cal,mid,7.00: syntax error (code 2)",
+            ),
+            NOW,
+        )
         .unwrap();
     assert_eq!(a.accepted, 0);
-    assert_eq!(a.message.as_str(), "ph: Cal,mid,7.00: syntax error (code 2)");
+    assert_eq!(
+        a.message.as_str(),
+        "ph: Cal,mid,7.00: syntax error (code 2)"
+    );
     assert!(!f.path.exists());
     let r = forwarded(f.core.request(&list(), 0));
-    let a = f.core.node_reply(&node_reply(r.request_id, false, 255, ""), NOW).unwrap();
-    assert_eq!(a.message.as_str(), "the node refused the request without a reason");
+    let a = f
+        .core
+        .node_reply(&node_reply(r.request_id, false, 255, ""), NOW)
+        .unwrap();
+    assert_eq!(
+        a.message.as_str(),
+        "the node refused the request without a reason"
+    );
 }
 
 #[test]
@@ -316,7 +402,9 @@ fn a_record_that_cannot_be_written_makes_the_reply_say_so() {
     };
     let mut core = ProbeCore::new(&config, TIMEOUT, 1);
     let r = forwarded(core.request(&calibrate(Quantity::Orp, CalPoint::Single, 225.0), 0));
-    let a = core.node_reply(&node_reply(r.request_id, true, 1, ""), NOW).unwrap();
+    let a = core
+        .node_reply(&node_reply(r.request_id, true, 1, ""), NOW)
+        .unwrap();
     assert_eq!(a.accepted, 0, "the operator must be told: exit 1");
     assert_eq!(a.calibration_points, 1);
     let text = a.message.as_str();
@@ -335,12 +423,29 @@ fn a_record_that_cannot_be_written_makes_the_reply_say_so() {
 fn a_record_that_does_not_parse_is_not_written_over() {
     let mut f = fixture();
     std::fs::write(&f.path, "[ph]\npoints = \"three\"\n").unwrap();
-    let r = forwarded(f.core.request(&calibrate(Quantity::Ph, CalPoint::Mid, 7.0), 0));
-    let a = f.core.node_reply(&node_reply(r.request_id, true, 1, ""), NOW).unwrap();
+    let r = forwarded(
+        f.core
+            .request(&calibrate(Quantity::Ph, CalPoint::Mid, 7.0), 0),
+    );
+    let a = f
+        .core
+        .node_reply(&node_reply(r.request_id, true, 1, ""), NOW)
+        .unwrap();
     assert_eq!(a.accepted, 0);
-    assert!(a.message.as_str().contains("NOT updated"), "{}", a.message.as_str());
-    assert!(a.message.as_str().contains("line 2"), "{}", a.message.as_str());
-    assert_eq!(std::fs::read_to_string(&f.path).unwrap(), "[ph]\npoints = \"three\"\n");
+    assert!(
+        a.message.as_str().contains("NOT updated"),
+        "{}",
+        a.message.as_str()
+    );
+    assert!(
+        a.message.as_str().contains("line 2"),
+        "{}",
+        a.message.as_str()
+    );
+    assert_eq!(
+        std::fs::read_to_string(&f.path).unwrap(),
+        "[ph]\npoints = \"three\"\n"
+    );
 }
 
 #[test]
@@ -357,7 +462,10 @@ fn a_list_shows_each_circuits_date_and_age_from_the_record() {
     let node = "rtd: EZO-RTD 2.02, 1 point\nph: EZO-pH 2.16, 3 points\norp: EZO-ORP 2.10, 1 point\n\
                 ec: EZO-EC 2.12, 0 points\ndo: EZO-DO 2.17, 1 point\npressure: 312.4 kPa";
     let r = forwarded(f.core.request(&list(), 0));
-    let a = f.core.node_reply(&node_reply(r.request_id, true, 255, node), NOW).unwrap();
+    let a = f
+        .core
+        .node_reply(&node_reply(r.request_id, true, 255, node), NOW)
+        .unwrap();
     let shown: Vec<&str> = a.message.as_str().lines().collect();
     assert_eq!(
         shown,
@@ -380,17 +488,28 @@ fn a_list_too_long_for_a_reply_is_shortened_then_cut_visibly() {
     }
     // Lines of 165 bytes: the full dates do not fit 1000 bytes, the short ones do.
     let line = |k: &str| format!("{k}: {}", "x".repeat(163 - k.len()));
-    let node: Vec<String> = ["rtd", "ph", "orp", "ec", "do"].iter().map(|k| line(k)).collect();
+    let node: Vec<String> = ["rtd", "ph", "orp", "ec", "do"]
+        .iter()
+        .map(|k| line(k))
+        .collect();
     let text = merge_dates(&node.join("\n"), Ok(&record), NOW, 30);
     assert!(text.len() <= MESSAGE_CAPACITY, "{}", text.len());
-    assert!(text.lines().all(|l| l.ends_with(", cal. 2026-12-22, 2 d")), "{text}");
+    assert!(
+        text.lines().all(|l| l.ends_with(", cal. 2026-12-22, 2 d")),
+        "{text}"
+    );
     // Lines of 200: even the short form does not fit; the cut says so.
     let long: Vec<String> = (0..5).map(|_| format!("ph: {}", "y".repeat(196))).collect();
     let text = merge_dates(&long.join("\n"), Ok(&record), NOW, 30);
     assert!(text.len() <= MESSAGE_CAPACITY);
     assert!(text.ends_with(" [cut: reply full]"), "{text}");
     // An unreadable record: the node's list, and why no dates.
-    let text = merge_dates("ph: 3 points", Err("probes.toml: line 2: bad".into()), NOW, 30);
+    let text = merge_dates(
+        "ph: 3 points",
+        Err("probes.toml: line 2: bad".into()),
+        NOW,
+        30,
+    );
     assert_eq!(
         text,
         "ph: 3 points\ncalibration record unreadable, no dates shown: probes.toml: line 2: bad"
@@ -405,13 +524,27 @@ fn a_read_of_one_probe_keeps_its_line_of_a_node_that_read_them_all() {
     assert_eq!(r.quantity.get(), Some(Quantity::Ph));
     let a = f
         .core
-        .node_reply(&node_reply(r.request_id, true, 255, "rtd 12.41 °C\nph 7.412 pH\nec 451 µS/cm"), NOW)
+        .node_reply(
+            &node_reply(
+                r.request_id,
+                true,
+                255,
+                "rtd 12.41 °C\nph 7.412 pH\nec 451 µS/cm",
+            ),
+            NOW,
+        )
         .unwrap();
     assert_eq!(a.message.as_str(), "ph 7.412 pH");
     let all = request(ProbeAction::Read, PROBE_ALL, CalPoint::Mid, 0.0);
     let r = forwarded(f.core.request(&all, 0));
     assert_eq!(r.quantity, PROBE_ALL);
-    let a = f.core.node_reply(&node_reply(r.request_id, true, 255, "rtd 12.41 °C\nph 7.412 pH"), NOW).unwrap();
+    let a = f
+        .core
+        .node_reply(
+            &node_reply(r.request_id, true, 255, "rtd 12.41 °C\nph 7.412 pH"),
+            NOW,
+        )
+        .unwrap();
     assert_eq!(a.message.as_str(), "rtd 12.41 °C\nph 7.412 pH");
 }
 
@@ -419,7 +552,10 @@ fn a_read_of_one_probe_keeps_its_line_of_a_node_that_read_them_all() {
 fn no_answer_in_time_is_answered_and_a_late_calibration_still_reaches_the_record() {
     let mut f = fixture();
     let t0 = 1_000_000_000;
-    let r = forwarded(f.core.request(&calibrate(Quantity::DissolvedOxygen, CalPoint::Zero, 0.0), t0));
+    let r = forwarded(f.core.request(
+        &calibrate(Quantity::DissolvedOxygen, CalPoint::Zero, 0.0),
+        t0,
+    ));
     let deadline = t0 + TIMEOUT.as_nanos() as u64;
     assert!(f.core.expire(deadline - 1).is_none());
     assert!(f.core.busy());
@@ -437,15 +573,30 @@ fn no_answer_in_time_is_answered_and_a_late_calibration_still_reaches_the_record
     assert_eq!(f.core.stats().timeouts, 1);
 
     // The node did calibrate after all: no second answer, but the record knows.
-    assert!(f.core.node_reply(&node_reply(r.request_id, true, 2, ""), NOW).is_none());
+    assert!(
+        f.core
+            .node_reply(&node_reply(r.request_id, true, 2, ""), NOW)
+            .is_none()
+    );
     assert_eq!(f.core.stats().late_replies, 1);
-    assert_eq!(ProbeCalibrations::load(&f.path).unwrap().circuits["do"].points, 2);
+    assert_eq!(
+        ProbeCalibrations::load(&f.path).unwrap().circuits["do"].points,
+        2
+    );
     // Only once.
-    assert!(f.core.node_reply(&node_reply(r.request_id, true, 2, ""), NOW).is_none());
+    assert!(
+        f.core
+            .node_reply(&node_reply(r.request_id, true, 2, ""), NOW)
+            .is_none()
+    );
     assert_eq!(f.core.stats().unmatched_replies, 1);
 
     // A list that times out says nothing about calibrations.
     let _ = forwarded(f.core.request(&list(), t0));
     let a = f.core.expire(deadline).unwrap();
-    assert!(!a.message.as_str().contains("changed"), "{}", a.message.as_str());
+    assert!(
+        !a.message.as_str().contains("changed"),
+        "{}",
+        a.message.as_str()
+    );
 }
