@@ -146,6 +146,18 @@ impl ProbeCore {
 
     /// Decides on `request`, received at `now_ns` (host monotonic).
     pub fn request(&mut self, request: &ProbeRequest, now_ns: u64) -> Step {
+        // A refusal needs no node: given even while another request is with it.
+        let quantity = match self.check(request) {
+            Ok(q) => q,
+            Err(why) => {
+                self.stats.refused += 1;
+                return Step::Answer(Box::new(reply_to(
+                    request,
+                    false,
+                    &format!("refused: {why}"),
+                )));
+            }
+        };
         if let Some(f) = &self.in_flight {
             self.stats.busy += 1;
             let what = what(&f.request);
@@ -158,33 +170,21 @@ impl ProbeCore {
                 ),
             )));
         }
-        match self.check(request) {
-            Ok(quantity) => {
-                let id = self.next_id;
-                self.next_id = self.next_id.wrapping_add(1);
-                self.in_flight = Some(InFlight {
-                    request: *request,
-                    forwarded_id: id,
-                    deadline_ns: now_ns.saturating_add(self.node_timeout_ns),
-                });
-                self.stats.forwarded += 1;
-                let mut cmd = ProbeRequest {
-                    request_id: id,
-                    quantity,
-                    ..*request
-                };
-                cmd.header = Default::default();
-                Step::Forward(cmd)
-            }
-            Err(why) => {
-                self.stats.refused += 1;
-                Step::Answer(Box::new(reply_to(
-                    request,
-                    false,
-                    &format!("refused: {why}"),
-                )))
-            }
-        }
+        let id = self.next_id;
+        self.next_id = self.next_id.wrapping_add(1);
+        self.in_flight = Some(InFlight {
+            request: *request,
+            forwarded_id: id,
+            deadline_ns: now_ns.saturating_add(self.node_timeout_ns),
+        });
+        self.stats.forwarded += 1;
+        let mut cmd = ProbeRequest {
+            request_id: id,
+            quantity,
+            ..*request
+        };
+        cmd.header = Default::default();
+        Step::Forward(cmd)
     }
 
     /// The forwarded request could not be published (`why`): the answer to its requester.
@@ -465,23 +465,16 @@ fn reply_to(request: &ProbeRequest, accepted: bool, message: &str) -> ProbeReply
 
 /// A request as the operator typed it (`calibrate ph mid 7`, `read`, `clear ec`).
 fn what(request: &ProbeRequest) -> String {
-    let q = request.quantity.get().map(Quantity::key);
+    let q = request.quantity.get();
     match (request.action.get(), q) {
         (Some(ProbeAction::List), _) => "list".to_owned(),
-        (Some(ProbeAction::Read), Some(k)) => format!("read {k}"),
+        (Some(ProbeAction::Read), Some(q)) => format!("read {}", q.key()),
         (Some(ProbeAction::Read), None) => "read".to_owned(),
         (Some(ProbeAction::Calibrate), Some(q)) => match request.point.get() {
-            Some(p) => format!(
-                "calibrate {}",
-                points::describe(
-                    request.quantity.get().unwrap_or(Quantity::Ph),
-                    p,
-                    request.value
-                )
-            ),
-            None => format!("calibrate {q}"),
+            Some(p) => format!("calibrate {}", points::describe(q, p, request.value)),
+            None => format!("calibrate {}", q.key()),
         },
-        (Some(ProbeAction::ClearCalibration), Some(k)) => format!("clear {k}"),
+        (Some(ProbeAction::ClearCalibration), Some(q)) => format!("clear {}", q.key()),
         _ => format!("action {}", request.action.0),
     }
 }

@@ -243,6 +243,16 @@ fn forwarded_requests_get_fresh_ids_and_one_is_with_the_node_at_a_time() {
          80000`; it takes one request at a time: try again once that one is answered"
     );
     assert_eq!(f.core.stats().busy, 1);
+    // A refusal needs no node: it is given while busy.
+    let bad = answered(
+        f.core
+            .request(&calibrate(Quantity::Ph, CalPoint::Dry, 0.0), 20),
+    );
+    assert!(
+        bad.message.as_str().starts_with("refused: ph has no"),
+        "{}",
+        bad.message.as_str()
+    );
 
     // Another id is not this request's answer.
     assert!(
