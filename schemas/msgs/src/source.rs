@@ -43,6 +43,8 @@ pub const SUPERVISOR: u16 = 12;
 pub const EZO: u16 = 13;
 /// The line-pressure transducer's driver.
 pub const PRESSURE: u16 = 14;
+/// The probe service (calibration and one-off reads of the water-quality probes).
+pub const PROBES: u16 = 15;
 /// A diagnostic or test tool outside the daemon.
 pub const TOOL: u16 = 0xFFFF;
 
@@ -63,6 +65,7 @@ pub fn component_name(source: u32) -> &'static str {
         SUPERVISOR => "supervisor",
         EZO => "ezo",
         PRESSURE => "pressure",
+        PROBES => "probes",
         TOOL => "tool",
         _ => "unknown",
     }
