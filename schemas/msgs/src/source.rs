@@ -39,6 +39,8 @@ pub const RECORDER: u16 = 10;
 pub const SIM: u16 = 11;
 /// The supervisor of the daemon.
 pub const SUPERVISOR: u16 = 12;
+/// The measurement at the stops.
+pub const MEASUREMENT: u16 = 13;
 /// A diagnostic or test tool outside the daemon.
 pub const TOOL: u16 = 0xFFFF;
 
@@ -57,6 +59,7 @@ pub fn component_name(source: u32) -> &'static str {
         RECORDER => "recorder",
         SIM => "sim",
         SUPERVISOR => "supervisor",
+        MEASUREMENT => "measurement",
         TOOL => "tool",
         _ => "unknown",
     }
