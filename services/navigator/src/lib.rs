@@ -20,6 +20,8 @@
 //!       ▼
 //!  Dwelling(k)    phase 1; once still: stop recorded, MeasureEvent started=1;
 //!       │         after the dwell (capped by max_dwell_s): MeasureEvent started=0
+//!       │         (waiting for the measurement: at least dwell_s, then until the
+//!       │         measurement service reports it Done or Aborted, at most the cap)
 //!       ├────────────────────────────── k = B ──────────────────────────▶ Completed (phase 1)
 //!       ▼
 //!  Steering(k)    bend or tee into a branch: phase 3 (angle, plane, radius, turn_start_m);
@@ -56,6 +58,13 @@
 //!   stop record begin once the estimate and the odometry both read below 0.01 m/s (or 2 s
 //!   after the command). A pause freezes a dwell; a lost localizer does not (the robot is
 //!   still), but its 30 s limit runs.
+//! * **Waiting for the measurement** ([`NavigatorOptions::wait_for_measurement`], set from
+//!   `probes.enabled`): a dwell at a stop whose map names a measurement lasts at least its
+//!   `dwell_s` and until a `MeasurementStatus` for this dwell (its `started_ns` the dwell's
+//!   `MeasureEvent` stamp, its configuration index the stop's) reads Done or Aborted, at most
+//!   `max_dwell_s` (or `measurement_wait_max_s` when the mission sets no cap); the status
+//!   detail reads "measuring at CT2: 3/6 settled". A status of another stop or an older dwell
+//!   is ignored. Off, the dwell is the map's `dwell_s`.
 //! * **Turn start**: `turn_start_m` = start − estimate when phase 3 is commanded, frozen for
 //!   the engagement and measured again after a hold (the controller restarts an unfinished
 //!   turn from where it is when phase 3 is commanded again).
@@ -87,7 +96,8 @@ mod text;
 
 pub use loader::RouteLoader;
 pub use navigator::{
-    LOST_TIMEOUT_S, NavOutput, Navigator, NavigatorOptions, SAFETY_STALE_NS, StopRecord,
+    LOST_TIMEOUT_S, MeasurementWaits, NavOutput, Navigator, NavigatorOptions, SAFETY_STALE_NS,
+    StopRecord,
 };
 pub use plan::{check_route, check_segments, min_bend_radius_m};
 pub use request::{CheckedRequest, MAX_REQUEST_SPEED_M_S, RequestError, check_request};

@@ -12,8 +12,8 @@ use core::fmt;
 
 use pipebot_config::{MissionConfig, RobotConfig};
 use pipebot_msgs::{
-    ConfigKind, ControllerStatus, FixedStr, Header, LocalizerState, MeasureEvent, MissionState,
-    MissionStatus, NavCommand, Phase, PoseEstimate,
+    ConfigKind, ControllerStatus, FixedStr, Header, LocalizerState, MeasureEvent, MeasurementState,
+    MeasurementStatus, MissionState, MissionStatus, NavCommand, Phase, PoseEstimate,
 };
 use pipebot_route::RouteMap;
 
@@ -59,6 +59,13 @@ pub struct NavigatorOptions {
     /// A fix after a loss is accepted only within this of the last fix carried on by the
     /// odometry (plus 3σ of each and 5 % of the odometry), m; see [`Navigator::step`].
     pub refix_margin_m: f64,
+    /// A dwell at a stop whose map names a measurement lasts at least the map's `dwell_s`
+    /// and until the measurement service reports the stop's measurement Done or Aborted
+    /// (`probes.enabled`); off: the map's fixed dwell.
+    pub wait_for_measurement: bool,
+    /// The longest such dwell when `[mission] max_dwell_s` is 0 (no cap), s from the dwell's
+    /// start: a dead measurement service costs at most this.
+    pub measurement_wait_max_s: f64,
 }
 
 impl Default for NavigatorOptions {
@@ -72,8 +79,21 @@ impl Default for NavigatorOptions {
             reposition_std_m: 0.015,
             max_repositions: 3,
             refix_margin_m: 0.05,
+            wait_for_measurement: false,
+            measurement_wait_max_s: 185.0,
         }
     }
+}
+
+/// How the dwells that waited for a measurement ended, since the navigator was created.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct MeasurementWaits {
+    /// The measurement service reported the stop Done.
+    pub done: u64,
+    /// It reported the stop Aborted.
+    pub aborted: u64,
+    /// Neither came by the cap (`max_dwell_s`, or `measurement_wait_max_s` without one).
+    pub capped: u64,
 }
 
 /// What one [`Navigator::step`] produces.
@@ -259,6 +279,11 @@ pub struct Navigator {
     last_std: f64,
     detail: FixedStr<64>,
     pending_measure: Option<MeasureEvent>,
+    /// The current dwell's `MeasureEvent` stamp (what the measurement's status refers to),
+    /// ns, and the last status of the measurement service for it.
+    dwell_stamp_ns: u64,
+    measured: Option<MeasurementStatus>,
+    waits: MeasurementWaits,
     status: MissionStatus,
     /// What the watchdog says (arming, recovery setpoints), and the pause it caused.
     safety: SafetyView,
@@ -304,6 +329,9 @@ impl Navigator {
             last_std: 0.0,
             detail: FixedStr::new("no mission"),
             pending_measure: None,
+            dwell_stamp_ns: 0,
+            measured: None,
+            waits: MeasurementWaits::default(),
             status: MissionStatus::default(),
             safety: SafetyView::default(),
             reverse: false,
@@ -378,6 +406,52 @@ impl Navigator {
     /// navigator, as the daemon does, sets its cap without a new navigator.
     pub fn set_max_dwell_s(&mut self, max_dwell_s: f64) {
         self.cfg.max_dwell_s = max_dwell_s;
+    }
+
+    /// Makes the dwells at stops with a measurement wait for it (see
+    /// [`NavigatorOptions::wait_for_measurement`]), each at most `wait_max_s` when `[mission]
+    /// max_dwell_s` sets no cap.
+    pub fn set_wait_for_measurement(&mut self, on: bool, wait_max_s: f64) {
+        self.opts.wait_for_measurement = on;
+        self.opts.measurement_wait_max_s = wait_max_s;
+    }
+
+    /// The measurement service's status (`pipebot/measurement/status`): one for the current
+    /// dwell (its `started_ns` the dwell's `MeasureEvent` stamp, its configuration index the
+    /// stop's) is what a waiting dwell ends on; any other is ignored.
+    pub fn on_measurement_status(&mut self, st: &MeasurementStatus) {
+        let Mode::Dwelling { .. } = self.mode else {
+            return;
+        };
+        if self.reverse {
+            return;
+        }
+        let Some(stop) = self.stops.get(self.target) else {
+            return;
+        };
+        if st.started_ns != self.dwell_stamp_ns || st.config_index != stop.index {
+            return;
+        }
+        if self.opts.wait_for_measurement
+            && !stop.measure.is_empty()
+            && st.state.get() == Some(MeasurementState::Measuring)
+            && self
+                .measured
+                .is_none_or(|m| m.settled != st.settled || m.total != st.total)
+        {
+            self.detail = fixed(format_args!(
+                "measuring at {}: {}/{} settled",
+                label(stop),
+                st.settled,
+                st.total
+            ));
+        }
+        self.measured = Some(*st);
+    }
+
+    /// How the dwells that waited for a measurement ended so far.
+    pub fn measurement_waits(&self) -> MeasurementWaits {
+        self.waits
     }
 
     /// Whether a start would be taken now: refused while a mission is under way (abort it

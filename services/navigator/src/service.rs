@@ -1,4 +1,5 @@
-//! The navigator on the bus: `pipebot/pose`, `pipebot/controller/status` and `pipebot/safety` in;
+//! The navigator on the bus: `pipebot/pose`, `pipebot/controller/status`, `pipebot/safety` and
+//! `pipebot/measurement/status` in;
 //! `pipebot/nav`, `pipebot/mission/status` and `pipebot/mission/measure` out; the mission
 //! request-response service `pipebot/mission/control` answered.
 //!
@@ -32,8 +33,8 @@ use pipebot_bus::rpc::Deferred;
 use pipebot_bus::{Bus, BusError, Publisher, Server, Subscriber, rpc::MISSION_SERVICE};
 use pipebot_config::Config;
 use pipebot_msgs::{
-    ControllerStatus, FixedStr, MeasureEvent, MissionReply, MissionRequest, MissionStatus,
-    NavCommand, PoseEstimate, SafetyState, source, topics,
+    ControllerStatus, FixedStr, MeasureEvent, MeasurementStatus, MissionReply, MissionRequest,
+    MissionStatus, NavCommand, PoseEstimate, SafetyState, source, topics,
 };
 use pipebot_route::RouteMap;
 
@@ -98,6 +99,7 @@ pub struct NavigatorService<P: Send + 'static = ()> {
     ctl_sub: Subscriber<ControllerStatus>,
     ctl: ControllerStatus,
     safety_sub: Subscriber<SafetyState>,
+    measurement_sub: Subscriber<MeasurementStatus>,
     nav_pub: Publisher<NavCommand>,
     status_pub: Publisher<MissionStatus>,
     measure_pub: Publisher<MeasureEvent>,
@@ -136,6 +138,11 @@ impl<P: Send + 'static> NavigatorService<P> {
             ctl: ControllerStatus::default(),
             // The watchdog's recovery asks the navigator for motion: only the daemon's counts.
             safety_sub: bus.subscriber(&topics::SAFETY)?.only_from_daemon(bus),
+            // A measurement's status ends a dwell, after which the robot moves on: only the
+            // daemon's measurement service counts.
+            measurement_sub: bus
+                .subscriber(&topics::MEASUREMENT_STATUS)?
+                .only_from_daemon(bus),
             nav_pub: bus.publisher(&topics::NAV, src)?,
             status_pub: bus.publisher(&topics::MISSION_STATUS, src)?,
             measure_pub: bus.publisher(&topics::MEASURE, src)?,
@@ -150,6 +157,13 @@ impl<P: Send + 'static> NavigatorService<P> {
     /// The state machine.
     pub fn navigator(&self) -> &Navigator {
         &self.nav
+    }
+
+    /// Makes the dwells at stops with a measurement wait for it
+    /// ([`Navigator::set_wait_for_measurement`]; the daemon: `probes.enabled`, and
+    /// `probes.settle_timeout_s` plus a margin).
+    pub fn set_wait_for_measurement(&mut self, on: bool, wait_max_s: f64) {
+        self.nav.set_wait_for_measurement(on, wait_max_s);
     }
 
     /// The stops made so far.
@@ -248,6 +262,10 @@ impl<P: Send + 'static> NavigatorService<P> {
         }
         if let Ok(Some(s)) = self.safety_sub.latest() {
             self.nav.on_safety(&s);
+        }
+        // Every status in order (a Done is not to be skipped for a later Idle).
+        while let Ok(Some(m)) = self.measurement_sub.receive_copy() {
+            self.nav.on_measurement_status(&m);
         }
         let out = self.nav.step(pose, &self.ctl, now_ns);
         self.publish(&out, now_ns);

@@ -2,7 +2,9 @@
 //! robot stopped off it), the stop record, the dwell and its measurement events, then the
 //! hand-over to Steering (or completion at B).
 
-use pipebot_msgs::{ControllerStatus, Header, MeasureEvent, NavCommand, Phase, PoseEstimate};
+use pipebot_msgs::{
+    ControllerStatus, Header, MeasureEvent, MeasurementState, NavCommand, Phase, PoseEstimate,
+};
 
 use super::{Mode, Navigator, StopRecord, kind_word, label, secs};
 use crate::plan::Maneuver;
@@ -103,6 +105,8 @@ impl Navigator {
                 ))
             };
             *measure = Some(self.measure_event(1, now));
+            self.dwell_stamp_ns = now;
+            self.measured = None;
             self.mode = Mode::Dwelling { since_ns: now };
         }
         self.hold(now)
@@ -120,8 +124,23 @@ impl Navigator {
             return self.hold(now);
         };
         let stop = &self.stops[self.target];
-        if secs(now.saturating_sub(since_ns)) < stop.dwell_s {
+        let dwelt_s = secs(now.saturating_sub(since_ns));
+        if dwelt_s < stop.dwell_s {
             return self.hold(now);
+        }
+        if self.opts.wait_for_measurement && !stop.measure.is_empty() && !self.reverse {
+            // At least the map's dwell, then until the measurement is over or the cap.
+            let cap_s = if self.cfg.max_dwell_s > 0.0 {
+                self.cfg.max_dwell_s
+            } else {
+                self.opts.measurement_wait_max_s
+            };
+            match self.measured.and_then(|m| m.state.get()) {
+                Some(MeasurementState::Done) => self.waits.done += 1,
+                Some(MeasurementState::Aborted) => self.waits.aborted += 1,
+                _ if dwelt_s >= cap_s => self.waits.capped += 1,
+                _ => return self.hold(now),
+            }
         }
         if self.reverse {
             if stop.is_end() {
