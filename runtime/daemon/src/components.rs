@@ -85,6 +85,17 @@ pub fn recorder(file: Option<std::path::PathBuf>) -> Spec {
     }
 }
 
+/// The measurement at each stop (`[probes]`). Not in [`all_for`]: `pipebot run` adds it when
+/// `probes.enabled` is true; `--only measurement` picks it whatever `enabled` says.
+pub fn measurement() -> Spec {
+    Spec {
+        name: "measurement",
+        source: pipebot_msgs::source::MEASUREMENT,
+        about: "measurement at each stop: the probes' settled values and the line pressure (pipebot/measurement)",
+        factory: Arc::new(|_| Ok(Box::new(crate::measurement::MeasurementComponent))),
+    }
+}
+
 /// The driver thread hosting the controller: what `mcu` and `controller` in one process
 /// become (one wake-up from IMU frame to motor frame).
 fn mcu_with_controller(start: StartPipe) -> Spec {
@@ -244,6 +255,7 @@ fn pick(
         return Ok(all);
     };
     all.push(recorder(None));
+    all.push(measurement());
     let mut picked = Vec::new();
     for name in only.split(',').map(str::trim).filter(|n| !n.is_empty()) {
         match all.iter().find(|s| s.name == name) {
@@ -313,6 +325,7 @@ mod tests {
     fn the_components_of_a_process_have_their_own_source_ids() {
         let mut specs = super::all();
         specs.push(super::recorder(None));
+        specs.push(super::measurement());
         for (i, a) in specs.iter().enumerate() {
             // The tools' id, which `run --sim`'s console sends under.
             assert_ne!(a.source, pipebot_msgs::source::TOOL, "{}", a.name);

@@ -34,6 +34,7 @@ pub mod components;
 pub mod controller_process;
 pub mod exit;
 pub mod logging;
+pub mod measurement;
 pub mod navigation;
 pub mod notify;
 pub mod output;

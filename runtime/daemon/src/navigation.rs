@@ -99,6 +99,10 @@ impl Component for Navigation {
             }
         };
         let mut svc = NavigatorService::with_preparation(bus, &config, Box::new(prepare))?;
+        // With probes, a stop that names a measurement lasts until it is over (the
+        // measurement component's Done), at most its settling timeout and a margin for the
+        // status to arrive when the mission sets no dwell cap.
+        svc.set_wait_for_measurement(config.probes.enabled, config.probes.settle_timeout_s + 5.0);
         // The localizer steers the mission: only the daemon's drivers count.
         let mut wheels = bus.subscriber(&topics::WHEELS)?.only_from_daemon(bus);
         let mut range = bus.subscriber(&topics::RANGE)?.only_from_daemon(bus);

@@ -204,6 +204,10 @@ pub fn run(
     if specs.iter().any(|s| s.name == "recorder") {
         crate::recorder::check_config(&loaded.config).map_err(Exit::usage)?;
     }
+    // The measurement at the stops runs when the probes are enabled (or named in --only).
+    if loaded.config.probes.enabled && only.is_none() {
+        specs.push(crate::components::measurement());
+    }
     // Open the bus once up front as this process's daemon mark, held until the daemon stops:
     // cleans up after a killed predecessor, fails early with one clear message if the bus is
     // unusable, and tells the subscribers in other daemon processes (`--only`) that this

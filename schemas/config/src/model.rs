@@ -106,11 +106,11 @@ impl Default for ProbesConfig {
             pressure_channel: 1,
             pressure_period_ms: 100,
             pressure_full_scale_kpa: 1000.0,
-            settle_window_s: 20.0,
+            settle_window_s: 30.0,
             settle_min_samples: 6,
             settle_timeout_s: 180.0,
             settle_slope_per_min: [0.003, 1.0, 5.0, 0.05, 0.05],
-            settle_spread: [0.003, 1.0, 5.0, 0.03, 0.05],
+            settle_spread: [0.003, 1.0, 5.0, 0.02, 0.05],
             calibration_file: PathBuf::from("/var/lib/pipebot/probes.toml"),
             calibration_max_age_days: 30,
         }

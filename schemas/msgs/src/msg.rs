@@ -1173,7 +1173,7 @@ bus_message! {
 /// window).
 pub const MEAS_FLAG_SETTLED: u16 = 1 << 0;
 /// [`Measurement::flags`]: the settling timeout or the dwell's limit came first; the value is
-/// the last window's mean, not a settled one.
+/// the last window's estimate (as a settled one is), not a settled one.
 pub const MEAS_FLAG_TIMED_OUT: u16 = 1 << 1;
 /// [`Measurement::flags`]: the value lies outside the span of the probe's calibration points.
 pub const MEAS_FLAG_OUT_OF_CAL_RANGE: u16 = 1 << 2;
@@ -1186,7 +1186,7 @@ pub const MEAS_FLAG_TEMP_COMPENSATED: u16 = 1 << 5;
 /// [`Measurement::flags`]: no valid reading at all (the probe answered faults or nothing):
 /// `value` is 0 and meaningless.
 pub const MEAS_FLAG_NO_READING: u16 = 1 << 6;
-/// [`Measurement::flags`]: some readings in the window were faults.
+/// [`Measurement::flags`]: some of the probe's readings at this stop were faults.
 pub const MEAS_FLAG_FAULTS_SEEN: u16 = 1 << 7;
 
 bus_message! {
@@ -1196,7 +1196,8 @@ bus_message! {
     {
         /// Sample header; `stamp_ns` is when the measurement ended.
         pub header: Header,
-        /// The value in the quantity's unit (mean of the settling window).
+        /// The value in the quantity's unit: the settling window's line fit at the window's
+        /// end (the pressure: the window's mean).
         pub value: f64,
         /// Estimated arc length of the stop, m.
         pub arc_length_m: f64,
@@ -1206,7 +1207,8 @@ bus_message! {
         pub started_ns: u64,
         /// Time from the dwell's start to the settled window's end (or to the timeout), s.
         pub settling_s: f32,
-        /// Standard deviation of the readings about the window's line fit, in the unit.
+        /// Standard deviation of the readings about the window's line fit (the pressure:
+        /// about its mean), in the unit.
         pub spread: f32,
         /// Slope of the window's line fit, unit per minute.
         pub slope_per_min: f32,

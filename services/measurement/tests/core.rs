@@ -26,6 +26,8 @@ fn config(fitted: &[&str], pressure: bool) -> ProbesConfig {
         enabled: true,
         fitted: fitted.iter().map(|s| s.to_string()).collect(),
         pressure,
+        // The rule as these tests count it (the default is 30 s).
+        settle_window_s: 20.0,
         ..ProbesConfig::default()
     }
 }
@@ -161,7 +163,7 @@ fn a_settling_probe_is_settled_at_the_line_fits_end_value_and_the_stop_is_done()
         );
         assert!(f64::from(m.spread) <= p.settle_spread[k], "{m:?}");
         assert!(m.samples >= 6, "{m:?}");
-        assert!(f64::from(m.settling_s) >= p.settle_window_s, "{m:?}");
+        assert!(m.settling_s >= 20.0, "{m:?}");
         assert_eq!((m.mission_id, m.config_index, m.started_ns), (7, 2, T0));
         assert_eq!(m.config_name.as_str(), "CT3");
         assert_eq!((m.arc_length_m, m.std_m), (12.5, 0.02));
@@ -199,7 +201,7 @@ fn a_probe_that_never_settles_times_out_at_the_timeout_while_the_others_settle()
         c.on_reading(&reading(
             Quantity::Conductivity,
             t,
-            450.0 + if k % 2 == 0 { 0.5 } else { -0.5 },
+            450.0 + if k.is_multiple_of(2) { 0.5 } else { -0.5 },
             ProbeStatus::Ok,
             0,
         ));
@@ -477,7 +479,7 @@ fn the_pressure_is_the_windows_mean_once_a_whole_window_is_in() {
     let mut out = Vec::new();
     for k in 0..300u64 {
         // 10 Hz, 300 kPa with ±1.22 kPa (one ADC count) alternating.
-        let v = 300.0 + if k % 2 == 0 { 1.22 } else { -1.22 };
+        let v = 300.0 + if k.is_multiple_of(2) { 1.22 } else { -1.22 };
         c.on_pressure(&pressure(T0 + k * S / 10, v, k as u16));
         out.extend(drain(&mut c));
     }

@@ -16,13 +16,15 @@
 pub mod campaign;
 pub mod guard;
 pub mod mission;
+pub mod probes;
 pub mod worlds;
 
 pub use guard::{Guard, SafetyEvent};
 pub use mission::{
-    Fault, Kidnap, KidnapRecord, MissionOptions, MissionSim, MissionSummary, StopSummary,
-    map_truth_m,
+    DwellRecord, Fault, Kidnap, KidnapRecord, MeasurementRecord, MissionOptions, MissionSim,
+    MissionSummary, StopSummary, map_truth_m,
 };
+pub use probes::{ProbeOptions, SimProbes};
 
 use nalgebra::{UnitQuaternion, Vector3};
 use pipebot_attitude::{MahonyConfig, MahonyFilter};

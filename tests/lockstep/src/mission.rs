@@ -9,17 +9,51 @@
 use pipebot_config::Config;
 use pipebot_controller::{MissionStart, StartPipe};
 use pipebot_localizer::{ParticleFilter, WheelOdometry};
+use pipebot_measurement::{MeasurementCore, MeasurementParams};
 use pipebot_msgs::{
-    ControllerStatus, MissionState, PoseEstimate, RangeSample, RangeSensor, RangeStatus,
+    ControllerStatus, Measurement, MissionState, PoseEstimate, PressureSample, ProbeReading,
+    RangeSample, RangeSensor, RangeStatus,
 };
 use pipebot_navigator::Navigator;
 use pipebot_plant::{PhysicalPlant, PhysicalPlantParams};
 use pipebot_route::RouteMap;
+use pipebot_sim_ezo::WaterState;
 use pipebot_vmcu::Plant;
 use serde::{Deserialize, Serialize};
 
 use crate::ClosedLoop;
 use crate::guard::Guard;
+use crate::probes::{NOW_UNIX_S, ProbeOptions, SimProbes};
+
+/// One stop's measurement of one quantity, with the simulator's truth when it was published.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MeasurementRecord {
+    /// What the measurement published.
+    pub measurement: Measurement,
+    /// The water at the robot's true position then.
+    pub water: WaterState,
+    /// The plant's line pressure there, kPa gauge.
+    pub line_kpa: f64,
+    /// The robot's true position in map arc length ([`map_truth_m`]), m.
+    pub true_map_m: f64,
+    /// Its true arc length along the true network, m.
+    pub true_s_m: f64,
+}
+
+/// One dwell, from its `MeasureEvent`s.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DwellRecord {
+    /// Configuration index (the configuration count: B).
+    pub config_index: u32,
+    /// The dwell's start (its `MeasureEvent` stamp), ns.
+    pub start_ns: u64,
+    /// From start to end event, s (NaN: never ended).
+    pub dwelt_s: f64,
+    /// The map's dwell there, s (capped).
+    pub dwell_s: f64,
+    /// The map names a measurement there.
+    pub measure: bool,
+}
 
 /// How a simulated mission is run.
 #[derive(Debug, Clone)]
@@ -201,6 +235,18 @@ pub struct MissionSim {
     /// What the controller and the attitude frame are re-based by, as in the daemon.
     mission_start: MissionStart,
     missions: u32,
+    /// The probes and the transducer ([`MissionSim::with_probes`]).
+    probes: Option<SimProbes>,
+    /// The measurement service's core, fed as the daemon's bus would.
+    measurement: Option<MeasurementCore>,
+    measurement_generation: u64,
+    measurement_status_ns: u64,
+    probe_readings: Vec<ProbeReading>,
+    pressure_samples: Vec<PressureSample>,
+    /// The measurements of the last run, with the truth.
+    pub measurements: Vec<MeasurementRecord>,
+    /// The dwells of the last run.
+    pub dwells: Vec<DwellRecord>,
 }
 
 /// The localizer the daemon builds for a mission on `route` (its route loader's `prepare`).
@@ -237,6 +283,100 @@ impl MissionSim {
             params,
             mission_start: MissionStart::default(),
             missions: 0,
+            probes: None,
+            measurement: None,
+            measurement_generation: 0,
+            measurement_status_ns: 0,
+            probe_readings: Vec::new(),
+            pressure_samples: Vec::new(),
+            measurements: Vec::new(),
+            dwells: Vec::new(),
+        }
+    }
+
+    /// Fits the probes of `[probes]` in `opts`' water, with the measurement core fed by them
+    /// and the navigator waiting on it (`probes.enabled`), as the daemon runs them.
+    pub fn with_probes(mut self, opts: &ProbeOptions) -> Self {
+        let p = &self.config.probes;
+        self.nav
+            .set_wait_for_measurement(p.enabled, p.settle_timeout_s + 5.0);
+        self.measurement = Some(MeasurementCore::new(MeasurementParams::from_config(p)));
+        self.probes = Some(SimProbes::new(&self.config, opts));
+        self
+    }
+
+    /// The probes ([`MissionSim::with_probes`]).
+    pub fn probes(&self) -> Option<&SimProbes> {
+        self.probes.as_ref()
+    }
+
+    /// The measurement core ([`MissionSim::with_probes`]).
+    pub fn measurement(&self) -> Option<&MeasurementCore> {
+        self.measurement.as_ref()
+    }
+
+    /// The probes' readings and the pressure of this control step, into the measurement.
+    fn step_probes(&mut self, t_ns: u64) {
+        let Some(p) = &mut self.probes else { return };
+        let s = self.cl.plant().state().s_m;
+        let kpa = self.cl.plant().line_pressure_kpa();
+        let (readings, samples) = (&mut self.probe_readings, &mut self.pressure_samples);
+        p.step(t_ns, s, kpa, |r| readings.push(r), |x| samples.push(x));
+        if let Some(core) = &mut self.measurement {
+            for r in self.probe_readings.drain(..) {
+                core.on_reading(&r);
+            }
+            for x in self.pressure_samples.drain(..) {
+                core.on_pressure(&x);
+            }
+        }
+    }
+
+    /// The navigator's outputs to the measurement, its results and status back (as the bus
+    /// would carry them: the status on a change and every second).
+    fn step_measurement(&mut self, out: &pipebot_navigator::NavOutput, t_ns: u64) {
+        if let Some(m) = out.measure {
+            if m.started == 1 {
+                self.dwells.push(DwellRecord {
+                    config_index: m.config_index,
+                    start_ns: m.header.stamp_ns,
+                    dwelt_s: f64::NAN,
+                    dwell_s: m.dwell_s,
+                    measure: !m.measure.as_str().is_empty(),
+                });
+            } else if let Some(d) = self
+                .dwells
+                .last_mut()
+                .filter(|d| d.config_index == m.config_index && d.dwelt_s.is_nan())
+            {
+                d.dwelt_s = m.header.stamp_ns.saturating_sub(d.start_ns) as f64 * 1e-9;
+            }
+        }
+        let (Some(core), Some(probes)) = (&mut self.measurement, &self.probes) else {
+            return;
+        };
+        core.on_mission(&out.status);
+        if let Some(m) = out.measure {
+            core.on_measure(&m, &probes.calibrations, NOW_UNIX_S);
+        }
+        core.tick(t_ns);
+        let plant = self.cl.plant();
+        while let Some(m) = core.pop_measurement() {
+            let s = plant.state().s_m;
+            self.measurements.push(MeasurementRecord {
+                measurement: m,
+                water: probes.water_at(s),
+                line_kpa: plant.line_pressure_kpa(),
+                true_map_m: map_truth_m(plant),
+                true_s_m: s,
+            });
+        }
+        if core.generation() != self.measurement_generation
+            || t_ns.saturating_sub(self.measurement_status_ns) >= 1_000_000_000
+        {
+            self.measurement_generation = core.generation();
+            self.measurement_status_ns = t_ns;
+            self.nav.on_measurement_status(&core.status(t_ns));
         }
     }
 
@@ -380,6 +520,8 @@ impl MissionSim {
             g.on_mission(&self.nav.status());
         }
         self.range_silent = false;
+        self.measurements.clear();
+        self.dwells.clear();
         let mut faults = FaultState::new(&opts.faults);
         let turns0 = self.cl.controller.status().frame_turns;
         for f in &opts.faults {
@@ -419,6 +561,7 @@ impl MissionSim {
                 last_s = self.cl.plant().state().s_m;
             }
             let t_ns = (t * 1e9).round() as u64;
+            self.step_probes(t_ns);
             let st = *self.cl.plant().state();
             energy_j += st.battery_v * st.battery_current_a * dt;
             distance += (st.s_m - last_s).abs();
@@ -462,6 +605,7 @@ impl MissionSim {
             }
             let out = self.nav.step(&self.pose, &self.last_status, t_ns);
             self.cl.nav = out.nav;
+            self.step_measurement(&out, t_ns);
             if let Some(g) = &mut self.guard {
                 g.on_mission(&out.status);
             }
