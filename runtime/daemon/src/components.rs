@@ -97,6 +97,17 @@ pub fn probes() -> Spec {
     }
 }
 
+/// The measurement at each stop (`[probes]`). Not in [`all_for`]: `pipebot run` adds it when
+/// `probes.enabled` is true; `--only measurement` picks it whatever `enabled` says.
+pub fn measurement() -> Spec {
+    Spec {
+        name: "measurement",
+        source: pipebot_msgs::source::MEASUREMENT,
+        about: "measurement at each stop: the probes' settled values and the line pressure (pipebot/measurement)",
+        factory: Arc::new(|_| Ok(Box::new(crate::measurement::MeasurementComponent))),
+    }
+}
+
 /// The driver thread hosting the controller: what `mcu` and `controller` in one process
 /// become (one wake-up from IMU frame to motor frame).
 fn mcu_with_controller(start: StartPipe) -> Spec {
@@ -255,7 +266,7 @@ fn pick(
     let Some(only) = only else {
         return Ok(all);
     };
-    all.extend([recorder(None), probes()]);
+    all.extend([recorder(None), probes(), measurement()]);
     let mut picked = Vec::new();
     for name in only.split(',').map(str::trim).filter(|n| !n.is_empty()) {
         match all.iter().find(|s| s.name == name) {
@@ -324,7 +335,7 @@ mod tests {
     #[test]
     fn the_components_of_a_process_have_their_own_source_ids() {
         let mut specs = super::all();
-        specs.extend([super::recorder(None), super::probes()]);
+        specs.extend([super::recorder(None), super::probes(), super::measurement()]);
         for (i, a) in specs.iter().enumerate() {
             // The tools' id, which `run --sim`'s console sends under.
             assert_ne!(a.source, pipebot_msgs::source::TOOL, "{}", a.name);

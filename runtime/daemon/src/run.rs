@@ -206,9 +206,11 @@ pub fn run(
     if specs.iter().any(|s| s.name == "recorder") {
         crate::recorder::check_config(&loaded.config).map_err(Exit::usage)?;
     }
-    // The probe service runs when the probes are enabled, or named in --only.
+    // The probe service and the measurement at the stops run when the probes are enabled
+    // (or when named in --only).
     if loaded.config.probes.enabled && only.is_none() {
         specs.push(crate::components::probes());
+        specs.push(crate::components::measurement());
     }
     // Open the bus once up front as this process's daemon mark, held until the daemon stops:
     // cleans up after a killed predecessor, fails early with one clear message if the bus is

@@ -45,6 +45,8 @@ pub const EZO: u16 = 13;
 pub const PRESSURE: u16 = 14;
 /// The probe service (calibration and one-off reads of the water-quality probes).
 pub const PROBES: u16 = 15;
+/// The measurement at the stops.
+pub const MEASUREMENT: u16 = 16;
 /// A diagnostic or test tool outside the daemon.
 pub const TOOL: u16 = 0xFFFF;
 
@@ -66,6 +68,7 @@ pub fn component_name(source: u32) -> &'static str {
         EZO => "ezo",
         PRESSURE => "pressure",
         PROBES => "probes",
+        MEASUREMENT => "measurement",
         TOOL => "tool",
         _ => "unknown",
     }
