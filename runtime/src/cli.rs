@@ -149,6 +149,10 @@ pub enum Command {
     Top(crate::top::TopArgs),
     /// PNG plots of a recording: attitude, wheel speeds, speed, range, pose, phase.
     Plot(crate::plot::PlotArgs),
+    /// The inspection report of recordings: one self-contained HTML page (mission, route,
+    /// measurements by position, plots, alarms and faults, calibration), optionally CSV and
+    /// GeoJSON of the measurements.
+    Report(crate::report::ReportArgs),
     /// Message layouts for other languages (`--python`: ctypes structures for iceoryx2).
     Schema(crate::schema::SchemaArgs),
     /// Install the systemd units, the `pipebot` user, the udev rule and the default config.
@@ -484,6 +488,7 @@ fn verb(cli: Cli) -> Result<ExitCode, Exit> {
         Command::Resim(ref args) => crate::resim::main(cli.config.as_deref(), args),
         Command::Top(ref args) => crate::top::main(cli.config.as_deref(), args),
         Command::Plot(ref args) => crate::plot::main(cli.config.as_deref(), args),
+        Command::Report(ref args) => crate::report::main(cli.config.as_deref(), args),
         Command::Schema(ref args) => crate::schema::main(cli.config.as_deref(), args),
         Command::InstallService(ref args) => crate::install::main(cli.config.as_deref(), args),
         Command::List => with_tool_bus(cli.config.as_deref(), "pipebot-list", tools::list),

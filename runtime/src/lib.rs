@@ -9,6 +9,7 @@
 //!   [`resim`] (a recording's localizer again).
 //! * The tools: [`tools`] (`list`, `echo`, `hz`), [`top`], [`record`] and [`replay`], [`plot`],
 //!   [`schema`], [`mission`], [`tune`], [`calibrate`], [`install`] (`install-service`),
+//!   [`report`] (the inspection report of recordings),
 //!   [`route_cmd`] (`route import-epanet`); [`mcap_in`]: the one reader of recordings,
 //!   bounded on any input.
 #![warn(missing_docs)]
@@ -23,6 +24,7 @@ pub mod mission;
 pub mod plot;
 pub mod record;
 pub mod replay;
+pub mod report;
 pub mod resim;
 pub mod route_cmd;
 pub mod schema;

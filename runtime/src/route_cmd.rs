@@ -48,6 +48,10 @@ pub struct ImportEpanetArgs {
     /// An end cap this far beyond B, m (default: the pipe goes on beyond B).
     #[arg(long, value_name = "M")]
     pub end_cap_m: Option<f64>,
+    /// The coordinate reference system of the model's [COORDINATES] (e.g. EPSG:2227),
+    /// written as the route's `crs` beside the plan coordinates (the .inp does not name it).
+    #[arg(long, value_name = "NAME")]
+    pub crs: Option<String>,
 }
 
 /// Runs `pipebot route …`: 0 when written, 2 for bad input or a path the robot cannot travel.
@@ -78,6 +82,7 @@ fn import(config: Option<&std::path::Path>, args: &ImportEpanetArgs) -> Result<E
     opts.min_bend_deg = args.min_bend_deg;
     opts.name = args.name.clone();
     opts.end_cap_m = args.end_cap_m;
+    opts.crs = args.crs.clone();
     if let Some(path) = &args.flows {
         let text =
             epanet::read_bounded(path).map_err(|e| Exit::usage(format_args!("--flows: {e}")))?;

@@ -186,16 +186,21 @@ struct Skipped {
 /// and 0, would make the axis width overflow to infinity. Far beyond any physical value.
 pub const MAX_PLOTTED: f64 = 1e300;
 
+/// What a reader beside the plot wants of every JSON message: its topic, log time (ns) and
+/// bytes (`pipebot report` reads its typed messages this way, in the same pass).
+pub type Tap<'t> = &'t mut dyn FnMut(&str, u64, &[u8]);
+
 /// A [`Recording`] being built from the items of a recording.
 #[derive(Default)]
-struct Builder {
+struct Builder<'t> {
     rec: Recording,
     skipped: Skipped,
     channels: HashMap<u16, (String, bool)>,
     total: u64,
+    tap: Option<Tap<'t>>,
 }
 
-impl Builder {
+impl Builder<'_> {
     fn item(&mut self, item: crate::mcap_in::Item<'_>) {
         use crate::mcap_in::Item;
         match item {
@@ -241,6 +246,9 @@ impl Builder {
         if !json {
             *skipped.not_json.entry(topic.clone()).or_default() += 1;
             return;
+        }
+        if let Some(tap) = self.tap.as_mut() {
+            tap(topic, log_time, data);
         }
         let specs = SERIES.iter().filter(|s| s.topic == topic);
         if specs.clone().next().is_none() {
@@ -320,6 +328,16 @@ impl Recording {
         Ok(b.finish(&scan))
     }
 
+    /// [`Recording::read`], handing every JSON message (any topic) to `tap` as it is read.
+    pub fn read_with(path: &Path, tap: Tap<'_>) -> Result<Self, PlotError> {
+        let mut b = Builder {
+            tap: Some(tap),
+            ..Builder::default()
+        };
+        let scan = crate::mcap_in::read_file(path, |item| b.item(item))?;
+        Ok(b.finish(&scan))
+    }
+
     /// Reads a recording held in memory (what [`Recording::read`] does with a file's bytes):
     /// never panics, whatever `buf` holds.
     pub fn from_bytes(buf: &[u8]) -> Result<Self, String> {
@@ -384,6 +402,12 @@ impl Recording {
     /// Messages read on `topic`.
     pub fn message_count(&self, topic: &str) -> u64 {
         self.messages.get(topic).copied().unwrap_or(0)
+    }
+
+    /// A key of the recorder's `pipebot` metadata record (`version`, `started_utc`,
+    /// `config`, `segment`, `drops`), when present.
+    pub fn metadata(&self, key: &str) -> Option<&str> {
+        self.metadata.get(key).map(String::as_str)
     }
 
     /// `started_utc` of the recorder's `pipebot` metadata record, when present.

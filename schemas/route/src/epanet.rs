@@ -92,6 +92,9 @@ pub struct ImportOptions<'a> {
     pub name: Option<String>,
     /// An end cap this far beyond B, m (default: an open pipe).
     pub end_cap_m: Option<f64>,
+    /// The coordinate reference system of the model's `[COORDINATES]`, written as the map's
+    /// `crs` (an EPANET file does not name it; default: none written).
+    pub crs: Option<String>,
 }
 
 impl ImportOptions<'_> {
@@ -108,6 +111,7 @@ impl ImportOptions<'_> {
             flows: None,
             name: None,
             end_cap_m: None,
+            crs: None,
         }
     }
 }
@@ -795,6 +799,8 @@ struct Piece {
     diameter_m: f64,
     /// The node the piece ends at (`None`: a vertex inside its pipe).
     end_node: Option<usize>,
+    /// Plan points of its start and end (the model's coordinates).
+    plan: [(f64, f64); 2],
     from_node: usize,
     to_node: usize,
 }
@@ -825,6 +831,9 @@ enum Out {
         trim_start: f64,
         trim_end: f64,
         what: String,
+        /// Where it ends along the pipes' model lengths from A (before the fittings' trims;
+        /// after them once the straights are final), m.
+        end_u: f64,
     },
     Bend {
         angle_deg: f64,
@@ -832,6 +841,7 @@ enum Out {
         radius_m: f64,
         diameter_m: f64,
         what: String,
+        end_u: f64,
     },
     Tee {
         entry: &'static str,
@@ -839,7 +849,37 @@ enum Out {
         branch_diameter_m: f64,
         diameter_m: f64,
         what: String,
+        end_u: f64,
     },
+}
+
+impl Out {
+    fn end_u(&self) -> f64 {
+        match self {
+            Out::Straight { end_u, .. } | Out::Bend { end_u, .. } | Out::Tee { end_u, .. } => {
+                *end_u
+            }
+        }
+    }
+}
+
+/// The plan point at `u` m along the pieces' model lengths from A: on the piece holding it,
+/// in proportion (each piece's model length is its pipe's, shared out by plan length).
+fn plan_at(pieces: &[Piece], u: f64) -> (f64, f64) {
+    let mut at = 0.0;
+    for p in pieces {
+        if u <= at + p.length_m || std::ptr::eq(p, pieces.last().unwrap_or(p)) {
+            let f = if p.length_m > 0.0 {
+                ((u - at) / p.length_m).clamp(0.0, 1.0)
+            } else {
+                1.0
+            };
+            let [a, b] = p.plan;
+            return (a.0 + f * (b.0 - a.0), a.1 + f * (b.1 - a.1));
+        }
+        at += p.length_m;
+    }
+    (0.0, 0.0)
 }
 
 fn side_word(roll: f64) -> Option<&'static str> {
@@ -962,12 +1002,12 @@ pub fn import_epanet_str(
             pts.extend(link.vertices.iter().rev().copied());
         }
         pts.extend(net.nodes[to].xy);
-        let mut legs: Vec<(f64, V3)> = Vec::new();
+        let mut legs: Vec<(f64, V3, [(f64, f64); 2])> = Vec::new();
         for w in pts.windows(2) {
             let v = [w[1].0 - w[0].0, w[1].1 - w[0].1, 0.0];
             let l = dot(v, v).sqrt();
             if l > 0.0 {
-                legs.push((l, unit(v)));
+                legs.push((l, unit(v), [w[0], w[1]]));
             }
         }
         let plan: f64 = legs.iter().map(|l| l.0).sum();
@@ -1022,7 +1062,7 @@ pub fn import_epanet_str(
             }
         };
         let nlegs = legs.len();
-        for (j, (l, h)) in legs.into_iter().enumerate() {
+        for (j, (l, h, plan_ends)) in legs.into_iter().enumerate() {
             pieces.push(Piece {
                 link: k,
                 length_m: link.length_m * l / plan,
@@ -1031,6 +1071,7 @@ pub fn import_epanet_str(
                 flow_m_s,
                 diameter_m: link.diameter_m,
                 end_node: (j + 1 == nlegs).then_some(to),
+                plan: plan_ends,
                 from_node: from,
                 to_node: to,
             });
@@ -1045,7 +1086,7 @@ pub fn import_epanet_str(
             net.links[p.link].id, net.nodes[p.from_node].id, net.nodes[p.to_node].id
         )
     };
-    let straight = |p: &Piece| Out::Straight {
+    let straight = |p: &Piece, end_u: f64| Out::Straight {
         length_m: p.length_m,
         inclination_deg: p.inclination_deg,
         flow_m_s: p.flow_m_s,
@@ -1053,6 +1094,7 @@ pub fn import_epanet_str(
         trim_start: 0.0,
         trim_end: 0.0,
         what: piece_what(p),
+        end_u,
     };
     let trim = |out: &mut Vec<Out>, end: f64| {
         if let Some(Out::Straight { trim_end, .. }) = out.last_mut() {
@@ -1060,18 +1102,25 @@ pub fn import_epanet_str(
         }
     };
     let mut pending_trim = 0.0;
+    // The model length from A to the end of piece i.
+    let mut joint_u = 0.0;
     for i in 0..pieces.len() {
         let p = &pieces[i];
+        joint_u += p.length_m;
         // A vertex deflecting less than the threshold: the same straight goes on.
         let merged = i > 0
             && pieces[i - 1].link == p.link
             && angle_deg(pieces[i - 1].dir, p.dir) < opts.min_bend_deg;
         if merged {
-            if let Some(Out::Straight { length_m, .. }) = out.last_mut() {
+            if let Some(Out::Straight {
+                length_m, end_u, ..
+            }) = out.last_mut()
+            {
                 *length_m += p.length_m;
+                *end_u = joint_u;
             }
         } else {
-            out.push(straight(p));
+            out.push(straight(p, joint_u));
             if let Some(Out::Straight { trim_start, .. }) = out.last_mut() {
                 *trim_start = pending_trim;
             }
@@ -1189,6 +1238,7 @@ pub fn import_epanet_str(
                     "node {} (tee: {} links; pipe {} to {})",
                     net.nodes[n].id, degree, net.links[e].id, net.links[x].id
                 ),
+                end_u: joint_u + trim_out,
             });
             continue;
         }
@@ -1237,6 +1287,7 @@ pub fn import_epanet_str(
             radius_m: radius,
             diameter_m: d,
             what: at,
+            end_u: joint_u + tangent,
         });
     }
 
@@ -1252,8 +1303,10 @@ pub fn import_epanet_str(
                 trim_start,
                 trim_end,
                 what,
+                end_u,
             } => {
                 let left = length_m - trim_start - trim_end;
+                let start_u = end_u - trim_end - left;
                 if left <= 0.001 {
                     return Err(err(format!(
                         "{origin}: {what}: {length_m:.3} m is too short for the fittings at its \
@@ -1270,6 +1323,7 @@ pub fn import_epanet_str(
                         diameter_m,
                         trim_start: 0.0,
                         trim_end: 0.0,
+                        end_u: start_u + left * (j + 1) as f64 / n,
                         what: if n > 1.0 {
                             format!("{what}, part {} of {n} (at most 10 km a straight)", j + 1)
                         } else {
@@ -1302,7 +1356,8 @@ pub fn import_epanet_str(
         )));
     }
 
-    let toml = write_toml(&net, origin, opts, &path, &path_nodes, &segs);
+    let plan: Vec<(f64, f64)> = segs.iter().map(|s| plan_at(&pieces, s.end_u())).collect();
+    let toml = write_toml(&net, origin, opts, &path, &path_nodes, &segs, &plan);
     let map = RouteMap::from_toml_str(&toml, "imported route").map_err(|e| {
         // Name the pipe or node behind the segment the parser refused.
         let what = segment_index(&e)
@@ -1362,6 +1417,7 @@ fn write_toml(
     path: &[usize],
     nodes: &[usize],
     segs: &[Out],
+    plan: &[(f64, f64)],
 ) -> String {
     let mut o = String::new();
     let file = Path::new(origin)
@@ -1413,8 +1469,16 @@ fn write_toml(
         })
         .unwrap_or(crate::MIN_DIAMETER_M);
     let _ = writeln!(o, "diameter_m = {first_d:.6}");
-    for s in segs {
+    // The plan coordinates, in the model's own units and system.
+    if let Some(crs) = &opts.crs {
+        let _ = writeln!(o, "crs = {}", q(crs));
+    }
+    if let Some((x, y)) = nodes.first().and_then(|&n| net.nodes[n].xy) {
+        let _ = writeln!(o, "start_x = {x:.3}\nstart_y = {y:.3}");
+    }
+    for (s, (x, y)) in segs.iter().zip(plan) {
         let _ = writeln!(o);
+        let at = format!("end_x = {x:.3}\nend_y = {y:.3}");
         match s {
             Out::Straight {
                 length_m,
@@ -1426,6 +1490,7 @@ fn write_toml(
             } => {
                 let _ = writeln!(o, "[[segment]] # {what}");
                 let _ = writeln!(o, "kind = \"straight\"");
+                let _ = writeln!(o, "{at}");
                 let _ = writeln!(o, "diameter_m = {diameter_m:.6}");
                 let _ = writeln!(o, "length_m = {length_m:.4}");
                 let _ = writeln!(o, "inclination_deg = {inclination_deg:.4}");
@@ -1437,9 +1502,11 @@ fn write_toml(
                 radius_m,
                 diameter_m,
                 what,
+                ..
             } => {
                 let _ = writeln!(o, "[[segment]] # {what}");
                 let _ = writeln!(o, "kind = \"bend\"");
+                let _ = writeln!(o, "{at}");
                 let _ = writeln!(o, "diameter_m = {diameter_m:.6}");
                 let _ = writeln!(o, "angle_deg = {angle_deg:.3}");
                 let _ = writeln!(o, "radius_m = {radius_m:.4}");
@@ -1458,9 +1525,11 @@ fn write_toml(
                 branch_diameter_m,
                 diameter_m,
                 what,
+                ..
             } => {
                 let _ = writeln!(o, "[[segment]] # {what}");
                 let _ = writeln!(o, "kind = \"tee\"");
+                let _ = writeln!(o, "{at}");
                 let _ = writeln!(o, "diameter_m = {diameter_m:.6}");
                 let _ = writeln!(o, "entry = \"{entry}\"");
                 let _ = writeln!(o, "exit = \"{exit}\"");

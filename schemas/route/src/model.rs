@@ -65,7 +65,19 @@ pub struct RouteMap {
     pub(crate) end: End,
     /// Segment index of each configuration, in route order.
     pub(crate) configurations: Vec<usize>,
+    /// The coordinate reference system of the plan coordinates (`crs`), if named.
+    pub(crate) crs: Option<String>,
+    /// Plan anchors (arc length m, x, y): A and each segment end that has coordinates, in
+    /// route order; empty when the map has none.
+    pub(crate) plan: Vec<(f64, f64, f64)>,
 }
+
+/// Largest plan coordinate accepted, in the coordinates' unit: beyond any projected grid
+/// (metres or feet) on Earth, and a bound that keeps the interpolation finite.
+pub const MAX_PLAN_COORDINATE: f64 = 1e9;
+
+/// Longest `crs` name, bytes (`EPSG:27700`, a WKT name, a proj string).
+pub const MAX_CRS_BYTES: usize = 256;
 
 /// One element of the route, in travel order.
 #[derive(Debug, Clone, PartialEq)]
@@ -80,6 +92,8 @@ pub struct Segment {
     pub start_m: f64,
     /// Arc length at which it ends, m from A.
     pub end_m: f64,
+    /// Plan coordinates (x, y) of its end in the map's `crs` (`end_x`, `end_y`), if given.
+    pub plan_end: Option<(f64, f64)>,
 }
 
 /// The kinds of segment.
@@ -514,6 +528,42 @@ impl RouteMap {
             segment_index,
             segment: self.segments.get(segment_index)?,
         })
+    }
+
+    /// The coordinate reference system the plan coordinates are in (`crs`), if named.
+    pub fn crs(&self) -> Option<&str> {
+        self.crs.as_deref()
+    }
+
+    /// The plan anchors: (arc length from A in m, x, y) of A and of every segment end that
+    /// has coordinates, in route order; empty when the map carries no plan coordinates.
+    pub fn plan_anchors(&self) -> &[(f64, f64, f64)] {
+        &self.plan
+    }
+
+    /// The plan position (x, y) at arc length `s`, interpolated linearly by arc length
+    /// between the anchors around it (clamped to A and B); `None` without plan coordinates
+    /// or for a non-finite `s`.
+    pub fn plan_point_at(&self, s: f64) -> Option<(f64, f64)> {
+        let p = &self.plan;
+        if p.is_empty() || !s.is_finite() {
+            return None;
+        }
+        let i = p.partition_point(|a| a.0 < s);
+        if i == 0 {
+            return Some((p[0].1, p[0].2));
+        }
+        if i >= p.len() {
+            let l = p[p.len() - 1];
+            return Some((l.1, l.2));
+        }
+        let (a, b) = (p[i - 1], p[i]);
+        let f = if b.0 > a.0 {
+            (s - a.0) / (b.0 - a.0)
+        } else {
+            1.0
+        };
+        Some((a.1 + f * (b.1 - a.1), a.2 + f * (b.2 - a.2)))
     }
 
     /// The configurations in route order: the paper's array CT = [CT₁ … CTₙ] (eq. 2).

@@ -19,6 +19,7 @@ use crate::model::{
 
 mod diagnostics;
 mod fields;
+mod plan;
 mod segment;
 
 use diagnostics::{fmt_list, levenshtein, n, quoted, type_name};
@@ -38,6 +39,9 @@ const ROOT_KEYS: &[&str] = &[
     "diameter_in",
     "segment",
     "end",
+    "crs",
+    "start_x",
+    "start_y",
 ];
 
 const STRAIGHT_KEYS: &[&str] = &[
@@ -49,6 +53,8 @@ const STRAIGHT_KEYS: &[&str] = &[
     "inclination_deg",
     "flow_m_s",
     "obstacles_at_m",
+    "end_x",
+    "end_y",
 ];
 
 const BEND_KEYS: &[&str] = &[
@@ -64,6 +70,8 @@ const BEND_KEYS: &[&str] = &[
     "dwell_s",
     "measure",
     "stop_distance_m",
+    "end_x",
+    "end_y",
 ];
 
 const TEE_KEYS: &[&str] = &[
@@ -78,6 +86,8 @@ const TEE_KEYS: &[&str] = &[
     "dwell_s",
     "measure",
     "stop_distance_m",
+    "end_x",
+    "end_y",
 ];
 
 const END_KEYS: &[&str] = &[
@@ -94,6 +104,8 @@ struct Parsed {
     diameter_m: f64,
     note: Option<String>,
     span: Range<usize>,
+    /// Plan coordinates of the segment's end (`end_x`, `end_y`).
+    plan_end: Option<(f64, f64)>,
 }
 
 struct Parser<'t> {
@@ -340,6 +352,8 @@ impl<'t> Parser<'t> {
             }
         };
         let note = self.text_field(&root, "note");
+        let crs = self.crs(&root);
+        let plan_start = self.plan_point(&root, "start_x", "start_y", "A");
         let diameter = match self.diameter(&root, "diameter_m", "diameter_in", true, true) {
             Field::Got(d, _) => Some(d),
             _ => None,
@@ -441,7 +455,15 @@ impl<'t> Parser<'t> {
             return None;
         }
         let parsed: Vec<Parsed> = parsed.into_iter().collect::<Option<_>>()?;
-        let map = build(name?, note, diameter?, parsed.iter(), end?);
+        let plan_start = plan_start.ok()?;
+        let crs = crs.ok()?;
+        self.check_plan(plan_start, crs.as_deref(), &parsed);
+        if !self.diags.is_empty() {
+            return None;
+        }
+        let mut map = build(name?, note, diameter?, parsed.iter(), end?);
+        map.crs = crs;
+        map.plan = plan::anchors(plan_start, &map.segments);
         // Every arc length within the route's limit (and so finite) before anything is
         // computed from them.
         if !self.check_length(&map, &parsed) {
@@ -560,6 +582,7 @@ fn build<'a>(
             note: p.note.clone(),
             start_m: s,
             end_m: s + length,
+            plan_end: p.plan_end,
         });
         s += length;
     }
@@ -570,5 +593,7 @@ fn build<'a>(
         segments,
         end,
         configurations,
+        crs: None,
+        plan: Vec::new(),
     }
 }

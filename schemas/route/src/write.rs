@@ -54,6 +54,12 @@ impl RouteMap {
             let _ = writeln!(out, "note = {}", string(note));
         }
         let _ = writeln!(out, "diameter_m = {}", num(self.diameter_m));
+        if let Some(crs) = &self.crs {
+            let _ = writeln!(out, "crs = {}", string(crs));
+        }
+        if let Some(&(_, x, y)) = self.plan.first() {
+            let _ = writeln!(out, "start_x = {}\nstart_y = {}", num(x), num(y));
+        }
         for (i, seg) in self.segments.iter().enumerate() {
             let _ = writeln!(
                 out,
@@ -66,6 +72,9 @@ impl RouteMap {
             }
             if let Some(note) = &seg.note {
                 let _ = writeln!(out, "note = {}", string(note));
+            }
+            if let Some((x, y)) = seg.plan_end {
+                let _ = writeln!(out, "end_x = {}\nend_y = {}", num(x), num(y));
             }
             match &seg.kind {
                 SegmentKind::Straight(st) => {

@@ -54,6 +54,7 @@ impl<'t> Parser<'t> {
         };
         let note = self.text_field(t, "note");
         self.check_keys(t, what);
+        let plan_end = self.plan_point(t, "end_x", "end_y", "the segment's end");
         let diameter = match self.diameter(t, "diameter_m", "diameter_in", false, true) {
             Field::Got(d, _) => Some(d),
             Field::Absent => default_diameter,
@@ -69,6 +70,7 @@ impl<'t> Parser<'t> {
             diameter_m: diameter?,
             note,
             span: t.span.clone(),
+            plan_end: plan_end.ok()?,
         })
     }
 
