@@ -332,7 +332,7 @@ fn record_mission(bus: &TestBus, path: &Path, v: Variant) -> Vec<Measurement> {
         }
         // The measurements at the end of each dwell.
         for (k, &(a, b, at)) in dwells.iter().enumerate() {
-            if !v.measurements || !(t < b && t + 0.1 >= b) {
+            if !(v.measurements && t < b && t + 0.1 >= b) {
                 continue;
             }
             for q in [

@@ -103,9 +103,9 @@ fn keyed(inspections: &[Inspection]) -> Keyed<'_> {
     rows
 }
 
-/// Whether a measurement stands out from the others of its quantity in the same recording:
-/// more than twice the median of its quantity's values' distance from their median and more
-/// than 10 % of the median away (the plume the table shades).
+/// Whether a measurement stands out from the others of its quantity in the same recording
+/// (the plume the table shades): with three or more values, farther from their median than
+/// three times their median absolute deviation and than 10 % of the median.
 fn outliers(ins: &Inspection) -> Vec<bool> {
     let mut out = vec![false; ins.rows.len()];
     let mut by_q: BTreeMap<u8, Vec<usize>> = BTreeMap::new();

@@ -95,7 +95,7 @@ pub fn parse_utc(text: &str) -> Option<i64> {
 
 /// Unix seconds as `2026-12-13 14:07:04 UTC` (`None` before 1970).
 pub fn utc_text(unix_s: f64) -> Option<String> {
-    if !(unix_s.is_finite() && unix_s >= 0.0 && unix_s < 1e12) {
+    if !(0.0..1e12).contains(&unix_s) {
         return None;
     }
     let t = pipebot_recorder::utc_from_unix(unix_s as u64);
@@ -406,9 +406,15 @@ fn mission_statuses(all: &[MissionStatus]) -> (Option<u32>, Vec<&MissionStatus>,
 pub fn inspection(l: &Loaded) -> Inspection {
     let first_ns = l.first_stamp_ns.unwrap_or(0);
     let started_utc = l.plot.started_utc().map(str::to_owned);
+    // A rotated recording's later files carry the first file's `started_utc`: their first
+    // stamp is not that time, so their samples get no UTC time.
+    let later_segment = l.plot.metadata("segment").filter(|s| *s != "1");
     let clock = Clock {
         first_ns,
-        started_unix: started_utc.as_deref().and_then(parse_utc),
+        started_unix: started_utc
+            .as_deref()
+            .and_then(parse_utc)
+            .filter(|_| later_segment.is_none()),
     };
     let (mission_id, statuses, other_missions) = mission_statuses(&l.mission);
     // The mission's start: its first status's stamp less its elapsed time.
@@ -576,6 +582,12 @@ pub fn inspection(l: &Loaded) -> Inspection {
             .collect(),
     };
     let mut warnings = l.warnings();
+    if let Some(seg) = later_segment {
+        warnings.push(format!(
+            "file {seg} of a rotated recording: its started_utc is the first file's, so no UTC \
+             times are given for its samples"
+        ));
+    }
     if !summary.other_missions.is_empty() {
         warnings.push(format!(
             "the recording holds other missions too ({}); the summary is of mission {}",

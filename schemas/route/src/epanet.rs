@@ -1002,7 +1002,9 @@ pub fn import_epanet_str(
             pts.extend(link.vertices.iter().rev().copied());
         }
         pts.extend(net.nodes[to].xy);
-        let mut legs: Vec<(f64, V3, [(f64, f64); 2])> = Vec::new();
+        // (plan length, plan direction, plan ends) of each leg between points.
+        type Leg = (f64, V3, [(f64, f64); 2]);
+        let mut legs: Vec<Leg> = Vec::new();
         for w in pts.windows(2) {
             let v = [w[1].0 - w[0].0, w[1].1 - w[0].1, 0.0];
             let l = dot(v, v).sqrt();
@@ -1474,11 +1476,11 @@ fn write_toml(
         let _ = writeln!(o, "crs = {}", q(crs));
     }
     if let Some((x, y)) = nodes.first().and_then(|&n| net.nodes[n].xy) {
-        let _ = writeln!(o, "start_x = {x:.3}\nstart_y = {y:.3}");
+        let _ = writeln!(o, "start_x = {x:?}\nstart_y = {y:?}");
     }
     for (s, (x, y)) in segs.iter().zip(plan) {
         let _ = writeln!(o);
-        let at = format!("end_x = {x:.3}\nend_y = {y:.3}");
+        let at = format!("end_x = {x:?}\nend_y = {y:?}");
         match s {
             Out::Straight {
                 length_m,

@@ -65,11 +65,19 @@ pub struct RouteMap {
     pub(crate) end: End,
     /// Segment index of each configuration, in route order.
     pub(crate) configurations: Vec<usize>,
-    /// The coordinate reference system of the plan coordinates (`crs`), if named.
+    /// The plan coordinates, if the map has any (boxed: most maps have none, and a map is
+    /// passed around by value).
+    pub(crate) plan: Option<Box<Plan>>,
+}
+
+/// A map's plan coordinates.
+#[derive(Debug, Clone, PartialEq, Default)]
+pub(crate) struct Plan {
+    /// The coordinate reference system they are in (`crs`), if named.
     pub(crate) crs: Option<String>,
-    /// Plan anchors (arc length m, x, y): A and each segment end that has coordinates, in
-    /// route order; empty when the map has none.
-    pub(crate) plan: Vec<(f64, f64, f64)>,
+    /// Anchors (arc length m, x, y): A and each segment end that has coordinates, in route
+    /// order.
+    pub(crate) anchors: Vec<(f64, f64, f64)>,
 }
 
 /// Largest plan coordinate accepted, in the coordinates' unit: beyond any projected grid
@@ -532,20 +540,20 @@ impl RouteMap {
 
     /// The coordinate reference system the plan coordinates are in (`crs`), if named.
     pub fn crs(&self) -> Option<&str> {
-        self.crs.as_deref()
+        self.plan.as_ref()?.crs.as_deref()
     }
 
     /// The plan anchors: (arc length from A in m, x, y) of A and of every segment end that
     /// has coordinates, in route order; empty when the map carries no plan coordinates.
     pub fn plan_anchors(&self) -> &[(f64, f64, f64)] {
-        &self.plan
+        self.plan.as_ref().map_or(&[], |p| &p.anchors)
     }
 
     /// The plan position (x, y) at arc length `s`, interpolated linearly by arc length
     /// between the anchors around it (clamped to A and B); `None` without plan coordinates
     /// or for a non-finite `s`.
     pub fn plan_point_at(&self, s: f64) -> Option<(f64, f64)> {
-        let p = &self.plan;
+        let p = self.plan_anchors();
         if p.is_empty() || !s.is_finite() {
             return None;
         }

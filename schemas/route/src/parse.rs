@@ -462,8 +462,10 @@ impl<'t> Parser<'t> {
             return None;
         }
         let mut map = build(name?, note, diameter?, parsed.iter(), end?);
-        map.crs = crs;
-        map.plan = plan::anchors(plan_start, &map.segments);
+        let anchors = plan::anchors(plan_start, &map.segments);
+        if !anchors.is_empty() {
+            map.plan = Some(Box::new(crate::model::Plan { crs, anchors }));
+        }
         // Every arc length within the route's limit (and so finite) before anything is
         // computed from them.
         if !self.check_length(&map, &parsed) {
@@ -593,7 +595,6 @@ fn build<'a>(
         segments,
         end,
         configurations,
-        crs: None,
-        plan: Vec::new(),
+        plan: None,
     }
 }

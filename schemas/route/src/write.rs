@@ -54,10 +54,10 @@ impl RouteMap {
             let _ = writeln!(out, "note = {}", string(note));
         }
         let _ = writeln!(out, "diameter_m = {}", num(self.diameter_m));
-        if let Some(crs) = &self.crs {
+        if let Some(crs) = self.crs() {
             let _ = writeln!(out, "crs = {}", string(crs));
         }
-        if let Some(&(_, x, y)) = self.plan.first() {
+        if let Some(&(_, x, y)) = self.plan_anchors().first() {
             let _ = writeln!(out, "start_x = {}\nstart_y = {}", num(x), num(y));
         }
         for (i, seg) in self.segments.iter().enumerate() {

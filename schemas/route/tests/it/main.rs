@@ -7,6 +7,7 @@ mod examples;
 mod fuzz;
 mod geometry;
 mod limits;
+mod plan;
 
 /// 1-based number of the first line of `text` that contains `needle`.
 pub fn line_of(text: &str, needle: &str) -> usize {
