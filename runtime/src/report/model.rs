@@ -719,8 +719,7 @@ fn heartbeat_events(l: &Loaded, push: &mut impl FnMut(u64, String, String, Sever
                 continue;
             }
             None => format!("{name}: {state_name}"),
-            Some((code, restarts)) if h.restarts > restarts => {
-                let _ = code;
+            Some((_, restarts)) if h.restarts > restarts => {
                 format!("{name}: restarted ({} restarts), {state_name}", h.restarts)
             }
             Some((code, _)) if code != h.state.0 => {
