@@ -9,8 +9,9 @@
 //!   [`resim`] (a recording's localizer again).
 //! * The tools: [`tools`] (`list`, `echo`, `hz`), [`top`], [`record`] and [`replay`], [`plot`],
 //!   [`schema`], [`mission`] and [`probe`] (both over [`daemon_rpc`]), [`tune`], [`calibrate`],
-//!   [`install`] (`install-service`), [`route_cmd`] (`route import-epanet`); [`mcap_in`]: the
-//!   one reader of recordings, bounded on any input.
+//!   [`install`] (`install-service`), [`report`] (the inspection report of recordings),
+//!   [`route_cmd`] (`route import-epanet`); [`mcap_in`]: the one reader of recordings,
+//!   bounded on any input.
 #![warn(missing_docs)]
 
 pub mod calibrate;
@@ -25,6 +26,7 @@ pub mod plot;
 pub mod probe;
 pub mod record;
 pub mod replay;
+pub mod report;
 pub mod resim;
 pub mod route_cmd;
 pub mod schema;
