@@ -87,6 +87,24 @@ macro_rules! with_topic {
         } else if name == topics::MEASURE.name {
             let $t = topics::MEASURE;
             $body
+        } else if name == topics::PROBE_READING.name {
+            let $t = topics::PROBE_READING;
+            $body
+        } else if name == topics::PRESSURE.name {
+            let $t = topics::PRESSURE;
+            $body
+        } else if name == topics::PROBE_CMD.name {
+            let $t = topics::PROBE_CMD;
+            $body
+        } else if name == topics::PROBE_REPLY.name {
+            let $t = topics::PROBE_REPLY;
+            $body
+        } else if name == topics::MEASUREMENT.name {
+            let $t = topics::MEASUREMENT;
+            $body
+        } else if name == topics::MEASUREMENT_STATUS.name {
+            let $t = topics::MEASUREMENT_STATUS;
+            $body
         } else {
             Err(unknown_topic(name))
         }
@@ -313,5 +331,17 @@ mod tests {
         assert!((r.std_s - 0.001).abs() < 1e-9);
         assert!((r.min_s - 0.004).abs() < 1e-12 && (r.max_s - 0.006).abs() < 1e-12);
         assert!(rate_stats(&[1]).is_none());
+    }
+
+    /// `echo` and `hz` reach every topic: the dispatch is written out by hand, and a topic
+    /// added to `topics::ALL` without a branch here answered "unknown topic".
+    #[test]
+    fn every_topic_is_dispatched() {
+        for t in topics::ALL {
+            let found: Result<(&str, &str), ToolError> =
+                with_topic!(t.name, |typed| Ok((typed.name, typed.info().type_name)));
+            let (name, type_name) = found.unwrap_or_else(|_| panic!("{} not dispatched", t.name));
+            assert_eq!((name, type_name), (t.name, t.type_name));
+        }
     }
 }

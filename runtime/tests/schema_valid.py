@@ -1,6 +1,6 @@
 #!/usr/bin/env python3
 """Validates every message of pipebot recordings against its channel's JSON Schema, for
-runtime/tests/schema_valid.rs: the `jsonschema` package (a real JSON-Schema validator, draft
+runtime/tests/missions/schema_valid.rs: the `jsonschema` package (a real JSON-Schema validator, draft
 2020-12) and the `mcap` package (the reference implementation's reader), not pipebot's code.
 
 Usage: schema_valid.py FILE...  -> one JSON object on stdout:

@@ -4,8 +4,14 @@
 //! file with the `mcap` package), including the fields written as `null` (non-finite floats).
 //!
 //! The mission is the whole daemon against the virtual MCU (`pipebot run --sim --record`) on
-//! a short network: a straight, a 90° bend with a dwell, a straight, a dwell at B (about 20 s
-//! of mission), so the recording holds start-up, travel, steering, dwells and completion.
+//! a short network: a straight, a 90° bend with a dwell, a straight, a dwell at B (about 60 s
+//! of mission), so the recording holds start-up, travel, steering, dwells and completion. The
+//! water-quality probes are on (`[probes]`): the node reads the emulated EZO circuits and the
+//! transducer over the pty, the measurement service measures at both stops and the navigator
+//! waits for it, and one `pipebot probe read` during the mission goes through the probe
+//! service to the node and back — so every topic carries messages. The recording is then
+//! turned into the utility's report (`pipebot report … --csv`), whose measurements are the
+//! simulated water's.
 //!
 //! Needs `python3` (`$PIPEBOT_PYTHON` names another interpreter) with `pip install jsonschema
 //! mcap`. Without them the test says SKIPPED, except when `$PIPEBOT_PYTHON` is set (CI sets
@@ -39,6 +45,7 @@ angle_deg = 90
 radius_d = 1.5
 turn = "left"
 dwell_s = 2
+measure = "water-quality"
 
 [[segment]]
 kind = "straight"
@@ -49,6 +56,18 @@ flow_m_s = -0.1
 [end]
 cap_after_m = 0.0
 dwell_s = 1
+measure = "water-quality"
+"#;
+
+/// The probes on, with a settling window short enough for a test (three readings of the
+/// circuits, one cycle every 2 s); no calibration record (the measurements say so).
+const CONFIG: &str = r#"
+[probes]
+enabled = true
+settle_window_s = 6.0
+settle_min_samples = 3
+settle_timeout_s = 20.0
+calibration_file = "probes.toml"
 "#;
 
 /// The recorder's table on the daemon's stdout: topic → messages written to the file (the
@@ -106,8 +125,10 @@ fn every_message_of_a_recorded_mission_matches_its_schema() {
     let network = dir.path().join("network.toml");
     std::fs::write(&network, NETWORK).unwrap();
     let recording = dir.path().join("mission.mcap");
+    let config = dir.path().join("pipebot.toml");
+    std::fs::write(&config, CONFIG).unwrap();
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_pipebot"));
-    cmd.env("PIPEBOT_CONFIG", "")
+    cmd.env("PIPEBOT_CONFIG", &config)
         .env_remove("RUST_LOG")
         .envs(bus.pipebot_env())
         .args(["run", "--sim", "--network"])
@@ -117,9 +138,22 @@ fn every_message_of_a_recorded_mission_matches_its_schema() {
     let mut daemon = Daemon::spawn("run-sim", cmd, dir.path());
     // The mission ends by itself at B; the limit only turns a hang into a failure.
     let end = Instant::now() + Duration::from_secs(300);
+    let started = Instant::now();
+    let mut probe_read = None;
     let status = loop {
         if let Some(s) = daemon.exited() {
             break s;
+        }
+        // Once the daemon is up, one probe read over the probe service (it fills the
+        // probe command and reply topics).
+        if probe_read.is_none() && started.elapsed() > Duration::from_secs(5) {
+            let out = Command::new(env!("CARGO_BIN_EXE_pipebot"))
+                .env("PIPEBOT_CONFIG", &config)
+                .envs(bus.pipebot_env())
+                .args(["probe", "read"])
+                .output()
+                .unwrap();
+            probe_read = Some(out);
         }
         assert!(
             Instant::now() < end,
@@ -135,6 +169,15 @@ fn every_message_of_a_recorded_mission_matches_its_schema() {
         daemon.stderr()
     );
     let written = written_per_topic(&stdout);
+    let read = probe_read.expect("the mission outlasted the probe read");
+    let read_out = String::from_utf8_lossy(&read.stdout);
+    assert!(
+        read.status.success() && read_out.contains("ph") && read_out.contains("rtd"),
+        "pipebot probe read: {:?}\n{read_out}\n{}",
+        read.status,
+        String::from_utf8_lossy(&read.stderr)
+    );
+    report_of(&recording, dir.path());
 
     let Some(report) = validate(&recording) else {
         return;
@@ -241,6 +284,70 @@ fn every_message_of_a_recorded_mission_matches_its_schema() {
         .map(|(t, c)| (t.as_str(), &c["nulls"]))
         .collect();
     eprintln!("null values validated: {all_nulls} ({where_:?})");
+}
+
+/// The utility's report of the recording: both stops measured, each fitted quantity once per
+/// stop with its flags. The emulated probes are new and uncalibrated (the virtual MCU's
+/// circuits start away from the water, with a factory offset), so their values are judged
+/// against the truth in the lockstep mission (tests/lockstep/tests/measurement.rs), not here;
+/// here every one is flagged not calibrated (no record), none both settled and timed out, and
+/// the line pressure — which needs no calibration — is the plant's 300 kPa head.
+fn report_of(recording: &Path, dir: &Path) {
+    let html = dir.join("report.html");
+    let csv = dir.join("report.csv");
+    let out = Command::new(env!("CARGO_BIN_EXE_pipebot"))
+        .env("PIPEBOT_CONFIG", "")
+        .arg("report")
+        .arg(recording)
+        .arg("-o")
+        .arg(&html)
+        .arg("--csv")
+        .arg(&csv)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "pipebot report: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let text = std::fs::read_to_string(&csv).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().unwrap().split(',').collect();
+    let col = |name: &str| header.iter().position(|h| *h == name).unwrap();
+    let (config, quantity, value, flags) =
+        (col("config"), col("quantity"), col("value"), col("flags"));
+    let mut seen: BTreeMap<String, Vec<String>> = BTreeMap::new();
+    for line in lines {
+        let f: Vec<&str> = line.split(',').collect();
+        let q = f[quantity];
+        let v: f64 = f[value]
+            .parse()
+            .unwrap_or_else(|_| panic!("no value: {line}"));
+        assert!(v.is_finite(), "{line}");
+        assert!(
+            f[flags].contains("settled") != f[flags].contains("timed out"),
+            "settled or timed out, one of them: {line}"
+        );
+        if q == "pressure" {
+            assert!((v - 300.0).abs() < 5.0, "{line}: the line is at 300 kPa");
+        } else {
+            assert!(f[flags].contains("not calibrated"), "{line}");
+        }
+        seen.entry(f[config].to_owned())
+            .or_default()
+            .push(q.to_owned());
+    }
+    // Two stops (the bend, configuration 0, and B), the six quantities each.
+    assert_eq!(seen.len(), 2, "{text}");
+    for qs in seen.values_mut() {
+        qs.sort();
+        assert_eq!(qs, &["do", "ec", "orp", "ph", "pressure", "rtd"], "{text}");
+    }
+    let page = std::fs::read_to_string(&html).unwrap();
+    assert!(
+        page.contains("µS/cm") && page.contains("<svg"),
+        "the report's page"
+    );
 }
 
 /// `pipebot schema --json` prints one JSON object naming every topic; a stdout that cannot be
