@@ -6,8 +6,10 @@
 //! error in its console; the CSV and GeoJSON are read back with standard readers; bad input
 //! ends with one line naming the file and exit code 2.
 //!
-//! Chromium (`/usr/bin/chromium`, Debian's `chromium` package, which CI installs) is
-//! required: without it the browser test fails saying so.
+//! Chromium (`/usr/bin/chromium`, Debian's `chromium` package): `$PIPEBOT_CHROMIUM` names the
+//! browser, and when it is set (CI sets it and installs the package) a browser that does not
+//! run fails the tests. Without it and without a `chromium` on the PATH the tests say SKIPPED
+//! for the browser and check the page's source instead (a fresh machine runs the suite).
 //!
 //! Set `PIPEBOT_REPORT_KEEP=DIR` to keep the reports in DIR/single and DIR/compare (the
 //! screenshot in docs/report.png is made from the single one).
@@ -402,23 +404,47 @@ struct Rendered {
     console: Vec<String>,
 }
 
-/// Opens `page` in headless Chromium and dumps its DOM; fails the test, naming the package,
-/// when Chromium is not installed; kills a browser that has not finished in 120 s.
-fn chromium(page: &Path) -> Rendered {
-    let bin = ["chromium", "/usr/bin/chromium", "chromium-browser"]
-        .into_iter()
-        .find(|b| {
-            Command::new(b)
-                .arg("--version")
-                .stdout(Stdio::null())
-                .stderr(Stdio::null())
-                .status()
-                .is_ok_and(|s| s.success())
-        })
-        .expect(
-            "Chromium is needed to check the report in a browser: install Debian's `chromium` \
+/// The page as the browser rendered it, or — with no browser here and none required — its
+/// source, saying SKIPPED.
+fn rendered(page: &Path) -> Rendered {
+    chromium(page).unwrap_or_else(|| Rendered {
+        dom: std::fs::read_to_string(page).unwrap(),
+        console: Vec::new(),
+    })
+}
+
+/// Opens `page` in headless Chromium and dumps its DOM; `None` (SKIPPED said) when no browser
+/// is installed and `$PIPEBOT_CHROMIUM` is not set; kills a browser that has not finished in
+/// 120 s.
+fn chromium(page: &Path) -> Option<Rendered> {
+    let required = std::env::var("PIPEBOT_CHROMIUM").ok();
+    let candidates: Vec<String> = match &required {
+        Some(b) => vec![b.clone()],
+        None => ["chromium", "/usr/bin/chromium", "chromium-browser"]
+            .map(String::from)
+            .to_vec(),
+    };
+    let found = candidates.into_iter().find(|b| {
+        Command::new(b)
+            .arg("--version")
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .status()
+            .is_ok_and(|s| s.success())
+    });
+    let Some(bin) = found else {
+        assert!(
+            required.is_none(),
+            "$PIPEBOT_CHROMIUM={}: the browser does not run; install Debian's `chromium` \
              package (apt-get install chromium; .ci/run installs it)",
+            required.unwrap_or_default()
         );
+        eprintln!(
+            "SKIPPED in a browser: no chromium found (apt-get install chromium); the page's \
+             source is checked instead"
+        );
+        return None;
+    };
     let profile = tempfile::tempdir().unwrap();
     let url = format!("file://{}", page.canonicalize().unwrap().display());
     let mut child = Command::new(bin)
@@ -466,10 +492,10 @@ fn chromium(page: &Path) -> Rendered {
     let dom = reader.join().unwrap();
     let stderr = err_reader.join().unwrap();
     assert!(status.success(), "chromium: {status}\n{stderr}");
-    Rendered {
+    Some(Rendered {
         dom,
         console: console_problems(&stderr),
-    }
+    })
 }
 
 /// The console lines of Chromium's log that are script errors or any console output (the
@@ -492,7 +518,9 @@ fn the_console_check_catches_a_throwing_script() {
          <script>throw new Error('deliberate failure');</script></body></html>",
     )
     .unwrap();
-    let r = chromium(&page);
+    let Some(r) = chromium(&page) else {
+        return;
+    };
     assert!(r.dom.contains("shown"), "{}", r.dom);
     assert!(
         r.console
@@ -507,7 +535,7 @@ fn the_console_check_catches_a_throwing_script() {
         "<!DOCTYPE html><html><body><script>console.error('an error line')</script></body></html>",
     )
     .unwrap();
-    let r = chromium(&page);
+    let r = chromium(&page).expect("the browser ran a moment ago");
     assert!(
         r.console.iter().any(|l| l.contains("an error line")),
         "{:?}",
@@ -543,7 +571,7 @@ fn a_mission_is_reported_and_renders_in_a_browser() {
         assert!(!html.contains(needle), "the report contains {needle:?}");
     }
 
-    let r = chromium(&dir.path().join("report.html"));
+    let r = rendered(&dir.path().join("report.html"));
     assert!(r.console.is_empty(), "console: {:?}", r.console);
     let dom = &r.dom;
     // The mission as a person reads it.
@@ -702,7 +730,7 @@ fn repeat_inspections_compare_in_one_report() {
     );
     let w = write_report(&options(&[a, b], dir.path())).unwrap();
     assert_eq!(w.measurements, [18, 18]);
-    let r = chromium(&dir.path().join("report.html"));
+    let r = rendered(&dir.path().join("report.html"));
     assert!(r.console.is_empty(), "console: {:?}", r.console);
     let summary = section(&r.dom, "<table id=\"summary\">", "</table>");
     assert!(
@@ -753,7 +781,7 @@ fn a_recording_without_measurements_still_gives_a_report() {
     };
     let w = write_report(&opts).unwrap();
     assert_eq!(w.measurements, [0]);
-    let r = chromium(&opts.output);
+    let r = rendered(&opts.output);
     assert!(r.console.is_empty(), "{:?}", r.console);
     assert!(r.dom.contains("No measurements in this recording"));
     // Without a route: the straight line by arc length, the route named from the config.
