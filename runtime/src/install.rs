@@ -20,6 +20,9 @@ pub const TEMPLATE_UNIT: &str = include_str!("../../deploy/systemd/pipebot@.serv
 pub const UDEV_RULE: &str = include_str!("../../deploy/udev/60-pipebot.rules");
 /// The sysusers.d entry of the `pipebot` user (in `dialout`).
 pub const SYSUSERS: &str = include_str!("../../deploy/systemd/pipebot.sysusers");
+/// Where iceoryx2 (and its `iox2` tools) look for their system-wide configuration.
+pub const ICEORYX2_CONFIG: &str = "/etc/iceoryx2/iceoryx2.toml";
+
 /// The default `/etc/pipebot/pipebot.toml`.
 pub const DEFAULT_CONFIG: &str = include_str!("../../deploy/pipebot.toml");
 /// The route maps installed next to the configuration (`route.map` names the first).
@@ -97,6 +100,18 @@ impl Installer {
         keep_existing: bool,
         mode: u32,
     ) -> Result<Action, String> {
+        self.file_noting(path, text, keep_existing, KEPT_NOTE, mode)
+    }
+
+    /// [`Self::file`], saying `kept_note` after a file kept as it is.
+    fn file_noting(
+        &mut self,
+        path: &str,
+        text: &str,
+        keep_existing: bool,
+        kept_note: &str,
+        mode: u32,
+    ) -> Result<Action, String> {
         let target = self.target(path);
         let action = match std::fs::read_to_string(&target) {
             Ok(old) if old == text => Action::Unchanged,
@@ -112,8 +127,8 @@ impl Installer {
             (Action::Wrote, false) => ("wrote", ""),
             (Action::Wrote, true) => ("would write", ""),
             (Action::Unchanged, _) => ("unchanged", ""),
-            (Action::Kept, false) => ("kept", KEPT_NOTE),
-            (Action::Kept, true) => ("would keep", KEPT_NOTE),
+            (Action::Kept, false) => ("kept", kept_note),
+            (Action::Kept, true) => ("would keep", kept_note),
         };
         self.report
             .push(format!("{verb:<11} {}{note}", target.display()));
@@ -322,9 +337,9 @@ fn install(config: Option<&Path>, args: &InstallArgs) -> Result<String, Exit> {
         config.map(Path::to_path_buf)
     };
     let mut notes = Vec::new();
-    let bus_root = match &check {
+    let service_config = match &check {
         Some(p) => match pipebot_config::Config::load_with_env(Some(p), Vec::new()) {
-            Ok(l) => Some(l.config.bus.root),
+            Ok(l) => Some(l.config),
             Err(e) => {
                 notes.push(format!(
                     "warning: {} does not load with this version of pipebot: {e}",
@@ -333,8 +348,29 @@ fn install(config: Option<&Path>, args: &InstallArgs) -> Result<String, Exit> {
                 None
             }
         },
-        None => Some(PathBuf::from(DEFAULT_BUS_ROOT)),
+        None => {
+            let mut c = pipebot_config::Config::default();
+            c.bus.root = PathBuf::from(DEFAULT_BUS_ROOT);
+            Some(c)
+        }
     };
+    let bus_root = service_config.as_ref().map(|c| c.bus.root.clone());
+    // iceoryx2's own tools (`iox2`) read no pipebot setting: the service's bus in the file
+    // they look for system-wide, unless another iceoryx2 user's is there.
+    if let Some(c) = &service_config {
+        let text = pipebot_daemon::run::bus_options(c, "iox2")
+            .iceoryx2_toml()
+            .map_err(|e| Exit::usage(format_args!("{e}")))?;
+        inst.file_noting(
+            ICEORYX2_CONFIG,
+            &text,
+            true,
+            " (exists: another iceoryx2 configuration, left as it is; `iox2` sees pipebot's \
+             bus with the root and prefix that `pipebot schema --iceoryx2` prints)",
+            0o644,
+        )
+        .map_err(io)?;
+    }
     if let Some(r) = bus_root
         && !r.starts_with(format!("/run/{runtime}"))
     {

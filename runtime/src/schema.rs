@@ -9,6 +9,11 @@
 //! (`type_name()`, which the binding asks for) and the module verifies every size, alignment
 //! and field offset when it is imported.
 //!
+//! `--iceoryx2` writes the `iceoryx2.toml` of the configured bus, with which iceoryx2's own
+//! tools (`iox2 service list`) and programs find pipebot's services: put it at
+//! `./config/iceoryx2.toml` (in the directory they run in) or
+//! `~/.config/iceoryx2/iceoryx2.toml`; `install-service` writes `/etc/iceoryx2/iceoryx2.toml`.
+//!
 //! `--json` writes the JSON Schema of every topic's messages, the same that each channel of a
 //! recording carries (`pipebot_recorder::json_schema`, from the same layouts), for a consumer
 //! of `pipebot echo --json` or of a recording that validates before it reads.
@@ -34,6 +39,10 @@ pub struct SchemaArgs {
     /// --json` prints them: one JSON object, topic name -> schema.
     #[arg(long, conflicts_with = "python")]
     pub json: bool,
+    /// Write the iceoryx2.toml of the configured bus (root and prefix as `[bus]` says), for
+    /// iceoryx2's own tools: `iox2 service list` then lists pipebot's topics.
+    #[arg(long, conflicts_with_all = ["python", "json"])]
+    pub iceoryx2: bool,
     /// Where to write it (default: standard output).
     #[arg(long, short, value_name = "FILE")]
     pub output: Option<PathBuf>,
@@ -50,10 +59,16 @@ pub fn main(config: Option<&Path>, args: &SchemaArgs) -> Result<ExitCode, Exit> 
         let loaded = pipebot_config::Config::load(file.as_deref()).map_err(Exit::usage)?;
         let bus = &loaded.config.bus;
         python_module(&bus.root.to_string_lossy(), &bus.prefix)
+    } else if args.iceoryx2 {
+        let file = pipebot_config::find_config_file(config);
+        let loaded = pipebot_config::Config::load(file.as_deref()).map_err(Exit::usage)?;
+        pipebot_daemon::run::bus_options(&loaded.config, "iox2")
+            .iceoryx2_toml()
+            .map_err(|e| Exit::usage(format_args!("schema --iceoryx2: {e}")))?
     } else {
         return Err(Exit::usage(
-            "schema: choose what to write: --python (a Python module) or --json \
-             (JSON Schemas)",
+            "schema: choose what to write: --python (a Python module), --json (JSON \
+             Schemas) or --iceoryx2 (iceoryx2's configuration of the bus)",
         ));
     };
     match &args.output {

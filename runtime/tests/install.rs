@@ -461,3 +461,84 @@ fn systemd_analyze_security_rates_both_units_at_most_2() {
         assert!(score <= 2.0, "{}: {line}", unit.display());
     }
 }
+
+/// iceoryx2's own tools read no pipebot setting: `install-service` lays down the system-wide
+/// `/etc/iceoryx2/iceoryx2.toml` with the service's bus (root `/run/pipebot/bus/`, prefix
+/// `pipebot_`), which iceoryx2 itself reads back as such; another iceoryx2 user's file is
+/// kept, saying how to point `iox2` at pipebot's bus.
+#[test]
+fn the_iceoryx2_configuration_names_the_services_bus() {
+    use iceoryx2::config::Config;
+    use iceoryx2::prelude::{FilePath, SemanticString};
+    let dir = tempfile::tempdir().unwrap();
+    let root = dir.path();
+    let out = ok(&install(root, &["--bin", BIN]));
+    assert!(out.contains("etc/iceoryx2/iceoryx2.toml"), "{out}");
+    let file = root.join("etc/iceoryx2/iceoryx2.toml");
+    let read = Config::from_file(&FilePath::new(file.to_str().unwrap().as_bytes()).unwrap())
+        .expect("iceoryx2 reads the installed file");
+    let installed = pipebot_config::Config::load(Some(&root.join("etc/pipebot/pipebot.toml")))
+        .unwrap()
+        .config;
+    assert_eq!(
+        read.global.root_path().to_string(),
+        format!("{}/", installed.bus.root.display())
+    );
+    assert_eq!(read.global.prefix.to_string(), installed.bus.prefix);
+    // Another program's configuration there is left alone.
+    std::fs::write(&file, "[global]\nprefix = \"other_\"\n").unwrap();
+    let out = ok(&install(root, &["--bin", BIN]));
+    assert!(
+        out.contains("another iceoryx2 configuration, left as it is"),
+        "{out}"
+    );
+    assert_eq!(
+        std::fs::read_to_string(&file).unwrap(),
+        "[global]\nprefix = \"other_\"\n"
+    );
+}
+
+/// With the file `pipebot schema --iceoryx2` prints, iceoryx2-cli's `iox2 service list` (0.10)
+/// lists pipebot's topics of a live bus. Needs `iox2` (`cargo install iceoryx2-cli --version
+/// 0.10.0`): without it the test says SKIPPED, except when `$PIPEBOT_IOX2` names it (then it
+/// must run).
+#[test]
+fn iox2_lists_the_topics_with_the_printed_configuration() {
+    let required = std::env::var("PIPEBOT_IOX2").ok();
+    let iox2 = required.clone().unwrap_or_else(|| "iox2".to_owned());
+    if Command::new(&iox2).arg("--version").output().is_err() {
+        assert!(required.is_none(), "$PIPEBOT_IOX2={iox2} does not run");
+        eprintln!("SKIPPED: no iox2 (cargo install iceoryx2-cli --version 0.10.0)");
+        return;
+    }
+    let bus = pipebot_system_tests::TestBus::new();
+    let opened = bus.open("iox2-test");
+    let _imu = opened.publisher(&pipebot_msgs::topics::IMU, 0).unwrap();
+    let out = Command::new(BIN)
+        .env("PIPEBOT_CONFIG", "")
+        .envs(bus.pipebot_env())
+        .args(["schema", "--iceoryx2"])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // iceoryx2 looks for ./config/iceoryx2.toml first.
+    let cwd = tempfile::tempdir().unwrap();
+    std::fs::create_dir(cwd.path().join("config")).unwrap();
+    std::fs::write(cwd.path().join("config/iceoryx2.toml"), &out.stdout).unwrap();
+    let listed = Command::new(&iox2)
+        .args(["service", "list"])
+        .current_dir(cwd.path())
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&listed.stdout);
+    assert!(
+        listed.status.success() && text.contains("pipebot/imu"),
+        "iox2 service list ({:?}):\n{text}\n{}",
+        listed.status,
+        String::from_utf8_lossy(&listed.stderr)
+    );
+}

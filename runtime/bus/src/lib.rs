@@ -111,6 +111,26 @@ impl BusOptions {
         }
     }
 
+    /// The iceoryx2 configuration file (`iceoryx2.toml`) of this bus, for iceoryx2's own tools
+    /// (`iox2 service list`) and other iceoryx2 programs: they read no pipebot setting, only
+    /// `./config/iceoryx2.toml`, `~/.config/iceoryx2/iceoryx2.toml` or
+    /// `/etc/iceoryx2/iceoryx2.toml`, and iceoryx2's defaults (root `/tmp/iceoryx2/`, prefix
+    /// `iox2_`) differ from pipebot's. Every setting is written, so they open services as the
+    /// daemon does.
+    pub fn iceoryx2_toml(&self) -> Result<String, BusError> {
+        let config = self.iceoryx2_config()?;
+        let body = toml::to_string(&config).map_err(|e| BusError::BadOption {
+            what: "bus configuration",
+            value: format!("{:?}", self.root),
+            reason: format!("cannot be written as iceoryx2.toml: {e}"),
+        })?;
+        Ok(format!(
+            "# iceoryx2 configuration of pipebot's bus, written by pipebot (`pipebot schema \
+             --iceoryx2`,\n# `pipebot install-service`): iceoryx2's tools find the daemon's \
+             services with it.\n{body}"
+        ))
+    }
+
     /// The iceoryx2 configuration these options describe; built from iceoryx2's defaults
     /// rather than its global config so no "No config file was loaded" warning is printed.
     pub fn iceoryx2_config(&self) -> Result<IoxConfig, BusError> {
