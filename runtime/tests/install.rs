@@ -529,8 +529,19 @@ fn iox2_lists_the_topics_with_the_printed_configuration() {
     let cwd = tempfile::tempdir().unwrap();
     std::fs::create_dir(cwd.path().join("config")).unwrap();
     std::fs::write(cwd.path().join("config/iceoryx2.toml"), &out.stdout).unwrap();
+    // `iox2 service` runs the `iox2-service` beside it, found on the PATH.
+    let mut path = std::env::var_os("PATH").unwrap_or_default();
+    if let Some(dir) = Path::new(&iox2)
+        .parent()
+        .filter(|d| !d.as_os_str().is_empty())
+    {
+        let mut dirs = vec![dir.to_path_buf()];
+        dirs.extend(std::env::split_paths(&path));
+        path = std::env::join_paths(dirs).unwrap();
+    }
     let listed = Command::new(&iox2)
         .args(["service", "list"])
+        .env("PATH", path)
         .current_dir(cwd.path())
         .output()
         .unwrap();
