@@ -190,6 +190,12 @@ pub struct Gatherer {
     safety: Tap<pipebot_msgs::SafetyState>,
     heartbeat: Tap<Heartbeat>,
     link: Tap<pipebot_msgs::LinkStats>,
+    probe_reading: Tap<pipebot_msgs::ProbeReading>,
+    pressure: Tap<pipebot_msgs::PressureSample>,
+    probe_cmd: Tap<pipebot_msgs::ProbeRequest>,
+    probe_reply: Tap<pipebot_msgs::ProbeReply>,
+    measurement: Tap<pipebot_msgs::Measurement>,
+    measurement_status: Tap<pipebot_msgs::MeasurementStatus>,
     components: BTreeMap<String, Heartbeat>,
     statuses: Vec<pipebot_bus::TopicStatus>,
     bus_name: String,
@@ -213,6 +219,12 @@ impl Gatherer {
             safety: Tap::new(topics::SAFETY),
             heartbeat: Tap::new(topics::HEARTBEAT),
             link: Tap::new(topics::LINK),
+            probe_reading: Tap::new(topics::PROBE_READING),
+            pressure: Tap::new(topics::PRESSURE),
+            probe_cmd: Tap::new(topics::PROBE_CMD),
+            probe_reply: Tap::new(topics::PROBE_REPLY),
+            measurement: Tap::new(topics::MEASUREMENT),
+            measurement_status: Tap::new(topics::MEASUREMENT_STATUS),
             components: BTreeMap::new(),
             statuses: Vec::new(),
             bus_name,
@@ -236,6 +248,12 @@ impl Gatherer {
         self.safety.attach(bus, e)?;
         self.heartbeat.attach(bus, e)?;
         self.link.attach(bus, e)?;
+        self.probe_reading.attach(bus, e)?;
+        self.pressure.attach(bus, e)?;
+        self.probe_cmd.attach(bus, e)?;
+        self.probe_reply.attach(bus, e)?;
+        self.measurement.attach(bus, e)?;
+        self.measurement_status.attach(bus, e)?;
         self.statuses = inv.statuses;
         Ok(())
     }
@@ -260,6 +278,12 @@ impl Gatherer {
         self.measure.poll(|_| {})?;
         self.safety.poll(|_| {})?;
         self.link.poll(|_| {})?;
+        self.probe_reading.poll(|_| {})?;
+        self.pressure.poll(|_| {})?;
+        self.probe_cmd.poll(|_| {})?;
+        self.probe_reply.poll(|_| {})?;
+        self.measurement.poll(|_| {})?;
+        self.measurement_status.poll(|_| {})?;
         let components = &mut self.components;
         self.heartbeat.poll(|h| {
             let name = h.component.as_str().to_owned();
@@ -291,8 +315,17 @@ impl Gatherer {
             self.safety.row(now_ns, w, st),
             self.heartbeat.row(now_ns, w, st),
             self.link.row(now_ns, w, st),
+            self.probe_reading.row(now_ns, w, st),
+            self.pressure.row(now_ns, w, st),
+            self.probe_cmd.row(now_ns, w, st),
+            self.probe_reply.row(now_ns, w, st),
+            self.measurement.row(now_ns, w, st),
+            self.measurement_status.row(now_ns, w, st),
         ];
-        debug_assert!(rows.iter().zip(topics::ALL).all(|(r, t)| r.name == t.name));
+        debug_assert!(
+            rows.len() == topics::ALL.len()
+                && rows.iter().zip(topics::ALL).all(|(r, t)| r.name == t.name)
+        );
         Snapshot {
             bus: self.bus_name.clone(),
             window_s: w as f64 * 1e-9,
