@@ -180,8 +180,12 @@ impl<'t> Parser<'t> {
             .map(|(owner, _)| owner);
             let hint = match owner {
                 Some(owner) => format!(" ({} is a key of {owner})", quoted(name)),
+                // Only keys within two characters of the name's length can be within two
+                // edits of it: a long garbage key (a fuzzer's, 6 kB) costs nothing then, where
+                // the distance to each of the allowed keys took 1.8 s for one such map.
                 None => allowed
                     .iter()
+                    .filter(|k| name.chars().count().abs_diff(k.chars().count()) <= 2)
                     .map(|k| (levenshtein(name, k), *k))
                     .filter(|(d, k)| *d <= 2 && *d < k.len() / 2 + 1)
                     .min()
