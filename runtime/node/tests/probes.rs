@@ -230,13 +230,14 @@ fn probes_config() -> Config {
 /// a lost index, within one ADC count of the plant's. Then the probe commands: a calibration
 /// changes the circuit's `Cal,?` count in the reply and in the readings after it, clearing it
 /// returns to 0, a point the circuit does not have and unknown field values are refused, `Read`
-/// answers one cycle and `List` the circuits; a request the topic's history replays to the
-/// new node (stamped before it subscribed) is never executed.
+/// answers one cycle and `List` the circuits; a request sent before the node attached is never
+/// executed (the topic keeps no history, so it is not even delivered; were it replayed, the
+/// node's stamp check would count it stale).
 #[test]
 fn readings_pressure_and_probe_commands_through_the_node() {
     let _turn = ONE_AT_A_TIME.lock().unwrap_or_else(|e| e.into_inner());
     let mut rig = Rig::start(probes_config(), |_, cmd| {
-        // Sent before the node exists: a previous node's request, in the topic's history.
+        // Sent before the node exists: a previous node's request.
         let mut old = ProbeRequest {
             request_id: 999,
             value: 4.0,
@@ -450,7 +451,9 @@ fn readings_pressure_and_probe_commands_through_the_node() {
         !rig.replies.iter().any(|r| r.request_id == 999),
         "the replayed request was answered"
     );
-    assert_eq!(c.probes.requests_stale, 1, "{c:?}");
+    // `pipebot/probe/cmd` keeps no history: the old request never reached this node.
+    assert_eq!(pipebot_msgs::topics::PROBE_CMD.qos.history, 0);
+    assert_eq!(c.probes.requests_stale, 0, "{c:?}");
     assert_eq!(c.probes.requests_foreign, 0);
     assert_eq!(c.publish_failures, 0);
     let ezo = rig.node.ezo().unwrap().stats();
