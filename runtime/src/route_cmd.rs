@@ -48,7 +48,7 @@ pub struct ImportEpanetArgs {
     /// An end cap this far beyond B, m (default: the pipe goes on beyond B).
     #[arg(long, value_name = "M")]
     pub end_cap_m: Option<f64>,
-    /// The coordinate reference system of the model's [COORDINATES] (e.g. EPSG:2227),
+    /// The coordinate reference system of the model's `[COORDINATES]` (e.g. EPSG:2227),
     /// written as the route's `crs` beside the plan coordinates (the .inp does not name it).
     #[arg(long, value_name = "NAME")]
     pub crs: Option<String>,

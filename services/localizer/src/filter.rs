@@ -87,9 +87,9 @@ pub struct FilterStats {
     /// Times the state (particles, weights, speed) came out non-finite (noise settings far
     /// out of range): each re-initialises the filter, spread over the route as lost.
     pub non_finite_resets: u64,
-    /// Range samples not applied because the robot had not moved since the last one the
-    /// particles weighed and that one is less than a second old ([`STILL_TRAVEL_M`],
-    /// [`STILL_PERIOD_NS`]): repeats of one reading, not new evidence.
+    /// Range samples not applied because the robot had not moved (2 mm of net odometry) since
+    /// the last one the particles weighed and that one is less than a second old: repeats of
+    /// one reading, not new evidence.
     pub still_skips: u64,
 }
 
