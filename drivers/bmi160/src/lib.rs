@@ -27,7 +27,12 @@
 //! 7. read TEMPERATURE, then `ImuStreamStart { addr, start_reg: 0x0C, len: 16, period_us }`.
 //!
 //! Every request has a reply timeout (50 ms) and bounded retries (3), after which the driver
-//! is [`Bmi160State::Failed`] with a reason, until the next link up.
+//! is [`Bmi160State::Failed`] with a reason. A failure of the link or the bus (no reply, an
+//! I²C error) is transient: the whole initialisation runs again after
+//! [`REINIT_BACKOFF_NS`] (doubling up to [`REINIT_BACKOFF_MAX_NS`]), so a stall of the serial
+//! link during the start-up does not leave the robot without its IMU until the next link up.
+//! A sensor that answers wrongly (CHIP_ID, power-up, read-back, ERR_REG, a rejected request)
+//! stays failed until the next link up: retrying would not change what it says.
 //!
 //! # Samples
 //! Gyro and accel are decoded with the configured ranges to rad/s and m/s² (g = 9.80665) and
@@ -96,6 +101,12 @@ const STREAM_RETRY_DELAY_NS: u64 = 10_000_000;
 /// A sensortime step differing from the elapsed MCU time by more than this means the chip's
 /// counter restarted (or a gap longer than its wrap), µs.
 const SENSORTIME_JUMP_US: f64 = 500_000.0;
+
+/// Wait before an initialisation that failed transiently (no reply, an I²C error) runs
+/// again, ns (0.5 s; doubles at each further failure).
+pub const REINIT_BACKOFF_NS: u64 = 500_000_000;
+/// Longest wait between initialisations that keep failing transiently, ns (8 s).
+pub const REINIT_BACKOFF_MAX_NS: u64 = 8_000_000_000;
 
 const MS: u64 = 1_000_000;
 
@@ -192,7 +203,8 @@ fn i2c_hint(status: &I2cStatus) -> &'static str {
     }
 }
 
-/// Why the driver gave up; it stays [`Bmi160State::Failed`] until the next link up.
+/// Why the driver gave up: [`Bmi160State::Failed`] until the next link up, or until the next
+/// initialisation for a transient failure ([`Bmi160Error::is_transient`]).
 #[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
 pub enum Bmi160Error {
     /// CHIP_ID is not 0xD1.
@@ -285,6 +297,14 @@ pub enum Bmi160Error {
     },
 }
 
+impl Bmi160Error {
+    /// A failure of the link or the bus (no reply, an I²C error), not of the sensor: the
+    /// driver initialises again after a back-off.
+    pub fn is_transient(&self) -> bool {
+        matches!(self, Self::Timeout { .. } | Self::I2c { .. })
+    }
+}
+
 /// Where the driver is in its life cycle.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Bmi160State {
@@ -294,7 +314,8 @@ pub enum Bmi160State {
     Initialising(InitStep),
     /// The MCU streams bursts; samples are decoded.
     Streaming,
-    /// Initialisation failed; waiting for the next link up.
+    /// Initialisation failed; waiting for the next link up, or for the back-off of a
+    /// transient failure.
     Failed(Bmi160Error),
 }
 
@@ -307,6 +328,8 @@ pub struct Bmi160Stats {
     pub init_completed: u64,
     /// Initialisations that ended in `Failed`.
     pub init_failed: u64,
+    /// Initialisations run again after a transient failure (no link up in between).
+    pub init_retries: u64,
     /// I²C requests sent (retries included).
     pub i2c_requests: u64,
     /// Requests re-sent after a timeout, an I²C error or a retryable nack.
@@ -444,6 +467,11 @@ pub struct Bmi160 {
     temperature_c: f32,
     next_temperature_ns: u64,
     reinit_requested: bool,
+    /// When a transiently failed initialisation runs again (set by the first poll after it
+    /// failed), host ns.
+    reinit_at_ns: Option<u64>,
+    /// The wait before the next such run, ns.
+    reinit_backoff_ns: u64,
     clock: McuClock,
     fit: ClockFit,
     track: Option<Track>,
@@ -477,6 +505,8 @@ impl Bmi160 {
             temperature_c: f32::NAN,
             next_temperature_ns: 0,
             reinit_requested: false,
+            reinit_at_ns: None,
+            reinit_backoff_ns: REINIT_BACKOFF_NS,
             clock: McuClock::new(),
             fit: ClockFit::new(window),
             track: None,
@@ -527,6 +557,7 @@ impl Bmi160 {
     /// The link completed a handshake (also after an MCU reset): stop any stream and run the
     /// whole initialisation from the CHIP_ID check. `now_ns`: host CLOCK_MONOTONIC, ns.
     pub fn on_link_up(&mut self, now_ns: u64, out: &mut Outbox) {
+        self.reinit_backoff_ns = REINIT_BACKOFF_NS;
         self.restart(now_ns, out);
     }
 
@@ -550,6 +581,7 @@ impl Bmi160 {
         self.pending = None;
         self.track = None;
         self.reinit_requested = false;
+        self.reinit_at_ns = None;
         self.power_attempts = 0;
         self.push(ImuStreamStop, out);
         self.goto(InitStep::ReadChipId, now_ns, 0);
@@ -772,6 +804,7 @@ impl Bmi160 {
             "bmi160: streaming"
         );
         self.stats.init_completed += 1;
+        self.reinit_backoff_ns = REINIT_BACKOFF_NS;
         self.phase = Phase::Streaming;
         self.track = None;
         self.clock.reset();
@@ -784,7 +817,22 @@ impl Bmi160 {
     /// after a detected chip restart. Call on every turn of the link's loop.
     pub fn poll(&mut self, now_ns: u64, out: &mut Outbox) {
         match self.phase {
-            Phase::Down | Phase::Failed(_) => return,
+            Phase::Down => return,
+            Phase::Failed(e) => {
+                if !e.is_transient() {
+                    return;
+                }
+                let at = *self
+                    .reinit_at_ns
+                    .get_or_insert(now_ns + self.reinit_backoff_ns);
+                if now_ns >= at {
+                    self.reinit_backoff_ns =
+                        (2 * self.reinit_backoff_ns).min(REINIT_BACKOFF_MAX_NS);
+                    self.stats.init_retries += 1;
+                    self.restart(now_ns, out);
+                }
+                return;
+            }
             Phase::Init { .. } | Phase::Streaming => {}
         }
         if self.reinit_requested {

@@ -466,6 +466,35 @@ fn timeouts_retry_then_fail() {
         "BMI160 at 0x68: no reply to \"read PMU_STATUS\" after 4 attempts (MCU's I²C bridge \
          not answering)"
     );
+    assert!(err.is_transient());
+
+    // A bridge that stays silent: the initialisation runs again after 0.5 s, 1 s, 2 s…
+    let failed_at = rig.now;
+    rig.run_until(4_000 * MS, |_| false);
+    let runs: Vec<u64> = rig
+        .chip
+        .log
+        .iter()
+        .filter(|(t, op)| *t > failed_at && *op == read(regs::CHIP_ID, 1))
+        .map(|&(t, _)| t)
+        .collect();
+    assert!(runs.len() >= 2, "{runs:?}");
+    let first = runs[0] - failed_at;
+    assert!(
+        (REINIT_BACKOFF_NS..REINIT_BACKOFF_NS + 5 * MS).contains(&first),
+        "{first}"
+    );
+    // Each run fails after its own ~160 ms of retries; the wait before the next one doubled.
+    let second = runs[1] - runs[0];
+    assert!(second >= 2 * REINIT_BACKOFF_NS, "{second}");
+    assert_eq!(rig.d.stats().init_retries, runs.len() as u64);
+
+    // The bridge answers again: the next run streams, without a link up in between.
+    rig.chip.drop_reads_of = None;
+    assert!(rig.run_until(10_000 * MS, |d| d.state() == Bmi160State::Streaming));
+    let s = rig.d.stats();
+    assert_eq!(s.init_completed, 1);
+    assert_eq!(s.init_runs, 1 + s.init_retries);
 }
 
 #[test]

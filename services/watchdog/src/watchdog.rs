@@ -766,8 +766,9 @@ impl Watchdog {
             self.reset_detectors();
             let detail = self.messages[i].clone().unwrap_or_default();
             self.set(SafetyMode::Fault, reason, &detail, flags);
-        } else if self.in_grace(now_ns) && self.mode == SafetyMode::Starting && !self.ready() {
-            // Still starting: the link and the components are coming up.
+        } else if self.in_grace(now_ns) && self.mode == SafetyMode::Starting && !self.ready(now_ns)
+        {
+            // Still starting: the link, the IMU and the components are coming up.
         } else if self.recovery.active() {
             let attempt = self.recovery.attempt();
             match self.recovery.update(self.x_m, now_ns, stuck.is_some()) {
@@ -844,16 +845,22 @@ impl Watchdog {
         self.pose.map_or(f64::NAN, |p| p.arc_length_m)
     }
 
-    fn ready(&self) -> bool {
+    /// Ready to arm before the start-up grace ends: the link up, the IMU streaming (an IMU
+    /// whose initialisation is slow or retried keeps the watchdog starting, not armed and
+    /// then stopped by its silence) and every watched component beating.
+    fn ready(&self, now_ns: u64) -> bool {
         let link_up = self
             .link
             .is_some_and(|l| l.state.get() == Some(LinkState::Up));
+        let imu = self
+            .last_imu_ns
+            .is_some_and(|t| secs(now_ns.saturating_sub(t)) <= self.cfg.imu_fault_s);
         let beating = self.cfg.components.iter().all(|name| {
             self.heartbeats
                 .iter()
                 .any(|(n, _)| n.as_str() == name.as_str())
         });
-        link_up && beating
+        link_up && imu && beating
     }
 
     /// A mission holds the motors: from its start to its end, paused included (holding
@@ -1231,6 +1238,62 @@ mod tests {
         assert!(at >= 3000 * MS, "before the grace ended: {} ms", at / MS);
         assert_eq!(s.reason, SafetyReason::ComponentDead as u16);
         assert!(s.detail.as_str().contains("mcu"), "{}", s.detail.as_str());
+    }
+
+    #[test]
+    fn a_late_imu_keeps_the_watchdog_starting_and_a_silent_one_stops_it_after_the_grace() {
+        let c = Config::default();
+        let beat_all = |w: &mut Watchdog, t: u64| {
+            for name in &c.watchdog.components {
+                let mut h = Heartbeat::default();
+                h.header.stamp_ns = t;
+                h.component = FixedStr::new(name);
+                w.on_heartbeat(&h);
+            }
+        };
+        // The link up and every component beating, wheels and sonar talking; the IMU's
+        // initialisation is retried and its first sample comes 2 s in.
+        for imu_from in [Some(2000 * MS), None] {
+            let mut w = Watchdog::new(&c);
+            w.on_link(&link(LinkState::Up));
+            let mut t = 0;
+            let mut armed_at = None;
+            let mut stopped_at = None;
+            while t < 6000 * MS && stopped_at.is_none() {
+                t += 20 * MS;
+                beat_all(&mut w, t);
+                if imu_from.is_some_and(|from| t >= from) {
+                    alive(&mut w, t);
+                } else {
+                    let mut s = WheelState::default();
+                    s.header.stamp_ns = t;
+                    w.on_wheels(&s);
+                    let mut r = RangeSample::default();
+                    r.header.stamp_ns = t;
+                    w.on_range(&r);
+                }
+                let s = w.step(t);
+                if s.mode.get() == Some(SafetyMode::Normal) && armed_at.is_none() {
+                    armed_at = Some(t);
+                }
+                if s.mode.get() == Some(SafetyMode::SafeStop) {
+                    stopped_at = Some((t, s.reason));
+                }
+            }
+            match imu_from {
+                Some(from) => {
+                    assert_eq!(armed_at, Some(from), "normal with the first IMU sample");
+                    assert_eq!(stopped_at, None);
+                }
+                None => {
+                    assert_eq!(armed_at, None);
+                    let (at, reason) = stopped_at.expect("a silent IMU stops the robot");
+                    let grace = (c.watchdog.startup_grace_s * 1e3) as u64 * MS;
+                    assert!((grace..grace + 100 * MS).contains(&at), "{} ms", at / MS);
+                    assert_eq!(reason, SafetyReason::ImuFault as u16);
+                }
+            }
+        }
     }
 
     #[test]
