@@ -544,3 +544,78 @@ fn daemon_components() -> usize {
         .unwrap()
         .len()
 }
+
+/// Names of the threads of process `pid` that are blocked writing to a pipe.
+fn threads_in_pipe_write(pid: u32) -> Vec<String> {
+    let tasks = std::fs::read_dir(format!("/proc/{pid}/task"))
+        .into_iter()
+        .flatten();
+    tasks
+        .flatten()
+        .filter(|t| {
+            std::fs::read_to_string(t.path().join("wchan")).is_ok_and(|w| w.contains("pipe_write"))
+        })
+        .map(|t| {
+            std::fs::read_to_string(t.path().join("comm"))
+                .map_or_else(|_| "?".to_owned(), |c| c.trim().to_owned())
+        })
+        .collect()
+}
+
+/// A log nobody reads (a full pipe on stderr: a stuck journald, a terminal on hold) blocks
+/// only the log writer thread: the driver thread and the components log through its queue,
+/// so the IMU keeps streaming. With the lines written by the threads that log them, the
+/// first thread to log into the full pipe stops there.
+#[test]
+fn a_daemon_whose_log_nobody_reads_keeps_streaming() {
+    let bus = TestBus::new();
+    let observer = bus.open("test-observer");
+    let mut imu = observer.subscriber(&topics::IMU).unwrap();
+    // A pipe of one page, which the start-up's lines fill: nobody reads it.
+    let (_unread, write_end) = std::io::pipe().unwrap();
+    nix::fcntl::fcntl(&write_end, nix::fcntl::FcntlArg::F_SETPIPE_SZ(4096)).unwrap();
+    let mut daemon = KillOnDrop(
+        pipebot(&bus)
+            .args(["run", "--sim"])
+            .env("RUST_LOG", "debug")
+            .stdout(Stdio::null())
+            .stderr(write_end)
+            .spawn()
+            .unwrap(),
+    );
+    let pid = daemon.id();
+    let patience = Instant::now() + Duration::from_secs(60);
+    let blocked = loop {
+        let blocked = threads_in_pipe_write(pid);
+        if !blocked.is_empty() {
+            break blocked;
+        }
+        assert!(daemon.try_wait().unwrap().is_none(), "the daemon exited");
+        assert!(Instant::now() < patience, "the log pipe never filled");
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    // The pipe is full from here on; the samples stamped after it must keep coming.
+    let full_at = pipebot_bus::monotonic_ns();
+    let mut stamps = Vec::new();
+    while stamps.len() < 400 {
+        match imu.receive_copy().unwrap() {
+            Some(s) if s.header.stamp_ns > full_at => stamps.push(s.header.stamp_ns),
+            Some(_) => {}
+            None => {
+                assert!(
+                    Instant::now() < patience,
+                    "{} IMU samples after the log pipe filled (threads in pipe_write: {:?})",
+                    stamps.len(),
+                    threads_in_pipe_write(pid)
+                );
+                std::thread::sleep(Duration::from_millis(5));
+            }
+        }
+    }
+    // 400 samples at 200 Hz: about 2 s of stamps, the driver thread never waiting on the log.
+    let span_s = (stamps[399] - stamps[0]) as f64 * 1e-9;
+    assert!((1.9..2.2).contains(&span_s), "{span_s} s for 400 samples");
+    let blocked_now = threads_in_pipe_write(pid);
+    assert_eq!(blocked, ["log"], "blocked on the full pipe when it filled");
+    assert_eq!(blocked_now, ["log"], "blocked on the full pipe 2 s later");
+}

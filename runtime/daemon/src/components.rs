@@ -292,6 +292,8 @@ fn pick(
 #[derive(Default)]
 struct Health {
     publishers: BTreeMap<&'static str, usize>,
+    /// Log lines dropped when last said.
+    dropped_lines: usize,
 }
 
 impl Component for Health {
@@ -303,6 +305,14 @@ impl Component for Health {
             ctx.tick(ComponentState::Running);
             if last_scan.is_none_or(|t| t.elapsed() >= scan_every) {
                 last_scan = Some(std::time::Instant::now());
+                let dropped = crate::logging::dropped_lines();
+                if dropped != self.dropped_lines {
+                    tracing::warn!(
+                        dropped_lines = dropped,
+                        "log lines dropped: the log writer fell behind"
+                    );
+                    self.dropped_lines = dropped;
+                }
                 match ctx.bus().topic_status() {
                     Ok(topics) => {
                         for t in topics {

@@ -77,6 +77,8 @@ impl std::error::Error for Exit {}
 
 /// The exit code of a command that ran to its end: its own code, or its error reported.
 pub fn finish(result: Result<ExitCode, Exit>) -> ExitCode {
+    // The log lines still queued go out before the verdict's line.
+    crate::logging::flush();
     match result {
         Ok(code) => code,
         Err(e) => e.report(),
