@@ -15,6 +15,47 @@ use pipebot_msgs::{ComponentState, Heartbeat, topics};
 use pipebot_system_tests::TestBus;
 use pipebot_system_tests::procs::{Daemon, strip_ansi};
 
+/// About 40 s of mission (the default network's is 85 s): long enough for the 2 MiB to fill
+/// and the recorder to fail twice before B, with the bends the controller steers through.
+const NETWORK: &str = r#"
+version = 1
+name = "recorder fault"
+diameter_m = 0.3556
+
+[[segment]]
+kind = "straight"
+length_m = 2.5
+inclination_deg = 0.0
+
+[[segment]]
+kind = "bend"
+angle_deg = 90
+radius_d = 1.5
+turn = "left"
+dwell_s = 1
+
+[[segment]]
+kind = "straight"
+length_m = 2.0
+inclination_deg = 1.0
+
+[[segment]]
+kind = "bend"
+angle_deg = 45
+radius_d = 1.5
+turn = "right"
+dwell_s = 1
+
+[[segment]]
+kind = "straight"
+length_m = 1.5
+inclination_deg = 0.0
+
+[end]
+cap_after_m = 0.0
+dwell_s = 1
+"#;
+
 fn pipebot(bus: &TestBus) -> Command {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_pipebot"));
     cmd.env("PIPEBOT_CONFIG", "")
@@ -65,8 +106,12 @@ fn a_recorder_that_cannot_write_is_an_alarm_and_the_mission_still_reaches_b() {
     };
     let bus = TestBus::new();
     let logs = tempfile::tempdir().unwrap();
+    let network = logs.path().join("network.toml");
+    std::fs::write(&network, NETWORK).unwrap();
     let mut cmd = pipebot(&bus);
-    cmd.args(["run", "--sim", "--record"])
+    cmd.args(["run", "--sim", "--network"])
+        .arg(&network)
+        .arg("--record")
         .arg(disk.path().join("mission.mcap"));
     let mut daemon = Daemon::spawn("run-sim", cmd, logs.path());
 
@@ -99,6 +144,10 @@ fn a_recorder_that_cannot_write_is_an_alarm_and_the_mission_still_reaches_b() {
     assert!(
         failed.windows(2).all(|w| w[0].restarts <= w[1].restarts),
         "{failed:?}"
+    );
+    eprintln!(
+        "the recorder failed twice {:.1} s after the start",
+        t0.elapsed().as_secs_f64()
     );
 
     // The alarm in top, while the mission goes on.
