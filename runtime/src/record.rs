@@ -73,6 +73,7 @@ fn options(args: &RecordArgs, output: &Path, config: &Config) -> Result<RecordOp
     }
     o.flush_interval = Duration::from_millis(args.flush_ms);
     o.metadata.insert("config".into(), config.to_toml());
+    o.metadata.insert("robot".into(), config.robot_id());
     Ok(o)
 }
 

@@ -116,7 +116,7 @@ fn wait_for_samples(bus: &TestBus, daemon: &mut Daemon, limit: Duration) {
 }
 
 /// Checks one complete recording read by Python against the recorder's counts.
-fn check_complete(file: &Value, counts: &BTreeMap<String, (u64, u64, u64)>) {
+fn check_complete(file: &Value, counts: &BTreeMap<String, (u64, u64, u64)>, robot: &str) {
     let path = file["path"].as_str().unwrap();
     assert!(file["truncated"].is_null(), "{path}: {}", file["truncated"]);
     let msgs = file["messages"].as_array().unwrap();
@@ -185,6 +185,8 @@ fn check_complete(file: &Value, counts: &BTreeMap<String, (u64, u64, u64)>) {
     assert!(meta["config"].as_str().unwrap().contains("[recorder]"));
     assert!(!meta["version"].as_str().unwrap().is_empty());
     assert!(meta["started_utc"].as_str().unwrap().ends_with('Z'));
+    // The robot that recorded it, by name.
+    assert_eq!(meta["robot"], robot, "{path}");
 }
 
 #[test]
@@ -194,7 +196,9 @@ fn a_recorded_simulated_mission_reads_back_in_full() {
     let during = dir.path().join("daemon.mcap");
     let standalone = dir.path().join("standalone.mcap");
     let mut cmd = pipebot(&bus);
-    cmd.args(["run", "--sim", "--record"]).arg(&during);
+    cmd.args(["run", "--sim", "--record"])
+        .arg(&during)
+        .env("PIPEBOT__ROBOT__ID", "elm-1");
     let mut daemon = Daemon::spawn("run-sim", cmd, dir.path());
     wait_for_samples(&bus, &mut daemon, Duration::from_secs(30));
     let out = pipebot(&bus)
@@ -246,8 +250,11 @@ fn a_recorded_simulated_mission_reads_back_in_full() {
     let Some(files) = python_read(&[standalone.clone(), during.clone()]) else {
         return;
     };
-    check_complete(&files[0], &counts);
-    check_complete(&files[1], &daemon_counts);
+    // `pipebot record` without a robot.id names the robot by its host name.
+    let host = pipebot_config::Config::default().robot_id();
+    assert!(pipebot_config::is_robot_id(&host), "{host}");
+    check_complete(&files[0], &counts, &host);
+    check_complete(&files[1], &daemon_counts, "elm-1");
 }
 
 /// Publishes IMU samples (and, with `all`, range, safety and motor samples) at 200 Hz on

@@ -120,6 +120,7 @@ fn record_mission(bus: &TestBus, path: &Path, v: Variant) -> Vec<Measurement> {
     let mut opts = RecordOptions::new(path);
     opts.metadata
         .insert("started_utc".into(), v.started_utc.into());
+    opts.metadata.insert("robot".into(), "elm-1".into());
     opts.metadata.insert(
         "config".into(),
         "[route]\nmap = \"/etc/pipebot/routes/elm-street.toml\"\n".into(),
@@ -598,6 +599,11 @@ fn a_mission_is_reported_and_renders_in_a_browser() {
     ] {
         assert!(dom.contains(text), "the rendered page lacks {text:?}");
     }
+    // The robot that recorded it, named in the summary.
+    assert!(
+        dom.contains("<tr><th>Robot</th><td>elm-1</td></tr>"),
+        "robot row"
+    );
     // The plume's value in the table, shaded, and in the EC plot.
     let table = section(dom, "<table id=\"measurement-table\">", "</table>");
     assert!(table.contains(">1850<"), "{table}");
@@ -635,6 +641,7 @@ fn a_mission_is_reported_and_renders_in_a_browser() {
     assert_eq!(&plume[0][col("unit")], "µS/cm");
     assert_eq!(&plume[0][col("flags")], "settled; temperature compensated");
     assert_eq!(&plume[0][col("recording")], "elm-2026-11-03.mcap");
+    assert!(rows.iter().all(|r| &r[col("robot")] == "elm-1"));
     assert!(plume[0][col("utc_time")].starts_with("2026-11-03 09:"));
     let arc: f64 = plume[0][col("arc_length_m")].parse().unwrap();
     let m = published
@@ -664,6 +671,7 @@ fn a_mission_is_reported_and_renders_in_a_browser() {
         assert_eq!(c.len(), 2);
         assert!(c.iter().all(|v| v.as_f64().is_some_and(f64::is_finite)));
         let p = f["properties"].as_object().unwrap();
+        assert_eq!(p["robot"], "elm-1");
         for key in [
             "recording",
             "quantity",

@@ -121,6 +121,7 @@ impl RecorderComponent {
         o.rotate_after = (rc.rotate_s > 0).then(|| Duration::from_secs(rc.rotate_s));
         o.queue_len = rc.queue;
         o.metadata.insert("config".into(), config.to_toml());
+        o.metadata.insert("robot".into(), config.robot_id());
         o
     }
 }

@@ -4,8 +4,9 @@
 use super::model::{Inspection, flag_words};
 
 /// The header row's column names, in order.
-pub const COLUMNS: [&str; 13] = [
+pub const COLUMNS: [&str; 14] = [
     "recording",
+    "robot",
     "mission",
     "config",
     "config_name",
@@ -40,6 +41,7 @@ pub fn csv(inspections: &[Inspection]) -> String {
         for r in &ins.rows {
             let cells = [
                 ins.label.clone(),
+                ins.summary.robot.clone().unwrap_or_default(),
                 r.mission_id.to_string(),
                 r.config_index.to_string(),
                 r.config_name.clone(),

@@ -37,6 +37,7 @@ pub fn geojson(inspections: &[Inspection], route: &RouteMap) -> String {
                 "geometry": { "type": "Point", "coordinates": [x, y] },
                 "properties": {
                     "recording": ins.label,
+                    "robot": ins.summary.robot,
                     "mission": r.mission_id,
                     "config": r.config_index,
                     "config_name": r.config_name,

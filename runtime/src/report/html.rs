@@ -240,6 +240,7 @@ impl Page<'_> {
                 |t| format!("recording started {t}"),
             )
         });
+        row("Robot", &|x| opt(x.summary.robot.as_deref(), esc));
         row("Mission", &|x| opt(x.summary.mission_id, |i| i.to_string()));
         row("Duration", &|x| opt(x.summary.duration_s, duration));
         row("Distance travelled", &|x| {

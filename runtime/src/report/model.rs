@@ -289,6 +289,8 @@ pub struct Summary {
     pub route_in_config: Option<String>,
     /// `started_utc` of the recording's metadata, as written.
     pub started_utc: Option<String>,
+    /// The robot that recorded it (`robot` of the metadata: `robot.id` or its host name).
+    pub robot: Option<String>,
     /// Mission time, s (the last status's `elapsed_s`).
     pub duration_s: Option<f64>,
     /// Sum of |Δ arc length| of the poses during the mission, m.
@@ -442,6 +444,7 @@ pub fn inspection(l: &Loaded) -> Inspection {
         other_missions,
         route_in_config: route_in_config(l.plot.metadata("config")),
         started_utc,
+        robot: l.plot.metadata("robot").map(str::to_owned),
         ..Summary::default()
     };
     if let Some(last) = statuses.last() {

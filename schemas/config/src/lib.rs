@@ -33,3 +33,4 @@ pub use load::{
 };
 pub use model::*;
 pub use probe_record::ProbeCalibrations;
+pub use validate::is_robot_id;

@@ -476,6 +476,10 @@ impl SonarConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields, default)]
 pub struct RobotConfig {
+    /// This robot's name in a fleet, written into its recordings and reports: 1 to 32
+    /// characters of a-z, A-Z, 0-9, '_', '-'; empty: the computer's host name
+    /// ([`crate::Config::robot_id`]).
+    pub id: String,
     /// Total mass, kg.
     pub mass_kg: f64,
     /// Moment of inertia about the robot's y axis, kg·m².
@@ -501,6 +505,7 @@ pub struct RobotConfig {
 impl Default for RobotConfig {
     fn default() -> Self {
         Self {
+            id: String::new(),
             mass_kg: 2.23,
             iyy_kg_m2: 0.0126,
             izz_kg_m2: 0.0093,

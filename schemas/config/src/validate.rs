@@ -37,7 +37,43 @@ fn one_of(key: &str, value: u32, allowed: &[u32], unit: &str) -> Check {
     }
 }
 
+/// A robot id as `robot.id` takes it (and as a topic path can carry it): 1 to 32 characters
+/// of a-z, A-Z, 0-9, '_', '-'.
+pub fn is_robot_id(id: &str) -> bool {
+    (1..=32).contains(&id.len())
+        && id
+            .chars()
+            .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-')
+}
+
 impl Config {
+    /// This robot's name: `robot.id`, or where it is empty the host name (from
+    /// `/proc/sys/kernel/hostname`) with any other character than a-z, A-Z, 0-9, '_', '-'
+    /// made '-' and cut to 32 characters; `pipebot` if there is none.
+    pub fn robot_id(&self) -> String {
+        if !self.robot.id.is_empty() {
+            return self.robot.id.clone();
+        }
+        let host = std::fs::read_to_string("/proc/sys/kernel/hostname").unwrap_or_default();
+        let id: String = host
+            .trim()
+            .chars()
+            .map(|c| {
+                if c.is_ascii_alphanumeric() || c == '_' || c == '-' {
+                    c
+                } else {
+                    '-'
+                }
+            })
+            .take(32)
+            .collect();
+        if id.is_empty() {
+            "pipebot".to_owned()
+        } else {
+            id
+        }
+    }
+
     /// Checks ranges, units and the fields that depend on each other. The error is the dotted
     /// key at fault and a message saying what is expected.
     ///
@@ -120,6 +156,16 @@ impl Config {
                 format!(
                     "{}: expected 1 to 32 characters of a-z, 0-9, '_', '-'",
                     quote(&b.prefix)
+                ),
+            );
+        }
+        if !self.robot.id.is_empty() && !is_robot_id(&self.robot.id) {
+            return fail(
+                "robot.id",
+                format!(
+                    "{}: expected 1 to 32 characters of a-z, A-Z, 0-9, '_', '-' (or empty: the \
+                     host name)",
+                    quote(&self.robot.id)
                 ),
             );
         }

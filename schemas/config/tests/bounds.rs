@@ -780,3 +780,25 @@ fn errors_quote_a_bounded_prefix_of_a_huge_value_or_variable_name() {
         "{line}"
     );
 }
+
+#[test]
+fn robot_id_is_a_name_a_topic_path_can_carry() {
+    for bad in ["elm/1", "elm 1", "x".repeat(33).as_str()] {
+        let (r, path) = load_text(&format!("[robot]\nid = {bad:?}\n"));
+        let msg = short_line(r);
+        assert!(
+            msg.starts_with(&format!("{path}:2:1: robot.id: "))
+                && msg.ends_with(
+                    "expected 1 to 32 characters of a-z, A-Z, 0-9, '_', '-' (or empty: the \
+                     host name)"
+                ),
+            "{msg}"
+        );
+    }
+    let (r, _) = load_text("[robot]\nid = \"elm-1\"\n");
+    assert_eq!(r.unwrap().robot_id(), "elm-1");
+    // Empty: the host name, made a valid id.
+    let (r, _) = load_text("[robot]\nid = \"\"\n");
+    let id = r.unwrap().robot_id();
+    assert!(pipebot_config::is_robot_id(&id), "{id}");
+}
