@@ -66,7 +66,8 @@ fn write_config(dir: &Path, cpu: usize) -> std::path::PathBuf {
     std::fs::write(
         &path,
         format!(
-            "[realtime]\nenabled = true\ndriver_priority = 30\ncontroller_priority = 20\nother_priority = 10\n\
+            "[realtime]\nenabled = true\ndriver_priority = 30\ncontroller_priority = 20\n\
+             watchdog_priority = 15\nother_priority = 10\n\
              driver_cpus = [{cpu}]\nlock_memory = true\nprefault_stack_kib = 128\n"
         ),
     )
@@ -149,11 +150,11 @@ fn permitted_threads_run_sched_fifo_at_their_priorities_with_memory_locked() {
         "{threads:?}"
     );
     assert_eq!(mcu.cpus, cpu.to_string(), "{threads:?}");
-    for other in ["health", "watchdog", "navigation"] {
+    for (other, priority) in [("health", 10), ("watchdog", 15), ("navigation", 10)] {
         let t = threads.get(other).unwrap_or_else(|| panic!("{threads:?}"));
         assert_eq!(
             (t.policy, t.rt_priority),
-            (SCHED_FIFO, 10),
+            (SCHED_FIFO, priority),
             "{other}: {threads:?}"
         );
         assert_ne!(t.cpus, cpu.to_string(), "{other} pinned: {threads:?}");

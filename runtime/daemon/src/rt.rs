@@ -2,8 +2,8 @@
 //!
 //! `[realtime]` in the configuration gives each class of thread — the driver thread (`mcu`:
 //! serial link, drivers, attitude and, in one process, the controller), the controller in a
-//! thread of its own, every other component — a SCHED_FIFO priority and a CPU set, and locks
-//! the daemon's memory. Each thread applies its own settings when it starts, before its
+//! thread of its own, the watchdog, every other component — a SCHED_FIFO priority and a CPU
+//! set, and locks the daemon's memory. Each thread applies its own settings when it starts, before its
 //! component runs ([`apply_to_this_thread`]); the memory is locked once, before the threads
 //! start ([`lock_memory`]).
 //!
@@ -24,6 +24,8 @@ pub enum ThreadClass {
     Driver,
     /// The controller in a thread of its own (`--only controller`).
     Controller,
+    /// The watchdog, which arms the motors: starved past the safety timeout, it brakes them.
+    Watchdog,
     /// Every other component.
     Other,
 }
@@ -34,6 +36,7 @@ impl ThreadClass {
         match name {
             "mcu" => Self::Driver,
             "controller" => Self::Controller,
+            "watchdog" => Self::Watchdog,
             _ => Self::Other,
         }
     }
@@ -43,6 +46,7 @@ impl ThreadClass {
         match self {
             Self::Driver => rt.driver_priority,
             Self::Controller => rt.controller_priority,
+            Self::Watchdog => rt.watchdog_priority,
             Self::Other => rt.other_priority,
         }
     }
@@ -52,7 +56,7 @@ impl ThreadClass {
         match self {
             Self::Driver => &rt.driver_cpus,
             Self::Controller => &rt.controller_cpus,
-            Self::Other => &rt.other_cpus,
+            Self::Watchdog | Self::Other => &rt.other_cpus,
         }
     }
 }
@@ -150,6 +154,7 @@ pub fn apply_to_this_thread(rt: &RealtimeConfig, class: ThreadClass) {
     let highest = rt
         .driver_priority
         .max(rt.controller_priority)
+        .max(rt.watchdog_priority)
         .max(rt.other_priority);
     let fifo = priority > 0 && set_fifo(priority, highest, &name);
     if fifo {
@@ -264,6 +269,7 @@ mod tests {
     fn components_fall_into_their_classes() {
         assert_eq!(ThreadClass::of("mcu"), ThreadClass::Driver);
         assert_eq!(ThreadClass::of("controller"), ThreadClass::Controller);
+        assert_eq!(ThreadClass::of("watchdog"), ThreadClass::Watchdog);
         assert_eq!(ThreadClass::of("navigation"), ThreadClass::Other);
         let rt = RealtimeConfig {
             other_cpus: vec![0],
@@ -272,6 +278,8 @@ mod tests {
         assert_eq!(ThreadClass::Driver.priority(&rt), 80);
         assert_eq!(ThreadClass::Other.priority(&rt), 0);
         assert_eq!(ThreadClass::Other.cpus(&rt), &[0]);
+        assert_eq!(ThreadClass::Watchdog.priority(&rt), 70);
+        assert_eq!(ThreadClass::Watchdog.cpus(&rt), &[0]);
     }
 
     #[test]

@@ -7,8 +7,11 @@
 //!   interrupted mid-mission (the motor driver's count in each `pipebot/wheels` report) falls
 //!   where the controller's commands themselves paused for longer than
 //!   `motor.command_timeout_ms` (the simulator's own stalls on a loaded machine, which brake
-//!   one process alike); before the timeout followed the commands' cross-process latency,
-//!   the gate braked and released the motors between commands computed on time;
+//!   one process alike), or the watchdog's safety states for longer than
+//!   `motor.safety_timeout_ms` (late when both cores are busy, where SCHED_FIFO is refused
+//!   to its thread); before the
+//!   timeout followed the commands' cross-process latency, the gate braked and released the
+//!   motors between commands computed on time;
 //! * the pipe frame follows the bends: the driver thread's attitude filter is re-based once
 //!   per turn the controller completes (`Attitude::frame_turns` counts them, shortly after the
 //!   controller's status announces each), and in the straight after each bend the estimate
@@ -24,7 +27,9 @@ use std::time::{Duration, Instant};
 
 use pipebot_config::Config;
 use pipebot_lockstep::MissionSummary;
-use pipebot_msgs::{Attitude, ControllerStatus, Heartbeat, MotorCommand, WheelState, topics};
+use pipebot_msgs::{
+    Attitude, ControllerStatus, Heartbeat, MotorCommand, SafetyState, WheelState, topics,
+};
 use pipebot_system_tests::TestBus;
 use pipebot_system_tests::procs::{Daemon, strip_ansi};
 
@@ -237,12 +242,29 @@ fn the_controller_in_its_own_process_drives_a_whole_mission_without_flapping() {
         assert!(n < 1_000, "the interruption count went back");
         interruptions.extend(std::iter::repeat_n(p[1].header.stamp_ns, n as usize));
     }
-    // Pauses of the command stream longer than the timeout, as (last before, first after).
-    let pauses: Vec<(u64, u64)> = commands
-        .windows(2)
-        .map(|p| (p[0].header.stamp_ns, p[1].header.stamp_ns))
-        .filter(|(a, b)| b - a > timeout_ns)
-        .collect();
+    // Pauses of the command stream longer than the timeout, as (last before, first after),
+    // and of the watchdog's safety states longer than theirs (where SCHED_FIFO is refused
+    // the watchdog is a normal thread, late on a machine with both cores busy, and the gate
+    // rightly brakes).
+    let safety_timeout_ns = (Config::default().motor.safety_timeout_ms * 1e6) as u64;
+    let safety: Vec<SafetyState> = rec.of(topics::SAFETY.name);
+    let gaps = |stamps: Vec<u64>, limit: u64| -> Vec<(u64, u64)> {
+        stamps
+            .windows(2)
+            .map(|p| (p[0], p[1]))
+            .filter(|(a, b)| b - a > limit)
+            .collect()
+    };
+    let command_pauses = gaps(
+        commands.iter().map(|c| c.header.stamp_ns).collect(),
+        timeout_ns,
+    );
+    let safety_pauses = gaps(
+        safety.iter().map(|s| s.header.stamp_ns).collect(),
+        safety_timeout_ns,
+    );
+    let mut pauses = command_pauses.clone();
+    pauses.extend(&safety_pauses);
     // A wheel report is stamped when its counts were latched and tells the gate's state when
     // it was read: the gate closed after the report before it was read (≥ its stamp − one
     // 5 ms report period) and before this one was (its stamp plus the link's delay, which a
@@ -259,26 +281,38 @@ fn the_controller_in_its_own_process_drives_a_whole_mission_without_flapping() {
             None => unexplained.push(c),
         }
     }
+    let longest = |p: &[(u64, u64)]| p.iter().map(|(a, b)| b - a).max().unwrap_or(0) as f64 * 1e-6;
     eprintln!(
-        "{} wheel reports, {} commands; drives interrupted mid-mission: {} ({} where the \
-         commands paused > {} ms: {} pauses, longest {:.1} ms)",
+        "{} wheel reports, {} commands, {} safety states; drives interrupted mid-mission: {} \
+         ({} where the commands paused > {} ms or the safety states > {} ms: {} and {} pauses, \
+         longest {:.1} and {:.1} ms)",
         wheels.len(),
         commands.len(),
+        safety.len(),
         interruptions.len(),
         interruptions.len() - unexplained.len(),
         timeout_ns / MS,
-        pauses.len(),
-        pauses.iter().map(|(a, b)| b - a).max().unwrap_or(0) as f64 * 1e-6
+        safety_timeout_ns / MS,
+        command_pauses.len(),
+        safety_pauses.len(),
+        longest(&command_pauses),
+        longest(&safety_pauses),
     );
+    let braking: Vec<&str> = sim_log
+        .lines()
+        .filter(|l| l.contains("motor: braking"))
+        .collect();
     assert!(
         unexplained.is_empty(),
         "the gate braked and released the motors {} times while the controller computed its \
-         commands on time (at {:?} s)",
+         commands and the watchdog its safety states on time (at {:?} s); the driver's \
+         braking lines:\n{}",
         unexplained.len(),
         unexplained
             .iter()
             .map(|&c| c as f64 * 1e-9)
-            .collect::<Vec<_>>()
+            .collect::<Vec<_>>(),
+        braking.join("\n")
     );
 
     // The pipe frame follows the bends.

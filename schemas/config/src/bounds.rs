@@ -210,6 +210,7 @@ pub static BOUNDS: &[KeyBounds] = &[
     // [realtime]
     k("realtime.driver_priority", I(1.0), I(99.0), "", "SCHED_FIFO priorities are 1 to 99"),
     k("realtime.controller_priority", I(1.0), I(99.0), "", "SCHED_FIFO priorities are 1 to 99"),
+    k("realtime.watchdog_priority", I(0.0), I(99.0), "", "SCHED_FIFO 1 to 99; 0: normal scheduling"),
     k("realtime.other_priority", I(0.0), I(99.0), "", "SCHED_FIFO 1 to 99; 0: normal scheduling"),
     k("realtime.driver_cpus[]", I(0.0), I(1023.0), "", "a CPU set holds 1024 CPUs"),
     k("realtime.controller_cpus[]", I(0.0), I(1023.0), "", "a CPU set holds 1024 CPUs"),

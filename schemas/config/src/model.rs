@@ -1115,6 +1115,10 @@ pub struct RealtimeConfig {
     /// SCHED_FIFO priority of the controller in a thread of its own (`--only controller`),
     /// 1–99.
     pub controller_priority: u8,
+    /// SCHED_FIFO priority of the watchdog's thread (it arms the motors at 50 Hz; late by
+    /// `motor.safety_timeout_ms`, the robot brakes), 1–99; 0: normal scheduling. Its CPUs are
+    /// `other_cpus`.
+    pub watchdog_priority: u8,
     /// SCHED_FIFO priority of every other component thread, 1–99; 0: normal scheduling.
     pub other_priority: u8,
     /// CPUs (numbers as in /proc/cpuinfo) the driver thread may run on; empty: any.
@@ -1137,6 +1141,7 @@ impl Default for RealtimeConfig {
             enabled: false,
             driver_priority: 80,
             controller_priority: 75,
+            watchdog_priority: 70,
             other_priority: 0,
             driver_cpus: Vec::new(),
             controller_cpus: Vec::new(),
