@@ -1059,6 +1059,11 @@ mod tests {
         i.header.stamp_ns = t;
         i.accel_m_s2 = [0.0, 0.0, 9.81 + (t % 7) as f32 * 1e-3];
         w.on_imu(&i);
+        wheels_and_sonar(w, t);
+    }
+
+    /// Feeds fresh wheel and sonar samples at `t` (the MCU talks, its IMU silent).
+    fn wheels_and_sonar(w: &mut Watchdog, t: u64) {
         let mut s = WheelState::default();
         s.header.stamp_ns = t;
         w.on_wheels(&s);
@@ -1265,12 +1270,7 @@ mod tests {
                 if imu_from.is_some_and(|from| t >= from) {
                     alive(&mut w, t);
                 } else {
-                    let mut s = WheelState::default();
-                    s.header.stamp_ns = t;
-                    w.on_wheels(&s);
-                    let mut r = RangeSample::default();
-                    r.header.stamp_ns = t;
-                    w.on_range(&r);
+                    wheels_and_sonar(&mut w, t);
                 }
                 let s = w.step(t);
                 if s.mode.get() == Some(SafetyMode::Normal) && armed_at.is_none() {
