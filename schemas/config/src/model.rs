@@ -364,7 +364,8 @@ impl Default for ImuConfig {
 pub struct AttitudeConfig {
     /// Proportional gain on the accelerometer error, rad/s per unit error.
     pub kp: f64,
-    /// Integral gain (gyro bias tracking while moving), 1/s².
+    /// Integral gain (gyro bias tracking while moving), 1/s²; 0 (off) by default: it learns a
+    /// bend's accelerations as a heading drift (docs/attitude-rest.md).
     pub ki: f64,
     /// Time constant of the gyro bias low-pass while stationary, s.
     pub bias_tau_s: f64,
@@ -380,7 +381,7 @@ impl Default for AttitudeConfig {
     fn default() -> Self {
         Self {
             kp: 1.0,
-            ki: 0.02,
+            ki: 0.0,
             bias_tau_s: 300.0,
             accel_reject_m_s2: 2.5,
             stationary_gyro_tol_rad_s: 0.03,

@@ -59,7 +59,9 @@ pub const MAX_GYRO_RAD_S: f64 = 100.0;
 pub struct MahonyConfig {
     /// Proportional gain on the accelerometer error, rad/s per unit error (typ. 0.5–2).
     pub kp: f64,
-    /// Integral gain (gyro bias tracking while moving), 1/s² (typ. 0–0.1).
+    /// Integral gain (gyro bias tracking while moving), 1/s²; 0 by default: the integral learns
+    /// the bends' accelerations as bias, and the yaw part of that drifts the heading
+    /// (docs/attitude-rest.md, "The integral term").
     pub ki: f64,
     /// Local gravity, m/s².
     pub gravity_m_s2: f64,
@@ -105,7 +107,7 @@ impl Default for MahonyConfig {
     fn default() -> Self {
         Self {
             kp: 1.0,
-            ki: 0.02,
+            ki: 0.0,
             gravity_m_s2: STANDARD_GRAVITY,
             align_samples: 100,
             align_gyro_tol_rad_s: 0.1,

@@ -6,7 +6,8 @@
 //! mission's final state.
 //!
 //! `cargo run --release -p pipebot-lockstep --example trace -- SEED [SPEED_M_S]` runs mission
-//! SEED as `pipebot campaign --seed SEED` does (same world, speed, seeds, dwell and limit).
+//! SEED as `pipebot campaign --seed SEED` does (same world, speed, seeds, dwell and limit);
+//! `PIPEBOT__SECTION__KEY=value` in the environment overrides a configuration default.
 #![allow(missing_docs)]
 
 use std::process::ExitCode;
@@ -34,7 +35,14 @@ fn main() -> ExitCode {
     let speed = mission_speed_m_s(seed, &opts);
     let world = worlds::generate_within(seed, &opts.limits);
     println!("{}", world.toml);
-    let mut config = Config::default();
+    // The defaults with the process's `PIPEBOT__…` overrides, e.g. `PIPEBOT__ATTITUDE__KI=0`.
+    let mut config = match Config::load(None) {
+        Ok(loaded) => loaded.config,
+        Err(e) => {
+            eprintln!("trace: {e}");
+            return ExitCode::from(2);
+        }
+    };
     config.sim.seed = seed;
     config.localizer.seed = seed;
     config.mission.speed_m_s = speed;
@@ -75,8 +83,10 @@ fn main() -> ExitCode {
         let truth = s.cl.plant().state();
         let est = s.cl.filter.last();
         let c = s.cl.controller.status();
+        // The learnt gyro bias against the plant's, mrad/s: a yaw drift the estimate cannot see.
+        let bias_err = (s.cl.filter.gyro_bias() - nalgebra::Vector3::from(s.cl.plant().imu_bias().1)) * 1e3;
         println!(
-            "t {t:8.2} {:<9} s {:8.3} est {:8.3} σ {:.3}  ψ true {:+.3} est {:+.3}  φ true {:+.3} est {:+.3}  turn {:.2}/{:.2} ({}) turns {}",
+            "t {t:8.2} {:<9} s {:8.3} est {:8.3} σ {:.3}  ψ true {:+.3} est {:+.3}  φ true {:+.3} est {:+.3}  turn {:.2}/{:.2} ({}) turns {}  bias err {:+.2} {:+.2} {:+.2} mrad/s{}",
             format!("{:?}", s.cl.nav.phase.get()),
             truth.s_m,
             s.pose().arc_length_m,
@@ -89,6 +99,10 @@ fn main() -> ExitCode {
             c.turn_target_rad,
             c.turn_status,
             c.frame_turns,
+            bias_err.x,
+            bias_err.y,
+            bias_err.z,
+            if s.cl.filter.is_stationary() { " rest" } else { "" },
         );
     });
     println!("final: {}", summary.final_state);
