@@ -31,6 +31,9 @@
 //!       ▼
 //!  Travelling(k+1) …
 //!
+//!  Travelling(k)/Stopping(k) ──the pipe turns the body ≥ 0.2 rad about k's turn axis, the
+//!       estimate's 3σ reaching k──▶ Steering(k) from where the robot is, no stop at k
+//!
 //!  any active state ──pause──▶ Paused (phase 1) ──resume──▶ the same state (a dwell resumes)
 //!  any active state ──abort──▶ Aborted (phase 1)
 //!  Travelling/Steering ──pose Lost──▶ Paused "localizer lost" (phase 1) ──Tracking──▶ the same
@@ -52,6 +55,13 @@
 //!   route crate's path length π (D_run + D_branch)/8, i.e. radius = length/(π/2) = (D_run +
 //!   D_branch)/4, the constant curvature the plant uses. A tee straight on: no turn, phase 2 at
 //!   `steer_speed_m_s` from the mark to the tee's end.
+//! * **A fitting met before its stop**: a blind fitting at the end of a long straight whose
+//!   map length is off by more than the stop distance turns the robot before the estimate
+//!   reaches the mark. The body's turn about the fitting's own axis, in its sense (the
+//!   controller's pitch and yaw errors while it holds the straight), is the sign: the
+//!   navigator steers the fitting from there and skips its stop and measurement
+//!   ([`Navigator::entered_unseen`] counts them, the detail names them) rather than hold the
+//!   body against the bend's wall.
 //! * **Stop gate**: with `std_m ≥ stop_std_m` the robot creeps at the approach speed and stops
 //!   at the mark itself (no latency advance) rather than driving on into the configuration.
 //! * **Dwell start**: phase 1 is commanded at the trigger; the dwell, its `MeasureEvent` and the

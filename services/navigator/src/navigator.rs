@@ -275,6 +275,9 @@ pub struct Navigator {
     seeking: bool,
     /// The last step found the controller inside a turn.
     in_turn: bool,
+    /// Fittings of this mission the pipe turned the robot into before their stop (steered,
+    /// not stopped at; see [`Navigator::entered_unseen`]).
+    entered_unseen: u32,
     last_s: f64,
     last_std: f64,
     detail: FixedStr<64>,
@@ -325,6 +328,7 @@ impl Navigator {
             seek_hold_since: None,
             seeking: false,
             in_turn: false,
+            entered_unseen: 0,
             last_s: 0.0,
             last_std: 0.0,
             detail: FixedStr::new("no mission"),
@@ -389,6 +393,7 @@ impl Navigator {
         self.seek_hold_since = None;
         self.seeking = false;
         self.in_turn = false;
+        self.entered_unseen = 0;
         self.pending_measure = None;
         self.reverse = false;
         self.exit = ExitView::default();
@@ -531,6 +536,13 @@ impl Navigator {
         &self.records
     }
 
+    /// Fittings of the current (or last) mission that the pipe turned the robot into before
+    /// their stop: the estimate put them further on than they were, by more than the stop's
+    /// distance, so the navigator steered them without the stop and its measurement.
+    pub fn entered_unseen(&self) -> u32 {
+        self.entered_unseen
+    }
+
     /// The robot a route must fit (`[robot]`).
     pub fn robot(&self) -> &RobotConfig {
         &self.robot
@@ -614,6 +626,9 @@ impl Navigator {
         }
         let lost = self.lost_since.is_some();
         self.in_turn = self.turning(ctl);
+        if let Some(cmd) = self.entered_before_stop(pose, ctl, now, lost) {
+            return cmd;
+        }
         if self.paused_since.is_some() && !self.in_turn {
             if !self.pause_held {
                 self.pause_held = true;

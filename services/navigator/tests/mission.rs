@@ -739,3 +739,62 @@ fn the_route_formats_measure_limit_is_what_the_measure_event_carries() {
     let field = core::mem::size_of_val(&MeasureEvent::default().measure);
     assert_eq!(field, pipebot_route::MAX_MEASURE_BYTES);
 }
+
+/// Drives the default route's mission to `s` m (the estimate's σ `std_m`) and then reports the
+/// body turned `psi_rad` in yaw against the controller's straight reference: the navigator's
+/// next output.
+fn turned_at(s: f64, std_m: f64, psi_rad: f32) -> (Navigator, NavOutput) {
+    let mut nav = navigator();
+    nav.start(default_route(), 0).unwrap();
+    let mut world = World {
+        std_m,
+        ..World::default()
+    };
+    world
+        .run_until(&mut nav, 60.0, |o, w| {
+            state_of(o) == MissionState::Travelling && w.s >= s
+        })
+        .expect("travelling towards CT1");
+    let ctl = pipebot_msgs::ControllerStatus {
+        psi_err_rad: psi_rad,
+        ..world.ctl()
+    };
+    let out = nav.step(&world.pose(), &ctl, world.t_ns);
+    (nav, out)
+}
+
+/// A blind fitting truly before its map position: the pipe turns the robot while the estimate
+/// is still short of the stop. Turned 0.3 rad in the sense of CT1's left bend (yaw +) with the
+/// estimate's 3σ reaching the bend, the navigator steers CT1 from where it is, without the
+/// stop; the same turn the other way, or with a confident estimate a metre short, is not CT1
+/// and changes nothing (the watchdog judges it).
+#[test]
+fn a_fitting_that_turns_the_robot_before_its_stop_is_steered_from_there() {
+    let (nav, out) = turned_at(1.0, 0.3, 0.3);
+    assert_eq!(
+        phase_of(&out),
+        Phase::Steer,
+        "{}",
+        out.status.detail.as_str()
+    );
+    assert_eq!(out.nav.config_index, 0);
+    assert_eq!(
+        out.nav.turn_start_m, 0.0,
+        "the turn starts where the robot is"
+    );
+    assert_eq!(nav.entered_unseen(), 1);
+    assert!(nav.stops().is_empty(), "no stop was made");
+    let detail = out.status.detail.as_str();
+    assert!(
+        detail.starts_with("CT1 turned the robot at 1.0") && detail.ends_with("no stop"),
+        "{detail}"
+    );
+
+    let (nav, out) = turned_at(1.0, 0.3, -0.3);
+    assert_eq!(phase_of(&out), Phase::Track, "a right turn is not CT1's");
+    assert_eq!(nav.entered_unseen(), 0);
+
+    let (nav, out) = turned_at(0.9, 0.005, 0.3);
+    assert_eq!(phase_of(&out), Phase::Track, "CT1 is 1.1 m ahead at 5 mm σ");
+    assert_eq!(nav.entered_unseen(), 0);
+}

@@ -361,6 +361,17 @@ fn a_blind_tee_before_its_map_position_is_turned_where_the_pipe_turns() {
     assert!(o.reached_b, "{}", o.final_state);
 }
 
+/// World 163: a 20 m first straight (σ 0.95 m at its end) into a blind tee taken into its
+/// branch, truly 0.5 m before the map's; the robot, still travelling to the stop, was turned
+/// by the pipe against a straight reference and stopped by the watchdog (ψ 40°). The
+/// navigator now steers a fitting that turns the robot before its stop (docs/campaigns.md).
+#[test]
+fn a_blind_tee_that_turns_the_robot_before_its_stop_is_steered() {
+    let o = run_mission(163, &CampaignOptions::default());
+    eprintln!("seed 163: {} — {}", o.world, o.final_state);
+    assert!(o.reached_b, "{}", o.final_state);
+}
+
 #[test]
 #[ignore = "the baseline's failures; un-ignore once the navigation fixes make them reach B"]
 fn regression_seeds_reach_b() {

@@ -8,6 +8,17 @@ use super::{Mode, Navigator, label};
 use crate::plan::Maneuver;
 use crate::text::fixed;
 
+/// How far the body must have turned about the next fitting's turn axis, against the
+/// controller's reference, before the navigator takes it as the pipe turning the robot, rad
+/// (11.5°): a stabilised body holds within a few degrees, and the watchdog stops the robot
+/// at 30°. The plant lets a body lag its pipe by up to 50° before the arms force it round, so
+/// the gyro sees the fitting only once the body turns with it.
+const ENTRY_TWIST_RAD: f64 = 0.2;
+
+/// How far short of the fitting's start the estimate may be, beyond its 3σ, for a turn of the
+/// body to count as that fitting, m.
+const ENTRY_REACH_M: f64 = 0.1;
+
 impl Navigator {
     /// Phase 3 through a turn (phase 2 at the steering speed through a tee straight on) until
     /// the estimate passes the configuration's end and the controller reports the turn done.
@@ -63,6 +74,61 @@ impl Navigator {
             }
             Maneuver::End => self.hold(now),
         }
+    }
+
+    /// A turning fitting the robot is already in before its stop: on a blind straight whose
+    /// map length is off by more than the stop's distance, the pipe turns the robot before
+    /// the estimate reaches the mark. When the body has turned `ENTRY_TWIST_RAD` about the
+    /// fitting's own turn axis (in its sense) while the estimate allows the fitting (its 3σ
+    /// reaches the start), the navigator steers it from here: phase 3 with the turn starting
+    /// now, the controller taking the reference up to where the pipe has forced the body
+    /// (`EARLY_TURN_MARGIN_RAD` in the controller). The stop and its measurement are not
+    /// made (counted in [`Navigator::entered_unseen`], named in the detail): stopping in the
+    /// bend would hold the body against its wall. Not on the way back to A.
+    pub(super) fn entered_before_stop(
+        &mut self,
+        pose: &PoseEstimate,
+        ctl: &ControllerStatus,
+        now: u64,
+        lost: bool,
+    ) -> Option<NavCommand> {
+        let before = matches!(
+            self.mode,
+            Mode::Travelling { .. }
+                | Mode::Stopping {
+                    correcting: false,
+                    ..
+                }
+        );
+        if lost || self.reverse || !before || self.paused_since.is_some() {
+            return None;
+        }
+        let stop = self.stops.get(self.target)?;
+        let Maneuver::Turn { plane_rad, .. } = stop.maneuver else {
+            return None;
+        };
+        // The body's rotation about the turn axis (0, −sin p, cos p): the controller's pitch
+        // and yaw errors are that rotation's components while it holds the straight.
+        let twist = f64::from(ctl.psi_err_rad) * plane_rad.cos()
+            - f64::from(ctl.phi_err_rad) * plane_rad.sin();
+        let s = pose.arc_length_m;
+        let reaches = s + 3.0 * pose.std_m + ENTRY_REACH_M >= stop.start_m;
+        if !(twist >= ENTRY_TWIST_RAD && reaches) {
+            return None;
+        }
+        self.entered_unseen = self.entered_unseen.saturating_add(1);
+        self.mode = Mode::Steering {
+            turn_start_m: Some(0.0),
+            turn_done: false,
+            overshoot: false,
+        };
+        self.detail = fixed(format_args!(
+            "{} turned the robot at {:.2} m (std {:.2}): no stop",
+            label(stop),
+            s,
+            pose.std_m
+        ));
+        Some(self.steer(pose, now, lost))
     }
 
     /// Reads the controller's error check for the turn being steered: complete, overshoot
