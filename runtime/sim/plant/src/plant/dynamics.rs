@@ -257,7 +257,7 @@ impl PhysicalPlant {
         let cap = self
             .true_route
             .end_cap_at_m()
-            .or(Some(self.true_route.total_length_m() + 0.5));
+            .or(Some(open_end_block_m(self.true_route.total_length_m())));
         self.params
             .blocks_at_m
             .iter()
@@ -311,4 +311,14 @@ impl PhysicalPlant {
             ac * l.normal[2] + STANDARD_GRAVITY * l.cos_alpha,
         ]
     }
+}
+
+/// Where a route without an end cap stops the body, m from A on the true network of
+/// `total_m`: the main goes on beyond B, unmapped, further than any map error can put B (the
+/// map's straights are off by at most 9 %, so 10 % of the route and a metre more), and a
+/// robot that overruns that far is lost anyway. It was 0.5 m past the true end, which a
+/// map 9 % long on its last straight put before B: generated world 185 (a 27 m last straight)
+/// stalled 0.2 m short of its own end with the estimate still 0.2 m short of B.
+pub(super) fn open_end_block_m(total_m: f64) -> f64 {
+    total_m * 1.1 + 1.0
 }

@@ -616,3 +616,34 @@ fn line_pressure_follows_the_elevation_along_the_route() {
     assert_eq!(level.line_pressure_kpa(), 450.0);
     assert_eq!(level.elevation_at(f64::NAN), 0.0);
 }
+
+#[test]
+fn an_open_pipe_goes_on_past_any_map_error_and_a_cap_stops_the_body_at_the_cap() {
+    let open = RouteMap::from_toml_str(
+        "name = \"open\"\ndiameter_in = 14\n[[segment]]\nkind = \"straight\"\nlength_m = 27.0\n",
+        "open",
+    )
+    .unwrap();
+    let params = PhysicalPlantParams {
+        perturbation: Some(MapPerturbation::new(185)),
+        ..PhysicalPlantParams::from_config(&Config::default(), open)
+    };
+    let p = PhysicalPlant::new(params);
+    let truth = p.true_route().total_length_m();
+    // A straight drawn up to 9 % long puts the map's B (and a stop short of it by the
+    // estimate's error) up to 9 % beyond the true end: the unmapped main goes on past that.
+    let block = p
+        .nearest_block()
+        .expect("an open pipe still ends somewhere");
+    assert!(
+        block > truth * 1.09 + 0.5,
+        "blocked at {block} m of {truth} m"
+    );
+    assert!(block > p.map_route().total_length_m() + 0.5);
+    // A cap is where the route says.
+    let capped = PhysicalPlant::new(PhysicalPlantParams::from_config(
+        &Config::default(),
+        bend_route(),
+    ));
+    assert_eq!(capped.nearest_block(), capped.true_route().end_cap_at_m());
+}
