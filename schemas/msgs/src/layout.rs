@@ -299,7 +299,7 @@ describe! {
     }
     message NavCommand {
         header, speed_m_s, hold_arc_length_m, turn_angle_rad, turn_plane_rad, bend_radius_m,
-        turn_start_m, diameter_m, config_index, phase, reserved, effort, reserved2
+        turn_start_m, diameter_m, config_index, phase, reserved, effort, pipe_inclination_rad
     }
     message MotorCommand { header, volts, modes, phase }
     message SafetyState {

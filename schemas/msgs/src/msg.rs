@@ -518,7 +518,7 @@ bus_message! {
 
 bus_message! {
     /// What the navigator wants the controller to do (`pipebot/nav`).
-    NavCommand, type_name = "pipebot.NavCommand.v3", version = 3, size = 96,
+    NavCommand, type_name = "pipebot.NavCommand.v4", version = 4, size = 96,
     {
         /// Sample header.
         pub header: Header,
@@ -552,8 +552,11 @@ bus_message! {
         /// Fraction of the supply voltage the common mode may use, 0–1 (0 or NaN: all of it).
         /// Missions cruise below 1 so a recovery retry has torque in hand.
         pub effort: f32,
-        /// Reserved, zero.
-        pub reserved2: u32,
+        /// Inclination of the pipe the command ends in, rad (+ uphill, from the map): in
+        /// phases 1 and 2 the straight the robot is on, in phase 3 the straight after
+        /// configuration `config_index`. The controller levels its pipe frame onto it when a
+        /// turn completes; NaN: unknown (the frame is the turned one).
+        pub pipe_inclination_rad: f32,
     }
 }
 
@@ -592,6 +595,7 @@ impl NavCommand {
             diameter_m,
             config_index: u32::MAX,
             effort: 1.0,
+            pipe_inclination_rad: f32::NAN,
             ..Self::default()
         }
     }

@@ -207,6 +207,10 @@ pub struct Controller {
     frame: UnitQuaternion<f64>,
     turn: Option<ActiveTurn>,
     last_turn_index: Option<u32>,
+    /// Inclination of the pipe the robot is in, rad (+ uphill; NaN: not known): the last
+    /// phase-1/2 command's, then each completed turn's exit. The frame is levelled onto the
+    /// exit's inclination when a turn completes ([`levelled_turn`]).
+    pipe_inclination_rad: f64,
     check: TurnCheck,
     last_stamp_ns: Option<u64>,
     last_common_v: f64,
@@ -240,6 +244,7 @@ impl Controller {
             frame: UnitQuaternion::identity(),
             turn: None,
             last_turn_index: None,
+            pipe_inclination_rad: f64::NAN,
             check,
             last_stamp_ns: None,
             last_common_v: 0.0,
@@ -317,6 +322,7 @@ impl Controller {
     pub fn new_mission(&mut self) {
         self.turn = None;
         self.last_turn_index = None;
+        self.pipe_inclination_rad = f64::NAN;
         self.check.stop();
         self.frame = UnitQuaternion::identity();
     }
@@ -517,6 +523,12 @@ impl Controller {
             self.k = self.schedule.gain(self.diameter_m);
         }
 
+        // The pipe the robot is in, while it is on a straight (phase 3's is the exit's).
+        let commanded_inclination = f64::from(nav.pipe_inclination_rad);
+        if requested != Phase::Steer && commanded_inclination.is_finite() {
+            self.pipe_inclination_rad = commanded_inclination;
+        }
+
         let (x, v) = self.odometry(inp);
         let new_turn = requested == Phase::Steer
             && self.phase == Phase::Steer
@@ -580,11 +592,15 @@ impl Controller {
             status.turn_target_rad = turn.angle_rad as f32;
             if st == TurnStatus::Complete {
                 t.done = true;
-                let rot = if t.reverse {
+                let turned = if t.reverse {
                     turn.rotation().inverse()
                 } else {
                     turn.rotation()
                 };
+                let rot = levelled_turn(&turned, self.pipe_inclination_rad, commanded_inclination);
+                if commanded_inclination.is_finite() {
+                    self.pipe_inclination_rad = commanded_inclination;
+                }
                 self.frame *= rot;
                 frame_turn = Some(rot);
                 self.last_turn_index = Some(t.config_index);
@@ -770,4 +786,36 @@ impl Controller {
 /// into a brake.
 fn clamp_or_nan(x: f64, lo: f64, hi: f64) -> f64 {
     if lo <= hi { x.clamp(lo, hi) } else { f64::NAN }
+}
+
+/// The pipe frame's turn at a completed turn, levelled onto the exit pipe: `turn` (in the
+/// frame of a pipe inclined `from_rad`, no roll) followed by the rotation that puts the frame
+/// at the exit's inclination `to_rad` with no roll, keeping the heading the turn gave it. A
+/// horizontal bend in a sloped main turns about the sloped frame's own z, which alone would
+/// tilt the exit frame (a 90° bend in a +8° pipe ended level, its pitch turned into roll);
+/// the map says how the next straight lies. Either inclination unknown (NaN): `turn` as it is.
+pub fn levelled_turn(
+    turn: &UnitQuaternion<f64>,
+    from_rad: f64,
+    to_rad: f64,
+) -> UnitQuaternion<f64> {
+    if !(from_rad.is_finite() && to_rad.is_finite()) {
+        return *turn;
+    }
+    let pipe = |inclination: f64, heading: f64| {
+        UnitQuaternion::from_axis_angle(&Vector3::z_axis(), heading)
+            * UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -inclination)
+    };
+    let before = pipe(from_rad, 0.0);
+    let turned = before * turn;
+    // The heading of the turned pipe's axis; of its side axis when the axis is near vertical
+    // (a riser), where the axis has no heading to speak of.
+    let x = turned * Vector3::x();
+    let heading = if x.x.hypot(x.y) > 0.2 {
+        x.y.atan2(x.x)
+    } else {
+        let y = turned * Vector3::y();
+        (-y.x).atan2(y.y)
+    };
+    before.inverse() * pipe(to_rad, heading)
 }

@@ -21,7 +21,7 @@ pub mod service;
 pub mod steering;
 
 pub use controller::{
-    ControlInputs, ControlOutput, Controller, ControllerParams, MixMode, NonFinite,
+    ControlInputs, ControlOutput, Controller, ControllerParams, MixMode, NonFinite, levelled_turn,
 };
 pub use motor::MotorInversion;
 pub use pid::{Pid, PidGains};

@@ -708,6 +708,20 @@ impl Navigator {
             }
         };
         let speed_m_s = if self.reverse { -speed_m_s } else { speed_m_s };
+        // The pipe the command ends in: the controller levels its frame onto it after a turn.
+        // Not on the way back (its turns are the mirrored ones; the frame stays the turned one).
+        let pipe_inclination_rad = match (&self.route, phase) {
+            _ if self.reverse => f64::NAN,
+            (None, _) | (_, Phase::Idle) => f64::NAN,
+            (Some(_), Phase::Steer) => self
+                .stops
+                .get(self.target)
+                .map_or(f64::NAN, |st| st.exit_inclination_rad),
+            (Some(route), _) => {
+                let s = self.real_s().clamp(0.0, route.total_length_m());
+                route.inclination_at(s).unwrap_or(0.0).to_radians()
+            }
+        };
         NavCommand {
             header: Header {
                 stamp_ns: now,
@@ -724,7 +738,7 @@ impl Navigator {
             phase: phase.into(),
             reserved: [0; 3],
             effort: self.cfg.cruise_effort as f32,
-            reserved2: 0,
+            pipe_inclination_rad: pipe_inclination_rad as f32,
         }
     }
 }

@@ -132,6 +132,8 @@ pub(crate) struct Stop {
     pub maneuver: Maneuver,
     /// Word for the turn's direction (`left`, `right`, `up`, `down`, `roll`), or the tee's way.
     pub way: &'static str,
+    /// Inclination of the pipe after the configuration (the next straight's), rad, + uphill.
+    pub exit_inclination_rad: f64,
 }
 
 impl Stop {
@@ -165,6 +167,13 @@ pub(crate) fn plan(route: &RouteMap, max_dwell_s: f64) -> Vec<Stop> {
         }
     };
     let mut stops = Vec::with_capacity(route.configuration_count() + 1);
+    let total = route.total_length_m();
+    let inclination_after = |s: f64| {
+        route
+            .inclination_at((s + 1e-6).min(total))
+            .unwrap_or(0.0)
+            .to_radians()
+    };
     for c in route.configurations() {
         let action = c.action();
         let (kind, maneuver, way) = match &c.segment.kind {
@@ -205,9 +214,9 @@ pub(crate) fn plan(route: &RouteMap, max_dwell_s: f64) -> Vec<Stop> {
             measure: FixedStr::new(action.measure.as_deref().unwrap_or("")),
             maneuver,
             way,
+            exit_inclination_rad: inclination_after(c.end_m()),
         });
     }
-    let total = route.total_length_m();
     let end = route.end();
     stops.push(Stop {
         index: route.configuration_count() as u32,
@@ -219,6 +228,7 @@ pub(crate) fn plan(route: &RouteMap, max_dwell_s: f64) -> Vec<Stop> {
         measure: FixedStr::new(end.action.measure.as_deref().unwrap_or("")),
         maneuver: Maneuver::End,
         way: "end",
+        exit_inclination_rad: inclination_after(total),
     });
     stops
 }

@@ -119,6 +119,8 @@ impl Navigator {
                 measure: FixedStr::new(""),
                 maneuver: c.maneuver,
                 way: c.way,
+                // Unused on the way back (the commands carry NaN: the frame is the turned one).
+                exit_inclination_rad: f64::NAN,
             })
             .collect();
         back_stops.push(Stop {
@@ -131,6 +133,7 @@ impl Navigator {
             measure: FixedStr::new(""),
             maneuver: Maneuver::End,
             way: "end",
+            exit_inclination_rad: f64::NAN,
         });
         let turns = back_stops
             .iter()
