@@ -25,6 +25,11 @@ use crate::stuck::{ProgressMonitor, SlipDetector, StallDetector, Stuck};
 /// quarter turn: 8 cm of travel on the paper's wheels).
 const DROPOUT_TURN_RAD: f64 = 1.5;
 
+/// An encoder counts as silent only while its motor is driven at least this share of the
+/// harder-driven of the other two (by the last motor command's voltages): in a tight bend the
+/// steering drives the inner wheel at a few per cent of the outer ones, and it stands still.
+const DROPOUT_DRIVE_SHARE: f64 = 0.3;
+
 /// Getting stuck again this close (pose, m) …
 const REPEAT_DISTANCE_M: f64 = 0.3;
 /// … this soon after a recovery freed the robot counts as the same blockage, s.
@@ -113,6 +118,8 @@ pub struct Watchdog {
     /// The other two wheels' angles when wheel k's count stopped, rad.
     enc_from: [Option<(f64, f64)>; 3],
     enc_angles: [f64; 3],
+    /// The last motor command's voltages, V (what each wheel is asked to turn at).
+    cmd_volts: [f64; 3],
     attitude_bad: Persist,
     /// Attitude samples non-finite without a break, and invalid (or non-finite) without one.
     attitude_non_finite: Persist,
@@ -176,6 +183,7 @@ impl Watchdog {
             enc_silent: [Persist::default(); 3],
             enc_from: [None; 3],
             enc_angles: [0.0; 3],
+            cmd_volts: [0.0; 3],
             attitude_bad: Persist::default(),
             attitude_non_finite: Persist::default(),
             attitude_invalid: Persist::default(),
@@ -253,10 +261,15 @@ impl Watchdog {
             for (k, onset) in self.enc_silent.iter_mut().enumerate() {
                 let [a, b] = [(k + 1) % 3, (k + 2) % 3].map(|j| f64::from(w.speed_rad_s[j]));
                 let travelling = a.abs() >= min && b.abs() >= min && a.signum() == b.signum();
-                // A moving wheel clears its onset; a still one while the robot travels starts
-                // or keeps it (reports between edges show no count change either way), and
-                // the others must have turned a good way since (a rocking body does not).
-                if moved[k] {
+                // A wheel the steering all but stops is expected to stand still.
+                let others = [(k + 1) % 3, (k + 2) % 3].map(|j| self.cmd_volts[j].abs());
+                let driven =
+                    self.cmd_volts[k].abs() >= DROPOUT_DRIVE_SHARE * others[0].max(others[1]);
+                // A moving wheel (or one hardly driven) clears its onset; a still one while the
+                // robot travels starts or keeps it (reports between edges show no count change
+                // either way), and the others must have turned a good way since (a rocking
+                // body does not).
+                if moved[k] || !driven {
                     onset.reset();
                     self.enc_from[k] = None;
                 } else if travelling {
@@ -273,6 +286,7 @@ impl Watchdog {
     /// The controller's motor command (`pipebot/motor/cmd`).
     pub fn on_motor_command(&mut self, c: &MotorCommand) {
         self.stall.on_command(c);
+        self.cmd_volts = c.volts.map(f64::from);
         self.phase = c.phase.get().unwrap_or(Phase::Idle);
     }
 
@@ -1070,6 +1084,51 @@ mod tests {
         let mut r = RangeSample::default();
         r.header.stamp_ns = t;
         w.on_range(&r);
+    }
+
+    /// Wheel 1 stands still while wheels 2 and 3 turn at 8 rad/s for 3 s, its motor driven at
+    /// `volts_1` against 6 V on the others: the reason the watchdog stops for, if any.
+    fn still_wheel_1(phase: Phase, volts_1: f32) -> Option<u16> {
+        let mut w = armed();
+        let mut t = 0;
+        let mut angle = 0.0;
+        while t < 3000 * MS {
+            t += 20 * MS;
+            let mut i = ImuSample::default();
+            i.header.stamp_ns = t;
+            i.accel_m_s2 = [0.0, 0.0, 9.81 + (t % 7) as f32 * 1e-3];
+            w.on_imu(&i);
+            let mut c = MotorCommand::default();
+            c.header.stamp_ns = t;
+            c.phase = phase.into();
+            c.volts = [volts_1, 6.0, 6.0];
+            w.on_motor_command(&c);
+            angle += 8.0 * 0.02;
+            let mut s = WheelState::default();
+            s.header.stamp_ns = t;
+            s.speed_rad_s = [0.0, 8.0, 8.0];
+            s.angle_rad = [0.0, angle, angle];
+            s.counts = [0, (angle * 100.0) as i32, (angle * 100.0) as i32];
+            w.on_wheels(&s);
+            let mut r = RangeSample::default();
+            r.header.stamp_ns = t;
+            w.on_range(&r);
+            let st = w.step(t);
+            if st.mode.get() == Some(SafetyMode::SafeStop) {
+                return Some(st.reason);
+            }
+        }
+        None
+    }
+
+    #[test]
+    fn a_wheel_the_steering_all_but_stops_is_not_a_dead_encoder() {
+        // The inner wheel of a tight bend: driven at 3 % of the outer ones, it stands still.
+        assert_eq!(still_wheel_1(Phase::Steer, 0.2), None);
+        // Driven like the others and still, its encoder is dead.
+        let dead = Some(SafetyReason::EncoderDropout as u16);
+        assert_eq!(still_wheel_1(Phase::Track, 6.0), dead);
+        assert_eq!(still_wheel_1(Phase::Steer, 3.0), dead);
     }
 
     #[test]
