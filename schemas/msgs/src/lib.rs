@@ -7,7 +7,8 @@
 //! * the payload layouts ([`msg`]), each with a measurement time stamp, a sequence number and a
 //!   source id in its [`Header`];
 //! * the service names and the quality of service of each topic ([`topics`]);
-//! * the source ids ([`source`]).
+//! * the source ids ([`source`]);
+//! * the JSON Schema of each topic's JSON encoding ([`json`]).
 //!
 //! # Layout versions
 //! iceoryx2 compares only a payload's type name, size and alignment when a port connects. Each
@@ -25,6 +26,7 @@
 
 pub mod fixed_str;
 pub mod header;
+pub mod json;
 pub mod layout;
 pub mod msg;
 pub mod source;
@@ -32,5 +34,6 @@ pub mod topics;
 
 pub use fixed_str::FixedStr;
 pub use header::{BusMessage, Header};
+pub use json::{TopicVisitor, json_schema, with_topic};
 pub use msg::*;
 pub use topics::{Qos, Topic};

@@ -35,7 +35,6 @@ mod decode;
 pub mod repair;
 mod reserve;
 mod retention;
-mod schema;
 mod writer;
 
 use std::collections::BTreeMap;
@@ -55,7 +54,9 @@ pub use repair::{
     Outcome as RepairOutcome, RepairError, Repaired, release_reserves, repair, repair_dir,
 };
 pub use retention::Retention;
-pub use schema::json_schema;
+// The schemas and the topic table live with the message types, shared with the Foxglove
+// server; re-exported here, where the recorder's users have always found them.
+pub use pipebot_msgs::{TopicVisitor, json_schema, with_topic};
 pub use writer::{create_new, segment_path};
 
 /// Why recording failed.
@@ -248,48 +249,6 @@ pub(crate) struct Item {
     stamp_ns: u64,
     seq: u64,
     data: Vec<u8>,
-}
-
-/// Something generic over the message type of a topic, called with the typed topic
-/// ([`with_topic`]).
-pub trait TopicVisitor {
-    /// What the visit returns.
-    type Output;
-    /// Called with the typed topic.
-    fn visit<T: BusMessage + DeserializeOwned>(self, topic: Topic<T>) -> Self::Output;
-}
-
-/// Calls `v` with the typed topic named `name`; `None` if no pipebot topic has that name.
-pub fn with_topic<V: TopicVisitor>(name: &str, v: V) -> Option<V::Output> {
-    macro_rules! try_topics {
-        ($($t:ident),+) => {
-            $(if name == topics::$t.name {
-                return Some(v.visit(topics::$t));
-            })+
-        };
-    }
-    try_topics!(
-        IMU,
-        RANGE,
-        WHEELS,
-        ATTITUDE,
-        POSE,
-        NAV,
-        MOTOR_CMD,
-        SAFETY,
-        HEARTBEAT,
-        LINK,
-        CONTROLLER_STATUS,
-        MISSION_STATUS,
-        MEASURE,
-        PROBE_READING,
-        PRESSURE,
-        PROBE_CMD,
-        PROBE_REPLY,
-        MEASUREMENT,
-        MEASUREMENT_STATUS
-    );
-    None
 }
 
 /// The error for a topic name that is not a pipebot topic.

@@ -1,5 +1,8 @@
-//! The JSON Schema of a topic's messages, generated from the message type's layout
-//! description (`pipebot_msgs::layout`).
+//! The JSON side of the topics, shared by the recorder and the Foxglove server: the JSON
+//! Schema of a topic's messages ([`json_schema`]) and the typed topic for a name
+//! ([`with_topic`]).
+//!
+//! The schema is generated from the message type's layout description ([`crate::layout`]).
 //!
 //! That description is built by the compiler from the Rust struct (each field's kind comes
 //! from its type) and checked by pipebot-msgs' tests against serde's field list, so the
@@ -17,9 +20,53 @@
 //! * a fixed string is a string of at most its capacity;
 //! * arrays have their exact length; objects list every field as required and no others.
 
-use pipebot_msgs::BusMessage;
-use pipebot_msgs::layout::{self, CodeLayout, Kind, Prim, StructLayout};
+use serde::de::DeserializeOwned;
 use serde_json::{Map, Value, json};
+
+use crate::layout::{self, CodeLayout, Kind, Prim, StructLayout};
+use crate::{BusMessage, Topic, topics};
+
+/// Something generic over the message type of a topic, called with the typed topic
+/// ([`with_topic`]).
+pub trait TopicVisitor {
+    /// What the visit returns.
+    type Output;
+    /// Called with the typed topic.
+    fn visit<T: BusMessage + DeserializeOwned>(self, topic: Topic<T>) -> Self::Output;
+}
+
+/// Calls `v` with the typed topic named `name`; `None` if no pipebot topic has that name.
+pub fn with_topic<V: TopicVisitor>(name: &str, v: V) -> Option<V::Output> {
+    macro_rules! try_topics {
+        ($($t:ident),+) => {
+            $(if name == topics::$t.name {
+                return Some(v.visit(topics::$t));
+            })+
+        };
+    }
+    try_topics!(
+        IMU,
+        RANGE,
+        WHEELS,
+        ATTITUDE,
+        POSE,
+        NAV,
+        MOTOR_CMD,
+        SAFETY,
+        HEARTBEAT,
+        LINK,
+        CONTROLLER_STATUS,
+        MISSION_STATUS,
+        MEASURE,
+        PROBE_READING,
+        PRESSURE,
+        PROBE_CMD,
+        PROBE_REPLY,
+        MEASUREMENT,
+        MEASUREMENT_STATUS
+    );
+    None
+}
 
 /// The JSON Schema (draft 2020-12) of `T`'s JSON encoding, titled with its type name.
 pub fn json_schema<T: BusMessage>() -> Value {
@@ -132,9 +179,7 @@ fn of_code(c: &CodeLayout) -> Value {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use pipebot_msgs::{
-        Header, ImuSample, NavCommand, Phase, PhaseCode, RangeSample, SafetyState, topics,
-    };
+    use crate::{Header, ImuSample, NavCommand, Phase, PhaseCode, RangeSample, SafetyState};
 
     #[test]
     fn imu_schema_describes_its_json() {
@@ -246,26 +291,23 @@ mod tests {
             }
         }
         for t in topics::ALL {
-            walk(t.name, &crate::with_topic(t.name, SchemaOf).unwrap());
+            walk(t.name, &with_topic(t.name, SchemaOf).unwrap());
         }
     }
 
     #[test]
     fn every_topic_has_a_described_schema() {
         for t in topics::ALL {
-            let s = crate::with_topic(t.name, SchemaOf).expect("a topic");
+            let s = with_topic(t.name, SchemaOf).expect("a topic");
             assert_eq!(s["title"], t.type_name);
             assert!(s.get("properties").is_some(), "{}: no layout", t.name);
         }
     }
 
     struct SchemaOf;
-    impl crate::TopicVisitor for SchemaOf {
+    impl TopicVisitor for SchemaOf {
         type Output = Value;
-        fn visit<T: BusMessage + serde::de::DeserializeOwned>(
-            self,
-            _topic: pipebot_msgs::Topic<T>,
-        ) -> Value {
+        fn visit<T: BusMessage + serde::de::DeserializeOwned>(self, _topic: Topic<T>) -> Value {
             json_schema::<T>()
         }
     }
