@@ -1,0 +1,137 @@
+//! The server against a Foxglove-protocol client over a real socket: the channels it
+//! advertises carry the recordings' schemas, every message arrives at its sample's stamp, and
+//! a client's attempts to publish are refused.
+
+use std::time::{Duration, Instant};
+
+use futures_util::{SinkExt, StreamExt};
+use pipebot_foxglove::client::Client;
+use pipebot_foxglove::{FoxgloveServer, ServeOptions};
+use pipebot_msgs::{ImuSample, SafetyState, json_schema, topics};
+use pipebot_system_tests::TestBus;
+use tokio_tungstenite::tungstenite::Message;
+use tokio_tungstenite::tungstenite::client::IntoClientRequest;
+
+/// Upper bound on waiting for a socket that never answers (a hung test, not a measurement).
+const GIVE_UP: Duration = Duration::from_secs(60);
+
+fn options() -> ServeOptions {
+    let mut o = ServeOptions::new("127.0.0.1:0".parse().unwrap());
+    o.topics = vec![topics::IMU.name.into(), topics::SAFETY.name.into()];
+    o
+}
+
+#[test]
+fn a_subscribed_client_gets_every_topic_at_its_stamps_with_its_schema() {
+    let bus = TestBus::new();
+    let node = bus.open("foxglove-serve-test");
+    let mut imu = node.publisher(&topics::IMU, 1).unwrap();
+    let mut safety = node.publisher(&topics::SAFETY, 2).unwrap();
+    let mut server = FoxgloveServer::start(&node, options()).unwrap();
+    let client = Client::subscribe_all(server.local_addr()).unwrap();
+    // Publish until the client has had samples published after its subscription (it
+    // subscribes on the advertisement, whenever that arrives), then 200 more of each.
+    let started = Instant::now();
+    let mut stamp = 5_000_000_000u64;
+    let mut after_clients = None;
+    let mut published = 0u64;
+    while after_clients.is_none_or(|n| published < n + 200) {
+        assert!(started.elapsed() < GIVE_UP, "no client connected");
+        for _ in 0..5 {
+            stamp += 1_000_000;
+            let mut s = ImuSample::default();
+            s.header.stamp_ns = stamp;
+            imu.publish(s).unwrap();
+            let mut w = SafetyState::default();
+            w.header.stamp_ns = stamp + 7;
+            safety.publish(w).unwrap();
+            published += 1;
+        }
+        server.poll().unwrap();
+        if after_clients.is_none() && server.stats().clients == 1 {
+            // Connected; the subscription follows within a round trip: allow for it.
+            after_clients = Some(published + 200);
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    // Let the last messages reach the client before it stops reading.
+    std::thread::sleep(Duration::from_millis(300));
+    let got = client.finish().unwrap();
+    let stats = server.finish();
+    assert_eq!(stats.dropped(), 0, "{stats:?}");
+    assert_eq!(stats.served(), 2 * published);
+    assert_eq!(
+        got.server_info["capabilities"],
+        serde_json::json!([]),
+        "a read-only server: {}",
+        got.server_info
+    );
+    let mut seen: Vec<&str> = got.channels.values().map(|c| c.topic.as_str()).collect();
+    seen.sort_unstable();
+    assert_eq!(seen, vec!["pipebot/imu", "pipebot/safety"]);
+    for c in got.channels.values() {
+        assert_eq!(c.encoding, "json");
+        assert_eq!(c.schema_encoding, "jsonschema");
+        let want = match c.topic.as_str() {
+            "pipebot/imu" => json_schema::<ImuSample>(),
+            _ => json_schema::<SafetyState>(),
+        };
+        assert_eq!(c.schema_name, want["title"]);
+        let schema: serde_json::Value = serde_json::from_str(&c.schema).unwrap();
+        assert_eq!(schema, want, "{}", c.topic);
+    }
+    for (topic, n) in &got.counts {
+        assert!(n.messages >= 200, "{topic}: {n:?}");
+        assert_eq!(n.wrong_time, 0, "{topic}: log time is the sample's stamp");
+        assert_eq!(n.backwards, 0, "{topic}");
+    }
+}
+
+/// A client that advertises a channel of its own and publishes on it (as a viewer's teleop
+/// panel would) gets an error back: the server has no `clientPublish` capability.
+#[test]
+fn a_client_cannot_publish() {
+    let bus = TestBus::new();
+    let node = bus.open("foxglove-publish-test");
+    let server = FoxgloveServer::start(&node, options()).unwrap();
+    let addr = server.local_addr();
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let reply = rt.block_on(async move {
+        let mut request = format!("ws://{addr}").into_client_request().unwrap();
+        request
+            .headers_mut()
+            .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+        let (mut ws, _) = tokio_tungstenite::connect_async(request).await.unwrap();
+        let advertise = serde_json::json!({"op": "advertise", "channels": [{
+            "id": 1, "topic": "pipebot/motor/cmd", "encoding": "json", "schemaName": "x"}]});
+        ws.send(Message::text(advertise.to_string())).await.unwrap();
+        let mut data = vec![2u8];
+        data.extend(1u32.to_le_bytes());
+        data.extend(b"{}");
+        ws.send(Message::binary(data)).await.unwrap();
+        loop {
+            let m = tokio::time::timeout(GIVE_UP, ws.next())
+                .await
+                .expect("no answer")
+                .expect("closed")
+                .unwrap();
+            if let Message::Text(t) = m {
+                let v: serde_json::Value = serde_json::from_str(&t).unwrap();
+                if v["op"] == "status" {
+                    return v;
+                }
+            }
+        }
+    });
+    assert!(
+        reply["message"]
+            .as_str()
+            .unwrap()
+            .contains("does not support clientPublish"),
+        "{reply}"
+    );
+    drop(server);
+}
