@@ -245,6 +245,9 @@ pub static BOUNDS: &[KeyBounds] = &[
     k("recorder.queue", I(16.0), I(1e6), "samples", "a million samples is about 100 MB queued"),
     k("recorder.keep_mb", I(0.0), I(1e9), "MB", "0: no budget; at most 1 PB"),
     k("recorder.min_free_mb", I(0.0), I(1e9), "MB", "0: no floor; at most 1 PB"),
+    // [foxglove]
+    k("foxglove.queue", I(1.0), I(1e6), "samples", "1 (tests of the drop counter) to about 100 MB queued"),
+    k("foxglove.client_backlog", I(16.0), I(1e6), "messages", "the server's control queue per client has this size too: below 16 a client could be cut off as it connects"),
 ];
 
 /// Longest string (a path, a filter, a port) any key may hold, bytes: PATH_MAX.
@@ -270,6 +273,7 @@ pub static LIST_BOUNDS: &[ListBounds] = &[
     ListBounds { key: "realtime.controller_cpus", max: 1024, why: "a CPU set holds 1024 CPUs, each listed once" },
     ListBounds { key: "realtime.other_cpus", max: 1024, why: "a CPU set holds 1024 CPUs, each listed once" },
     ListBounds { key: "recorder.topics", max: 64, why: "pipebot has fewer than 64 topics" },
+    ListBounds { key: "foxglove.topics", max: 64, why: "pipebot has fewer than 64 topics" },
     ListBounds { key: "probes.fitted", max: 5, why: "five EZO circuits" },
     ListBounds { key: "sim.water.plumes", max: 1000, why: "one every 100 m of a 100 km route" },
     ListBounds { key: "sim.water.fouled", max: 5, why: "five EZO circuits" },

@@ -84,7 +84,7 @@ pub fn find_config_file(explicit: Option<&Path>) -> Option<PathBuf> {
 }
 
 /// The compiled-in defaults with one element in every list that is empty by default
-/// (`sim.obstacles`, `realtime.*_cpus`, `recorder.topics`): the type of every key and of every
+/// (`sim.obstacles`, `realtime.*_cpus`, `recorder.topics`, `foxglove.topics`): the type of every key and of every
 /// list's elements, for the type checks of the file and the environment, and for tests that
 /// walk every key of the model.
 pub fn schema_sample() -> Config {
@@ -97,6 +97,7 @@ pub fn schema_sample() -> Config {
     c.realtime.controller_cpus = vec![0];
     c.realtime.other_cpus = vec![0];
     c.recorder.topics = vec!["pipebot/imu".to_owned()];
+    c.foxglove.topics = vec!["pipebot/imu".to_owned()];
     c.sim.water.plumes = vec![crate::SimPlume {
         start_m: 1.0,
         end_m: 2.0,

@@ -46,6 +46,8 @@ pub struct Config {
     pub realtime: RealtimeConfig,
     /// The daemon's MCAP recorder.
     pub recorder: RecorderConfig,
+    /// The live view: the topics served over the Foxglove WebSocket protocol.
+    pub foxglove: FoxgloveConfig,
     /// Water-quality probes, the line-pressure transducer and the measurement at each stop.
     pub probes: ProbesConfig,
 }
@@ -157,6 +159,38 @@ impl Default for RecorderConfig {
             queue: 4096,
             keep_mb: 0,
             min_free_mb: 0,
+        }
+    }
+}
+
+/// `[foxglove]`: the daemon's `foxglove` component, serving the topics live to Foxglove (or
+/// any client of its WebSocket protocol); read-only. Off by default (`pipebot run --foxglove`
+/// turns it on for one run); docs/foxglove.md.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct FoxgloveConfig {
+    /// Run the server in `pipebot run` (`--foxglove` and `--only foxglove` run it anyway).
+    pub enabled: bool,
+    /// Where to listen, `IP:port`: loopback by default (reach it over an ssh tunnel);
+    /// `0.0.0.0:8765` serves every network the robot is on; port 0: any free port (logged).
+    pub address: String,
+    /// Topics to serve, e.g. `["pipebot/attitude", "pipebot/safety"]`; empty: every topic.
+    pub topics: Vec<String>,
+    /// Samples queued between the bus and the server thread; overflow is dropped and counted.
+    pub queue: usize,
+    /// Messages queued in the server for each client; a client further behind loses its
+    /// oldest ones (the robot and the other clients never wait for it).
+    pub client_backlog: usize,
+}
+
+impl Default for FoxgloveConfig {
+    fn default() -> Self {
+        Self {
+            enabled: false,
+            address: "127.0.0.1:8765".into(),
+            topics: Vec::new(),
+            queue: 4096,
+            client_backlog: 1024,
         }
     }
 }

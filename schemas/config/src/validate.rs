@@ -272,7 +272,36 @@ impl Config {
                 );
             }
         }
+        self.validate_foxglove()?;
         self.validate_probes()
+    }
+
+    /// `[foxglove]`: the address is an IP address and a port (no host name: the daemon must
+    /// not wait for a resolver to start), the topics are pipebot topics by their form.
+    fn validate_foxglove(&self) -> Check {
+        let f = &self.foxglove;
+        if f.address.parse::<std::net::SocketAddr>().is_err() {
+            return fail(
+                "foxglove.address",
+                format!(
+                    "{} is not an IP address and port: expected e.g. \"127.0.0.1:8765\", \
+                     \"0.0.0.0:8765\" or \"[::1]:8765\"",
+                    quote(&f.address)
+                ),
+            );
+        }
+        for (i, t) in f.topics.iter().enumerate() {
+            if !t.starts_with("pipebot/") {
+                return fail(
+                    &format!("foxglove.topics[{i}]"),
+                    format!(
+                        "{}: expected a pipebot topic such as \"pipebot/imu\"",
+                        quote(t)
+                    ),
+                );
+            }
+        }
+        Ok(())
     }
 
     /// `[probes]` and `[sim.water]`: the circuits named are EZO circuits.

@@ -131,7 +131,7 @@ fn unknown_section_is_refused() {
     assert_eq!(
         msg,
         format!(
-            "{path}:3:2: lnk: unknown key; expected one of: attitude, battery, bus, calibration, control, imu, link, localizer, log, mission, motor, probes, realtime, recorder, robot, route, sim, sonar, supervisor, watchdog"
+            "{path}:3:2: lnk: unknown key; expected one of: attitude, battery, bus, calibration, control, foxglove, imu, link, localizer, log, mission, motor, probes, realtime, recorder, robot, route, sim, sonar, supervisor, watchdog"
         )
     );
 }
@@ -269,6 +269,29 @@ fn cross_field_checks() {
     );
     let (r, _f) = load("[recorder]\nrotate_mb = 0\nkeep_mb = 100\n");
     assert_eq!(r.unwrap().recorder.keep_mb, 100);
+    // The live view's address is an IP address and a port, named when it is not.
+    for bad in ["localhost:8765", "127.0.0.1", "127.0.0.1:99999", ""] {
+        let (msg, path) = err(&format!("[foxglove]\naddress = \"{bad}\"\n"));
+        assert!(
+            msg.starts_with(&format!(
+                "{path}:2:1: foxglove.address: \"{bad}\" is not an IP address and port"
+            )),
+            "{msg}"
+        );
+    }
+    let (msg, path) = err("[foxglove]\ntopics = [\"imu\"]\n");
+    assert!(
+        msg.starts_with(&format!(
+            "{path}:2:1: foxglove.topics[0]: \"imu\": expected a pipebot topic"
+        )),
+        "{msg}"
+    );
+    let (msg, _) = err("[foxglove]\nclient_backlog = 4\n");
+    assert!(msg.contains("foxglove.client_backlog"), "{msg}");
+    let (r, _f) = load("[foxglove]\nenabled = true\naddress = \"[::1]:0\"\nqueue = 1\n");
+    let f = r.unwrap().foxglove;
+    assert!(f.enabled);
+    assert_eq!((f.address.as_str(), f.queue), ("[::1]:0", 1));
     let (r, _f) = load("[watchdog]\non_battery = \"return\"\n");
     assert_eq!(r.unwrap().watchdog.on_battery, FailsafeAction::Return);
     // A cross-field failure whose key is not in the file points at the nearest section.
