@@ -55,6 +55,10 @@ pub enum Command {
         /// `recorder.enabled` says; rotated as `[recorder]` says); e.g. for `pipebot plot`.
         #[arg(long, value_name = "FILE")]
         record: Option<PathBuf>,
+        /// Serve every topic live to Foxglove on `foxglove.address` (the `foxglove`
+        /// component, whatever `foxglove.enabled` says); read-only.
+        #[arg(long)]
+        foxglove: bool,
     },
     /// Start the virtual MCU alone and print its serial port, for the daemon or any serial
     /// tool to attach to; runs until Ctrl-C.
@@ -399,9 +403,13 @@ fn verb(cli: Cli) -> Result<ExitCode, Exit> {
             ref network,
             ref summary_json,
             ref record,
+            foxglove,
         } => {
             let mut loaded = load_config(cli.config.as_deref())?;
             let route = load_route(&loaded)?;
+            if foxglove {
+                loaded.config.foxglove.enabled = true;
+            }
             if let Some(seed) = seed {
                 loaded.config.sim.seed = seed;
             }

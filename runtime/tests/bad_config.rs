@@ -350,3 +350,37 @@ fn check_config_names_the_bench_only_keys_that_are_on() {
         String::from_utf8_lossy(&out.stderr)
     );
 }
+
+/// The live view's address and topics are refused before anything starts, naming the key and
+/// where it was set: `run --foxglove` with a host name for an address, and a file naming a
+/// topic pipebot does not have.
+#[test]
+fn a_bad_foxglove_address_or_topic_is_refused_naming_the_key() {
+    let bus = TestBus::new();
+    let mut cmd = pipebot(&bus);
+    cmd.args(["run", "--sim", "--foxglove"])
+        .env("PIPEBOT__FOXGLOVE__ADDRESS", "robot.local:8765");
+    assert_refused(
+        &output_within(cmd),
+        "pipebot: environment variable PIPEBOT__FOXGLOVE__ADDRESS: foxglove.address: \
+         \"robot.local:8765\" is not an IP address and port: expected e.g. \"127.0.0.1:8765\", \
+         \"0.0.0.0:8765\" or \"[::1]:8765\"",
+    );
+    let dir = tempfile::tempdir().unwrap();
+    let f = dir.path().join("a.toml");
+    std::fs::write(
+        &f,
+        "[foxglove]\nenabled = true\ntopics = [\"pipebot/imu\", \"pipebot/nope\"]\n",
+    )
+    .unwrap();
+    let mut cmd = pipebot(&bus);
+    cmd.args(["run", "--sim"]).env("PIPEBOT_CONFIG", &f);
+    let out = output_within(cmd);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(2), "{err}");
+    assert!(
+        err.trim_end()
+            .starts_with("pipebot: foxglove.topics[1]: unknown topic \"pipebot/nope\"; pipebot topics: pipebot/imu,"),
+        "{err}"
+    );
+}

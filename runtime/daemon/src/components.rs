@@ -85,6 +85,18 @@ pub fn recorder(file: Option<std::path::PathBuf>) -> Spec {
     }
 }
 
+/// The live view (`[foxglove]`): the topics over the Foxglove WebSocket protocol. Not in
+/// [`all_for`]: `pipebot run` adds it when `foxglove.enabled` is true or `--foxglove` is
+/// given; `--only foxglove` picks it whatever `enabled` says.
+pub fn foxglove() -> Spec {
+    Spec {
+        name: "foxglove",
+        source: pipebot_msgs::source::FOXGLOVE,
+        about: "serves the topics live to Foxglove over its WebSocket protocol ([foxglove]; read-only, polls)",
+        factory: Arc::new(|_| Ok(Box::new(crate::foxglove::FoxgloveComponent))),
+    }
+}
+
 /// The probe service (`[probes]`): `pipebot probe …` over `pipebot/probe/control`, forwarded
 /// to the node. Not in [`all_for`]: `pipebot run` adds it when `probes.enabled` is true;
 /// `--only probes` picks it whatever `enabled` says.
@@ -266,7 +278,7 @@ fn pick(
     let Some(only) = only else {
         return Ok(all);
     };
-    all.extend([recorder(None), probes(), measurement()]);
+    all.extend([recorder(None), foxglove(), probes(), measurement()]);
     let mut picked = Vec::new();
     for name in only.split(',').map(str::trim).filter(|n| !n.is_empty()) {
         match all.iter().find(|s| s.name == name) {
@@ -345,7 +357,12 @@ mod tests {
     #[test]
     fn the_components_of_a_process_have_their_own_source_ids() {
         let mut specs = super::all();
-        specs.extend([super::recorder(None), super::probes(), super::measurement()]);
+        specs.extend([
+            super::recorder(None),
+            super::foxglove(),
+            super::probes(),
+            super::measurement(),
+        ]);
         for (i, a) in specs.iter().enumerate() {
             // The tools' id, which `run --sim`'s console sends under.
             assert_ne!(a.source, pipebot_msgs::source::TOOL, "{}", a.name);

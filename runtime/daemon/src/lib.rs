@@ -10,7 +10,8 @@
 //!   heartbeat, the shutdown flag); [`components`]: every component, by name.
 //! * [`navigation`]: the localizer and the navigator in one 50 Hz thread;
 //!   [`controller_process`]: the controller in a process of its own (`--only controller`);
-//!   [`recorder`]: the MCAP recorder component; [`probes`]: the probe service component.
+//!   [`recorder`]: the MCAP recorder component; [`foxglove`]: the live view over the
+//!   Foxglove WebSocket protocol; [`probes`]: the probe service component.
 //! * [`rt`]: SCHED_FIFO, affinity and locked memory; [`sdwatchdog`]: the systemd watchdog
 //!   keeper; [`notify`]: the `sd_notify` plumbing; [`logging`]: tracing to stderr or journald;
 //!   [`output`]: standard output that a closed pipe ends quietly; [`exit`]: what ends a command
@@ -33,6 +34,7 @@ pub mod component;
 pub mod components;
 pub mod controller_process;
 pub mod exit;
+pub mod foxglove;
 pub mod logging;
 pub mod measurement;
 pub mod navigation;

@@ -206,6 +206,13 @@ pub fn run(
     if specs.iter().any(|s| s.name == "recorder") {
         crate::recorder::check_config(&loaded.config).map_err(Exit::usage)?;
     }
+    // The live view runs when enabled (`run --foxglove` sets it) or named in --only.
+    if loaded.config.foxglove.enabled && only.is_none() {
+        specs.push(crate::components::foxglove());
+    }
+    if specs.iter().any(|s| s.name == "foxglove") {
+        crate::foxglove::check_config(&loaded.config).map_err(Exit::usage)?;
+    }
     // The probe service and the measurement at the stops run when the probes are enabled
     // (or when named in --only).
     if loaded.config.probes.enabled && only.is_none() {

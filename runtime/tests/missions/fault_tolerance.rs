@@ -17,7 +17,7 @@ use pipebot_system_tests::procs::{Daemon, strip_ansi};
 
 /// About 40 s of mission (the default network's is 85 s): long enough for the 2 MiB to fill
 /// and the recorder to fail twice before B, with the bends the controller steers through.
-const NETWORK: &str = r#"
+pub(crate) const NETWORK: &str = r#"
 version = 1
 name = "recorder fault"
 diameter_m = 0.3556
@@ -56,7 +56,7 @@ cap_after_m = 0.0
 dwell_s = 1
 "#;
 
-fn pipebot(bus: &TestBus) -> Command {
+pub(crate) fn pipebot(bus: &TestBus) -> Command {
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_pipebot"));
     cmd.env("PIPEBOT_CONFIG", "")
         .env_remove("RUST_LOG")

@@ -14,6 +14,7 @@
 
 mod consecutive_missions;
 mod fault_tolerance;
+mod foxglove;
 mod schema_valid;
 mod sim_mission;
 mod split_processes;

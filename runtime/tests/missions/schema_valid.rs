@@ -28,7 +28,7 @@ use pipebot_system_tests::procs::Daemon;
 use serde_json::Value;
 
 /// The simulated network: travel, a steered bend with a dwell, travel, a dwell at B.
-const NETWORK: &str = r#"
+pub(crate) const NETWORK: &str = r#"
 version = 1
 name = "schema check"
 diameter_m = 0.3556
@@ -61,7 +61,7 @@ measure = "water-quality"
 
 /// The probes on, with a settling window short enough for a test (three readings of the
 /// circuits, one cycle every 2 s); no calibration record (the measurements say so).
-const CONFIG: &str = r#"
+pub(crate) const CONFIG: &str = r#"
 [probes]
 enabled = true
 settle_window_s = 6.0

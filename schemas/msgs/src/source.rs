@@ -47,6 +47,8 @@ pub const PRESSURE: u16 = 14;
 pub const PROBES: u16 = 15;
 /// The measurement at the stops.
 pub const MEASUREMENT: u16 = 16;
+/// The live view (the Foxglove WebSocket server).
+pub const FOXGLOVE: u16 = 17;
 /// A diagnostic or test tool outside the daemon.
 pub const TOOL: u16 = 0xFFFF;
 
@@ -69,6 +71,7 @@ pub fn component_name(source: u32) -> &'static str {
         PRESSURE => "pressure",
         PROBES => "probes",
         MEASUREMENT => "measurement",
+        FOXGLOVE => "foxglove",
         TOOL => "tool",
         _ => "unknown",
     }
