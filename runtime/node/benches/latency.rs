@@ -17,14 +17,16 @@
 //! wake-up (goal ≤ 1.5 at p50 and p99) and loop jitter / raw timer jitter (goal ≤ 2 at p99).
 //!
 //! With `diag`, the same chain at 200 Hz side by side with and without the recorder
-//! (every topic to an MCAP file, polled every 20 ms) and eight diagnostic subscribers (each
-//! its own node, draining eight topics every 100 ms, as `pipebot top` or `echo` do) attached,
-//! in alternating rounds; goal: the chain's p99 within 10 % of the bare one.
+//! (every topic to an MCAP file, polled every 20 ms), the Foxglove server (every topic, polled
+//! every 10 ms, with a WebSocket client subscribed to every channel reading all of it) and
+//! eight diagnostic subscribers (each its own node, draining eight topics every 100 ms, as
+//! `pipebot top` or `echo` do) attached, in alternating rounds; goal: the chain's p99 within
+//! 10 % of the bare one.
 //!
 //! ```text
 //! cargo bench -p pipebot-node --bench latency            # 10 s per case, about 3 min
 //! PIPEBOT_BENCH_QUICK=1 cargo bench -p pipebot-node --bench latency   # 3 s per case
-//! cargo bench -p pipebot-node --bench latency -- diag    # recorder + 8 subscribers vs none
+//! cargo bench -p pipebot-node --bench latency -- diag    # recorder, foxglove, 8 subscribers vs none
 //! PIPEBOT_BENCH_FIFO=1 cargo bench -p pipebot-node --bench latency   # measured threads SCHED_FIFO 80
 //! ```
 
@@ -41,6 +43,7 @@ use nix::unistd::Pid;
 use pipebot_bus::{Bus, BusOptions, monotonic_ns};
 use pipebot_config::Config;
 use pipebot_controller::StartPipe;
+use pipebot_foxglove::ServeOptions;
 use pipebot_msgs::{LinkState, NavCommand, source, topics};
 use pipebot_node::McuNode;
 use pipebot_vmcu::{SimplePlant, SimplePlantParams, VirtualMcu, VmcuConfig};
@@ -150,8 +153,8 @@ struct Chain {
     jitter: Histogram<u64>,
 }
 
-/// Diagnostic load on the bus of the chain: the recorder and eight subscribers, each in a
-/// thread of its own, until dropped.
+/// Diagnostic load on the bus of the chain: the recorder, the Foxglove server with a client
+/// and eight subscribers, each in a thread of its own, until dropped.
 /// Reads a diagnostic subscriber's queue empty, as a tool does; returns the samples read.
 fn drain<T: pipebot_msgs::BusMessage>(sub: &mut pipebot_bus::Subscriber<T>) -> u64 {
     let mut n = 0;
@@ -186,6 +189,33 @@ impl Diagnostics {
                     thread::sleep(Duration::from_millis(20));
                 }
                 rec.finish().written()
+            }));
+        }
+        {
+            let (opts, stop) = (opts.named("foxglove"), stop.clone());
+            threads.push(thread::spawn(move || {
+                unpin();
+                let bus = Bus::open(&opts).expect("foxglove bus");
+                let any_port = "127.0.0.1:0".parse().expect("address");
+                let mut server =
+                    pipebot_foxglove::FoxgloveServer::start(&bus, ServeOptions::new(any_port))
+                        .expect("foxglove server");
+                let client = pipebot_foxglove::client::Client::subscribe_all(server.local_addr())
+                    .expect("foxglove client");
+                while !stop.load(Ordering::Relaxed) {
+                    let _ = server.poll();
+                    thread::sleep(Duration::from_millis(10));
+                }
+                let got = client.finish().expect("the client read");
+                let stats = server.finish();
+                let received: u64 = got.counts.values().map(|c| c.messages).sum();
+                let wrong: u64 = got.counts.values().map(|c| c.wrong_time).sum();
+                assert!(
+                    received > 0,
+                    "the Foxglove client received nothing: {stats:?}"
+                );
+                assert_eq!(wrong, 0, "log times not the samples' stamps");
+                received
             }));
         }
         for i in 0..8 {
@@ -475,7 +505,8 @@ fn main() {
     }
 }
 
-/// The chain with and without the recorder and eight diagnostic subscribers, alternating.
+/// The chain with and without the recorder, the Foxglove server with a client subscribed to
+/// everything, and eight diagnostic subscribers, alternating.
 fn diag_main(secs: f64) {
     let rounds = 3;
     let (mut bare, mut loaded) = (hist(), hist());
@@ -497,7 +528,7 @@ fn diag_main(secs: f64) {
         "", "", "", "", "", ""
     );
     row("no diagnostics", &bare);
-    row("recorder + 8 subscribers", &loaded);
+    row("recorder, foxglove, 8 subscribers", &loaded);
     println!(
         "p99 ratio (goal < 1.10): {:.3}; p50 ratio {:.3}",
         ratio(&loaded, &bare, 0.99),
