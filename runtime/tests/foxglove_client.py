@@ -40,22 +40,8 @@ SUBPROTOCOL = "foxglove.sdk.v1"
 MAX_ERRORS = 5
 
 
-def main():
-    args = sys.argv[1:]
-    url = args[0]
-    max_seconds = 600.0
-    if "--max-seconds" in args:
-        max_seconds = float(args[args.index("--max-seconds") + 1])
-    never_read = "--never-read" in args
-
-    sock = None
-    if never_read:
-        host, port = url.removeprefix("ws://").rsplit(":", 1)
-        sock = socket.create_connection((host.strip("[]"), int(port)))
-        # A small receive buffer: the server's socket fills after a few kB, then its queue.
-        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
-    ws = connect(url, subprotocols=[SUBPROTOCOL], sock=sock, max_size=None,
-                 open_timeout=60, close_timeout=5)
+def read(ws, max_seconds, never_read):
+    """Reads until the server closes or max_seconds pass: (serverInfo, channels, closed)."""
     if ws.subprotocol != SUBPROTOCOL:
         sys.exit(f"server chose subprotocol {ws.subprotocol!r}")
 
@@ -149,10 +135,26 @@ def main():
         if rec["first_ns"] is None:
             rec["first_ns"] = log_time
         rec["last_ns"] = log_time
-    try:
-        ws.close()
-    except Exception:
-        pass
+    return server_info, channels, closed_by_server
+
+
+def main():
+    args = sys.argv[1:]
+    url = args[0]
+    max_seconds = 600.0
+    if "--max-seconds" in args:
+        max_seconds = float(args[args.index("--max-seconds") + 1])
+    never_read = "--never-read" in args
+
+    sock = None
+    if never_read:
+        host, port = url.removeprefix("ws://").rsplit(":", 1)
+        sock = socket.create_connection((host.strip("[]"), int(port)))
+        # A small receive buffer: the server's socket fills after a few kB, then its queue.
+        sock.setsockopt(socket.SOL_SOCKET, socket.SO_RCVBUF, 4096)
+    with connect(url, subprotocols=[SUBPROTOCOL], sock=sock, max_size=None,
+                 open_timeout=60, close_timeout=5) as ws:
+        server_info, channels, closed_by_server = read(ws, max_seconds, never_read)
     print(json.dumps({
         "server_info": server_info,
         "closed_by_server": closed_by_server,

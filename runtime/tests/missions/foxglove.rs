@@ -8,8 +8,9 @@
 //!   (the recordings' schema), its log time is its own `header.stamp_ns`, and no publisher's
 //!   stamps go back on a channel; the server is read-only (no capability advertised);
 //! * a client that subscribes and never reads, with the server's queue at 1 sample: the
-//!   daemon counts what it drops (`queue_full`), the client's own backlog in the server
-//!   overflows, and the mission reaches B;
+//!   daemon counts what it drops (`queue_full`) and the mission reaches B (the client's own
+//!   backlog in the server, dropping its oldest, is tested in services/foxglove/tests/serve.rs,
+//!   where the volume sent to it is known);
 //! * the port taken by another program: the component fails with the address named, is
 //!   retried (beaten for as Failed) while the robot drives on, to B.
 //!
@@ -306,12 +307,6 @@ fn a_client_that_never_reads_loses_messages_not_the_robot() {
         "no drop counted with a queue of 1: {served:?}"
     );
     assert!(imu.0 > 0, "no IMU sample served: {served:?}");
-    // The server's queue for the sleeping client filled: it dropped that client's oldest
-    // messages (its own line) rather than hold the others or grow.
-    assert!(
-        stderr.contains("outbox for client"),
-        "the sleeping client's backlog never overflowed:\n{stderr}"
-    );
     eprintln!("served {served:?}");
 }
 

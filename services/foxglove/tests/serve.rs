@@ -135,3 +135,108 @@ fn a_client_cannot_publish() {
     );
     drop(server);
 }
+
+/// A client that stops reading loses the oldest messages queued for it, keeps the newest, and
+/// the bus side never waits for it: 60 000 IMU samples (about 15 MB of JSON, more than three
+/// times what the kernel's socket buffers can hold: the server's send buffer grows to 4 MB at
+/// most, the client's receive buffer is set to 4 kB) are all served while it sleeps; once it
+/// reads again it gets the ones that were in the buffers and the newest from its backlog.
+#[test]
+fn a_client_that_stops_reading_loses_its_oldest_messages() {
+    const FLOOD: u64 = 60_000;
+    let bus = TestBus::new();
+    let node = bus.open("foxglove-backlog-test");
+    let mut imu = node.publisher(&topics::IMU, 1).unwrap();
+    let mut o = options();
+    o.topics = vec![topics::IMU.name.into()];
+    o.client_backlog = 16;
+    // Room for the whole flood: only the client's backlog may drop here.
+    o.queue_len = 100_000;
+    let mut server = FoxgloveServer::start(&node, o).unwrap();
+    let addr = server.local_addr();
+    let rt = tokio::runtime::Builder::new_current_thread()
+        .enable_all()
+        .build()
+        .unwrap();
+    let mut ws = rt.block_on(async {
+        let socket = tokio::net::TcpSocket::new_v4().unwrap();
+        socket.set_recv_buffer_size(4096).unwrap();
+        let stream = socket.connect(addr).await.unwrap();
+        let mut request = format!("ws://{addr}").into_client_request().unwrap();
+        request
+            .headers_mut()
+            .insert("Sec-WebSocket-Protocol", "foxglove.sdk.v1".parse().unwrap());
+        let (mut ws, _) = tokio_tungstenite::client_async(request, stream)
+            .await
+            .unwrap();
+        // Subscribe to the one channel advertised.
+        loop {
+            let m = tokio::time::timeout(GIVE_UP, ws.next())
+                .await
+                .expect("no advertisement")
+                .unwrap()
+                .unwrap();
+            let Message::Text(t) = m else { continue };
+            let v: serde_json::Value = serde_json::from_str(&t).unwrap();
+            if v["op"] == "advertise" {
+                let id = v["channels"][0]["id"].clone();
+                let sub = serde_json::json!({"op": "subscribe",
+                    "subscriptions": [{"id": 1, "channelId": id}]});
+                ws.send(Message::text(sub.to_string())).await.unwrap();
+                return ws;
+            }
+        }
+    });
+    // Publish one at a time until one arrives: the subscription is in place.
+    let mut stamp = 1_000_000_000u64;
+    let mut published = 0u64;
+    let started = Instant::now();
+    loop {
+        assert!(started.elapsed() < GIVE_UP, "no message after subscribing");
+        stamp += 1;
+        let mut s = ImuSample::default();
+        s.header.stamp_ns = stamp;
+        imu.publish(s).unwrap();
+        published += 1;
+        server.poll().unwrap();
+        let got =
+            rt.block_on(async { tokio::time::timeout(Duration::from_millis(20), ws.next()).await });
+        if matches!(got, Ok(Some(Ok(Message::Binary(_))))) {
+            break;
+        }
+    }
+    // Asleep: the flood, polled as the daemon does, while nothing is read.
+    for _ in 0..FLOOD / 16 {
+        for _ in 0..16 {
+            stamp += 1;
+            let mut s = ImuSample::default();
+            s.header.stamp_ns = stamp;
+            imu.publish(s).unwrap();
+            published += 1;
+        }
+        server.poll().unwrap();
+    }
+    let newest = stamp;
+    // Awake: read until the server has nothing more for it.
+    let (received, last) = rt.block_on(async {
+        let (mut n, mut last) = (0u64, 0u64);
+        while let Ok(Some(m)) = tokio::time::timeout(Duration::from_secs(2), ws.next()).await {
+            if let Ok(Message::Binary(b)) = m
+                && b.len() > 13
+            {
+                n += 1;
+                last = u64::from_le_bytes(b[5..13].try_into().unwrap());
+            }
+        }
+        (n, last)
+    });
+    let stats = server.finish();
+    eprintln!("{received} of {published} served reached the client that slept");
+    assert_eq!(stats.dropped(), 0, "the bus side kept up: {stats:?}");
+    assert_eq!(stats.served(), published, "every sample was served");
+    assert!(
+        received < FLOOD / 2,
+        "{received} of {FLOOD} reached the sleeping client: its backlog did not drop"
+    );
+    assert_eq!(last, newest, "the newest message is kept");
+}
