@@ -52,6 +52,8 @@ pub struct Received {
     pub channels: BTreeMap<u64, Advertised>,
     /// Counts per topic.
     pub counts: BTreeMap<String, ChannelCounts>,
+    /// The `status` messages, as sent.
+    pub statuses: Vec<serde_json::Value>,
 }
 
 /// A client subscribed to every channel, reading on a thread of its own until [`Client::finish`].
@@ -126,6 +128,7 @@ async fn read(addr: SocketAddr, stop: Arc<AtomicBool>) -> Result<Received, Strin
                 let v: serde_json::Value = serde_json::from_str(&t).map_err(|e| e.to_string())?;
                 match v["op"].as_str() {
                     Some("serverInfo") => got.server_info = v,
+                    Some("status") => got.statuses.push(v),
                     Some("advertise") => {
                         let mut subscribe = Vec::new();
                         for c in v["channels"].as_array().into_iter().flatten() {

@@ -12,7 +12,8 @@
 //!   through a bounded queue: when the server thread falls behind, the queue's overflow is
 //!   counted per topic (`queue_full`) and never blocks the bus. Samples lost before the
 //!   server read them (its subscriber's queue overflowed) show as gaps in `header.seq` and
-//!   are counted too (`seq_gaps`).
+//!   are counted too (`seq_gaps`). When either count rises, every client is told (a
+//!   warning status, at most every [`STATUS_EVERY`]).
 //! * Each client has its own backlog in the server ([`ServeOptions::client_backlog`]
 //!   messages): a client that reads slower than the robot publishes loses its oldest queued
 //!   messages, never slows the others or the robot.
@@ -408,6 +409,36 @@ fn host_of(addr: &SocketAddr) -> String {
     }
 }
 
+/// How often the clients are told about samples not served, at most.
+pub const STATUS_EVERY: std::time::Duration = std::time::Duration::from_secs(1);
+
+/// The id of the warning the clients see when samples were not served (replaced, not
+/// repeated, as the count grows).
+pub const DROPPED_STATUS_ID: &str = "pipebot-not-served";
+
+/// Tells every client (a warning in the viewer's problems list) how many samples were not
+/// served when that count rose past `told`; the count now.
+fn tell_drops(
+    handle: &foxglove::WebSocketServerHandle,
+    counters: &[TopicCounters],
+    told: u64,
+) -> u64 {
+    let load = |a: &AtomicU64| a.load(Ordering::Relaxed);
+    let queue_full: u64 = counters.iter().map(|c| load(&c.queue_full)).sum();
+    let seq_gaps: u64 = counters.iter().map(|c| load(&c.seq_gaps)).sum();
+    let dropped = queue_full + seq_gaps;
+    if dropped > told {
+        let message = format!(
+            "pipebot: {dropped} samples not served ({queue_full} with the server's queue full, \
+             {seq_gaps} lost before it read them); the robot is unaffected"
+        );
+        handle.publish_status(
+            foxglove::websocket::Status::warning(message).with_id(DROPPED_STATUS_ID),
+        );
+    }
+    dropped
+}
+
 /// The server thread: its own single-worker runtime for the connections, one channel per
 /// topic; logs each queued sample at its own stamp until the bus side hangs up.
 fn serve(
@@ -480,6 +511,8 @@ fn serve(
     }
     // Wake at least every 100 ms to refresh the client count when the robot is quiet.
     let tick = std::time::Duration::from_millis(100);
+    let mut last_status = std::time::Instant::now();
+    let mut told = 0;
     loop {
         match rx.recv_timeout(tick) {
             Ok(item) => {
@@ -498,6 +531,10 @@ fn serve(
             Err(crossbeam::channel::RecvTimeoutError::Disconnected) => break,
         }
         clients.store(handle.client_count(), Ordering::Relaxed);
+        if last_status.elapsed() >= STATUS_EVERY {
+            last_status = std::time::Instant::now();
+            told = tell_drops(&handle, &counters, told);
+        }
     }
     handle.stop().wait_blocking();
     drop(channels);

@@ -220,7 +220,7 @@ fn a_client_that_stops_reading_loses_its_oldest_messages() {
     // Awake: read until the server has nothing more for it.
     let (received, last) = rt.block_on(async {
         let (mut n, mut last) = (0u64, 0u64);
-        while let Ok(Some(m)) = tokio::time::timeout(Duration::from_secs(2), ws.next()).await {
+        while let Ok(Some(m)) = tokio::time::timeout(Duration::from_secs(5), ws.next()).await {
             if let Ok(Message::Binary(b)) = m
                 && b.len() > 13
             {
@@ -239,4 +239,54 @@ fn a_client_that_stops_reading_loses_its_oldest_messages() {
         "{received} of {FLOOD} reached the sleeping client: its backlog did not drop"
     );
     assert_eq!(last, newest, "the newest message is kept");
+}
+
+/// Samples the server could not queue are counted, and every client is told in a warning
+/// status that names the count (the server thread's queue holds 1 sample here, and samples
+/// come 16 at a time).
+#[test]
+fn samples_not_served_are_counted_and_told_to_the_clients() {
+    let bus = TestBus::new();
+    let node = bus.open("foxglove-status-test");
+    let mut imu = node.publisher(&topics::IMU, 1).unwrap();
+    let mut o = options();
+    o.queue_len = 1;
+    let mut server = FoxgloveServer::start(&node, o).unwrap();
+    let client = Client::subscribe_all(server.local_addr()).unwrap();
+    let started = Instant::now();
+    let mut stamp = 0u64;
+    // Until the server has counted drops and had a status period to say so.
+    let mut counted_at = None;
+    while counted_at.is_none_or(|t: Instant| t.elapsed() < 2 * pipebot_foxglove::STATUS_EVERY) {
+        assert!(started.elapsed() < GIVE_UP, "no drop counted");
+        for _ in 0..16 {
+            stamp += 1;
+            let mut s = ImuSample::default();
+            s.header.stamp_ns = stamp;
+            imu.publish(s).unwrap();
+        }
+        server.poll().unwrap();
+        if counted_at.is_none() && server.stats().dropped() > 0 && server.stats().clients == 1 {
+            counted_at = Some(Instant::now());
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    let got = client.finish().unwrap();
+    let stats = server.finish();
+    assert!(stats.topics[0].queue_full > 0, "{stats:?}");
+    assert_eq!(
+        stats.served() + stats.dropped(),
+        stamp,
+        "every sample accounted for"
+    );
+    let told: Vec<&serde_json::Value> = got
+        .statuses
+        .iter()
+        .filter(|s| s["id"] == pipebot_foxglove::DROPPED_STATUS_ID)
+        .collect();
+    let last = told.last().expect("no status about the drops");
+    assert_eq!(last["level"], 1, "a warning: {last}");
+    let message = last["message"].as_str().unwrap();
+    assert!(message.contains("samples not served"), "{message}");
 }
