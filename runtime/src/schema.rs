@@ -15,16 +15,14 @@
 //! `~/.config/iceoryx2/iceoryx2.toml`; `install-service` writes `/etc/iceoryx2/iceoryx2.toml`.
 //!
 //! `--json` writes the JSON Schema of every topic's messages, the same that each channel of a
-//! recording carries (`pipebot_recorder::json_schema`, from the same layouts), for a consumer
+//! recording carries (`pipebot_msgs::json_schema`, from the same layouts), for a consumer
 //! of `pipebot echo --json` or of a recording that validates before it reads.
 
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
-use pipebot_msgs::BusMessage;
 use pipebot_msgs::layout::{self, CodeLayout, Kind, Prim, StructLayout};
-use pipebot_recorder::TopicVisitor;
 
 use pipebot_daemon::exit::Exit;
 
@@ -89,19 +87,9 @@ pub fn main(config: Option<&Path>, args: &SchemaArgs) -> Result<ExitCode, Exit> 
 
 /// Every topic's JSON Schema, as one pretty-printed JSON object: topic name -> schema.
 pub fn json_schemas() -> String {
-    struct SchemaOf;
-    impl TopicVisitor for SchemaOf {
-        type Output = serde_json::Value;
-        fn visit<T: BusMessage + serde::de::DeserializeOwned>(
-            self,
-            _topic: pipebot_msgs::Topic<T>,
-        ) -> serde_json::Value {
-            pipebot_recorder::json_schema::<T>()
-        }
-    }
     let mut all = serde_json::Map::new();
     for t in pipebot_msgs::topics::ALL {
-        if let Some(schema) = pipebot_recorder::with_topic(t.name, SchemaOf) {
+        if let Some(schema) = pipebot_msgs::json_schema_of(t.name) {
             all.insert(t.name.to_owned(), schema);
         }
     }

@@ -10,6 +10,8 @@
 //! * Services wake up through those events ([`Bus::subscriber_with_wakeup`], [`Waiter`]); diagnostic
 //!   tools poll a plain [`Subscriber`] at their own pace, and because a tool opens no listener,
 //!   attaching it costs the publisher nothing: a notify costs one system call per *listener*.
+//! * [`json_tap`] is such a subscriber for a topic named at run time, handing out its samples
+//!   as JSON with their stamps: the bus side of the recorder and of the Foxglove server.
 //!
 //! Ports are bound to the thread that created them (iceoryx2's `ipc::Service` ports are not
 //! `Send`): each component opens its own [`Bus`] on its own thread.
@@ -44,6 +46,7 @@ pub mod cleanup;
 pub mod daemon;
 mod error;
 mod inventory;
+pub mod json_tap;
 mod logging;
 mod publisher;
 pub mod rpc;
@@ -65,6 +68,7 @@ pub use inventory::{
     LiveDaemon, ServiceEntry, StartedWith, TopicStatus, live_daemon_refusal, live_daemons,
     started_with,
 };
+pub use json_tap::{JsonChannel, JsonSample, JsonTap, OpenedTap, json_tap};
 pub use logging::route_iceoryx2_logs_into_tracing;
 pub use publisher::Publisher;
 pub use rpc::{Client, Deferred, MISSION_SERVICE, PROBE_SERVICE, Server};

@@ -24,7 +24,7 @@ use std::path::Path;
 use std::process::{Child, ChildStdout, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
 
-use pipebot_msgs::{BusMessage, ComponentState, Topic, TopicVisitor, json_schema, topics};
+use pipebot_msgs::{ComponentState, topics};
 use pipebot_system_tests::TestBus;
 use pipebot_system_tests::procs::{Daemon, strip_ansi};
 use serde_json::Value;
@@ -149,15 +149,6 @@ fn served_counts(stderr: &str) -> BTreeMap<String, (u64, u64, u64)> {
         .collect()
 }
 
-/// The recordings' schema of a topic.
-struct SchemaOf;
-impl TopicVisitor for SchemaOf {
-    type Output = Value;
-    fn visit<T: BusMessage + serde::de::DeserializeOwned>(self, _topic: Topic<T>) -> Value {
-        json_schema::<T>()
-    }
-}
-
 #[test]
 fn a_live_client_gets_every_channel_with_its_schema_at_its_stamps() {
     let Some(python) = python() else {
@@ -231,7 +222,7 @@ fn a_live_client_gets_every_channel_with_its_schema_at_its_stamps() {
             c["schema_ok"], true,
             "{topic}: the schema is not JSON Schema"
         );
-        let want = pipebot_msgs::with_topic(topic, SchemaOf).unwrap();
+        let want = pipebot_msgs::json_schema_of(topic).unwrap();
         if c["schema"] != want {
             problems.push(format!("{topic}: not the recordings' schema"));
         }

@@ -68,6 +68,19 @@ pub fn with_topic<V: TopicVisitor>(name: &str, v: V) -> Option<V::Output> {
     None
 }
 
+/// The JSON Schema of the messages of the topic named `name` ([`json_schema`] of its type);
+/// `None` if no pipebot topic has that name.
+pub fn json_schema_of(name: &str) -> Option<Value> {
+    struct SchemaOf;
+    impl TopicVisitor for SchemaOf {
+        type Output = Value;
+        fn visit<T: BusMessage + DeserializeOwned>(self, _topic: Topic<T>) -> Value {
+            json_schema::<T>()
+        }
+    }
+    with_topic(name, SchemaOf)
+}
+
 /// The JSON Schema (draft 2020-12) of `T`'s JSON encoding, titled with its type name.
 pub fn json_schema<T: BusMessage>() -> Value {
     let described = layout::structs()
@@ -291,24 +304,16 @@ mod tests {
             }
         }
         for t in topics::ALL {
-            walk(t.name, &with_topic(t.name, SchemaOf).unwrap());
+            walk(t.name, &json_schema_of(t.name).unwrap());
         }
     }
 
     #[test]
     fn every_topic_has_a_described_schema() {
         for t in topics::ALL {
-            let s = with_topic(t.name, SchemaOf).expect("a topic");
+            let s = json_schema_of(t.name).expect("a topic");
             assert_eq!(s["title"], t.type_name);
             assert!(s.get("properties").is_some(), "{}: no layout", t.name);
-        }
-    }
-
-    struct SchemaOf;
-    impl TopicVisitor for SchemaOf {
-        type Output = Value;
-        fn visit<T: BusMessage + serde::de::DeserializeOwned>(self, _topic: Topic<T>) -> Value {
-            json_schema::<T>()
         }
     }
 }

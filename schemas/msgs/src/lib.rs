@@ -34,6 +34,6 @@ pub mod topics;
 
 pub use fixed_str::FixedStr;
 pub use header::{BusMessage, Header};
-pub use json::{TopicVisitor, json_schema, with_topic};
+pub use json::{TopicVisitor, json_schema, json_schema_of, with_topic};
 pub use msg::*;
 pub use topics::{Qos, Topic};

@@ -4,7 +4,8 @@
 //!
 //! * One channel per topic, named as the iceoryx2 service (`pipebot/imu`); messages are
 //!   `serde_json` of the `pipebot_msgs` type, each channel's schema the JSON Schema the
-//!   recordings carry ([`pipebot_msgs::json_schema`]): what a viewer shows live is what it
+//!   recordings carry ([`pipebot_msgs::json_schema`], through the same bus tap as the
+//!   recorder's, [`pipebot_bus::json_tap`]): what a viewer shows live is what it
 //!   shows from a recording. A message's log time is the sample's own `header.stamp_ns` (host
 //!   CLOCK_MONOTONIC, ns), never the time it was served.
 //! * The bus side ([`FoxgloveServer::poll`]) drains plain polled subscribers (a viewer costs
@@ -31,9 +32,8 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::thread::JoinHandle;
 
 use crossbeam::channel::{Receiver, Sender, TrySendError};
-use pipebot_bus::{Bus, BusError, Subscriber};
-use pipebot_msgs::{BusMessage, Topic, TopicVisitor, json_schema, topics, with_topic};
-use serde::de::DeserializeOwned;
+use pipebot_bus::{Bus, BusError, JsonChannel, JsonTap};
+use pipebot_msgs::topics;
 
 /// The message encoding of every channel (the protocol's name for `serde_json` output).
 pub const MESSAGE_ENCODING: &str = "json";
@@ -184,41 +184,26 @@ struct Item {
     data: Vec<u8>,
 }
 
-/// What the server thread needs to declare a channel.
-struct ChannelSpec {
-    topic: &'static str,
-    type_name: &'static str,
-    schema: Vec<u8>,
-}
-
-/// The bus side of one served topic.
-trait Tap {
-    fn drain(&mut self, tx: &Sender<Item>, counters: &TopicCounters) -> Result<u64, ServeError>;
-}
-
-struct TypedTap<T: BusMessage> {
-    sub: Subscriber<T>,
+/// The bus side of one served topic: its samples, as JSON, into the server thread's queue.
+struct Tap {
+    json: Box<dyn JsonTap>,
     channel: u16,
 }
 
-impl<T: BusMessage> Tap for TypedTap<T> {
+impl Tap {
     fn drain(&mut self, tx: &Sender<Item>, counters: &TopicCounters) -> Result<u64, ServeError> {
-        let mut n = 0;
-        while let Some(sample) = self.sub.receive()? {
-            let stamp_ns = sample.payload().header().stamp_ns;
+        let channel = self.channel;
+        let mut server_gone = false;
+        let n = self.json.drain(&mut |s| {
             // These types serialise without fail (no maps, strings always UTF-8); an error
             // would still be a sample not served, so it is counted as one.
-            let data = serde_json::to_vec(sample.payload());
-            // Give the shared-memory sample back before queueing.
-            drop(sample);
-            n += 1;
-            let Ok(data) = data else {
+            let Ok(data) = s.json else {
                 counters.queue_full.fetch_add(1, Ordering::Relaxed);
-                continue;
+                return;
             };
             let item = Item {
-                channel: self.channel,
-                stamp_ns,
+                channel,
+                stamp_ns: s.stamp_ns,
                 data,
             };
             match tx.try_send(item) {
@@ -226,38 +211,27 @@ impl<T: BusMessage> Tap for TypedTap<T> {
                 Err(TrySendError::Full(_)) => {
                     counters.queue_full.fetch_add(1, Ordering::Relaxed);
                 }
-                Err(TrySendError::Disconnected(_)) => return Err(ServeError::ServerGone),
+                Err(TrySendError::Disconnected(_)) => server_gone = true,
             }
+        })?;
+        if server_gone {
+            return Err(ServeError::ServerGone);
         }
         counters
             .seq_gaps
-            .store(self.sub.missed(), Ordering::Relaxed);
+            .store(self.json.missed(), Ordering::Relaxed);
         Ok(n)
     }
 }
 
-struct MakeTap<'a> {
-    bus: &'a Bus,
-    channel: u16,
-}
-
-impl TopicVisitor for MakeTap<'_> {
-    type Output = Result<(Box<dyn Tap>, ChannelSpec), ServeError>;
-    fn visit<T: BusMessage + DeserializeOwned>(self, topic: Topic<T>) -> Self::Output {
-        let sub = self.bus.subscriber(&topic)?;
-        let schema = serde_json::to_vec(&json_schema::<T>()).unwrap_or_default();
-        Ok((
-            Box::new(TypedTap {
-                sub,
-                channel: self.channel,
-            }),
-            ChannelSpec {
-                topic: topic.name,
-                type_name: T::TYPE_NAME,
-                schema,
-            },
-        ))
-    }
+/// Subscribes to topic `name` as channel `channel`; `None` if no pipebot topic has that name.
+fn open_tap(bus: &Bus, name: &str, channel: u16) -> Option<Result<(Tap, JsonChannel), ServeError>> {
+    let opened = pipebot_bus::json_tap(bus, name)?;
+    Some(
+        opened
+            .map(|(json, spec)| (Tap { json, channel }, spec))
+            .map_err(ServeError::from),
+    )
 }
 
 /// A running server: subscribers on the bus side, the WebSocket server on threads of its own
@@ -266,7 +240,7 @@ impl TopicVisitor for MakeTap<'_> {
 /// Ports are bound to the thread that created them: start, poll and finish the server on
 /// one thread.
 pub struct FoxgloveServer {
-    taps: Vec<Box<dyn Tap>>,
+    taps: Vec<Tap>,
     tx: Option<Sender<Item>>,
     counters: Arc<[TopicCounters]>,
     names: Vec<&'static str>,
@@ -294,11 +268,8 @@ impl FoxgloveServer {
         let mut taps = Vec::new();
         let mut channels = Vec::new();
         for (i, name) in names.iter().enumerate() {
-            let make = MakeTap {
-                bus,
-                channel: i as u16,
-            };
-            let (tap, spec) = with_topic(name, make).ok_or_else(|| unknown_topic(name))??;
+            let (tap, spec) =
+                open_tap(bus, name, i as u16).ok_or_else(|| unknown_topic(name))??;
             taps.push(tap);
             channels.push(spec);
         }
@@ -443,7 +414,7 @@ fn tell_drops(
 /// topic; logs each queued sample at its own stamp until the bus side hangs up.
 fn serve(
     opts: ServeOptions,
-    specs: Vec<ChannelSpec>,
+    specs: Vec<JsonChannel>,
     rx: Receiver<Item>,
     counters: Arc<[TopicCounters]>,
     clients: Arc<std::sync::atomic::AtomicUsize>,
@@ -552,15 +523,7 @@ mod tests {
         let bus = TestBus::new();
         let node = bus.open("foxglove-queue-test");
         let mut publisher = node.publisher(&topics::IMU, 1).unwrap();
-        let (mut tap, spec) = with_topic(
-            topics::IMU.name,
-            MakeTap {
-                bus: &node,
-                channel: 0,
-            },
-        )
-        .unwrap()
-        .unwrap();
+        let (mut tap, spec) = open_tap(&node, topics::IMU.name, 0).unwrap().unwrap();
         assert_eq!(spec.type_name, "pipebot.ImuSample.v1");
         // A server thread that never reads: the queue holds 3 samples.
         let (tx, rx) = crossbeam::channel::bounded::<Item>(3);

@@ -5,16 +5,8 @@
 use std::collections::BTreeSet;
 use std::path::Path;
 
-use pipebot_msgs::{BusMessage, Topic, TopicVisitor, json_schema, topics, with_topic};
+use pipebot_msgs::{json_schema_of, topics};
 use serde_json::Value;
-
-struct SchemaOf;
-impl TopicVisitor for SchemaOf {
-    type Output = Value;
-    fn visit<T: BusMessage + serde::de::DeserializeOwned>(self, _topic: Topic<T>) -> Value {
-        json_schema::<T>()
-    }
-}
 
 fn layout() -> Value {
     let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/foxglove-layout.json");
@@ -25,7 +17,7 @@ fn layout() -> Value {
 /// The schema of the field a message path `topic.a.b[1]` names, or why it names none.
 fn field_schema(path: &str) -> Result<Value, String> {
     let (topic, fields) = path.split_once('.').unwrap_or((path, ""));
-    let mut s = with_topic(topic, SchemaOf).ok_or_else(|| format!("{topic}: not served"))?;
+    let mut s = json_schema_of(topic).ok_or_else(|| format!("{topic}: not served"))?;
     for part in fields.split('.').filter(|p| !p.is_empty()) {
         let (name, indexed) = match part.split_once('[') {
             Some((n, _)) => (n, true),

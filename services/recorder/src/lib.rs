@@ -45,9 +45,8 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use crossbeam::channel::{Sender, TrySendError};
-use pipebot_bus::{Bus, BusError, Subscriber};
-use pipebot_msgs::{BusMessage, Topic, topics};
-use serde::de::DeserializeOwned;
+use pipebot_bus::{Bus, BusError, JsonTap};
+use pipebot_msgs::topics;
 
 pub use decode::decode;
 pub use repair::{
@@ -260,35 +259,27 @@ pub fn unknown_topic(name: &str) -> RecordError {
     }
 }
 
-/// The bus side of one recorded topic.
-trait Tap {
-    fn drain(&mut self, tx: &Sender<Item>, counters: &TopicCounters) -> Result<u64, RecordError>;
-}
-
-struct TypedTap<T: BusMessage> {
-    sub: Subscriber<T>,
+/// The bus side of one recorded topic: its samples, as JSON, into the writer's queue.
+struct Tap {
+    json: Box<dyn JsonTap>,
     channel: u16,
 }
 
-impl<T: BusMessage> Tap for TypedTap<T> {
+impl Tap {
     fn drain(&mut self, tx: &Sender<Item>, counters: &TopicCounters) -> Result<u64, RecordError> {
-        let mut n = 0;
-        while let Some(sample) = self.sub.receive()? {
-            let header = *sample.payload().header();
+        let channel = self.channel;
+        let mut writer_gone = false;
+        let n = self.json.drain(&mut |s| {
             // These types serialise without fail (no maps, strings always UTF-8); an error
             // would still be a sample not written, so it is counted as one.
-            let data = serde_json::to_vec(sample.payload());
-            // Give the shared-memory sample back before queueing.
-            drop(sample);
-            n += 1;
-            let Ok(data) = data else {
+            let Ok(data) = s.json else {
                 counters.queue_full.fetch_add(1, Ordering::Relaxed);
-                continue;
+                return;
             };
             let item = Item {
-                channel: self.channel,
-                stamp_ns: header.stamp_ns,
-                seq: header.seq,
+                channel,
+                stamp_ns: s.stamp_ns,
+                seq: s.seq,
                 data,
             };
             match tx.try_send(item) {
@@ -296,38 +287,31 @@ impl<T: BusMessage> Tap for TypedTap<T> {
                 Err(TrySendError::Full(_)) => {
                     counters.queue_full.fetch_add(1, Ordering::Relaxed);
                 }
-                Err(TrySendError::Disconnected(_)) => return Err(RecordError::WriterGone),
+                Err(TrySendError::Disconnected(_)) => writer_gone = true,
             }
+        })?;
+        if writer_gone {
+            return Err(RecordError::WriterGone);
         }
         counters
             .seq_gaps
-            .store(self.sub.missed(), Ordering::Relaxed);
+            .store(self.json.missed(), Ordering::Relaxed);
         Ok(n)
     }
 }
 
-struct MakeTap<'a> {
-    bus: &'a Bus,
+/// Subscribes to topic `name` as channel `channel`; `None` if no pipebot topic has that name.
+fn open_tap(
+    bus: &Bus,
+    name: &str,
     channel: u16,
-}
-
-impl TopicVisitor for MakeTap<'_> {
-    type Output = Result<(Box<dyn Tap>, writer::ChannelSpec), RecordError>;
-    fn visit<T: BusMessage + DeserializeOwned>(self, topic: Topic<T>) -> Self::Output {
-        let sub = self.bus.subscriber(&topic)?;
-        let schema = serde_json::to_vec(&json_schema::<T>()).unwrap_or_default();
-        Ok((
-            Box::new(TypedTap {
-                sub,
-                channel: self.channel,
-            }),
-            writer::ChannelSpec {
-                topic: topic.name,
-                type_name: T::TYPE_NAME,
-                schema,
-            },
-        ))
-    }
+) -> Option<Result<(Tap, writer::ChannelSpec), RecordError>> {
+    let opened = pipebot_bus::json_tap(bus, name)?;
+    Some(
+        opened
+            .map(|(json, spec)| (Tap { json, channel }, spec))
+            .map_err(RecordError::from),
+    )
 }
 
 /// A running recording: subscribers on the bus side, a writer thread behind a bounded queue.
@@ -336,7 +320,7 @@ impl TopicVisitor for MakeTap<'_> {
 /// one thread.
 pub struct Recorder {
     path: PathBuf,
-    taps: Vec<Box<dyn Tap>>,
+    taps: Vec<Tap>,
     tx: Option<Sender<Item>>,
     counters: Arc<[TopicCounters]>,
     names: Vec<&'static str>,
@@ -366,11 +350,8 @@ impl Recorder {
         let mut taps = Vec::new();
         let mut channels = Vec::new();
         for (i, name) in names.iter().enumerate() {
-            let make = MakeTap {
-                bus,
-                channel: i as u16,
-            };
-            let (tap, spec) = with_topic(name, make).ok_or_else(|| unknown_topic(name))??;
+            let (tap, spec) =
+                open_tap(bus, name, i as u16).ok_or_else(|| unknown_topic(name))??;
             taps.push(tap);
             channels.push(spec);
         }
@@ -540,16 +521,7 @@ mod queue_tests {
         let bus = TestBus::new();
         let node = bus.open("queue-test");
         let mut publisher = node.publisher(&topics::IMU, 1).unwrap();
-        let (made, _spec) = with_topic(
-            topics::IMU.name,
-            MakeTap {
-                bus: &node,
-                channel: 0,
-            },
-        )
-        .unwrap()
-        .unwrap();
-        let mut tap = made;
+        let (mut tap, _spec) = open_tap(&node, topics::IMU.name, 0).unwrap().unwrap();
         // A writer that never reads: the queue holds 3 samples.
         let (tx, rx) = crossbeam::channel::bounded::<Item>(3);
         for i in 0..10u64 {

@@ -22,13 +22,8 @@ const MESSAGE_OVERHEAD: u64 = 1 + 8 + 2 + 4 + 8 + 8;
 /// the open file grows against the budget, and other writers eat the free space.
 const RETENTION_CHECK: Duration = Duration::from_secs(2);
 
-/// One topic as the files declare it.
-#[derive(Debug, Clone)]
-pub(crate) struct ChannelSpec {
-    pub topic: &'static str,
-    pub type_name: &'static str,
-    pub schema: Vec<u8>,
-}
+/// One topic as the files declare it: its name, type and JSON Schema.
+pub(crate) type ChannelSpec = pipebot_bus::JsonChannel;
 
 /// The file behind the MCAP writer: buffered, and made durable on every flush (the writer
 /// flushes after closing a chunk), so a power loss, not only a SIGKILL, keeps every chunk
