@@ -267,7 +267,7 @@ pub struct ListBounds {
 /// Every list (variable length) of the model and its longest length.
 #[rustfmt::skip]
 pub static LIST_BOUNDS: &[ListBounds] = &[
-    ListBounds { key: "watchdog.components", max: 16, why: "names of `pipebot run --only` components; there are 8" },
+    ListBounds { key: "watchdog.components", max: 16, why: "names of `pipebot run --only` components; there are 9" },
     ListBounds { key: "sim.obstacles", max: 10_000, why: "one every 10 m of a 100 km route" },
     ListBounds { key: "realtime.driver_cpus", max: 1024, why: "a CPU set holds 1024 CPUs, each listed once" },
     ListBounds { key: "realtime.controller_cpus", max: 1024, why: "a CPU set holds 1024 CPUs, each listed once" },
