@@ -55,8 +55,8 @@ pub enum Command {
         /// `recorder.enabled` says; rotated as `[recorder]` says); e.g. for `pipebot plot`.
         #[arg(long, value_name = "FILE")]
         record: Option<PathBuf>,
-        /// Serve every topic live to Foxglove on `foxglove.address` (the `foxglove`
-        /// component, whatever `foxglove.enabled` says); read-only.
+        /// Serve the topics live to Foxglove on `foxglove.address` (sets `foxglove.enabled`
+        /// for this run; with --only, name `foxglove` there); read-only.
         #[arg(long)]
         foxglove: bool,
     },
