@@ -43,6 +43,47 @@ pub struct JsonChannel {
 /// A tap and what to declare for its topic.
 pub type OpenedTap = (Box<dyn JsonTap>, JsonChannel);
 
+/// What a queue did with a sample offered to it ([`forward`]).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Offered {
+    /// Queued.
+    Taken,
+    /// The queue is full: the sample is dropped (counted).
+    Full,
+    /// The consumer is gone.
+    Gone,
+}
+
+/// Drains `tap` into a consumer's queue: each serialised sample made into the queue's item
+/// by `item` (its stamp, its seq, its JSON) and offered by `offer`. A sample that would not
+/// serialise or found the queue full is counted in `dropped`; `Ok((taken, gone))`, `gone`
+/// when the consumer went away during the drain.
+pub fn forward<T>(
+    tap: &mut dyn JsonTap,
+    dropped: &std::sync::atomic::AtomicU64,
+    mut item: impl FnMut(u64, u64, Vec<u8>) -> T,
+    mut offer: impl FnMut(T) -> Offered,
+) -> Result<(u64, bool), BusError> {
+    use std::sync::atomic::Ordering;
+    let mut gone = false;
+    let n = tap.drain(&mut |s| {
+        // These types serialise without fail (no maps, strings always UTF-8); an error would
+        // still be a sample not passed on, so it is counted as one.
+        let Ok(data) = s.json else {
+            dropped.fetch_add(1, Ordering::Relaxed);
+            return;
+        };
+        match offer(item(s.stamp_ns, s.seq, data)) {
+            Offered::Taken => {}
+            Offered::Full => {
+                dropped.fetch_add(1, Ordering::Relaxed);
+            }
+            Offered::Gone => gone = true,
+        }
+    })?;
+    Ok((n, gone))
+}
+
 struct Typed<T: BusMessage>(Subscriber<T>);
 
 impl<T: BusMessage> JsonTap for Typed<T> {

@@ -68,7 +68,7 @@ pub use inventory::{
     LiveDaemon, ServiceEntry, StartedWith, TopicStatus, live_daemon_refusal, live_daemons,
     started_with,
 };
-pub use json_tap::{JsonChannel, JsonSample, JsonTap, OpenedTap, json_tap};
+pub use json_tap::{JsonChannel, JsonSample, JsonTap, Offered, OpenedTap, forward, json_tap};
 pub use logging::route_iceoryx2_logs_into_tracing;
 pub use publisher::Publisher;
 pub use rpc::{Client, Deferred, MISSION_SERVICE, PROBE_SERVICE, Server};

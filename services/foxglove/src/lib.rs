@@ -32,7 +32,7 @@ use std::sync::atomic::{AtomicU64, Ordering};
 use std::thread::JoinHandle;
 
 use crossbeam::channel::{Receiver, Sender, TrySendError};
-use pipebot_bus::{Bus, BusError, JsonChannel, JsonTap};
+use pipebot_bus::{Bus, BusError, JsonChannel, JsonTap, Offered};
 use pipebot_msgs::topics;
 
 /// The message encoding of every channel (the protocol's name for `serde_json` output).
@@ -193,27 +193,20 @@ struct Tap {
 impl Tap {
     fn drain(&mut self, tx: &Sender<Item>, counters: &TopicCounters) -> Result<u64, ServeError> {
         let channel = self.channel;
-        let mut server_gone = false;
-        let n = self.json.drain(&mut |s| {
-            // These types serialise without fail (no maps, strings always UTF-8); an error
-            // would still be a sample not served, so it is counted as one.
-            let Ok(data) = s.json else {
-                counters.queue_full.fetch_add(1, Ordering::Relaxed);
-                return;
-            };
-            let item = Item {
+        let (n, server_gone) = pipebot_bus::forward(
+            self.json.as_mut(),
+            &counters.queue_full,
+            |stamp_ns, _seq, data| Item {
                 channel,
-                stamp_ns: s.stamp_ns,
+                stamp_ns,
                 data,
-            };
-            match tx.try_send(item) {
-                Ok(()) => {}
-                Err(TrySendError::Full(_)) => {
-                    counters.queue_full.fetch_add(1, Ordering::Relaxed);
-                }
-                Err(TrySendError::Disconnected(_)) => server_gone = true,
-            }
-        })?;
+            },
+            |item| match tx.try_send(item) {
+                Ok(()) => Offered::Taken,
+                Err(TrySendError::Full(_)) => Offered::Full,
+                Err(TrySendError::Disconnected(_)) => Offered::Gone,
+            },
+        )?;
         if server_gone {
             return Err(ServeError::ServerGone);
         }

@@ -45,7 +45,7 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use crossbeam::channel::{Sender, TrySendError};
-use pipebot_bus::{Bus, BusError, JsonTap};
+use pipebot_bus::{Bus, BusError, JsonTap, Offered};
 use pipebot_msgs::topics;
 
 pub use decode::decode;
@@ -268,28 +268,21 @@ struct Tap {
 impl Tap {
     fn drain(&mut self, tx: &Sender<Item>, counters: &TopicCounters) -> Result<u64, RecordError> {
         let channel = self.channel;
-        let mut writer_gone = false;
-        let n = self.json.drain(&mut |s| {
-            // These types serialise without fail (no maps, strings always UTF-8); an error
-            // would still be a sample not written, so it is counted as one.
-            let Ok(data) = s.json else {
-                counters.queue_full.fetch_add(1, Ordering::Relaxed);
-                return;
-            };
-            let item = Item {
+        let (n, writer_gone) = pipebot_bus::forward(
+            self.json.as_mut(),
+            &counters.queue_full,
+            |stamp_ns, seq, data| Item {
                 channel,
-                stamp_ns: s.stamp_ns,
-                seq: s.seq,
+                stamp_ns,
+                seq,
                 data,
-            };
-            match tx.try_send(item) {
-                Ok(()) => {}
-                Err(TrySendError::Full(_)) => {
-                    counters.queue_full.fetch_add(1, Ordering::Relaxed);
-                }
-                Err(TrySendError::Disconnected(_)) => writer_gone = true,
-            }
-        })?;
+            },
+            |item| match tx.try_send(item) {
+                Ok(()) => Offered::Taken,
+                Err(TrySendError::Full(_)) => Offered::Full,
+                Err(TrySendError::Disconnected(_)) => Offered::Gone,
+            },
+        )?;
         if writer_gone {
             return Err(RecordError::WriterGone);
         }
