@@ -10,7 +10,7 @@
 //! * Services wake up through those events ([`Bus::subscriber_with_wakeup`], [`Waiter`]); diagnostic
 //!   tools poll a plain [`Subscriber`] at their own pace, and because a tool opens no listener,
 //!   attaching it costs the publisher nothing: a notify costs one system call per *listener*.
-//! * [`json_tap`] is such a subscriber for a topic named at run time, handing out its samples
+//! * [`json_tap()`] is such a subscriber for a topic named at run time, handing out its samples
 //!   as JSON with their stamps: the bus side of the recorder and of the Foxglove server.
 //!
 //! Ports are bound to the thread that created them (iceoryx2's `ipc::Service` ports are not

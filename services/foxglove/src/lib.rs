@@ -5,7 +5,7 @@
 //! * One channel per topic, named as the iceoryx2 service (`pipebot/imu`); messages are
 //!   `serde_json` of the `pipebot_msgs` type, each channel's schema the JSON Schema the
 //!   recordings carry ([`pipebot_msgs::json_schema`], through the same bus tap as the
-//!   recorder's, [`pipebot_bus::json_tap`]): what a viewer shows live is what it
+//!   recorder's, [`pipebot_bus::json_tap()`]): what a viewer shows live is what it
 //!   shows from a recording. A message's log time is the sample's own `header.stamp_ns` (host
 //!   CLOCK_MONOTONIC, ns), never the time it was served.
 //! * The bus side ([`FoxgloveServer::poll`]) drains plain polled subscribers (a viewer costs
