@@ -24,7 +24,7 @@ mod probes;
 use std::time::{Duration, Instant};
 
 use nalgebra::{Quaternion, UnitQuaternion};
-use pipebot_attitude::{MahonyConfig, MahonyFilter};
+use pipebot_attitude::{MahonyConfig, MahonyFilter, WheelBiasStats, WheelGeometry};
 use pipebot_bmi160::{Bmi160, Bmi160Options, Bmi160State};
 use pipebot_bus::{Bus, BusError, Publisher, Subscriber};
 use pipebot_config::Config;
@@ -74,6 +74,9 @@ pub struct NodeCounters {
     pub mission_rebases: u64,
     /// The water-quality probes and the line pressure.
     pub probes: ProbeCounters,
+    /// The attitude filter's windows of wheel angles against the gyro (the bias about y and
+    /// z learnt while driving).
+    pub wheel_bias: WheelBiasStats,
 }
 
 /// The device drivers and their publishers: everything the link's event handler touches.
@@ -217,6 +220,10 @@ impl Devices {
                     // steady speed the IMU alone cannot tell driving from rest.
                     self.attitude
                         .note_wheel_speeds(s.header.stamp_ns, s.speed_rad_s.map(f64::from));
+                    // …and the angles tell it the body's turn about y and z: the gyro bias
+                    // there, while the robot drives.
+                    self.attitude
+                        .note_wheel_angles(s.header.stamp_ns, s.angle_rad.map(f64::from));
                     publish(&mut self.wheels_pub, s, &mut self.counters);
                     if let Some(ctl) = self.control.as_mut() {
                         ctl.on_wheels(&s);
@@ -421,6 +428,12 @@ impl McuNode {
         let control = match start {
             Some(start) => {
                 attitude.set_pipe_frame(start.inclination_rad, 0.0);
+                // The wheels read the body's turn rates at the start pipe's wall.
+                attitude.set_wheel_geometry(Some(WheelGeometry {
+                    contact_radius_m: 0.5 * start.diameter_m,
+                    wheel_radius_m: config.robot.wheel_radius_m,
+                    angles_rad: pipebot_controller::steering::WHEEL_ANGLES_RAD,
+                }));
                 let mut c = ControllerService::new(bus, config, start)?;
                 c.defer_publishing();
                 Some(c)
@@ -687,7 +700,10 @@ impl McuNode {
 
     /// Hot-path failure counters.
     pub fn counters(&self) -> NodeCounters {
-        self.devices.counters
+        NodeCounters {
+            wheel_bias: self.devices.attitude.wheel_bias_stats(),
+            ..self.devices.counters
+        }
     }
 
     /// Samples refused so far because a process other than the daemon published them on

@@ -175,6 +175,13 @@ fn the_driver_threads_wake_ups_do_not_allocate() {
         "IMU bursts and encoder reports handled: {frames}"
     );
     assert_eq!(node.counters().publish_failures, 0);
+    // The encoder reports reach the attitude filter's wheel-rate bias observer (held still:
+    // its windows are too slow to learn from, but they are windows).
+    let wb = node.counters().wheel_bias;
+    assert!(
+        wb.accepted + wb.too_slow + wb.turning + wb.disagreeing >= 1,
+        "no window of wheel angles: {wb:?}"
+    );
     let (ours, iceoryx2) = (
         OURS.load(Ordering::Relaxed),
         ICEORYX2.load(Ordering::Relaxed),

@@ -78,6 +78,7 @@ pub static BOUNDS: &[KeyBounds] = &[
     k("attitude.kp", I(0.0), I(50.0), "rad/s", "Mahony gains are 0.5 to 10; kp·dt stays below 1 at 50 Hz and up"),
     k("attitude.ki", I(0.0), I(10.0), "1/s²", "0 (off) by default; bias tracking is slow: at most 0.1"),
     k("attitude.bias_tau_s", I(0.01), I(3600.0), "s", "one sample at 100 Hz to an hour"),
+    k("attitude.wheel_bias_tau_s", I(0.0), I(3600.0), "s", "0 (off) or up to an hour of driving"),
     k("attitude.accel_reject_m_s2", I(0.01), I(20.0), "m/s²", "up to 2 g of disturbance"),
     k("attitude.stationary_gyro_tol_rad_s", I(0.001), I(1.0), "rad/s", "above the BMI160's noise, below any real motion"),
     k("attitude.stationary_accel_tol_m_s2", I(0.01), I(5.0), "m/s²", "above the zero-g offset, below half a g"),

@@ -403,6 +403,9 @@ pub struct AttitudeConfig {
     pub ki: f64,
     /// Time constant of the gyro bias low-pass while stationary, s.
     pub bias_tau_s: f64,
+    /// Time constant of the gyro bias about y and z read from the wheels while driving, s of
+    /// accepted driving; 0 switches it off (docs/attitude-rest.md).
+    pub wheel_bias_tau_s: f64,
     /// The accelerometer correction is skipped while |‖a‖ − g| exceeds this, m/s².
     pub accel_reject_m_s2: f64,
     /// Rest detector: largest ‖ω − bias‖, rad/s.
@@ -417,6 +420,7 @@ impl Default for AttitudeConfig {
             kp: 1.0,
             ki: 0.0,
             bias_tau_s: 300.0,
+            wheel_bias_tau_s: 100.0,
             accel_reject_m_s2: 2.5,
             stationary_gyro_tol_rad_s: 0.03,
             stationary_accel_tol_m_s2: 0.8,

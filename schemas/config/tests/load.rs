@@ -154,7 +154,7 @@ kd = 0.1
     assert_eq!(
         msg,
         format!(
-            "{path}:2:1: attitude.kd: unknown key; expected one of: accel_reject_m_s2, bias_tau_s, ki, kp, stationary_accel_tol_m_s2, stationary_gyro_tol_rad_s"
+            "{path}:2:1: attitude.kd: unknown key; expected one of: accel_reject_m_s2, bias_tau_s, ki, kp, stationary_accel_tol_m_s2, stationary_gyro_tol_rad_s, wheel_bias_tau_s"
         )
     );
     let e = Config::load_with_env(None, vec![("PIPEBOT__MOTOR__KT".into(), "0.03".into())])

@@ -35,11 +35,23 @@
 //! term is folded into `b` (`b ← b − I`, `I ← 0`) so ω' is continuous. The published bias is
 //! `b − I`.
 //!
+//! While the robot drives, the bias about y and z is also read from the wheels: their angles
+//! say how the body turned (each contact rolls along the wall at V − R (r cos β − q sin β)),
+//! and the gyro's integral over the same two seconds minus that turn is a bias sample
+//! (module `wheel_rates`, [`WheelBiasConfig`]; on once [`MahonyFilter::set_wheel_geometry`]
+//! names the pipe's radius). Without it the heading integrated the alignment's bias error for
+//! a whole mission.
+//!
 //! No allocation in [`MahonyFilter::update`]: fixed-size nalgebra types only.
 #![warn(missing_docs)]
 
-use nalgebra::{Quaternion, UnitQuaternion, Vector3};
+use nalgebra::{Quaternion, UnitQuaternion, Vector2, Vector3};
 use pipebot_msgs::{Attitude, Header, ImuSample};
+
+mod wheel_rates;
+
+use wheel_rates::WheelRateBias;
+pub use wheel_rates::{WheelBiasConfig, WheelBiasStats, WheelGeometry};
 
 /// Standard gravity, m/s² (defined in `pipebot-core`).
 pub use pipebot_core::STANDARD_GRAVITY;
@@ -88,6 +100,8 @@ pub struct MahonyConfig {
     pub wheel_report_max_age_s: f64,
     /// Time constant of the bias low-pass while stationary, s.
     pub bias_tau_s: f64,
+    /// The bias about y and z read from the wheels while driving ([`WheelGeometry`] set).
+    pub wheel_bias: WheelBiasConfig,
     /// Largest dt that is integrated, s; a longer gap is skipped (time base reset), counted.
     pub max_dt_s: f64,
     /// A gap longer than this restarts the alignment (estimate invalid until re-aligned), s.
@@ -117,6 +131,7 @@ impl Default for MahonyConfig {
             stationary_wheel_tol_rad_s: 0.2,
             wheel_report_max_age_s: 0.25,
             bias_tau_s: 300.0,
+            wheel_bias: WheelBiasConfig::default(),
             max_dt_s: 0.05,
             realign_gap_s: 1.0,
             accel_reject_m_s2: 2.5,
@@ -141,6 +156,10 @@ impl MahonyConfig {
             kp: a.kp,
             ki: a.ki,
             bias_tau_s: a.bias_tau_s,
+            wheel_bias: WheelBiasConfig {
+                tau_s: a.wheel_bias_tau_s,
+                ..d.wheel_bias
+            },
             accel_reject_m_s2: a.accel_reject_m_s2,
             stationary_gyro_tol_rad_s: a.stationary_gyro_tol_rad_s,
             stationary_accel_tol_m_s2: a.stationary_accel_tol_m_s2,
@@ -205,6 +224,7 @@ pub struct MahonyFilter {
     /// Stamp of the last wheel report whose fastest wheel turned faster than
     /// `stationary_wheel_tol_rad_s`, ns.
     wheels_turning_ns: Option<u64>,
+    wheel_rates: WheelRateBias,
     stats: MahonyStats,
     last: Attitude,
 }
@@ -231,6 +251,7 @@ impl MahonyFilter {
             err_lp: 0.0,
             accel_hint: Vector3::zeros(),
             wheels_turning_ns: None,
+            wheel_rates: WheelRateBias::new(config.wheel_bias),
             stats: MahonyStats::default(),
             last: Attitude::default(),
         }
@@ -367,6 +388,51 @@ impl MahonyFilter {
         }
     }
 
+    /// The wheels' contact geometry (the pipe's radius changes with the route): with one set,
+    /// [`note_wheel_angles`](Self::note_wheel_angles) learns the gyro bias about y and z while
+    /// the robot drives (`wheel_rates` module). A geometry that is not finite and positive is
+    /// refused (counted) and the observer switched off.
+    pub fn set_wheel_geometry(&mut self, geometry: Option<WheelGeometry>) {
+        let valid = geometry.is_none_or(|g| {
+            g.contact_radius_m.is_finite()
+                && g.contact_radius_m > 0.0
+                && g.wheel_radius_m.is_finite()
+                && g.wheel_radius_m > 0.0
+                && g.angles_rad.iter().all(|a| a.is_finite())
+        });
+        if !valid {
+            self.stats.refused_settings += 1;
+        }
+        self.wheel_rates.set_geometry(geometry.filter(|_| valid));
+    }
+
+    /// The wheels' contact geometry in use, if any.
+    pub fn wheel_geometry(&self) -> Option<WheelGeometry> {
+        self.wheel_rates.geometry()
+    }
+
+    /// Counters of the wheel-rate bias observer's windows.
+    pub fn wheel_bias_stats(&self) -> WheelBiasStats {
+        self.wheel_rates.stats()
+    }
+
+    /// A wheel report's angles (rad, each wheel's own, as the encoders count them) at
+    /// `stamp_ns`: compared with the gyro over windows of driving, they correct the bias
+    /// about y and z (see [`WheelBiasConfig`]).
+    pub fn note_wheel_angles(&mut self, stamp_ns: u64, angles_rad: [f64; 3]) {
+        if !self.aligned {
+            return;
+        }
+        let b = self.gyro_bias();
+        if let Some((sample, gain)) =
+            self.wheel_rates
+                .on_wheels(stamp_ns, angles_rad, Vector2::new(b.y, b.z))
+        {
+            self.bias.y += (sample.x - b.y) * gain;
+            self.bias.z += (sample.y - b.z) * gain;
+        }
+    }
+
     /// Whether a recent wheel report says the robot moves (at the IMU sample's `stamp_ns`).
     fn wheels_turning(&self, stamp_ns: u64) -> bool {
         self.wheels_turning_ns.is_some_and(|t| {
@@ -377,6 +443,7 @@ impl MahonyFilter {
     /// Restarts the alignment (the estimate is invalid until the robot has been at rest for
     /// `align_samples`); bias and pipe frame are kept.
     pub fn realign(&mut self) {
+        self.wheel_rates.restart();
         self.aligned = false;
         self.valid = false;
         self.align_count = 0;
@@ -435,6 +502,7 @@ impl MahonyFilter {
             }
         };
         self.last_stamp_ns = Some(stamp);
+        self.wheel_rates.on_gyro(stamp, &w, dt);
 
         let a_norm = a.norm();
         let g_dev = (a_norm - self.cfg.gravity_m_s2).abs();

@@ -29,6 +29,11 @@ static GLOBAL: Counting = Counting;
 #[test]
 fn update_does_not_allocate() {
     let mut f = MahonyFilter::new(MahonyConfig::default());
+    f.set_wheel_geometry(Some(pipebot_attitude::WheelGeometry {
+        contact_radius_m: 0.18,
+        wheel_radius_m: 0.05,
+        angles_rad: [0.0, 4.2, 2.1],
+    }));
     let samples: Vec<ImuSample> = (1..=2000u64)
         .map(|k| ImuSample {
             header: Header {
@@ -46,8 +51,14 @@ fn update_does_not_allocate() {
         .collect();
     let before = ALLOCS.load(Ordering::Relaxed);
     let mut valid = 0u32;
-    for s in &samples {
+    for (k, s) in samples.iter().enumerate() {
         valid += u32::from(f.update(s).valid);
+        if k % 4 == 0 {
+            // The wheel reports at 50 Hz: windows of driving compared with the gyro.
+            let a = k as f64 * 0.01;
+            f.note_wheel_speeds(s.header.stamp_ns, [2.0; 3]);
+            f.note_wheel_angles(s.header.stamp_ns + 1_000_000, [a, a * 1.001, a]);
+        }
     }
     f.set_pipe_frame(0.1, 0.2);
     f.rebase_heading();

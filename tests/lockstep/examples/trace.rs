@@ -86,11 +86,13 @@ fn main() -> ExitCode {
         // The learnt gyro bias against the plant's, mrad/s: a yaw drift the estimate cannot see.
         let bias_err = (s.cl.filter.gyro_bias() - nalgebra::Vector3::from(s.cl.plant().imu_bias().1)) * 1e3;
         println!(
-            "t {t:8.2} {:<9} s {:8.3} est {:8.3} σ {:.3}  ψ true {:+.3} est {:+.3}  φ true {:+.3} est {:+.3}  turn {:.2}/{:.2} ({}) turns {}  bias err {:+.2} {:+.2} {:+.2} mrad/s{}",
+            "t {t:8.2} {:<9} s {:8.3} est {:8.3} err {:+.3} σ {:.3} {:?}  ψ true {:+.3} est {:+.3}  φ true {:+.3} est {:+.3}  turn {:.2}/{:.2} ({}) turns {}  bias err {:+.2} {:+.2} {:+.2} mrad/s{}",
             format!("{:?}", s.cl.nav.phase.get()),
             truth.s_m,
             s.pose().arc_length_m,
+            s.pose().arc_length_m - pipebot_lockstep::map_truth_m(s.cl.plant()),
             s.pose().std_m,
+            s.localizer.state(),
             truth.psi_rad,
             est.psi_rad,
             truth.phi_rad,

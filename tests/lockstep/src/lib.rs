@@ -27,7 +27,7 @@ pub use mission::{
 pub use probes::{ProbeOptions, SimProbes};
 
 use nalgebra::{UnitQuaternion, Vector3};
-use pipebot_attitude::{MahonyConfig, MahonyFilter};
+use pipebot_attitude::{MahonyConfig, MahonyFilter, WheelGeometry};
 use pipebot_config::Config;
 use pipebot_controller::{ControlInputs, ControlOutput, Controller, ControllerParams, StartPipe};
 use pipebot_motor::EdgeSpeedEstimator;
@@ -144,6 +144,7 @@ impl ClosedLoop {
             "the lockstep chain runs the controller on every IMU sample: control.rate_hz must \
              equal imu.odr_hz"
         );
+        let d0 = controller.default_diameter_m;
         let controller = Controller::new(controller, &config.robot).expect("controller gains");
         let nav = NavCommand {
             config_index: u32::MAX,
@@ -151,9 +152,16 @@ impl ClosedLoop {
             ..NavCommand::default()
         };
         let counts_per_rev = f64::from(config.robot.encoder_ppr) * 4.0 * config.robot.gear_ratio;
+        let mut filter = MahonyFilter::new(MahonyConfig::from_config(config));
+        // As the daemon's driver thread: the wheels at the start pipe's wall.
+        filter.set_wheel_geometry(Some(WheelGeometry {
+            contact_radius_m: 0.5 * d0,
+            wheel_radius_m: config.robot.wheel_radius_m,
+            angles_rad: pipebot_controller::steering::WHEEL_ANGLES_RAD,
+        }));
         Self {
             ls: Lockstep::new(PhysicalPlant::new(params), PLANT_STEP_S),
-            filter: MahonyFilter::new(MahonyConfig::from_config(config)),
+            filter,
             controller,
             nav,
             estimators: [EdgeSpeedEstimator::new(100_000); 3],
@@ -356,6 +364,7 @@ impl ClosedLoop {
         // As the driver does with each wheel report (see pipebot_node): the next IMU sample's
         // rest detector knows whether the wheels turn.
         self.filter.note_wheel_speeds(t_ns, speed);
+        self.filter.note_wheel_angles(t_ns, angle);
         let q = UnitQuaternion::from_quaternion(nalgebra::Quaternion::new(
             att.q_wxyz[0],
             att.q_wxyz[1],

@@ -4,12 +4,12 @@
 //! the localizer overconfident, the watchdog's ψ limit at the next fitting).
 //!
 //! Generated world 52 (86 m of 14.5-inch main on slopes of −14° to +12.5°, eleven vertical and
-//! horizontal bends, at 0.1 m/s) is judged against the simulator's true bias, once as
-//! configured and once with the Mahony integral term on (`attitude.ki` 0.02, the old
-//! default), which learnt the bends' accelerations as bias: the contrast shows the measure
-//! can fail. (The mission itself is not judged here: as configured it now ends in a stall at
-//! 82.95 m, a campaign failure of its own; with the integral it lost its position at 53 m with
-//! the body yawed 33° in its pipe.)
+//! horizontal bends, at 0.1 m/s) is judged against the simulator's true bias three times: as
+//! configured (the bias about y and z read from the wheels while driving), with that observer
+//! off (`attitude.wheel_bias_tau_s` 0: the alignment's bias for the whole mission, the rests
+//! being a second each), and with the Mahony integral term on instead (`attitude.ki` 0.02, an
+//! old default), which learnt the bends' accelerations as bias. The contrasts show the
+//! measure can fail. (The missions themselves are not judged here.)
 
 use nalgebra::Vector3;
 use pipebot_config::Config;
@@ -18,7 +18,7 @@ use pipebot_lockstep::{MissionOptions, MissionSim, worlds};
 
 /// World 52's mission with `ki`: its final state, and the largest
 /// heading drift the filter's gyro bias error (against the plant's) integrated to, rad.
-fn fly(ki: f64) -> (String, f64) {
+fn fly(ki: f64, wheel_bias_tau_s: f64) -> (String, f64) {
     const SEED: u64 = 52;
     let opts = CampaignOptions::default();
     let speed = mission_speed_m_s(SEED, &opts);
@@ -28,6 +28,7 @@ fn fly(ki: f64) -> (String, f64) {
     config.localizer.seed = SEED;
     config.mission.speed_m_s = speed;
     config.attitude.ki = ki;
+    config.attitude.wheel_bias_tau_s = wheel_bias_tau_s;
     let mission = MissionOptions {
         max_s: time_limit_s(
             world.route.total_length_m(),
@@ -59,25 +60,37 @@ fn fly(ki: f64) -> (String, f64) {
 
 #[test]
 fn the_gyro_bias_stays_the_plants_through_bends_and_slopes() {
-    let (state, drift) = fly(Config::default().attitude.ki);
+    let d = Config::default().attitude;
+    let (state, drift) = fly(d.ki, d.wheel_bias_tau_s);
     eprintln!(
         "as configured: {state}; heading drift from the bias up to {:.1}°",
         drift.to_degrees()
     );
-    let (old_state, old_drift) = fly(0.02);
+    let (rest_state, rest_drift) = fly(d.ki, 0.0);
+    eprintln!(
+        "no wheel bias: {rest_state}; heading drift from the bias up to {:.1}°",
+        rest_drift.to_degrees()
+    );
+    let (old_state, old_drift) = fly(0.02, 0.0);
     eprintln!(
         "ki 0.02: {old_state}; heading drift from the bias up to {:.1}°",
         old_drift.to_degrees()
     );
-    // 500 s of mission: 10° is a bias error of 0.35 mrad/s on average, three times the
-    // alignment's own (100 samples of 1.2 mrad/s noise); measured 4.1° (and 33.9° with ki).
+    // 500 s of mission: 2° is a bias error of 0.07 mrad/s on average, under the alignment's
+    // own (100 samples of 1.2 mrad/s noise: 0.12 mrad/s); measured 0.5°, 4.3° without the
+    // wheels, 14.9° with the integral (2026-12-25).
     assert!(
-        drift < 10f64.to_radians(),
+        drift < 2f64.to_radians(),
         "the bias error drifted the heading by {:.1}°",
         drift.to_degrees()
     );
     assert!(
-        old_drift > 2.0 * drift.max(5f64.to_radians()),
+        rest_drift > 3.0 * drift,
+        "without the wheels' bias ({:.1}°) the drift is no worse: the measure lost its teeth",
+        rest_drift.to_degrees()
+    );
+    assert!(
+        old_drift > 2.0 * rest_drift.max(5f64.to_radians()),
         "the integral term's drift ({:.1}°) no longer shows: the measure lost its teeth",
         old_drift.to_degrees()
     );
