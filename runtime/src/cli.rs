@@ -113,6 +113,10 @@ pub enum Command {
     /// the share reaching B, every failure with its seed, the stop errors and the filter's
     /// consistency (docs/campaigns.md); exits 0 when every mission reached B.
     Campaign(crate::campaign::CampaignArgs),
+    /// Run many real-time missions (`run --sim --seed K`, each on a bus of its own), J at a
+    /// time, and print how many reached B and kept their position, keeping each failure's
+    /// recording; exits 0 when all did.
+    Soak(crate::soak::SoakArgs),
     /// Print the controller's gains and how they were designed, or simulate its step response.
     #[command(subcommand)]
     Tune(TuneCommand),
@@ -492,6 +496,7 @@ fn verb(cli: Cli) -> Result<ExitCode, Exit> {
             tune(&loaded, cmd)
         }
         Command::Campaign(ref args) => crate::campaign::main(cli.config.as_deref(), args),
+        Command::Soak(ref args) => crate::soak::main(cli.config.as_deref(), args),
         Command::Route(ref cmd) => crate::route_cmd::main(cli.config.as_deref(), cmd),
         Command::Mission(ref args) => crate::mission::main(cli.config.as_deref(), args),
         Command::Probe(ref args) => crate::probe::main(cli.config.as_deref(), args),

@@ -6,7 +6,7 @@
 //!   [`Exit`](pipebot_daemon::exit::Exit) that ended it, which `cli::main` reports once.
 //! * The simulated run: [`simrun`] (the world beside the daemon and the mission referee of
 //!   `run --sim`), [`console`] (its live line), [`campaign`] (many lockstep missions),
-//!   [`resim`] (a recording's localizer again).
+//!   [`soak`] (many real-time missions), [`resim`] (a recording's localizer again).
 //! * The tools: [`tools`] (`list`, `echo`, `hz`), [`top`], [`record`] and [`replay`], [`plot`],
 //!   [`schema`], [`mission`] and [`probe`] (both over [`daemon_rpc`]), [`tune`], [`calibrate`],
 //!   [`install`] (`install-service`), [`report`] (the inspection report of recordings),
@@ -31,6 +31,7 @@ pub mod resim;
 pub mod route_cmd;
 pub mod schema;
 pub mod simrun;
+pub mod soak;
 pub mod tools;
 pub mod top;
 pub mod tune;

@@ -10,7 +10,7 @@ use std::time::Duration;
 
 use pipebot_bus::BusOptions;
 use pipebot_lockstep::{MissionSummary, StopSummary, mission};
-use pipebot_msgs::{MissionState, PoseEstimate, topics};
+use pipebot_msgs::{LocalizerState, MissionState, PoseEstimate, topics};
 use pipebot_plant::PhysicalPlant;
 use pipebot_vmcu::VirtualMcu;
 
@@ -147,9 +147,11 @@ pub fn referee(
     });
     let mut stops: Vec<StopSummary> = Vec::new();
     let mut started: Option<u64> = None;
+    let mut lost_poses = 0u64;
     while !quit.load(std::sync::atomic::Ordering::Relaxed) {
         std::thread::sleep(Duration::from_millis(20));
-        if let Some(p) = pose_sub.latest()? {
+        while let Some(p) = pose_sub.receive_copy()? {
+            lost_poses += u64::from(p.state.get() == Some(LocalizerState::Lost));
             pose = p;
         }
         while let Some(m) = measure.receive_copy()? {
@@ -189,6 +191,7 @@ pub fn referee(
                     stops: stops.clone(),
                     final_state: format!("{:?}: {}", st.state, st.detail.as_str()),
                     outside_3sigma: (0, 0),
+                    lost_poses,
                 };
                 *done
                     .lock()

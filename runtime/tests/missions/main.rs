@@ -17,5 +17,6 @@ mod fault_tolerance;
 mod foxglove;
 mod schema_valid;
 mod sim_mission;
+mod soak;
 mod split_processes;
 mod startup_kill;

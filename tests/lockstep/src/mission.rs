@@ -11,8 +11,8 @@ use pipebot_controller::{MissionStart, StartPipe};
 use pipebot_localizer::{ParticleFilter, WheelOdometry};
 use pipebot_measurement::{MeasurementCore, MeasurementParams};
 use pipebot_msgs::{
-    ControllerStatus, Measurement, MissionState, PoseEstimate, PressureSample, ProbeReading,
-    RangeSample, RangeSensor, RangeStatus,
+    ControllerStatus, LocalizerState, Measurement, MissionState, PoseEstimate, PressureSample,
+    ProbeReading, RangeSample, RangeSensor, RangeStatus,
 };
 use pipebot_navigator::Navigator;
 use pipebot_plant::{PhysicalPlant, PhysicalPlantParams};
@@ -209,6 +209,10 @@ pub struct MissionSummary {
     pub final_state: String,
     /// Published pose estimates whose true error was outside 3σ, and their count.
     pub outside_3sigma: (u64, u64),
+    /// Published pose estimates in the `Lost` state (the localizer declared its position
+    /// lost, whether or not it found it again).
+    #[serde(default)]
+    pub lost_poses: u64,
 }
 
 /// The chain, the localizer and the navigator on one plant.
@@ -500,7 +504,7 @@ impl MissionSim {
         let (mut energy_j, mut distance) = (0.0, 0.0);
         let mut last_s = s0;
         let mut stops = Vec::new();
-        let (mut outside, mut poses) = (0u64, 0u64);
+        let (mut outside, mut poses, mut lost_poses) = (0u64, 0u64, 0u64);
         let dt = 1.0 / self.config.control.rate_hz;
         let nav_period_s = 1.0 / self.config.localizer.rate_hz;
         let mut next_nav_s = t0;
@@ -600,6 +604,7 @@ impl MissionSim {
             }
             let truth_map = map_truth_m(self.cl.plant());
             poses += 1;
+            lost_poses += u64::from(self.pose.state.get() == Some(LocalizerState::Lost));
             if (self.pose.arc_length_m - truth_map).abs() > 3.0 * self.pose.std_m {
                 outside += 1;
             }
@@ -643,6 +648,7 @@ impl MissionSim {
             stops,
             final_state: format!("{:?}: {}", self.nav.state(), status.detail.as_str()),
             outside_3sigma: (outside, poses),
+            lost_poses,
         }
     }
 }
