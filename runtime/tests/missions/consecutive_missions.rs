@@ -1,10 +1,12 @@
-//! Two missions on one running daemon in real time, the virtual MCU restarted
-//! between them so that the robot starts again at A, as a robot reinserted for its next
+//! Consecutive missions on one running daemon in real time (three; ten with
+//! `PIPEBOT_CONSECUTIVE_MISSIONS=10`, about 5 min: CI's budget takes three), the virtual MCU
+//! restarted between them so that the robot starts again at A, as a robot reinserted for its next
 //! inspection: `pipebot sim` (the MCU, behind a symlink as udev names the real one) and
 //! `pipebot run` apart, the missions started with `pipebot mission start`. The first mission's
 //! bends turn the driver thread's pipe frame; the MCU restart makes the attitude filter
 //! re-align, its yaw back to 0. Before the re-base at a new mission id the second mission
-//! started with ψ reading the first one's bends (here 90° − 45°) and failed; both must reach B.
+//! started with ψ reading the first one's bends (here 90° − 45°) and failed; every one must
+//! reach B.
 //!
 //! Nothing is judged on the wall clock's durations: only the missions' outcomes and the
 //! daemon's own counts.
@@ -125,8 +127,17 @@ fn wait_for_end(
     );
 }
 
+/// How many missions: `PIPEBOT_CONSECUTIVE_MISSIONS` (2 to 100), else 3.
+fn missions() -> u32 {
+    std::env::var("PIPEBOT_CONSECUTIVE_MISSIONS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .filter(|n| (2..=100).contains(n))
+        .unwrap_or(3)
+}
+
 #[test]
-fn two_missions_on_one_daemon_with_the_mcu_restarted_between_them_reach_b() {
+fn consecutive_missions_on_one_daemon_with_the_mcu_restarted_between_them_reach_b() {
     let bus = TestBus::new();
     let dir = tempfile::tempdir().unwrap();
     let network = dir.path().join("network.toml");
@@ -141,7 +152,7 @@ fn two_missions_on_one_daemon_with_the_mcu_restarted_between_them_reach_b() {
         .subscriber(&topics::MISSION_STATUS)
         .expect("mission status subscriber");
 
-    for id in 1..=2u32 {
+    for id in 1..=missions() {
         if id > 1 {
             // The robot is taken out and reinserted at A: a fresh virtual MCU and plant.
             sim.stop(Duration::from_secs(5));
