@@ -798,3 +798,62 @@ fn a_fitting_that_turns_the_robot_before_its_stop_is_steered_from_there() {
     assert_eq!(phase_of(&out), Phase::Track, "CT1 is 1.1 m ahead at 5 mm σ");
     assert_eq!(nav.entered_unseen(), 0);
 }
+
+/// The watchdog's recovery of a stall in a fitting being steered: a retry forward goes on
+/// steering the turn at the retry's speed (driven straight, a body the pipe forces round is
+/// only held against the wall until the attitude limit stops the robot: generated world 465,
+/// a stall in a blind tee's riser); backing off is straight, at the back-off's speed.
+#[test]
+fn a_recovery_retry_in_a_fitting_being_steered_keeps_steering() {
+    use pipebot_msgs::{FixedStr, RecoveryStep, SafetyMode, SafetyState};
+    let (mut nav, out) = turned_at(1.0, 0.3, 0.3);
+    assert_eq!(phase_of(&out), Phase::Steer);
+    let turn = out.nav;
+    let world = World::default();
+    let mut t = world.t_ns;
+    let mut recover = |nav: &mut Navigator, step: RecoveryStep, speed: f32| {
+        t += 20_000_000;
+        let mut s = SafetyState {
+            armed: 1,
+            mode: SafetyMode::Recovering.into(),
+            recovery_step: step.into(),
+            recovery_attempt: 1,
+            speed_m_s: speed,
+            effort: 1.5,
+            detail: FixedStr::new("stall: wheel 3"),
+            ..SafetyState::default()
+        };
+        s.header.stamp_ns = t;
+        nav.on_safety(&s);
+        let pose = pipebot_msgs::PoseEstimate {
+            arc_length_m: 1.0,
+            std_m: 0.3,
+            ..world.pose()
+        };
+        let ctl = pipebot_msgs::ControllerStatus {
+            psi_err_rad: 0.3,
+            ..world.ctl()
+        };
+        nav.step(&pose, &ctl, t)
+    };
+    let retry = recover(&mut nav, RecoveryStep::Retry, 0.05);
+    assert_eq!(
+        phase_of(&retry),
+        Phase::Steer,
+        "{}",
+        retry.status.detail.as_str()
+    );
+    assert_eq!(retry.nav.speed_m_s, f64::from(0.05f32));
+    assert_eq!(retry.nav.effort, 1.5);
+    assert_eq!(
+        (
+            retry.nav.turn_angle_rad,
+            retry.nav.turn_plane_rad,
+            retry.nav.config_index
+        ),
+        (turn.turn_angle_rad, turn.turn_plane_rad, turn.config_index)
+    );
+    let back = recover(&mut nav, RecoveryStep::BackOff, -0.05);
+    assert_eq!(phase_of(&back), Phase::Track);
+    assert_eq!(back.nav.speed_m_s, f64::from(-0.05f32));
+}

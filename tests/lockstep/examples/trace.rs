@@ -1,9 +1,11 @@
 //! A campaign mission's trace, for finding out why a seed fails: prints the generated world's
-//! map and where its fittings truly are, then every 0.1 s of simulated time the navigator's phase, the true and estimated arc
-//! length, the plant's true ψ and φ (relative to the true pipe's local axis) beside the
-//! attitude filter's (relative to the start pipe's frame: lockstep never turns the filter's
-//! frame, the controller keeps its own), and the controller's turn progress, then the
-//! mission's final state.
+//! map and where its fittings truly are, then every 0.1 s of simulated time the navigator's
+//! phase, the true and estimated arc length, the estimate's error on the map and σ, the
+//! localizer's state, the plant's true ψ and φ (relative to the true pipe's local axis)
+//! beside the attitude filter's (relative to the start pipe's frame: lockstep never turns the
+//! filter's frame, the controller keeps its own), the controller's turn progress and its φ, ψ
+//! errors, the learnt gyro bias's error, and the navigator's status line; then the mission's
+//! final state.
 //!
 //! `cargo run --release -p pipebot-lockstep --example trace -- SEED [SPEED_M_S]` runs mission
 //! SEED as `pipebot campaign --seed SEED` does (same world, speed, seeds, dwell and limit);
@@ -86,7 +88,7 @@ fn main() -> ExitCode {
         // The learnt gyro bias against the plant's, mrad/s: a yaw drift the estimate cannot see.
         let bias_err = (s.cl.filter.gyro_bias() - nalgebra::Vector3::from(s.cl.plant().imu_bias().1)) * 1e3;
         println!(
-            "t {t:8.2} {:<9} s {:8.3} est {:8.3} err {:+.3} σ {:.3} {:?}  ψ true {:+.3} est {:+.3}  φ true {:+.3} est {:+.3}  turn {:.2}/{:.2} ({}) turns {}  bias err {:+.2} {:+.2} {:+.2} mrad/s{}",
+            "t {t:8.2} {:<9} s {:8.3} est {:8.3} err {:+.3} σ {:.3} {:?}  ψ true {:+.3} est {:+.3}  φ true {:+.3} est {:+.3}  turn {:.2}/{:.2} ({}) turns {} errs φ {:+.3} ψ {:+.3}  bias err {:+.2} {:+.2} {:+.2} mrad/s{} [{}]",
             format!("{:?}", s.cl.nav.phase.get()),
             truth.s_m,
             s.pose().arc_length_m,
@@ -101,10 +103,13 @@ fn main() -> ExitCode {
             c.turn_target_rad,
             c.turn_status,
             c.frame_turns,
+            c.phi_err_rad,
+            c.psi_err_rad,
             bias_err.x,
             bias_err.y,
             bias_err.z,
             if s.cl.filter.is_stationary() { " rest" } else { "" },
+            s.nav.status().detail.as_str(),
         );
     });
     println!("final: {}", summary.final_state);

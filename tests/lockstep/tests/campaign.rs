@@ -7,12 +7,13 @@
 use std::collections::BTreeSet;
 
 use pipebot_lockstep::campaign::{
-    CampaignOptions, CampaignReport, FailureClass, run_campaign, run_mission,
+    CampaignOptions, CampaignReport, FailureClass, mission_speed_m_s, run_campaign, run_mission,
 };
 use pipebot_lockstep::worlds::{
     BEND_ANGLE_RANGE_DEG, BEND_RADIUS_RANGE_D, MAX_FLOW_M_S, MAX_SLOPE_DEG, STRAIGHT_RANGE_M,
     TEE_WAYS, TeeWay, WorldLimits, generate, generate_within,
 };
+use pipebot_lockstep::{MissionOptions, MissionSim};
 use pipebot_route::{
     INCH_M, MAX_DIAMETER_M, MIN_DIAMETER_M, RouteMap, SegmentKind, Side, TeeEntry, Turn,
 };
@@ -370,6 +371,40 @@ fn a_blind_tee_that_turns_the_robot_before_its_stop_is_steered() {
     let o = run_mission(163, &CampaignOptions::default());
     eprintln!("seed 163: {} — {}", o.world, o.final_state);
     assert!(o.reached_b, "{}", o.final_state);
+}
+
+/// World 465: CT2 is a blind tee taken up into a riser, truly 0.4 m beyond its map position
+/// with the estimate 0.5 m short (σ 0.53 m); the robot stalled against it, and the
+/// watchdog's retry drove straight while the pipe forced the body round, until the attitude
+/// limit stopped it (φ −40°). A retry in a fitting being steered now goes on steering. Judged
+/// on the first 150 s of simulated time (the stall is at 88 s, CT2 passed at 92 s).
+#[test]
+fn a_stall_in_a_blind_riser_is_retried_steering() {
+    const SEED: u64 = 465;
+    let opts = CampaignOptions::default();
+    let world = generate_within(SEED, &opts.limits);
+    let mut config = opts.config.clone();
+    config.sim.seed = SEED;
+    config.localizer.seed = SEED;
+    config.mission.speed_m_s = mission_speed_m_s(SEED, &opts);
+    let mission = MissionOptions {
+        max_s: 150.0,
+        max_dwell_s: opts.max_dwell_s,
+        ..MissionOptions::default()
+    };
+    let mut sim = MissionSim::new(&config, pipebot_plant::sim_params(&config, world.route));
+    let summary = sim.run(&mission, |_| {});
+    let s = sim.cl.plant().state().s_m;
+    eprintln!(
+        "seed {SEED} after 150 s: {} at {s:.2} m",
+        summary.final_state
+    );
+    assert!(
+        !summary.final_state.starts_with("Failed"),
+        "{}",
+        summary.final_state
+    );
+    assert!(s > 26.0, "CT2 (true 24.35–24.58 m) not passed: {s:.2} m");
 }
 
 #[test]

@@ -114,6 +114,13 @@ impl Navigator {
         let index = nav.config_index;
         *nav = if speed == 0.0 || !speed.is_finite() {
             self.hold(now)
+        } else if speed > 0.0 && nav.phase.get() == Some(Phase::Steer) {
+            // A retry forward in a fitting goes on turning: driven straight, the body the
+            // pipe forces round would only be held against the wall (world 465: the retry
+            // after a stall in a blind tee's riser ended in the watchdog's φ limit).
+            let mut steer = *nav;
+            steer.speed_m_s = speed;
+            steer
         } else {
             self.command(Phase::Track, speed, index, now)
         };
