@@ -275,8 +275,8 @@ pub struct Navigator {
     seeking: bool,
     /// The last step found the controller inside a turn.
     in_turn: bool,
-    /// Fittings of this mission the pipe turned the robot into before their stop (steered,
-    /// not stopped at; see [`Navigator::entered_unseen`]).
+    /// Stops of this mission skipped because the pipe turned the robot into a fitting before
+    /// its stop (see [`Navigator::entered_unseen`]).
     entered_unseen: u32,
     last_s: f64,
     last_std: f64,
@@ -536,9 +536,10 @@ impl Navigator {
         &self.records
     }
 
-    /// Fittings of the current (or last) mission that the pipe turned the robot into before
-    /// their stop: the estimate put them further on than they were, by more than the stop's
-    /// distance, so the navigator steered them without the stop and its measurement.
+    /// Stops of the current (or last) mission skipped because the pipe turned the robot into a
+    /// fitting before its stop: the estimate put it further on than it was, by more than the
+    /// stop's distance, so the navigator steered it without the stop and its measurement;
+    /// tees passed straight on before it without their stops count too.
     pub fn entered_unseen(&self) -> u32 {
         self.entered_unseen
     }

@@ -857,3 +857,109 @@ fn a_recovery_retry_in_a_fitting_being_steered_keeps_steering() {
     assert_eq!(phase_of(&back), Phase::Track);
     assert_eq!(back.nav.speed_m_s, f64::from(-0.05f32));
 }
+
+/// A tee taken straight on, then 0.5 m on a left bend, at the end of a 6 m blind straight.
+const TEE_THEN_BEND: &str = r#"
+version = 1
+name = "tee then bend"
+diameter_in = 14
+
+[[segment]]
+kind = "straight"
+length_m = 6.0
+inclination_deg = 0
+
+[[segment]]
+kind = "tee"
+entry = "run"
+exit = "straight"
+
+[[segment]]
+kind = "straight"
+length_m = 0.5
+inclination_deg = 0
+
+[[segment]]
+kind = "bend"
+angle_deg = 90
+radius_d = 1.5
+turn = "left"
+
+[[segment]]
+kind = "straight"
+length_m = 2.0
+inclination_deg = 0
+"#;
+
+/// World 331: fittings closer together than the estimate's σ. The pipe turns the robot in the
+/// bend after a tee while the estimate is still before the tee (or passing it): the body's
+/// turn in the bend's sense, with the 3σ reaching the bend, is taken as the bend, the tee's
+/// stop skipped with the bend's. A turn the other way is no fitting's (the bend is the first
+/// turning one), and a confident estimate short of the bend changes nothing.
+#[test]
+fn a_bend_beyond_a_tee_passed_straight_on_is_steered_when_it_turns_the_robot() {
+    let route = RouteMap::from_toml_str(TEE_THEN_BEND, "tee then bend").unwrap();
+    let at = |std_m: f64, psi: f32, until: &dyn Fn(&NavOutput, &World) -> bool| {
+        let mut nav = navigator();
+        nav.start(route.clone(), 0).unwrap();
+        let mut world = World {
+            std_m,
+            ..World::default()
+        };
+        let reached = world
+            .run_until(&mut nav, 120.0, |o, w| until(o, w))
+            .is_some();
+        assert!(reached, "the condition was never met");
+        let ctl = pipebot_msgs::ControllerStatus {
+            psi_err_rad: psi,
+            ..world.ctl()
+        };
+        let out = nav.step(&world.pose(), &ctl, world.t_ns);
+        (nav, out)
+    };
+    let travelling = |_: &NavOutput, w: &World| w.s >= 5.5;
+    let (nav, out) = at(0.6, 0.3, &travelling);
+    assert_eq!(
+        phase_of(&out),
+        Phase::Steer,
+        "{}",
+        out.status.detail.as_str()
+    );
+    assert_eq!(out.nav.config_index, 1, "the bend (CT2), not the tee");
+    assert_eq!(out.nav.turn_start_m, 0.0);
+    assert_eq!(nav.entered_unseen(), 2, "the tee's stop and the bend's");
+    assert!(
+        out.status
+            .detail
+            .as_str()
+            .starts_with("CT2 turned the robot"),
+        "{}",
+        out.status.detail.as_str()
+    );
+    let (nav, out) = at(0.6, -0.3, &travelling);
+    assert_eq!(
+        phase_of(&out),
+        Phase::Track,
+        "a right turn is not the bend's"
+    );
+    assert_eq!(nav.entered_unseen(), 0);
+    let (nav, out) = at(0.005, 0.3, &travelling);
+    assert_eq!(
+        phase_of(&out),
+        Phase::Track,
+        "the bend is 0.5 m on at 5 mm σ"
+    );
+    assert_eq!(nav.entered_unseen(), 0);
+
+    // Passing the tee (its stop made): the bend's turn is steered, its stop alone skipped.
+    let passing = |o: &NavOutput, _: &World| o.status.detail.as_str().starts_with("passing CT1");
+    let (nav, out) = at(0.6, 0.3, &passing);
+    assert_eq!(
+        phase_of(&out),
+        Phase::Steer,
+        "{}",
+        out.status.detail.as_str()
+    );
+    assert_eq!(out.nav.config_index, 1);
+    assert_eq!(nav.entered_unseen(), 1);
+}

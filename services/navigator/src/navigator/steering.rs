@@ -84,7 +84,9 @@ impl Navigator {
     /// now, the controller taking the reference up to where the pipe has forced the body
     /// (`EARLY_TURN_MARGIN_RAD` in the controller). The stop and its measurement are not
     /// made (counted in [`Navigator::entered_unseen`], named in the detail): stopping in the
-    /// bend would hold the body against its wall. Not on the way back to A.
+    /// bend would hold the body against its wall. The fitting may be beyond the target, past
+    /// tees taken straight on that the estimate's 3σ also reaches (their stops are skipped
+    /// too), also while passing one of them. Not on the way back to A.
     pub(super) fn entered_before_stop(
         &mut self,
         pose: &PoseEstimate,
@@ -92,31 +94,54 @@ impl Navigator {
         now: u64,
         lost: bool,
     ) -> Option<NavCommand> {
-        let before = matches!(
-            self.mode,
-            Mode::Travelling { .. }
-                | Mode::Stopping {
-                    correcting: false,
-                    ..
-                }
-        );
+        // Passing a tee straight on is phase 2 too: the next fitting may come first.
+        let passing_straight = matches!(self.mode, Mode::Steering { .. })
+            && matches!(
+                self.stops.get(self.target).map(|s| s.maneuver),
+                Some(Maneuver::Straight)
+            );
+        let before = passing_straight
+            || matches!(
+                self.mode,
+                Mode::Travelling { .. }
+                    | Mode::Stopping {
+                        correcting: false,
+                        ..
+                    }
+            );
         if lost || self.reverse || !before || self.paused_since.is_some() {
             return None;
         }
-        let stop = self.stops.get(self.target)?;
-        let Maneuver::Turn { plane_rad, .. } = stop.maneuver else {
-            return None;
-        };
+        // The first turning fitting from the target on, past any tee taken straight on the
+        // estimate's 3σ also reaches (fittings closer together than σ: world 331's bend 0.7
+        // m after a tee turned the robot while the estimate was still at the tee's stop).
+        // Not past a turning one: a turn in another sense than the nearer fitting's is not
+        // the farther one's.
+        let s = pose.arc_length_m;
+        let reach = s + 3.0 * pose.std_m + ENTRY_REACH_M;
+        let (k, plane_rad) = self
+            .stops
+            .iter()
+            .enumerate()
+            .skip(self.target)
+            .take_while(|(_, st)| reach >= st.start_m)
+            .find_map(|(k, st)| match st.maneuver {
+                Maneuver::Straight => None,
+                Maneuver::Turn { plane_rad, .. } => Some(Some((k, plane_rad))),
+                Maneuver::End => Some(None),
+            })??;
         // The body's rotation about the turn axis (0, −sin p, cos p): the controller's pitch
         // and yaw errors are that rotation's components while it holds the straight.
         let twist = f64::from(ctl.psi_err_rad) * plane_rad.cos()
             - f64::from(ctl.phi_err_rad) * plane_rad.sin();
-        let s = pose.arc_length_m;
-        let reaches = s + 3.0 * pose.std_m + ENTRY_REACH_M >= stop.start_m;
-        if !(twist >= ENTRY_TWIST_RAD && reaches) {
+        if twist < ENTRY_TWIST_RAD {
             return None;
         }
-        self.entered_unseen = self.entered_unseen.saturating_add(1);
+        // Every stop skipped is counted: the fitting that turned the robot and the tees
+        // before it passed straight on without their stops.
+        let skipped = (k - self.target + 1) as u32 - u32::from(passing_straight);
+        self.entered_unseen = self.entered_unseen.saturating_add(skipped);
+        self.target = k;
         self.mode = Mode::Steering {
             turn_start_m: Some(0.0),
             turn_done: false,
@@ -124,7 +149,7 @@ impl Navigator {
         };
         self.detail = fixed(format_args!(
             "{} turned the robot at {:.2} m (std {:.2}): no stop",
-            label(stop),
+            label(&self.stops[k]),
             s,
             pose.std_m
         ));
