@@ -158,6 +158,16 @@ enum Mode {
         /// An overshoot was reported in the detail.
         overshoot: bool,
     },
+    /// A turn that made no progress with the estimate allowing the robot short of the
+    /// fitting: the pipe is straight here. Phase 2 at the approach speed until the pipe turns
+    /// the robot in the fitting's sense (then steered from there), or until the estimate has
+    /// gone `give_up_after_m` past where the turn stalled (the mission fails).
+    Seeking {
+        /// Where the turn stalled (the estimate), m.
+        from_m: f64,
+        /// How far on the fitting may be, m.
+        give_up_after_m: f64,
+    },
     Completed,
     Failed,
     Aborted,
@@ -174,6 +184,7 @@ impl Mode {
                 | Mode::Stopping { .. }
                 | Mode::Dwelling { .. }
                 | Mode::Steering { .. }
+                | Mode::Seeking { .. }
         )
     }
 
@@ -190,7 +201,7 @@ impl Mode {
             Mode::Starting => MissionState::Starting,
             Mode::Travelling { .. } => MissionState::Travelling,
             Mode::Stopping { .. } | Mode::Dwelling { .. } => MissionState::Dwelling,
-            Mode::Steering { .. } => MissionState::Steering,
+            Mode::Steering { .. } | Mode::Seeking { .. } => MissionState::Steering,
             Mode::Completed => MissionState::Completed,
             Mode::Failed => MissionState::Failed,
             Mode::Aborted => MissionState::Aborted,
@@ -278,6 +289,10 @@ pub struct Navigator {
     /// Stops of this mission skipped because the pipe turned the robot into a fitting before
     /// its stop (see [`Navigator::entered_unseen`]).
     entered_unseen: u32,
+    /// Fittings of this mission whose turn stalled short of them and were sought further on
+    /// (see [`Navigator::fittings_sought`]); the last one's index.
+    fittings_sought: u32,
+    sought_index: Option<u32>,
     last_s: f64,
     last_std: f64,
     detail: FixedStr<64>,
@@ -329,6 +344,8 @@ impl Navigator {
             seeking: false,
             in_turn: false,
             entered_unseen: 0,
+            fittings_sought: 0,
+            sought_index: None,
             last_s: 0.0,
             last_std: 0.0,
             detail: FixedStr::new("no mission"),
@@ -394,6 +411,8 @@ impl Navigator {
         self.seeking = false;
         self.in_turn = false;
         self.entered_unseen = 0;
+        self.fittings_sought = 0;
+        self.sought_index = None;
         self.pending_measure = None;
         self.reverse = false;
         self.exit = ExitView::default();
@@ -544,6 +563,13 @@ impl Navigator {
         self.entered_unseen
     }
 
+    /// Fittings of the current (or last) mission whose turn made no progress where the
+    /// estimate put them while it allowed the robot to be short of them (the pipe still
+    /// straight): sought further on at the approach speed instead of failing the mission.
+    pub fn fittings_sought(&self) -> u32 {
+        self.fittings_sought
+    }
+
     /// The robot a route must fit (`[robot]`).
     pub fn robot(&self) -> &RobotConfig {
         &self.robot
@@ -655,6 +681,7 @@ impl Navigator {
             Mode::Stopping { .. } => self.stopping(pose, ctl, now, lost, measure),
             Mode::Dwelling { .. } => self.dwelling(pose, now, lost, measure),
             Mode::Steering { .. } => self.steer(pose, now, lost),
+            Mode::Seeking { .. } => self.seek_fitting(pose, now, lost),
             _ => self.hold(now),
         }
     }
@@ -690,7 +717,10 @@ impl Navigator {
     /// Phase 1 where the robot is.
     fn hold(&self, now: u64) -> NavCommand {
         let index = match self.mode {
-            Mode::Stopping { .. } | Mode::Dwelling { .. } | Mode::Steering { .. } => self
+            Mode::Stopping { .. }
+            | Mode::Dwelling { .. }
+            | Mode::Steering { .. }
+            | Mode::Seeking { .. } => self
                 .stops
                 .get(self.target)
                 .filter(|st| !st.is_end())

@@ -963,3 +963,64 @@ fn a_bend_beyond_a_tee_passed_straight_on_is_steered_when_it_turns_the_robot() {
     assert_eq!(out.nav.config_index, 1);
     assert_eq!(nav.entered_unseen(), 1);
 }
+
+/// World 646: a 41 m blind straight drawn 3 % long, the estimate 2.4 m ahead of the truth
+/// (σ 2.2 m): the navigator steered the tee's turn in the straight pipe before it, and the
+/// turn made no progress. With the estimate allowing the robot short of the fitting, the
+/// navigator seeks it further on (phase 2 at the approach speed, the reference straight)
+/// and steers it when the pipe turns the robot; not found within 3σ and the fitting's
+/// length after, the mission fails naming it. A confident estimate in the bend still fails
+/// at once (`no_progress_in_a_turn_fails_the_mission_with_the_position`).
+#[test]
+fn a_turn_that_meets_a_straight_pipe_seeks_its_fitting_further_on() {
+    let seek = |psi_later: f32| {
+        let mut nav = navigator();
+        nav.start(default_route(), 0).unwrap();
+        let mut world = World {
+            std_m: 0.5,
+            force_turn_status: Some(pipebot_msgs::TurnStatus::NoProgress.code()),
+            ..World::default()
+        };
+        let mut last = String::new();
+        let o = world
+            .run_until(&mut nav, 60.0, |o, _| {
+                last = o.status.detail.as_str().to_owned();
+                o.status.detail.as_str().ends_with("seeking it on")
+            })
+            .unwrap_or_else(|| panic!("the stalled turn is not sought further on: {last}"));
+        assert_eq!(state_of(&o), MissionState::Steering);
+        assert_eq!(phase_of(&o), Phase::Track);
+        assert_eq!(o.nav.config_index, 0);
+        assert!(o.nav.speed_m_s > 0.0);
+        assert_eq!(nav.fittings_sought(), 1);
+        world.force_turn_status = None;
+        // The pipe turns the robot in CT1's sense (left) 0.4 m on, or never.
+        let from = world.s;
+        world.run_until(&mut nav, 60.0, |o, w| {
+            w.s >= from + 0.4 || state_of(o) == MissionState::Failed
+        });
+        let ctl = pipebot_msgs::ControllerStatus {
+            psi_err_rad: psi_later,
+            ..world.ctl()
+        };
+        let o = nav.step(&world.pose(), &ctl, world.t_ns);
+        (nav, world, o)
+    };
+    let (nav, _, o) = seek(0.3);
+    assert_eq!(phase_of(&o), Phase::Steer, "{}", o.status.detail.as_str());
+    assert_eq!(o.nav.turn_start_m, 0.0);
+    assert!(
+        o.status.detail.as_str().ends_with("steered from here"),
+        "{}",
+        o.status.detail.as_str()
+    );
+    assert_eq!(nav.entered_unseen(), 0, "CT1's stop was made");
+
+    let (mut nav, mut world, o) = seek(0.0);
+    assert_eq!(phase_of(&o), Phase::Track);
+    let failed = world
+        .run_until(&mut nav, 60.0, |o, _| state_of(o) == MissionState::Failed)
+        .expect("not found: the mission fails");
+    let detail = failed.status.detail.as_str();
+    assert!(detail.starts_with("CT1 not found"), "{detail}");
+}

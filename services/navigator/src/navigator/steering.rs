@@ -19,6 +19,15 @@ const ENTRY_TWIST_RAD: f64 = 0.2;
 /// body to count as that fitting, m.
 const ENTRY_REACH_M: f64 = 0.1;
 
+/// How far short of a fitting's start the estimate's 3σ must allow the robot for a turn that
+/// made no progress to count as one that met a straight pipe, m: a confident robot stuck in
+/// the bend fails the mission as before.
+const SEEK_SHORT_M: f64 = 0.25;
+
+/// Beyond the estimate's 3σ and the fitting's length, how much further a fitting whose turn
+/// met a straight pipe is sought before the mission fails, m.
+const SEEK_MARGIN_M: f64 = 0.5;
+
 impl Navigator {
     /// Phase 3 through a turn (phase 2 at the steering speed through a tee straight on) until
     /// the estimate passes the configuration's end and the controller reports the turn done.
@@ -104,6 +113,7 @@ impl Navigator {
             || matches!(
                 self.mode,
                 Mode::Travelling { .. }
+                    | Mode::Seeking { .. }
                     | Mode::Stopping {
                         correcting: false,
                         ..
@@ -138,8 +148,10 @@ impl Navigator {
             return None;
         }
         // Every stop skipped is counted: the fitting that turned the robot and the tees
-        // before it passed straight on without their stops.
-        let skipped = (k - self.target + 1) as u32 - u32::from(passing_straight);
+        // before it passed straight on without their stops (not the target's, when it was
+        // made: passing a tee, or seeking a fitting whose turn met a straight pipe).
+        let stopped = passing_straight || matches!(self.mode, Mode::Seeking { .. });
+        let skipped = (k - self.target + 1) as u32 - u32::from(stopped);
         self.entered_unseen = self.entered_unseen.saturating_add(skipped);
         self.target = k;
         self.mode = Mode::Steering {
@@ -148,10 +160,15 @@ impl Navigator {
             overshoot: false,
         };
         self.detail = fixed(format_args!(
-            "{} turned the robot at {:.2} m (std {:.2}): no stop",
+            "{} turned the robot at {:.2} m (std {:.2}): {}",
             label(&self.stops[k]),
             s,
-            pose.std_m
+            pose.std_m,
+            if skipped == 0 {
+                "steered from here"
+            } else {
+                "no stop"
+            }
         ));
         Some(self.steer(pose, now, lost))
     }
@@ -188,6 +205,29 @@ impl Navigator {
                 let reached = f64::from(ctl.turn_reached_rad).to_degrees();
                 let target = f64::from(ctl.turn_target_rad).to_degrees();
                 let label = label(stop);
+                // The estimate allows the robot well short of the fitting (its 3σ behind the
+                // start by more than SEEK_SHORT_M): the turn met a straight pipe. Seek the
+                // fitting further on, once.
+                if s - 3.0 * std < stop.start_m - SEEK_SHORT_M
+                    && self.sought_index != Some(stop.index)
+                {
+                    self.sought_index = Some(stop.index);
+                    self.fittings_sought = self.fittings_sought.saturating_add(1);
+                    self.mode = Mode::Seeking {
+                        from_m: s,
+                        give_up_after_m: 3.0 * std + (stop.end_m - stop.start_m) + SEEK_MARGIN_M,
+                    };
+                    // (The status line holds 64 characters.)
+                    self.detail = fixed(format_args!(
+                        "{label}: straight pipe at {s:.2} m (std {std:.3}), seeking it on"
+                    ));
+                    return Some(self.command(
+                        Phase::Track,
+                        self.cfg.approach_speed_m_s,
+                        stop.index,
+                        now,
+                    ));
+                }
                 return Some(self.fail(
                     now,
                     format_args!(
@@ -198,6 +238,32 @@ impl Navigator {
             _ => {}
         }
         None
+    }
+
+    /// Phase 2 at the approach speed towards a fitting whose turn met a straight pipe, its
+    /// reference straight again (the turn was not completed: the controller's frame never
+    /// turned); [`Navigator::entered_before_stop`] steers it once the pipe turns the robot.
+    pub(super) fn seek_fitting(&mut self, pose: &PoseEstimate, now: u64, lost: bool) -> NavCommand {
+        let Mode::Seeking {
+            from_m,
+            give_up_after_m,
+        } = self.mode
+        else {
+            return self.hold(now);
+        };
+        let stop = &self.stops[self.target];
+        let index = stop.index;
+        if lost {
+            return self.hold(now);
+        }
+        if pose.arc_length_m - from_m > give_up_after_m {
+            let label = label(stop);
+            return self.fail(
+                now,
+                format_args!("{label} not found within {give_up_after_m:.2} m of {from_m:.2} m"),
+            );
+        }
+        self.command(Phase::Track, self.cfg.approach_speed_m_s, index, now)
     }
 
     /// Whether the controller is inside the turn being steered (the hold is deferred).
