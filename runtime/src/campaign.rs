@@ -50,19 +50,12 @@ pub fn options(
     let missions = args
         .missions
         .unwrap_or(if args.seed.is_some() { 1 } else { 100 });
-    if !(1..=MAX_MISSIONS).contains(&missions) {
-        return Err(format!(
-            "--missions {missions} is out of range, expected 1 to {MAX_MISSIONS}"
-        ));
-    }
+    let first_seed = args.seed.unwrap_or(1);
+    check_missions(first_seed, missions, MAX_MISSIONS)?;
     let jobs = args
         .jobs
         .unwrap_or_else(|| std::thread::available_parallelism().map_or(1, usize::from));
-    if !(1..=MAX_JOBS).contains(&jobs) {
-        return Err(format!(
-            "--jobs {jobs} is out of range, expected 1 to {MAX_JOBS}"
-        ));
-    }
+    check_jobs(jobs, MAX_JOBS)?;
     if let Some(v) = args.speed
         && !(v.is_finite() && v > 0.0 && v <= 3.0)
     {
@@ -79,15 +72,6 @@ pub fn options(
         }
         limits.max_length_m = m;
     }
-    let first_seed = args.seed.unwrap_or(1);
-    if first_seed
-        .checked_add(missions - 1)
-        .is_none_or(|last| last > i64::MAX as u64)
-    {
-        return Err(format!(
-            "--seed {first_seed} with --missions {missions} runs past seed 2^63-1"
-        ));
-    }
     Ok(CampaignOptions {
         first_seed,
         missions,
@@ -97,6 +81,36 @@ pub fn options(
         config,
         ..CampaignOptions::default()
     })
+}
+
+/// `--missions` within 1 to `max`, and seeds `first` to `first + missions − 1` within what a
+/// TOML integer holds; the error names the flag (shared with `pipebot soak`).
+pub fn check_missions(first: u64, missions: u64, max: u64) -> Result<(), String> {
+    if !(1..=max).contains(&missions) {
+        return Err(format!(
+            "--missions {missions} is out of range, expected 1 to {max}"
+        ));
+    }
+    if first
+        .checked_add(missions - 1)
+        .is_none_or(|last| last > i64::MAX as u64)
+    {
+        return Err(format!(
+            "--seed {first} with --missions {missions} runs past seed 2^63-1"
+        ));
+    }
+    Ok(())
+}
+
+/// `--jobs` within 1 to `max`; the error names the flag.
+pub fn check_jobs(jobs: usize, max: usize) -> Result<(), String> {
+    if (1..=max).contains(&jobs) {
+        Ok(())
+    } else {
+        Err(format!(
+            "--jobs {jobs} is out of range, expected 1 to {max}"
+        ))
+    }
 }
 
 /// Runs the campaign; exits 0 when every mission reached B, 1 otherwise, 2 on bad arguments

@@ -17,6 +17,8 @@ use std::time::{Duration, Instant};
 
 use clap::Args;
 use pipebot_daemon::exit::{Exit, verdict};
+
+use crate::campaign::{check_jobs, check_missions};
 use pipebot_lockstep::MissionSummary;
 use serde::Serialize;
 
@@ -166,30 +168,14 @@ impl fmt::Display for SoakReport {
 /// otherwise, 2 on bad arguments.
 pub fn main(config: Option<&Path>, args: &SoakArgs) -> Result<ExitCode, Exit> {
     let missions = args.missions.unwrap_or(100);
-    if !(1..=MAX_MISSIONS).contains(&missions) {
-        return Err(Exit::usage(format_args!(
-            "--missions {missions} is out of range, expected 1 to {MAX_MISSIONS}"
-        )));
-    }
+    let first = args.seed.unwrap_or(1);
+    check_missions(first, missions, MAX_MISSIONS).map_err(Exit::Usage)?;
     let jobs = args.jobs.unwrap_or(4);
-    if !(1..=MAX_JOBS).contains(&jobs) {
-        return Err(Exit::usage(format_args!(
-            "--jobs {jobs} is out of range, expected 1 to {MAX_JOBS}"
-        )));
-    }
+    check_jobs(jobs, MAX_JOBS).map_err(Exit::Usage)?;
     let timeout = args.timeout.unwrap_or(900.0);
     if !(timeout.is_finite() && timeout > 0.0 && timeout <= 86_400.0) {
         return Err(Exit::usage(format_args!(
             "--timeout {timeout} is out of range, expected 0 < S <= 86400"
-        )));
-    }
-    let first = args.seed.unwrap_or(1);
-    if first
-        .checked_add(missions - 1)
-        .is_none_or(|last| last > i64::MAX as u64)
-    {
-        return Err(Exit::usage(format_args!(
-            "--seed {first} with --missions {missions} runs past seed 2^63-1"
         )));
     }
     if let Some(n) = &args.network
