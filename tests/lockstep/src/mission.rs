@@ -655,16 +655,21 @@ impl MissionSim {
 
 /// The robot's true position in map arc length, as the navigator needs it: the map's start of
 /// the next configuration minus the true distance to it (the map's straights are off, the
-/// configurations themselves are where the walls are); past the last one, B's end.
+/// configurations themselves are where the walls are); inside a configuration, its map start
+/// plus the true distance into it (configurations are standard parts, their length the map's:
+/// measured from the next one instead, the position would carry the error of the straight
+/// after it, a jump of centimetres at the configuration's start); past the last one, B's end.
 pub fn map_truth_m(plant: &PhysicalPlant) -> f64 {
     let s = plant.state().s_m;
     let starts = plant.true_configuration_starts_m();
     let map = plant.map_route();
     for (k, c) in map.configurations().enumerate() {
-        if let Some(&ts) = starts.get(k)
-            && s < ts
-        {
+        let Some(&ts) = starts.get(k) else { break };
+        if s < ts {
             return c.start_m() - (ts - s);
+        }
+        if s < ts + (c.end_m() - c.start_m()) {
+            return c.start_m() + (s - ts);
         }
     }
     map.total_length_m() - (plant.true_route().total_length_m() - s)

@@ -477,3 +477,34 @@ fn kidnaps_over_12_seeds_each_way() {
         }
     }
 }
+
+/// The truth the estimates are judged against is continuous where a configuration begins:
+/// inside one it is the configuration's map start plus the true distance into it (standard
+/// parts, the map's length), not the next one's start minus the distance to it, which carried
+/// the error of the straight after it (world 428: a 0.23 m jump at a bend's start, so its
+/// estimates counted as 37σ off there while they were 5 mm off).
+#[test]
+fn the_judged_truth_is_continuous_through_a_configuration() {
+    let mut sim = sim(7, LocalizerInit::Insertion, 0.0);
+    let plant = sim.cl.plant_mut();
+    let starts = plant.true_configuration_starts_m().to_vec();
+    let map = plant.map_route().clone();
+    for (k, c) in map.configurations().enumerate() {
+        let (ts, len) = (starts[k], c.end_m() - c.start_m());
+        let mut at = |s: f64| {
+            plant.teleport_to_s(s);
+            map_truth_m(plant)
+        };
+        let (before, inside, after) = (at(ts - 0.001), at(ts + 0.001), at(ts + len - 0.001));
+        assert!(
+            (inside - before - 0.002).abs() < 1e-9,
+            "CT{}: {before} → {inside}",
+            k + 1
+        );
+        assert!(
+            (after - (c.end_m() - 0.001)).abs() < 1e-9,
+            "CT{}: {after}",
+            k + 1
+        );
+    }
+}
