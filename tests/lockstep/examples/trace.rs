@@ -18,6 +18,11 @@ use pipebot_config::Config;
 use pipebot_lockstep::campaign::{CampaignOptions, mission_speed_m_s, time_limit_s};
 use pipebot_lockstep::{MissionOptions, MissionSim, worlds};
 
+/// A range (m) or "-" for none.
+fn fmt_range(r: Option<f64>) -> String {
+    r.map_or_else(|| "-".to_owned(), |r| format!("{r:.3}"))
+}
+
 fn main() -> ExitCode {
     let args: Vec<String> = std::env::args().skip(1).collect();
     let Some(seed) = args.first().and_then(|s| s.parse::<u64>().ok()) else {
@@ -88,7 +93,7 @@ fn main() -> ExitCode {
         // The learnt gyro bias against the plant's, mrad/s: a yaw drift the estimate cannot see.
         let bias_err = (s.cl.filter.gyro_bias() - nalgebra::Vector3::from(s.cl.plant().imu_bias().1)) * 1e3;
         println!(
-            "t {t:8.2} {:<9} s {:8.3} est {:8.3} err {:+.3} σ {:.3} {:?}  ψ true {:+.3} est {:+.3}  φ true {:+.3} est {:+.3}  turn {:.2}/{:.2} ({}) turns {} errs φ {:+.3} ψ {:+.3}  bias err {:+.2} {:+.2} {:+.2} mrad/s{} [{}]",
+            "t {t:8.2} {:<9} s {:8.3} est {:8.3} err {:+.3} σ {:.3} {:?}  ψ true {:+.3} est {:+.3}  φ true {:+.3} est {:+.3}  turn {:.2}/{:.2} ({}) turns {} errs φ {:+.3} ψ {:+.3}  bias err {:+.2} {:+.2} {:+.2} mrad/s{} [{}] r {} map@truth {} map@est {}",
             format!("{:?}", s.cl.nav.phase.get()),
             truth.s_m,
             s.pose().arc_length_m,
@@ -110,6 +115,9 @@ fn main() -> ExitCode {
             bias_err.z,
             if s.cl.filter.is_stationary() { " rest" } else { "" },
             s.nav.status().detail.as_str(),
+            fmt_range(s.cl.plant().range_truth_m()),
+            fmt_range(s.localizer.table_range_m(pipebot_lockstep::map_truth_m(s.cl.plant()))),
+            fmt_range(s.localizer.table_range_m(s.pose().arc_length_m)),
         );
     });
     println!("final: {}", summary.final_state);
