@@ -58,7 +58,10 @@
 //! "no echo": a missing echo counts as a max-range reading — `z_max` plus the uniform part's
 //! density — where a wall is expected, and `z_hit` more where none is (open pipe, an open
 //! branch); an echo where none is expected is short or random. An out-of-range echo (closer
-//! than the minimum) counts as a reading at the minimum.
+//! than the minimum) counts as a reading at the minimum. A particle whose expected reading
+//! (its own length errors applied) lies beyond the maximum range expects no echo, whatever the
+//! map's point says: a straight longer than the map's puts its end wall out of reach where the
+//! map's would be seen.
 //!
 //! The expected reading comes from
 //! [`RouteMap::expected_range_m`](pipebot_route::RouteMap::expected_range_m) — the geometry the

@@ -373,22 +373,17 @@ fn a_blind_tee_that_turns_the_robot_before_its_stop_is_steered() {
     assert!(o.reached_b, "{}", o.final_state);
 }
 
-/// World 465: CT2 is a blind tee taken up into a riser, truly 0.4 m beyond its map position
-/// with the estimate 0.5 m short (σ 0.53 m); the robot stalled against it, and the
-/// watchdog's retry drove straight while the pipe forced the body round, until the attitude
-/// limit stopped it (φ −40°). A retry in a fitting being steered now goes on steering. Judged
-/// on the first 150 s of simulated time (the stall is at 88 s, CT2 passed at 92 s).
-#[test]
-fn a_stall_in_a_blind_riser_is_retried_steering() {
-    const SEED: u64 = 465;
+/// World `seed`'s mission for its first `max_s` of simulated time: its state then and the
+/// true arc length reached, m.
+fn first_seconds(seed: u64, max_s: f64) -> (String, f64) {
     let opts = CampaignOptions::default();
-    let world = generate_within(SEED, &opts.limits);
+    let world = generate_within(seed, &opts.limits);
     let mut config = opts.config.clone();
-    config.sim.seed = SEED;
-    config.localizer.seed = SEED;
-    config.mission.speed_m_s = mission_speed_m_s(SEED, &opts);
+    config.sim.seed = seed;
+    config.localizer.seed = seed;
+    config.mission.speed_m_s = mission_speed_m_s(seed, &opts);
     let mission = MissionOptions {
-        max_s: 150.0,
+        max_s,
         max_dwell_s: opts.max_dwell_s,
         ..MissionOptions::default()
     };
@@ -396,15 +391,35 @@ fn a_stall_in_a_blind_riser_is_retried_steering() {
     let summary = sim.run(&mission, |_| {});
     let s = sim.cl.plant().state().s_m;
     eprintln!(
-        "seed {SEED} after 150 s: {} at {s:.2} m",
+        "seed {seed} after {max_s} s: {} at {s:.2} m",
         summary.final_state
     );
-    assert!(
-        !summary.final_state.starts_with("Failed"),
-        "{}",
-        summary.final_state
-    );
+    (summary.final_state, s)
+}
+
+/// World 465: CT2 is a blind tee taken up into a riser, truly 0.4 m beyond its map position
+/// with the estimate 0.5 m short (σ 0.53 m); the robot stalled against it, and the
+/// watchdog's retry drove straight while the pipe forced the body round, until the attitude
+/// limit stopped it (φ −40°). A retry in a fitting being steered now goes on steering. Judged
+/// on the first 150 s of simulated time (the stall is at 88 s, CT2 passed at 92 s).
+#[test]
+fn a_stall_in_a_blind_riser_is_retried_steering() {
+    let (state, s) = first_seconds(465, 150.0);
+    assert!(!state.starts_with("Failed"), "{state}");
     assert!(s > 26.0, "CT2 (true 24.35–24.58 m) not passed: {s:.2} m");
+}
+
+/// World 61: out of a 90° bend up into a 4.1 m straight (truly 6.5 % longer) whose end the
+/// sonar reaches only at its maximum range. Particles of the true length error expected the
+/// end wall's echo from the map's table (their lookup cannot move back past the straight's
+/// start), the no-echo readings eliminated them, and the first echo found the estimate 0.13 m
+/// off with σ 16 mm: lost. A particle expecting a reading beyond the maximum range now
+/// expects no echo. Judged on the first 60 s (lost at 15 s before).
+#[test]
+fn a_wall_entering_the_sonars_range_after_a_bend_keeps_the_estimate() {
+    let (state, s) = first_seconds(61, 60.0);
+    assert!(!state.starts_with("Failed"), "{state}");
+    assert!(s > 6.0, "not past CT3 (true 6.61 m): {s:.2} m");
 }
 
 #[test]

@@ -27,6 +27,9 @@ pub(super) struct Reading {
     wall: f64,
     /// No echo in open pipe.
     no_echo_open: f64,
+    /// The rangefinder's maximum range, m: a particle expecting a reading beyond it
+    /// expects no echo.
+    max_range: f64,
 }
 
 /// What a particle's likelihood needs from its table entry.
@@ -46,6 +49,24 @@ impl Seen {
             hit: e.hit,
             short: e.short,
             p_echo: e.p_echo,
+        }
+    }
+
+    /// As seen by a particle expecting `r` (m): beyond `max_range` no echo is expected. The
+    /// table's points see what the map sees; a particle whose own straight is longer than
+    /// the map's reads the wall further, and where its lookup cannot move (back past the
+    /// straight's start: the sensitivity then applies linearly) the point's visibility is
+    /// the map's — a particle of the true length error expected an echo the sonar could not
+    /// give, and the no-echo readings on leaving a bend pinned the error to the wrong value
+    /// (generated worlds 61 and 428).
+    #[inline(always)]
+    fn within(self, r: f64, max_range: f64) -> Self {
+        let keep = f64::from(u8::from(r <= max_range));
+        Self {
+            hit: self.hit * keep,
+            short: self.short * keep,
+            p_echo: self.p_echo * keep,
+            ..self
         }
     }
 }
@@ -103,7 +124,8 @@ pub(super) fn weigh<const ECHO: bool>(
     let one = |i: usize| {
         let e = std::array::from_fn(|j| err[j][i]);
         let (r, k) = expected(s[i] + reading.shift, &e, &segs[seg[i] as usize], table);
-        reading.likelihood::<ECHO>(r, Seen::of(table.entry(k)), gauss_table)
+        let seen = Seen::of(table.entry(k)).within(r, reading.max_range);
+        reading.likelihood::<ECHO>(r, seen, gauss_table)
     };
     let mut total = f64x4::ZERO;
     let (w4, w_rest) = w.as_chunks_mut::<BLOCK>();
@@ -189,16 +211,18 @@ pub(super) fn likelihood_block<const ECHO: bool>(
     let field = |f: fn(&Entry) -> f64| {
         f64x4::new([f(entries[0]), f(entries[1]), f(entries[2]), f(entries[3])])
     };
-    let p_echo = field(|en| en.p_echo);
-    if !ECHO {
-        return Some(p_echo * f64x4::splat(reading.wall) + f64x4::splat(reading.no_echo_open));
-    }
     let further = field(|en| en.l[1]) * e[1] + field(|en| en.l[2]) * e[2];
     let sensitivities = match own {
         Some(own) => field(|en| en.l[0]) * own + further,
         None => further,
     };
     let r = (field(|en| en.r) + field(|en| en.slope) * off) + sensitivities;
+    // `Seen::within`: beyond the maximum range no echo is expected.
+    let keep = r.simd_le(f64x4::splat(reading.max_range));
+    let p_echo = keep.select(field(|en| en.p_echo), zero);
+    if !ECHO {
+        return Some(p_echo * f64x4::splat(reading.wall) + f64x4::splat(reading.no_echo_open));
+    }
     // The Gaussian (`gauss_at`), its table read per lane.
     let z = f64x4::splat(reading.z);
     let u = ((z - r) * field(|en| en.inv_sigma_steps)).abs();
@@ -208,10 +232,9 @@ pub(super) fn likelihood_block<const ECHO: bool>(
     let (a0, a1, a2, a3) = (ad(0), ad(1), ad(2), ad(3));
     let gauss = f64x4::new([a0[0], a1[0], a2[0], a3[0]])
         + (u - fk) * f64x4::new([a0[1], a1[1], a2[1], a3[1]]);
-    let hit = field(|en| en.hit) * gauss;
-    let short = z
-        .simd_le(r)
-        .select(field(|en| en.short) * f64x4::splat(reading.decay), zero);
+    let hit = keep.select(field(|en| en.hit), zero) * gauss;
+    let short =
+        (z.simd_le(r) & keep).select(field(|en| en.short) * f64x4::splat(reading.decay), zero);
     Some((hit + short) + (f64x4::splat(reading.open_rand) - p_echo * f64x4::splat(reading.open)))
 }
 
@@ -317,6 +340,7 @@ impl ParticleFilter {
             open_rand: open + rand,
             wall: no_echo_wall - no_echo_open,
             no_echo_open,
+            max_range: self.max_range_m,
         }
     }
 
@@ -344,7 +368,7 @@ impl ParticleFilter {
                 let p = c.get(i + l);
                 let (table, segs, gauss) = tables;
                 let (r, j) = expected(p.s + shift, &p.err, &segs[p.seg as usize], table);
-                let seen = Seen::of(table.entry(j));
+                let seen = Seen::of(table.entry(j)).within(r, reading.max_range);
                 let one = if z.is_some() {
                     reading.likelihood::<true>(r, seen, gauss)
                 } else {
