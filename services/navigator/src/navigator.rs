@@ -293,6 +293,9 @@ pub struct Navigator {
     /// (see [`Navigator::fittings_sought`]); the last one's index.
     fittings_sought: u32,
     sought_index: Option<u32>,
+    /// The target's steering began because the pipe turned the robot (the entry check), not
+    /// because the estimate reached it: only such a turn a watchdog retry goes on steering.
+    steering_entered: bool,
     last_s: f64,
     last_std: f64,
     detail: FixedStr<64>,
@@ -346,6 +349,7 @@ impl Navigator {
             entered_unseen: 0,
             fittings_sought: 0,
             sought_index: None,
+            steering_entered: false,
             last_s: 0.0,
             last_std: 0.0,
             detail: FixedStr::new("no mission"),
@@ -413,6 +417,7 @@ impl Navigator {
         self.entered_unseen = 0;
         self.fittings_sought = 0;
         self.sought_index = None;
+        self.steering_entered = false;
         self.pending_measure = None;
         self.reverse = false;
         self.exit = ExitView::default();

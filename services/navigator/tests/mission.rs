@@ -810,9 +810,7 @@ fn a_recovery_retry_in_a_fitting_being_steered_keeps_steering() {
     assert_eq!(phase_of(&out), Phase::Steer);
     let turn = out.nav;
     let world = World::default();
-    let mut t = world.t_ns;
-    let mut recover = |nav: &mut Navigator, step: RecoveryStep, speed: f32| {
-        t += 20_000_000;
+    let recover = |nav: &mut Navigator, step: RecoveryStep, speed: f32, t: u64| {
         let mut s = SafetyState {
             armed: 1,
             mode: SafetyMode::Recovering.into(),
@@ -836,7 +834,8 @@ fn a_recovery_retry_in_a_fitting_being_steered_keeps_steering() {
         };
         nav.step(&pose, &ctl, t)
     };
-    let retry = recover(&mut nav, RecoveryStep::Retry, 0.05);
+    let t = world.t_ns + 20_000_000;
+    let retry = recover(&mut nav, RecoveryStep::Retry, 0.05, t);
     assert_eq!(
         phase_of(&retry),
         Phase::Steer,
@@ -853,9 +852,25 @@ fn a_recovery_retry_in_a_fitting_being_steered_keeps_steering() {
         ),
         (turn.turn_angle_rad, turn.turn_plane_rad, turn.config_index)
     );
-    let back = recover(&mut nav, RecoveryStep::BackOff, -0.05);
+    let back = recover(&mut nav, RecoveryStep::BackOff, -0.05, t + 20_000_000);
     assert_eq!(phase_of(&back), Phase::Track);
     assert_eq!(back.nav.speed_m_s, f64::from(-0.05f32));
+
+    // A turn the estimate began (not the pipe): a retry is straight, as before (a slick patch
+    // before a bend: the sliding wheels run the estimate ahead of the robot).
+    let mut nav = navigator();
+    nav.start(default_route(), 0).unwrap();
+    let mut world = World::default();
+    world
+        .run_until(&mut nav, 60.0, |o, _| phase_of(o) == Phase::Steer)
+        .expect("steering CT1");
+    let retry = recover(&mut nav, RecoveryStep::Retry, 0.05, world.t_ns + 20_000_000);
+    assert_eq!(
+        phase_of(&retry),
+        Phase::Track,
+        "{}",
+        retry.status.detail.as_str()
+    );
 }
 
 /// A tee taken straight on, then 0.5 m on a left bend, at the end of a 6 m blind straight.

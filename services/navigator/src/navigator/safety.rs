@@ -114,10 +114,13 @@ impl Navigator {
         let index = nav.config_index;
         *nav = if speed == 0.0 || !speed.is_finite() {
             self.hold(now)
-        } else if speed > 0.0 && nav.phase.get() == Some(Phase::Steer) {
-            // A retry forward in a fitting goes on turning: driven straight, the body the
-            // pipe forces round would only be held against the wall (world 465: the retry
-            // after a stall in a blind tee's riser ended in the watchdog's φ limit).
+        } else if speed > 0.0 && nav.phase.get() == Some(Phase::Steer) && self.steering_entered {
+            // A retry forward in a fitting the pipe turned the robot into goes on turning:
+            // driven straight, the body the pipe forces round would only be held against the
+            // wall (world 465: the retry after a stall in a blind tee's riser ended in the
+            // watchdog's φ limit). Not a turn the estimate alone began: during a recovery the
+            // wheels slip and the estimate runs ahead of the robot (a slick patch before a
+            // bend: steering the retry there took a wheel's grip for recovery).
             let mut steer = *nav;
             steer.speed_m_s = speed;
             steer

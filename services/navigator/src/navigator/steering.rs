@@ -154,6 +154,7 @@ impl Navigator {
         let skipped = (k - self.target + 1) as u32 - u32::from(stopped);
         self.entered_unseen = self.entered_unseen.saturating_add(skipped);
         self.target = k;
+        self.steering_entered = true;
         self.mode = Mode::Steering {
             turn_start_m: Some(0.0),
             turn_done: false,

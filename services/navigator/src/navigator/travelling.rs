@@ -66,6 +66,7 @@ impl Navigator {
     /// From a configuration's end to the next stop.
     pub(super) fn next_stop(&mut self, pose: &PoseEstimate, now: u64, lost: bool) -> NavCommand {
         self.target = (self.target + 1).min(self.stops.len() - 1);
+        self.steering_entered = false;
         self.mode = Mode::Travelling { approach: false };
         self.detail_travelling();
         self.travel(pose, now, lost)
