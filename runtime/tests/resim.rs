@@ -105,8 +105,9 @@ fn record_mission(dir: &Path, network: Option<&Path>, recording: &Path) {
 }
 
 /// Copies the recording `from` to `to` (uncompressed, through the `mcap` crate's writer);
-/// the first message for which `alter` returns (stamp, field, number) gets that top-level
-/// field's number replaced in its text (the rest of the text as written); returns the stamp.
+/// each message for which `alter` returns (stamp, field, number) gets that field's number
+/// (its first occurrence in the text) replaced (the rest of the text as written); returns
+/// the first such message's stamp.
 fn rewrite(
     from: &Path,
     to: &Path,
@@ -150,16 +151,14 @@ fn rewrite(
     let mut altered = None;
     for (seq, (ch, log_time, data)) in messages.iter().enumerate() {
         let mut data = data.clone();
-        if altered.is_none() {
-            let v: Value = serde_json::from_slice(&data).unwrap();
-            if let Some((stamp, field, number)) = alter(&names[ch], &v) {
-                let text = String::from_utf8(data).unwrap();
-                let key = format!("\"{field}\":");
-                let at = text.find(&key).unwrap() + key.len();
-                let end = at + text[at..].find([',', '}']).unwrap();
-                data = format!("{}{number}{}", &text[..at], &text[end..]).into_bytes();
-                altered = Some(stamp);
-            }
+        let v: Value = serde_json::from_slice(&data).unwrap();
+        if let Some((stamp, field, number)) = alter(&names[ch], &v) {
+            let text = String::from_utf8(data).unwrap();
+            let key = format!("\"{field}\":");
+            let at = text.find(&key).unwrap() + key.len();
+            let end = at + text[at..].find([',', '}']).unwrap();
+            data = format!("{}{number}{}", &text[..at], &text[end..]).into_bytes();
+            altered.get_or_insert(stamp);
         }
         let header = mcap::records::MessageHeader {
             channel_id: ids[ch],
@@ -178,6 +177,19 @@ fn rewrite(
     }
     w.finish().unwrap();
     altered
+}
+
+/// The navigator line's ((identical, recorded) commands, (identical, recorded) statuses).
+fn navigator_counts(said: &str) -> ((u64, u64), (u64, u64)) {
+    let line = said
+        .lines()
+        .find(|l| l.starts_with("navigator: ") && l.contains(" commands, "))
+        .unwrap_or_else(|| panic!("no navigator line in: {said}"));
+    let n: Vec<u64> = line
+        .split([' ', ','])
+        .filter_map(|w| w.parse().ok())
+        .collect();
+    ((n[0], n[1]), (n[2], n[3]))
 }
 
 fn text(o: &Output) -> String {
@@ -212,6 +224,16 @@ fn a_recorded_mission_re_simulates_identically_and_an_altered_echo_diverges() {
         counts.len() == 2 && counts[0] == counts[1] && counts[0] > 200,
         "{said}"
     );
+    // The navigator on those poses: every command and status, both stops' measure events.
+    let (commands, statuses) = navigator_counts(&said);
+    assert!(
+        commands.0 == commands.1 && commands.0 > 200 && statuses.0 == statuses.1,
+        "{said}"
+    );
+    assert!(
+        said.contains("navigator: identical") && said.contains(", 4 measure events identical"),
+        "{said}"
+    );
 
     // A copy through another writer, unaltered, still identical (the copy is faithful).
     let copy = dir.path().join("copy.mcap");
@@ -227,7 +249,7 @@ fn a_recorded_mission_re_simulates_identically_and_an_altered_echo_diverges() {
             return None;
         }
         valid_echoes += 1;
-        if valid_echoes < 40 {
+        if valid_echoes != 40 {
             return None;
         }
         // To the millimetre: a number an f32 writes back as the same text (the re-simulation
@@ -260,6 +282,60 @@ fn a_recorded_mission_re_simulates_identically_and_an_altered_echo_diverges() {
     );
     // At the first pose after the echo: the poses before it were reproduced.
     assert!(at - stamp < 100_000_000, "diverged only at {at} ns: {said}");
+
+    // One pose in the middle of the mission half a metre further on: the navigator's commands
+    // part there (the localizer's re-simulation parts at that pose too).
+    let mut n_poses = 0;
+    let moved = dir.path().join("moved-pose.mcap");
+    let stamp = rewrite(&recording, &moved, |topic, v: &Value| {
+        if topic != topics::POSE.name {
+            return None;
+        }
+        n_poses += 1;
+        if n_poses != counts[0] / 3 {
+            return None;
+        }
+        let further = ((v["arc_length_m"].as_f64().unwrap() + 0.5) * 1e6).round() / 1e6;
+        Some((
+            v["header"]["stamp_ns"].as_u64().unwrap(),
+            "arc_length_m",
+            format!("{further}"),
+        ))
+    })
+    .expect("a pose to alter");
+    let out = resim(&moved, &network);
+    let said = text(&out);
+    println!("pose moved at {stamp} ns: {said}");
+    assert_eq!(out.status.code(), Some(1), "{said}");
+    let nav_at: u64 = said
+        .split("first divergence: pipebot/nav #")
+        .nth(1)
+        .and_then(|s| s.split("stamp ").nth(1))
+        .and_then(|s| s.split_whitespace().next())
+        .and_then(|s| s.parse().ok())
+        .unwrap_or_else(|| panic!("no navigator divergence in: {said}"));
+    assert!(
+        nav_at >= stamp && nav_at - stamp < 100_000_000,
+        "the navigator parted at {nav_at} ns, the pose moved at {stamp} ns: {said}"
+    );
+
+    // Every controller status stamped 15 ms earlier than it was (a slower link: its IMU
+    // sample's stamp further before its publication): the latest stamped before a step is
+    // then often one the daemon had not read yet; still identical (where the difference
+    // decides a step, the search finds the one it had: `cargo test -p pipebot --lib
+    // resim::navigator` makes such a step).
+    let shifted = dir.path().join("late-status.mcap");
+    rewrite(&recording, &shifted, |topic, v: &Value| {
+        (topic == topics::CONTROLLER_STATUS.name).then(|| {
+            let t = v["header"]["stamp_ns"].as_u64().unwrap();
+            (t, "stamp_ns", (t - 15_000_000).to_string())
+        })
+    })
+    .expect("controller statuses");
+    let out = resim(&shifted, &network);
+    let said = text(&out);
+    println!("controller statuses stamped 15 ms early: {said}");
+    assert_eq!(out.status.code(), Some(0), "{said}");
 
     // Re-simulated on another route (the default network): no start reproduces the first
     // pose, and the report says what to look at.

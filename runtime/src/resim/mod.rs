@@ -1,5 +1,6 @@
 //! `pipebot resim FILE.mcap`: deterministic re-simulation of a recorded mission's localizer
-//! (docs/resim.md).
+//! and navigator (docs/resim.md). The navigator's half is [`navigator`]; what follows is the
+//! localizer's.
 //!
 //! The recording's wheel and range reports go, without a bus, a thread or a clock, through
 //! the same [`ParticleFilter`] and [`WheelOdometry`] the navigation component runs, wired as
@@ -14,8 +15,9 @@
 //! with (the filter was set up on the route loader's thread at a moment no input records) is
 //! found by trying the reports before the first pose, latest first, until one reproduces it.
 //!
-//! Exit 0 when every recorded pose is reproduced, 1 with the first divergence (topic, stamp,
-//! field, recorded against re-simulated), 2 for a file that is not a recording of a mission.
+//! Exit 0 when every recorded pose, nav command, measure event and mission status is
+//! reproduced, 1 with the first divergence of each half (topic, stamp, field, recorded
+//! against re-simulated), 2 for a file that is not a recording of a mission.
 
 use std::collections::HashMap;
 use std::path::{Path, PathBuf};
@@ -23,12 +25,17 @@ use std::process::ExitCode;
 
 use pipebot_config::Config;
 use pipebot_localizer::{ParticleFilter, WheelOdometry};
-use pipebot_msgs::{PoseEstimate, RangeSample, WheelState, topics};
+use pipebot_msgs::{
+    BusMessage, ControllerStatus, MeasureEvent, MeasurementStatus, MissionStatus, NavCommand,
+    PoseEstimate, RangeSample, SafetyState, WheelState, source, topics,
+};
 use pipebot_recorder::decode;
 use pipebot_route::RouteMap;
 use serde_json::Value;
 
 use crate::mcap_in::{self, Item};
+
+pub mod navigator;
 use crate::outln;
 use pipebot_daemon::exit::{Exit, verdict};
 
@@ -45,7 +52,7 @@ const START_SEARCH: usize = 400;
 const SURE_START_POSES: usize = 50;
 
 /// The network of `pipebot run --sim` when none is named: the built-in default.
-const DEFAULT_NETWORK: &str = include_str!("../../deploy/routes/default.toml");
+const DEFAULT_NETWORK: &str = include_str!("../../../deploy/routes/default.toml");
 
 /// Arguments of `pipebot resim`.
 #[derive(Debug, clap::Args)]
@@ -88,11 +95,33 @@ pub struct Recording {
     /// The recorded `pipebot/pose` samples, each as decoded and as its recorded JSON text,
     /// in file order.
     pub poses: Vec<(PoseEstimate, Vec<u8>)>,
-    /// Messages on a localizer topic that do not decode, or not back to the same text (a
+    /// The navigator's inputs and outputs besides the poses (see [`navigator`]).
+    pub mission: MissionRecord,
+    /// Messages on a re-simulated topic that do not decode, or not back to the same text (a
     /// damaged or foreign file): not fed.
     pub undecodable: u64,
     /// How the reading ended (complete, cut short, damaged).
     pub end: Option<mcap_in::End>,
+}
+
+/// What a recording holds for a re-simulation of its navigator: each topic's samples from
+/// the daemon's own publisher (its `header.source`), in publication order.
+#[derive(Debug, Default)]
+pub struct MissionRecord {
+    /// `pipebot/nav` commands, decoded and as recorded.
+    pub nav: Vec<(NavCommand, Vec<u8>)>,
+    /// `pipebot/mission/status`, decoded and as recorded.
+    pub status: Vec<(MissionStatus, Vec<u8>)>,
+    /// `pipebot/mission/measure` events, decoded and as recorded.
+    pub measure: Vec<(MeasureEvent, Vec<u8>)>,
+    /// `pipebot/controller/status` samples (an input of every step).
+    pub controller: Vec<ControllerStatus>,
+    /// `pipebot/safety` states (an input of every step).
+    pub safety: Vec<SafetyState>,
+    /// `pipebot/measurement/status` samples (end a dwell that waits for a measurement).
+    pub measurement: Vec<MeasurementStatus>,
+    /// Samples of those topics from another publisher than the daemon's: not fed.
+    pub foreign: u64,
 }
 
 /// Decodes a recorded message, `fix` re-reading its `f64` fields exactly (serde_json's
@@ -163,18 +192,86 @@ pub fn read(path: &Path) -> Result<Recording, mcap_in::InputError> {
                     .ok()
                     .map(|p| rec.poses.push((p, data.to_vec())))
             } else {
-                Some(())
+                read_mission_message(&mut rec.mission, topic, data)
             };
             if ok.is_none() {
                 rec.undecodable += 1;
             }
         }
     })?;
+    rec.mission.sort();
     // Stable: reports of one stamp and topic keep their recorded order.
     rec.inputs
         .sort_by_key(|i| (i.stamp_ns(), matches!(i, Input::Wheels(_))));
     rec.end = Some(scan.end);
     Ok(rec)
+}
+
+/// Keeps `data` in `out` when it decodes exactly and comes from the daemon's publisher
+/// `component`; `None` when it does not decode.
+fn keep<T: BusMessage + serde::Serialize + serde::de::DeserializeOwned>(
+    out: &mut Vec<T>,
+    foreign: &mut u64,
+    component: u16,
+    data: &[u8],
+) -> Option<()> {
+    let m = decode_exact::<T>(data, |_| {})?;
+    if source::component(m.header().source) == component {
+        out.push(m);
+    } else {
+        *foreign += 1;
+    }
+    Some(())
+}
+
+/// Like [`keep`], with the recorded text (an output, compared as text).
+fn keep_text<T: BusMessage + serde::Serialize + serde::de::DeserializeOwned>(
+    out: &mut Vec<(T, Vec<u8>)>,
+    foreign: &mut u64,
+    component: u16,
+    data: &[u8],
+) -> Option<()> {
+    let m = decode_exact::<T>(data, |_| {})?;
+    if source::component(m.header().source) == component {
+        out.push((m, data.to_vec()));
+    } else {
+        *foreign += 1;
+    }
+    Some(())
+}
+
+/// Reads a message of one of the navigator's topics into `m` (`Some(())` for other topics);
+/// `None` when it does not decode exactly.
+fn read_mission_message(m: &mut MissionRecord, topic: &str, data: &[u8]) -> Option<()> {
+    let f = &mut m.foreign;
+    match topic {
+        t if t == topics::NAV.name => keep_text(&mut m.nav, f, source::NAVIGATOR, data),
+        t if t == topics::MISSION_STATUS.name => {
+            keep_text(&mut m.status, f, source::NAVIGATOR, data)
+        }
+        t if t == topics::MEASURE.name => keep_text(&mut m.measure, f, source::NAVIGATOR, data),
+        t if t == topics::CONTROLLER_STATUS.name => {
+            keep(&mut m.controller, f, source::CONTROLLER, data)
+        }
+        t if t == topics::SAFETY.name => keep(&mut m.safety, f, source::WATCHDOG, data),
+        t if t == topics::MEASUREMENT_STATUS.name => {
+            keep(&mut m.measurement, f, source::MEASUREMENT, data)
+        }
+        _ => Some(()),
+    }
+}
+
+impl MissionRecord {
+    /// Each topic in publication order (`header.seq`: the recorder's order across a file's
+    /// chunks need not be).
+    fn sort(&mut self) {
+        self.nav.sort_by_key(|(m, _)| m.header.seq);
+        self.status.sort_by_key(|(m, _)| m.header.seq);
+        self.measure.sort_by_key(|(m, _)| m.header.seq);
+        self.controller.sort_by_key(|m| m.header.seq);
+        self.safety.sort_by_key(|m| m.header.seq);
+        self.measurement.sort_by_key(|m| m.header.seq);
+    }
 }
 
 /// The first place where the re-simulation and the recording part.
@@ -277,32 +374,38 @@ fn fresh(config: &Config, route: &RouteMap) -> (ParticleFilter, WheelOdometry) {
     )
 }
 
-/// Compares the estimate after a step with the recorded pose: the text the daemon's
-/// recorder wrote against the text of the re-simulated estimate (with the recorded
-/// publisher's `header.seq` and `header.source`), so that no float is compared through a
-/// parser; on a difference, the first field that differs.
+/// Compares the estimate after a step with the recorded pose (see [`compare_message`]).
 fn compare(filter: &ParticleFilter, recorded_text: &[u8]) -> Option<(String, String, String)> {
-    let mut pose = filter.estimate_wall_relative();
+    compare_message(filter.estimate_wall_relative(), recorded_text)
+}
+
+/// Compares a re-simulated message with the recorded one: the text the daemon's recorder
+/// wrote against the text of `msg` (with the recorded publisher's `header.seq` and
+/// `header.source`), so that no float is compared through a parser; on a difference, the
+/// first field that differs, as (path, recorded, re-simulated).
+fn compare_message<T: BusMessage + serde::Serialize>(
+    mut msg: T,
+    recorded_text: &[u8],
+) -> Option<(String, String, String)> {
     let recorded: Value = serde_json::from_slice(recorded_text).unwrap_or(Value::Null);
-    pose.header.seq = recorded["header"]["seq"].as_u64().unwrap_or(0);
-    pose.header.source = recorded["header"]["source"]
+    msg.header_mut().seq = recorded["header"]["seq"].as_u64().unwrap_or(0);
+    msg.header_mut().source = recorded["header"]["source"]
         .as_u64()
         .and_then(|s| u32::try_from(s).ok())
         .unwrap_or(0);
-    if serde_json::to_vec(&pose).is_ok_and(|t| t == recorded_text) {
+    let text = serde_json::to_vec(&msg).unwrap_or_default();
+    if text == recorded_text {
         return None;
     }
     // Through the text, as the recorder wrote it: an `f32` field becomes the same number
     // (`to_value` would widen it to an `f64` the text never holds).
-    let resim = serde_json::to_vec(&pose)
-        .and_then(|t| serde_json::from_slice(&t))
-        .unwrap_or(Value::Null);
+    let resim = serde_json::from_slice(&text).unwrap_or(Value::Null);
     Some(first_difference("", &recorded, &resim).unwrap_or_else(|| {
         // Two texts of numbers a parser reads as one: say so rather than nothing.
         (
             "(text)".into(),
             String::from_utf8_lossy(recorded_text).into_owned(),
-            serde_json::to_string(&pose).unwrap_or_default(),
+            String::from_utf8_lossy(&text).into_owned(),
         )
     }))
 }
@@ -584,6 +687,14 @@ pub fn localizer(recording: &Recording, config: &Config, route: &RouteMap) -> Ou
     best
 }
 
+/// The line that reports a divergence.
+fn divergence_line(d: &Divergence) -> String {
+    format!(
+        "first divergence: {} #{} stamp {} ns: {}: recorded {} re-simulated {}",
+        d.topic, d.index, d.stamp_ns, d.field, d.recorded, d.resimulated
+    )
+}
+
 /// The configuration recorded in the file's metadata, loaded and validated as a config file.
 fn recorded_config(path: &Path, text: &str) -> Result<Config, String> {
     let tmp = std::env::temp_dir().join(format!("pipebot-resim-{}.toml", std::process::id()));
@@ -643,16 +754,12 @@ fn resim(args: &ResimArgs) -> Result<ExitCode, Exit> {
             String::new()
         }
     )];
-    let code = match &outcome.divergence {
-        None => {
-            lines.push("identical".into());
-            ExitCode::SUCCESS
-        }
+    let mut identical = true;
+    match &outcome.divergence {
+        None => lines.push("localizer: identical".into()),
         Some(d) => {
-            lines.push(format!(
-                "first divergence: {} #{} stamp {} ns: {}: recorded {} re-simulated {}",
-                d.topic, d.index, d.stamp_ns, d.field, d.recorded, d.resimulated
-            ));
+            identical = false;
+            lines.push(divergence_line(d));
             let inputs: Vec<String> = d.inputs.iter().map(|(t, s)| format!("{t} {s}")).collect();
             lines.push(format!("  last inputs: {}", inputs.join(", ")));
             if outcome.identical_poses == 0 {
@@ -662,9 +769,43 @@ fn resim(args: &ResimArgs) -> Result<ExitCode, Exit> {
                         .into(),
                 );
             }
-            verdict(false)
         }
-    };
+    }
+    // The navigator on the recorded poses: what it decides from them is judged whether or
+    // not the localizer reproduced them all.
+    let nav = navigator::navigator(&rec.mission, &rec.poses, &config, &route);
+    lines.push(format!(
+        "navigator: {} of {} commands, {} of {} statuses, {} measure events identical; \
+         {} silent steps, {} steps on a controller status published late, {} on a late \
+         safety state{}",
+        nav.identical_commands,
+        nav.recorded_commands,
+        nav.identical_statuses,
+        nav.recorded_statuses,
+        nav.identical_measures,
+        nav.silent_steps,
+        nav.late_controller,
+        nav.late_safety,
+        if rec.mission.foreign > 0 {
+            format!(
+                "; {} samples of another publisher not fed",
+                rec.mission.foreign
+            )
+        } else {
+            String::new()
+        }
+    ));
+    match &nav.divergence {
+        None => lines.push("navigator: identical".into()),
+        Some(d) => {
+            identical = false;
+            lines.push(divergence_line(d));
+        }
+    }
+    if identical {
+        lines.push("identical".into());
+    }
+    let code = verdict(identical);
     Ok(crate::output::exit_code(
         outln!("{}", lines.join("\n")),
         code,
@@ -753,6 +894,7 @@ mod tests {
             config_toml: None,
             inputs,
             poses,
+            mission: MissionRecord::default(),
             undecodable: 0,
             end: None,
         };
