@@ -13,8 +13,8 @@ use std::time::{Duration, Instant};
 
 use pipebot::mcap_in::{self, Item};
 use pipebot_msgs::topics;
-use pipebot_system_tests::TestBus;
 use pipebot_system_tests::procs::Daemon;
+use pipebot_system_tests::{KeepOnFailure, TestBus};
 use serde_json::Value;
 
 /// The simulated network: travel, a steered bend with a dwell, travel, a dwell at B.
@@ -206,6 +206,12 @@ fn a_recorded_mission_re_simulates_identically_and_an_altered_echo_diverges() {
     let network = dir.path().join("network.toml");
     std::fs::write(&network, NETWORK).unwrap();
     let recording = dir.path().join("mission.mcap");
+    let _keep = KeepOnFailure::new(
+        &recording,
+        Some(&network),
+        Path::new(env!("CARGO_TARGET_TMPDIR")),
+        "resim-short",
+    );
     record_mission(dir.path(), Some(&network), &recording);
 
     // The recording itself: every pose reproduced.
@@ -384,6 +390,12 @@ fn a_recorded_mission_re_simulates_identically_and_an_altered_echo_diverges() {
 fn the_default_mission_re_simulates_identically() {
     let dir = tempfile::tempdir().unwrap();
     let recording = dir.path().join("default.mcap");
+    let _keep = KeepOnFailure::new(
+        &recording,
+        None,
+        Path::new(env!("CARGO_TARGET_TMPDIR")),
+        "resim-default",
+    );
     record_mission(dir.path(), None, &recording);
     let out = resim_on(&recording, None);
     let said = text(&out);

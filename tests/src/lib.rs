@@ -118,3 +118,101 @@ pub fn child_role() -> Option<String> {
 pub mod hil;
 /// `pipebot` daemons as child processes: the binary, stderr files, stopped on drop.
 pub mod procs;
+
+/// Keeps a real-time test's recording when the test fails: on drop while the thread panics,
+/// copies the file (and its route map) to `keep_dir/failed-recordings/` (tests pass
+/// `env!("CARGO_TARGET_TMPDIR")`, so it outlives the test's temporary directory) and prints
+/// the `pipebot resim` command that turns the failure into a lockstep regression case. A
+/// passing test keeps nothing.
+pub struct KeepOnFailure {
+    recording: PathBuf,
+    network: Option<PathBuf>,
+    dir: PathBuf,
+    name: String,
+}
+
+impl KeepOnFailure {
+    /// Guards `recording`, a mission on `network` (`None`: the built-in default network).
+    pub fn new(recording: &Path, network: Option<&Path>, keep_dir: &Path, name: &str) -> Self {
+        Self {
+            recording: recording.to_owned(),
+            network: network.map(Path::to_owned),
+            dir: keep_dir.join("failed-recordings"),
+            name: name.to_owned(),
+        }
+    }
+
+    /// Where the recording is kept if the test fails.
+    pub fn kept_path(&self) -> PathBuf {
+        self.dir.join(format!("{}.mcap", self.name))
+    }
+
+    /// Copies the recording and the route; the `pipebot resim` command for them.
+    fn keep(&self) -> std::io::Result<String> {
+        std::fs::create_dir_all(&self.dir)?;
+        let kept = self.kept_path();
+        std::fs::copy(&self.recording, &kept)?;
+        let mut command = format!("pipebot resim {}", kept.display());
+        if let Some(n) = &self.network {
+            let route = self.dir.join(format!("{}.route.toml", self.name));
+            std::fs::copy(n, &route)?;
+            command.push_str(&format!(" --network {}", route.display()));
+        }
+        Ok(command)
+    }
+}
+
+impl Drop for KeepOnFailure {
+    fn drop(&mut self) {
+        if !std::thread::panicking() || !self.recording.exists() {
+            return;
+        }
+        match self.keep() {
+            Ok(command) => eprintln!("the failed run's recording is kept: {command}"),
+            Err(e) => eprintln!(
+                "the failed run's recording {} could not be kept in {}: {e}",
+                self.recording.display(),
+                self.dir.display()
+            ),
+        }
+    }
+}
+
+#[cfg(test)]
+mod keep_tests {
+    use super::*;
+
+    /// Runs `body` on a thread with a guard on `rec`; whether it panicked.
+    fn guarded(rec: &Path, net: Option<&Path>, keep: &Path, body: fn()) -> bool {
+        let (rec, net, keep) = (rec.to_owned(), net.map(Path::to_owned), keep.to_owned());
+        std::thread::spawn(move || {
+            let _k = KeepOnFailure::new(&rec, net.as_deref(), &keep, "case");
+            body();
+        })
+        .join()
+        .is_err()
+    }
+
+    #[test]
+    fn a_failed_test_keeps_its_recording_and_route_and_a_passing_one_nothing() {
+        let dir = tempfile::tempdir().unwrap();
+        let (rec, net, keep) = (
+            dir.path().join("m.mcap"),
+            dir.path().join("n.toml"),
+            dir.path().join("kept"),
+        );
+        std::fs::write(&rec, b"recording").unwrap();
+        std::fs::write(&net, b"route").unwrap();
+        assert!(!guarded(&rec, Some(&net), &keep, || {}));
+        assert!(!keep.exists(), "a passing test kept something");
+        assert!(guarded(&rec, Some(&net), &keep, || panic!(
+            "the mission failed"
+        )));
+        let kept = keep.join("failed-recordings");
+        assert_eq!(std::fs::read(kept.join("case.mcap")).unwrap(), b"recording");
+        assert_eq!(
+            std::fs::read(kept.join("case.route.toml")).unwrap(),
+            b"route"
+        );
+    }
+}

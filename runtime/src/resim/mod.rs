@@ -304,6 +304,9 @@ pub struct Outcome {
     pub inputs_fed: usize,
     /// Index of the first input the daemon's filter took.
     pub first_input: usize,
+    /// Steps taken again with fewer echoes because a later pose parted (the echo counts'
+    /// search, [`run_steps`]), for the start kept.
+    pub taken_back: usize,
     /// The first divergence, if any.
     pub divergence: Option<Divergence>,
 }
@@ -418,13 +421,26 @@ struct Streams {
     /// in, which is not their stamps' when a no-echo report, stamped at the trigger, is
     /// published at the echo timeout.
     echoes: Vec<RangeSample>,
+    /// The navigation steps' times: the recorded `pipebot/nav` stamps, in order (each step
+    /// publishes its pose, then its command stamped with the step's `now`).
+    steps_ns: Vec<u64>,
+    /// The MCU's echo timeout (`sonar.echo_timeout_us`), ns: a no-echo report leaves it that
+    /// long after its stamp, the trigger.
+    echo_timeout_ns: u64,
 }
 
 impl Streams {
-    fn of(rec: &Recording) -> Self {
+    fn of(rec: &Recording, config: &Config) -> Self {
         let mut s = Streams {
             wheels: Vec::new(),
             echoes: Vec::new(),
+            steps_ns: rec
+                .mission
+                .nav
+                .iter()
+                .map(|(n, _)| n.header.stamp_ns)
+                .collect(),
+            echo_timeout_ns: u64::from(config.sonar.echo_timeout_us) * 1_000,
         };
         for i in &rec.inputs {
             match i {
@@ -504,6 +520,35 @@ fn echoes_up_to(rec: &Streams, sim: &Sim, t: u64) -> usize {
         .count()
 }
 
+/// When echo `r` was published, as far as its own fields tell, ns: the MCU reports an echo
+/// when it ends (`echo_us` after the trigger, which is the stamp) and "no echo" at the echo
+/// timeout; the link adds a millisecond or two.
+fn published_ns(rec: &Streams, r: &RangeSample) -> u64 {
+    let after_ns = match r.echo_us {
+        0 => rec.echo_timeout_ns,
+        us => u64::from(us) * 1_000,
+    };
+    r.header.stamp_ns + after_ns
+}
+
+/// The echo counts a step whose pose is stamped `t` is tried with, likeliest first: as many
+/// of the `n` queued as were published before the step's own time (its command's stamp),
+/// then all of them down to none. With no command recorded, all first.
+fn echo_counts(rec: &Streams, sim: &Sim, t: u64, n: usize) -> Vec<usize> {
+    let likely = rec
+        .steps_ns
+        .get(rec.steps_ns.partition_point(|&s| s < t))
+        .map_or(n, |&now| {
+            rec.echoes[sim.echo..sim.echo + n]
+                .iter()
+                .take_while(|r| published_ns(rec, r) <= now)
+                .count()
+        });
+    std::iter::once(likely)
+        .chain((0..=n).rev().filter(|&m| m != likely))
+        .collect()
+}
+
 /// A step where fewer echoes than the number taken were not tried: the state before it, to
 /// come back to if a later pose cannot be reproduced.
 struct Choice {
@@ -519,7 +564,10 @@ struct Choice {
 
 /// Steps taken back at most: a choice this many poses before a divergence is not reopened.
 const BACKTRACK_POSES: usize = 100;
-/// Returns to an earlier choice at most, per run.
+/// Returns to an earlier choice at most without getting further than before: a late echo
+/// costs one (about every 15 poses of a loaded run), so the budget is renewed whenever the
+/// re-simulation passes the furthest pose it had reached (spent over a whole run, it ran out
+/// 2,930 poses into a 4,530-pose mission recorded with both cores busy).
 const BACKTRACKS: usize = 200;
 
 /// Runs the steps of the recorded poses `from..` on `sim`: each step takes the wheel reports
@@ -530,26 +578,27 @@ const BACKTRACKS: usize = 200;
 /// but its renormalised weights an ulp off), so when a later pose cannot be reproduced the
 /// latest such step is taken again with fewer echoes. Returns the poses reproduced, the
 /// inputs fed and the first divergence (of the history that went furthest).
-fn run_steps(
-    rec: &Streams,
-    poses: &[(PoseEstimate, Vec<u8>)],
-    mut sim: Sim,
-    from: usize,
-) -> (usize, usize, Option<Divergence>) {
+fn run_steps(rec: &Streams, poses: &[(PoseEstimate, Vec<u8>)], mut sim: Sim, from: usize) -> Steps {
     let mut fed = 0;
     let mut k = from;
+    let mut taken_back = 0;
     let mut choices: Vec<Choice> = Vec::new();
     let mut forced: Option<Vec<usize>> = None;
     let mut furthest: Option<(usize, usize, Divergence)> = None;
     let mut backtracks = 0;
+    let mut high = from;
     while k < poses.len() {
+        if k > high {
+            high = k;
+            backtracks = 0;
+        }
         let (pose, text) = &poses[k];
         let t = pose.header.stamp_ns;
         let wheel_end =
             sim.wheel + rec.wheels[sim.wheel..].partition_point(|w| w.header.stamp_ns <= t);
         let counts = forced
             .take()
-            .unwrap_or_else(|| (0..=echoes_up_to(rec, &sim, t)).rev().collect());
+            .unwrap_or_else(|| echo_counts(rec, &sim, t, echoes_up_to(rec, &sim, t)));
         let mut first_diff = None;
         let mut matched = None;
         for (n, &m) in counts.iter().enumerate() {
@@ -606,15 +655,37 @@ fn run_steps(
         choices.retain(|c| c.k + BACKTRACK_POSES >= k);
         let Some(c) = choices.pop().filter(|_| backtracks < BACKTRACKS) else {
             let (n, fed, d) = furthest.expect("a divergence was recorded");
-            return (n, fed, Some(d));
+            return Steps {
+                identical: n,
+                fed,
+                divergence: Some(d),
+                taken_back,
+            };
         };
         backtracks += 1;
+        taken_back += 1;
         k = c.k;
         sim = c.before;
         fed = c.fed;
         forced = Some(c.rest);
     }
-    (poses.len() - from, fed, None)
+    Steps {
+        identical: poses.len() - from,
+        fed,
+        divergence: None,
+        taken_back,
+    }
+}
+
+/// What [`run_steps`] made of the recorded poses.
+struct Steps {
+    /// Poses reproduced.
+    identical: usize,
+    /// Inputs fed.
+    fed: usize,
+    divergence: Option<Divergence>,
+    /// Steps taken again with another echo count.
+    taken_back: usize,
 }
 
 /// Re-simulates the localizer on `rec`'s inputs with `config` on `route` and compares every
@@ -624,12 +695,13 @@ fn run_steps(
 /// reproduce the first pose, the first that reproduces them all, else the one that goes
 /// furthest.
 pub fn localizer(recording: &Recording, config: &Config, route: &RouteMap) -> Outcome {
-    let rec = &Streams::of(recording);
+    let rec = &Streams::of(recording, config);
     let mut best = Outcome {
         identical_poses: 0,
         recorded_poses: recording.poses.len(),
         inputs_fed: 0,
         first_input: 0,
+        taken_back: 0,
         divergence: None,
     };
     let Some((first, _)) = recording.poses.first() else {
@@ -658,7 +730,12 @@ pub fn localizer(recording: &Recording, config: &Config, route: &RouteMap) -> Ou
         let mut sim = base.clone();
         sim.wheel = start;
         sim.echo = echo;
-        let (identical, fed, divergence) = run_steps(rec, &recording.poses, sim, 0);
+        let Steps {
+            identical,
+            fed,
+            divergence,
+            taken_back,
+        } = run_steps(rec, &recording.poses, sim, 0);
         if identical == 0 {
             // The latest start with an input to show, not one that took none.
             let took_none = |d: &Option<Divergence>| {
@@ -673,6 +750,7 @@ pub fn localizer(recording: &Recording, config: &Config, route: &RouteMap) -> Ou
             best.identical_poses = identical;
             best.inputs_fed = fed;
             best.first_input = start;
+            best.taken_back = taken_back;
             best.divergence = divergence;
         }
         // A start that reproduces a second of poses is the start: another one that matches
@@ -739,11 +817,12 @@ fn resim(args: &ResimArgs) -> Result<ExitCode, Exit> {
     let outcome = localizer(&rec, &config, &route);
     let mut lines = vec![format!(
         "{file}: {} of {} poses identical, from {} wheel and range reports (the first taken: \
-         report {}); seed {}, {} particles, route \"{}\"; reading {}{}",
+         report {}; {} steps taken again); seed {}, {} particles, route \"{}\"; reading {}{}",
         outcome.identical_poses,
         outcome.recorded_poses,
         outcome.inputs_fed,
         outcome.first_input,
+        outcome.taken_back,
         config.localizer.seed,
         config.localizer.particles,
         route.name(),
@@ -825,8 +904,28 @@ mod tests {
     /// but the `late`th a no-echo report arriving 38 ms after it (at the echo timeout); a
     /// step every 20 ms taking what has arrived, as `take_reports` does, and publishing a pose.
     fn history(late: usize) -> (Recording, Config, RouteMap) {
+        history_on(DEFAULT_NETWORK, |j| j == late)
+    }
+
+    /// A 20 m straight: no wall within the sonar's 4 m reach of the robot's first metre.
+    const OPEN_PIPE: &str = r#"
+version = 1
+name = "open pipe"
+diameter_m = 0.3556
+
+[[segment]]
+kind = "straight"
+length_m = 20.0
+inclination_deg = 0.0
+
+[end]
+cap_after_m = 0.0
+"#;
+
+    /// [`history`] on `network`, the echoes `no_echo` picks reported as "no echo".
+    fn history_on(network: &str, no_echo: impl Fn(usize) -> bool) -> (Recording, Config, RouteMap) {
         let config = Config::default();
-        let route = RouteMap::from_toml_str(DEFAULT_NETWORK, "default").unwrap();
+        let route = RouteMap::from_toml_str(network, "history").unwrap();
         let wheels: Vec<WheelState> = (0..400u64)
             .map(|k| {
                 let mut w = WheelState::default();
@@ -847,11 +946,15 @@ mod tests {
                 };
                 r.header.stamp_ns = T0 + j * 60 * MS + 2 * MS;
                 r.header.seq = j;
+                // An echo's report leaves the MCU as the echo ends, "no echo" at the
+                // configured timeout.
+                r.echo_us = 1_000;
                 let mut arrives = r.header.stamp_ns + MS;
-                if j as usize == late {
+                if no_echo(j as usize) {
                     r.range_m = f32::NAN;
                     r.status = RangeStatus::NoEcho.into();
-                    arrives = r.header.stamp_ns + 38 * MS;
+                    r.echo_us = 0;
+                    arrives = r.header.stamp_ns + u64::from(config.sonar.echo_timeout_us) * 1_000;
                 }
                 (arrives, r)
             })
@@ -859,6 +962,7 @@ mod tests {
         let (mut f, mut o) = fresh(&config, &route);
         let (mut wi, mut ei) = (0, 0);
         let mut poses = Vec::new();
+        let mut steps = Vec::new();
         for n in 0..100u64 {
             let now = T0 + n * 20 * MS + 10 * MS;
             let mut batch = Vec::new();
@@ -885,6 +989,10 @@ mod tests {
                 pose.header.seq = poses.len() as u64;
                 pose.header.source = 7;
                 poses.push((pose, serde_json::to_vec(&pose).unwrap()));
+                // The step's command, stamped with its time.
+                let mut nav = NavCommand::default();
+                nav.header.stamp_ns = now;
+                steps.push((nav, Vec::new()));
             }
         }
         let mut inputs: Vec<Input> = wheels.iter().map(|w| Input::Wheels(*w)).collect();
@@ -894,7 +1002,10 @@ mod tests {
             config_toml: None,
             inputs,
             poses,
-            mission: MissionRecord::default(),
+            mission: MissionRecord {
+                nav: steps,
+                ..MissionRecord::default()
+            },
             undecodable: 0,
             end: None,
         };
@@ -918,6 +1029,27 @@ mod tests {
         assert!(
             compare(&f, last).is_some(),
             "stamp order gives the same filter"
+        );
+    }
+
+    #[test]
+    fn a_no_echo_in_an_open_pipe_is_fed_in_the_step_its_publication_makes_likeliest() {
+        // Every report "no echo", published at the timeout: fed a step early, the update
+        // leaves the estimate as it was, to the bit, and only a later pose parts.
+        let (mut rec, config, route) = history_on(OPEN_PIPE, |_| true);
+        let out = localizer(&rec, &config, &route);
+        assert_eq!(out.divergence, None);
+        assert_eq!(out.identical_poses, rec.poses.len());
+        // The publication times put each one in its step first time.
+        assert_eq!(out.taken_back, 0);
+        // Without the steps' times (a recording without the navigator) the search finds them
+        // only by taking steps again (6 here), which a long loaded run can run out of.
+        rec.mission.nav.clear();
+        let out = localizer(&rec, &config, &route);
+        assert_eq!(out.divergence, None);
+        assert!(
+            out.taken_back > 0,
+            "the case does not need the publication times"
         );
     }
 

@@ -40,8 +40,9 @@ pub const SILENT_STEP_NS: u64 = 100_000_000;
 
 /// Steps taken back at most: a choice this many steps before a divergence is not reopened.
 const BACKTRACK_STEPS: usize = 100;
-/// Returns to an earlier choice at most, per run.
-const BACKTRACKS: usize = 400;
+/// Returns to an earlier choice at most without getting further than before (renewed
+/// whenever the re-simulation passes the furthest step it had reached, as the localizer's).
+const BACKTRACKS: usize = 200;
 
 /// The outcome of a navigator re-simulation.
 #[derive(Debug, Clone, PartialEq, Default)]
@@ -431,7 +432,12 @@ fn run(s: &Streams<'_>, mut sim: Sim) -> (usize, Sim, Option<Divergence>) {
     let mut forced: Option<Vec<Reading>> = None;
     let mut furthest: Option<(usize, Sim, Divergence)> = None;
     let mut backtracks = 0;
+    let mut high = 0;
     while k < s.rec.nav.len() {
+        if k > high {
+            high = k;
+            backtracks = 0;
+        }
         let now = s.rec.nav[k].0.header.stamp_ns;
         // The statuses the component published between the previous step and this one.
         let mut pre = sim.clone();
@@ -643,12 +649,12 @@ mod tests {
         // At 22 ms: 20 ms first, then 15, 10, 5 (within 20 ms), then none stamped later
         // within 2 ms (25 ms is 3 ms after).
         assert_eq!(
-            candidates(&stamps, 22 * MS, LATE_WINDOW_NS, None),
+            candidates(&stamps, 22 * MS, 20 * MS, None),
             vec![Some(4), Some(3), Some(2), Some(1)]
         );
         // Never before the one already held.
         assert_eq!(
-            candidates(&stamps, 22 * MS, LATE_WINDOW_NS, Some(3)),
+            candidates(&stamps, 22 * MS, 20 * MS, Some(3)),
             vec![Some(4), Some(3)]
         );
         // At 24 ms the one stamped 25 ms may have been read too.

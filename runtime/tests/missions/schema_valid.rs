@@ -23,8 +23,8 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 use pipebot_msgs::topics;
-use pipebot_system_tests::TestBus;
 use pipebot_system_tests::procs::Daemon;
+use pipebot_system_tests::{KeepOnFailure, TestBus};
 use serde_json::Value;
 
 /// The simulated network: travel, a steered bend with a dwell, travel, a dwell at B.
@@ -125,6 +125,12 @@ fn every_message_of_a_recorded_mission_matches_its_schema() {
     let network = dir.path().join("network.toml");
     std::fs::write(&network, NETWORK).unwrap();
     let recording = dir.path().join("mission.mcap");
+    let _keep = KeepOnFailure::new(
+        &recording,
+        Some(&network),
+        Path::new(env!("CARGO_TARGET_TMPDIR")),
+        "schema_valid",
+    );
     let config = dir.path().join("pipebot.toml");
     std::fs::write(&config, CONFIG).unwrap();
     let mut cmd = Command::new(env!("CARGO_BIN_EXE_pipebot"));

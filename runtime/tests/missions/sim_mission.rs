@@ -1,6 +1,7 @@
 //! The whole daemon in real time against the virtual MCU over the pty (`pipebot run --sim`):
-//! the default mission reaches B with every stop on its mark and every estimate honest, and
-//! the recording of the whole mission has every topic's stamps monotonic per publisher.
+//! the default mission reaches B with every stop on its mark and every estimate honest, the
+//! recording of the whole mission has every topic's stamps monotonic per publisher, and
+//! `pipebot resim` reproduces its localizer and navigator from it.
 //!
 //! What is judged holds whatever the scheduling: the machine may be busy with other work, so
 //! nothing here compares a duration driven by the wall clock (the mission's time, its energy,
@@ -14,7 +15,7 @@ use std::process::Command;
 use pipebot_config::Config;
 use pipebot_lockstep::{MissionOptions, MissionSim, MissionSummary};
 use pipebot_route::RouteMap;
-use pipebot_system_tests::TestBus;
+use pipebot_system_tests::{KeepOnFailure, TestBus};
 
 const SEED: u64 = 3;
 
@@ -24,6 +25,12 @@ fn run_sim_mission_reaches_b_and_matches_lockstep() {
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("summary.json");
     let recording = dir.path().join("mission.mcap");
+    let _keep = KeepOnFailure::new(
+        &recording,
+        None,
+        std::path::Path::new(env!("CARGO_TARGET_TMPDIR")),
+        "sim_mission",
+    );
     let out = Command::new(env!("CARGO_BIN_EXE_pipebot"))
         .env("PIPEBOT_CONFIG", "")
         .env_remove("RUST_LOG")
@@ -105,6 +112,24 @@ fn run_sim_mission_reaches_b_and_matches_lockstep() {
         );
     }
     stamps_are_monotonic_per_publisher(&recording);
+
+    // The recording re-simulates: every pose, nav command and mission status as the daemon
+    // published them (docs/resim.md); a failure keeps the file (`_keep`).
+    let resim = Command::new(env!("CARGO_BIN_EXE_pipebot"))
+        .env("PIPEBOT_CONFIG", "")
+        .env_remove("RUST_LOG")
+        .arg("resim")
+        .arg(&recording)
+        .output()
+        .unwrap();
+    let said = String::from_utf8_lossy(&resim.stdout);
+    eprintln!("{said}");
+    assert!(
+        resim.status.success() && said.contains("navigator: identical"),
+        "the recorded mission does not re-simulate ({:?}):\n{said}{}",
+        resim.status,
+        String::from_utf8_lossy(&resim.stderr)
+    );
 }
 
 /// Every topic of the recording: per publisher (source id; one process, so one port each),

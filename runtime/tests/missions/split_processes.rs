@@ -31,8 +31,8 @@ use pipebot_lockstep::MissionSummary;
 use pipebot_msgs::{
     Attitude, ControllerStatus, Heartbeat, MotorCommand, SafetyState, WheelState, topics,
 };
-use pipebot_system_tests::TestBus;
 use pipebot_system_tests::procs::{Daemon, strip_ansi};
+use pipebot_system_tests::{KeepOnFailure, TestBus};
 
 const SEED: u64 = 3;
 const MS: u64 = 1_000_000;
@@ -124,6 +124,12 @@ fn the_controller_in_its_own_process_drives_a_whole_mission_without_flapping() {
     let dir = tempfile::tempdir().unwrap();
     let json = dir.path().join("summary.json");
     let record = dir.path().join("mission.mcap");
+    let _keep = KeepOnFailure::new(
+        &record,
+        None,
+        Path::new(env!("CARGO_TARGET_TMPDIR")),
+        "split_processes",
+    );
 
     let mut cmd = pipebot(&bus);
     cmd.args(["run", "--only", "controller"]);
