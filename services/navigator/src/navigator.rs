@@ -52,7 +52,8 @@ pub struct NavigatorOptions {
     pub settle_timeout_s: f64,
     /// Once still, a stop further than this from its mark is corrected by a slow move, m.
     pub mark_tolerance_m: f64,
-    /// The correction is made only when the estimate is this sure, m (std).
+    /// The correction is made only when the estimate is this sure, m (std), or puts the
+    /// robot off the mark by more than 3σ of itself.
     pub reposition_std_m: f64,
     /// Corrections per stop at most.
     pub max_repositions: u32,

@@ -1039,3 +1039,48 @@ fn a_turn_that_meets_a_straight_pipe_seeks_its_fitting_further_on() {
     let detail = failed.status.detail.as_str();
     assert!(detail.starts_with("CT1 not found"), "{detail}");
 }
+
+/// Drives the default route to CT1's stop; as phase 1 is commanded there the robot is put
+/// `past_m` beyond the mark with σ `std_m` (a watchdog retry that freed a slipping robot
+/// drives it on at the retry's speed, past the mark: world 249 at 0.3 m/s, 155 mm past with σ
+/// 17 mm). Returns the speeds commanded until the dwell began and the robot's distance past
+/// the mark then.
+fn pushed_past_the_mark(past_m: f64, std_m: f64) -> (Vec<f64>, f64) {
+    let mut nav = navigator();
+    nav.start(default_route(), 0).unwrap();
+    let mark = default_route().configuration(0).unwrap().stop_at_m();
+    let mut world = World::default();
+    world
+        .run_until(&mut nav, 120.0, |o, _| phase_of(o) == Phase::Stabilise)
+        .expect("the stop at CT1");
+    world.s = mark + past_m;
+    world.v = 0.0;
+    world.std_m = std_m;
+    let mut speeds = Vec::new();
+    world
+        .run_until(&mut nav, 60.0, |o, _| {
+            speeds.push(o.nav.speed_m_s);
+            o.measure.is_some_and(|m| m.started == 1)
+        })
+        .expect("the dwell begins");
+    (speeds, world.s - mark)
+}
+
+#[test]
+fn a_robot_pushed_well_past_its_mark_goes_back_even_on_an_estimate_too_loose_to_fine_tune() {
+    // 155 mm past with σ 17 mm: 9σ, beyond any doubt; it used to dwell there (σ above the
+    // 15 mm a fine correction needs).
+    let (speeds, off) = pushed_past_the_mark(0.155, 0.017);
+    assert!(speeds.iter().any(|v| *v < 0.0), "no move back: {speeds:?}");
+    assert!(off.abs() < 0.01, "dwelt {:+.1} mm from the mark", off * 1e3);
+    // 30 mm past with the same σ (under 2σ): not worth a move the estimate cannot confirm.
+    let (speeds, off) = pushed_past_the_mark(0.030, 0.017);
+    assert!(speeds.iter().all(|v| *v >= 0.0), "moved back: {speeds:?}");
+    assert!((off - 0.030).abs() < 0.002, "{off}");
+    // A sure estimate is corrected as before.
+    let (speeds, off) = pushed_past_the_mark(0.030, 0.004);
+    assert!(
+        speeds.iter().any(|v| *v < 0.0) && off.abs() < 0.008,
+        "{off}"
+    );
+}

@@ -166,7 +166,9 @@ pub struct StopSummary {
     /// The estimate's own error at the stop (estimate − truth, in map arc length), m.
     pub estimate_error_m: f64,
     /// Whether the rangefinder saw the wall that fixes this stop (a bend's outer wall, the
-    /// end cap, a T's stem) within range at the stop.
+    /// end cap, a T's stem) within range at the stop: an echo within 1 m beyond the stop's
+    /// configuration and before the next one's start (a farther fitting's wall is not this
+    /// stop's).
     pub wall_seen: bool,
     /// Simulated time of the stop, s.
     pub t_s: f64,
@@ -700,12 +702,26 @@ pub fn stop_summary(
         }
     };
     let range = plant.range_truth_m();
+    // The wall that fixes the stop is its own configuration's (or the straight's right after
+    // it): an echo from beyond the next configuration's start is that one's wall, whose
+    // distance carries the map's error on the straight between (a tee passed straight on
+    // shows the sonar the fitting after it: world 911's CT2, 37 mm off with "a wall in view"
+    // 1.3 m ahead that was CT3's).
+    let next_wall_true_m = if at_b {
+        f64::INFINITY
+    } else {
+        starts
+            .get(k + 1)
+            .copied()
+            .unwrap_or_else(|| plant.true_route().total_length_m())
+    };
     StopSummary {
         configuration: config_index,
         position_error_m: s - mark_true,
         std_m: pose.std_m,
         estimate_error_m: pose.arc_length_m - map_truth_m(plant),
-        wall_seen: range.is_some_and(|r| r <= max_range_m && r < stop_d + 1.0),
+        wall_seen: range
+            .is_some_and(|r| r <= max_range_m && r < stop_d + 1.0 && s + r < next_wall_true_m),
         t_s,
         at_b,
     }

@@ -60,9 +60,13 @@ impl Navigator {
         let still = pose.speed_m_s.abs() <= self.opts.settled_speed_m_s
             && f64::from(ctl.speed_m_s).abs() <= self.opts.settled_speed_m_s;
         let timed_out = secs(now.saturating_sub(since_ns)) >= self.opts.settle_timeout_s;
+        // A correction needs an estimate that can tell the robot is off: a sure one, or one
+        // that puts the robot off by more than 3σ of itself (a watchdog retry drives a freed
+        // robot on at its own speed, past the mark: world 249, 155 mm past with σ 17 mm).
+        let off_for_sure = pose.std_m < self.opts.reposition_std_m || err.abs() > 3.0 * pose.std_m;
         if still
             && err.abs() > self.opts.mark_tolerance_m
-            && pose.std_m < self.opts.reposition_std_m
+            && off_for_sure
             && repositions < self.opts.max_repositions
         {
             self.mode = Mode::Stopping {
