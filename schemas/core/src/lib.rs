@@ -29,3 +29,11 @@ pub const STANDARD_GRAVITY: f64 = 9.806_65;
 /// what the localizer expects the sensor to see of a fitting and what the simulator's sonar
 /// sees.
 pub const HCSR04_HALF_ANGLE_DEG: f64 = 7.5;
+
+/// Angular position of each wheel's contact about the robot's x axis, rad (0 = +y, toward +z):
+/// three arms 120° apart, wheel 1 on +y.
+pub const WHEEL_ANGLES_RAD: [f64; 3] = [
+    0.0,
+    4.0 * std::f64::consts::PI / 3.0,
+    2.0 * std::f64::consts::PI / 3.0,
+];

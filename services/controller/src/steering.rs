@@ -19,12 +19,7 @@
 
 use nalgebra::{UnitQuaternion, Vector3};
 
-/// Angular position of each wheel's contact about the robot's x axis, rad (0 = +y, toward +z).
-pub const WHEEL_ANGLES_RAD: [f64; 3] = [
-    0.0,
-    4.0 * std::f64::consts::PI / 3.0,
-    2.0 * std::f64::consts::PI / 3.0,
-];
+pub use pipebot_core::WHEEL_ANGLES_RAD;
 
 /// How phase 3 assigns the wheel speeds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]

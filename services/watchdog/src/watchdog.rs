@@ -120,6 +120,11 @@ pub struct Watchdog {
     enc_angles: [f64; 3],
     /// The last motor command's voltages, V (what each wheel is asked to turn at).
     cmd_volts: [f64; 3],
+    /// The last IMU sample's turn rates about the robot's y and z axes, rad/s.
+    body_rates_rad_s: [f64; 2],
+    /// Where the wheels meet the wall: half the pipe diameter the controller works in, m
+    /// (0: none known yet).
+    contact_radius_m: f64,
     attitude_bad: Persist,
     /// Attitude samples non-finite without a break, and invalid (or non-finite) without one.
     attitude_non_finite: Persist,
@@ -182,6 +187,8 @@ impl Watchdog {
             enc_counts: None,
             enc_silent: [Persist::default(); 3],
             enc_from: [None; 3],
+            body_rates_rad_s: [0.0; 2],
+            contact_radius_m: 0.0,
             enc_angles: [0.0; 3],
             cmd_volts: [0.0; 3],
             attitude_bad: Persist::default(),
@@ -258,6 +265,7 @@ impl Watchdog {
         if let Some(prev) = self.enc_counts {
             let moved: [bool; 3] = std::array::from_fn(|k| w.counts[k] != prev[k]);
             let min = self.cfg.stall_max_speed_rad_s;
+            let pivots: [bool; 3] = std::array::from_fn(|k| self.contact_stands_still(k, w));
             for (k, onset) in self.enc_silent.iter_mut().enumerate() {
                 let [a, b] = [(k + 1) % 3, (k + 2) % 3].map(|j| f64::from(w.speed_rad_s[j]));
                 let travelling = a.abs() >= min && b.abs() >= min && a.signum() == b.signum();
@@ -269,7 +277,7 @@ impl Watchdog {
                 // robot travels starts or keeps it (reports between edges show no count change
                 // either way), and the others must have turned a good way since (a rocking
                 // body does not).
-                if moved[k] || !driven {
+                if moved[k] || !driven || pivots[k] {
                     onset.reset();
                     self.enc_from[k] = None;
                 } else if travelling {
@@ -283,6 +291,36 @@ impl Watchdog {
         self.enc_angles = w.angle_rad;
     }
 
+    /// Whether wheel k's contact stands (nearly) still by the body's turn and the other two
+    /// wheels: each contact rolls along the wall at `V − R (r cos βₖ − q sin βₖ)` (R the
+    /// contact radius, q and r the body's rates about y and z, V the axis speed; the
+    /// attitude filter's wheel-rate observer uses the same kinematics), so with V read from
+    /// the other two, a body turning about a point near wheel k's contact (forced round a tee
+    /// before its stop: worlds 340 and 464, the body yawing at up to 1.8 rad/s about a point
+    /// near wheel 1) leaves that wheel still while it is driven like the others. Still means
+    /// slower, along the others' direction, than the drive share of the faster of them
+    /// (backwards included).
+    fn contact_stands_still(&self, k: usize, w: &WheelState) -> bool {
+        let rc = self.contact_radius_m;
+        let [q, r] = self.body_rates_rad_s;
+        if rc <= 0.0 {
+            return false;
+        }
+        let c = |j: usize| {
+            let b = pipebot_core::WHEEL_ANGLES_RAD[j];
+            r * b.cos() - q * b.sin()
+        };
+        let u = |j: usize| f64::from(w.speed_rad_s[j]) * self.wheel_radius_m;
+        let [a, b] = [(k + 1) % 3, (k + 2) % 3];
+        let v = 0.5 * (u(a) + rc * c(a) + u(b) + rc * c(b));
+        let expected = v - rc * c(k);
+        let faster = u(a).abs().max(u(b).abs());
+        // Signed along the drive: a contact the turn pushes backwards stands still too (the
+        // motor drives it forward; it skids; world 340's wheel 1 at −0.05…−0.18 m/s).
+        let along = expected * (u(a) + u(b)).signum();
+        along.is_finite() && along < DROPOUT_DRIVE_SHARE * faster
+    }
+
     /// The controller's motor command (`pipebot/motor/cmd`).
     pub fn on_motor_command(&mut self, c: &MotorCommand) {
         self.stall.on_command(c);
@@ -294,6 +332,8 @@ impl Watchdog {
     pub fn on_imu(&mut self, s: &ImuSample) {
         let t = s.header.stamp_ns;
         self.last_imu_ns = Some(t);
+        let [_, q, r] = s.gyro_rad_s.map(f64::from);
+        self.body_rates_rad_s = [q, r];
         let bad = s.flags & (IMU_FLAG_FROZEN | IMU_FLAG_ACCEL_SATURATED | IMU_FLAG_GYRO_SATURATED);
         self.imu_bad.update(bad != 0, t);
     }
@@ -312,6 +352,10 @@ impl Watchdog {
 
     /// The controller's status (`pipebot/controller/status`): the stabiliser's errors.
     pub fn on_controller_status(&mut self, s: &ControllerStatus) {
+        let d = f64::from(s.diameter_m);
+        if d.is_finite() && d > 0.0 {
+            self.contact_radius_m = 0.5 * d;
+        }
         let limit = self.cfg.attitude_limit_deg.to_radians();
         // Phases 1 and 2: in phase 3 the reference turns with the bend and the errors run
         // large by design; the controller's own turn check (no progress, overshoot) covers it.
@@ -1089,6 +1133,11 @@ mod tests {
     /// Wheel 1 stands still while wheels 2 and 3 turn at 8 rad/s for 3 s, its motor driven at
     /// `volts_1` against 6 V on the others: the reason the watchdog stops for, if any.
     fn still_wheel_1(phase: Phase, volts_1: f32) -> Option<u16> {
+        still_wheel_1_yawing(phase, volts_1, 0.0)
+    }
+
+    /// [`still_wheel_1`] in a 14-inch pipe with the body yawing at `yaw_rad_s` meanwhile.
+    fn still_wheel_1_yawing(phase: Phase, volts_1: f32, yaw_rad_s: f32) -> Option<u16> {
         let mut w = armed();
         let mut t = 0;
         let mut angle = 0.0;
@@ -1097,7 +1146,15 @@ mod tests {
             let mut i = ImuSample::default();
             i.header.stamp_ns = t;
             i.accel_m_s2 = [0.0, 0.0, 9.81 + (t % 7) as f32 * 1e-3];
+            i.gyro_rad_s = [0.0, 0.0, yaw_rad_s];
             w.on_imu(&i);
+            let mut status = ControllerStatus {
+                phase: phase.into(),
+                diameter_m: 0.3556,
+                ..ControllerStatus::default()
+            };
+            status.header.stamp_ns = t;
+            w.on_controller_status(&status);
             let mut c = MotorCommand::default();
             c.header.stamp_ns = t;
             c.phase = phase.into();
@@ -1129,6 +1186,19 @@ mod tests {
         let dead = Some(SafetyReason::EncoderDropout as u16);
         assert_eq!(still_wheel_1(Phase::Track, 6.0), dead);
         assert_eq!(still_wheel_1(Phase::Steer, 3.0), dead);
+    }
+
+    #[test]
+    fn a_wheel_the_body_pivots_on_is_not_a_dead_encoder() {
+        // Forced round a tee on a straight command (worlds 340, 464): the body yaws about a
+        // point near wheel 1 (+y), whose contact the turn would push backwards; driven
+        // forward like the others, it stands still.
+        assert_eq!(still_wheel_1_yawing(Phase::Track, 6.0, 2.0), None);
+        // Yawing the other way the turn pushes wheel 1 on: its stillness is a dead encoder,
+        // and so it is under a yaw too slow to stop its contact.
+        let dead = Some(SafetyReason::EncoderDropout as u16);
+        assert_eq!(still_wheel_1_yawing(Phase::Track, 6.0, -2.0), dead);
+        assert_eq!(still_wheel_1_yawing(Phase::Track, 6.0, 0.1), dead);
     }
 
     #[test]
