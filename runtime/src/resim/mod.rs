@@ -207,6 +207,22 @@ pub fn read(path: &Path) -> Result<Recording, mcap_in::InputError> {
     Ok(rec)
 }
 
+/// Decodes `data` exactly: `Some(Some(m))` from the daemon's publisher `component`,
+/// `Some(None)` from another (counted in `foreign`), `None` when it does not decode.
+fn from_daemon<T: BusMessage + serde::Serialize + serde::de::DeserializeOwned>(
+    foreign: &mut u64,
+    component: u16,
+    data: &[u8],
+) -> Option<Option<T>> {
+    let m = decode_exact::<T>(data, |_| {})?;
+    if source::component(m.header().source) == component {
+        Some(Some(m))
+    } else {
+        *foreign += 1;
+        Some(None)
+    }
+}
+
 /// Keeps `data` in `out` when it decodes exactly and comes from the daemon's publisher
 /// `component`; `None` when it does not decode.
 fn keep<T: BusMessage + serde::Serialize + serde::de::DeserializeOwned>(
@@ -215,12 +231,7 @@ fn keep<T: BusMessage + serde::Serialize + serde::de::DeserializeOwned>(
     component: u16,
     data: &[u8],
 ) -> Option<()> {
-    let m = decode_exact::<T>(data, |_| {})?;
-    if source::component(m.header().source) == component {
-        out.push(m);
-    } else {
-        *foreign += 1;
-    }
+    out.extend(from_daemon::<T>(foreign, component, data)?);
     Some(())
 }
 
@@ -231,12 +242,7 @@ fn keep_text<T: BusMessage + serde::Serialize + serde::de::DeserializeOwned>(
     component: u16,
     data: &[u8],
 ) -> Option<()> {
-    let m = decode_exact::<T>(data, |_| {})?;
-    if source::component(m.header().source) == component {
-        out.push((m, data.to_vec()));
-    } else {
-        *foreign += 1;
-    }
+    out.extend(from_daemon(foreign, component, data)?.map(|m| (m, data.to_vec())));
     Some(())
 }
 
