@@ -124,8 +124,18 @@ fn run_sim_mission_reaches_b_and_matches_lockstep() {
         .unwrap();
     let said = String::from_utf8_lossy(&resim.stdout);
     eprintln!("{said}");
+    // A navigation thread stalled for 100 ms or more (the silent steps the navigator's
+    // re-simulation counts) may have lost wheel reports from its 16-sample queue, which the
+    // recorder still has: then only the navigator must come out identical (docs/resim.md,
+    // "What would make a real recording diverge without a fault").
+    let stalled = said
+        .split(" silent steps")
+        .next()
+        .and_then(|s| s.rsplit(' ').next())
+        .and_then(|n| n.parse::<u64>().ok())
+        .is_some_and(|n| n > 0);
     assert!(
-        resim.status.success() && said.contains("navigator: identical"),
+        (resim.status.success() || stalled) && said.contains("navigator: identical"),
         "the recorded mission does not re-simulate ({:?}):\n{said}{}",
         resim.status,
         String::from_utf8_lossy(&resim.stderr)
