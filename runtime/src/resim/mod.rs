@@ -311,7 +311,7 @@ pub struct Outcome {
     /// Index of the first input the daemon's filter took.
     pub first_input: usize,
     /// Steps taken again with fewer echoes because a later pose parted (the echo counts'
-    /// search, [`run_steps`]), for the start kept.
+    /// search, `run_steps`), for the start kept.
     pub taken_back: usize,
     /// The first divergence, if any.
     pub divergence: Option<Divergence>,
