@@ -36,6 +36,10 @@ pub enum GateReason {
     StaleCommand,
     /// The latest motor command has a non-finite voltage or an unknown mode.
     InvalidCommand,
+    /// Every condition holds again after an interrupted drive, but for less than the resume
+    /// hold (`MotorDriverConfig::resume_hold_ms`): a stall's catch-up, in which commands and
+    /// safety states arrive late and early by turns, brakes the motors once, not at each turn.
+    Resuming,
 }
 
 impl GateReason {
@@ -53,6 +57,7 @@ impl GateReason {
             Self::NoCommand => "no motor command yet",
             Self::StaleCommand => "motor command is stale (controller silent)",
             Self::InvalidCommand => "motor command has a non-finite voltage or unknown mode",
+            Self::Resuming => "conditions met again after an interrupted drive: holding",
         }
     }
 }
@@ -115,7 +120,16 @@ impl MotorDriver {
             Some(c) if now_ns.abs_diff(c.header.stamp_ns) > self.command_timeout_ns() => {
                 Err(GateReason::StaleCommand)
             }
+            Some(_) if self.hold_until_ns.is_some_and(|t| now_ns < t) => Err(GateReason::Resuming),
             Some(_) => Ok(()),
+        }
+    }
+
+    /// A closed verdict at `now_ns`: while a resume hold runs, it starts again from now (the
+    /// hold's own verdict excepted).
+    pub(crate) fn extend_hold(&mut self, reason: GateReason, now_ns: u64) {
+        if reason != GateReason::Resuming && self.hold_until_ns.is_some() {
+            self.hold_until_ns = Some(now_ns.saturating_add(self.resume_hold_ns));
         }
     }
 
@@ -163,6 +177,7 @@ impl MotorDriver {
             GateReason::NoBattery => s.gated_no_battery += 1,
             GateReason::NoCommand | GateReason::StaleCommand => s.gated_stale_command += 1,
             GateReason::InvalidCommand => s.gated_invalid_command += 1,
+            GateReason::Resuming => s.gated_resuming += 1,
         }
     }
 
@@ -172,12 +187,16 @@ impl MotorDriver {
         }
         match state {
             MotorState::Driving if self.gated_logged => {
+                self.hold_until_ns = None;
                 tracing::info!("motor: gate open, driving")
             }
-            MotorState::Driving => {}
+            MotorState::Driving => self.hold_until_ns = None,
+            // The hold after a brake already logged: not a brake of its own.
+            MotorState::Gated(GateReason::Resuming) => {}
             MotorState::Gated(reason) => {
                 if self.state == MotorState::Driving {
                     self.stats.drive_interruptions += 1;
+                    self.hold_until_ns = Some(now_ns.saturating_add(self.resume_hold_ns));
                 }
                 // The same reason again soon after: counted, logged with the next line.
                 let repeat = self.logged.is_some_and(|(r, t)| {
@@ -338,6 +357,8 @@ mod tests {
             &RobotConfig::default(),
             &MotorDriverConfig {
                 latency_allowance: 0.0,
+                // The hold would hide the flapping this compares against.
+                resume_hold_ms: 0.0,
                 ..MotorDriverConfig::default()
             },
         );
@@ -511,5 +532,98 @@ mod tests {
         d.set_known_polarity_mismatch(false);
         d.on_command(&cmd([6.0; 3], 0), 0, &mut out);
         assert!(!is_brake(&motor_sets(&mut out)[0]));
+    }
+
+    /// The catch-up after a 220 ms stall of the driver's process, as a recorded mission on a
+    /// loaded CI machine had it: commands computed on the stall's backlog arrive 2–4 ms and
+    /// 35–45 ms old by turns, with the safety state fresh, before the stream is steady again.
+    /// Returns whether the driver drove after each step.
+    fn stall_and_catch_up(d: &mut MotorDriver, out: &mut Outbox) -> Vec<bool> {
+        let mut drove = Vec::new();
+        let mut step = |d: &mut MotorDriver, ms: u64, age: Option<u64>| {
+            d.on_safety(&safety(true, SafetyMode::Normal, ms * MS), ms * MS);
+            if let Some(age) = age {
+                d.on_command(&cmd([6.0; 3], (ms - age) * MS), ms * MS, out);
+            }
+            d.poll(ms * MS, out);
+            out.drain().count();
+            drove.push(d.state() == MotorState::Driving);
+        };
+        for ms in (1_000..1_100).step_by(5) {
+            step(d, ms, Some(1));
+        }
+        // Stalled from 1 100 to 1 320 ms; then the backlog's commands.
+        let ages = [40, 3, 45, 4, 35, 2, 41, 3, 38, 4];
+        for (k, &age) in ages.iter().enumerate() {
+            step(d, 1_320 + 6 * k as u64, Some(age));
+            step(d, 1_323 + 6 * k as u64, None);
+        }
+        for ms in (1_400..1_700).step_by(5) {
+            step(d, ms, Some(1));
+        }
+        drove
+    }
+
+    #[test]
+    fn a_stall_s_catch_up_brakes_once_and_drives_again_after_the_hold() {
+        // Without the hold every turn of the catch-up is a brake and a drive again.
+        let (mut d, mut out) = ready(cfg());
+        stall_and_catch_up(&mut d, &mut out);
+        assert!(
+            d.stats().drive_interruptions >= 5,
+            "no hold: {} interruptions",
+            d.stats().drive_interruptions
+        );
+
+        let (mut d, mut out) = held_driver(cfg());
+        let drove = stall_and_catch_up(&mut d, &mut out);
+        assert_eq!(d.stats().drive_interruptions, 1, "one stall, one brake");
+        assert!(d.stats().gated_resuming > 0);
+        // Steady from 1 400 ms (the last late command at 1 374 ms, held until 1 474 ms or
+        // so): driving again from 1 475 ms, at the latest a command period later.
+        let first_again = drove
+            .iter()
+            .enumerate()
+            .skip(20)
+            .position(|(_, &x)| x)
+            .map(|i| i + 20)
+            .expect("driving again");
+        // Steps: 20 before the stall, 20 of the catch-up, then one per 5 ms from 1 400 ms.
+        let at_ms = 1_400 + 5 * (first_again - 40) as u64;
+        assert!(
+            (1_474..=1_480).contains(&at_ms),
+            "driving again at {at_ms} ms"
+        );
+        assert!(drove[first_again..].iter().all(|&x| x), "and stays driving");
+    }
+
+    #[test]
+    fn the_hold_follows_an_interruption_only() {
+        // The first arming drives at once.
+        let (mut d, mut out) = held_driver(cfg());
+        d.on_safety(&safety(false, SafetyMode::Starting, 0), 0);
+        d.on_command(&cmd([6.0; 3], 0), 0, &mut out);
+        assert_eq!(d.state(), MotorState::Gated(GateReason::NotArmed));
+        d.on_safety(&safety(true, SafetyMode::Normal, 5 * MS), 5 * MS);
+        d.on_command(&cmd([6.0; 3], 5 * MS), 5 * MS, &mut out);
+        assert_eq!(d.state(), MotorState::Driving, "armed: driving at once");
+        // A disarm mid-drive, armed again 20 ms later: held 100 ms from the last disarmed
+        // verdict, then driving; no second interruption.
+        d.on_safety(&safety(false, SafetyMode::Fault, 10 * MS), 10 * MS);
+        d.on_command(&cmd([6.0; 3], 10 * MS), 10 * MS, &mut out);
+        d.on_command(&cmd([6.0; 3], 30 * MS), 30 * MS, &mut out);
+        d.on_safety(&safety(true, SafetyMode::Normal, 31 * MS), 31 * MS);
+        for ms in (35..=125).step_by(5) {
+            d.on_command(&cmd([6.0; 3], ms * MS), ms * MS, &mut out);
+            assert_eq!(
+                d.state(),
+                MotorState::Gated(GateReason::Resuming),
+                "{ms} ms"
+            );
+        }
+        d.on_command(&cmd([6.0; 3], 130 * MS), 130 * MS, &mut out);
+        assert_eq!(d.state(), MotorState::Driving);
+        assert!(!is_brake(motor_sets(&mut out).last().unwrap()));
+        assert_eq!(d.stats().drive_interruptions, 1);
     }
 }

@@ -38,6 +38,14 @@
 //! [`MotorDriverConfig::brake_repeat_ms`] (100 ms), so the MCU stays actively braked and its own
 //! 250 ms timeout never has to act. Call `poll` right after `on_safety` for the lowest latency.
 //!
+//! After the gate **interrupted a drive**, it opens again only once all of these have held for
+//! [`MotorDriverConfig::resume_hold_ms`] (100 ms) without a break: every closed verdict in
+//! that time starts the hold again ([`GateReason::Resuming`] while it runs). A stall of the
+//! driver's process is followed by a catch-up in which the backlog's commands arrive too old
+//! and fresh enough by turns, and the watchdog may judge the MCU silent for a poll; without the
+//! hold the motors were braked and released at each turn (5 times in one 220 ms stall on a
+//! loaded CI machine). The first arming, with no drive interrupted, is not held.
+//!
 //! A drive interrupted by the gate and resumed counts as a toggle
 //! ([`MotorStats::drive_interruptions`]); the gate's state changes are logged at most once per
 //! [`STATE_LOG_INTERVAL_NS`] for a repeated reason, with the count of those not logged.
@@ -95,6 +103,9 @@ pub struct MotorDriverConfig {
     /// The commands' measured delivery latency extends the command timeout by at most this
     /// many command timeouts. Default 2 (10 ms configured: at most 30 ms in all).
     pub latency_allowance: f64,
+    /// After the gate interrupted a drive, it opens again only once its conditions have held
+    /// this long without a break, ms. Default 100.
+    pub resume_hold_ms: f64,
 }
 
 impl Default for MotorDriverConfig {
@@ -105,6 +116,7 @@ impl Default for MotorDriverConfig {
             min_supply_v: 1.0,
             stopped_after_ms: 500.0,
             latency_allowance: 2.0,
+            resume_hold_ms: 100.0,
         }
     }
 }
@@ -164,6 +176,9 @@ pub struct MotorStats {
     pub state_logs_suppressed: u64,
     /// Largest age of a command on arrival (`now − stamp`), ns: the delivery latency.
     pub command_latency_max_ns: u64,
+    /// Commands refused because the gate was waiting out its resume hold after an
+    /// interrupted drive ([`MotorDriverConfig::resume_hold_ms`]).
+    pub gated_resuming: u64,
 }
 
 /// Kind of the last `MotorSet` sent.
@@ -193,6 +208,10 @@ pub struct MotorDriver {
     encoder_period_ms: u16,
     status_period_ms: u16,
     brake_repeat_ns: u64,
+    resume_hold_ns: u64,
+    /// After an interrupted drive: the gate stays closed until this host time, ns, pushed on
+    /// by every closed verdict; `None` once driving again.
+    hold_until_ns: Option<u64>,
     min_supply_v: f64,
     rad_per_count: f64,
     gear_ratio: f64,
@@ -263,6 +282,8 @@ impl MotorDriver {
             encoder_period_ms: period_ms(motor.encoder_rate_hz),
             status_period_ms: period_ms(driver.status_hz),
             brake_repeat_ns: ms_to_ns(driver.brake_repeat_ms).max(1),
+            resume_hold_ns: ms_to_ns(driver.resume_hold_ms),
+            hold_until_ns: None,
             min_supply_v: driver.min_supply_v,
             rad_per_count: TAU / counts_per_wheel_rev,
             gear_ratio: robot.gear_ratio,
@@ -391,6 +412,7 @@ impl MotorDriver {
         let Err(reason) = self.gate(now_ns) else {
             return;
         };
+        self.extend_hold(reason, now_ns);
         match self.last_output {
             Some((Output::Command, _)) => {
                 self.stats.drive_cut_offs += 1;
@@ -442,6 +464,7 @@ impl MotorDriver {
         let supply = match self.gate(now_ns).and_then(|()| self.supply_v()) {
             Ok(s) => s,
             Err(reason) => {
+                self.extend_hold(reason, now_ns);
                 self.count_gated(reason);
                 self.brake(reason, now_ns, out);
                 return;

@@ -21,12 +21,33 @@ pub(crate) fn cfg() -> MotorConfig {
     MotorConfig::default()
 }
 
+/// A driver without the resume hold: the tests that close and re-open the gate at one
+/// instant judge each decision alone (`held_driver` has the default hold).
 pub(crate) fn driver(motor: MotorConfig) -> MotorDriver {
     MotorDriver::new(
         &motor,
         &RobotConfig::default(),
-        &MotorDriverConfig::default(),
+        &MotorDriverConfig {
+            resume_hold_ms: 0.0,
+            ..MotorDriverConfig::default()
+        },
     )
+}
+
+/// A driver with the default configuration, resume hold included, link up, battery read and
+/// armed at 0.
+pub(crate) fn held_driver(motor: MotorConfig) -> (MotorDriver, Outbox) {
+    let mut d = MotorDriver::new(
+        &motor,
+        &RobotConfig::default(),
+        &MotorDriverConfig::default(),
+    );
+    let mut out = Outbox::new();
+    d.on_link_up(0, &mut out);
+    d.on_status(&status(14_000));
+    d.on_safety(&safety(true, SafetyMode::Normal, 0), 0);
+    out.drain().count();
+    (d, out)
 }
 
 pub(crate) fn cmd(volts: [f32; 3], stamp_ns: u64) -> BusMotorCommand {

@@ -10,9 +10,10 @@
 //!   `motor.command_timeout_ms` (the simulator's own stalls on a loaded machine, which brake
 //!   one process alike), or the watchdog's safety states for longer than
 //!   `motor.safety_timeout_ms` (late when both cores are busy, where SCHED_FIFO is refused
-//!   to its thread); before the
-//!   timeout followed the commands' cross-process latency, the gate braked and released the
-//!   motors between commands computed on time;
+//!   to its thread), or the watchdog said disarmed; before the timeout followed the commands'
+//!   cross-process latency, the gate braked and released the motors between commands
+//!   computed on time, and before the gate held a resumed drive for 100 ms, it did so at each
+//!   turn of the catch-up after one stall;
 //! * the pipe frame follows the bends: the driver thread's attitude filter is re-based once
 //!   per turn the controller completes (`Attitude::frame_turns` counts them, shortly after the
 //!   controller's status announces each), and in the straight after each bend the estimate
@@ -276,6 +277,34 @@ fn the_controller_in_its_own_process_drives_a_whole_mission_without_flapping() {
     );
     let mut pauses = command_pauses.clone();
     pauses.extend(&safety_pauses);
+    // Mid-mission disarms, as (first, last disarmed safety state): the watchdog's own
+    // failsafes (after a stall of its process it may judge the MCU silent for a poll) close
+    // the gate rightly.
+    let in_mission = wheels[first_open].header.stamp_ns..wheels[last_open].header.stamp_ns;
+    let mut disarms: Vec<(u64, u64)> = Vec::new();
+    let mut disarm_details = Vec::new();
+    let mut was_armed = true;
+    for st in safety
+        .iter()
+        .filter(|s| in_mission.contains(&s.header.stamp_ns))
+    {
+        let t = st.header.stamp_ns;
+        if st.armed == 0 {
+            if was_armed {
+                disarms.push((t, t));
+                disarm_details.push(format!(
+                    "{:.3} s {:?}: {}",
+                    t as f64 * 1e-9,
+                    st.mode.get(),
+                    st.detail.as_str()
+                ));
+            } else if let Some(d) = disarms.last_mut() {
+                d.1 = t;
+            }
+        }
+        was_armed = st.armed != 0;
+    }
+    pauses.extend(&disarms);
     // A wheel report is stamped when its counts were latched and tells the gate's state when
     // it was read: the gate closed after the report before it was read (≥ its stamp − one
     // 5 ms report period) and before this one was (its stamp plus the link's delay, which a
@@ -296,7 +325,7 @@ fn the_controller_in_its_own_process_drives_a_whole_mission_without_flapping() {
     eprintln!(
         "{} wheel reports, {} commands, {} safety states; drives interrupted mid-mission: {} \
          ({} where the commands paused > {} ms or the safety states > {} ms: {} and {} pauses, \
-         longest {:.1} and {:.1} ms)",
+         longest {:.1} and {:.1} ms, or the watchdog disarmed: {} times {:?})",
         wheels.len(),
         commands.len(),
         safety.len(),
@@ -308,6 +337,8 @@ fn the_controller_in_its_own_process_drives_a_whole_mission_without_flapping() {
         safety_pauses.len(),
         longest(&command_pauses),
         longest(&safety_pauses),
+        disarms.len(),
+        disarm_details,
     );
     let braking: Vec<&str> = sim_log
         .lines()
