@@ -1,5 +1,5 @@
-//! Consecutive missions on one running daemon in real time (three; ten with
-//! `PIPEBOT_CONSECUTIVE_MISSIONS=10`, about 5 min: CI's budget takes three), the virtual MCU
+//! Consecutive missions on one running daemon in real time (two, 60 s; ten with
+//! `PIPEBOT_CONSECUTIVE_MISSIONS=10`, about 5 min, beyond CI's budget), the virtual MCU
 //! restarted between them so that the robot starts again at A, as a robot reinserted for its next
 //! inspection: `pipebot sim` (the MCU, behind a symlink as udev names the real one) and
 //! `pipebot run` apart, the missions started with `pipebot mission start`. The first mission's
@@ -127,13 +127,14 @@ fn wait_for_end(
     );
 }
 
-/// How many missions: `PIPEBOT_CONSECUTIVE_MISSIONS` (2 to 100), else 3.
+/// How many missions: `PIPEBOT_CONSECUTIVE_MISSIONS` (2 to 100), else 2 (the second one is
+/// the one a frame carried over fails; a third took CI 30 s and judged nothing new).
 fn missions() -> u32 {
     std::env::var("PIPEBOT_CONSECUTIVE_MISSIONS")
         .ok()
         .and_then(|v| v.parse().ok())
         .filter(|n| (2..=100).contains(n))
-        .unwrap_or(3)
+        .unwrap_or(2)
 }
 
 #[test]

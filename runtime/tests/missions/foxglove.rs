@@ -2,8 +2,9 @@
 //! Foxglove-protocol client in Python (tests/foxglove_client.py: the `websockets` package
 //! for the socket, `jsonschema` for the messages):
 //!
-//! * on the schema check's mission (every topic carries messages: the probes on, one
-//!   `pipebot probe read`), the client subscribes to every channel advertised, and every
+//! * on the schema check's mission (`schema_mission`, the one recorded for the schema check:
+//!   every topic carries messages, the probes on, one `pipebot probe read`), the client
+//!   subscribes to every channel advertised, and every
 //!   channel delivers, every message validates against the schema its channel advertised
 //!   (the recordings' schema), its log time is its own `header.stamp_ns`, and no publisher's
 //!   stamps go back on a channel; the server is read-only (no capability advertised);
@@ -30,10 +31,11 @@ use pipebot_system_tests::procs::{Daemon, strip_ansi};
 use serde_json::Value;
 
 use super::fault_tolerance::pipebot;
+use super::schema_mission::schema_mission;
 
 /// The interpreter with `websockets` and `jsonschema`, or `None` (SKIPPED said) when there is
 /// none outside CI.
-fn python() -> Option<String> {
+pub(crate) fn python() -> Option<String> {
     let ci = std::env::var("PIPEBOT_PYTHON")
         .ok()
         .filter(|p| !p.is_empty());
@@ -59,7 +61,7 @@ fn python() -> Option<String> {
 }
 
 /// The address of the daemon's line `foxglove: serving at ws://ADDR` (port 0 asked for).
-fn serving_address(daemon: &mut Daemon) -> String {
+pub(crate) fn serving_address(daemon: &mut Daemon) -> String {
     let t0 = Instant::now();
     loop {
         let stderr = strip_ansi(&daemon.stderr());
@@ -82,7 +84,7 @@ fn serving_address(daemon: &mut Daemon) -> String {
 }
 
 /// Starts the client on `addr`; returns once it has subscribed to every channel.
-fn client(python: &str, addr: &str, args: &[&str]) -> (Child, BufReader<ChildStdout>) {
+pub(crate) fn client(python: &str, addr: &str, args: &[&str]) -> (Child, BufReader<ChildStdout>) {
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/foxglove_client.py");
     let mut child = Command::new(python)
         .arg(&script)
@@ -151,52 +153,26 @@ fn served_counts(stderr: &str) -> BTreeMap<String, (u64, u64, u64)> {
 
 #[test]
 fn a_live_client_gets_every_channel_with_its_schema_at_its_stamps() {
-    let Some(python) = python() else {
+    if python().is_none() {
         return;
-    };
-    let bus = TestBus::new();
-    let dir = tempfile::tempdir().unwrap();
-    let network = dir.path().join("network.toml");
-    std::fs::write(&network, super::schema_valid::NETWORK).unwrap();
-    let config = dir.path().join("pipebot.toml");
-    let text = format!(
-        "{}\n[foxglove]\naddress = \"127.0.0.1:0\"\n",
-        super::schema_valid::CONFIG
-    );
-    std::fs::write(&config, text).unwrap();
-    let mut cmd = pipebot(&bus);
-    cmd.env("PIPEBOT_CONFIG", &config)
-        .args(["run", "--sim", "--foxglove", "--network"])
-        .arg(&network);
-    let mut daemon = Daemon::spawn("run-sim", cmd, dir.path());
-    let addr = serving_address(&mut daemon);
-    assert!(addr.starts_with("127.0.0.1:"), "{addr}");
-    let (mut child, mut out) = client(&python, &addr, &[]);
-    // Subscribed: one probe read over the probe service fills the probe command and reply
-    // topics while the client listens.
-    let read = pipebot(&bus)
-        .env("PIPEBOT_CONFIG", &config)
-        .args(["probe", "read"])
-        .output()
-        .unwrap();
+    }
+    let m = schema_mission();
+    let c = m.client.as_ref().expect("the client ran");
     assert!(
-        read.status.success(),
+        m.status.success() && m.stdout.contains("mission reached B"),
+        "run --sim failed ({:?}):\n{}\n{}",
+        m.status,
+        m.stdout,
+        m.stderr
+    );
+    assert!(
+        m.probe_read.status.success(),
         "pipebot probe read: {}",
-        String::from_utf8_lossy(&read.stderr)
+        String::from_utf8_lossy(&m.probe_read.stderr)
     );
-    let (status, stdout, stderr) = mission_end(&mut daemon, dir.path());
-    assert!(
-        status.success() && stdout.contains("mission reached B"),
-        "run --sim failed ({status:?}):\n{stdout}\n{stderr}"
-    );
-    // The client stops when the stopping daemon closes the connection.
-    let mut report = String::new();
-    out.read_to_string(&mut report).unwrap();
-    let client_status = child.wait().unwrap();
-    let mut client_err = String::new();
-    let _ = child.stderr.take().unwrap().read_to_string(&mut client_err);
-    assert!(client_status.success(), "the client failed:\n{client_err}");
-    let report: Value = serde_json::from_str(report.trim()).expect("the report is JSON");
+    let client_err = &c.stderr;
+    assert!(c.status.success(), "the client failed:\n{client_err}");
+    let report: Value = serde_json::from_str(c.report.trim()).expect("the report is JSON");
     assert_eq!(report["closed_by_server"], true, "{client_err}");
     assert_eq!(
         report["server_info"]["capabilities"],
@@ -209,7 +185,7 @@ fn a_live_client_gets_every_channel_with_its_schema_at_its_stamps() {
     let mut all: Vec<&str> = topics::ALL.iter().map(|t| t.name).collect();
     all.sort_unstable();
     assert_eq!(names, all, "one channel per topic");
-    let served = served_counts(&stderr);
+    let served = served_counts(&m.stderr);
     // Every channel is judged before the test fails, so a failure lists them all.
     let mut problems = Vec::new();
     let mut total = 0;

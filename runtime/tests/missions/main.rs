@@ -15,6 +15,7 @@
 mod consecutive_missions;
 mod fault_tolerance;
 mod foxglove;
+mod schema_mission;
 mod schema_valid;
 mod sim_mission;
 mod soak;

@@ -3,7 +3,8 @@
 //! validator (the Python `jsonschema` package, through tests/schema_valid.py, reading the
 //! file with the `mcap` package), including the fields written as `null` (non-finite floats).
 //!
-//! The mission is the whole daemon against the virtual MCU (`pipebot run --sim --record`) on
+//! The mission is the whole daemon against the virtual MCU (`pipebot run --sim --record`,
+//! shared with the live view's test: `schema_mission`) on
 //! a short network: a straight, a 90° bend with a dwell, a straight, a dwell at B (about 60 s
 //! of mission), so the recording holds start-up, travel, steering, dwells and completion. The
 //! water-quality probes are on (`[probes]`): the node reads the emulated EZO circuits and the
@@ -20,12 +21,12 @@
 use std::collections::BTreeMap;
 use std::path::Path;
 use std::process::Command;
-use std::time::{Duration, Instant};
 
 use pipebot_msgs::topics;
-use pipebot_system_tests::procs::Daemon;
-use pipebot_system_tests::{KeepOnFailure, TestBus};
+use pipebot_system_tests::KeepOnFailure;
 use serde_json::Value;
+
+use super::schema_mission::schema_mission;
 
 /// The simulated network: travel, a steered bend with a dwell, travel, a dwell at B.
 pub(crate) const NETWORK: &str = r#"
@@ -120,62 +121,22 @@ fn validate(file: &Path) -> Option<Value> {
 
 #[test]
 fn every_message_of_a_recorded_mission_matches_its_schema() {
-    let bus = TestBus::new();
-    let dir = tempfile::tempdir().unwrap();
-    let network = dir.path().join("network.toml");
-    std::fs::write(&network, NETWORK).unwrap();
-    let recording = dir.path().join("mission.mcap");
+    let m = schema_mission();
     let _keep = KeepOnFailure::new(
-        &recording,
-        Some(&network),
+        &m.recording,
+        Some(&m.network),
         Path::new(env!("CARGO_TARGET_TMPDIR")),
         "schema_valid",
     );
-    let config = dir.path().join("pipebot.toml");
-    std::fs::write(&config, CONFIG).unwrap();
-    let mut cmd = Command::new(env!("CARGO_BIN_EXE_pipebot"));
-    cmd.env("PIPEBOT_CONFIG", &config)
-        .env_remove("RUST_LOG")
-        .envs(bus.pipebot_env())
-        .args(["run", "--sim", "--network"])
-        .arg(&network)
-        .arg("--record")
-        .arg(&recording);
-    let mut daemon = Daemon::spawn("run-sim", cmd, dir.path());
-    // The mission ends by itself at B; the limit only turns a hang into a failure.
-    let end = Instant::now() + Duration::from_secs(300);
-    let started = Instant::now();
-    let mut probe_read = None;
-    let status = loop {
-        if let Some(s) = daemon.exited() {
-            break s;
-        }
-        // Once the daemon is up, one probe read over the probe service (it fills the
-        // probe command and reply topics).
-        if probe_read.is_none() && started.elapsed() > Duration::from_secs(5) {
-            let out = Command::new(env!("CARGO_BIN_EXE_pipebot"))
-                .env("PIPEBOT_CONFIG", &config)
-                .envs(bus.pipebot_env())
-                .args(["probe", "read"])
-                .output()
-                .unwrap();
-            probe_read = Some(out);
-        }
-        assert!(
-            Instant::now() < end,
-            "the mission did not end: {}",
-            daemon.stderr()
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    };
-    let stdout = std::fs::read_to_string(dir.path().join("run-sim.stdout")).unwrap();
     assert!(
-        status.success() && stdout.contains("mission reached B"),
-        "run --sim failed ({status:?}):\n{stdout}\n{}",
-        daemon.stderr()
+        m.status.success() && m.stdout.contains("mission reached B"),
+        "run --sim failed ({:?}):\n{}\n{}",
+        m.status,
+        m.stdout,
+        m.stderr
     );
-    let written = written_per_topic(&stdout);
-    let read = probe_read.expect("the mission outlasted the probe read");
+    let written = written_per_topic(&m.stdout);
+    let read = &m.probe_read;
     let read_out = String::from_utf8_lossy(&read.stdout);
     assert!(
         read.status.success() && read_out.contains("ph") && read_out.contains("rtd"),
@@ -183,9 +144,9 @@ fn every_message_of_a_recorded_mission_matches_its_schema() {
         read.status,
         String::from_utf8_lossy(&read.stderr)
     );
-    report_of(&recording, dir.path());
+    report_of(&m.recording, &m.dir);
 
-    let Some(report) = validate(&recording) else {
+    let Some(report) = validate(&m.recording) else {
         return;
     };
     let channels = report["channels"].as_object().expect("channels");
