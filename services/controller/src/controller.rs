@@ -450,6 +450,11 @@ impl Controller {
             plane_rad: nav.turn_plane_rad,
             radius_m: nav.bend_radius_m,
             start_m: nav.turn_start_m.max(0.0),
+            slope_rad: if self.pipe_inclination_rad.is_finite() {
+                self.pipe_inclination_rad
+            } else {
+                0.0
+            },
         };
         let usable = turn.angle_rad.is_finite()
             && turn.angle_rad > 0.0

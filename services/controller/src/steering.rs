@@ -21,6 +21,10 @@ use nalgebra::{UnitQuaternion, Vector3};
 
 pub use pipebot_core::WHEEL_ANGLES_RAD;
 
+/// A turn whose plane is within this (sine of its roll) of horizontal is a left or right
+/// turn, a plan bend.
+const PLAN_PLANE_TOLERANCE: f64 = 1e-6;
+
 /// How phase 3 assigns the wheel speeds.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum SteeringRule {
@@ -41,6 +45,10 @@ pub struct Turn {
     pub radius_m: f64,
     /// Distance along the pipe from where the turn was commanded to the bend's start, m.
     pub start_m: f64,
+    /// Inclination of the pipe the turn starts in, rad (+ uphill; 0 when unknown). A left or
+    /// right turn (plane 0 or π) is a plan bend: it turns the heading about the vertical,
+    /// which on a slope is not the pipe frame's z.
+    pub slope_rad: f64,
 }
 
 impl Turn {
@@ -49,10 +57,18 @@ impl Turn {
         Vector3::new(0.0, self.plane_rad.cos(), self.plane_rad.sin())
     }
 
-    /// Unit rotation axis in the robot frame, `x × n = (0, −sin p, cos p)` (a left turn is a
-    /// positive rotation about +z, a turn up a negative one about +y).
+    /// Unit rotation axis in the robot frame: `x × n = (0, −sin p, cos p)` for a turn up or
+    /// down or in an oblique plane (a turn up is a negative rotation about +y); for a left or
+    /// right turn the vertical, `±(sin α, 0, cos α)` in a pipe inclined by α (a left turn is a
+    /// positive rotation about it), so that the turn keeps the pipe's inclination as the
+    /// route map's plan bends do.
     pub fn axis(&self) -> Vector3<f64> {
-        Vector3::new(0.0, -self.plane_rad.sin(), self.plane_rad.cos())
+        let (sin_p, cos_p) = self.plane_rad.sin_cos();
+        if sin_p.abs() < PLAN_PLANE_TOLERANCE && self.slope_rad.is_finite() {
+            let (sin_a, cos_a) = self.slope_rad.sin_cos();
+            return Vector3::new(sin_a, 0.0, cos_a) * cos_p.signum();
+        }
+        Vector3::new(0.0, -sin_p, cos_p)
     }
 
     /// Curvature of the centreline, 1/m.
@@ -246,7 +262,53 @@ mod tests {
             plane_rad: plane_deg.to_radians(),
             radius_m: 18.0 * IN,
             start_m: 0.0,
+            slope_rad: 0.0,
         }
+    }
+
+    /// Inclination (+ up) and heading (+ left) of the pipe axis `x` of a frame `q` given in
+    /// the frame of a pipe inclined by `slope`, rad.
+    fn direction_after(q: &UnitQuaternion<f64>, slope: f64) -> (f64, f64) {
+        let before = UnitQuaternion::from_axis_angle(&Vector3::y_axis(), -slope);
+        let x = (before * q) * Vector3::x();
+        (x.z.asin(), x.y.atan2(x.x))
+    }
+
+    #[test]
+    fn a_left_or_right_turn_on_a_slope_is_a_plan_bend_and_keeps_the_inclination() {
+        let slope = -14.7f64.to_radians();
+        for (plane, heading) in [(0.0, 1.0), (180.0, -1.0)] {
+            for angle in [34.0f64, 90.0] {
+                let t = Turn {
+                    angle_rad: angle.to_radians(),
+                    slope_rad: slope,
+                    ..bend(plane)
+                };
+                let (inclination, h) = direction_after(&t.rotation(), slope);
+                assert!(
+                    (inclination - slope).abs() < 1e-12,
+                    "{plane} {angle}: {inclination}"
+                );
+                assert!(
+                    (h - heading * angle.to_radians()).abs() < 1e-12,
+                    "{plane} {angle}: heading {h}"
+                );
+                // Its progress is measured about the same axis: the turn reaches its angle.
+                let reached = twist_angle(&t.rotation(), &t.axis());
+                assert!((reached - t.angle_rad).abs() < 1e-12, "{reached}");
+            }
+        }
+        // About the tilted pipe's own z (the old axis) the 90° turn would end level.
+        let old = UnitQuaternion::from_scaled_axis(Vector3::z() * FRAC_PI_2);
+        assert!(direction_after(&old, slope).0.abs() < 1e-12);
+        // A turn up or down is about the pipe's y, slope or not.
+        let up = Turn {
+            slope_rad: slope,
+            ..bend(90.0)
+        };
+        assert_eq!(up.axis(), bend(90.0).axis());
+        let (inclination, h) = direction_after(&up.rotation(), slope);
+        assert!((inclination - (slope + FRAC_PI_2)).abs() < 1e-9 && h.abs() < 1e-9);
     }
 
     #[test]

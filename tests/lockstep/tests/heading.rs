@@ -8,7 +8,7 @@
 //! configured (the bias about y and z read from the wheels while driving), with that observer
 //! off (`attitude.wheel_bias_tau_s` 0: the alignment's bias for the whole mission, the rests
 //! being a second each), and with the Mahony integral term on instead (`attitude.ki` 0.02, an
-//! old default), which learnt the bends' accelerations as bias. The contrasts show the
+//! old default), which learns the bends' accelerations as bias. The contrasts show the
 //! measure can fail. (The missions themselves are not judged here.)
 
 use nalgebra::Vector3;
@@ -77,8 +77,10 @@ fn the_gyro_bias_stays_the_plants_through_bends_and_slopes() {
         old_drift.to_degrees()
     );
     // 500 s of mission: 2° is a bias error of 0.07 mrad/s on average, under the alignment's
-    // own (100 samples of 1.2 mrad/s noise: 0.12 mrad/s); measured 0.5°, 4.3° without the
-    // wheels, 14.9° with the integral (2026-12-25).
+    // own (100 samples of 1.2 mrad/s noise: 0.12 mrad/s); measured 0.4°, 4.3° without the
+    // wheels, 5.5° with the integral (2026-12-25; the integral's was 14.9° while the plant's
+    // left and right turns on slopes were about the sloped pipe's z, its gyro and gravity
+    // disagreeing at every such bend: part of what the integral learnt was that).
     assert!(
         drift < 2f64.to_radians(),
         "the bias error drifted the heading by {:.1}°",
@@ -90,7 +92,7 @@ fn the_gyro_bias_stays_the_plants_through_bends_and_slopes() {
         rest_drift.to_degrees()
     );
     assert!(
-        old_drift > 2.0 * rest_drift.max(5f64.to_radians()),
+        old_drift > 3.0 * drift.max(1f64.to_radians()),
         "the integral term's drift ({:.1}°) no longer shows: the measure lost its teeth",
         old_drift.to_degrees()
     );

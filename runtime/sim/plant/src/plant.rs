@@ -38,6 +38,9 @@
 //! (`turn = "up"`/`"down"`) work like horizontal ones: the pipe frame turns about −y/+y (an
 //! upward turn is a negative rate about the robot's y, REP-103), and gravity follows the
 //! inclination, interpolated through the bend from the straight before to the one after.
+//! Left and right turns (bends and tee branches) are plan bends: the frame turns about the
+//! vertical, `(sin α, 0, cos α)` in the pipe frame, and pitches with the interpolated
+//! inclination, so that the gyro and gravity describe one frame on a slope too.
 //! The attitude can start deviated (`initial_attitude_rad`) or be set at run time
 //! ([`PhysicalPlant::set_attitude`]); the arms ignore the tilt (contact radius D/2, normal
 //! force and moment arms as untilted). Obstacles that block the robot (`blocks_at_m`) and the
@@ -139,8 +142,9 @@ struct Local {
     curvature: f64,
     /// Unit vector toward the centre of curvature (pipe frame).
     normal: [f64; 3],
-    /// Unit rotation axis of the travel direction (pipe frame).
-    axis: [f64; 3],
+    /// Rotation of the pipe frame per metre along the centreline, rad/m (pipe frame): κ
+    /// about the bend's axis, plus a plan bend's change of inclination.
+    turn_per_m: [f64; 3],
 }
 
 /// The paper's robot in a pipe network (see the module docs for the equations).
@@ -303,7 +307,7 @@ impl PhysicalPlant {
                 flow_m_s: 0.0,
                 curvature: 0.0,
                 normal: [0.0, 1.0, 0.0],
-                axis: [0.0, 0.0, 1.0],
+                turn_per_m: [0.0; 3],
             },
             rng: params.noise.map(|n| SplitMix64::new(n.seed)),
             noise_accel: [0.0; 3],
@@ -451,8 +455,7 @@ impl Plant for PhysicalPlant {
         let body = rotation(st.roll_rad, st.phi_rad, st.psi_rad);
         let f_body = mat_t_vec(&body, self.specific_force_pipe());
         let l = &self.local;
-        let pipe_rate = l.curvature * st.v_m_s;
-        let w_pipe = mat_t_vec(&body, l.axis.map(|a| a * pipe_rate));
+        let w_pipe = mat_t_vec(&body, l.turn_per_m.map(|a| a * st.v_m_s));
         // The body's own rates relative to the pipe from the z-y-x angle rates
         // (R = Rz(ψ) Ry(φ) Rx(roll)): at large tilts ψ̇ is not a body-z rate alone, and a
         // filter integrating the gyro must end where the angles say.

@@ -290,6 +290,24 @@ impl PhysicalPlant {
                 SegmentKind::Straight(_) => {}
             }
         }
+        // A left or right turn (the bend plane horizontal) is a plan bend: the pipe frame
+        // turns about the vertical, `(sin α, 0, cos α)` in a pipe inclined by α, and pitches
+        // only as the inclination, interpolated through the fitting, says. About the pipe's
+        // own z (as a turn up or down is about its y) a sloped pipe's frame would end level
+        // while gravity kept it inclined: the attitude filter integrated one and was corrected
+        // towards the other, and every 90° turn on a 15° slope left the body yawed 2.6° in its
+        // pipe (world 636: 27° after 22 turns, the wheels under-reading, the localizer lost).
+        let turn_per_m = if curvature > 0.0 && normal[2].abs() < 1e-9 {
+            let h = 1e-4;
+            let slope_per_m = (route.inclination_at(s + h).unwrap_or(0.0)
+                - route.inclination_at(s - h).unwrap_or(0.0))
+            .to_radians()
+                / (2.0 * h);
+            let k = curvature * normal[1];
+            [k * alpha.sin(), -slope_per_m, k * alpha.cos()]
+        } else {
+            [0.0, -normal[2], normal[1]].map(|a| a * curvature)
+        };
         self.local = Local {
             diameter_m: d,
             sin_alpha: alpha.sin(),
@@ -297,7 +315,7 @@ impl PhysicalPlant {
             flow_m_s: flow,
             curvature,
             normal,
-            axis: [0.0, -normal[2], normal[1]],
+            turn_per_m,
         };
     }
 
