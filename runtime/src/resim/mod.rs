@@ -19,7 +19,7 @@
 //! reproduced, 1 with the first divergence of each half (topic, stamp, field, recorded
 //! against re-simulated), 2 for a file that is not a recording of a mission.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -315,6 +315,47 @@ pub struct Outcome {
     pub taken_back: usize,
     /// The first divergence, if any.
     pub divergence: Option<Divergence>,
+    /// Input reports missing from the recording (their publisher's `header.seq` skips them)
+    /// between the last pose reproduced and the divergence: the recorder lost them (its
+    /// `drops`), and the daemon's filter took what the re-simulation cannot.
+    pub lost_before_divergence: Option<Lost>,
+}
+
+/// A run of input reports one publisher sent and the recording lacks.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Lost {
+    /// Their topic.
+    pub topic: &'static str,
+    /// The publisher's `header.seq` of the first and last missing.
+    pub seqs: (u64, u64),
+    /// Stamp of the report after them, ns.
+    pub before_ns: u64,
+}
+
+/// The first run of reports missing from `rec`'s inputs that may have been stamped in
+/// `(after_ns, until_ns]` (between the reports around them).
+fn lost_between(rec: &Streams, after_ns: u64, until_ns: u64) -> Option<Lost> {
+    let wheels = rec.wheels.iter().map(|w| (topics::WHEELS.name, w.header));
+    let echoes = rec.echoes.iter().map(|r| (topics::RANGE.name, r.header));
+    let mut last: BTreeMap<(&'static str, u32), (u64, u64)> = BTreeMap::new();
+    let mut found: Option<Lost> = None;
+    let mut by_seq: Vec<(&'static str, pipebot_msgs::Header)> = wheels.chain(echoes).collect();
+    by_seq.sort_by_key(|(t, h)| (*t, h.source, h.seq));
+    for (topic, h) in by_seq {
+        if let Some((prev, prev_ns)) = last.insert((topic, h.source), (h.seq, h.stamp_ns))
+            && h.seq > prev + 1
+            && h.stamp_ns > after_ns
+            && prev_ns < until_ns
+            && found.as_ref().is_none_or(|f| h.stamp_ns < f.before_ns)
+        {
+            found = Some(Lost {
+                topic,
+                seqs: (prev + 1, h.seq - 1),
+                before_ns: h.stamp_ns,
+            });
+        }
+    }
+    found
 }
 
 /// Feeds one report as [`pipebot_daemon::navigation`]'s `take_reports` does; whether the filter
@@ -709,6 +750,7 @@ pub fn localizer(recording: &Recording, config: &Config, route: &RouteMap) -> Ou
         first_input: 0,
         taken_back: 0,
         divergence: None,
+        lost_before_divergence: None,
     };
     let Some((first, _)) = recording.poses.first() else {
         return best;
@@ -767,6 +809,14 @@ pub fn localizer(recording: &Recording, config: &Config, route: &RouteMap) -> Ou
     }
     if best.identical_poses == 0 {
         best.divergence = first_divergence;
+    }
+    if let Some(d) = &best.divergence {
+        let after = d
+            .index
+            .checked_sub(1)
+            .and_then(|i| recording.poses.get(i))
+            .map_or(0, |(p, _)| p.header.stamp_ns);
+        best.lost_before_divergence = lost_between(rec, after, d.stamp_ns);
     }
     best
 }
@@ -847,6 +897,13 @@ fn resim(args: &ResimArgs) -> Result<ExitCode, Exit> {
             lines.push(divergence_line(d));
             let inputs: Vec<String> = d.inputs.iter().map(|(t, s)| format!("{t} {s}")).collect();
             lines.push(format!("  last inputs: {}", inputs.join(", ")));
+            if let Some(l) = &outcome.lost_before_divergence {
+                lines.push(format!(
+                    "  the recording lacks {} seq {}–{} (before the report stamped {} ns): \
+                     the recorder lost them (its drops), the daemon's filter took them",
+                    l.topic, l.seqs.0, l.seqs.1, l.before_ns
+                ));
+            }
             if outcome.identical_poses == 0 {
                 lines.push(
                     "  no start of the filter reproduces the first pose: another route \
@@ -1078,5 +1135,42 @@ cap_after_m = 0.0
         assert_eq!(d.topic, topics::POSE.name);
         // The first pose after the echo, not one before.
         assert!(d.stamp_ns >= stamp && d.stamp_ns < stamp + 20 * MS, "{d:?}");
+    }
+
+    #[test]
+    fn wheel_reports_the_recorder_lost_are_named_at_the_divergence() {
+        let (mut rec, config, route) = history(usize::MAX);
+        assert_eq!(
+            localizer(&rec, &config, &route).lost_before_divergence,
+            None
+        );
+        // Seq 200 and 201 taken by the daemon's filter, lost by the recorder.
+        rec.inputs
+            .retain(|i| !matches!(i, Input::Wheels(w) if (200..=201).contains(&w.header.seq)));
+        let out = localizer(&rec, &config, &route);
+        let d = out.divergence.clone().expect("a divergence");
+        let lost = out
+            .lost_before_divergence
+            .clone()
+            .unwrap_or_else(|| panic!("the loss named: {out:?}"));
+        assert_eq!((lost.topic, lost.seqs), (topics::WHEELS.name, (200, 201)));
+        assert_eq!(lost.before_ns, T0 + 202 * 5 * MS);
+        // At the step that took the first of them (stamped 1 000 ms after the first report).
+        assert!(
+            (T0 + 1_000 * MS..lost.before_ns).contains(&d.stamp_ns),
+            "{d:?}"
+        );
+        // An altered report is no loss.
+        let (mut rec, config, route) = history(usize::MAX);
+        if let Some(Input::Wheels(w)) = rec
+            .inputs
+            .iter_mut()
+            .find(|i| matches!(i, Input::Wheels(w) if w.header.seq == 200))
+        {
+            w.angle_rad[0] += 0.01;
+        }
+        let out = localizer(&rec, &config, &route);
+        assert!(out.divergence.is_some());
+        assert_eq!(out.lost_before_divergence, None);
     }
 }

@@ -134,8 +134,13 @@ fn run_sim_mission_reaches_b_and_matches_lockstep() {
         .and_then(|s| s.rsplit(' ').next())
         .and_then(|n| n.parse::<u64>().ok())
         .is_some_and(|n| n > 0);
+    // Inputs the recorder lost (its queue full while both cores were busy: counted in its
+    // drops) were taken by the daemon's filter and cannot be fed: resim names them where the
+    // localizer parts (a CI run, 2026-12-25: wheel reports seq 3074–3077 at pose 760).
+    let recorder_lost = said.contains("the recorder lost them");
     assert!(
-        (resim.status.success() || stalled) && said.contains("navigator: identical"),
+        (resim.status.success() || stalled || recorder_lost)
+            && said.contains("navigator: identical"),
         "the recorded mission does not re-simulate ({:?}):\n{said}{}",
         resim.status,
         String::from_utf8_lossy(&resim.stderr)
