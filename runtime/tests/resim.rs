@@ -9,7 +9,7 @@
 use std::collections::{BTreeMap, HashMap};
 use std::path::Path;
 use std::process::{Command, Output};
-use std::time::{Duration, Instant};
+use std::time::Duration;
 
 use pipebot::mcap_in::{self, Item};
 use pipebot_msgs::topics;
@@ -83,19 +83,8 @@ fn record_mission(dir: &Path, network: Option<&Path>, recording: &Path) {
         .arg("--record")
         .arg(recording);
     let mut daemon = Daemon::spawn("run-sim", cmd, dir);
-    // The mission ends by itself at B; the limit only turns a hang into a failure.
-    let end = Instant::now() + Duration::from_secs(300);
-    let status = loop {
-        if let Some(s) = daemon.exited() {
-            break s;
-        }
-        assert!(
-            Instant::now() < end,
-            "the mission did not end: {}",
-            daemon.stderr()
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    // The mission ends by itself at B.
+    let status = daemon.wait_exit(Duration::from_secs(300));
     let stdout = std::fs::read_to_string(dir.join("run-sim.stdout")).unwrap();
     assert!(
         status.success() && stdout.contains("mission reached B"),

@@ -162,6 +162,24 @@ impl Daemon {
         self.exit
     }
 
+    /// Waits for the process to end by itself (a mission ending at B); panics, with its
+    /// stderr, if it has not after `limit` (which only turns a hang into a failure).
+    pub fn wait_exit(&mut self, limit: Duration) -> ExitStatus {
+        let end = Instant::now() + limit;
+        loop {
+            if let Some(s) = self.exited() {
+                return s;
+            }
+            assert!(
+                Instant::now() < end,
+                "{} did not end within {limit:?}: {}",
+                self.name,
+                self.stderr()
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        }
+    }
+
     /// `Some(status)` if the process exited by itself (not killed or stopped by the test).
     pub fn unexpected_exit(&mut self) -> Option<ExitStatus> {
         if self.ended_by_test {

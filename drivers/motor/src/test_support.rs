@@ -37,17 +37,11 @@ pub(crate) fn driver(motor: MotorConfig) -> MotorDriver {
 /// A driver with the default configuration, resume hold included, link up, battery read and
 /// armed at 0.
 pub(crate) fn held_driver(motor: MotorConfig) -> (MotorDriver, Outbox) {
-    let mut d = MotorDriver::new(
+    made_ready(MotorDriver::new(
         &motor,
         &RobotConfig::default(),
         &MotorDriverConfig::default(),
-    );
-    let mut out = Outbox::new();
-    d.on_link_up(0, &mut out);
-    d.on_status(&status(14_000));
-    d.on_safety(&safety(true, SafetyMode::Normal, 0), 0);
-    out.drain().count();
-    (d, out)
+    ))
 }
 
 pub(crate) fn cmd(volts: [f32; 3], stamp_ns: u64) -> BusMotorCommand {
@@ -100,7 +94,11 @@ pub(crate) fn is_brake(s: &MotorSet) -> bool {
 /// A driver with link up, a 14 V battery (12 V after the 2 V drop) and a fresh armed
 /// safety state at t = 0.
 pub(crate) fn ready(motor: MotorConfig) -> (MotorDriver, Outbox) {
-    let mut d = driver(motor);
+    made_ready(driver(motor))
+}
+
+/// `d` with link up, a 14 V battery and a fresh armed safety state at t = 0.
+fn made_ready(mut d: MotorDriver) -> (MotorDriver, Outbox) {
     let mut out = Outbox::new();
     d.on_link_up(0, &mut out);
     d.on_status(&status(14_000));

@@ -99,19 +99,8 @@ fn run() -> SchemaMission {
         .args(["probe", "read"])
         .output()
         .unwrap();
-    // The mission ends by itself at B; the limit only turns a hang into a failure.
-    let end = Instant::now() + Duration::from_secs(300);
-    let status = loop {
-        if let Some(s) = daemon.exited() {
-            break s;
-        }
-        assert!(
-            Instant::now() < end,
-            "the mission did not end: {}",
-            daemon.stderr()
-        );
-        std::thread::sleep(Duration::from_millis(100));
-    };
+    // The mission ends by itself at B.
+    let status = daemon.wait_exit(Duration::from_secs(300));
     let stdout = std::fs::read_to_string(dir.join("run-sim.stdout")).unwrap_or_default();
     // The client stops when the stopping daemon closes the connection.
     let client = client.map(|(mut child, mut out)| {
